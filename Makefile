@@ -1,0 +1,49 @@
+# lunarshape — everything a fresh machine needs is installed from here.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
+OUT     ?= out
+SEED    ?= 1
+
+.PHONY: demo test sites regression regression-accept bench install clean $(SITES)
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+## make demo: simulate and reduce site I P-5, write its contour chart and report under out/IP-5/
+demo: $(STAMP)
+	$(BIN)/lunarshape run IP-5 --out $(OUT)/IP-5 --seed $(SEED)
+
+## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests)
+test: $(STAMP)
+	$(BIN)/python -m pytest -q
+
+## make IP-5 etc.: one site of Jones' Table I
+$(SITES): $(STAMP)
+	$(BIN)/lunarshape run $@ --out $(OUT)/$@ --seed $(SEED)
+
+## make sites: every site, then the figure fit over all of them (on Dask, local cluster)
+sites: $(STAMP)
+	$(BIN)/lunarshape batch $(SITES) --out $(OUT) --seed $(SEED)
+
+## make regression: compare each site's mean radius with samples/regression.json
+regression: $(STAMP)
+	$(BIN)/lunarshape regression --out $(OUT)/regression
+
+## make regression-accept: record the current results as the accepted ones (after an intended change)
+regression-accept: $(STAMP)
+	$(BIN)/lunarshape regression --out $(OUT)/regression --accept
+
+## make bench: timings of the attitude fit and radii (medians), written to out/bench/
+bench: $(STAMP)
+	$(BIN)/python bench/bench_attitude.py --out $(OUT)/bench
+
+clean:
+	rm -rf $(OUT)

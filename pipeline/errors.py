@@ -1,0 +1,11 @@
+"""The one exception type for bad input: it names the file, the line or item, and what was expected."""
+
+
+class InputError(ValueError):
+    """Bad input. ``str(e)`` reads ``FILE:LINE: what is wrong; what was expected``."""
+
+    def __init__(self, path, message, line=None):
+        self.path = str(path)
+        self.line = line
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(f"{where}: {message}")

@@ -1,0 +1,82 @@
+"""Two-body orbits in the rotating selenographic frame.
+
+States (position km, velocity km/s) are body-fixed. Each state is carried to an inertial frame
+that coincides with the body-fixed frame at the state's epoch, propagated there under two-body
+gravity, and turned back with the Moon (rotation rate :data:`pipeline.moon.OMEGA_RAD_S`), which
+matters at the metre level over a sequence (SPEC "Samples").
+
+Accuracy: the integrator (DOP853, rtol 1e-12, atol 1e-12 km) keeps position errors below 1e-6 km
+over the few minutes of a sequence (tested against Kepler's third law on a circular orbit).
+"""
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .moon import GM_KM3_S2, OMEGA_RAD_S
+
+_OMEGA = np.array([0.0, 0.0, OMEGA_RAD_S])
+
+
+def _rot_z(angle_rad):
+    """Rotation matrices about z for an array of angles, shape (n, 3, 3)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def propagate_each(states, dt_s, gm=GM_KM3_S2):
+    """Carry each body-fixed state by its own time step.
+
+    Parameters
+    ----------
+    states : array_like, shape (n, 6)
+        Body-fixed position (km) and velocity (km/s).
+    dt_s : array_like, shape (n,)
+        Time step of each state (s), of any sign.
+
+    Returns
+    -------
+    ndarray, shape (n, 6)
+        Body-fixed states at ``t + dt``.
+
+    Notes
+    -----
+    All n states are integrated in one call, in a normalised time s ∈ [0, 1] with t = s·dt_i, so
+    the work does not loop over states in Python.
+    """
+    st = np.atleast_2d(np.asarray(states, float))
+    dt = np.broadcast_to(np.asarray(dt_s, float), (st.shape[0],)).copy()
+    r = st[:, :3]
+    v_in = st[:, 3:] + np.cross(_OMEGA, r)
+    n = st.shape[0]
+
+    def rhs(_s, y):
+        y = y.reshape(n, 6)
+        rr = y[:, :3]
+        acc = -gm * rr / np.linalg.norm(rr, axis=1, keepdims=True) ** 3
+        return (np.hstack([y[:, 3:], acc]) * dt[:, None]).ravel()
+
+    if np.all(dt == 0.0):
+        out = np.hstack([r, v_in])
+    else:
+        sol = solve_ivp(rhs, (0.0, 1.0), np.hstack([r, v_in]).ravel(), method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        if not sol.success:
+            raise RuntimeError(f"orbit propagation failed: {sol.message}")
+        out = sol.y[:, -1].reshape(n, 6)
+    rot = _rot_z(-OMEGA_RAD_S * dt)
+    r_bf = np.einsum("nij,nj->ni", rot, out[:, :3])
+    v_bf = np.einsum("nij,nj->ni", rot, out[:, 3:]) - np.cross(_OMEGA, r_bf)
+    return np.hstack([r_bf, v_bf])
+
+
+def propagate(state, dt_s, gm=GM_KM3_S2):
+    """States at several time steps from one body-fixed state, shape (len(dt_s), 6)."""
+    dt = np.atleast_1d(np.asarray(dt_s, float))
+    return propagate_each(np.repeat(np.asarray(state, float)[None, :], dt.size, 0), dt, gm)
+
+
+def inclination_deg(state):
+    """Inclination (degrees) of the orbit of a body-fixed state, from its inertial angular momentum."""
+    st = np.asarray(state, float)
+    h = np.cross(st[:3], st[3:] + np.cross(_OMEGA, st[:3]))
+    return float(np.degrees(np.arccos(h[2] / np.linalg.norm(h))))

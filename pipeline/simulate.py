@@ -1,0 +1,180 @@
+"""Synthetic Lunar Orbiter I sites at the measurement level (SPEC "Samples").
+
+For a site of ``samples/sites/``: photograph states along the two-body orbit through Jones' Table I
+datum state (body-fixed, turned with the Moon), photographs every Δt so that consecutive frames
+overlap by ``forward_overlap``; features picked about 15 per photograph (none new on the first and
+last), denser near the principal line (the framelet of the 44th sawtooth, b ≈ 0), on LOLA LDEM_4
+plus procedural craters, carried to every photograph they fall on; projected through the camera
+held at Jones' estimated attitude (fixed in the moon-stabilized frame, as Jones assumes), lens
+distortion applied, 4 m pointing noise at lunar scale; exposure times truncated to 0.1 s.
+Deterministic for a seed.
+"""
+import shutil
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import camera as cam
+from .frames import latlon_radius, moon_stabilized_matrix
+from .io import (SAMPLES, find_camera, sample_recipe, write_csv, write_json, write_toml,
+                 MEASUREMENT_COLUMNS, STATE_COLUMNS)
+from .orbit import propagate
+from .terrain import CraterField, intersect_rays, ldem4_radius_km
+
+POINTING_M = 4.0          # Jones 1969, "Feature selection and size": about 4 m at lunar scale
+TIME_TRUNCATION_S = 0.1   # Jones 1969, "Accuracy of analysis"
+FORMAT_MARGIN_MM = 0.5    # features are not read on the very edge of the format
+
+
+@dataclass
+class SimOptions:
+    seed: int = 1
+    truncate_times: bool = True
+    pointing_m: float = POINTING_M
+    feature_scale: float = 1.0       # multiply the feature count (benchmarks)
+    crater_density: float = 0.01     # N(D > 1 km) per km²
+
+
+def _rotz(deg):
+    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _sequence_plan(recipe, camera, scale):
+    """Photo interval and the photographs of each sequence, with their share of the features."""
+    r0 = np.array(recipe["datum"]["position_km"], float)
+    v0 = np.array(recipe["datum"]["velocity_km_s"], float)
+    lat, lon, _ = latlon_radius(r0)
+    r_ground = float(ldem4_radius_km(lat, lon))
+    h_km = np.linalg.norm(r0) - r_ground
+    footprint_km = h_km * camera.format_mm[1] / camera.focal_mm
+    v_ground = np.linalg.norm(v0) * r_ground / np.linalg.norm(r0)
+    dt = (1.0 - recipe["forward_overlap"]) * footprint_km / v_ground
+    seqs = recipe["sequence"]
+    n_total = int(round(recipe["n_features"] * scale))
+    shares = [n_total // len(seqs) + (1 if i < n_total % len(seqs) else 0) for i in range(len(seqs))]
+    per = recipe["new_features_per_photo"]
+    plan = [(s["name"], max(1, int(round(n / per))) + 2, n) for s, n in zip(seqs, shares)]
+    return dt, h_km, plan
+
+
+def simulate(site, out_dir, options=SimOptions()):
+    """Write a synthetic site directory (SPEC file contract plus ``truth.json``) and return its path."""
+    recipe = sample_recipe(site)
+    cam_path = find_camera(SAMPLES, recipe["camera"])
+    camera = cam.load_camera(cam_path)
+    rng = np.random.default_rng([options.seed, sum(map(ord, site))])
+    dt, h_km, plan = _sequence_plan(recipe, camera, options.feature_scale)
+    r0 = np.array(recipe["datum"]["position_km"], float)
+    v0 = np.array(recipe["datum"]["velocity_km_s"], float)
+    M = moon_stabilized_matrix(r0, v0)
+    t_datum = 1000.0 + rng.uniform(0.0, 1.0)   # any fraction of a second: truncation matters
+    sidelap = recipe.get("sidelap", {})
+
+    photos = []   # dicts: id, seq, t_true, state_true, rot
+    for si, (name, n_ph, _) in enumerate(plan):
+        mid = n_ph // 2
+        if si == 0:
+            st0, t0 = np.hstack([r0, v0]), t_datum
+        else:   # side-lapping sequence: next revolution, turned about the polar axis (see recipe)
+            rz = _rotz(sidelap["lon_shift_deg"] * si)
+            st0 = np.hstack([rz @ r0, rz @ v0])
+            t0 = t_datum + sidelap["period_s"] * si
+        offsets = (np.arange(n_ph) - mid) * dt
+        states = propagate(st0, offsets)
+        s_rec = recipe["sequence"][si]
+        rot = cam.rotation(s_rec["swing_rad"], s_rec["tilt_rad"], s_rec["roll_rad"])
+        for k in range(n_ph):
+            photos.append(dict(id=f"{name}{k + 1:02d}", seq=name, seq_index=si, k=k, n=n_ph,
+                               t_true=t0 + offsets[k], state=states[k], rot=rot, st0=st0, t0=t0))
+    datum_photo = photos[plan[0][1] // 2]["id"]
+    pos = np.array([p["state"][:3] for p in photos])
+
+    # crater field over the whole site, with a margin beyond the footprints
+    lat_c, lon_c, _ = latlon_radius(pos)
+    half_w = np.degrees(h_km * camera.format_mm[0] / camera.focal_mm / 1737.0)
+    craters = CraterField.generate((lat_c.min() - 2 * half_w, lat_c.max() + 2 * half_w),
+                                   (lon_c.min() - 2 * half_w, lon_c.max() + 2 * half_w),
+                                   seed=rng.integers(2 ** 31), density_1km_per_km2=options.crater_density)
+
+    # features: new ones on every photograph but the first and last of its sequence
+    f_xyz, f_origin = [], []
+    w, h = camera.format_mm
+    for si, (name, n_ph, n_feat) in enumerate(plan):
+        inner = [p for p in photos if p["seq_index"] == si and 0 < p["k"] < n_ph - 1]
+        counts = np.full(len(inner), n_feat // len(inner))
+        counts[: n_feat % len(inner)] += 1
+        for p, n in zip(inner, counts):
+            a = rng.uniform(-0.45 * w, 0.45 * w, n)
+            b = np.clip(rng.normal(0.0, 0.12 * h, n), -0.45 * h, 0.45 * h)
+            ray_ms = np.einsum("ij,nj->ni", p["rot"], np.stack([a, b, np.full(n, -camera.focal_mm)], -1))
+            xyz, _ = intersect_rays(np.broadcast_to(p["state"][:3], (n, 3)), ray_ms @ M, craters)
+            f_xyz.append(xyz)
+            f_origin += [p["id"]] * n
+    f_xyz = np.vstack(f_xyz)
+    fids = np.array([f"F{i + 1:04d}" for i in range(len(f_xyz))])
+
+    # carry every feature to every photograph it falls on
+    rows = []
+    for p in photos:
+        rho_ms = (f_xyz - p["state"][:3]) @ M.T
+        a, b = cam.project(rho_ms, p["rot"], camera.focal_mm)
+        rng_km = np.linalg.norm(rho_ms, axis=1)
+        axis_ms = p["rot"][:, 2]                   # camera z in the moon-stabilized frame
+        ahead = rho_ms @ axis_ms < 0               # the camera looks along −z_c
+        am, bm = camera.distortion.distort(a, b)
+        sigma = options.pointing_m * 1e-3 * camera.focal_mm / rng_km
+        am = am + rng.normal(0.0, 1.0, am.size) * sigma
+        bm = bm + rng.normal(0.0, 1.0, bm.size) * sigma
+        vis = ahead & camera.in_format(am, bm, FORMAT_MARGIN_MM)
+        for i in np.flatnonzero(vis):
+            rows.append((fids[i], p["id"], float(am[i]), float(bm[i]), float(sigma[i])))
+
+    # recorded times (truncated) and the orbit's state at each recorded time
+    state_rows = []
+    for p in photos:
+        t_rec = np.floor(p["t_true"] / TIME_TRUNCATION_S + 1e-9) * TIME_TRUNCATION_S \
+            if options.truncate_times else p["t_true"]
+        st = propagate(p["st0"], [t_rec - p["t0"]])[0]
+        p["t_rec"] = float(t_rec)
+        state_rows.append((p["id"], p["seq"], float(t_rec), *map(float, st)))
+
+    out_dir = _prepare(out_dir)
+    shutil.copyfile(cam_path, out_dir / "camera.toml")
+    site_doc = {
+        "site": site, "mission": recipe["mission"], "camera": recipe["camera"],
+        "datum": {"photo": datum_photo, "time_s": float(t_datum),
+                  "position_km": [float(x) for x in r0], "velocity_km_s": [float(x) for x in v0]},
+        "sequence": [{"name": n, "photos": [p["id"] for p in photos if p["seq"] == n]} for n, _, _ in plan],
+        "comparison": recipe.get("comparison", []),
+    }
+    if options.truncate_times:
+        site_doc["timing"] = {"truncation_s": TIME_TRUNCATION_S}
+    write_toml(out_dir / "site.toml", site_doc,
+               header=f"# synthetic site {site} written by `lunarshape simulate --seed {options.seed}`\n")
+    write_csv(out_dir / "states.csv", STATE_COLUMNS, state_rows)
+    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    lat, lon, rad = latlon_radius(f_xyz)
+    truth = {
+        "site": site, "seed": options.seed, "pointing_m": options.pointing_m,
+        "times_truncated": options.truncate_times, "photo_interval_s": dt,
+        "attitude": {s["name"]: {"swing_rad": s["swing_rad"], "tilt_rad": s["tilt_rad"],
+                                 "roll_rad": s["roll_rad"]} for s in recipe["sequence"]},
+        "photos": {p["id"]: {"sequence": p["seq"], "time_true_s": float(p["t_true"]),
+                             "time_recorded_s": p["t_rec"], "state_true": [float(x) for x in p["state"]]}
+                   for p in photos},
+        "features": {f: {"x_km": float(x[0]), "y_km": float(x[1]), "z_km": float(x[2]),
+                         "lat_deg": float(la), "lon_deg": float(lo), "radius_km": float(r),
+                         "picked_on": o}
+                     for f, x, la, lo, r, o in zip(fids, f_xyz, lat, lon, rad, f_origin)},
+        "mean_radius_km": float(rad.mean()),
+    }
+    write_json(out_dir / "truth.json", truth)
+    return out_dir
+
+
+def _prepare(out_dir):
+    from pathlib import Path
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    return out_dir
