@@ -1,0 +1,117 @@
+"""Contour charts of a site as Jones drew them (Jones 1969 figs. 10–15).
+
+Elevations above a reference sphere (1735.000 km), contour interval 100 m, cylindrical projection
+tangent at the equator (plate carrée: one degree of latitude and of longitude are the same length
+on the chart), a scale bar 10′ ≡ 5047 m at 1735 km (geodesic length on the reference sphere from
+GeographicLib), the features as small marks and Jones' Table II comparison points (V/H sensor radii)
+as black dots. PNG and SVG; the depth matrix also as a GeoTIFF in the IAU 2015 lunar CRS.
+"""
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from geographiclib.geodesic import Geodesic  # noqa: E402
+
+from pipeline.io import save_figure, atomic_write  # noqa: E402
+from .depth import depth_matrix  # noqa: E402
+
+CONTOUR_INTERVAL_M = 100.0
+
+
+def scale_bar_m(reference_km, arc_min=10.0):
+    """Ground length (m) of ``arc_min`` minutes of arc along the equator of the reference sphere."""
+    return Geodesic(reference_km * 1e3, 0.0).Inverse(0.0, 0.0, 0.0, arc_min / 60.0)["s12"]
+
+
+def _deg_min(x, pos=None, hemi="EW"):
+    s = hemi[0] if x >= 0 else hemi[1]
+    d = abs(x)
+    deg = int(np.floor(d + 1e-9))
+    mins = (d - deg) * 60
+    return f"{deg}°{mins:02.0f}′{s}"
+
+
+def draw_chart(ax, dm, lat, lon, comparison=(), title="", interval_m=CONTOUR_INTERVAL_M):
+    """Draw a depth matrix as a contour chart on ``ax``; returns the contour set."""
+    z = dm.elevation_m
+    lo = np.floor(np.nanmin(z) / interval_m) * interval_m
+    hi = np.ceil(np.nanmax(z) / interval_m) * interval_m
+    levels = np.arange(lo, hi + interval_m, interval_m)
+    LON, LAT = np.meshgrid(dm.lon_deg, dm.lat_deg)
+    # a colour ramp without white at either end, so that no level reads as a hole
+    cmap = matplotlib.colors.LinearSegmentedColormap.from_list(
+        "relief", plt.get_cmap("gist_earth")(np.linspace(0.15, 0.85, 256)))
+    ax.contourf(LON, LAT, z, levels=levels, cmap=cmap, alpha=0.6)
+    cs = ax.contour(LON, LAT, z, levels=levels, colors="k", linewidths=0.6)
+    ax.clabel(cs, levels, fmt="%d", fontsize=6, inline_spacing=2)
+    # extrapolated (outside the convex hull of the features): lightly hatched
+    ext = np.where(dm.extrapolated & np.isfinite(z), 1.0, np.nan)
+    with matplotlib.rc_context({"hatch.linewidth": 0.3, "hatch.color": "0.4"}):
+        ax.contourf(LON, LAT, ext, levels=[0.5, 1.5], colors="none", hatches=["//"])
+    ax.plot(lon, lat, "+", color="0.25", ms=3, mew=0.6, label="features")
+    for c in comparison:
+        ax.plot(c["lon_deg"], c["lat_deg"], "o", color="k", ms=6)
+        ax.annotate(f"{c['point']}: V/H {c['vh_radius_km']:.2f} km", (c["lon_deg"], c["lat_deg"]),
+                    xytext=(5, 5), textcoords="offset points", fontsize=7)
+    ax.set_aspect("equal")   # cylindrical, tangent at the equator
+    ax.xaxis.set_major_formatter(lambda x, p: _deg_min(x, p, "EW"))
+    ax.yaxis.set_major_formatter(lambda y, p: _deg_min(y, p, "NS"))
+    ax.tick_params(labelsize=7)
+    ax.set_title(title, fontsize=10)
+    return cs
+
+
+def _scale_bar(ax, reference_km):
+    x0, x1 = ax.get_xlim()
+    y0, y1 = ax.get_ylim()
+    L = 10.0 / 60.0
+    xb, yb = x0 + 0.05 * (x1 - x0), y0 + 0.05 * (y1 - y0)
+    ax.plot([xb, xb + L], [yb, yb], color="k", lw=3, solid_capstyle="butt")
+    ax.text(xb + L / 2, yb + 0.03 * (y1 - y0), f"10′ ≡ {scale_bar_m(reference_km):.0f} m",
+            ha="center", va="bottom", fontsize=8, bbox=dict(fc="w", ec="none", alpha=0.8, pad=1))
+
+
+def write_geotiff(dm, path):
+    """Write the depth matrix (elevation above the reference sphere, m) as a GeoTIFF, CRS IAU_2015:30100."""
+    import rasterio
+    from rasterio.transform import from_origin
+    from pyproj import CRS
+    import tempfile, os
+    dlat = abs(dm.lat_deg[1] - dm.lat_deg[0])
+    dlon = dm.lon_deg[1] - dm.lon_deg[0]
+    tr = from_origin(dm.lon_deg[0] - dlon / 2, dm.lat_deg[0] + dlat / 2, dlon, dlat)
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tif")
+    os.close(fd)
+    try:
+        with rasterio.open(tmp, "w", driver="GTiff", width=dm.lon_deg.size, height=dm.lat_deg.size,
+                           count=1, dtype="float32", crs=CRS("IAU_2015:30100").to_wkt(), transform=tr,
+                           nodata=np.nan) as ds:
+            ds.write(dm.elevation_m.astype("float32"), 1)
+            ds.update_tags(reference_sphere_km=str(dm.reference_km), units="m",
+                           description="elevation above the reference sphere (lunarshape depth matrix)")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def site_chart(red, out_dir, reference_km=1735.0):
+    """Contour chart (PNG, SVG) and depth matrix (GeoTIFF) of a reduced site."""
+    r = red.radii
+    dm = depth_matrix(r.lat_deg, r.lon_deg, r.radius_km, r.sigma_mean_m, reference_km)
+    fig, ax = plt.subplots(figsize=(9, 9 * dm.lat_deg.size / max(dm.lon_deg.size, 1) + 1.5))
+    draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison,
+               f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, "
+               f"contour interval {CONTOUR_INTERVAL_M:.0f} m")
+    _scale_bar(ax, reference_km)
+    fig.tight_layout()
+    out = Path(out_dir)
+    save_figure(fig, out / "contour.png", dpi=150)
+    save_figure(fig, out / "contour.svg")
+    plt.close(fig)
+    write_geotiff(dm, out / "depth.tif")
+    return dm

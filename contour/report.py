@@ -1,0 +1,77 @@
+"""The HTML report of a reduced site: what was done, the attitude, the radii, the pictures."""
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.attitude import ANGLES
+from pipeline.io import atomic_write
+
+
+def _table(rows, header):
+    h = "".join(f"<th>{html.escape(str(x))}</th>" for x in header)
+    b = "".join("<tr>" + "".join(f"<td>{html.escape(str(x))}</td>" for x in r) + "</tr>" for r in rows)
+    return f"<table><tr>{h}</tr>{b}</table>"
+
+
+def site_report(red, out_dir):
+    """Write ``report.html`` beside the outputs; compares with ``truth.json`` when the site has one."""
+    out = Path(out_dir)
+    s = red.summary
+    truth_path = Path(red.site.directory) / "truth.json"
+    truth = json.loads(truth_path.read_text()) if truth_path.exists() else None
+    sig = red.attitude.sigma_rad()
+    att_rows = []
+    for i, name in enumerate(red.sequences):
+        for k, ang in enumerate(ANGLES):
+            if not red.attitude.solved[i, k]:
+                att_rows.append((name, ang, "not solved (held at 0)", "", "", ""))
+                continue
+            val, sg = red.attitude.angles_rad[i, k], sig[i, k]
+            tv = truth["attitude"][name][f"{ang}_rad"] if truth else None
+            att_rows.append((name, ang, f"{val:.8f}", f"{sg:.2e}",
+                             "" if tv is None else f"{tv:.8f}",
+                             "" if tv is None else f"{(val - tv) / sg:+.2f}"))
+    rad = red.radii
+    summary_rows = [
+        ("features", s["n_features"]), ("readings used", s["n_readings"]),
+        ("condition equations", s["n_condition_equations"]),
+        ("iterations", f"{s['iterations']} ({'converged' if s['converged'] else 'NOT converged'})"),
+        ("weighted residual RMS", f"{s['weighted_rms_m']:.1f} m"),
+        ("mean radius", f"{s['mean_radius_km']:.4f} km ± {s['sigma_mean_m']:.1f} m (σ of the mean)"),
+        ("median σ of the mean per feature", f"{s['median_sigma_mean_m']:.1f} m"),
+        ("features with σ of the mean < 45 m", f"{100 * s['fraction_sigma_below_45m']:.0f} %"),
+        ("time correction (Jones step 6)", "solved" if s["time_correction"] else "not solved"),
+        ("time added to truncated times", f"{s['time_shift_added_s']:.3f} s"),
+        ("largest lens-distortion correction", f"{s['max_distortion_correction_um']:.1f} µm"),
+        ("readings screened", s["n_screened"]),
+    ]
+    if truth:
+        tr = np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
+        err = (rad.radius_km - tr) * 1e3
+        summary_rows += [
+            ("truth: mean radius", f"{tr.mean():.4f} km (error of the estimate {(rad.radius_km.mean() - tr.mean()) * 1e3:+.1f} m)"),
+            ("truth: per-feature radius error RMS", f"{np.sqrt(np.mean(err ** 2)):.1f} m"),
+            ("truth: χ²/n of the errors against sigma_mean_m", f"{np.mean((err / rad.sigma_mean_m) ** 2):.2f}"),
+        ]
+    scr = _table([(x["feature_id"], x["photo_id"], x["line"], x["reason"]) for x in red.screened[:200]],
+                 ["feature", "photograph", "line", "reason"]) if red.screened else "<p>nothing screened</p>"
+    doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>lunarshape — {html.escape(red.site.name)}</title>
+<style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}table{{border-collapse:collapse;margin:1em 0}}
+td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}}</style></head><body>
+<h1>Site {html.escape(red.site.name)} — {html.escape(red.site.mission)}</h1>
+<p>Jones (1969) reduction: states in the moon-stabilized frame of the datum photograph
+{html.escape(red.site.datum_photo)}, lens distortion removed, attitude from the condition equations
+(eqs. 8–18), radii from every photograph of each feature, averaged.</p>
+<h2>Summary</h2>{_table(summary_rows, ["quantity", "value"])}
+<h2>Attitude</h2>{_table(att_rows, ["sequence", "angle", "estimate (rad)", "σ (rad)", "truth (rad)", "z"])}
+<h2>Contour chart</h2><img src="contour.png" alt="contour chart">
+<p>Depth matrix as GeoTIFF: <a href="depth.tif">depth.tif</a>; features: <a href="features.csv">features.csv</a>.</p>
+<h2>Convergence (Jones Fig. 8)</h2><img src="convergence.png" alt="convergence">
+<h2>Standard deviations of the mean (Jones Fig. 9)</h2><img src="sigma_mean.png" alt="sigma">
+<h2>Residuals</h2><img src="residuals.png" alt="residuals">
+<h2>Screened readings</h2>{scr}
+</body></html>
+"""
+    atomic_write(out / "report.html", doc)

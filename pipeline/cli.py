@@ -1,0 +1,211 @@
+"""The ``lunarshape`` command: one subcommand per stage of the pipeline."""
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from .errors import InputError
+
+log = logging.getLogger("lunarshape")
+
+DESCRIPTION = """\
+lunarshape — Lunar Orbiter film to the shape of the Moon.
+
+Stages: simulate a sample site (or bring your own site directory: site.toml, states.csv,
+measurements.csv), reduce it by Jones' (1969) condition equations to the camera attitude and the
+selenocentric radius of every feature, fit the figure over any set of features, draw contour charts.
+"""
+
+
+def _cmd_simulate(a):
+    from .simulate import SimOptions, simulate
+    out = simulate(a.site, a.out, SimOptions(seed=a.seed, truncate_times=not a.exact_times,
+                                             feature_scale=a.feature_scale))
+    print(f"wrote synthetic site {a.site} to {out}")
+
+
+def _reduce_opts(a):
+    from .reduce import ReduceOptions
+    tc = None if a.time_correction == "auto" else a.time_correction == "on"
+    return ReduceOptions(time_correction=tc, reference_km=a.reference_km, charts=not a.no_charts)
+
+
+def _cmd_reduce(a):
+    from .reduce import reduce_site, write_outputs
+    opts = _reduce_opts(a)
+    red = reduce_site(a.site_dir, opts)
+    out = write_outputs(red, a.out, opts)
+    _print_result(red, out)
+
+
+def _print_result(red, out):
+    s = red.summary
+    print(f"{s['site']}: {s['n_features']} features, {s['n_condition_equations']} condition equations, "
+          f"{s['iterations']} iterations; mean radius {s['mean_radius_km']:.4f} km ± {s['sigma_mean_m']:.1f} m; "
+          f"{s['n_screened']} readings screened")
+    for p in ("attitude.json", "features.csv", "contour.png", "report.html"):
+        if (Path(out) / p).exists():
+            print(f"  {Path(out) / p}")
+
+
+def _cmd_run(a):
+    from .reduce import reduce_site, write_outputs
+    from .simulate import SimOptions, simulate
+    out = Path(a.out or Path("out") / a.site)
+    inp = simulate(a.site, out / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
+    log.info("simulated %s into %s", a.site, inp)
+    opts = _reduce_opts(a)
+    red = reduce_site(inp, opts)
+    _print_result(red, write_outputs(red, out, opts))
+
+
+def _cmd_batch(a):
+    from .batch import run_batch, stack, write_all_features
+    from .figure import figure_document
+    from .figure_plot import figure_plot
+    from .io import write_json
+    out = Path(a.out)
+    results = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
+                        n_workers=a.workers, charts=not a.no_charts)
+    xyz, sig = stack(results)
+    doc = figure_document(xyz)
+    write_all_features(results, out / "features.csv")
+    write_json(out / "figure.json", doc)
+    figure_plot(xyz, doc, out / "figure.png", f"figure over {len(results)} sites")
+    for r in results:
+        s = r["summary"]
+        print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km")
+    e = doc["fits"]["ellipse"]
+    print(f"all sites: {doc['n_features']} features, mean radius {doc['mean_radius_km']:.4f} km "
+          f"± {doc['sigma_mean_m']:.1f} m; ellipse a = {e['a_km']:.3f} ± {e['sigma']['a_km']:.3f} km, "
+          f"b = {e['b_km']:.3f} ± {e['sigma']['b_km']:.3f} km")
+    print(f"  {out / 'figure.json'}\n  {out / 'features.csv'}\n  {out / 'figure.png'}")
+
+
+def _cmd_figure(a):
+    import numpy as np
+    from .figure import figure_document
+    from .figure_plot import figure_plot
+    from .io import FEATURE_COLUMNS, _number, _rows, write_json
+    xyz, sig = [], []
+    for f in a.features:
+        for line, row in _rows(f, FEATURE_COLUMNS):
+            xyz.append([_number(f, line, row, c) for c in ("x_km", "y_km", "z_km")])
+            sig.append(_number(f, line, row, "sigma_mean_m"))
+    if len(xyz) < 10:
+        raise InputError(a.features[0], f"{len(xyz)} features: the figure fits need at least 10")
+    xyz, sig = np.array(xyz), np.array(sig)
+    if a.weighted and np.any(sig <= 0):
+        raise InputError(a.features[0], "a sigma_mean_m is not positive: cannot weight by 1/σ²")
+    doc = figure_document(xyz, sigma_m=sig if a.weighted else None, robust=a.robust)
+    out = Path(a.out)
+    write_json(out / "figure.json", doc)
+    figure_plot(xyz, doc, out / "figure.png")
+    print(f"{doc['n_features']} features: mean radius {doc['mean_radius_km']:.4f} km ± {doc['sigma_mean_m']:.1f} m")
+    for name, f in doc["fits"].items():
+        print(f"  {name:22s} a {f['a_km']:.3f}  b {f['b_km']:.3f}  c {f['c_km']:.3f} km  rms {f['rms_m']:.0f} m")
+    print(f"  {out / 'figure.json'}")
+
+
+def _cmd_regression(a):
+    from .regression import run_regression
+    lines, failures = run_regression(a.out, accept=a.accept, seed=a.seed)
+    for ln in lines:
+        print(ln)
+    for f in failures:
+        print(f"REGRESSION: {f}", file=sys.stderr)
+    if failures:
+        sys.exit(1)
+    print("regression: all sites agree with the accepted results" if not a.accept else "")
+
+
+def build_parser():
+    from .io import sample_sites
+    p = argparse.ArgumentParser(prog="lunarshape", description=DESCRIPTION,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-v", "--verbose", action="store_true", help="log every step")
+    p.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sites = ", ".join(sample_sites())
+
+    def reduce_args(sp):
+        sp.add_argument("--time-correction", choices=("auto", "on", "off"), default="auto",
+                        help="Jones' step 6, a time correction per photograph (auto: on when the site "
+                             "declares truncated exposure times)")
+        sp.add_argument("--reference-km", type=float, default=1735.0,
+                        help="reference sphere of the contour chart (default Jones' 1735.000 km)")
+        sp.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
+
+    s = sub.add_parser("simulate", help="write a synthetic site directory for a sample site",
+                       description=f"Simulate a Lunar Orbiter I site of samples/ ({sites}) at the "
+                                   "measurement level: states, readings, truth.json.")
+    s.add_argument("site")
+    s.add_argument("--out", required=True, help="site directory to write")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times to 0.1 s")
+    s.add_argument("--feature-scale", type=float, default=1.0, help="multiply the number of features")
+    s.set_defaults(func=_cmd_simulate)
+
+    s = sub.add_parser("reduce", help="reduce a site directory: attitude, radii, chart, report",
+                       description="Read SITE_DIR/{site.toml, states.csv, measurements.csv} and the camera "
+                                   "file; write attitude.json, features.csv, screening.csv, the contour "
+                                   "chart (PNG, SVG, GeoTIFF), plots and report.html to OUT_DIR.")
+    s.add_argument("site_dir")
+    s.add_argument("--out", required=True)
+    reduce_args(s)
+    s.set_defaults(func=_cmd_reduce)
+
+    s = sub.add_parser("run", help="simulate and reduce one sample site (make SITE)",
+                       description=f"Simulate a sample site ({sites}) into OUT/input and reduce it into OUT.")
+    s.add_argument("site")
+    s.add_argument("--out", help="output directory (default out/SITE)")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
+    reduce_args(s)
+    s.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("batch", help="many sites on Dask, then the figure over all",
+                       description="Run sample sites as a Dask computation (a local cluster, or an existing "
+                                   "one with --scheduler), then fit the figure over all their features.")
+    s.add_argument("sites", nargs="+")
+    s.add_argument("--out", default="out")
+    s.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("--workers", type=int, default=2, help="workers of the local cluster")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--exact-times", action="store_true")
+    s.add_argument("--no-charts", action="store_true")
+    s.set_defaults(func=_cmd_batch)
+
+    s = sub.add_parser("figure", help="figure fits over any features.csv files",
+                       description="Mean radius, sphere, equatorial ellipse, spheroid and triaxial "
+                                   "ellipsoid (fixed and free centre) over the features of the files.")
+    s.add_argument("features", nargs="+")
+    s.add_argument("--out", required=True)
+    s.add_argument("--weighted", action="store_true", help="weight by 1/sigma_mean_m²")
+    s.add_argument("--robust", action="store_true", help="Huber weights against mountains and valleys")
+    s.set_defaults(func=_cmd_figure)
+
+    s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json")
+    s.add_argument("--out", default="out/regression")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--accept", action="store_true", help="record the current results as accepted")
+    s.set_defaults(func=_cmd_regression)
+    return p
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("distributed").setLevel(logging.WARNING)
+    logging.getLogger("matplotlib").setLevel(logging.WARNING)
+    try:
+        args.func(args)
+    except InputError as e:
+        print(f"lunarshape: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    return 0
+
+
+if __name__ == "__main__":
+    main()

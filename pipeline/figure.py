@@ -1,0 +1,161 @@
+"""The figure of the Moon from feature coordinates: mean radius and least-squares surfaces.
+
+Surfaces X²/a² + Y²/b² + Z²/c² = 1 about a centre (fixed at the centre of mass, or free: centre of
+figure vs centre of mass), fitted by Gauss–Newton on the radial residual
+
+    ε_i = |p_i − c| − ρ(u_i),   ρ(u) = (u_x²/a² + u_y²/b² + u_z²/c²)^(−1/2),  u = (p − c)/|p − c|,
+
+with analytic partials (checked against finite differences in the tests):
+
+* ``sphere``   a = b = c = R;
+* ``ellipse``  the equatorial ellipse Jones fitted (semi-axis a toward 0°, b toward 90° longitude);
+  its polar semi-axis is tied to (a + b)/2, which for near-equatorial data (|lat| ≤ 5°) changes the
+  fit by less than a metre, and is reported but not independent;
+* ``spheroid`` a = b (equatorial), c (polar);
+* ``triaxial`` a, b, c free.
+
+Weighted (1/σ²) and robust (Huber, iteratively reweighted) variants; standard errors from the
+inverse normal matrix scaled by the variance of unit weight.
+
+References
+----------
+Jones 1969, "Contour charts" (equatorial ellipse 1736.589 / 1734.213 km); Light 1972, the
+triaxial ellipsoid X²/a² + Y²/b² + Z²/c² = 1.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+SURFACES = ("sphere", "ellipse", "spheroid", "triaxial")
+
+# parameter names and the map params -> (a, b, c) with its Jacobian, per surface
+_MODELS = {
+    "sphere": (["r_km"], lambda p: (p[0], p[0], p[0]), np.array([[1.0], [1.0], [1.0]])),
+    "ellipse": (["a_km", "b_km"], lambda p: (p[0], p[1], 0.5 * (p[0] + p[1])),
+                np.array([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])),
+    "spheroid": (["a_km", "c_km"], lambda p: (p[0], p[0], p[1]), np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 1.0]])),
+    "triaxial": (["a_km", "b_km", "c_km"], lambda p: (p[0], p[1], p[2]), np.eye(3)),
+}
+
+
+def surface_residuals(points_km, axes_km, centre_km, jacobian=True):
+    """Radial residuals ε (km) and their partials w.r.t. (a, b, c) and the centre.
+
+    Returns
+    -------
+    eps : (n,)
+    d_axes : (n, 3)   ∂ε/∂(a, b, c)
+    d_centre : (n, 3) ∂ε/∂(c_x, c_y, c_z)
+    """
+    A = np.asarray(axes_km, float)
+    v = np.asarray(points_km, float) - np.asarray(centre_km, float)
+    d = np.linalg.norm(v, axis=1)
+    u = v / d[:, None]
+    s = (u ** 2 / A ** 2).sum(1)
+    rho = s ** -0.5
+    eps = d - rho
+    if not jacobian:
+        return eps, None, None
+    d_axes = -(rho ** 3)[:, None] * u ** 2 / A ** 3
+    grad_u = -(rho ** 3)[:, None] * u / A ** 2                       # ∂ρ/∂u
+    proj = grad_u - (grad_u * u).sum(1, keepdims=True) * u           # (I − uuᵀ)∇ρ
+    d_centre = -u + proj / d[:, None]
+    return eps, d_axes, d_centre
+
+
+@dataclass
+class SurfaceFit:
+    name: str
+    axes_km: tuple
+    centre_km: tuple
+    sigma: dict
+    rms_m: float
+    n: int
+    iterations: int
+
+    def document(self):
+        a, b, c = self.axes_km
+        return {"a_km": a, "b_km": b, "c_km": c, "centre_km": list(self.centre_km), "sigma": self.sigma,
+                "rms_m": self.rms_m, "n": self.n, "iterations": self.iterations}
+
+
+def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=False, huber_k=2.0,
+                max_iter=50):
+    """Least-squares fit of one surface to selenographic points (km).
+
+    Parameters
+    ----------
+    surface : {'sphere', 'ellipse', 'spheroid', 'triaxial'}
+    free_centre : bool
+        Also estimate the centre (centre of figure relative to the centre of mass).
+    sigma_m : array_like, optional
+        σ of each point's radius (m): weights 1/σ².
+    robust : bool
+        Huber weights (k robust σ) by iterative reweighting, against mountains and valleys.
+    """
+    names, to_axes, T = _MODELS[surface]
+    p = np.asarray(points_km, float)
+    r = np.linalg.norm(p, axis=1)
+    params = np.full(len(names), r.mean())
+    centre = np.zeros(3)
+    w0 = np.ones(r.size) if sigma_m is None else 1.0 / (np.asarray(sigma_m, float) * 1e-3) ** 2
+    w = w0.copy()
+    for it in range(1, max_iter + 1):
+        eps, da, dc = surface_residuals(p, to_axes(params), centre)
+        J = da @ T
+        if free_centre:
+            J = np.hstack([J, dc])
+        if robust:
+            scale = 1.4826 * np.median(np.abs(eps - np.median(eps))) + 1e-12
+            a = np.abs(eps) / (huber_k * scale)
+            w = w0 * np.where(a <= 1, 1.0, 1.0 / np.maximum(a, 1e-12))
+        N = J.T @ (J * w[:, None])
+        step = -np.linalg.solve(N, J.T @ (w * eps))
+        params = params + step[:len(names)]
+        if free_centre:
+            centre = centre + step[len(names):]
+        if np.max(np.abs(step)) < 1e-9:
+            break
+    eps, da, dc = surface_residuals(p, to_axes(params), centre)
+    J = da @ T
+    if free_centre:
+        J = np.hstack([J, dc])
+    N = J.T @ (J * w[:, None])
+    dof = max(r.size - J.shape[1], 1)
+    s0 = np.sum(w * eps ** 2) / dof
+    cov = np.linalg.inv(N) * s0
+    sig = np.sqrt(np.diag(cov))
+    cov_axes = T @ cov[:len(names), :len(names)] @ T.T
+    sa = np.sqrt(np.diag(cov_axes))
+    sigma = {"a_km": float(sa[0]), "b_km": float(sa[1]), "c_km": float(sa[2])}
+    if free_centre:
+        sigma["centre_km"] = [float(x) for x in sig[len(names):]]
+    return SurfaceFit(surface + ("_free_centre" if free_centre else ""),
+                      tuple(float(x) for x in to_axes(params)), tuple(float(x) for x in centre), sigma,
+                      float(np.sqrt(np.mean(eps ** 2)) * 1e3), int(r.size), it)
+
+
+def mean_radius(radius_km, weights=None):
+    """Arithmetic (or weighted, e.g. area-weighted) mean radius and the σ of the mean (m)."""
+    r = np.asarray(radius_km, float)
+    if weights is None:
+        return float(r.mean()), float(r.std(ddof=1) / np.sqrt(r.size) * 1e3)
+    w = np.asarray(weights, float)
+    m = np.sum(w * r) / np.sum(w)
+    n_eff = np.sum(w) ** 2 / np.sum(w ** 2)
+    var = np.sum(w * (r - m) ** 2) / np.sum(w)
+    return float(m), float(np.sqrt(var / n_eff) * 1e3)
+
+
+def figure_document(points_km, sigma_m=None, robust=False):
+    """``figure.json`` of the SPEC contract: mean radius and every surface, fixed and free centre."""
+    p = np.asarray(points_km, float)
+    r = np.linalg.norm(p, axis=1)
+    m, sm = mean_radius(r)
+    fits = {}
+    for s in SURFACES:
+        for free in (False, True):
+            f = fit_surface(p, s, free, sigma_m=sigma_m, robust=robust)
+            fits[f.name] = f.document()
+    return {"n_features": int(r.size), "mean_radius_km": m, "sigma_mean_m": sm,
+            "weighted": sigma_m is not None, "robust": bool(robust), "fits": fits}
