@@ -81,5 +81,6 @@ def xyz_from_latlon(lat_deg, lon_deg, radius_km):
 def wrap_lon_deg(lon_deg):
     """Wrap longitudes to (-180, 180]; NaN stays NaN, ±inf become NaN."""
     lon = np.asarray(lon_deg, float)
-    w = np.mod(lon + 180.0, 360.0) - 180.0
+    with np.errstate(invalid="ignore"):
+        w = np.mod(lon + 180.0, 360.0) - 180.0
     return np.where(w == -180.0, 180.0, w)

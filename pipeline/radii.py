@@ -30,6 +30,7 @@ class FeatureRadii:
     sigma_mean_m: np.ndarray
     sigma_sample_m: np.ndarray
     per_photo_xyz_km: np.ndarray  # (n_obs, 3) coordinates from each photograph
+    sigma_site_mean_m: float = float("nan")   # σ of the mean radius over all features (error model)
 
 
 def partner_photos(obs, geom):
@@ -99,6 +100,9 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
     g_ab += g_qx[:, None] * dq_dab[:, 0] + g_qy[:, None] * dq_dab[:, 1]
     np.add.at(g_ab, nb, g_qyn[:, None] * dq_dab[nb, 1])
     var = np.add.reduceat((obs.sigma_mm[:, None] ** 2 * g_ab ** 2).sum(1), starts)
+    # the site mean radius: average of the feature means, with the correlated parts kept together
+    nf = starts.size
+    var_site = float(np.sum(obs.sigma_mm[:, None] ** 2 * g_ab ** 2)) / nf ** 2
 
     if attitude_cov is not None and np.any(attitude_cov):
         n_seq = angles.shape[0]
@@ -113,6 +117,8 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
             g_ang[mn, 3 * k:3 * k + 3] += d_nb[mn]
         gf = np.add.reduceat(g_ang, starts, axis=0)
         var += np.einsum("fi,ij,fj->f", gf, attitude_cov, gf)
+        gs = gf.mean(0)
+        var_site += float(gs @ attitude_cov @ gs)
 
     if sigma_time_s > 0:
         n_ph = pos.shape[0]
@@ -121,9 +127,10 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
         fidx = np.repeat(np.arange(starts.size), counts)
         np.add.at(gt, (fidx, pj), np.einsum("ni,ni->n", g_pos_j, vel[pj]))
         np.add.at(gt, (fidx, pn), np.einsum("ni,ni->n", g_pos_n, vel[pn]))
-        if time_projector is None:
-            var += sigma_time_s ** 2 * (gt ** 2).sum(1)
-        else:
-            var += sigma_time_s ** 2 * np.einsum("fi,ij,fj->f", gt, time_projector, gt)
+        St = np.eye(n_ph) if time_projector is None else time_projector
+        var += sigma_time_s ** 2 * np.einsum("fi,ij,fj->f", gt, St, gt)
+        gs = gt.mean(0)
+        var_site += sigma_time_s ** 2 * float(gs @ St @ gs)
 
-    return FeatureRadii(obs.feature[starts], counts, mean, lat, lon, rad, np.sqrt(var) * 1e3, sample, xyz)
+    return FeatureRadii(obs.feature[starts], counts, mean, lat, lon, rad, np.sqrt(var) * 1e3, sample, xyz,
+                        np.sqrt(var_site) * 1e3)

@@ -156,6 +156,7 @@ def summarise(red, time_correction, max_distortion_mm):
         "weighted_rms_m": red.attitude.weighted_rms_km * 1e3,
         "mean_radius_km": float(r.radius_km.mean()),
         "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
+        "sigma_site_mean_m": r.sigma_site_mean_m,
         "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
         "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0)),
         "time_correction": bool(time_correction),

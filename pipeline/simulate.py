@@ -122,11 +122,16 @@ def simulate(site, out_dir, options=SimOptions()):
         rng_km = np.linalg.norm(rho_ms, axis=1)
         axis_ms = p["rot"][:, 2]                   # camera z in the moon-stabilized frame
         ahead = rho_ms @ axis_ms < 0               # the camera looks along −z_c
+        near = ahead & camera.in_format(a, b, -5.0)   # distort only what can fall on the format
+        a, b = np.where(near, a, 0.0), np.where(near, b, 0.0)
         am, bm = camera.distortion.distort(a, b)
-        sigma = options.pointing_m * 1e-3 * camera.focal_mm / rng_km
-        am = am + rng.normal(0.0, 1.0, am.size) * sigma
-        bm = bm + rng.normal(0.0, 1.0, bm.size) * sigma
-        vis = ahead & camera.in_format(am, bm, FORMAT_MARGIN_MM)
+        scale = 1e-3 * camera.focal_mm / rng_km          # metres at lunar scale → mm on the film
+        noise = options.pointing_m * scale
+        am = am + rng.normal(0.0, 1.0, am.size) * noise
+        bm = bm + rng.normal(0.0, 1.0, bm.size) * noise
+        # the σ a reader would state; noise-free runs (pointing 0) still state the nominal 4 m
+        sigma = (options.pointing_m or POINTING_M) * scale
+        vis = near & camera.in_format(am, bm, FORMAT_MARGIN_MM)
         for i in np.flatnonzero(vis):
             rows.append((fids[i], p["id"], float(am[i]), float(bm[i]), float(sigma[i])))
 

@@ -1,0 +1,43 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.reduce import ReduceOptions, reduce_site
+from pipeline.simulate import SimOptions, simulate
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+
+
+class SiteCache:
+    """Simulated sites (and their reductions) shared across the tests of a session."""
+
+    def __init__(self, root):
+        self.root = Path(root)
+        self._red = {}
+
+    def site_dir(self, site, seed=1, exact=True, pointing_m=4.0):
+        d = self.root / f"{site}-s{seed}-{'exact' if exact else 'trunc'}-p{pointing_m:g}"
+        if not (d / "truth.json").exists():
+            simulate(site, d, SimOptions(seed=seed, truncate_times=not exact, pointing_m=pointing_m))
+        return d
+
+    def reduction(self, site, seed=1, exact=True, time_correction=None, pointing_m=4.0):
+        key = (site, seed, exact, time_correction, pointing_m)
+        if key not in self._red:
+            d = self.site_dir(site, seed, exact, pointing_m)
+            self._red[key] = reduce_site(d, ReduceOptions(time_correction=time_correction, charts=False))
+        return self._red[key]
+
+    def truth(self, site, seed=1, exact=True, pointing_m=4.0):
+        return json.loads((self.site_dir(site, seed, exact, pointing_m) / "truth.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def sites(tmp_path_factory):
+    return SiteCache(tmp_path_factory.mktemp("sites"))
+
+
+def truth_radii(red, truth):
+    return np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])

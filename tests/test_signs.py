@@ -1,0 +1,109 @@
+"""Every sign and wrap-around convention, one by one (in the manner of GeographicLib's test_sign)."""
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.camera import project, rotation
+from pipeline.frames import (latlon_radius, moon_stabilized_matrix, wrap_lon_deg, xyz_from_latlon)
+
+F = 80.0
+
+
+def test_zero_attitude_is_identity():
+    assert np.array_equal(rotation(0.0, 0.0, 0.0), np.eye(3))
+    assert np.array_equal(rotation(-0.0, -0.0, -0.0), np.eye(3))
+
+
+def test_nadir_images_at_principal_point():
+    a, b = project(np.array([0.0, 0.0, -50.0]), np.eye(3), F)
+    assert a == 0.0 and b == 0.0
+
+
+def test_positive_print_axes():
+    # a feature ahead (+Y, direction of motion) images at +b; to the right (+X) at +a, on the positive
+    a, b = project(np.array([0.0, 1.0, -50.0]), np.eye(3), F)
+    assert b > 0 and a == 0
+    a, b = project(np.array([1.0, 0.0, -50.0]), np.eye(3), F)
+    assert a > 0 and b == 0
+
+
+def test_swing_sense():
+    # eq. 9: u = a cosθ + b sinθ — a point on +a, swung by +θ, moves toward −b in the normal frame
+    ap = rotation(0.1, 0.0, 0.0) @ np.array([1.0, 0.0, -F])
+    assert ap[0] == pytest.approx(math.cos(0.1)) and ap[1] == pytest.approx(-math.sin(0.1))
+
+
+def test_tilt_sense():
+    # eq. 9: b' = v cosτ + f' sinτ with f < 0: positive tilt moves the principal point toward −b'
+    p = rotation(0.0, 0.01, 0.0) @ np.array([0.0, 0.0, -F])
+    assert p[1] == pytest.approx(-F * math.sin(0.01)) and p[0] == 0.0
+
+
+def test_roll_sense():
+    # eq. 9: a' = u cosφ − f sinφ with f < 0: positive roll moves the principal point toward +a'
+    p = rotation(0.0, 0.0, 0.01) @ np.array([0.0, 0.0, -F])
+    assert p[0] == pytest.approx(F * math.sin(0.01)) and p[1] == 0.0
+
+
+def test_order_of_application_theta_phi_tau():
+    th, ta, ph = 0.3, 0.2, 0.1
+    v = np.array([3.0, -7.0, -F])
+    a, b, f = v
+    u = a * math.cos(th) + b * math.sin(th)
+    w = b * math.cos(th) - a * math.sin(th)
+    ap = u * math.cos(ph) - f * math.sin(ph)
+    zz = f * math.cos(ph) + u * math.sin(ph)
+    bp = w * math.cos(ta) + zz * math.sin(ta)
+    fp = zz * math.cos(ta) - w * math.sin(ta)
+    np.testing.assert_allclose(rotation(th, ta, ph) @ v, [ap, bp, fp], rtol=0, atol=1e-12)
+    # the other order gives a different answer: the two orders must not be confused
+    assert not np.allclose(rotation(th, ta, ph) @ v, rotation(th, ph, ta) @ v)
+
+
+@pytest.mark.parametrize("lon,expect", [(0.0, 0.0), (-0.0, 0.0), (180.0, 180.0), (-180.0, 180.0),
+                                        (540.0, 180.0), (-540.0, 180.0), (360.0, 0.0), (190.0, -170.0),
+                                        (-190.0, 170.0), (179.999, 179.999)])
+def test_wrap_lon(lon, expect):
+    assert wrap_lon_deg(lon) == pytest.approx(expect, abs=1e-12)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_wrap_lon_non_finite_is_nan(bad):
+    assert math.isnan(wrap_lon_deg(bad))
+
+
+@pytest.mark.parametrize("lon", [-180.0, -179.5, -90.0, -0.0, 0.0, 45.0, 90.0, 179.5, 180.0])
+def test_latlon_roundtrip(lon):
+    lat, lo, r = latlon_radius(xyz_from_latlon(12.5, lon, 1737.0))
+    assert lat == pytest.approx(12.5, abs=1e-12) and r == pytest.approx(1737.0, rel=1e-15)
+    assert wrap_lon_deg(lo - lon) == pytest.approx(0.0, abs=1e-9) or abs(abs(lo - lon) - 360) < 1e-9
+
+
+def test_longitude_180_is_east_positive():
+    _, lo, _ = latlon_radius(np.array([-1737.0, -0.0, 0.0]))
+    assert lo == 180.0    # atan2(−0, −x) = −180 is folded to +180
+    _, lo, _ = latlon_radius(np.array([-1737.0, 0.0, 0.0]))
+    assert lo == 180.0
+
+
+@pytest.mark.parametrize("z,lat", [(1.0, 90.0), (-1.0, -90.0), (0.0, 0.0), (-0.0, 0.0)])
+def test_poles_and_equator(z, lat):
+    la, lo, r = latlon_radius(np.array([0.0, 0.0, z]) if z else np.array([1.0, 0.0, z]))
+    assert la == lat
+
+
+def test_moon_stabilized_axes():
+    r0 = np.array([1788.6865, -48.4444, 3.6554])
+    v0 = np.array([0.0152789, 1.8681966, -0.4135784])
+    M = moon_stabilized_matrix(r0, v0)
+    np.testing.assert_allclose(M @ M.T, np.eye(3), atol=1e-15)
+    assert np.linalg.det(M) == pytest.approx(1.0)
+    assert (M @ r0)[2] == pytest.approx(np.linalg.norm(r0))       # Z along R0, outward
+    assert (M @ v0)[1] > 0 and abs((M @ v0)[0]) < 1e-12            # Y with the motion, X ⟂ plane
+    np.testing.assert_allclose(np.cross(M[1], M[2]), M[0], atol=1e-15)   # X = Y × Z
+
+
+def test_moon_stabilized_rejects_radial_velocity():
+    with pytest.raises(ValueError, match="parallel"):
+        moon_stabilized_matrix([1.0, 0.0, 0.0], [2.0, 0.0, 0.0])

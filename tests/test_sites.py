@@ -1,0 +1,99 @@
+"""Every sample site of Jones' Table I, reduced from its simulation with known truth.
+
+Tolerances come from the issue and the error model: angles within 3 of their reported σ and within
+2·10⁻⁴ rad; with exact times the site mean radius within 20 m and the per-feature errors consistent
+with sigma_mean_m (χ²/n within 3 standard errors of 1); with times truncated to 0.1 s the site mean
+within 3 σ of the site mean from the error model (SPEC "Error budget"), and Jones' time correction
+must make both the site mean and the per-feature RMS better than without it.
+"""
+import numpy as np
+import pytest
+
+from pipeline.io import sample_sites
+
+from conftest import truth_radii
+
+SITES = sample_sites()
+
+
+def _angle_errors(red, truth):
+    sig = red.attitude.sigma_rad()
+    out = []
+    for i, s in enumerate(red.sequences):
+        for k, a in enumerate(("swing", "tilt", "roll")):
+            if red.attitude.solved[i, k]:
+                out.append((f"{s}.{a}", red.attitude.angles_rad[i, k] - truth["attitude"][s][f"{a}_rad"], sig[i, k]))
+    return out
+
+
+def _check_angles(red, truth):
+    for name, err, sig in _angle_errors(red, truth):
+        if name.endswith("roll"):
+            assert abs(err) <= 3 * sig, (name, err, sig)
+        else:
+            assert abs(err) <= 3 * sig and abs(err) <= 2e-4, (name, err, sig)
+    assert red.attitude.converged and len(red.attitude.history) <= 20
+
+
+@pytest.mark.parametrize("site", SITES)
+def test_exact_times(sites, site):
+    red, truth = sites.reduction(site, exact=True), sites.truth(site, exact=True)
+    _check_angles(red, truth)
+    rt = truth_radii(red, truth)
+    err_m = (red.radii.radius_km - rt) * 1e3
+    assert abs(red.radii.radius_km.mean() - rt.mean()) * 1e3 <= 20.0
+    n = err_m.size
+    chi2 = np.mean((err_m / red.radii.sigma_mean_m) ** 2)
+    assert abs(chi2 - 1.0) <= 3 * np.sqrt(2.0 / n), chi2
+    assert np.mean(red.radii.sigma_mean_m < 45.0) > 0.5        # "most", as Jones found
+    assert len(red.screened) == 0                              # clean data: nothing rejected
+
+
+@pytest.mark.parametrize("site", SITES)
+def test_truncated_times_with_time_correction(sites, site):
+    red, truth = sites.reduction(site, exact=False), sites.truth(site, exact=False)
+    assert red.summary["time_correction"]                      # on by default for truncated times
+    _check_angles(red, truth)
+    rt = truth_radii(red, truth)
+    mean_err = (red.radii.radius_km.mean() - rt.mean()) * 1e3
+    assert abs(mean_err) <= 3 * red.radii.sigma_site_mean_m, (mean_err, red.radii.sigma_site_mean_m)
+    # the exposure times themselves come closer to the truth
+    t_true = np.array([truth["photos"][p]["time_true_s"] for p in red.photo_ids])
+    before = red.geometry.time_s - t_true
+    after = before + red.attitude.dt_s
+    held = np.polyfit(red.geometry.position_km[:, 1], after, 1)   # the unobservable shift and scale
+    resid = after - np.polyval(held, red.geometry.position_km[:, 1])
+    assert np.std(resid) < 0.35 * np.std(before)
+
+
+def test_time_correction_improves_every_site(sites):
+    tot_tc, tot_no = 0.0, 0.0
+    for site in SITES:
+        truth = sites.truth(site, exact=False)
+        tc = sites.reduction(site, exact=False)
+        no = sites.reduction(site, exact=False, time_correction=False)
+        rt = truth_radii(tc, truth)
+        rms_tc = np.sqrt(np.mean((tc.radii.radius_km - rt) ** 2))
+        rt_no = truth_radii(no, truth)
+        rms_no = np.sqrt(np.mean((no.radii.radius_km - rt_no) ** 2))
+        assert rms_tc < 0.5 * rms_no, (site, rms_tc, rms_no)
+        tot_tc += abs(tc.radii.radius_km.mean() - rt.mean())
+        tot_no += abs(no.radii.radius_km.mean() - rt_no.mean())
+    assert tot_tc < 0.6 * tot_no
+
+
+def test_roll_recovered_on_side_lapping_sequences(sites):
+    red, truth = sites.reduction("IP-9.2", exact=False), sites.truth("IP-9.2", exact=False)
+    assert red.attitude.solved[:, 2].all()
+    sig = red.attitude.sigma_rad()[:, 2]
+    assert np.all(sig < 3e-4)
+    # sequence A's roll (2.9·10⁻³ rad) is found at many standard deviations
+    assert red.attitude.angles_rad[0, 2] / sig[0] > 10
+
+
+def test_roll_not_solved_on_single_sequences(sites):
+    red = sites.reduction("IP-5", exact=True)
+    assert not red.attitude.solved[:, 2].any()
+    from pipeline.reduce import attitude_document
+    doc = attitude_document(red)
+    assert doc["sequences"]["A"]["roll_rad"] is None and doc["sequences"]["A"]["sigma_roll_rad"] is None
