@@ -20,7 +20,12 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True):
     red = reduce_site(inp)
     write_outputs(red, out, ReduceOptions(charts=charts))
     r = red.radii
-    return {"site": site, "summary": red.summary, "out": str(out),
+    try:
+        from distributed import get_worker
+        worker = get_worker().address
+    except (ImportError, ValueError):
+        worker = None
+    return {"site": site, "summary": red.summary, "out": str(out), "worker": worker,
             "feature_id": [f"{site}/{f}" for f in red.feature_ids], "xyz_km": r.xyz_km.tolist(),
             "sigma_mean_m": r.sigma_mean_m.tolist(), "lat_deg": r.lat_deg.tolist(),
             "lon_deg": r.lon_deg.tolist(), "radius_km": r.radius_km.tolist(),

@@ -74,7 +74,8 @@ def _cmd_batch(a):
     figure_plot(xyz, doc, out / "figure.png", f"figure over {len(results)} sites")
     for r in results:
         s = r["summary"]
-        print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km")
+        print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km  "
+              f"(worker {r['worker']})")
     e = doc["fits"]["ellipse"]
     print(f"all sites: {doc['n_features']} features, mean radius {doc['mean_radius_km']:.4f} km "
           f"± {doc['sigma_mean_m']:.1f} m; ellipse a = {e['a_km']:.3f} ± {e['sigma']['a_km']:.3f} km, "

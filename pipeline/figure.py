@@ -14,7 +14,7 @@ with analytic partials (checked against finite differences in the tests):
 * ``spheroid`` a = b (equatorial), c (polar);
 * ``triaxial`` a, b, c free.
 
-Weighted (1/σ²) and robust (Huber, iteratively reweighted) variants; standard errors from the
+Weighted (1/σ²) and robust (Huber loss) variants; standard errors from the
 inverse normal matrix scaled by the variance of unit weight.
 
 References
@@ -72,16 +72,23 @@ class SurfaceFit:
     rms_m: float
     n: int
     iterations: int
+    condition_number: float = float("nan")
 
     def document(self):
         a, b, c = self.axes_km
         return {"a_km": a, "b_km": b, "c_km": c, "centre_km": list(self.centre_km), "sigma": self.sigma,
-                "rms_m": self.rms_m, "n": self.n, "iterations": self.iterations}
+                "rms_m": self.rms_m, "n": self.n, "function_evaluations": self.iterations,
+                "condition_number": self.condition_number,
+                "determined": bool(self.condition_number < 1e12)}
 
 
-def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=False, huber_k=2.0,
-                max_iter=50):
+def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=False, huber_k=2.0):
     """Least-squares fit of one surface to selenographic points (km).
+
+    Solved by scipy's trust-region reflective least squares with the analytic Jacobian, the axes
+    bounded to [0.5, 1.5] of the mean radius and the centre to ±0.5 of it, so that a surface the
+    data cannot determine (a free-centre triaxial ellipsoid over one site) stays finite; its
+    standard errors then say so, and ``condition_number`` is reported.
 
     Parameters
     ----------
@@ -91,48 +98,60 @@ def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=Fals
     sigma_m : array_like, optional
         σ of each point's radius (m): weights 1/σ².
     robust : bool
-        Huber weights (k robust σ) by iterative reweighting, against mountains and valleys.
+        Huber loss (``huber_k`` robust σ of a first plain fit), against mountains and valleys.
     """
+    from scipy.optimize import least_squares
     names, to_axes, T = _MODELS[surface]
     p = np.asarray(points_km, float)
     r = np.linalg.norm(p, axis=1)
-    params = np.full(len(names), r.mean())
-    centre = np.zeros(3)
-    w0 = np.ones(r.size) if sigma_m is None else 1.0 / (np.asarray(sigma_m, float) * 1e-3) ** 2
-    w = w0.copy()
-    for it in range(1, max_iter + 1):
-        eps, da, dc = surface_residuals(p, to_axes(params), centre)
+    rm = r.mean()
+    k = len(names)
+    sw = np.ones(r.size) if sigma_m is None else 1.0 / (np.asarray(sigma_m, float) * 1e-3)
+
+    def split(x):
+        return to_axes(x[:k]), (x[k:] if free_centre else np.zeros(3))
+
+    def fun(x):
+        ax, c = split(x)
+        return sw * surface_residuals(p, ax, c, False)[0]
+
+    def jac(x):
+        ax, c = split(x)
+        _, da, dc = surface_residuals(p, ax, c)
         J = da @ T
-        if free_centre:
-            J = np.hstack([J, dc])
-        if robust:
-            scale = 1.4826 * np.median(np.abs(eps - np.median(eps))) + 1e-12
-            a = np.abs(eps) / (huber_k * scale)
-            w = w0 * np.where(a <= 1, 1.0, 1.0 / np.maximum(a, 1e-12))
-        N = J.T @ (J * w[:, None])
-        step = -np.linalg.solve(N, J.T @ (w * eps))
-        params = params + step[:len(names)]
-        if free_centre:
-            centre = centre + step[len(names):]
-        if np.max(np.abs(step)) < 1e-9:
-            break
-    eps, da, dc = surface_residuals(p, to_axes(params), centre)
-    J = da @ T
-    if free_centre:
-        J = np.hstack([J, dc])
+        return sw[:, None] * (np.hstack([J, dc]) if free_centre else J)
+
+    x0 = np.r_[np.full(k, rm), np.zeros(3 if free_centre else 0)]
+    lo = np.r_[np.full(k, 0.5 * rm), np.full(3 if free_centre else 0, -0.5 * rm)]
+    hi = np.r_[np.full(k, 1.5 * rm), np.full(3 if free_centre else 0, 0.5 * rm)]
+    sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    w = np.ones(r.size)
+    if robust:
+        scale = 1.4826 * np.median(np.abs(sol.fun - np.median(sol.fun))) + 1e-12
+        sol = least_squares(fun, sol.x, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac",
+                            loss="huber", f_scale=huber_k * scale, xtol=1e-12, ftol=1e-12, gtol=1e-12)
+        a = np.abs(sol.fun) / (huber_k * scale)
+        w = np.where(a <= 1, 1.0, 1.0 / np.maximum(a, 1e-12))     # Huber's IRLS weights
+    ax, c = split(sol.x)
+    eps = surface_residuals(p, ax, c, False)[0]
+    J = jac(sol.x)
     N = J.T @ (J * w[:, None])
     dof = max(r.size - J.shape[1], 1)
-    s0 = np.sum(w * eps ** 2) / dof
-    cov = np.linalg.inv(N) * s0
-    sig = np.sqrt(np.diag(cov))
-    cov_axes = T @ cov[:len(names), :len(names)] @ T.T
-    sa = np.sqrt(np.diag(cov_axes))
-    sigma = {"a_km": float(sa[0]), "b_km": float(sa[1]), "c_km": float(sa[2])}
-    if free_centre:
-        sigma["centre_km"] = [float(x) for x in sig[len(names):]]
+    s0 = np.sum(w * sol.fun ** 2) / dof
+    cond = float(np.linalg.cond(N))
+    try:
+        cov = np.linalg.inv(N) * s0
+        sig = np.sqrt(np.abs(np.diag(cov)))
+        sa = np.sqrt(np.abs(np.diag(T @ cov[:k, :k] @ T.T)))
+        sigma = {"a_km": float(sa[0]), "b_km": float(sa[1]), "c_km": float(sa[2])}
+        if free_centre:
+            sigma["centre_km"] = [float(x) for x in sig[k:]]
+    except np.linalg.LinAlgError:
+        sigma = {"a_km": None, "b_km": None, "c_km": None}
     return SurfaceFit(surface + ("_free_centre" if free_centre else ""),
-                      tuple(float(x) for x in to_axes(params)), tuple(float(x) for x in centre), sigma,
-                      float(np.sqrt(np.mean(eps ** 2)) * 1e3), int(r.size), it)
+                      tuple(float(x) for x in ax), tuple(float(x) for x in c), sigma,
+                      float(np.sqrt(np.mean(eps ** 2)) * 1e3), int(r.size), int(sol.nfev), cond)
 
 
 def mean_radius(radius_km, weights=None):

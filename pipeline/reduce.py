@@ -11,7 +11,7 @@ from .frames import moon_stabilized_matrix
 from .io import (FEATURE_COLUMNS, read_measurements, read_site, read_states, write_csv, write_json)
 from .orbit import propagate_each
 from .radii import feature_coordinates
-from .screening import flag_inconsistent, reprojection_residuals
+from .screening import flag_inconsistent, studentized_residuals, intersect, reprojection_residuals
 
 log = logging.getLogger("lunarshape.reduce")
 
@@ -116,9 +116,8 @@ def reduce_site(site_dir, options=ReduceOptions()):
         P = time_constraint_basis(geom)[1] if tc else None
         radii = feature_coordinates(obs, g, res.angles_rad, site.datum_position_km, M, res.covariance,
                                     sigma_t, P)
-        mean_ms = (radii.xyz_km - site.datum_position_km) @ M.T
-        resid = reprojection_residuals(obs, g, res.angles_rad, mean_ms)
-        reject, score = flag_inconsistent(resid, obs, options.screen_k)
+        resid = reprojection_residuals(obs, g, res.angles_rad, intersect(obs, g, res.angles_rad))
+        reject, score = flag_inconsistent(studentized_residuals(obs, g, res.angles_rad), obs, options.screen_k)
         if reject.size == 0 or pass_no == options.screen_passes:
             break
         for r in reject:

@@ -1,0 +1,74 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pipeline.cli import main
+
+from conftest import SHARED
+
+CONTRACT = SHARED / "checks" / "contract.py"
+
+
+def test_help_lists_every_stage():
+    p = subprocess.run([sys.executable, "-m", "pipeline.cli", "--help"], capture_output=True, text=True)
+    assert p.returncode == 0
+    for cmd in ("simulate", "reduce", "run", "batch", "figure", "regression"):
+        assert cmd in p.stdout
+
+
+@pytest.fixture(scope="module")
+def reduced(sites, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reduced")
+    main(["-q", "reduce", str(sites.site_dir("IP-9.2", exact=False)), "--out", str(out)])
+    return out
+
+
+def test_reduce_writes_every_output(reduced):
+    for f in ("attitude.json", "features.csv", "screening.csv", "summary.json", "contour.png",
+              "contour.svg", "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", "report.html"):
+        assert (reduced / f).stat().st_size > 0, f
+    doc = json.loads((reduced / "attitude.json").read_text())
+    assert set(doc["sequences"]) == {"A", "B"}
+    assert doc["sequences"]["A"]["roll_rad"] is not None
+
+
+@pytest.mark.skipif(not CONTRACT.exists(), reason="../shared is absent")
+def test_contract_of_reduce_and_figure(reduced, tmp_path):
+    fig = tmp_path / "fig"
+    main(["figure", str(reduced / "features.csv"), "--out", str(fig)])
+    p = subprocess.run([sys.executable, str(CONTRACT), str(reduced), str(fig)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert p.stdout.count("follows the contract") == 3
+
+
+def test_geotiff_has_lunar_crs(reduced):
+    import rasterio
+    with rasterio.open(reduced / "depth.tif") as ds:
+        assert "Moon" in ds.crs.to_wkt()
+        z = ds.read(1)
+    assert (z[z == z] > -3000).all() and (z[z == z] < 5000).all()
+
+
+def test_run_command(tmp_path, capsys):
+    main(["-q", "run", "IP-1", "--out", str(tmp_path / "IP-1"), "--no-charts"])
+    out = capsys.readouterr().out
+    assert "IP-1:" in out and "mean radius" in out
+    assert (tmp_path / "IP-1" / "input" / "truth.json").exists()
+
+
+def test_figure_command_rejects_bad_csv(tmp_path, capsys):
+    f = tmp_path / "f.csv"
+    f.write_text("feature_id,n_photos,lat_deg,lon_deg,radius_km,sigma_mean_m,x_km,y_km\n")
+    with pytest.raises(SystemExit) as e:
+        main(["figure", str(f), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2 and "missing columns ['z_km']" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+def test_unknown_sample_site(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["simulate", "IP-4", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2 and "no sample site 'IP-4'" in capsys.readouterr().err
