@@ -203,23 +203,70 @@ def _slot_index(comb):
 
 def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
     """∂(ε_w, ε_s)/∂(θ, τ, φ of every sequence), shape (2, n_comb, 3·n_seq)."""
-    J = np.zeros((2, len(comb), 3 * n_seq))
+    n = len(comb)
+    J = np.zeros((2, n, n_seq, 3))
     for slot, idx in _slot_index(comb).items():
-        d = np.einsum("abn,nbk->ank", terms.dq[slot], dq_dangle[idx])     # (2, n_comb, 3)
-        seq = geom.sequence[obs.photo[idx]]
-        for s in range(n_seq):
-            m = seq == s
-            J[:, m, 3 * s:3 * s + 3] += d[:, m]
-    return J
+        T = terms.dq[slot]                                   # (2 e, 2 q, n)
+        dqs = dq_dangle[idx]                                 # (n, 2 q, 3 angles)
+        d = T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :]
+        if n_seq == 1:
+            J[:, :, 0] += d
+        else:
+            onehot = geom.sequence[obs.photo[idx]][:, None] == np.arange(n_seq)
+            J += d[:, :, None, :] * onehot[None, :, :, None]
+    return J.reshape(2, n, 3 * n_seq)
+
+
+def _time_slots(terms, comb, obs, geom):
+    """Per slot: the photograph index and ∂(ε_w, ε_s)/∂t of its station (station moves with V·dt)."""
+    out = []
+    for slot, idx in _slot_index(comb).items():
+        ph = obs.photo[idx]
+        out.append((ph, np.einsum("acn,nc->an", terms.dpos[slot], geom.velocity_km_s[ph])))  # (2, n)
+    return out
+
+
+def _reading_slots(terms, dq_dab, comb):
+    """Per slot: the reading index and ∂(ε_w, ε_s)/∂(a, b) of that reading, shape (2, n, 2)."""
+    return [(idx, np.einsum("abn,nbc->anc", terms.dq[slot], dq_dab[idx])) for slot, idx in _slot_index(comb).items()]
+
+
+def _scatter_T(slots, y, size):
+    """Jᵀy for a Jacobian given by slots (index, derivative).
+
+    A derivative of shape (2, n) fills column ``index``; one of shape (2, n, C) fills columns
+    ``index·C + c``. ``y`` has shape (2, n, m); the result (size, m). Accumulated with bincount.
+    """
+    out = np.zeros((size, y.shape[2]))
+    for idx, d in slots:
+        dd = d if d.ndim == 3 else d[..., None]
+        C = dd.shape[2]
+        for c in range(C):
+            for k in range(y.shape[2]):
+                out[:, k] += np.bincount(idx * C + c, (dd[:, :, c] * y[:, :, k]).sum(0), minlength=size)
+    return out
+
+
+def _cross_T(slots_a, slots_b, W, size_a, size_b):
+    """Jₐᵀ W J_b for two slot-given Jacobians, dense (size_a, size_b), by bincount over index pairs."""
+    out = np.zeros(size_a * size_b)
+    for ia, da in slots_a:
+        da = da if da.ndim == 3 else da[..., None]
+        for ib, db in slots_b:
+            db = db if db.ndim == 3 else db[..., None]
+            for ca in range(da.shape[2]):
+                for cb in range(db.shape[2]):
+                    w = (da[:, :, ca] * db[:, :, cb] * W).sum(0)
+                    key = (ia * da.shape[2] + ca) * size_b + ib * db.shape[2] + cb
+                    out += np.bincount(key, w, minlength=size_a * size_b)
+    return out.reshape(size_a, size_b)
 
 
 def time_jacobian(terms, comb, obs, geom):
-    """∂(ε_w, ε_s)/∂t of every photograph, sparse (2·n_comb, n_photos): station moves with V·dt."""
-    rows, cols, vals = [], [], []
+    """∂(ε_w, ε_s)/∂t of every photograph, sparse (2·n_comb, n_photos) (for tests and inspection)."""
     nc = len(comb)
-    for slot, idx in _slot_index(comb).items():
-        ph = obs.photo[idx]
-        d = np.einsum("acn,nc->an", terms.dpos[slot], geom.velocity_km_s[ph])  # (2, n_comb)
+    rows, cols, vals = [], [], []
+    for ph, d in _time_slots(terms, comb, obs, geom):
         for r in range(2):
             rows.append(r * nc + np.arange(nc))
             cols.append(ph)
@@ -229,11 +276,10 @@ def time_jacobian(terms, comb, obs, geom):
 
 
 def reading_jacobian(terms, dq_dab, comb, obs):
-    """∂(ε_w, ε_s)/∂(a, b) of every reading, sparse (2·n_comb, 2·n_obs)."""
-    rows, cols, vals = [], [], []
+    """∂(ε_w, ε_s)/∂(a, b) of every reading, sparse (2·n_comb, 2·n_obs) (for tests and inspection)."""
     nc = len(comb)
-    for slot, idx in _slot_index(comb).items():
-        d = np.einsum("abn,nbc->anc", terms.dq[slot], dq_dab[idx])   # (2, n_comb, 2)
+    rows, cols, vals = [], [], []
+    for idx, d in _reading_slots(terms, dq_dab, comb):
         for r in range(2):
             for c in range(2):
                 rows.append(r * nc + np.arange(nc))
@@ -318,61 +364,72 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     if len(comb) == 0:
         raise ValueError("no condition equations: no feature is on two photographs of the sequence(s)")
     pos0 = geom.position_km.copy()
-    dt = np.zeros(pos0.shape[0])
+    n_ph = pos0.shape[0]
+    n_obs = obs.a_mm.size
+    dt = np.zeros(n_ph)
     Z, P_held = time_constraint_basis(geom) if time_correction else (None, None)
     history = []
     converged = False
-    g = geom
-    for it in range(1, max_iter + 1):
+
+    def linearise():
         g = Geometry(pos0 + geom.velocity_km_s * dt[:, None], geom.velocity_km_s, geom.sequence,
                      geom.focal_mm, geom.time_s)
-        q, dq_da, _ = normal_coordinates(obs, angles, g)
+        q, dq_da, dq_dab = normal_coordinates(obs, angles, g)
         terms = condition_terms(q, comb, obs, g.position_km)
-        w2 = jones_weights(obs, comb, g, terms.H)
-        Ja = attitude_jacobian(terms, dq_da, comb, obs, g, n_seq).reshape(2 * len(comb), -1)[:, free]
-        J = Ja
+        W = np.broadcast_to(jones_weights(obs, comb, g, terms.H), terms.e.shape)
+        Ja = attitude_jacobian(terms, dq_da, comb, obs, g, n_seq)[:, :, free]     # (2, n, p)
+        # normal equations, the time block assembled by bincount (no tall dense matrices)
+        WJa = Ja * W[..., None]
+        Naa = np.einsum("rnp,rnq->pq", Ja, WJa)
+        ga = np.einsum("rnp,rn->p", WJa, terms.e)
+        ts = _time_slots(terms, comb, obs, g) if time_correction else None
         if time_correction:
-            J = np.hstack([Ja, time_jacobian(terms, comb, obs, g) @ Z])
-        e = terms.e.ravel()
-        W = np.tile(w2, 2)
-        N = J.T @ (J * W[:, None])
-        step = -np.linalg.solve(N, J.T @ (W * e))
+            Nta = _scatter_T(ts, WJa, n_ph)                                 # (n_ph, p)
+            Ntt = _cross_T(ts, ts, W, n_ph, n_ph)
+            gt = _scatter_T(ts, (W * terms.e)[..., None], n_ph)[:, 0]
+            N = np.block([[Naa, Nta.T @ Z], [Z.T @ Nta, Z.T @ Ntt @ Z]])
+            gvec = np.r_[ga, Z.T @ gt]
+        else:
+            N, gvec = Naa, ga
+        return g, terms, W, WJa, dq_dab, ts, N, gvec
+
+    for it in range(1, max_iter + 1):
+        g, terms, W, WJa, _, _, N, gvec = linearise()
+        step = -np.linalg.solve(N, gvec)
         da = np.zeros(3 * n_seq)
         da[free] = step[:free.size]
         angles = angles + da.reshape(n_seq, 3)
-        if time_correction:
-            dt = dt + Z @ step[free.size:]
+        ddt = Z @ step[free.size:] if time_correction else np.zeros(n_ph)
+        dt = dt + ddt
+        e = terms.e
         rms = float(np.sqrt(np.sum(W * e * e) / np.sum(W)))
         history.append({"iteration": it, "weighted_rms_m": rms * 1e3,
                         "corrections_rad": da.reshape(n_seq, 3).tolist(),
-                        "max_time_correction_s": float(np.abs(Z @ step[free.size:]).max()) if time_correction else 0.0})
+                        "max_time_correction_s": float(np.abs(ddt).max())})
         if np.max(np.abs(da)) < tol_rad:
             converged = True
             break
 
-    # final residuals and the sandwich covariance at the solution
-    g = Geometry(pos0 + geom.velocity_km_s * dt[:, None], geom.velocity_km_s, geom.sequence,
-                 geom.focal_mm, geom.time_s)
-    q, dq_da, dq_dab = normal_coordinates(obs, angles, g)
-    terms = condition_terms(q, comb, obs, g.position_km)
-    w2 = jones_weights(obs, comb, g, terms.H)
-    W = np.tile(w2, 2)
-    Ja = attitude_jacobian(terms, dq_da, comb, obs, g, n_seq).reshape(2 * len(comb), -1)[:, free]
-    Jt = time_jacobian(terms, comb, obs, g)
-    J = np.hstack([Ja, Jt @ Z]) if time_correction else Ja
-    N = J.T @ (J * W[:, None])
+    # the sandwich covariance at the solution: x̂ moves by −N⁻¹ JᵀW (∂e/∂readings) δreadings
+    g, terms, W, WJa, dq_dab, ts, N, _ = linearise()
     Ninv = np.linalg.inv(N)
-    JW = sp.csr_matrix(J * W[:, None]).T          # (p, rows)
-    Eo = reading_jacobian(terms, dq_dab, comb, obs)
-    Go = -(Ninv @ (JW @ Eo).toarray())           # ∂x̂/∂(a, b)
+    rs = _reading_slots(terms, dq_dab, comb)
+    JWEo = _scatter_T(rs, WJa, 2 * n_obs).T                            # (p, 2·n_obs)
+    if time_correction:
+        JWEo = np.vstack([JWEo, Z.T @ _cross_T(ts, rs, W, n_ph, 2 * n_obs)])
+    Go = -(Ninv @ JWEo)
     s2 = np.repeat(obs.sigma_mm ** 2, 2)
     cov = (Go * s2) @ Go.T
     if sigma_time_s > 0:
-        Gt = -(Ninv @ (JW @ Jt).toarray())       # ∂x̂/∂t
-        St = sigma_time_s ** 2 * (P_held if time_correction else np.eye(Gt.shape[1]))
+        ts = ts if ts is not None else _time_slots(terms, comb, obs, g)
+        JWEt = _scatter_T(ts, WJa, n_ph).T                             # (p, n_ph)
+        if time_correction:
+            JWEt = np.vstack([JWEt, Z.T @ _cross_T(ts, ts, W, n_ph, n_ph)])
+        Gt = -(Ninv @ JWEt)
+        St = sigma_time_s ** 2 * (P_held if time_correction else np.eye(n_ph))
         cov = cov + Gt @ St @ Gt.T
     full = np.zeros((3 * n_seq, 3 * n_seq))
     full[np.ix_(free, free)] = cov[:free.size, :free.size]
-    e = terms.e.ravel()
+    e = terms.e
     rms = float(np.sqrt(np.sum(W * e * e) / np.sum(W)))
     return AttitudeResult(angles, solved, full, dt, history, int(2 * len(comb)), rms, converged, comb)
