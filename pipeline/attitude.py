@@ -328,7 +328,7 @@ class AttitudeResult:
 
 
 def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20, tol_rad=1e-10,
-                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0):
+                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0, chunk=131072):
     """Gauss–Newton on the attitude (and optionally the times) from the condition equations.
 
     Parameters
@@ -346,6 +346,9 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     sigma_time_s : float
         Standard deviation of the exposure times (0.1/√12 s after Jones' +0.05 s for truncated times),
         propagated into the covariance.
+    chunk : int
+        Combinations processed at a time; every sum over rows is accumulated chunk by chunk, so the
+        memory is bounded and the time linear in the number of condition equations.
 
     Returns
     -------
@@ -371,38 +374,59 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     history = []
     converged = False
 
-    def linearise():
+    def chunks():
+        for a in range(0, len(comb), chunk):
+            yield Combinations(comb.j[a:a + chunk], comb.k[a:a + chunk], comb.n[a:a + chunk])
+
+    def linearise(covariance=False):
+        """Normal equations (and, at the end, the sandwich terms), summed over chunks of rows."""
         g = Geometry(pos0 + geom.velocity_km_s * dt[:, None], geom.velocity_km_s, geom.sequence,
                      geom.focal_mm, geom.time_s)
         q, dq_da, dq_dab = normal_coordinates(obs, angles, g)
-        terms = condition_terms(q, comb, obs, g.position_km)
-        W = np.broadcast_to(jones_weights(obs, comb, g, terms.H), terms.e.shape)
-        Ja = attitude_jacobian(terms, dq_da, comb, obs, g, n_seq)[:, :, free]     # (2, n, p)
-        # normal equations, the time block assembled by bincount (no tall dense matrices)
-        WJa = Ja * W[..., None]
-        Naa = np.einsum("rnp,rnq->pq", Ja, WJa)
-        ga = np.einsum("rnp,rn->p", WJa, terms.e)
-        ts = _time_slots(terms, comb, obs, g) if time_correction else None
+        p = free.size
+        acc = dict(Naa=np.zeros((p, p)), ga=np.zeros(p), Nta=np.zeros((n_ph, p)), Ntt=np.zeros((n_ph, n_ph)),
+                   gt=np.zeros(n_ph), wee=0.0, w=0.0)
+        if covariance:
+            acc.update(JWEo=np.zeros((2 * n_obs, p)), TWEo=np.zeros((n_ph, 2 * n_obs)),
+                       JWEt=np.zeros((n_ph, p)))
+        for c in chunks():
+            terms = condition_terms(q, c, obs, g.position_km)
+            W = np.broadcast_to(jones_weights(obs, c, g, terms.H), terms.e.shape)
+            Ja = attitude_jacobian(terms, dq_da, c, obs, g, n_seq)[:, :, free]     # (2, n, p)
+            WJa = Ja * W[..., None]
+            acc["Naa"] += np.einsum("rnp,rnq->pq", Ja, WJa)
+            acc["ga"] += np.einsum("rnp,rn->p", WJa, terms.e)
+            acc["wee"] += float(np.sum(W * terms.e ** 2))
+            acc["w"] += float(np.sum(W))
+            need_t = time_correction or (covariance and sigma_time_s > 0)
+            ts = _time_slots(terms, c, obs, g) if need_t else None
+            if time_correction:
+                acc["Nta"] += _scatter_T(ts, WJa, n_ph)
+                acc["Ntt"] += _cross_T(ts, ts, W, n_ph, n_ph)
+                acc["gt"] += _scatter_T(ts, (W * terms.e)[..., None], n_ph)[:, 0]
+            if covariance:
+                rs = _reading_slots(terms, dq_dab, c)
+                acc["JWEo"] += _scatter_T(rs, WJa, 2 * n_obs)
+                if time_correction:
+                    acc["TWEo"] += _cross_T(ts, rs, W, n_ph, 2 * n_obs)
+                if sigma_time_s > 0:
+                    acc["JWEt"] += _scatter_T(ts, WJa, n_ph)
         if time_correction:
-            Nta = _scatter_T(ts, WJa, n_ph)                                 # (n_ph, p)
-            Ntt = _cross_T(ts, ts, W, n_ph, n_ph)
-            gt = _scatter_T(ts, (W * terms.e)[..., None], n_ph)[:, 0]
-            N = np.block([[Naa, Nta.T @ Z], [Z.T @ Nta, Z.T @ Ntt @ Z]])
-            gvec = np.r_[ga, Z.T @ gt]
+            N = np.block([[acc["Naa"], acc["Nta"].T @ Z], [Z.T @ acc["Nta"], Z.T @ acc["Ntt"] @ Z]])
+            gvec = np.r_[acc["ga"], Z.T @ acc["gt"]]
         else:
-            N, gvec = Naa, ga
-        return g, terms, W, WJa, dq_dab, ts, N, gvec
+            N, gvec = acc["Naa"], acc["ga"]
+        return N, gvec, acc
 
     for it in range(1, max_iter + 1):
-        g, terms, W, WJa, _, _, N, gvec = linearise()
+        N, gvec, acc = linearise()
         step = -np.linalg.solve(N, gvec)
         da = np.zeros(3 * n_seq)
         da[free] = step[:free.size]
         angles = angles + da.reshape(n_seq, 3)
         ddt = Z @ step[free.size:] if time_correction else np.zeros(n_ph)
         dt = dt + ddt
-        e = terms.e
-        rms = float(np.sqrt(np.sum(W * e * e) / np.sum(W)))
+        rms = float(np.sqrt(acc["wee"] / acc["w"]))
         history.append({"iteration": it, "weighted_rms_m": rms * 1e3,
                         "corrections_rad": da.reshape(n_seq, 3).tolist(),
                         "max_time_correction_s": float(np.abs(ddt).max())})
@@ -411,25 +435,22 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
             break
 
     # the sandwich covariance at the solution: x̂ moves by −N⁻¹ JᵀW (∂e/∂readings) δreadings
-    g, terms, W, WJa, dq_dab, ts, N, _ = linearise()
+    N, _, acc = linearise(covariance=True)
     Ninv = np.linalg.inv(N)
-    rs = _reading_slots(terms, dq_dab, comb)
-    JWEo = _scatter_T(rs, WJa, 2 * n_obs).T                            # (p, 2·n_obs)
+    JWEo = acc["JWEo"].T                                               # (p, 2·n_obs)
     if time_correction:
-        JWEo = np.vstack([JWEo, Z.T @ _cross_T(ts, rs, W, n_ph, 2 * n_obs)])
+        JWEo = np.vstack([JWEo, Z.T @ acc["TWEo"]])
     Go = -(Ninv @ JWEo)
     s2 = np.repeat(obs.sigma_mm ** 2, 2)
     cov = (Go * s2) @ Go.T
     if sigma_time_s > 0:
-        ts = ts if ts is not None else _time_slots(terms, comb, obs, g)
-        JWEt = _scatter_T(ts, WJa, n_ph).T                             # (p, n_ph)
+        JWEt = acc["JWEt"].T                                           # (p, n_ph)
         if time_correction:
-            JWEt = np.vstack([JWEt, Z.T @ _cross_T(ts, ts, W, n_ph, n_ph)])
+            JWEt = np.vstack([JWEt, Z.T @ acc["Ntt"]])
         Gt = -(Ninv @ JWEt)
         St = sigma_time_s ** 2 * (P_held if time_correction else np.eye(n_ph))
         cov = cov + Gt @ St @ Gt.T
     full = np.zeros((3 * n_seq, 3 * n_seq))
     full[np.ix_(free, free)] = cov[:free.size, :free.size]
-    e = terms.e
-    rms = float(np.sqrt(np.sum(W * e * e) / np.sum(W)))
+    rms = float(np.sqrt(acc["wee"] / acc["w"]))
     return AttitudeResult(angles, solved, full, dt, history, int(2 * len(comb)), rms, converged, comb)
