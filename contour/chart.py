@@ -76,13 +76,14 @@ def _scale_bar(ax, reference_km):
 
 def write_geotiff(dm, path):
     """Write the depth matrix (elevation above the reference sphere, m) as a GeoTIFF, CRS IAU_2015:30100."""
+    import os
+    import tempfile
     import rasterio
-    from rasterio.transform import from_origin
+    from affine import Affine
     from pyproj import CRS
-    import tempfile, os
     dlat = abs(dm.lat_deg[1] - dm.lat_deg[0])
     dlon = dm.lon_deg[1] - dm.lon_deg[0]
-    tr = from_origin(dm.lon_deg[0] - dlon / 2, dm.lat_deg[0] + dlat / 2, dlon, dlat)
+    tr = Affine.translation(dm.lon_deg[0] - dlon / 2, dm.lat_deg[0] + dlat / 2) @ Affine.scale(dlon, -dlat)
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tif")
     os.close(fd)

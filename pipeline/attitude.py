@@ -328,7 +328,8 @@ class AttitudeResult:
 
 
 def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20, tol_rad=1e-10,
-                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0, chunk=131072):
+                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0, chunk=131072,
+                   progress=False):
     """Gauss–Newton on the attitude (and optionally the times) from the condition equations.
 
     Parameters
@@ -346,6 +347,8 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     sigma_time_s : float
         Standard deviation of the exposure times (0.1/√12 s after Jones' +0.05 s for truncated times),
         propagated into the covariance.
+    progress : bool or str
+        Show a progress bar of the iterations (a string names it).
     chunk : int
         Combinations processed at a time; every sum over rows is accumulated chunk by chunk, so the
         memory is bounded and the time linear in the number of condition equations.
@@ -418,7 +421,11 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
             N, gvec = acc["Naa"], acc["ga"]
         return N, gvec, acc
 
+    from tqdm import tqdm
+    bar = tqdm(total=max_iter, desc=progress if isinstance(progress, str) else "attitude", unit="it",
+               leave=False, disable=not progress)
     for it in range(1, max_iter + 1):
+        bar.update()
         N, gvec, acc = linearise()
         step = -np.linalg.solve(N, gvec)
         da = np.zeros(3 * n_seq)
@@ -430,9 +437,11 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
         history.append({"iteration": it, "weighted_rms_m": rms * 1e3,
                         "corrections_rad": da.reshape(n_seq, 3).tolist(),
                         "max_time_correction_s": float(np.abs(ddt).max())})
+        bar.set_postfix(rms_m=f"{rms * 1e3:.1f}", max_correction=f"{np.max(np.abs(da)):.1e}")
         if np.max(np.abs(da)) < tol_rad:
             converged = True
             break
+    bar.close()
 
     # the sandwich covariance at the solution: x̂ moves by −N⁻¹ JᵀW (∂e/∂readings) δreadings
     N, _, acc = linearise(covariance=True)

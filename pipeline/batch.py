@@ -16,8 +16,9 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True):
     from .reduce import ReduceOptions, reduce_site, write_outputs
     from .simulate import SimOptions, simulate
     out = Path(out_root) / site
-    inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times))
-    red = reduce_site(inp)
+    # no progress bars inside the tasks: the batch shows one bar over the sites
+    inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
+    red = reduce_site(inp, ReduceOptions(progress=False))
     write_outputs(red, out, ReduceOptions(charts=charts))
     r = red.radii
     try:

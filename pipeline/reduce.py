@@ -25,6 +25,7 @@ class ReduceOptions:
     min_ref_base_km: float = 1.0
     reference_km: float = 1735.0    # reference sphere of the contour chart
     charts: bool = True
+    progress: bool = True
 
 
 @dataclass
@@ -110,7 +111,8 @@ def reduce_site(site_dir, options=ReduceOptions()):
             raise InputError(meas.path, "fewer than three features on two or more photographs: "
                              "nothing to reduce")
         res = solve_attitude(obs, geom, n_seq, solve_roll=solve_roll, max_iter=options.max_iter,
-                             time_correction=tc, sigma_time_s=sigma_t, min_ref_base_km=options.min_ref_base_km)
+                             time_correction=tc, sigma_time_s=sigma_t, min_ref_base_km=options.min_ref_base_km,
+                             progress=f"{site.name} attitude, pass {pass_no + 1}" if options.progress else False)
         g = Geometry(geom.position_km + geom.velocity_km_s * res.dt_s[:, None], geom.velocity_km_s,
                      geom.sequence, geom.focal_mm, geom.time_s)
         P = time_constraint_basis(geom)[1] if tc else None

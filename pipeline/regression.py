@@ -1,8 +1,9 @@
 """Regression on mean radius: every sample site against ``samples/regression.json``.
 
 For each site the file keeps the truth (the simulated features' mean radius) and the last accepted
-result with its standard deviation σ = √(Σσᵢ²)/n from the features' σ of the mean; a change of the
-site mean larger than σ fails. The all-site figure (mean radius, equatorial ellipse) is compared in
+result with its standard deviation σ — the σ of the site mean radius from the error model
+(``sigma_site_mean_m``: readings, exposure times, attitude, with the correlated parts kept
+together); a change of the site mean larger than σ fails. The all-site figure (mean radius, equatorial ellipse) is compared in
 the same way with its standard errors. ``--accept`` records the current results after an intended
 change.
 """
@@ -34,11 +35,10 @@ def measure(results, out_root):
     doc = {"sites": {}}
     for r in results:
         truth = json.loads((Path(r["out"]) / "input" / "truth.json").read_text())
-        sig = np.array(r["sigma_mean_m"])
         doc["sites"][r["site"]] = {
             "truth_mean_radius_km": truth["mean_radius_km"],
             "mean_radius_km": r["summary"]["mean_radius_km"],
-            "sigma_m": float(np.sqrt(np.sum(sig ** 2)) / sig.size),
+            "sigma_m": r["summary"]["sigma_site_mean_m"],
             "n_features": r["summary"]["n_features"],
         }
     xyz, sig = stack(results)

@@ -13,6 +13,7 @@ import shutil
 from dataclasses import dataclass
 
 import numpy as np
+from tqdm import tqdm
 
 from . import camera as cam
 from .frames import latlon_radius, moon_stabilized_matrix
@@ -33,6 +34,7 @@ class SimOptions:
     pointing_m: float = POINTING_M
     feature_scale: float = 1.0       # multiply the feature count (benchmarks)
     crater_density: float = 0.01     # N(D > 1 km) per km²
+    progress: bool = True
 
 
 def _rotz(deg):
@@ -116,7 +118,7 @@ def simulate(site, out_dir, options=SimOptions()):
 
     # carry every feature to every photograph it falls on
     rows = []
-    for p in photos:
+    for p in tqdm(photos, desc=f"simulate {site}", unit="photo", leave=False, disable=not options.progress):
         rho_ms = (f_xyz - p["state"][:3]) @ M.T
         a, b = cam.project(rho_ms, p["rot"], camera.focal_mm)
         rng_km = np.linalg.norm(rho_ms, axis=1)

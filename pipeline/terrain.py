@@ -82,28 +82,45 @@ class CraterField:
         fresh = rng.uniform(0.25, 1.0, n)
         return cls(lat, lon, d, fresh)
 
-    def height_km(self, lat_deg, lon_deg, radius_km=1737.0, chunk=200_000):
-        """Relief (km) of the crater field at the points; vectorised in chunks of point×crater pairs."""
-        lat = np.atleast_1d(np.asarray(lat_deg, float))
-        lon = np.atleast_1d(np.asarray(lon_deg, float))
-        out = np.zeros(lat.shape)
-        if self.diameter_km.size == 0:
-            return out
-        k_per_deg = np.radians(1.0) * radius_km
-        R = self.diameter_km / 2
-        depth = 0.2 * self.diameter_km * self.freshness
-        rim = 0.04 * self.diameter_km * self.freshness
-        step = max(1, chunk // max(1, self.diameter_km.size))
-        flat_lat, flat_lon, flat_out = lat.ravel(), lon.ravel(), out.ravel()
-        for s in range(0, flat_lat.size, step):
-            pl, po = flat_lat[s:s + step, None], flat_lon[s:s + step, None]
-            dy = (pl - self.lat_deg) * k_per_deg
-            dx = (po - self.lon_deg) * k_per_deg * np.cos(np.radians(pl))
-            rho = np.hypot(dx, dy) / R
-            inside = depth * (rho ** 2 - 1.0) + rim
-            outside = rim * np.clip(rho, 1.0, None) ** -3 * (rho < 4.0)
-            flat_out[s:s + step] = np.where(rho < 1.0, inside, outside).sum(axis=1)
-        return out.reshape(lat.shape)
+    def height_km(self, lat_deg, lon_deg, radius_km=1737.0):
+        """Relief (km) of the crater field at the points.
+
+        Only crater–point pairs within 4 crater radii contribute; they are found with KD-trees, one
+        per factor-of-two class of diameters, so the work grows with the number of points, not with
+        points × craters.
+        """
+        from scipy.spatial import cKDTree
+        lat = np.asarray(lat_deg, float)
+        lon = np.asarray(lon_deg, float)
+        shape = lat.shape
+        lat, lon = lat.ravel(), lon.ravel()
+        out = np.zeros(lat.size)
+        if self.diameter_km.size == 0 or lat.size == 0:
+            return out.reshape(shape)
+        k = np.radians(1.0) * radius_km
+        c0 = np.cos(np.radians(np.mean(self.lat_deg)))
+        # planar coordinates for the search; exact distances are computed per pair below
+        pts = cKDTree(np.stack([lon * k * c0, lat * k], 1))
+        cls = np.floor(np.log2(self.diameter_km / self.diameter_km.min())).astype(int)
+        cos_spread = 1.0 + abs(np.cos(np.radians(lat)).max() - c0) / c0 + 0.01
+        for c in np.unique(cls):
+            sel = np.flatnonzero(cls == c)
+            R = self.diameter_km[sel] / 2
+            tree = cKDTree(np.stack([self.lon_deg[sel] * k * c0, self.lat_deg[sel] * k], 1))
+            pairs = pts.sparse_distance_matrix(tree, 4.0 * R.max() * cos_spread, output_type="ndarray")
+            if pairs.size == 0:
+                continue
+            i, j = pairs["i"], sel[pairs["j"]]
+            dy = (lat[i] - self.lat_deg[j]) * k
+            dx = (lon[i] - self.lon_deg[j]) * k * np.cos(np.radians(lat[i]))
+            Rj = self.diameter_km[j] / 2
+            rho = np.hypot(dx, dy) / Rj
+            depth = 0.2 * self.diameter_km[j] * self.freshness[j]
+            rim = 0.04 * self.diameter_km[j] * self.freshness[j]
+            h = np.where(rho < 1.0, depth * (rho ** 2 - 1.0) + rim,
+                         rim * np.clip(rho, 1.0, None) ** -3 * (rho < 4.0))
+            out += np.bincount(i, h, minlength=lat.size)
+        return out.reshape(shape)
 
 
 def surface_radius_km(lat_deg, lon_deg, craters=None):
