@@ -34,14 +34,16 @@ def sigma_histogram(red, path):
     """Percent of features whose σ of the mean lies in (σ ± 5) m bins (Jones' Fig. 9)."""
     s = red.radii.sigma_mean_m
     sm = red.radii.sigma_sample_m
-    edges = np.arange(0, max(50.0, np.nanmax(np.r_[s, sm]) + 10), 10.0)
+    top = np.nanmax(np.r_[s, sm])
+    width = 10.0 if top > 100 else 2.0     # Jones' (σ ± 5) m bins when the spread is that wide
+    edges = np.arange(-width / 2, max(50.0, top + width), width)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.hist(s, edges, weights=np.full(s.size, 100.0 / s.size), alpha=0.7, label="propagated (sigma_mean_m)")
     good = np.isfinite(sm)
     ax.hist(sm[good], edges, weights=np.full(good.sum(), 100.0 / s.size), histtype="step", lw=2,
             label="sample scatter / √m (Jones)")
     ax.axvline(45, color="k", ls="--", lw=1)
-    ax.set(xlabel="standard deviation of the mean radius (m)", ylabel="percent of features",
+    ax.set(xlabel=f"standard deviation of the mean radius (m), bins of {width:g} m", ylabel="percent of features",
            title=f"{red.site.name}: {s.size} features")
     ax.legend(fontsize=8)
     fig.tight_layout()

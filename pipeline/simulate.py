@@ -53,10 +53,17 @@ def _sequence_plan(recipe, camera, scale):
     v_ground = np.linalg.norm(v0) * r_ground / np.linalg.norm(r0)
     dt = (1.0 - recipe["forward_overlap"]) * footprint_km / v_ground
     seqs = recipe["sequence"]
-    n_total = int(round(recipe["n_features"] * scale))
-    shares = [n_total // len(seqs) + (1 if i < n_total % len(seqs) else 0) for i in range(len(seqs))]
+
+    def split(n):
+        return [n // len(seqs) + (1 if i < n % len(seqs) else 0) for i in range(len(seqs))]
+
+    # the photographs follow Jones' count (about 15 new features on each); a feature scale only
+    # makes the features denser on the same photographs
     per = recipe["new_features_per_photo"]
-    plan = [(s["name"], max(1, int(round(n / per))) + 2, n) for s, n in zip(seqs, shares)]
+    shares = split(int(round(recipe["n_features"] * scale)))
+    plan = [(s["name"], max(1, int(round(n / per))) + 2, int(round(n * scale)))
+            for s, n in zip(seqs, split(recipe["n_features"]))]
+    plan = [(name, n_ph, share) for (name, n_ph, _), share in zip(plan, shares)]
     return dt, h_km, plan
 
 
@@ -95,9 +102,10 @@ def simulate(site, out_dir, options=SimOptions()):
     # crater field over the whole site, with a margin beyond the footprints
     lat_c, lon_c, _ = latlon_radius(pos)
     half_w = np.degrees(h_km * camera.format_mm[0] / camera.focal_mm / 1737.0)
-    craters = CraterField.generate((lat_c.min() - 2 * half_w, lat_c.max() + 2 * half_w),
-                                   (lon_c.min() - 2 * half_w, lon_c.max() + 2 * half_w),
-                                   seed=rng.integers(2 ** 31), density_1km_per_km2=options.crater_density)
+    crater_args = {"lat_range_deg": [float(lat_c.min() - 2 * half_w), float(lat_c.max() + 2 * half_w)],
+                   "lon_range_deg": [float(lon_c.min() - 2 * half_w), float(lon_c.max() + 2 * half_w)],
+                   "seed": int(rng.integers(2 ** 31)), "density_1km_per_km2": options.crater_density}
+    craters = CraterField.generate(**crater_args)
 
     # features: new ones on every photograph but the first and last of its sequence
     f_xyz, f_origin = [], []
@@ -175,6 +183,7 @@ def simulate(site, out_dir, options=SimOptions()):
                          "picked_on": o}
                      for f, x, la, lo, r, o in zip(fids, f_xyz, lat, lon, rad, f_origin)},
         "mean_radius_km": float(rad.mean()),
+        "craters": crater_args,     # CraterField.generate(**craters) rebuilds the relief (renderer)
     }
     write_json(out_dir / "truth.json", truth)
     return out_dir

@@ -1,0 +1,286 @@
+"""Rendered Lunar Orbiter framelet scans of a simulated site (``lunarshape render``).
+
+For each photograph: the scene on the spacecraft film (``scene.py``: the ground ray-cast from the
+camera at its true state and attitude, lens distortion included), the sawteeth and the edge data of
+the film format (``film.py``), then the readout into framelets and the 35 mm re-recording with the
+degradations of a real scan: per-framelet magnification within ±0.5 %, small rotation, skew and
+shift; gray-level non-linearity, banding along the sweep, the kinescope's scan-line structure, a
+brightness ramp at the framelet's edges, blur, noise, dust and scratches; 8-bit PNG, one file per
+framelet. ``scan_truth.json`` beside them holds the true pixel → photo transform of every framelet
+and the true position of every sawtooth, gray-scale reference point and feature.
+
+Marks are drawn with analytic anti-aliasing: the coverage of a pixel by a half-plane is a ramp of
+the signed distance over the pixel's projected width (symmetric, so edges stay unbiased), and a
+convex polygon's coverage is the least of its edges'.
+"""
+import json
+from dataclasses import dataclass, asdict, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.camera import project, rotation
+from pipeline.frames import latlon_radius, moon_stabilized_matrix
+from pipeline.io import atomic_write, read_site, write_json
+from pipeline.terrain import CraterField
+from .film import FilmFormat
+from .scene import build_ground, cast_film
+
+BACKGROUND = 0.03        # transmittance outside the format and the edge-data marks
+
+
+@dataclass
+class Degradation:
+    """What the readout and the 35 mm re-recording do to a framelet (defaults: a typical scan)."""
+
+    magnification_range: float = 0.005    # relative, uniform ±
+    rotation_sigma_rad: float = 1.0e-3
+    skew_sigma: float = 3.0e-4
+    shift_sigma_mm: float = 0.010         # registration error at spacecraft scale
+    gamma_sigma: float = 0.05             # gray-level non-linearity: I^γ, γ ~ N(1, σ)
+    banding: float = 0.03                 # slow gain variation along the sweep
+    scanline: float = 0.04                # kinescope line structure, modulation depth
+    scanline_period_px: float = 4.0
+    edge_ramp: float = 0.10               # brightness loss at the framelet's long edges
+    edge_ramp_mm: float = 0.15
+    blur_px: float = 0.8                  # Gaussian σ
+    noise: float = 0.010                  # additive Gaussian, fraction of full scale
+    dust: int = 12                        # dark specks per framelet
+    scratches: int = 2                    # thin bright lines along the sweep
+
+    @classmethod
+    def heavy(cls):
+        """The documented worse setting for robustness tests: 5× noise, 3× banding, more dust."""
+        return cls(noise=0.05, banding=0.09, scanline=0.08, blur_px=1.2, dust=60, scratches=8,
+                   gamma_sigma=0.12)
+
+
+def halfplane_coverage(u, v, p0, p1):
+    """Coverage of pixels (centres u, v) by the half-plane left of the directed line p0 → p1."""
+    du, dv = p1[0] - p0[0], p1[1] - p0[1]
+    L = np.hypot(du, dv)
+    d = ((u - p0[0]) * dv - (v - p0[1]) * du) / L * -1.0      # > 0 on the left of p0 → p1
+    w = (abs(du) + abs(dv)) / L
+    return np.clip(0.5 + d / w, 0.0, 1.0)
+
+
+def polygon_coverage(poly_px, shape, window_pad=2):
+    """Coverage of a convex polygon (vertices in pixel coords, counter-clockwise in (u, v)) on its
+    bounding window; returns (row slice, col slice, coverage) or None when off the image."""
+    u0 = max(int(np.floor(poly_px[:, 0].min())) - window_pad, 0)
+    u1 = min(int(np.ceil(poly_px[:, 0].max())) + window_pad, shape[1])
+    v0 = max(int(np.floor(poly_px[:, 1].min())) - window_pad, 0)
+    v1 = min(int(np.ceil(poly_px[:, 1].max())) + window_pad, shape[0])
+    if u1 <= u0 or v1 <= v0:
+        return None
+    U, V = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
+    cov = np.ones(U.shape)
+    n = len(poly_px)
+    for i in range(n):
+        cov = np.minimum(cov, halfplane_coverage(U, V, poly_px[i], poly_px[(i + 1) % n]))
+    return slice(v0, v1), slice(u0, u1), cov
+
+
+def _ccw(poly):
+    a = np.asarray(poly, float)
+    area = np.sum(a[:, 0] * np.roll(a[:, 1], -1) - np.roll(a[:, 0], -1) * a[:, 1])
+    return a if area > 0 else a[::-1]
+
+
+def _affine_inv(T):
+    A, t = T[:, :2], T[:, 2]
+    Ai = np.linalg.inv(A)
+    return np.hstack([Ai, (-Ai @ t)[:, None]])
+
+
+def _apply(T, pts):
+    pts = np.asarray(pts, float)
+    return pts @ T[:, :2].T + T[:, 2]
+
+
+def true_transform(film, fr, rng, deg, scale):
+    """The framelet's true pixel → photo affine: the nominal one perturbed about its centre."""
+    T0 = film.framelet_transform(fr, scale)
+    rows, cols = film.framelet_shape_px(scale)
+    c = _apply(T0, [(cols - 1) / 2, (rows - 1) / 2])
+    m = 1.0 + rng.uniform(-deg.magnification_range, deg.magnification_range)
+    rot = rng.normal(0, deg.rotation_sigma_rad)
+    skew = rng.normal(0, deg.skew_sigma)
+    R = np.array([[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]])
+    S = np.array([[1.0, skew], [0.0, 1.0]])
+    P = R @ S / m                      # a larger magnification → fewer film mm per pixel
+    shift = rng.normal(0, deg.shift_sigma_mm, 2)
+    A = P @ T0[:, :2]
+    t = P @ (T0[:, 2] - c) + c + shift
+    return np.hstack([A, t[:, None]]), {"magnification": film.magnification * m, "rotation_rad": rot,
+                                        "skew": skew, "shift_mm": shift.tolist()}
+
+
+def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range):
+    """Transmittance of the spacecraft film over a framelet's pixels (before the readout)."""
+    rows, cols = shape
+    Ti = _affine_inv(T)
+    # aperture: the format rectangle (clipped to what the framelet sees) and the notches
+    w, h = film.format_mm
+    cov = np.zeros(shape)
+    rect = [(-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2)]
+    pieces = [rect]
+    for i in range(len(film.sawteeth)):
+        tri = film.tooth_polygon(i)
+        if tri[0, 1] > b_range[1] + 1 or tri[2, 1] < b_range[0] - 1:
+            continue
+        s = np.sign(tri[1, 0])
+        tri = tri.copy()
+        tri[[0, 2], 0] -= s * 0.05         # overlap into the format so the union has no seam
+        pieces.append(tri)
+    # the rectangle is large: its coverage from its four half-planes over the whole framelet
+    U, V = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
+    rp = _apply(Ti, rect)
+    rp = _ccw(rp)
+    cov = np.ones(shape)
+    for i in range(4):
+        cov = np.minimum(cov, halfplane_coverage(U, V, rp[i], rp[(i + 1) % 4]))
+    del U, V
+    for tri in pieces[1:]:
+        r = polygon_coverage(_ccw(_apply(Ti, tri)), shape)
+        if r is not None:
+            rs, cs, c = r
+            cov[rs, cs] = np.maximum(cov[rs, cs], c)
+    # the scene where light passed the aperture
+    img = np.full(shape, BACKGROUND, np.float32)
+    lit = cov > 0
+    ab = _apply(T, np.stack([np.nonzero(lit)[1], np.nonzero(lit)[0]], 1).astype(float))
+    bright, _ = cast_film(ground, station, rot_ms, M, camera, ab[:, 0], ab[:, 1])
+    img[lit] = (BACKGROUND + (bright - BACKGROUND) * cov[lit]).astype(np.float32)
+    # edge data: bright marks on the dark strip
+    elems = []
+    for num, ub in units:
+        elems += film.unit_elements(num, ub)
+    elems += film.rectangles_in(b_range[0] - 0.2, b_range[1] + 0.2)
+    for rect_ed, t in elems:
+        a0, b0, a1, b1 = film.signed(rect_ed)
+        r = polygon_coverage(_ccw(_apply(Ti, [(a0, b0), (a1, b0), (a1, b1), (a0, b1)])), shape)
+        if r is not None:
+            rs, cs, c = r
+            img[rs, cs] = np.maximum(img[rs, cs], BACKGROUND + (t - BACKGROUND) * c).astype(np.float32)
+    return img
+
+
+def degrade(img, rng, deg, film, scale):
+    """The readout and 35 mm re-recording: non-linearity, banding, scan lines, ramp, blur, noise, dust."""
+    rows, cols = img.shape
+    out = np.clip(img, 0, 1) ** np.float32(max(0.5, rng.normal(1.0, deg.gamma_sigma)))
+    band = 1 + deg.banding * cv2.resize(rng.normal(0, 1, (1, max(2, cols // 600))).astype(np.float32),
+                                        (cols, 1), interpolation=cv2.INTER_CUBIC)
+    lines = 1 - deg.scanline * 0.5 * (1 + np.cos(2 * np.pi * np.arange(cols) / (deg.scanline_period_px * scale)
+                                                  + rng.uniform(0, 2 * np.pi)))
+    px = film.scan_pixel_mm / film.magnification / scale
+    v_mm = (np.arange(rows) - (rows - 1) / 2) * px
+    half = film.scan_length_mm / 2
+    ramp = 1 - deg.edge_ramp * np.clip((np.abs(v_mm) - (half - deg.edge_ramp_mm)) / deg.edge_ramp_mm, 0, 1)
+    out = out * band * lines[None, :].astype(np.float32) * ramp[:, None].astype(np.float32)
+    if deg.blur_px > 0:
+        out = cv2.GaussianBlur(out, (0, 0), deg.blur_px * scale if scale < 1 else deg.blur_px)
+    out = out + rng.normal(0, deg.noise, out.shape).astype(np.float32)
+    for _ in range(deg.dust):
+        c = (int(rng.uniform(0, cols)), int(rng.uniform(0, rows)))
+        ax = (max(1, int(rng.uniform(2, 12) * scale)), max(1, int(rng.uniform(2, 8) * scale)))
+        cv2.ellipse(out, c, ax, rng.uniform(0, 180), 0, 360, float(rng.uniform(0.0, 0.1)), -1)
+    for _ in range(deg.scratches):
+        v = int(rng.uniform(0, rows))
+        cv2.line(out, (0, v), (cols - 1, v + int(rng.normal(0, 3))), float(rng.uniform(0.6, 0.9)), 1)
+    return np.clip(np.round(out * 255), 0, 255).astype(np.uint8)
+
+
+@dataclass
+class RenderOptions:
+    scale: float = 1.0           # 1: 25 µm per pixel at 35 mm scale; < 1 for small fixtures
+    seed: int = 1
+    degradation: Degradation = field(default_factory=Degradation)
+    sun_elevation_deg: float = 18.0
+    ground_step_m: float = 15.0
+    progress: bool = True
+
+
+def render_site(site_dir, options=RenderOptions(), photos=None):
+    """Render every (or the named) photograph of a simulated site into ``SITE_DIR/scans/<photo>/``."""
+    site_dir = Path(site_dir)
+    site = read_site(site_dir)
+    truth = json.loads((site_dir / "truth.json").read_text())
+    film = FilmFormat.from_camera(site.camera)
+    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
+    f_xyz = np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in truth["features"].values()])
+    f_ids = list(truth["features"])
+    craters = CraterField.generate(**truth["craters"])
+    ids = photos or [p for ps in site.sequences.values() for p in ps]
+    written = []
+    for pid in ids:
+        written.append(render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options))
+    return written
+
+
+def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options):
+    ph = truth["photos"][pid]
+    att = truth["attitude"][ph["sequence"]]
+    rot_ms = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
+    station = np.array(ph["state_true"][:3])
+    camera = site.camera
+    rng = np.random.default_rng([options.seed, sum(map(ord, pid)), 7])
+    # footprint → ground grid
+    w, h = film.format_mm
+    corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) * 1.08
+    v = np.stack([corners[:, 0], corners[:, 1], np.full(4, -camera.focal_mm)], -1)
+    d = (v @ rot_ms.T) @ M
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    od = d @ station
+    t = -od - np.sqrt(od ** 2 - (station @ station - 1736.0 ** 2))
+    la, lo, _ = latlon_radius(station + t[:, None] * d)
+    ground = build_ground((la.min() - 0.02, la.max() + 0.02), (lo.min() - 0.02, lo.max() + 0.02), craters,
+                          seed=int(rng.integers(2 ** 31)), step_m=options.ground_step_m,
+                          sun_elevation_deg=options.sun_elevation_deg)
+    # where the photograph lies on the edge-data master
+    first_number = int(rng.integers(0, 1000))
+    offset = -float(rng.uniform(0, film.ed["unit_pitch_mm"])) + film.first_framelet_b_mm
+    shape = film.framelet_shape_px(options.scale)
+    out_dir = site.directory / "scans" / pid
+    out_dir.mkdir(parents=True, exist_ok=True)
+    # feature positions on this photograph (true, distortion applied, no pointing noise)
+    rho = (f_xyz - station) @ M.T
+    fa, fb = project(rho, rot_ms, camera.focal_mm)
+    ok = camera.in_format(fa, fb, 0.0) & ((rho @ rot_ms[:, 2]) < 0)
+    fa, fb = camera.distortion.distort(np.where(ok, fa, 0), np.where(ok, fb, 0))
+    fr_truth = []
+    for fr in tqdm(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
+                   disable=not options.progress):
+        T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
+        b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)
+        units = film.units_in(b_range[0] - 1.3, b_range[1], offset, first_number)
+        img = _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range)
+        scan = degrade(img, rng, options.degradation, film, options.scale)
+        ok_png, buf = cv2.imencode(".png", scan)
+        name = f"framelet_{fr.index + 1:02d}.png"
+        atomic_write(out_dir / name, buf.tobytes())
+        Ti = _affine_inv(T)
+        marks = {"sawteeth": [], "reference_points": [], "features": []}
+        for n, a, b in film.sawteeth:
+            u, vv = _apply(Ti, [a, b])
+            if 0 <= u < shape[1] and 0 <= vv < shape[0]:
+                marks["sawteeth"].append({"number": int(n), "a_mm": a, "b_mm": b, "u_px": u, "v_px": vv})
+        for num, ub in units:
+            a, b = film.reference_point(ub)
+            u, vv = _apply(Ti, [a, b])
+            if 0 <= u < shape[1] and 0 <= vv < shape[0]:
+                marks["reference_points"].append({"number": num, "a_mm": a, "b_mm": b, "u_px": u, "v_px": vv})
+        for i in np.flatnonzero(ok):
+            u, vv = _apply(Ti, [fa[i], fb[i]])
+            if 0 <= u < shape[1] and 0 <= vv < shape[0]:
+                marks["features"].append({"feature_id": f_ids[i], "a_mm": float(fa[i]), "b_mm": float(fb[i]),
+                                          "u_px": float(u), "v_px": float(vv)})
+        fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction,
+                         "pixel_to_photo": T.tolist(), **pert, **marks})
+    doc = {"photo": pid, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
+           "edge_data_offset_mm": offset, "degradation": asdict(options.degradation), "framelets": fr_truth}
+    write_json(out_dir / "scan_truth.json", doc)
+    return out_dir

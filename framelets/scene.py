@@ -1,0 +1,115 @@
+"""The lunar scene of one photograph: a height field under the footprint, shaded at a low Sun.
+
+The ground is LOLA LDEM_4 plus the site's crater field (``pipeline.terrain``), sampled on a
+latitude–longitude grid over the photograph's footprint (about 15 m per cell for the moderate-
+resolution camera at 50 km). Brightness is the Lommel–Seeliger law of the incidence and emission
+angles times an albedo with broad variations and bright ejecta of fresh craters, with cast shadows
+from a Sun due east or west (shadows run along rows of the grid, found by a running maximum).
+"""
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pipeline.terrain import ldem4_radius_km
+
+
+@dataclass
+class Ground:
+    lat0_deg: float
+    lon0_deg: float
+    step_deg: float
+    radius_km: np.ndarray     # (rows, cols), row 0 at lat0 (north edge), col 0 at lon0
+    brightness: np.ndarray    # (rows, cols) float32, radiance factor on the positive
+
+    def lookup(self, lat_deg, lon_deg, field):
+        """Bilinear sample of a grid field at points (cv2.remap; float32 maps)."""
+        row = ((self.lat0_deg - lat_deg) / self.step_deg).astype(np.float32)
+        col = ((lon_deg - self.lon0_deg) / self.step_deg).astype(np.float32)
+        return cv2.remap(field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def _smooth_noise(shape, rng, cell):
+    """Band-limited random field with features of about ``cell`` grid cells (bicubic upsampling)."""
+    small = rng.normal(0.0, 1.0, (max(2, shape[0] // cell + 2), max(2, shape[1] // cell + 2))).astype(np.float32)
+    return cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+
+
+def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation_deg=18.0,
+                 sun_from_east=True, radius_ref_km=1737.0):
+    """Height field and shaded brightness over a lat/lon box."""
+    rng = np.random.default_rng(seed)
+    step = np.degrees(step_m * 1e-3 / radius_ref_km)
+    lat = np.arange(lat_range[1], lat_range[0] - step, -step)
+    lon = np.arange(lon_range[0], lon_range[1] + step, step)
+    LON, LAT = np.meshgrid(lon, lat)
+    r = ldem4_radius_km(LAT, LON)
+    # craters rasterised in windows: each touches only a few radii around itself
+    k = np.radians(1.0) * radius_ref_km
+    albedo = 1.0 + 0.12 * _smooth_noise(r.shape, rng, 400) + 0.05 * _smooth_noise(r.shape, rng, 40)
+    inside = ((craters.lat_deg > lat[-1] - 0.1) & (craters.lat_deg < lat[0] + 0.1)
+              & (craters.lon_deg > lon[0] - 0.1) & (craters.lon_deg < lon[-1] + 0.1))
+    for la, lo, d, fr in zip(craters.lat_deg[inside], craters.lon_deg[inside],
+                             craters.diameter_km[inside], craters.freshness[inside]):
+        R = d / 2
+        ext = 4 * R / k
+        r0, r1 = np.searchsorted(-lat, [-(la + ext), -(la - ext)])
+        c0, c1 = np.searchsorted(lon, [lo - ext / np.cos(np.radians(la)), lo + ext / np.cos(np.radians(la))])
+        if r1 <= r0 or c1 <= c0:
+            continue
+        dy = (LAT[r0:r1, c0:c1] - la) * k
+        dx = (LON[r0:r1, c0:c1] - lo) * k * np.cos(np.radians(la))
+        rho = np.hypot(dx, dy) / R
+        depth, rim = 0.2 * d * fr, 0.04 * d * fr
+        r[r0:r1, c0:c1] += np.where(rho < 1.0, depth * (rho ** 2 - 1.0) + rim,
+                                    rim * np.clip(rho, 1.0, None) ** -3 * (rho < 4.0))
+        if fr > 0.8:   # fresh: bright ejecta
+            albedo[r0:r1, c0:c1] *= 1.0 + 0.35 * (fr - 0.8) / 0.2 * np.exp(-np.clip(rho - 1, 0, None) * 1.5) * (rho < 4)
+    # roughness below the crater field
+    r += 0.004 * _smooth_noise(r.shape, rng, 3)
+    # slopes (east, north) and Lommel–Seeliger shading with a Sun due east or west
+    dr_dn = -np.gradient(r, axis=0) / (step_m * 1e-3)
+    dr_de = np.gradient(r, axis=1) / (step_m * 1e-3 * np.cos(np.radians(LAT)))
+    n = np.stack([-dr_de, -dr_dn, np.ones_like(r)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    e = np.radians(sun_elevation_deg)
+    s = np.array([np.cos(e) if sun_from_east else -np.cos(e), 0.0, np.sin(e)])
+    mu0 = np.clip(n @ s, 0.0, None)
+    mu = n[..., 2]
+    bright = albedo * mu0 / (mu0 + mu)
+    # cast shadows: lit if h − x·tan(e) is not exceeded by any point toward the Sun along the row
+    x = np.arange(r.shape[1]) * step_m * 1e-3
+    g = (r - radius_ref_km) - (x if sun_from_east else -x)[None, :] * np.tan(e) * np.cos(np.radians(LAT))
+    if sun_from_east:
+        horizon = np.maximum.accumulate(g[:, ::-1], axis=1)[:, ::-1]
+        horizon = np.concatenate([horizon[:, 1:], np.full((r.shape[0], 1), -np.inf)], 1)
+    else:
+        horizon = np.maximum.accumulate(g, axis=1)
+        horizon = np.concatenate([np.full((r.shape[0], 1), -np.inf), horizon[:, :-1]], 1)
+    shadow = g < horizon
+    bright = np.where(shadow, 0.04 * albedo * mu0 / (mu0 + mu + 1e-9) + 0.01, bright)
+    return Ground(float(lat[0]), float(lon[0]), float(step), r.astype(np.float32),
+                  (bright / np.percentile(bright, 99.5)).clip(0, 1.2).astype(np.float32))
+
+
+def cast_film(ground, station_km, rot_ms, M, camera, a_mm, b_mm, iterations=5):
+    """Scene brightness at film points (a, b) — positive-plane, lens distortion included.
+
+    Each point's ray (after removing the distortion the lens put on it) is intersected with the
+    height field by fixed-point iteration on the radius; returns brightness and the ground points.
+    """
+    ai, bi = camera.distortion.undistort(a_mm, b_mm)
+    v = np.stack([ai, bi, np.full(ai.shape, -camera.focal_mm)], -1)
+    d = (v @ rot_ms.T) @ M                                 # selenographic ray directions
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    o = np.asarray(station_km, float)
+    od = d @ o
+    oo = o @ o
+    r_est = np.full(ai.shape, float(np.median(ground.radius_km)), np.float64)
+    for _ in range(iterations):
+        t = -od - np.sqrt(np.maximum(od ** 2 - (oo - r_est ** 2), 0.0))
+        p = o + t[..., None] * d
+        lat = np.degrees(np.arcsin(p[..., 2] / np.linalg.norm(p, axis=-1)))
+        lon = np.degrees(np.arctan2(p[..., 1], p[..., 0]))
+        r_est = ground.lookup(lat, lon, ground.radius_km).astype(np.float64)
+    return ground.lookup(lat, lon, ground.brightness), p
