@@ -41,8 +41,9 @@ def _cmd_reduce(a):
 def _print_result(red, out):
     s = red.summary
     print(f"{s['site']}: {s['n_features']} features, {s['n_condition_equations']} condition equations, "
-          f"{s['iterations']} iterations; mean radius {s['mean_radius_km']:.4f} km ± {s['sigma_mean_m']:.1f} m; "
-          f"{s['n_screened']} readings screened")
+          f"{s['iterations']} iterations; mean radius {s['mean_radius_km']:.4f} km "
+          f"(σ {s['sigma_site_mean_m']:.1f} m from the error model; scatter of the radii / √n "
+          f"{s['sigma_mean_m']:.1f} m); {s['n_screened']} readings screened")
     for p in ("attitude.json", "features.csv", "contour.png", "report.html"):
         if (Path(out) / p).exists():
             print(f"  {Path(out) / p}")
