@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: demo test sites regression regression-accept bench install clean $(SITES)
+.PHONY: demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -44,6 +44,10 @@ regression-accept: $(STAMP)
 ## make bench: timings of the attitude fit and radii (medians), written to out/bench/
 bench: $(STAMP)
 	$(BIN)/python bench/bench_attitude.py --out $(OUT)/bench
+
+## make accuracy: every sample site against its truth (exact and truncated times), out/accuracy/
+accuracy: $(STAMP)
+	$(BIN)/python bench/site_accuracy.py --out $(OUT)/accuracy --seed $(SEED)
 
 clean:
 	rm -rf $(OUT)
