@@ -24,9 +24,16 @@ class Ground:
 
     def lookup(self, lat_deg, lon_deg, field):
         """Bilinear sample of a grid field at points (cv2.remap; float32 maps)."""
-        row = ((self.lat0_deg - lat_deg) / self.step_deg).astype(np.float32)
-        col = ((lon_deg - self.lon0_deg) / self.step_deg).astype(np.float32)
-        return cv2.remap(field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        shape = np.shape(lat_deg)
+        row = ((self.lat0_deg - np.ravel(lat_deg)) / self.step_deg).astype(np.float32)
+        col = ((np.ravel(lon_deg) - self.lon0_deg) / self.step_deg).astype(np.float32)
+        # cv2.remap takes maps under 32767 a side: lay the points out in rows of 4096
+        n = row.size
+        pad = (-n) % 4096
+        row = np.r_[row, np.zeros(pad, np.float32)].reshape(-1, 4096)
+        col = np.r_[col, np.zeros(pad, np.float32)].reshape(-1, 4096)
+        out = cv2.remap(field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out.ravel()[:n].reshape(shape)
 
 
 def _smooth_noise(shape, rng, cell):
