@@ -109,6 +109,30 @@ def _cmd_figure(a):
     print(f"  {out / 'figure.json'}")
 
 
+def _cmd_render(a):
+    from framelets.render import Degradation, RenderOptions, render_site
+    deg = Degradation.heavy() if a.heavy else Degradation()
+    out = render_site(a.site_dir, RenderOptions(scale=a.scale, seed=a.seed, degradation=deg), photos=a.photos)
+    print(f"rendered {len(out)} photograph(s) of {a.site_dir} into {Path(a.site_dir) / 'scans'}")
+
+
+def _cmd_framelets(a):
+    from framelets.film import FilmFormat
+    from framelets.output import write_photo_reduction
+    from framelets.photo import reduce_photo
+    from .camera import load_camera
+    from .io import SAMPLES
+    cam = load_camera(a.camera if a.camera else SAMPLES / "cameras" / "lo-moderate-80mm.toml")
+    film = FilmFormat.from_camera(cam)
+    red = reduce_photo(a.photo_dir, film, a.scale)
+    out = write_photo_reduction(red, film, a.out)
+    print(f"{Path(a.photo_dir).name}: {len(red.framelets)} framelets reduced, {len(red.marks)} marks, "
+          f"adjustment RMS {red.rms_um:.2f} µm; {len(red.problems)} problem(s) reported")
+    for p in red.problems:
+        print(f"  {p['file']}: {p['problem']}")
+    print(f"  {out / 'transforms.json'}\n  {out / 'marks.csv'}\n  {out / 'composite.png'}")
+
+
 def _cmd_regression(a):
     from .regression import run_regression
     lines, failures = run_regression(a.out, accept=a.accept, seed=a.seed)
@@ -186,6 +210,28 @@ def build_parser():
     s.add_argument("--weighted", action="store_true", help="weight by 1/sigma_mean_m²")
     s.add_argument("--robust", action="store_true", help="Huber weights against mountains and valleys")
     s.set_defaults(func=_cmd_figure)
+
+    s = sub.add_parser("render", help="render the framelet scans of a simulated site",
+                       description="Render every photograph of a simulated site (lunarshape simulate) as "
+                                   "Lunar Orbiter framelet scans: SITE_DIR/scans/<photo>/framelet_NN.png and "
+                                   "scan_truth.json.")
+    s.add_argument("site_dir")
+    s.add_argument("--photos", nargs="+", help="only these photographs")
+    s.add_argument("--scale", type=float, default=1.0,
+                   help="resolution relative to 25 µm per pixel at 35 mm scale (0.25 for small fixtures)")
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--heavy", action="store_true", help="the documented worse degradation setting")
+    s.set_defaults(func=_cmd_render)
+
+    s = sub.add_parser("framelets", help="reduce a photograph's framelet scans to photographic coordinates",
+                       description="Find gray scales (numbers, reference points), sawteeth and format edges on "
+                                   "every framelet of PHOTO_DIR, adjust every framelet's transform together, and "
+                                   "write transforms.json, marks.csv (with residuals), problems and a composite.")
+    s.add_argument("photo_dir")
+    s.add_argument("--out", required=True)
+    s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
+    s.add_argument("--camera", help="camera file (default the 80 mm moderate-resolution camera)")
+    s.set_defaults(func=_cmd_framelets)
 
     s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json")
     s.add_argument("--out", default="out/regression")

@@ -1,0 +1,209 @@
+"""Marks of one framelet scan: direction, gray scales (reference points, numbers, tone), sawteeth.
+
+Works on the *canonical* image — columns running toward +a (a framelet swept toward −a is flipped
+first) — and returns pixel positions in the file's own columns. Every geometric constant comes
+from :class:`framelets.film.FilmFormat` (the camera file).
+
+References
+----------
+Jones 1969, "Film reading procedures": the gray-scale reference point (upper-left corner of a gray
+scale), gray-scale separation → magnification, the numbers carry readings from framelet to
+framelet; the sawteeth, calibrated relative to the principal point.
+"""
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from pipeline.errors import InputError
+from .edges import fit_edge, sample
+from .film import DIGIT_SEGMENTS, _SEG
+
+SEGMENT_DIGITS = {frozenset(v): k for k, v in DIGIT_SEGMENTS.items()}
+
+
+@dataclass
+class GrayScale:
+    number: int            # −1 when not read
+    number_ok: bool
+    reference_px: np.ndarray   # (u, v) canonical pixels
+    step_levels: np.ndarray    # scan levels of the six steps (0..1)
+    background: float
+    note: str = ""
+
+
+@dataclass
+class Tooth:
+    number: int
+    apex_px: np.ndarray
+    rms_px: float
+
+
+@dataclass
+class FrameletMarks:
+    path: str
+    index: int
+    direction: int
+    shape: tuple
+    gray_scales: list = field(default_factory=list)
+    teeth: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    format_edges: tuple = ()
+
+    def to_file_px(self, p):
+        """Canonical pixel → the file's own pixel (undo the flip of a −a sweep)."""
+        p = np.asarray(p, float).copy()
+        if self.direction < 0:
+            p[..., 0] = self.shape[1] - 1 - p[..., 0]
+        return p
+
+
+def load_scan(path, film, scale):
+    """Read an 8-bit framelet scan and check it: decodable, the expected size, not blank."""
+    data = np.fromfile(str(path), np.uint8) if path.exists() else None
+    if data is None:
+        raise InputError(path, "framelet file not found")
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise InputError(path, "cannot decode the image (truncated or corrupt PNG/TIFF)")
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        raise InputError(path, f"{img.dtype} image: expected an 8-bit scan")
+    want = film.framelet_shape_px(scale)
+    if img.shape != want:
+        raise InputError(path, f"{img.shape[1]} × {img.shape[0]} pixels: expected {want[1]} × {want[0]} "
+                         f"for a framelet at scale {scale:g} (25 µm per pixel at 35 mm scale ÷ scale)")
+    if float(img.std()) < 2.0:
+        raise InputError(path, f"blank framelet (gray-level standard deviation {img.std():.2f})")
+    return img.astype(np.float32) / 255.0
+
+
+def _px_per_mm(film, scale):
+    return film.magnification * scale / film.scan_pixel_mm
+
+
+def _u_of_a(film, a, scale):
+    """Nominal canonical column of film coordinate a."""
+    return (a - film.sweep_a_mm[0]) * _px_per_mm(film, scale) - 0.5
+
+
+def detect_direction(img, film, scale):
+    """+1 if the edge data lies at high columns (sweep toward +a), −1 if at low columns."""
+    s = film.edge_side
+    ed = film.ed["rectangles_a_mm"]
+    a_mid = s * (ed[0] + ed[1]) / 2
+    cols = img.shape[1]
+    u = _u_of_a(film, a_mid, scale)
+    w = max(2, int(0.05 * _px_per_mm(film, scale)))
+    fwd = img[:, int(u) - w:int(u) + w].mean()
+    rev = img[:, cols - 1 - int(u) - w:cols - 1 - int(u) + w].mean()
+    return (1 if fwd > rev else -1), abs(fwd - rev)
+
+
+def _runs(mask):
+    d = np.diff(np.r_[0, mask.astype(int), 0])
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def find_gray_scales(img, film, scale, u_of_a):
+    """Locate the gray scales of a canonical framelet and their reference points to sub-pixel.
+
+    ``u_of_a(a)`` is the first map of film a to canonical columns (from the format edges).
+    """
+    k = _px_per_mm(film, scale)
+    e = film.ed
+    s = film.edge_side
+    a0, a1 = e["gray_a_mm"], e["gray_a_mm"] + e["step_size_mm"][0]
+    u0, u1 = sorted((u_of_a(s * a0), u_of_a(s * a1)))
+    band = img[:, int(u0 + 0.25 * (u1 - u0)):int(u1 - 0.25 * (u1 - u0))]
+    prof = band.mean(1)
+    bg = float(np.percentile(img[:, int(u_of_a(s * (film.format_edge_a_mm + 0.3)))], 20))
+    thr = bg + 0.5 * (np.percentile(prof, 95) - bg) * 0.25
+    out = []
+    block_px = len(e["gray_steps"]) * e["step_size_mm"][1] * k
+    for r0, r1 in _runs(prof > thr):
+        if not (0.6 * block_px < r1 - r0 < 1.3 * block_px):
+            continue                       # a line pattern, or a block cut by the framelet edge
+        if r0 < 3 or r1 > img.shape[0] - 3:
+            continue
+        hw = max(4.0, 0.03 * k)
+        lead = fit_edge(img, (u0 + 0.15 * (u1 - u0), r0), (u1 - 0.15 * (u1 - u0), r0), half_width_px=hw)
+        side = fit_edge(img, (u0, r0 + 0.1 * block_px), (u0, r1 - 0.1 * block_px), half_width_px=hw)
+        if lead is None or side is None:
+            continue
+        ref = lead.intersect(side)
+        steps = []
+        for i in range(len(e["gray_steps"])):
+            vv = ref[1] + (i + 0.5) * e["step_size_mm"][1] * k
+            steps.append(float(img[int(vv) - 1:int(vv) + 2, int(u0 + 0.3 * (u1 - u0)):int(u1 - 0.3 * (u1 - u0))].mean()))
+        gs = GrayScale(-1, False, ref, np.array(steps), bg)
+        read_number(img, film, scale, gs)
+        out.append(gs)
+    return out
+
+
+def read_number(img, film, scale, gs):
+    """Read the three-digit number before a gray scale from its seven segments.
+
+    Each segment's mean level is compared with the halfway level between the strip's background and
+    the gray scale's brightest step; a pattern that is no numeral leaves the number unread (−1),
+    flagged, never guessed.
+    """
+    k = _px_per_mm(film, scale)
+    e = film.ed
+    s = film.edge_side
+    h, w = e["digit_size_mm"]
+    t = e["digit_stroke_mm"]
+    thr = gs.background + 0.5 * (gs.step_levels[0] - gs.background)
+    # the numerals' positions relative to the reference point (film mm), mapped with the local scale
+    ref_a, ref_b = e["gray_a_mm"], e["gray_offset_b_mm"]
+    digits = []
+    for i in range(3):
+        b_left = -ref_b + i * (w + e["digit_gap_mm"])
+        on = set()
+        for seg, (sa0, sb0, sa1, sb1) in _SEG.items():
+            ca = e["number_a_mm"] + (sa0 + sa1) / 2 * (h - t) + t / 2 - ref_a
+            cb = b_left + (sb0 + sb1) / 2 * (w - t) + t / 2
+            u = gs.reference_px[0] + s * ca * k
+            v = gs.reference_px[1] + cb * k
+            # five samples along the segment's length, on its centre line
+            la = (sa1 - sa0) * (h - t) * k * 0.3
+            lb = (sb1 - sb0) * (w - t) * k * 0.3
+            f = np.linspace(-1, 1, 5)
+            if sample(img, u + s * f * la, v + f * lb).mean() > thr:
+                on.add(seg)
+        digits.append(SEGMENT_DIGITS.get(frozenset(on)))
+    if None in digits:
+        gs.note = f"number unreadable (segments of digit {digits.index(None) + 1} form no numeral)"
+        return
+    gs.number = digits[0] * 100 + digits[1] * 10 + digits[2]
+    gs.number_ok = True
+
+
+def find_teeth(img, film, scale, approx_px_of_ab):
+    """Sub-pixel apexes of the sawteeth inside a canonical framelet.
+
+    ``approx_px_of_ab(a, b)`` gives approximate canonical pixels (from the gray scales and format
+    edges); each notch's two legs are fitted as straight edges and intersected.
+    """
+    k = _px_per_mm(film, scale)
+    out = []
+    rows, cols = img.shape
+    for i in range(len(film.sawteeth)):
+        n = int(film.sawteeth[i, 0])
+        tri = film.tooth_polygon(i)
+        P = np.array([approx_px_of_ab(*p) for p in tri])
+        if P[:, 1].min() < 4 or P[:, 1].max() > rows - 5 or P[:, 0].min() < 4 or P[:, 0].max() > cols - 5:
+            continue
+        hw = max(4.0, 0.04 * k)
+        legs = []
+        for q0, q1 in ((P[0], P[1]), (P[1], P[2])):
+            legs.append(fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2))
+        if None in legs:
+            continue
+        apex = legs[0].intersect(legs[1])
+        if np.linalg.norm(apex - P[1]) > 0.1 * k:
+            continue
+        out.append(Tooth(n, apex, max(legs[0].rms_px, legs[1].rms_px)))
+    return out

@@ -1,0 +1,126 @@
+"""Sub-pixel straight edges in a scan.
+
+An edge is located along many short profiles perpendicular to its expected course: on each, the
+crossing of the level halfway between the two plateaus, interpolated linearly between samples.
+For a step blurred by a symmetric spread function that crossing is the step itself; the points are
+then fitted by a straight line, robustly (two passes, rejecting points beyond 3 robust σ).
+Accuracy: a few hundredths of a pixel on rendered edges of 100+ pixels (tests).
+"""
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class Line:
+    point: np.ndarray       # a point on the line (u, v) px
+    direction: np.ndarray   # unit vector along it
+    rms_px: float           # scatter of the edge points about it
+    n: int                  # edge points used
+    width_px: float = 1.0   # width of the edge's ramp (contrast / steepest slope)
+
+    def intersect(self, other):
+        A = np.stack([self.direction, -other.direction], 1)
+        t = np.linalg.solve(A, other.point - self.point)
+        return self.point + t[0] * self.direction
+
+
+def sample(img, u, v):
+    """Bilinear samples of ``img`` at float pixel positions (any shape)."""
+    shape = np.shape(u)
+    uu = np.ravel(u).astype(np.float32)
+    vv = np.ravel(v).astype(np.float32)
+    n = uu.size
+    pad = (-n) % 4096
+    uu = np.r_[uu, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    vv = np.r_[vv, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    out = cv2.remap(img, uu, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return out.ravel()[:n].reshape(shape)
+
+
+def fit_edge(img, p0, p1, half_width_px=6.0, step_px=0.25, n_profiles=None, end_margin=0.15,
+             min_contrast=0.05, refine_half_width_px=None, positions=None):
+    """Fit the straight edge expected between points p0 and p1 (pixel coordinates).
+
+    Profiles run along the normal (left of p0 → p1) over ±``half_width_px``; a second pass samples
+    profiles centred on the first line (±``refine_half_width_px``, default half of the first), so the
+    plateaus either side are balanced. ``positions`` (fractions 0..1 along p0 → p1) restricts the
+    profiles to stretches where the edge is known to be clear. Returns a :class:`Line` or None when
+    too few profiles show an edge.
+    """
+    first = _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, min_contrast, positions)
+    if first is None:
+        return None
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    # the same stretch of edge, projected onto the first line
+    q0 = first.point + ((p0 - first.point) @ first.direction) * first.direction
+    q1 = first.point + ((p1 - first.point) @ first.direction) * first.direction
+    hw = refine_half_width_px or max(2.5, half_width_px / 2)
+    # plateaus just beyond the ramp (its width from the first pass), not at the profile ends, so that
+    # texture on either side moves the mid level little
+    inner = max(1.2, 1.3 * first.width_px)
+    second = _fit_edge_once(img, q0, q1, max(hw, inner + 2.0), step_px, n_profiles, end_margin,
+                            min_contrast, positions, plateau=(inner, inner + 1.5))
+    return second or first
+
+
+def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, min_contrast, positions=None,
+                   plateau=None):
+    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
+    d = p1 - p0
+    L = np.linalg.norm(d)
+    d /= L
+    nrm = np.array([-d[1], d[0]])
+    n_profiles = n_profiles or max(8, int(L * (1 - 2 * end_margin)))
+    s = (np.linspace(end_margin * L, (1 - end_margin) * L, n_profiles) if positions is None
+         else np.asarray(positions, float) * L)
+    t = np.arange(-half_width_px, half_width_px + 1e-9, step_px)
+    P = p0 + s[:, None, None] * d + t[None, :, None] * nrm          # (profiles, samples, 2)
+    prof = sample(img, P[..., 0], P[..., 1])
+    if plateau is None:
+        k = max(2, t.size // 5)
+        lo, hi = prof[:, :k].mean(1), prof[:, -k:].mean(1)
+    else:
+        near = (np.abs(t) >= plateau[0]) & (np.abs(t) <= plateau[1])
+        lo = prof[:, near & (t < 0)].mean(1)
+        hi = prof[:, near & (t > 0)].mean(1)
+    contrast = hi - lo
+    mid = (lo + hi) / 2
+    above = (prof - mid[:, None]) * np.sign(contrast)[:, None] > 0
+    # first crossing from the low side to the high side nearest the centre
+    cross = np.diff(above.astype(int), axis=1) != 0
+    centre = t.size // 2
+    idx = np.full(len(s), -1)
+    for off in range(0, centre):
+        for j in (centre - off - 1, centre + off):
+            if 0 <= j < t.size - 1:
+                hit = cross[:, j] & (idx < 0)
+                idx[hit] = j
+    good = (idx >= 0) & (np.abs(contrast) >= min_contrast * max(np.abs(contrast).max(), 1e-9))
+    if good.sum() < 5:
+        return None
+    j = idx[good]
+    r = np.arange(len(s))[good]
+    y0, y1 = prof[r, j] - mid[good], prof[r, j + 1] - mid[good]
+    frac = y0 / (y0 - y1)
+    off = t[j] + frac * step_px
+    pts = p0 + s[good, None] * d + off[:, None] * nrm
+    w = np.abs(contrast[good])
+    keep = np.ones(len(pts), bool)
+    for _ in range(2):
+        c = np.average(pts[keep], axis=0, weights=w[keep])
+        X = (pts[keep] - c) * np.sqrt(w[keep])[:, None]
+        _, _, Vt = np.linalg.svd(X, full_matrices=False)
+        dirn = Vt[0]
+        res = (pts - c) @ np.array([-dirn[1], dirn[0]])
+        scale = 1.4826 * np.median(np.abs(res[keep])) + 1e-6
+        keep = np.abs(res) < 3 * scale + 0.05
+        if keep.sum() < 5:
+            return None
+    rms = float(np.sqrt(np.mean(res[keep] ** 2)))
+    if dirn @ d < 0:
+        dirn = -dirn
+    slope = np.abs(np.diff(prof[good], axis=1)).max(1) / step_px
+    width = float(np.median(np.abs(contrast[good]) / np.maximum(slope, 1e-9)))
+    return Line(c, dirn, rms, int(keep.sum()), width)

@@ -1,0 +1,337 @@
+"""Reduce the framelet scans of one photograph to photographic coordinates.
+
+For every framelet: read and check the file, recognise its sweep direction, find the format edges
+(a first map of pixels to film), the gray scales (sub-pixel reference points, numbers, levels) and
+the sawteeth (sub-pixel apexes). Then one least-squares adjustment over all marks of all framelets
+solves each framelet's transform — magnification, rotation, skew and shift, the model of the
+35 mm re-recording — together with where the photograph lies on the edge-data master (the b of the
+gray scales, common to the photograph); residuals of every mark are reported. Problems (a missing,
+unreadable or blank framelet; an unread number; a framelet out of order) are reported and the rest
+is processed.
+"""
+import logging
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from pipeline.errors import InputError
+from .detect import FrameletMarks, find_gray_scales, find_teeth, load_scan, _px_per_mm
+from .edges import fit_edge
+from .film import Framelet
+
+log = logging.getLogger("lunarshape.framelets")
+FRAMELET_NAME = re.compile(r"framelet_(\d+)\.(png|tif|tiff)$", re.I)
+
+
+@dataclass
+class FrameletSolution:
+    index: int
+    file: str
+    direction: int
+    shape: tuple
+    params: np.ndarray            # x, y, skew, t_a, t_b
+    centre_px: np.ndarray         # canonical pixel about which the map is written
+    marks: FrameletMarks = None
+
+    def matrix(self):
+        x, y, sk, ta, tb = self.params
+        return np.array([[x, sk * x - y], [y, sk * y + x]]), np.array([ta, tb])
+
+    def canonical_to_photo(self, p):
+        A, t = self.matrix()
+        return (np.asarray(p, float) - self.centre_px) @ A.T + t
+
+    def file_to_photo(self, p):
+        p = np.asarray(p, float).copy()
+        if self.direction < 0:
+            p[..., 0] = self.shape[1] - 1 - p[..., 0]
+        return self.canonical_to_photo(p)
+
+    def pixel_to_photo_affine(self):
+        """2×3 affine from the file's own pixel (u, v) to photo (a, b) mm."""
+        A, t = self.matrix()
+        F = np.eye(2)
+        off = np.zeros(2)
+        if self.direction < 0:
+            F = np.diag([-1.0, 1.0])
+            off = np.array([self.shape[1] - 1, 0.0])
+        L = A @ F
+        return np.hstack([L, (A @ (off - self.centre_px) + t)[:, None]])
+
+    def magnification(self, film, scale):
+        x, y = self.params[:2]
+        return film.scan_pixel_mm / scale / np.hypot(x, y)
+
+
+@dataclass
+class PhotoReduction:
+    photo_dir: Path
+    framelets: list               # FrameletSolution per framelet that was reduced
+    problems: list = field(default_factory=list)     # dicts: file, problem
+    marks: list = field(default_factory=list)        # dicts per mark with residuals
+    edge_offset_mm: float = float("nan")
+    rms_um: float = float("nan")
+
+    def to_photo(self, framelet_index, u_px, v_px):
+        """Photographic coordinates (mm) of a reading on a framelet (its file's own pixels)."""
+        for f in self.framelets:
+            if f.index == framelet_index:
+                return f.file_to_photo(np.stack([np.asarray(u_px, float), np.asarray(v_px, float)], -1))
+        raise KeyError(f"framelet {framelet_index + 1} was not reduced")
+
+
+def _gap_rows(film, scale, index, rows):
+    """Rows (nominal) between the notches, where the format edge runs clear, as fractions of the height."""
+    k = _px_per_mm(film, scale)
+    b_start = film.first_framelet_b_mm + index * film.framelet_pitch_mm
+    b_mid = b_start + film.scan_length_mm / 2
+    centres = np.unique(film.sawteeth[:, 2])
+    pitch = np.median(np.diff(centres))
+    half = (pitch - 2 * film.tooth_depth_mm) / 2 - 0.06
+    out = []
+    for c in np.r_[centres - pitch / 2, centres[-1] + pitch / 2]:
+        for b in np.linspace(c - half, c + half, max(3, int(2 * half * k))):
+            v = (rows - 1) / 2 + (b - b_mid) * k
+            if 2 <= v <= rows - 3:
+                out.append(v)
+    return np.array(out)
+
+
+def _format_edges(img, film, scale, index):
+    """Direction of the sweep and the two format edges (a = ∓27.5 mm) in the *file's* columns.
+
+    Only rows between the notches are used. The format sits asymmetrically in the sweep (the edge
+    data lies beyond one side), so the distances of its edges from the image's ends tell the direction.
+    """
+    k = _px_per_mm(film, scale)
+    rows, cols = img.shape
+    v = _gap_rows(film, scale, index, rows)
+    if v.size < 5:
+        return None
+    prof = np.median(img[np.round(v).astype(int)], axis=0)
+    prof = np.convolve(prof, np.ones(3) / 3, mode="same")
+    dark = np.percentile(prof, 3)
+    bright = np.median(prof[cols // 4:3 * cols // 4])
+    is_dark = prof < (dark + bright) / 2
+    run = int(0.5 * k)
+    # from the centre outward, the first column that starts a dark run of 0.5 mm is past the edge
+    dark_ahead = np.convolve(is_dark.astype(float), np.ones(run), mode="full")[run - 1:] >= 0.9 * run
+    dark_behind = np.convolve(is_dark.astype(float), np.ones(run), mode="full")[:cols] >= 0.9 * run
+    # candidates: bright → dark-run (right edge) and dark-run → bright (left edge); a long shadow in
+    # the scene can mimic the dark gap, so take the pair 2 × 27.5 mm apart
+    starts = np.flatnonzero(dark_ahead[1:] & ~is_dark[:-1]) + 1
+    ends = np.flatnonzero(dark_behind[:-1] & ~is_dark[1:])
+    if starts.size == 0 or ends.size == 0:
+        return None
+    sep = 2 * film.format_edge_a_mm * k
+    cand = np.abs((starts[None, :] - 0.5) - (ends[:, None] + 0.5) - sep)
+    i, j = np.unravel_index(np.argmin(cand), cand.shape)
+    if cand[i, j] > 0.02 * sep:
+        return None
+    uL, uR = ends[i] + 0.5, starts[j] - 0.5
+    lo_gap, hi_gap = film.format_edge_a_mm + film.sweep_a_mm[0], film.sweep_a_mm[1] - film.format_edge_a_mm
+    d_left, d_right = uL / k, (cols - uR) / k
+    # forward: left gap = 27.5 + sweep start (1.1 mm), right = sweep end − 27.5 (2.4 mm)
+    forward = abs(d_left - lo_gap) + abs(d_right - hi_gap) < abs(d_left - hi_gap) + abs(d_right - lo_gap)
+    direction = 1 if forward else -1
+    frac = v / (rows - 1)
+    lines = []
+    for u in (uL, uR):
+        lines.append(fit_edge(img, (u, 0.0), (u, rows - 1.0), half_width_px=max(4.0, 0.04 * k),
+                              positions=frac, end_margin=0.0))
+    return direction, lines
+
+
+def detect_framelet(path, index, film, scale):
+    img = load_scan(path, film, scale)
+    found = _format_edges(img, film, scale, index)
+    if found is None or None in found[1]:
+        raise InputError(path, "format edges not found: is this a framelet of this camera?")
+    direction, (left, right) = found
+    cols = img.shape[1]
+    if direction < 0:
+        img = img[:, ::-1].copy()
+        left, right = right, left
+        left.point = np.array([cols - 1 - left.point[0], left.point[1]])
+        right.point = np.array([cols - 1 - right.point[0], right.point[1]])
+    expected = Framelet(index, film.first_framelet_b_mm + index * film.framelet_pitch_mm,
+                        film.first_direction * (1 if index % 2 == 0 else -1)).direction
+    marks = FrameletMarks(str(path), index, direction, img.shape)
+    marks.format_edges = (left, right)
+    if direction != expected:
+        marks.notes.append(f"swept toward {'+' if direction > 0 else '−'}a, expected "
+                           f"{'+' if expected > 0 else '−'}a for framelet {index + 1}: direction taken from the scan")
+    v0 = (img.shape[0] - 1) / 2
+    uL = left.point[0] + (v0 - left.point[1]) * left.direction[0] / left.direction[1]
+    uR = right.point[0] + (v0 - right.point[1]) * right.direction[0] / right.direction[1]
+    kk = (uR - uL) / (2 * film.format_edge_a_mm)
+    marks.gray_scales = find_gray_scales(img, film, scale, lambda a: (uL + uR) / 2 + a * kk)
+    b_start = film.first_framelet_b_mm + index * film.framelet_pitch_mm
+    b_mid = b_start + film.scan_length_mm / 2
+
+    def approx(a, b):
+        return np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
+    marks.teeth = find_teeth(img, film, scale, approx)
+    return marks, approx
+
+
+def reduce_photo(photo_dir, film, scale=1.0, progress=True):
+    """Reduce every framelet scan in ``photo_dir``; returns a :class:`PhotoReduction`."""
+    from tqdm import tqdm
+    photo_dir = Path(photo_dir)
+    files = {}
+    for p in sorted(photo_dir.iterdir()):
+        m = FRAMELET_NAME.search(p.name)
+        if m:
+            files[int(m.group(1)) - 1] = p
+    if not files:
+        raise InputError(photo_dir, "no framelet_NN.png files")
+    problems, detected = [], {}
+    for i in range(film.n_framelets):
+        if i not in files:
+            problems.append({"file": f"framelet_{i + 1:02d}", "problem": "missing: its area is masked in the composite"})
+    for i, p in tqdm(sorted(files.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
+                     disable=not progress):
+        try:
+            marks, approx = detect_framelet(p, i, film, scale)
+        except InputError as e:
+            problems.append({"file": p.name, "problem": str(e)})
+            continue
+        for n in marks.notes:
+            problems.append({"file": p.name, "problem": n})
+        for g in marks.gray_scales:
+            if not g.number_ok:
+                problems.append({"file": p.name, "problem": g.note})
+        detected[i] = (marks, approx)
+    problems += check_numbers(detected, film)
+    red = adjust(photo_dir, detected, film, scale)
+    red.problems = problems + red.problems
+    return red
+
+
+def check_numbers(detected, film):
+    """Every number must fit the running count implied by its position along the film.
+
+    The first map of each framelet places its gray scales in b (from the framelet's index); b/pitch
+    minus the number is then the same for the whole photograph. A number off that by more than
+    0.4 of a unit is a misread (flagged, left out of the adjustment, never used); a framelet whose
+    numbers are all off by the same whole amount is out of order.
+    """
+    out = []
+    rows = []
+    pitch = film.ed["unit_pitch_mm"]
+    for i, (m, approx) in sorted(detected.items()):
+        A = np.stack([approx(1.0, 0.0) - approx(0.0, 0.0), approx(0.0, 1.0) - approx(0.0, 0.0)], 1)
+        Ai = np.linalg.inv(A)
+        for g in m.gray_scales:
+            if g.number_ok:
+                a, b = Ai @ (g.reference_px - approx(0.0, 0.0))
+                rows.append((m, g, b / pitch - g.number))
+    if len(rows) < 2:
+        return out
+    c = np.array([r[2] for r in rows])
+    base = np.median(np.mod(c, 1000))
+    for m, g, ci in rows:
+        d = (ci - base + 500) % 1000 - 500
+        if abs(d) > 0.4:
+            g.number_ok = False
+            g.note = (f"number {g.number:03d} read, but its position says {int(round(g.number + d)) % 1000:03d}: "
+                      "misread or framelet out of order; not used")
+            out.append({"file": Path(m.path).name, "problem": g.note})
+    return out
+
+
+def adjust(photo_dir, detected, film, scale):
+    """Least squares over all marks: each framelet's (x, y, skew, t_a, t_b) and the edge-data offset."""
+    e = film.ed
+    s = film.edge_side
+    pitch = e["unit_pitch_mm"]
+    sols, obs = [], []
+    order_bad = set()
+    # unwrap the numbers into one running count along the photograph
+    nums = [(i, g) for i, (m, _) in sorted(detected.items()) for g in m.gray_scales if g.number_ok]
+    if nums:
+        ref = np.median([g.number for _, g in nums])
+    for i, (marks, approx) in sorted(detected.items()):
+        c = np.array([(marks.shape[1] - 1) / 2, (marks.shape[0] - 1) / 2])
+        # initial transform from the first map (approx): invert its linear part
+        p0, p1, p2 = approx(0.0, 0.0), approx(1.0, 0.0), approx(0.0, 1.0)
+        A = np.linalg.inv(np.stack([p1 - p0, p2 - p0], 1))
+        t = A @ (c - p0)
+        x0 = np.array([A[0, 0], A[1, 0], 0.0, t[0], t[1]])
+        sol = FrameletSolution(i, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks)
+        sols.append(sol)
+        for tooth in marks.teeth:
+            row = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
+            obs.append(("tooth", len(sols) - 1, tooth.number, tooth.apex_px, row[1], row[2]))
+        for g in marks.gray_scales:
+            if g.number_ok:
+                n = g.number + 1000 * np.round((ref - g.number) / 1000)
+                obs.append(("ref", len(sols) - 1, int(g.number), g.reference_px, s * e["gray_a_mm"], float(n)))
+        # the format edges are platen edges at a = ∓27.5 mm: two points of each fitted line, a only
+        for line, a_edge in zip(marks.format_edges, (-film.format_edge_a_mm, film.format_edge_a_mm)):
+            for vv in (0.15 * marks.shape[0], 0.85 * marks.shape[0]):
+                uu = line.point[0] + (vv - line.point[1]) * line.direction[0] / line.direction[1]
+                obs.append(("edge", len(sols) - 1, 0, np.array([uu, vv]), a_edge, np.nan))
+    if not sols:
+        raise InputError(photo_dir, "no framelet could be reduced")
+    # the edge-data offset: b of the reference point of number 0 (running count)
+    b0 = []
+    for kind, j, num, px, a, val in obs:
+        if kind == "ref":
+            b0.append(sols[j].canonical_to_photo(px)[1] - val * pitch)
+    off0 = float(np.median(b0)) if b0 else 0.0
+    nf = len(sols)
+
+    def unpack(x):
+        return x[:5 * nf].reshape(nf, 5), x[5 * nf]
+
+    def resid(x):
+        P, off = unpack(x)
+        r = []
+        for kind, j, num, px, a, val in obs:
+            xx, yy, sk, ta, tb = P[j]
+            d = px - sols[j].centre_px
+            pa = xx * d[0] + (sk * xx - yy) * d[1] + ta
+            pb = yy * d[0] + (sk * yy + xx) * d[1] + tb
+            if kind == "edge":
+                r += [pa - a, 0.0]
+                continue
+            b = val if kind == "tooth" else off + val * pitch
+            r += [pa - a, pb - b]
+        # weak priors: skew 0 ± 1e-3 and rotation 0 ± 5e-3 (the re-recording is nearly square-on),
+        # so that a framelet with few marks stays determined; µm-equivalent weights
+        for xx, yy, sk, ta, tb in P:
+            r += [sk / 1e-3 * 1e-3, yy / np.hypot(xx, yy) / 5e-3 * 1e-3]
+        return np.array(r) * 1e3      # µm
+
+    x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
+    # each framelet needs marks enough for its 5 parameters; the rest keep their first map
+    sol = least_squares(resid, x0, method="trf", x_scale="jac")
+    P, off = unpack(sol.x)
+    for f, p in zip(sols, P):
+        f.params = p
+    r = sol.fun[:2 * len(obs)].reshape(-1, 2)
+    rows = []
+    for (kind, j, num, px, a, val), rr in zip(obs, r):
+        if kind == "edge":
+            continue
+        fpx = sols[j].marks.to_file_px(px)
+        rows.append({"file": sols[j].file, "kind": "sawtooth" if kind == "tooth" else "gray-scale reference",
+                     "number": num, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
+                     "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
+                     "residual_a_um": float(rr[0]), "residual_b_um": float(rr[1])})
+    mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in rows])
+    red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))))
+    counts = {}
+    for kind, j, *_ in obs:
+        if kind != "edge":
+            counts[j] = counts.get(j, 0) + 1
+    for j, f in enumerate(sols):
+        if counts.get(j, 0) < 2:
+            red.problems.append({"file": f.file, "problem": f"only {counts.get(j, 0)} marks besides the format "
+                                 "edges: transform weakly determined"})
+    return red
