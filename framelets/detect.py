@@ -49,6 +49,7 @@ class FrameletMarks:
     teeth: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     format_edges: tuple = ()
+    strips: dict = field(default_factory=dict)   # "low"/"high": (first row, rows) of the canonical image
 
     def to_file_px(self, p):
         """Canonical pixel → the file's own pixel (undo the flip of a −a sweep)."""

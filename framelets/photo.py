@@ -74,6 +74,7 @@ class PhotoReduction:
     marks: list = field(default_factory=list)        # dicts per mark with residuals
     edge_offset_mm: float = float("nan")
     rms_um: float = float("nan")
+    n_ties: int = 0
 
     def to_photo(self, framelet_index, u_px, v_px):
         """Photographic coordinates (mm) of a reading on a framelet (its file's own pixels)."""
@@ -100,17 +101,43 @@ def _gap_rows(film, scale, index, rows):
     return np.array(out)
 
 
-def _format_edges(img, film, scale, index):
+def _format_edges(img, film, scale, index=None):
     """Direction of the sweep and the two format edges (a = ∓27.5 mm) in the *file's* columns.
 
-    Only rows between the notches are used. The format sits asymmetrically in the sweep (the edge
-    data lies beyond one side), so the distances of its edges from the image's ends tell the direction.
+    Only rows between the notches are used: first the median over all rows places the edges
+    roughly, then the rows where both sides are dark just outside the edges (no notch there) are
+    kept. The format sits asymmetrically in the sweep (the edge data lies beyond one side), so the
+    distances of its edges from the image's ends tell the direction.
     """
     k = _px_per_mm(film, scale)
     rows, cols = img.shape
-    v = _gap_rows(film, scale, index, rows)
-    if v.size < 5:
-        return None
+    v = np.arange(2, rows - 3, dtype=float)
+    for _pass in range(2):
+        found = _edges_from_rows(img, film, k, v)
+        if found is None:
+            return None
+        uL, uR = found
+        off = 0.25 * k       # just outside the format, inside the notches' reach
+        outside = np.minimum(img[:, max(int(uL - off), 0)], img[:, min(int(uR + off), cols - 1)])
+        dark = outside < np.percentile(img, 2) + 0.5 * (np.median(img) - np.percentile(img, 2))
+        clear = np.convolve(dark.astype(float), np.ones(5) / 5, mode="same") > 0.99
+        if clear.sum() < 5:
+            return None
+        v = np.flatnonzero(clear).astype(float)
+    lo_gap, hi_gap = film.format_edge_a_mm + film.sweep_a_mm[0], film.sweep_a_mm[1] - film.format_edge_a_mm
+    d_left, d_right = uL / k, (cols - uR) / k
+    forward = abs(d_left - lo_gap) + abs(d_right - hi_gap) < abs(d_left - hi_gap) + abs(d_right - lo_gap)
+    direction = 1 if forward else -1
+    frac = v / (rows - 1)
+    lines = []
+    for u in (uL, uR):
+        lines.append(fit_edge(img, (u, 0.0), (u, rows - 1.0), half_width_px=max(4.0, 0.04 * k),
+                              positions=frac, end_margin=0.0))
+    return direction, lines
+
+
+def _edges_from_rows(img, film, k, v):
+    rows, cols = img.shape
     prof = np.median(img[np.round(v).astype(int)], axis=0)
     prof = np.convolve(prof, np.ones(3) / 3, mode="same")
     dark = np.percentile(prof, 3)
@@ -131,23 +158,14 @@ def _format_edges(img, film, scale, index):
     i, j = np.unravel_index(np.argmin(cand), cand.shape)
     if cand[i, j] > 0.02 * sep:
         return None
-    uL, uR = ends[i] + 0.5, starts[j] - 0.5
-    lo_gap, hi_gap = film.format_edge_a_mm + film.sweep_a_mm[0], film.sweep_a_mm[1] - film.format_edge_a_mm
-    d_left, d_right = uL / k, (cols - uR) / k
-    # forward: left gap = 27.5 + sweep start (1.1 mm), right = sweep end − 27.5 (2.4 mm)
-    forward = abs(d_left - lo_gap) + abs(d_right - hi_gap) < abs(d_left - hi_gap) + abs(d_right - lo_gap)
-    direction = 1 if forward else -1
-    frac = v / (rows - 1)
-    lines = []
-    for u in (uL, uR):
-        lines.append(fit_edge(img, (u, 0.0), (u, rows - 1.0), half_width_px=max(4.0, 0.04 * k),
-                              positions=frac, end_margin=0.0))
-    return direction, lines
+    return ends[i] + 0.5, starts[j] - 0.5
 
 
-def detect_framelet(path, index, film, scale):
+def detect_framelet(path, index, film, scale, position=None):
+    """Marks of one framelet file; ``position`` (0-based) is where on the film it lies, when its
+    numbers say so, else its index."""
     img = load_scan(path, film, scale)
-    found = _format_edges(img, film, scale, index)
+    found = _format_edges(img, film, scale)
     if found is None or None in found[1]:
         raise InputError(path, "format edges not found: is this a framelet of this camera?")
     direction, (left, right) = found
@@ -169,12 +187,19 @@ def detect_framelet(path, index, film, scale):
     uR = right.point[0] + (v0 - right.point[1]) * right.direction[0] / right.direction[1]
     kk = (uR - uL) / (2 * film.format_edge_a_mm)
     marks.gray_scales = find_gray_scales(img, film, scale, lambda a: (uL + uR) / 2 + a * kk)
-    b_start = film.first_framelet_b_mm + index * film.framelet_pitch_mm
+    pos = index if position is None else position
+    marks.index = pos
+    b_start = film.first_framelet_b_mm + pos * film.framelet_pitch_mm
     b_mid = b_start + film.scan_length_mm / 2
 
     def approx(a, b):
         return np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
     marks.teeth = find_teeth(img, film, scale, approx)
+    # keep only the overlap strips (rows of the scan line's ends) for the registration with the
+    # neighbours, so that no more than this framelet is held at full resolution
+    k = _px_per_mm(film, scale)
+    band = int(np.ceil((film.margin_mm + 2.5 * (film.scan_length_mm - film.framelet_pitch_mm)) * k))
+    marks.strips = {"low": (0, img[:band].copy()), "high": (img.shape[0] - band, img[-band:].copy())}
     return marks, approx
 
 
@@ -206,10 +231,47 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
             if not g.number_ok:
                 problems.append({"file": p.name, "problem": g.note})
         detected[i] = (marks, approx)
+    moved = framelet_positions(detected, film)
+    for i, pos in moved.items():
+        marks, _ = detected[i]
+        problems.append({"file": Path(marks.path).name,
+                         "problem": f"out of order: its gray-scale numbers place it at framelet {pos + 1}, "
+                                    f"not {i + 1}; reduced as framelet {pos + 1}"})
+        detected[i] = detect_framelet(Path(marks.path), i, film, scale, position=pos)
     problems += check_numbers(detected, film)
     red = adjust(photo_dir, detected, film, scale)
     red.problems = problems + red.problems
     return red
+
+
+def _number_offsets(detected, film):
+    """For every read number: (framelet key, gray scale, b/pitch − number) from the first map."""
+    rows = []
+    pitch = film.ed["unit_pitch_mm"]
+    for i, (m, approx) in sorted(detected.items()):
+        A = np.stack([approx(1.0, 0.0) - approx(0.0, 0.0), approx(0.0, 1.0) - approx(0.0, 0.0)], 1)
+        Ai = np.linalg.inv(A)
+        for g in m.gray_scales:
+            if g.number_ok:
+                a, b = Ai @ (g.reference_px - approx(0.0, 0.0))
+                rows.append((i, g, b / pitch - g.number))
+    return rows
+
+
+def framelet_positions(detected, film):
+    """Framelets whose numbers all say they lie elsewhere: {file index: position}."""
+    rows = _number_offsets(detected, film)
+    if len(rows) < 4:
+        return {}
+    base = np.median(np.mod([r[2] for r in rows], 1000))
+    per_unit = film.ed["unit_pitch_mm"] / film.framelet_pitch_mm
+    out = {}
+    for i in sorted({r[0] for r in rows}):
+        d = np.array([(r[2] - base + 500) % 1000 - 500 for r in rows if r[0] == i])
+        shift = -np.median(d) * per_unit          # framelets
+        if np.all(np.abs(d) > 0.4) and np.ptp(d) < 0.4 and abs(shift - round(shift)) < 0.2 and round(shift):
+            out[i] = int(i + round(shift))
+    return out
 
 
 def check_numbers(detected, film):
@@ -221,15 +283,7 @@ def check_numbers(detected, film):
     numbers are all off by the same whole amount is out of order.
     """
     out = []
-    rows = []
-    pitch = film.ed["unit_pitch_mm"]
-    for i, (m, approx) in sorted(detected.items()):
-        A = np.stack([approx(1.0, 0.0) - approx(0.0, 0.0), approx(0.0, 1.0) - approx(0.0, 0.0)], 1)
-        Ai = np.linalg.inv(A)
-        for g in m.gray_scales:
-            if g.number_ok:
-                a, b = Ai @ (g.reference_px - approx(0.0, 0.0))
-                rows.append((m, g, b / pitch - g.number))
+    rows = [(detected[i][0], g, c) for i, g, c in _number_offsets(detected, film)]
     if len(rows) < 2:
         return out
     c = np.array([r[2] for r in rows])
@@ -241,6 +295,50 @@ def check_numbers(detected, film):
             g.note = (f"number {g.number:03d} read, but its position says {int(round(g.number + d)) % 1000:03d}: "
                       "misread or framelet out of order; not used")
             out.append({"file": Path(m.path).name, "problem": g.note})
+    return out
+
+
+def overlap_ties(sols, film, scale, n=16, half=12):
+    """Tie points between neighbouring framelets, from their common 0.14 mm of scan line.
+
+    Patches of the later framelet's low rows are found in the earlier one's high rows by normalised
+    cross-correlation (cv2.matchTemplate) with a parabolic sub-pixel peak; each match is a tie point.
+    """
+    import cv2
+    by_pos = {f.index: j for j, f in enumerate(sols)}
+    out = []
+    for j, f in enumerate(sols):
+        j2 = by_pos.get(f.index + 1)
+        if j2 is None:
+            continue
+        g = sols[j2]
+        r0, hi = f.marks.strips["high"]
+        _, lo = g.marks.strips["low"]
+        A2, t2 = g.matrix()
+        A2i = np.linalg.inv(A2)
+        b_lo = film.first_framelet_b_mm + g.index * film.framelet_pitch_mm
+        b_hi = film.first_framelet_b_mm + f.index * film.framelet_pitch_mm + film.scan_length_mm
+        b_mid = (b_lo + b_hi) / 2
+        for a in np.linspace(-film.format_edge_a_mm + 1.5, film.format_edge_a_mm - 1.5, n):
+            q = A2i @ (np.array([a, b_mid]) - t2) + g.centre_px           # in g (canonical)
+            p = np.linalg.solve(f.matrix()[0], np.array([a, b_mid]) - f.matrix()[1]) + f.centre_px
+            qi, pi = np.round(q).astype(int), np.round(p).astype(int)
+            h = max(2, int((b_hi - b_lo) * _px_per_mm(film, scale) / 2) - 1)
+            tpl = lo[qi[1] - h:qi[1] + h + 1, qi[0] - half:qi[0] + half + 1]
+            rr = pi[1] - r0
+            win = hi[rr - h - 3:rr + h + 4, pi[0] - half - 4:pi[0] + half + 5]
+            if tpl.shape != (2 * h + 1, 2 * half + 1) or win.shape != (2 * h + 7, 2 * half + 9) or tpl.std() < 0.01:
+                continue
+            cc = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
+            y, x = np.unravel_index(np.argmax(cc), cc.shape)
+            if cc[y, x] < 0.8 or not (0 < y < cc.shape[0] - 1 and 0 < x < cc.shape[1] - 1):
+                continue
+            dx = 0.5 * (cc[y, x - 1] - cc[y, x + 1]) / (cc[y, x - 1] - 2 * cc[y, x] + cc[y, x + 1])
+            dy = 0.5 * (cc[y - 1, x] - cc[y + 1, x]) / (cc[y - 1, x] - 2 * cc[y, x] + cc[y + 1, x])
+            # the template's centre q in g matches this point of f (canonical pixels)
+            pf = np.array([pi[0] - half - 4 + x + dx + half, r0 + rr - h - 3 + y + dy + h])
+            qg = np.array([qi[0], qi[1]], float)
+            out.append(("tie", j, 0, pf, np.nan, (j2, qg)))
     return out
 
 
@@ -262,7 +360,7 @@ def adjust(photo_dir, detected, film, scale):
         A = np.linalg.inv(np.stack([p1 - p0, p2 - p0], 1))
         t = A @ (c - p0)
         x0 = np.array([A[0, 0], A[1, 0], 0.0, t[0], t[1]])
-        sol = FrameletSolution(i, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks)
+        sol = FrameletSolution(marks.index, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks)
         sols.append(sol)
         for tooth in marks.teeth:
             row = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
@@ -300,6 +398,14 @@ def adjust(photo_dir, detected, film, scale):
             if kind == "edge":
                 r += [pa - a, 0.0]
                 continue
+            if kind == "tie":
+                j2, q = val
+                xx2, yy2, sk2, ta2, tb2 = P[j2]
+                d2 = q - sols[j2].centre_px
+                qa = xx2 * d2[0] + (sk2 * xx2 - yy2) * d2[1] + ta2
+                qb = yy2 * d2[0] + (sk2 * yy2 + xx2) * d2[1] + tb2
+                r += [pa - qa, pb - qb]
+                continue
             b = val if kind == "tooth" else off + val * pitch
             r += [pa - a, pb - b]
         # weak priors: skew 0 ± 1e-3 and rotation 0 ± 5e-3 (the re-recording is nearly square-on),
@@ -309,15 +415,34 @@ def adjust(photo_dir, detected, film, scale):
         return np.array(r) * 1e3      # µm
 
     x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
+    ties = []
     # each framelet needs marks enough for its 5 parameters; the rest keep their first map
     sol = least_squares(resid, x0, method="trf", x_scale="jac")
+    # neighbours registered through their overlap, then solved again with the tie points
+    P, _ = unpack(sol.x)
+    for f, p in zip(sols, P):
+        f.params = p
+    ties = overlap_ties(sols, film, scale)
+    obs += ties
+    sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+    # marks that disagree with the rest (a notch leg over a shadow, a speck of dust) are dropped
+    # — beyond 4 robust σ — and reported; then the adjustment is solved again without them
+    rr = sol.fun[:2 * len(obs)].reshape(-1, 2)
+    kinds = np.array([o[0] for o in obs])
+    mag = np.hypot(rr[:, 0], rr[:, 1])
+    sigma = 1.4826 * np.median(mag[kinds != "edge"]) / 1.1774 + 1e-3
+    drop = (mag > 4 * sigma * 1.1774) & (kinds != "edge") & (kinds != "tie")
+    dropped = [obs[i] for i in np.flatnonzero(drop)]
+    if dropped:
+        obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
+        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
     P, off = unpack(sol.x)
     for f, p in zip(sols, P):
         f.params = p
     r = sol.fun[:2 * len(obs)].reshape(-1, 2)
     rows = []
     for (kind, j, num, px, a, val), rr in zip(obs, r):
-        if kind == "edge":
+        if kind in ("edge", "tie"):
             continue
         fpx = sols[j].marks.to_file_px(px)
         rows.append({"file": sols[j].file, "kind": "sawtooth" if kind == "tooth" else "gray-scale reference",
@@ -325,10 +450,15 @@ def adjust(photo_dir, detected, film, scale):
                      "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
                      "residual_a_um": float(rr[0]), "residual_b_um": float(rr[1])})
     mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in rows])
+    tie_r = np.array([rr for o, rr in zip(obs, r) if o[0] == "tie"]).reshape(-1, 2)
     red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))))
+    for kind, j, num, px, a, val in dropped:
+        red.problems.append({"file": sols[j].file, "problem": f"{'sawtooth' if kind == 'tooth' else 'gray scale'} "
+                             f"{num} disagrees with the other marks by more than 4 σ ({4 * sigma:.1f} µm): not used"})
+    red.n_ties = len(ties)
     counts = {}
     for kind, j, *_ in obs:
-        if kind != "edge":
+        if kind not in ("edge", "tie"):
             counts[j] = counts.get(j, 0) + 1
     for j, f in enumerate(sols):
         if counts.get(j, 0) < 2:

@@ -1,0 +1,162 @@
+"""The film format (defined once), the renderer's truth, and the film reduction on a rendered photograph."""
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from framelets.detect import SEGMENT_DIGITS
+from framelets.film import DIGIT_SEGMENTS, FilmFormat
+from framelets.photo import reduce_photo
+from framelets.render import RenderOptions, halfplane_coverage, render_site
+from pipeline.camera import load_camera
+from pipeline.io import SAMPLES
+
+SCALE = 0.25      # small fixtures: 100 µm per pixel at 35 mm scale, 13.9 µm at spacecraft scale
+
+
+@pytest.fixture(scope="module")
+def film():
+    return FilmFormat.from_camera(load_camera(SAMPLES / "cameras" / "lo-moderate-80mm.toml"))
+
+
+def test_readout_covers_the_format_with_overlap(film):
+    frs = film.framelets()
+    assert len(frs) == 26
+    lo, hi = frs[0].b_start_mm, frs[-1].b_start_mm + film.scan_length_mm
+    assert lo <= -film.format_mm[1] / 2 and hi >= film.format_mm[1] / 2
+    assert film.scan_length_mm - film.framelet_pitch_mm == pytest.approx(0.137)
+    assert [f.direction for f in frs[:4]] == [1, -1, 1, -1]
+
+
+def test_full_resolution_framelet_is_like_the_usgs_strips(film):
+    rows, cols = film.framelet_shape_px(1.0)
+    assert 900 < rows < 1050 and 16000 < cols < 17500     # about 970 × 16 550 at 25 µm
+
+
+def test_sawteeth(film):
+    t = film.sawteeth
+    assert len(t) == 84
+    near = t[np.argsort(np.hypot(t[:, 1], t[:, 2]))[:2], 0]
+    assert set(near) == {43, 44}
+    assert np.all(np.sign(t[t[:, 0] % 2 == 0, 1]) == film.edge_side)   # even on the edge-data side
+    pitch = np.diff(np.unique(t[:, 2]))
+    assert np.allclose(pitch, 1.53)
+    tri = film.tooth_polygon(43)
+    legs = np.diff(tri, axis=0)
+    assert np.allclose(np.abs(legs[:, 0]), np.abs(legs[:, 1]))           # 45° legs
+
+
+def test_seven_segment_table_is_a_bijection():
+    assert len(SEGMENT_DIGITS) == 10
+    assert all(SEGMENT_DIGITS[frozenset(s)] == d for d, s in DIGIT_SEGMENTS.items())
+
+
+def test_halfplane_coverage_is_symmetric_about_the_edge():
+    u = np.linspace(-3, 3, 61)
+    for ang in (0.0, 0.3, np.pi / 4):
+        d = np.array([np.cos(ang), np.sin(ang)])
+        p0, p1 = np.zeros(2), d
+        n = np.array([-d[1], d[0]])
+        c_plus = halfplane_coverage(u * n[0], u * n[1], p0, p1)
+        c_minus = halfplane_coverage(-u * n[0], -u * n[1], p0, p1)
+        np.testing.assert_allclose(c_plus + c_minus, 1.0, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def rendered(sites, tmp_path_factory, film):
+    d = tmp_path_factory.mktemp("scan") / "IP-5"
+    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
+    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A10"])
+    return d / "scans" / "A10"
+
+
+@pytest.fixture(scope="module")
+def reduced(rendered, film):
+    return reduce_photo(rendered, film, SCALE, progress=False), json.loads((rendered / "scan_truth.json").read_text())
+
+
+def test_directions_and_numbers(reduced):
+    red, truth = reduced
+    n_true = n_read = 0
+    for f in red.framelets:
+        t = truth["framelets"][f.index]
+        assert f.direction == t["direction"]
+        for g in f.marks.gray_scales:
+            px = f.marks.to_file_px(g.reference_px)
+            match = [r for r in t["reference_points"] if np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]) < 5]
+            assert len(match) == 1
+            n_true += 1
+            if g.number_ok:
+                assert g.number == match[0]["number"]          # never silently wrong
+                n_read += 1
+            else:
+                assert g.note                                   # every unread number is reported
+    assert n_read / n_true > 0.85, (n_read, n_true)
+
+
+def test_mark_positions_against_truth(reduced):
+    red, truth = reduced
+    ref, teeth = [], []
+    for f in red.framelets:
+        t = truth["framelets"][f.index]
+        for g in f.marks.gray_scales:
+            px = f.marks.to_file_px(g.reference_px)
+            r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
+            ref.append(px - [r["u_px"], r["v_px"]])
+        for tooth in f.marks.teeth:
+            s = [s for s in t["sawteeth"] if s["number"] == tooth.number][0]
+            teeth.append(f.marks.to_file_px(tooth.apex_px) - [s["u_px"], s["v_px"]])
+    ref, teeth = np.array(ref), np.array(teeth)
+    # measured at this ¼ scale (see the issue note): reference points ~0.1 px, sawteeth ~0.5 px
+    assert np.sqrt(np.mean(ref ** 2)) < 0.15
+    assert np.median(np.hypot(*teeth.T)) < 0.6
+
+
+def test_photo_coordinates_and_magnification(reduced, film):
+    red, truth = reduced
+    errs, mag = [], []
+    rng = np.random.default_rng(0)
+    for f in red.framelets:
+        t = truth["framelets"][f.index]
+        T = np.array(t["pixel_to_photo"])
+        rows, cols = f.shape
+        P = np.stack([rng.uniform(0, cols - 1, 100), rng.uniform(0, rows - 1, 100)], 1)
+        errs.append(f.file_to_photo(P) - (P @ T[:, :2].T + T[:, 2]))
+        mag.append(f.magnification(film, SCALE) / t["magnification"] - 1)
+    errs = np.vstack(errs) * 1e3
+    assert np.sqrt(np.mean(np.square(mag))) < 1e-4
+    # at this ¼ scale a pixel is 13.9 µm on the film: measured 1.5 µm RMS (the full-scale goal is 1 µm)
+    assert np.sqrt(np.mean(errs ** 2)) < 3.0
+
+
+def test_bad_framelets_are_reported_and_the_rest_processed(rendered, film, tmp_path):
+    d = tmp_path / "A10"
+    shutil.copytree(rendered, d)
+    (d / "framelet_05.png").unlink()                                          # missing
+    data = (d / "framelet_07.png").read_bytes()
+    (d / "framelet_07.png").write_bytes(data[: len(data) // 3])               # truncated
+    import cv2
+    cv2.imwrite(str(d / "framelet_09.png"), np.zeros((10, 10), np.uint8))    # wrong resolution
+    rows, cols = film.framelet_shape_px(SCALE)
+    cv2.imwrite(str(d / "framelet_11.png"), np.full((rows, cols), 40, np.uint8))   # blank
+    red = reduce_photo(d, film, SCALE, progress=False)
+    probs = {p["file"]: p["problem"] for p in red.problems}
+    assert "missing" in probs["framelet_05"]
+    assert "cannot decode" in probs["framelet_07.png"]
+    assert "expected" in probs["framelet_09.png"] and "10 × 10" in probs["framelet_09.png"]
+    assert "blank" in probs["framelet_11.png"]
+    assert len(red.framelets) == 22
+
+
+def test_framelet_out_of_order_is_flagged(rendered, film, tmp_path):
+    d = tmp_path / "A10"
+    shutil.copytree(rendered, d)
+    a, b = d / "framelet_13.png", d / "framelet_15.png"
+    tmp = d / "x.png"
+    a.rename(tmp)
+    b.rename(a)
+    tmp.rename(b)
+    red = reduce_photo(d, film, SCALE, progress=False)
+    flagged = {p["file"] for p in red.problems if "out of order" in p["problem"]}
+    assert {"framelet_13.png", "framelet_15.png"} <= flagged
