@@ -197,7 +197,9 @@ def find_teeth(img, film, scale, approx_px_of_ab):
         P = np.array([approx_px_of_ab(*p) for p in tri])
         if P[:, 1].min() < 4 or P[:, 1].max() > rows - 5 or P[:, 0].min() < 4 or P[:, 0].max() > cols - 5:
             continue
-        hw = max(4.0, 0.04 * k)
+        # wide enough for the first map's error in v (a few pixels); the legs' other ends are
+        # 20 % of their length away, so the profiles never reach the opposite leg
+        hw = max(4.0, 0.07 * k)
         legs = []
         for q0, q1 in ((P[0], P[1]), (P[1], P[2])):
             legs.append(fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2))

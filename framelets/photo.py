@@ -131,7 +131,7 @@ def _format_edges(img, film, scale, index=None):
     frac = v / (rows - 1)
     lines = []
     for u in (uL, uR):
-        lines.append(fit_edge(img, (u, 0.0), (u, rows - 1.0), half_width_px=max(4.0, 0.04 * k),
+        lines.append(fit_edge(img, (u, 0.0), (u, rows - 1.0), half_width_px=max(4.0, 0.1 * k),
                               positions=frac, end_margin=0.0))
     return direction, lines
 
