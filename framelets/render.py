@@ -26,7 +26,7 @@ from pipeline.frames import latlon_radius, moon_stabilized_matrix
 from pipeline.io import atomic_write, read_site, write_json
 from pipeline.terrain import CraterField
 from .film import FilmFormat
-from .scene import build_ground, cast_film
+from .scene import build_ground, cast, ray_geometry
 
 BACKGROUND = 0.03        # transmittance outside the format and the edge-data marks
 
@@ -118,6 +118,16 @@ def true_transform(film, fr, rng, deg, scale):
                                         "skew": skew, "shift_mm": shift.tolist()}
 
 
+def _remap(coarse, mu, mv):
+    """Bilinear interpolation of a coarse grid at fractional grid coordinates (flat arrays)."""
+    n = mu.size
+    pad = (-n) % 4096
+    mu = np.r_[mu, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    mv = np.r_[mv, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    out = cv2.remap(coarse.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n].astype(np.float64)
+
+
 def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range):
     """Transmittance of the spacecraft film over a framelet's pixels (before the readout)."""
     rows, cols = shape
@@ -148,11 +158,24 @@ def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_ran
         if r is not None:
             rs, cs, c = r
             cov[rs, cs] = np.maximum(cov[rs, cs], c)
-    # the scene where light passed the aperture
+    # the scene where light passed the aperture: the rays' geometry on a coarse grid of pixels
+    # (it is smooth), interpolated; the height iteration per pixel
     img = np.full(shape, BACKGROUND, np.float32)
     lit = cov > 0
-    ab = _apply(T, np.stack([np.nonzero(lit)[1], np.nonzero(lit)[0]], 1).astype(float))
-    bright, _ = cast_film(ground, station, rot_ms, M, camera, ab[:, 0], ab[:, 1])
+    step = 8
+    uc = np.arange(0, cols + step, step, dtype=float)
+    vc = np.arange(0, rows + step, step, dtype=float)
+    UC, VC = np.meshgrid(uc, vc)
+    abc = _apply(T, np.stack([UC.ravel(), VC.ravel()], 1)).reshape(UC.shape + (2,))
+    r0 = float(np.median(ground.radius_km))
+    gc = ray_geometry(station, rot_ms, M, camera, abc[..., 0], abc[..., 1], r0)
+    vv, uu = np.nonzero(lit)
+    mu, mv = (uu / step).astype(np.float32), (vv / step).astype(np.float32)
+    g = {}
+    for key, arr in gc.items():
+        ref = float(arr.mean())      # interpolate deviations, so float32 keeps millimetres
+        g[key] = ref + _remap(arr - ref, mu, mv)
+    bright = cast(ground, g, r0)
     img[lit] = (BACKGROUND + (bright - BACKGROUND) * cov[lit]).astype(np.float32)
     # edge data: bright marks on the dark strip
     elems = []

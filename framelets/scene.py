@@ -99,24 +99,52 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
                   (bright / np.percentile(bright, 99.5)).clip(0, 1.2).astype(np.float32))
 
 
-def cast_film(ground, station_km, rot_ms, M, camera, a_mm, b_mm, iterations=5):
-    """Scene brightness at film points (a, b) — positive-plane, lens distortion included.
+def ray_geometry(station_km, rot_ms, M, camera, a_mm, b_mm, r0_km):
+    """What the ground height does not change about the rays of film points (a, b):
 
-    Each point's ray (after removing the distortion the lens put on it) is intersected with the
-    height field by fixed-point iteration on the radius; returns brightness and the ground points.
+    q = |o|² − (o·d)² (squared distance of the ray from the Moon's centre) and the latitude,
+    longitude of the ray's point at radius r0 with their rates per km along the ray. Along a
+    near-radial ray latitude and longitude change linearly with distance over the few kilometres
+    of relief (second-order error about Δt²/2R < 2 m). All are smooth over the film, so a framelet
+    evaluates them on a coarse grid and interpolates.
     """
     ai, bi = camera.distortion.undistort(a_mm, b_mm)
-    v = np.stack([ai, bi, np.full(ai.shape, -camera.focal_mm)], -1)
-    d = (v @ rot_ms.T) @ M                                 # selenographic ray directions
-    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    v = np.stack([ai, bi, np.full(np.shape(ai), -camera.focal_mm)], -1)
+    d = (v @ rot_ms.T) @ M
+    d /= np.sqrt(np.einsum("...i,...i->...", d, d))[..., None]
     o = np.asarray(station_km, float)
     od = d @ o
-    oo = o @ o
-    r_est = np.full(ai.shape, float(np.median(ground.radius_km)), np.float64)
-    for _ in range(iterations):
-        t = -od - np.sqrt(np.maximum(od ** 2 - (oo - r_est ** 2), 0.0))
+    q = o @ o - od ** 2
+
+    def latlon(t):
         p = o + t[..., None] * d
-        lat = np.degrees(np.arcsin(p[..., 2] / np.linalg.norm(p, axis=-1)))
-        lon = np.degrees(np.arctan2(p[..., 1], p[..., 0]))
-        r_est = ground.lookup(lat, lon, ground.radius_km).astype(np.float64)
-    return ground.lookup(lat, lon, ground.brightness), p
+        return (np.degrees(np.arctan2(p[..., 2], np.hypot(p[..., 0], p[..., 1]))),
+                np.degrees(np.arctan2(p[..., 1], p[..., 0])))
+
+    t0 = -od - np.sqrt(np.maximum(r0_km ** 2 - q, 0.0))
+    lat0, lon0 = latlon(t0)
+    lat1, lon1 = latlon(t0 + 1.0)
+    return {"q": q, "lat0": lat0, "lon0": lon0, "dlat": lat1 - lat0, "dlon": lon1 - lon0}
+
+
+def cast(ground, g, r0_km, iterations=4):
+    """Brightness where the rays ``g`` (:func:`ray_geometry`, any shape) meet the height field.
+
+    Fixed-point iteration on the radius: the distance beyond the r0 sphere is
+    √(r0² − q) − √(r² − q), which moves latitude and longitude at their rates.
+    """
+    q = g["q"].astype(np.float64)
+    s0 = np.sqrt(np.maximum(r0_km ** 2 - q, 0.0))
+    r = np.full(q.shape, r0_km)
+    for _ in range(iterations):
+        dt = s0 - np.sqrt(np.maximum(r ** 2 - q, 0.0))
+        lat = g["lat0"] + g["dlat"] * dt
+        lon = g["lon0"] + g["dlon"] * dt
+        r = ground.lookup(lat, lon, ground.radius_km).astype(np.float64)
+    return ground.lookup(lat, lon, ground.brightness)
+
+
+def cast_film(ground, station_km, rot_ms, M, camera, a_mm, b_mm, iterations=4):
+    """Scene brightness at film points (a, b) — positive-plane, lens distortion included."""
+    r0 = float(np.median(ground.radius_km))
+    return cast(ground, ray_geometry(station_km, rot_ms, M, camera, a_mm, b_mm, r0), r0, iterations)
