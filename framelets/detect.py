@@ -75,8 +75,9 @@ def load_scan(path, film, scale):
     if img.shape != want:
         raise InputError(path, f"{img.shape[1]} × {img.shape[0]} pixels: expected {want[1]} × {want[0]} "
                          f"for a framelet at scale {scale:g} (25 µm per pixel at 35 mm scale ÷ scale)")
-    if float(img.std()) < 2.0:
-        raise InputError(path, f"blank framelet (gray-level standard deviation {img.std():.2f})")
+    spread = float(img[::4, ::4].std())
+    if spread < 2.0:
+        raise InputError(path, f"blank framelet (gray-level standard deviation {spread:.2f})")
     return img.astype(np.float32) / 255.0
 
 

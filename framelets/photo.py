@@ -111,7 +111,9 @@ def _format_edges(img, film, scale, index=None):
     """
     k = _px_per_mm(film, scale)
     rows, cols = img.shape
-    v = np.arange(2, rows - 3, dtype=float)
+    v = np.arange(2, rows - 3, 4, dtype=float)     # every 4th row is plenty for a first look
+    sub = img[::8, ::8]                             # levels from a subsample (16 M pixels at full scale)
+    lo_level, mid_level = np.percentile(sub, 2), np.median(sub)
     for _pass in range(2):
         found = _edges_from_rows(img, film, k, v)
         if found is None:
@@ -119,7 +121,9 @@ def _format_edges(img, film, scale, index=None):
         uL, uR = found
         off = 0.25 * k       # just outside the format, inside the notches' reach
         outside = np.minimum(img[:, max(int(uL - off), 0)], img[:, min(int(uR + off), cols - 1)])
-        dark = outside < np.percentile(img, 2) + 0.5 * (np.median(img) - np.percentile(img, 2))
+        inside = np.median(img[:, [min(int(uL + off), cols - 1), max(int(uR - off), 0)]], axis=1)
+        mid = lo_level + 0.5 * (mid_level - lo_level)
+        dark = (outside < mid) & (inside > mid)      # a notch-free row that is inside the format
         clear = np.convolve(dark.astype(float), np.ones(5) / 5, mode="same") > 0.99
         if clear.sum() < 5:
             return None
@@ -198,8 +202,9 @@ def detect_framelet(path, index, film, scale, position=None):
     # keep only the overlap strips (rows of the scan line's ends) for the registration with the
     # neighbours, so that no more than this framelet is held at full resolution
     k = _px_per_mm(film, scale)
-    band = int(np.ceil((film.margin_mm + 2.5 * (film.scan_length_mm - film.framelet_pitch_mm)) * k))
-    marks.strips = {"low": (0, img[:band].copy()), "high": (img.shape[0] - band, img[-band:].copy())}
+    band = int(np.ceil((film.margin_mm + 1.6 * (film.scan_length_mm - film.framelet_pitch_mm)) * k))
+    q = lambda x: np.round(x * 255).astype(np.uint8)   # 8 bits, as scanned: a quarter of the memory
+    marks.strips = {"low": (0, q(img[:band])), "high": (img.shape[0] - band, q(img[-band:]))}
     return marks, approx
 
 
@@ -269,7 +274,9 @@ def framelet_positions(detected, film):
     for i in sorted({r[0] for r in rows}):
         d = np.array([(r[2] - base + 500) % 1000 - 500 for r in rows if r[0] == i])
         shift = -np.median(d) * per_unit          # framelets
-        if np.all(np.abs(d) > 0.4) and np.ptp(d) < 0.4 and abs(shift - round(shift)) < 0.2 and round(shift):
+        # two numbers at least, agreeing, a whole number of framelets off, to a place on the film
+        if (d.size >= 2 and np.all(np.abs(d) > 0.4) and np.ptp(d) < 0.4 and abs(shift - round(shift)) < 0.2
+                and round(shift) and 0 <= i + round(shift) < film.n_framelets):
             out[i] = int(i + round(shift))
     return out
 
@@ -314,6 +321,7 @@ def overlap_ties(sols, film, scale, n=16, half=12):
         g = sols[j2]
         r0, hi = f.marks.strips["high"]
         _, lo = g.marks.strips["low"]
+        hi, lo = hi.astype(np.float32), lo.astype(np.float32)
         A2, t2 = g.matrix()
         A2i = np.linalg.inv(A2)
         b_lo = film.first_framelet_b_mm + g.index * film.framelet_pitch_mm

@@ -250,7 +250,7 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options):
     rot_ms = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
     station = np.array(ph["state_true"][:3])
     camera = site.camera
-    rng = np.random.default_rng([options.seed, sum(map(ord, pid)), 7])
+    rng = np.random.default_rng([options.seed, *pid.encode(), 7])   # distinct for every photo id
     # footprint → ground grid
     w, h = film.format_mm
     corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) * 1.08

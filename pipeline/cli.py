@@ -55,6 +55,13 @@ def _cmd_run(a):
     out = Path(a.out or Path("out") / a.site)
     inp = simulate(a.site, out / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
     log.info("simulated %s into %s", a.site, inp)
+    if a.from_scans:
+        from framelets.render import RenderOptions, render_site
+        from .fromscans import measure_from_scans
+        render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
+        inp, problems = measure_from_scans(inp, out / "from-scans", a.scale, seed=a.seed)
+        log.info("film reduction of the scans: %d problem(s) reported in %s", len(problems),
+                 inp / "film_reduction.json")
     opts = _reduce_opts(a)
     red = reduce_site(inp, opts)
     _print_result(red, write_outputs(red, out, opts))
@@ -187,6 +194,10 @@ def build_parser():
     s.add_argument("--out", help="output directory (default out/SITE)")
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
+    s.add_argument("--from-scans", action="store_true",
+                   help="render the framelet scans and read the photographic coordinates through the film "
+                        "reduction (features at their true pixels plus 4 m pointing noise)")
+    s.add_argument("--scale", type=float, default=1.0, help="scan resolution for --from-scans (1: 25 µm)")
     reduce_args(s)
     s.set_defaults(func=_cmd_run)
 

@@ -1,0 +1,63 @@
+"""Photographic coordinates from scans: the chain scans → film reduction → measurements.csv.
+
+Until automatic feature measuring exists, each feature's reading is its true pixel on the framelet
+(from the renderer's truth) plus pointing noise of 4 m at lunar scale; everything else — the
+framelets' transforms from their gray scales, sawteeth, format edges and overlaps — comes from the
+film reduction of the rendered scans.
+"""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from .io import MEASUREMENT_COLUMNS, read_site, write_csv, write_json
+
+POINTING_M = 4.0
+
+
+def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True):
+    """Write a site directory whose ``measurements.csv`` is read through the film reduction."""
+    from framelets.film import FilmFormat
+    from framelets.photo import reduce_photo
+    from tqdm import tqdm
+    site_dir, out_dir = Path(site_dir), Path(out_dir)
+    site = read_site(site_dir)
+    film = FilmFormat.from_camera(site.camera)
+    truth = json.loads((site_dir / "truth.json").read_text())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for f in ("site.toml", "states.csv", "camera.toml", "truth.json"):
+        shutil.copyfile(site_dir / f, out_dir / f)
+    rng = np.random.default_rng([seed, 11])
+    rows, problems, film_stats = [], [], {}
+    photos = [p for ps in site.sequences.values() for p in ps]
+    for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress):
+        pdir = site_dir / "scans" / pid
+        red = reduce_photo(pdir, film, scale, progress=False)
+        problems += [{"photo": pid, **p} for p in red.problems]
+        st = json.loads((pdir / "scan_truth.json").read_text())
+        film_stats[pid] = {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
+                           "edge_data_offset_mm": red.edge_offset_mm}
+        station = np.array(truth["photos"][pid]["state_true"][:3])
+        px_mm = film.scan_pixel_mm / film.magnification / scale
+        seen = set()
+        by_index = {f.index: f for f in red.framelets}
+        for fr in st["framelets"]:
+            sol = by_index.get(fr["index"])
+            if sol is None:
+                continue                       # a framelet the reduction could not use
+            for ft in fr["features"]:
+                if ft["feature_id"] in seen:
+                    continue                   # on two framelets (the overlap): read once
+                seen.add(ft["feature_id"])
+                x = truth["features"][ft["feature_id"]]
+                rng_km = np.linalg.norm(np.array([x["x_km"], x["y_km"], x["z_km"]]) - station)
+                sigma_mm = pointing_m * 1e-3 * site.camera.focal_mm / rng_km
+                u = ft["u_px"] + rng.normal(0, sigma_mm / px_mm)
+                v = ft["v_px"] + rng.normal(0, sigma_mm / px_mm)
+                a, b = sol.file_to_photo(np.array([u, v]))
+                if site.camera.in_format(a, b):
+                    rows.append((ft["feature_id"], pid, float(a), float(b), float(sigma_mm)))
+    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    write_json(out_dir / "film_reduction.json", {"scale": scale, "photos": film_stats, "problems": problems})
+    return out_dir, problems
