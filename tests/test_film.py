@@ -160,3 +160,21 @@ def test_framelet_out_of_order_is_flagged(rendered, film, tmp_path):
     red = reduce_photo(d, film, SCALE, progress=False)
     flagged = {p["file"] for p in red.problems if "out of order" in p["problem"]}
     assert {"framelet_13.png", "framelet_15.png"} <= flagged
+
+
+def test_framelet_in_the_wrong_direction_is_recognised(rendered, film, tmp_path):
+    import cv2
+    d = tmp_path / "A10"
+    shutil.copytree(rendered, d)
+    img = cv2.imread(str(d / "framelet_03.png"), cv2.IMREAD_GRAYSCALE)
+    cv2.imwrite(str(d / "framelet_03.png"), img[:, ::-1])          # scanned the other way
+    red = reduce_photo(d, film, SCALE, progress=False)
+    assert any(p["file"] == "framelet_03.png" and "swept toward" in p["problem"] for p in red.problems)
+    truth = json.loads((d / "scan_truth.json").read_text())["framelets"][2]
+    sol = [f for f in red.framelets if f.file == "framelet_03.png"][0]
+    assert sol.direction == -truth["direction"]
+    T = np.array(truth["pixel_to_photo"])
+    cols = sol.shape[1]
+    P = np.array([[10.0, 50.0], [2000.0, 120.0], [4000.0, 200.0]])
+    true = np.stack([cols - 1 - P[:, 0], P[:, 1]], 1) @ T[:, :2].T + T[:, 2]
+    assert np.abs(sol.file_to_photo(P) - true).max() * 1e3 < 10.0    # µm, as the other framelets
