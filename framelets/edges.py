@@ -97,7 +97,10 @@ def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, 
             if 0 <= j < t.size - 1:
                 hit = cross[:, j] & (idx < 0)
                 idx[hit] = j
-    good = (idx >= 0) & (np.abs(contrast) >= min_contrast * max(np.abs(contrast).max(), 1e-9))
+    # profiles where the edge is weak (a shadow inside a notch) locate it poorly: keep the clear ones
+    ac = np.abs(contrast)
+    good = (idx >= 0) & (ac >= min_contrast * max(ac.max(), 1e-9)) & (ac >= 0.35 * np.median(ac[idx >= 0])
+                                                                     if np.any(idx >= 0) else True)
     if good.sum() < 5:
         return None
     j = idx[good]
