@@ -41,9 +41,13 @@ regression: $(STAMP)
 regression-accept: $(STAMP)
 	$(BIN)/lunarshape regression --out $(OUT)/regression --accept
 
-## make bench: timings of the attitude fit and radii (medians), written to out/bench/
+## make bench: timings (medians) of the attitude fit and radii, and of the film reduction of one
+## full-resolution photograph against decoding its files; written to out/bench/
 bench: $(STAMP)
 	$(BIN)/python bench/bench_attitude.py --out $(OUT)/bench
+	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/film-site --seed $(SEED)
+	$(BIN)/lunarshape -q render $(OUT)/bench/film-site --photos A10 --scale 1.0 --seed $(SEED)
+	$(BIN)/python bench/bench_film.py $(OUT)/bench/film-site/scans/A10 --scale 1.0 --out $(OUT)/bench
 
 ## make accuracy: every sample site against its truth (exact and truncated times), out/accuracy/
 accuracy: $(STAMP)
