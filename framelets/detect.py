@@ -30,6 +30,7 @@ class GrayScale:
     step_levels: np.ndarray    # scan levels of the six steps (0..1)
     background: float
     note: str = ""
+    tentative: tuple = ()      # readings with one unclear segment, used only if the sequence confirms one
 
 
 @dataclass
@@ -176,8 +177,19 @@ def read_number(img, film, scale, gs):
             if sample(img, u + s * f * la, v + f * lb).mean() > thr:
                 on.add(seg)
         digits.append(SEGMENT_DIGITS.get(frozenset(on)))
-    if None in digits:
-        gs.note = f"number unreadable (segments of digit {digits.index(None) + 1} form no numeral)"
+        if digits[-1] is None:
+            # one segment unclear (a speck of dust, noise): the numerals one segment away
+            near = [d for d, segs in DIGIT_SEGMENTS.items() if len(set(segs) ^ on) == 1]
+            digits[-1] = ("?", near)
+    if any(isinstance(d, tuple) for d in digits):
+        k = [i for i, d in enumerate(digits) if isinstance(d, tuple)]
+        gs.note = f"number unreadable (segments of digit {k[0] + 1} form no numeral)"
+        if len(k) == 1:
+            cands = []
+            for c in digits[k[0]][1]:
+                dd = [d if not isinstance(d, tuple) else c for d in digits]
+                cands.append(dd[0] * 100 + dd[1] * 10 + dd[2])
+            gs.tentative = tuple(cands)
         return
     gs.number = digits[0] * 100 + digits[1] * 10 + digits[2]
     gs.number_ok = True

@@ -232,9 +232,6 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
             continue
         for n in marks.notes:
             problems.append({"file": p.name, "problem": n})
-        for g in marks.gray_scales:
-            if not g.number_ok:
-                problems.append({"file": p.name, "problem": g.note})
         detected[i] = (marks, approx)
     moved = framelet_positions(detected, film)
     for i, pos in moved.items():
@@ -244,6 +241,10 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
                                     f"not {i + 1}; reduced as framelet {pos + 1}"})
         detected[i] = detect_framelet(Path(marks.path), i, film, scale, position=pos)
     problems += check_numbers(detected, film)
+    for i, (marks, _) in sorted(detected.items()):
+        for g in marks.gray_scales:
+            if not g.number_ok:
+                problems.append({"file": Path(marks.path).name, "problem": g.note})
     red = adjust(photo_dir, detected, film, scale)
     red.problems = problems + red.problems
     return red
@@ -295,6 +296,20 @@ def check_numbers(detected, film):
         return out
     c = np.array([r[2] for r in rows])
     base = np.median(np.mod(c, 1000))
+    # a tentative reading (one unclear segment) is accepted only where the sequence confirms it
+    pitch = film.ed["unit_pitch_mm"]
+    for i, (m, approx) in sorted(detected.items()):
+        A = np.stack([approx(1.0, 0.0) - approx(0.0, 0.0), approx(0.0, 1.0) - approx(0.0, 0.0)], 1)
+        for g in m.gray_scales:
+            if not g.number_ok and g.tentative:
+                a, b = np.linalg.solve(A, g.reference_px - approx(0.0, 0.0))
+                fits = [n for n in g.tentative if abs((b / pitch - n - base + 500) % 1000 - 500) <= 0.4]
+                if len(fits) == 1:
+                    g.number, g.number_ok = fits[0], True
+                    g.note = f"number {fits[0]:03d} read with one segment unclear, confirmed by the sequence"
+                else:
+                    g.note += f"; of the numerals one segment away ({', '.join(f'{n:03d}' for n in g.tentative)}) " \
+                              f"{'none fits' if not fits else 'several fit'} the sequence"
     for m, g, ci in rows:
         d = (ci - base + 500) % 1000 - 500
         if abs(d) > 0.4:
