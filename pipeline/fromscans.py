@@ -33,6 +33,9 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
     photos = [p for ps in site.sequences.values() for p in ps]
     for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress):
         pdir = site_dir / "scans" / pid
+        if not (pdir / "scan_truth.json").exists():
+            problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
+            continue
         red = reduce_photo(pdir, film, scale, progress=False)
         problems += [{"photo": pid, **p} for p in red.problems]
         st = json.loads((pdir / "scan_truth.json").read_text())

@@ -178,3 +178,28 @@ def test_framelet_in_the_wrong_direction_is_recognised(rendered, film, tmp_path)
     P = np.array([[10.0, 50.0], [2000.0, 120.0], [4000.0, 200.0]])
     true = np.stack([cols - 1 - P[:, 0], P[:, 1]], 1) @ T[:, :2].T + T[:, 2]
     assert np.abs(sol.file_to_photo(P) - true).max() * 1e3 < 10.0    # µm, as the other framelets
+
+
+def test_measurements_from_scans(sites, tmp_path):
+    """scans → film reduction → measurements.csv: the readings scatter about the truth as the
+    pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
+    import csv
+    from pipeline.fromscans import measure_from_scans
+    d = tmp_path / "IP-5"
+    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
+    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A09", "A10", "A11"])
+    out, problems = measure_from_scans(d, tmp_path / "from-scans", SCALE, progress=False)
+    assert sum("no scans" in p["problem"] for p in problems) == 17
+    rows = list(csv.DictReader((out / "measurements.csv").open()))
+    truth = {}
+    for pid in ("A09", "A10", "A11"):
+        st = json.loads((d / "scans" / pid / "scan_truth.json").read_text())
+        for fr in st["framelets"]:
+            for f in fr["features"]:
+                truth.setdefault((f["feature_id"], pid), (f["a_mm"], f["b_mm"]))
+    err = np.array([[float(r["a_mm"]) - truth[(r["feature_id"], r["photo_id"])][0],
+                     float(r["b_mm"]) - truth[(r["feature_id"], r["photo_id"])][1]] for r in rows]) * 1e3
+    sigma_p = np.median([float(r["sigma_mm"]) for r in rows]) * 1e3      # ≈ 5.9 µm: 4 m at lunar scale
+    expected = np.hypot(sigma_p, 2.5)                                     # film error at this scale ≤ 2.5 µm
+    assert len(rows) > 300
+    assert np.sqrt(np.mean(err ** 2)) < 1.15 * expected, (np.sqrt(np.mean(err ** 2)), expected)
