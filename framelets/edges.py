@@ -26,17 +26,25 @@ class Line:
         return self.point + t[0] * self.direction
 
 
+def remap_points(field, col, row, interpolation=cv2.INTER_LINEAR):
+    """Bilinear samples of a 2-D array at float (col, row) positions of any shape.
+
+    cv2.remap takes maps under 32767 a side, so the points are laid out in rows of 4096.
+    """
+    shape = np.shape(col)
+    c = np.ravel(col).astype(np.float32)
+    r = np.ravel(row).astype(np.float32)
+    n = c.size
+    pad = (-n) % 4096
+    c = np.r_[c, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    r = np.r_[r, np.zeros(pad, np.float32)].reshape(-1, 4096)
+    out = cv2.remap(np.asarray(field, np.float32), c, r, interpolation, borderMode=cv2.BORDER_REPLICATE)
+    return out.ravel()[:n].reshape(shape)
+
+
 def sample(img, u, v):
     """Bilinear samples of ``img`` at float pixel positions (any shape)."""
-    shape = np.shape(u)
-    uu = np.ravel(u).astype(np.float32)
-    vv = np.ravel(v).astype(np.float32)
-    n = uu.size
-    pad = (-n) % 4096
-    uu = np.r_[uu, np.zeros(pad, np.float32)].reshape(-1, 4096)
-    vv = np.r_[vv, np.zeros(pad, np.float32)].reshape(-1, 4096)
-    out = cv2.remap(img, uu, vv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    return out.ravel()[:n].reshape(shape)
+    return remap_points(img, u, v)
 
 
 def fit_edge(img, p0, p1, half_width_px=6.0, step_px=0.25, n_profiles=None, end_margin=0.15,

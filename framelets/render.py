@@ -25,6 +25,7 @@ from pipeline.camera import project, rotation
 from pipeline.frames import latlon_radius, moon_stabilized_matrix
 from pipeline.io import atomic_write, read_site, write_json
 from pipeline.terrain import CraterField
+from .edges import remap_points
 from .film import FilmFormat
 from .scene import build_ground, cast, ray_geometry
 
@@ -118,16 +119,6 @@ def true_transform(film, fr, rng, deg, scale):
                                         "skew": skew, "shift_mm": shift.tolist()}
 
 
-def _remap(coarse, mu, mv):
-    """Bilinear interpolation of a coarse grid at fractional grid coordinates (flat arrays)."""
-    n = mu.size
-    pad = (-n) % 4096
-    mu = np.r_[mu, np.zeros(pad, np.float32)].reshape(-1, 4096)
-    mv = np.r_[mv, np.zeros(pad, np.float32)].reshape(-1, 4096)
-    out = cv2.remap(coarse.astype(np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.ravel()[:n].astype(np.float64)
-
-
 def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range):
     """Transmittance of the spacecraft film over a framelet's pixels (before the readout)."""
     rows, cols = shape
@@ -174,7 +165,7 @@ def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_ran
     g = {}
     for key, arr in gc.items():
         ref = float(arr.mean())      # interpolate deviations, so float32 keeps millimetres
-        g[key] = ref + _remap(arr - ref, mu, mv)
+        g[key] = ref + remap_points(arr - ref, mu, mv).astype(np.float64)
     bright = cast(ground, g, r0)
     img[lit] = (BACKGROUND + (bright - BACKGROUND) * cov[lit]).astype(np.float32)
     # edge data: bright marks on the dark strip

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from pipeline.terrain import ldem4_radius_km
+from .edges import remap_points
 
 
 @dataclass
@@ -24,16 +25,8 @@ class Ground:
 
     def lookup(self, lat_deg, lon_deg, field):
         """Bilinear sample of a grid field at points (cv2.remap; float32 maps)."""
-        shape = np.shape(lat_deg)
-        row = ((self.lat0_deg - np.ravel(lat_deg)) / self.step_deg).astype(np.float32)
-        col = ((np.ravel(lon_deg) - self.lon0_deg) / self.step_deg).astype(np.float32)
-        # cv2.remap takes maps under 32767 a side: lay the points out in rows of 4096
-        n = row.size
-        pad = (-n) % 4096
-        row = np.r_[row, np.zeros(pad, np.float32)].reshape(-1, 4096)
-        col = np.r_[col, np.zeros(pad, np.float32)].reshape(-1, 4096)
-        out = cv2.remap(field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return out.ravel()[:n].reshape(shape)
+        return remap_points(field, (np.asarray(lon_deg) - self.lon0_deg) / self.step_deg,
+                            (self.lat0_deg - np.asarray(lat_deg)) / self.step_deg)
 
 
 def _smooth_noise(shape, rng, cell):
