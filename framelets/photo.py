@@ -142,7 +142,9 @@ def _format_edges(img, film, scale, index=None):
 
 def _edges_from_rows(img, film, k, v):
     rows, cols = img.shape
-    prof = np.median(img[np.round(v).astype(int)], axis=0)
+    rows_used = np.round(v).astype(int)
+    rows_used = rows_used[np.linspace(0, rows_used.size - 1, min(rows_used.size, 96)).astype(int)]
+    prof = np.median(img[rows_used], axis=0)
     prof = np.convolve(prof, np.ones(3) / 3, mode="same")
     dark = np.percentile(prof, 3)
     bright = np.median(prof[cols // 4:3 * cols // 4])
