@@ -174,7 +174,15 @@ def read_number(img, film, scale, gs):
             la = (sa1 - sa0) * (h - t) * k * 0.3
             lb = (sb1 - sb0) * (w - t) * k * 0.3
             f = np.linspace(-1, 1, 5)
-            if sample(img, u + s * f * la, v + f * lb).mean() > thr:
+            # three lines across the stroke (±30 % of its width), five samples along each: the median
+            # along a line ignores a speck, the least of the lines ignores a scratch thinner than the stroke
+            across = 0.3 * t * k
+            horiz = abs(sa1 - sa0) < 1e-9           # segment runs along b: "across" is along a
+            levels = []
+            for o in (-across, 0.0, across):
+                du, dv = (s * o, 0.0) if horiz else (0.0, o)
+                levels.append(np.median(sample(img, u + s * f * la + du, v + f * lb + dv)))
+            if min(levels) > thr:
                 on.add(seg)
         digits.append(SEGMENT_DIGITS.get(frozenset(on)))
         if digits[-1] is None:
