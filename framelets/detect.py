@@ -31,6 +31,7 @@ class GrayScale:
     background: float
     note: str = ""
     tentative: tuple = ()      # readings with one unclear segment, used only if the sequence confirms one
+    cut_off: bool = False      # its numerals are not (wholly) on this framelet
 
 
 @dataclass
@@ -143,6 +144,17 @@ def find_gray_scales(img, film, scale, u_of_a):
         gs = GrayScale(-1, False, ref, np.array(steps), bg)
         read_number(img, film, scale, gs)
         out.append(gs)
+    # gray scales of one framelet are consecutive units: a number whose numerals are off the
+    # framelet follows from a neighbour that was read
+    for i, gs in enumerate(out):
+        if gs.cut_off:
+            for j, other in enumerate(out):
+                if other.number_ok and not other.cut_off:
+                    steps_apart = int(round((gs.reference_px[1] - other.reference_px[1]) / (e["unit_pitch_mm"] * k)))
+                    gs.number = (other.number + steps_apart) % 1000
+                    gs.number_ok = True
+                    gs.note = f"numerals off the framelet: number carried from {other.number:03d} beside it"
+                    break
     return out
 
 
@@ -161,6 +173,12 @@ def read_number(img, film, scale, gs):
     thr = gs.background + 0.5 * (gs.step_levels[0] - gs.background)
     # the numerals' positions relative to the reference point (film mm), mapped with the local scale
     ref_a, ref_b = e["gray_a_mm"], e["gray_offset_b_mm"]
+    v_first = gs.reference_px[1] - ref_b * k
+    v_last = v_first + (3 * w + 2 * e["digit_gap_mm"]) * k
+    if v_first < 2 or v_last > img.shape[0] - 3:
+        gs.cut_off = True
+        gs.note = "numerals cut off by the framelet's edge"
+        return
     digits = []
     for i in range(3):
         b_left = -ref_b + i * (w + e["digit_gap_mm"])
