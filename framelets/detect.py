@@ -244,6 +244,13 @@ def find_teeth(img, film, scale, approx_px_of_ab):
             legs.append(fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2))
         if None in legs:
             continue
+        # a leg that locked onto something else (a crater's edge inside the notch) is not at 45°
+        # to the format edge (3.5° allowed), or scatters: such a tooth is not used
+        expect = [(q1 - q0) / np.linalg.norm(q1 - q0) for q0, q1 in ((P[0], P[1]), (P[1], P[2]))]
+        if any(abs(np.cross(l.direction, e_)) > np.sin(np.radians(3.5)) for l, e_ in zip(legs, expect)):
+            continue
+        if max(l.rms_px for l in legs) > 1.5:
+            continue
         apex = legs[0].intersect(legs[1])
         if np.linalg.norm(apex - P[1]) > 0.1 * k:
             continue

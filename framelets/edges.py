@@ -117,7 +117,13 @@ def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, 
     frac = y0 / (y0 - y1)
     off = t[j] + frac * step_px
     pts = p0 + s[good, None] * d + off[:, None] * nrm
-    w = np.abs(contrast[good])
+    # weight: the contrast, less where either plateau is textured (its scatter biases the mid level)
+    if plateau is None:
+        k = max(2, t.size // 5)
+        tex = np.maximum(prof[:, :k].std(1), prof[:, -k:].std(1))
+    else:
+        tex = np.maximum(prof[:, near & (t < 0)].std(1), prof[:, near & (t > 0)].std(1))
+    w = np.abs(contrast[good]) / (1.0 + (tex[good] / np.maximum(np.abs(contrast[good]), 1e-6) / 0.05) ** 2)
     keep = np.ones(len(pts), bool)
     for _ in range(2):
         c = np.average(pts[keep], axis=0, weights=w[keep])

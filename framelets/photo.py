@@ -322,7 +322,7 @@ def check_numbers(detected, film):
     return out
 
 
-def overlap_ties(sols, film, scale, n=16, half=12):
+def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
     """Tie points between neighbouring framelets, from their common 0.14 mm of scan line.
 
     Patches of the later framelet's low rows are found in the earlier one's high rows by normalised
@@ -351,8 +351,9 @@ def overlap_ties(sols, film, scale, n=16, half=12):
             h = max(2, int((b_hi - b_lo) * _px_per_mm(film, scale) / 2) - 1)
             tpl = lo[qi[1] - h:qi[1] + h + 1, qi[0] - half:qi[0] + half + 1]
             rr = pi[1] - r0
-            win = hi[rr - h - 3:rr + h + 4, pi[0] - half - 4:pi[0] + half + 5]
-            if tpl.shape != (2 * h + 1, 2 * half + 1) or win.shape != (2 * h + 7, 2 * half + 9) or tpl.std() < 0.01:
+            win = hi[rr - h - search_v:rr + h + search_v + 1, pi[0] - half - search_u:pi[0] + half + search_u + 1]
+            if (tpl.shape != (2 * h + 1, 2 * half + 1) or win.shape != (2 * h + 2 * search_v + 1, 2 * half + 2 * search_u + 1)
+                    or tpl.std() < 0.01 or rr - h - search_v < 0):
                 continue
             cc = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
             y, x = np.unravel_index(np.argmax(cc), cc.shape)
@@ -361,7 +362,7 @@ def overlap_ties(sols, film, scale, n=16, half=12):
             dx = 0.5 * (cc[y, x - 1] - cc[y, x + 1]) / (cc[y, x - 1] - 2 * cc[y, x] + cc[y, x + 1])
             dy = 0.5 * (cc[y - 1, x] - cc[y + 1, x]) / (cc[y - 1, x] - 2 * cc[y, x] + cc[y + 1, x])
             # the template's centre q in g matches this point of f (canonical pixels)
-            pf = np.array([pi[0] - half - 4 + x + dx + half, r0 + rr - h - 3 + y + dy + h])
+            pf = np.array([pi[0] - half - search_u + x + dx + half, r0 + rr - h - search_v + y + dy + h])
             qg = np.array([qi[0], qi[1]], float)
             out.append(("tie", j, 0, pf, np.nan, (j2, qg)))
     return out
@@ -447,9 +448,15 @@ def adjust(photo_dir, detected, film, scale):
     P, _ = unpack(sol.x)
     for f, p in zip(sols, P):
         f.params = p
-    ties = overlap_ties(sols, film, scale)
-    obs += ties
-    sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+    # first a wide search (a framelet with few marks may be several pixels off), then a close one
+    n_marks = len(obs)
+    for su, sv in ((16, 8), (4, 3)):
+        ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv)
+        obs[n_marks:] = ties
+        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+        P, _ = unpack(sol.x)
+        for f, p in zip(sols, P):
+            f.params = p
     # marks that disagree with the rest (a notch leg over a shadow, a speck of dust) are dropped
     # — beyond 4 robust σ — and reported; then the adjustment is solved again without them
     rr = sol.fun[:2 * len(obs)].reshape(-1, 2)

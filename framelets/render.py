@@ -132,9 +132,12 @@ def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_ran
         tri = film.tooth_polygon(i)
         if tri[0, 1] > b_range[1] + 1 or tri[2, 1] < b_range[0] - 1:
             continue
-        s = np.sign(tri[1, 0])
         tri = tri.copy()
-        tri[[0, 2], 0] -= s * 0.05         # overlap into the format so the union has no seam
+        # overlap into the format so the union has no seam: extend the legs beyond their base
+        # along their own direction, so the visible legs stay at exactly 45°
+        for i_ in (0, 2):
+            leg = tri[i_] - tri[1]
+            tri[i_] = tri[1] + leg * (1 + 0.05 / np.linalg.norm(leg))
         pieces.append(tri)
     # the rectangle is large: its coverage from its four half-planes over the whole framelet
     U, V = np.meshgrid(np.arange(cols, dtype=float), np.arange(rows, dtype=float))
