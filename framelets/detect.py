@@ -247,7 +247,8 @@ def find_teeth(img, film, scale, approx_px_of_ab):
         # a leg that locked onto something else (a crater's edge inside the notch) is not at 45°
         # to the format edge (3.5° allowed), or scatters: such a tooth is not used
         expect = [(q1 - q0) / np.linalg.norm(q1 - q0) for q0, q1 in ((P[0], P[1]), (P[1], P[2]))]
-        if any(abs(np.cross(l.direction, e_)) > np.sin(np.radians(3.5)) for l, e_ in zip(legs, expect)):
+        if any(abs(l.direction[0] * e_[1] - l.direction[1] * e_[0]) > np.sin(np.radians(3.5))
+               for l, e_ in zip(legs, expect)):
             continue
         if max(l.rms_px for l in legs) > 1.5:
             continue
