@@ -87,24 +87,6 @@ def _px_per_mm(film, scale):
     return film.magnification * scale / film.scan_pixel_mm
 
 
-def _u_of_a(film, a, scale):
-    """Nominal canonical column of film coordinate a."""
-    return (a - film.sweep_a_mm[0]) * _px_per_mm(film, scale) - 0.5
-
-
-def detect_direction(img, film, scale):
-    """+1 if the edge data lies at high columns (sweep toward +a), −1 if at low columns."""
-    s = film.edge_side
-    ed = film.ed["rectangles_a_mm"]
-    a_mid = s * (ed[0] + ed[1]) / 2
-    cols = img.shape[1]
-    u = _u_of_a(film, a_mid, scale)
-    w = max(2, int(0.05 * _px_per_mm(film, scale)))
-    fwd = img[:, int(u) - w:int(u) + w].mean()
-    rev = img[:, cols - 1 - int(u) - w:cols - 1 - int(u) + w].mean()
-    return (1 if fwd > rev else -1), abs(fwd - rev)
-
-
 def _runs(mask):
     d = np.diff(np.r_[0, mask.astype(int), 0])
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))

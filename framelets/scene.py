@@ -135,9 +135,3 @@ def cast(ground, g, r0_km, iterations=4):
         lon = g["lon0"] + g["dlon"] * dt
         r = ground.lookup(lat, lon, ground.radius_km).astype(np.float64)
     return ground.lookup(lat, lon, ground.brightness)
-
-
-def cast_film(ground, station_km, rot_ms, M, camera, a_mm, b_mm, iterations=4):
-    """Scene brightness at film points (a, b) — positive-plane, lens distortion included."""
-    r0 = float(np.median(ground.radius_km))
-    return cast(ground, ray_geometry(station_km, rot_ms, M, camera, a_mm, b_mm, r0), r0, iterations)
