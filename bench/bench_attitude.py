@@ -49,7 +49,6 @@ def child(scale, repeats, with_baseline):
     if with_baseline:
         from scipy.optimize import least_squares
         comb = build_combinations(obs, geom)
-        free = np.array([0, 1, 2, 3, 4, 5])
 
         def fun(x):
             q, _, _ = normal_coordinates(obs, x.reshape(n_seq, 3), geom, derivatives=False)

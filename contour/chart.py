@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from geographiclib.geodesic import Geodesic  # noqa: E402
 
-from pipeline.io import save_figure, atomic_write  # noqa: E402
+from pipeline.io import save_figure  # noqa: E402
 from .depth import depth_matrix  # noqa: E402
 
 CONTOUR_INTERVAL_M = 100.0

@@ -374,7 +374,6 @@ def adjust(photo_dir, detected, film, scale):
     s = film.edge_side
     pitch = e["unit_pitch_mm"]
     sols, obs = [], []
-    order_bad = set()
     # unwrap the numbers into one running count along the photograph
     nums = [(i, g) for i, (m, _) in sorted(detected.items()) for g in m.gray_scales if g.number_ok]
     if nums:
@@ -482,7 +481,6 @@ def adjust(photo_dir, detected, film, scale):
                      "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
                      "residual_a_um": float(rr[0]), "residual_b_um": float(rr[1])})
     mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in rows])
-    tie_r = np.array([rr for o, rr in zip(obs, r) if o[0] == "tie"]).reshape(-1, 2)
     red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))))
     for kind, j, num, px, a, val in dropped:
         red.problems.append({"file": sols[j].file, "problem": f"{'sawtooth' if kind == 'tooth' else 'gray scale'} "

@@ -8,6 +8,7 @@ the same way with its standard errors. ``--accept`` records the current results 
 change.
 """
 import datetime
+import json
 import logging
 from pathlib import Path
 
@@ -17,8 +18,7 @@ from tqdm import tqdm
 from . import __version__
 from .batch import run_site, stack
 from .figure import fit_surface, mean_radius
-from .io import SAMPLES, read_toml, sample_sites, write_json
-import json
+from .io import SAMPLES, sample_sites, write_json
 
 log = logging.getLogger("lunarshape.regression")
 REGRESSION_FILE = SAMPLES / "regression.json"

@@ -11,6 +11,7 @@ Deterministic for a seed.
 """
 import shutil
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
@@ -154,7 +155,8 @@ def simulate(site, out_dir, options=SimOptions()):
         p["t_rec"] = float(t_rec)
         state_rows.append((p["id"], p["seq"], float(t_rec), *map(float, st)))
 
-    out_dir = _prepare(out_dir)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(cam_path, out_dir / "camera.toml")
     site_doc = {
         "site": site, "mission": recipe["mission"], "camera": recipe["camera"],
@@ -188,9 +190,3 @@ def simulate(site, out_dir, options=SimOptions()):
     write_json(out_dir / "truth.json", truth)
     return out_dir
 
-
-def _prepare(out_dir):
-    from pathlib import Path
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    return out_dir

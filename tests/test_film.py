@@ -126,7 +126,7 @@ def test_photo_coordinates_and_magnification(reduced, film):
         mag.append(f.magnification(film, SCALE) / t["magnification"] - 1)
     errs = np.vstack(errs) * 1e3
     assert np.sqrt(np.mean(np.square(mag))) < 1e-4
-    # at this ¼ scale a pixel is 13.9 µm on the film: measured 1.5 µm RMS (the full-scale goal is 1 µm)
+    # the 1 µm at 25 µm scans, scaled by the pixel size (4× here), is 4 µm; asserted tighter
     assert np.sqrt(np.mean(errs ** 2)) < 3.0
 
 

@@ -83,7 +83,7 @@ def test_time_correction_improves_every_site(sites):
 
 
 def test_roll_recovered_on_side_lapping_sequences(sites):
-    red, truth = sites.reduction("IP-9.2", exact=False), sites.truth("IP-9.2", exact=False)
+    red = sites.reduction("IP-9.2", exact=False)      # roll vs truth (≤ 3σ) is checked in _check_angles
     assert red.attitude.solved[:, 2].all()
     sig = red.attitude.sigma_rad()[:, 2]
     assert np.all(sig < 3e-4)
