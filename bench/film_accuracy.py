@@ -1,10 +1,17 @@
 """Film reduction against the renderer's truth, over every rendered photograph of a site.
 
-Counts gray-scale numbers read correctly / flagged / wrong (separately those whose numerals are cut
-off by the framelet edge), and the error of photographic coordinates of random test points on
-every framelet and of each framelet's magnification.
+Measures what issue 3 asks, against ``scan_truth.json``:
 
-    python bench/film_accuracy.py SITE_DIR [--scale 1.0] [--photos A01 A02 ...]
+* gray-scale numbers read correctly / flagged / wrong (separately those whose numerals are cut
+  off by the framelet edge, whose number is carried from the neighbouring gray scale);
+* sawtooth apexes and gray-scale reference points, pixel error of each detected mark;
+* photographic coordinates of random test points on every framelet, inside the format (µm at
+  spacecraft scale);
+* each framelet's magnification (relative error).
+
+Writes the totals and per-photograph figures as JSON (``--json``), with a progress bar.
+
+    python bench/film_accuracy.py SITE_DIR [--scale 1.0] [--photos A01 A02 ...] [--json FILE]
 """
 import argparse
 import json
@@ -12,11 +19,57 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io import read_site  # noqa: E402
+from pipeline.io import read_site, write_json  # noqa: E402
+
+
+def _rms(x):
+    x = np.asarray(x, float)
+    return float(np.sqrt(np.mean(x ** 2))) if x.size else float("nan")
+
+
+def photo_accuracy(pdir, film, scale, n_test=50):
+    """Errors of one photograph's film reduction against its truth (a dict of arrays and counts)."""
+    truth = json.loads((pdir / "scan_truth.json").read_text())
+    red = reduce_photo(pdir, film, scale, progress=False)
+    c = dict(on_framelet=0, correct=0, flagged=0, wrong=0, cut_off=0, cut_off_right=0)
+    tp, mags, teeth, refs, per_framelet = [], [], [], [], []
+    rng = np.random.default_rng(0)
+    for f in red.framelets:
+        t = truth["framelets"][f.index]
+        for g in f.marks.gray_scales:
+            px = f.marks.to_file_px(g.reference_px)
+            r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
+            if g.cut_off:
+                c["cut_off"] += 1
+                c["cut_off_right"] += int(g.number_ok and g.number == r["number"])
+            else:
+                c["on_framelet"] += 1
+                c["flagged" if not g.number_ok else "correct" if g.number == r["number"] else "wrong"] += 1
+            if np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]) < 20:
+                refs.append(px - [r["u_px"], r["v_px"]])
+        true_teeth = {s["number"]: s for s in t["sawteeth"]}
+        for tooth in f.marks.teeth:
+            s = true_teeth.get(tooth.number)
+            if s is not None:
+                teeth.append(f.marks.to_file_px(tooth.apex_px) - [s["u_px"], s["v_px"]])
+        T = np.array(t["pixel_to_photo"])
+        rows, cols = f.shape
+        P = np.stack([rng.uniform(0, cols - 1, n_test), rng.uniform(0, rows - 1, n_test)], 1)
+        true = P @ T[:, :2].T + T[:, 2]
+        inside = (np.abs(true) <= np.array(film.format_mm) / 2).all(1)    # points of the photograph
+        e = (f.file_to_photo(P[inside]) - true[inside]) * 1e3
+        tp.append(e)
+        per_framelet.append(_rms(e))
+        mags.append(f.magnification(film, scale) / t["magnification"] - 1)
+    return dict(counts=c, test_points_um=np.vstack(tp), magnification=np.array(mags),
+                teeth_px=np.reshape(teeth, (-1, 2)), refs_px=np.reshape(refs, (-1, 2)),
+                framelet_rms_um=np.array(per_framelet), n_framelets=len(red.framelets),
+                n_problems=len(red.problems))
 
 
 def main():
@@ -24,42 +77,39 @@ def main():
     ap.add_argument("site_dir")
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--photos", nargs="+")
+    ap.add_argument("--json", help="write the figures to this JSON file")
     a = ap.parse_args()
     site_dir = Path(a.site_dir)
     film = FilmFormat.from_camera(read_site(site_dir).camera)
-    tot = dict(photos=0, framelets=0, on_framelet=0, correct=0, flagged=0, wrong=0, cut_off=0, cut_off_right=0)
-    errs, mags = [], []
-    for pdir in sorted((site_dir / "scans").iterdir()):
-        if not (pdir / "scan_truth.json").exists() or (a.photos and pdir.name not in a.photos):
-            continue
-        truth = json.loads((pdir / "scan_truth.json").read_text())
-        red = reduce_photo(pdir, film, a.scale, progress=False)
-        tot["photos"] += 1
-        rng = np.random.default_rng(0)
-        for f in red.framelets:
-            t = truth["framelets"][f.index]
-            tot["framelets"] += 1
-            for g in f.marks.gray_scales:
-                px = f.marks.to_file_px(g.reference_px)
-                r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
-                if g.cut_off:
-                    tot["cut_off"] += 1
-                    tot["cut_off_right"] += int(g.number_ok and g.number == r["number"])
-                    continue
-                tot["on_framelet"] += 1
-                key = "flagged" if not g.number_ok else "correct" if g.number == r["number"] else "wrong"
-                tot[key] += 1
-            T = np.array(t["pixel_to_photo"])
-            rows, cols = f.shape
-            P = np.stack([rng.uniform(0, cols - 1, 50), rng.uniform(0, rows - 1, 50)], 1)
-            errs.append(f.file_to_photo(P) - (P @ T[:, :2].T + T[:, 2]))
-            mags.append(f.magnification(film, a.scale) / t["magnification"] - 1)
-    e = np.vstack(errs) * 1e3
-    print(tot)
-    print(f"numbers on the framelet read correctly: {tot['correct']}/{tot['on_framelet']}; wrong: {tot['wrong']}; "
-          f"cut off, carried correctly: {tot['cut_off_right']}/{tot['cut_off']}")
-    print(f"test points: RMS {np.sqrt(np.mean(e ** 2)):.2f} µm, p99 {np.percentile(np.abs(e), 99):.2f} µm; "
-          f"magnification error RMS {np.sqrt(np.mean(np.square(mags))):.2e}")
+    dirs = [p for p in sorted((site_dir / "scans").iterdir())
+            if (p / "scan_truth.json").exists() and (not a.photos or p.name in a.photos)]
+    res = {p.name: photo_accuracy(p, film, a.scale) for p in tqdm(dirs, desc="film accuracy", unit="photo")}
+    tot = {k: sum(r["counts"][k] for r in res.values()) for k in next(iter(res.values()))["counts"]}
+    cat = lambda key: np.concatenate([r[key] for r in res.values()])
+    tp, teeth, refs = cat("test_points_um"), cat("teeth_px"), cat("refs_px")
+    doc = {
+        "site_dir": str(site_dir), "scale": a.scale, "photos": len(res),
+        "framelets": int(sum(r["n_framelets"] for r in res.values())), "numbers": tot,
+        "test_points_rms_um": _rms(tp), "test_points_p99_um": float(np.percentile(np.abs(tp), 99)),
+        "worst_framelet_rms_um": float(np.nanmax(cat("framelet_rms_um"))),
+        "magnification_rms": _rms(cat("magnification")),
+        "sawteeth_n": len(teeth), "sawteeth_rms_px": [_rms(teeth[:, 0]), _rms(teeth[:, 1])],
+        "sawteeth_p99_px": float(np.percentile(np.hypot(*teeth.T), 99)),
+        "references_n": len(refs), "references_rms_px": [_rms(refs[:, 0]), _rms(refs[:, 1])],
+        "per_photo": {pid: {"test_points_rms_um": _rms(r["test_points_um"]), "sawteeth_rms_px": _rms(r["teeth_px"]),
+                            "magnification_rms": _rms(r["magnification"]), "problems": r["n_problems"],
+                            **r["counts"]} for pid, r in res.items()},
+    }
+    if a.json:
+        write_json(a.json, doc)
+    print(f"{doc['photos']} photographs, {doc['framelets']} framelets")
+    print(f"numbers on the framelet read correctly: {tot['correct']}/{tot['on_framelet']}; flagged "
+          f"{tot['flagged']}; wrong: {tot['wrong']}; cut off, carried correctly: {tot['cut_off_right']}/{tot['cut_off']}")
+    print(f"sawteeth: {len(teeth)} apexes, RMS u {doc['sawteeth_rms_px'][0]:.3f} v {doc['sawteeth_rms_px'][1]:.3f} px "
+          f"(p99 {doc['sawteeth_p99_px']:.3f}); gray-scale references: {len(refs)}, RMS u "
+          f"{doc['references_rms_px'][0]:.3f} v {doc['references_rms_px'][1]:.3f} px")
+    print(f"test points: RMS {doc['test_points_rms_um']:.2f} µm, p99 {doc['test_points_p99_um']:.2f} µm, worst framelet "
+          f"{doc['worst_framelet_rms_um']:.2f} µm; magnification error RMS {doc['magnification_rms']:.2e}")
 
 
 if __name__ == "__main__":

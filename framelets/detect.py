@@ -203,15 +203,23 @@ def read_number(img, film, scale, gs):
     gs.number_ok = True
 
 
-def find_teeth(img, film, scale, approx_px_of_ab):
+def find_teeth(img, film, scale, approx_px_of_ab, b_axis_px=(0.0, 1.0), edge_width_px=0.0):
     """Sub-pixel apexes of the sawteeth inside a canonical framelet.
 
     ``approx_px_of_ab(a, b)`` gives approximate canonical pixels (from the gray scales and format
-    edges); each notch's two legs are fitted as straight edges and intersected.
+    edges); ``b_axis_px`` is the direction of +b in the image, and ``edge_width_px`` the width of
+    an edge's ramp, both from the long format edges. Each
+    notch's legs are first fitted freely, to check they are notch legs (45° to the format edge,
+    straight); then each leg's offset is fitted with its course fixed at the notch's known shape
+    carried by the framelet's rotation (legs of 0.7 mm beside textured terrain fix their offset to a
+    few hundredths of a pixel but their angle only to a few mrad, which would move the apex by
+    0.2 px), and the apex is where they meet.
     """
     k = _px_per_mm(film, scale)
     out = []
     rows, cols = img.shape
+    e_b = np.asarray(b_axis_px, float) / np.linalg.norm(b_axis_px)
+    e_a = np.array([e_b[1], -e_b[0]])          # canonical columns run toward +a
     for i in range(len(film.sawteeth)):
         n = int(film.sawteeth[i, 0])
         tri = film.tooth_polygon(i)
@@ -221,21 +229,32 @@ def find_teeth(img, film, scale, approx_px_of_ab):
         # wide enough for the first map's error in v (a few pixels); the legs' other ends are
         # 20 % of their length away, so the profiles never reach the opposite leg
         hw = max(4.0, 0.07 * k)
-        legs = []
-        for q0, q1 in ((P[0], P[1]), (P[1], P[2])):
-            legs.append(fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2))
+        ends = ((P[0], P[1]), (P[1], P[2]))
+        legs = [fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2) for q0, q1 in ends]
         if None in legs:
             continue
         # a leg that locked onto something else (a crater's edge inside the notch) is not at 45°
-        # to the format edge (3.5° allowed), or scatters: such a tooth is not used
-        expect = [(q1 - q0) / np.linalg.norm(q1 - q0) for q0, q1 in ((P[0], P[1]), (P[1], P[2]))]
-        if any(abs(l.direction[0] * e_[1] - l.direction[1] * e_[0]) > np.sin(np.radians(3.5))
+        # to the format edge (1° allowed: true legs come within a few mrad), or scatters: such a tooth is not used
+        expect = []
+        for j0, j1 in ((0, 1), (1, 2)):
+            d_ab = tri[j1] - tri[j0]
+            d = d_ab[0] * e_a + d_ab[1] * e_b
+            expect.append(d / np.linalg.norm(d))
+        if any(abs(l.direction[0] * e_[1] - l.direction[1] * e_[0]) > np.sin(np.radians(1.0))
                for l, e_ in zip(legs, expect)):
             continue
-        if max(l.rms_px for l in legs) > 1.5:
+        # a leg over a shadow inside the notch follows the shadow's ragged edge: it scatters, and
+        # its ramp is not the blur's (the format edges' width)
+        if max(l.rms_px for l in legs) > 0.6 or min(l.width_px for l in legs) < 0.5 * edge_width_px:
             continue
-        apex = legs[0].intersect(legs[1])
+        # the same stretch of leg, on the free line, with the known course
+        fixed = [fit_edge(img, l.point + ((q0 - l.point) @ e_) * e_, l.point + ((q1 - l.point) @ e_) * e_,
+                          half_width_px=4.0, end_margin=0.2, direction=e_)
+                 for l, e_, (q0, q1) in zip(legs, expect, ends)]
+        if None in fixed:
+            continue
+        apex = fixed[0].intersect(fixed[1])
         if np.linalg.norm(apex - P[1]) > 0.1 * k:
             continue
-        out.append(Tooth(n, apex, max(legs[0].rms_px, legs[1].rms_px)))
+        out.append(Tooth(n, apex, max(fixed[0].rms_px, fixed[1].rms_px)))
     return out

@@ -48,16 +48,19 @@ def sample(img, u, v):
 
 
 def fit_edge(img, p0, p1, half_width_px=6.0, step_px=0.25, n_profiles=None, end_margin=0.15,
-             min_contrast=0.05, refine_half_width_px=None, positions=None):
+             min_contrast=0.05, refine_half_width_px=None, positions=None, direction=None):
     """Fit the straight edge expected between points p0 and p1 (pixel coordinates).
 
     Profiles run along the normal (left of p0 → p1) over ±``half_width_px``; a second pass samples
     profiles centred on the first line (±``refine_half_width_px``, default half of the first), so the
     plateaus either side are balanced. ``positions`` (fractions 0..1 along p0 → p1) restricts the
-    profiles to stretches where the edge is known to be clear. Returns a :class:`Line` or None when
-    too few profiles show an edge.
+    profiles to stretches where the edge is known to be clear. ``direction`` (a unit vector) fixes
+    the line's course, known from elsewhere, so that only its offset is fitted: on a short edge
+    beside texture the offset is far better determined than the angle. Returns a :class:`Line` or
+    None when too few profiles show an edge.
     """
-    first = _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, min_contrast, positions)
+    first = _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, min_contrast, positions,
+                           direction=direction)
     if first is None:
         return None
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
@@ -69,12 +72,12 @@ def fit_edge(img, p0, p1, half_width_px=6.0, step_px=0.25, n_profiles=None, end_
     # texture on either side moves the mid level little
     inner = max(1.2, 1.3 * first.width_px)
     second = _fit_edge_once(img, q0, q1, max(hw, inner + 2.0), step_px, n_profiles, end_margin,
-                            min_contrast, positions, plateau=(inner, inner + 1.5))
+                            min_contrast, positions, plateau=(inner, inner + 1.5), direction=direction)
     return second or first
 
 
 def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, min_contrast, positions=None,
-                   plateau=None):
+                   plateau=None, direction=None):
     p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
     d = p1 - p0
     L = np.linalg.norm(d)
@@ -124,12 +127,15 @@ def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, 
     else:
         tex = np.maximum(prof[:, near & (t < 0)].std(1), prof[:, near & (t > 0)].std(1))
     w = np.abs(contrast[good]) / (1.0 + (tex[good] / np.maximum(np.abs(contrast[good]), 1e-6) / 0.05) ** 2)
-    keep = np.ones(len(pts), bool)
+    keep = _robust_start(s[good], off, direction is not None and abs(np.asarray(direction) @ nrm) < 1e-9)
     for _ in range(2):
         c = np.average(pts[keep], axis=0, weights=w[keep])
-        X = (pts[keep] - c) * np.sqrt(w[keep])[:, None]
-        _, _, Vt = np.linalg.svd(X, full_matrices=False)
-        dirn = Vt[0]
+        if direction is None:
+            X = (pts[keep] - c) * np.sqrt(w[keep])[:, None]
+            _, _, Vt = np.linalg.svd(X, full_matrices=False)
+            dirn = Vt[0]
+        else:
+            dirn = np.asarray(direction, float)
         res = (pts - c) @ np.array([-dirn[1], dirn[0]])
         scale = 1.4826 * np.median(np.abs(res[keep])) + 1e-6
         keep = np.abs(res) < 3 * scale + 0.05
@@ -141,3 +147,27 @@ def _fit_edge_once(img, p0, p1, half_width_px, step_px, n_profiles, end_margin, 
     slope = np.abs(np.diff(prof[good], axis=1)).max(1) / step_px
     width = float(np.median(np.abs(contrast[good]) / np.maximum(slope, 1e-9)))
     return Line(c, dirn, rms, int(keep.sum()), width)
+
+
+def _robust_start(s, off, parallel_fixed=False):
+    """Inliers for the first line fit: Theil–Sen on the crossings' offsets from the expected line.
+
+    A least-squares start would be tilted by a cluster of wrong crossings (the rim of a shadow
+    beside a format edge) and the rejection that follows might then keep the wrong ones; the median
+    of pairwise slopes tolerates up to ~29 % of them. ``parallel_fixed``: the course is fixed along
+    the expected line, so only the offset's median is needed.
+    """
+    if parallel_fixed or len(s) < 5:
+        slope = 0.0
+    else:
+        sub = np.linspace(0, len(s) - 1, min(len(s), 200)).astype(int)
+        i, j = np.triu_indices(sub.size, 1)
+        ds = s[sub][j] - s[sub][i]
+        ok = np.abs(ds) > 0.1 * (s.max() - s.min() + 1e-9)
+        slope = float(np.median((off[sub][j] - off[sub][i])[ok] / ds[ok])) if ok.any() else 0.0
+    r = off - slope * s
+    r = r - np.median(r)
+    scale = 1.4826 * np.median(np.abs(r)) + 1e-6
+    keep = np.abs(r) < 3 * scale + 0.05
+    return keep if keep.sum() >= 5 else np.ones(len(s), bool)
+

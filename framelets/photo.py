@@ -140,6 +140,35 @@ def _format_edges(img, film, scale, index=None):
     return direction, lines
 
 
+def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
+    """The two long format edges fitted on the rows clear of their own side's notches.
+
+    The first fit takes rows where both sides look dark just outside the format; near a notch's
+    base its leg runs off at 45° within the profiles' reach and tilts the line by mrad. Here the
+    notches' rows come from the tooth table through the first map (``approx``), widened by
+    ``margin_mm`` for its error. A side with too few clear rows keeps its first fit.
+    """
+    k = _px_per_mm(film, scale)
+    rows = img.shape[0]
+    v = np.arange(2.0, rows - 2.0)
+    d = film.tooth_depth_mm + margin_mm
+    out = []
+    for side, line in zip((-1.0, 1.0), lines):
+        teeth = film.sawteeth[np.sign(film.sawteeth[:, 1]) == side]
+        a_edge = side * film.format_edge_a_mm
+        lo = np.array([approx(a_edge, b - d)[1] for b in teeth[:, 2]])
+        hi = np.array([approx(a_edge, b + d)[1] for b in teeth[:, 2]])
+        notch = ((v[:, None] >= lo[None, :]) & (v[:, None] <= hi[None, :])).any(1)
+        if (~notch).sum() < max(20, 0.05 * k):
+            out.append(line)
+            continue
+        u_at = lambda vv: line.point[0] + (vv - line.point[1]) * line.direction[0] / line.direction[1]
+        new = fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, 0.1 * k),
+                       positions=v[~notch] / (rows - 1), end_margin=0.0)
+        out.append(new if new is not None else line)
+    return tuple(out)
+
+
 def _edges_from_rows(img, film, k, v):
     rows, cols = img.shape
     rows_used = np.round(v).astype(int)
@@ -179,28 +208,36 @@ def detect_framelet(path, index, film, scale, position=None):
     if direction < 0:
         img = img[:, ::-1].copy()
         left, right = right, left
-        left.point = np.array([cols - 1 - left.point[0], left.point[1]])
-        right.point = np.array([cols - 1 - right.point[0], right.point[1]])
+        for line in (left, right):       # mirrored: the point and the course
+            line.point = np.array([cols - 1 - line.point[0], line.point[1]])
+            line.direction = np.array([-line.direction[0], line.direction[1]])
     expected = Framelet(index, film.first_framelet_b_mm + index * film.framelet_pitch_mm,
                         film.first_direction * (1 if index % 2 == 0 else -1)).direction
     marks = FrameletMarks(str(path), index, direction, img.shape)
-    marks.format_edges = (left, right)
     if direction != expected:
         marks.notes.append(f"swept toward {'+' if direction > 0 else '−'}a, expected "
                            f"{'+' if expected > 0 else '−'}a for framelet {index + 1}: direction taken from the scan")
     v0 = (img.shape[0] - 1) / 2
-    uL = left.point[0] + (v0 - left.point[1]) * left.direction[0] / left.direction[1]
-    uR = right.point[0] + (v0 - right.point[1]) * right.direction[0] / right.direction[1]
-    kk = (uR - uL) / (2 * film.format_edge_a_mm)
-    marks.gray_scales = find_gray_scales(img, film, scale, lambda a: (uL + uR) / 2 + a * kk)
     pos = index if position is None else position
     marks.index = pos
-    b_start = film.first_framelet_b_mm + pos * film.framelet_pitch_mm
-    b_mid = b_start + film.scan_length_mm / 2
+    b_mid = film.first_framelet_b_mm + pos * film.framelet_pitch_mm + film.scan_length_mm / 2
 
-    def approx(a, b):
-        return np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
-    marks.teeth = find_teeth(img, film, scale, approx)
+    def first_map(left, right):
+        """Film (a, b) → canonical pixels, from the format edges and the framelet's place."""
+        uL = left.point[0] + (v0 - left.point[1]) * left.direction[0] / left.direction[1]
+        uR = right.point[0] + (v0 - right.point[1]) * right.direction[0] / right.direction[1]
+        kk = (uR - uL) / (2 * film.format_edge_a_mm)
+        return lambda a, b: np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
+
+    # with rows and b now related, the format edges again on rows clear of each side's notches
+    left, right = _refit_format_edges(img, film, scale, first_map(left, right), (left, right))
+    marks.format_edges = (left, right)
+    approx = first_map(left, right)
+    marks.gray_scales = find_gray_scales(img, film, scale, lambda a: approx(a, b_mid)[0])
+    # +b in the image: the long format edges' common course (both run along b)
+    e_b = sum(l.n * l.direction * np.sign(l.direction[1]) for l in (left, right))
+    marks.teeth = find_teeth(img, film, scale, approx, b_axis_px=e_b,
+                             edge_width_px=min(left.width_px, right.width_px))
     # keep only the overlap strips (rows of the scan line's ends) for the registration with the
     # neighbours, so that no more than this framelet is held at full resolution
     k = _px_per_mm(film, scale)

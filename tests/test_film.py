@@ -108,9 +108,11 @@ def test_mark_positions_against_truth(reduced):
             s = [s for s in t["sawteeth"] if s["number"] == tooth.number][0]
             teeth.append(f.marks.to_file_px(tooth.apex_px) - [s["u_px"], s["v_px"]])
     ref, teeth = np.array(ref), np.array(teeth)
-    # measured at this ¼ scale (see the issue note): reference points ~0.1 px, sawteeth ~0.5 px
+    # at this ¼ scale the blur and the notch legs are 4× shorter in pixels with the same noise:
+    # measured over three photographs 0.07–0.1 px for both (0.06 px at full scale); asserted with
+    # room for a photograph's scatter
     assert np.sqrt(np.mean(ref ** 2)) < 0.15
-    assert np.median(np.hypot(*teeth.T)) < 0.6
+    assert np.sqrt(np.mean(teeth ** 2)) < 0.2
 
 
 def test_photo_coordinates_and_magnification(reduced, film):
@@ -122,7 +124,9 @@ def test_photo_coordinates_and_magnification(reduced, film):
         T = np.array(t["pixel_to_photo"])
         rows, cols = f.shape
         P = np.stack([rng.uniform(0, cols - 1, 100), rng.uniform(0, rows - 1, 100)], 1)
-        errs.append(f.file_to_photo(P) - (P @ T[:, :2].T + T[:, 2]))
+        true = P @ T[:, :2].T + T[:, 2]
+        inside = (np.abs(true) <= np.array(film.format_mm) / 2).all(1)     # points of the photograph
+        errs.append(f.file_to_photo(P[inside]) - true[inside])
         mag.append(f.magnification(film, SCALE) / t["magnification"] - 1)
     errs = np.vstack(errs) * 1e3
     assert np.sqrt(np.mean(np.square(mag))) < 1e-4
