@@ -65,6 +65,18 @@ class FrameletSolution:
         x, y = self.params[:2]
         return film.scan_pixel_mm / scale / np.hypot(x, y)
 
+    def photo_jacobian(self, p):
+        """∂(a, b)/∂(x, y, skew, t_a, t_b) of file pixels ``p`` (…, 2): shape (…, 2, 5)."""
+        p = np.asarray(p, float).copy()
+        if self.direction < 0:
+            p[..., 0] = self.shape[1] - 1 - p[..., 0]
+        d0, d1 = p[..., 0] - self.centre_px[0], p[..., 1] - self.centre_px[1]
+        x, y, sk = self.params[:3]
+        one, zero = np.ones_like(d0), np.zeros_like(d0)
+        ja = np.stack([d0 + sk * d1, -d1, x * d1, one, zero], -1)
+        jb = np.stack([d1, d0 + sk * d1, y * d1, zero, one], -1)
+        return np.stack([ja, jb], -2)
+
 
 @dataclass
 class PhotoReduction:
@@ -75,6 +87,39 @@ class PhotoReduction:
     edge_offset_mm: float = float("nan")
     rms_um: float = float("nan")
     n_ties: int = 0
+    # covariance (mm², per parameter) of every framelet's (x, y, skew, t_a, t_b), framelet after
+    # framelet in the order of ``framelets``, then the edge-data offset: from the adjustment
+    covariance: np.ndarray = None
+    sigma0: float = float("nan")      # unit-weight σ of the adjustment's normalised residuals
+    sigma_um: dict = field(default_factory=dict)   # σ of each kind of observation, estimated
+
+    def reading_covariance(self, framelet_index, u_px, v_px):
+        """Covariance (mm²) of the photo coordinates of readings on one framelet, from the errors
+        of its adjusted transform: shape (n, 2, 2) for n readings (u_px, v_px arrays).
+
+        Readings on one framelet share these errors, and framelets of one photograph share them
+        through the adjustment: :meth:`film_factor` gives the whole correlated part.
+        """
+        F, C = self.film_factor([(framelet_index, u_px, v_px)])
+        J = F.reshape(-1, 2, F.shape[1])
+        return np.einsum("nip,pq,njq->nij", J, C, J)
+
+    def film_factor(self, readings):
+        """The film reduction's share of the readings' covariance as a factor F C Fᵀ.
+
+        ``readings``: (framelet index, u_px array, v_px array) groups; returns F of shape
+        (2 · n readings, n parameters) — rows a, b per reading, in the order given — and C.
+        """
+        pos = {f.index: j for j, f in enumerate(self.framelets)}
+        blocks = []
+        n_par = self.covariance.shape[0]
+        for fi, u, v in readings:
+            j = pos[fi]
+            Jr = self.framelets[j].photo_jacobian(np.stack([np.atleast_1d(u), np.atleast_1d(v)], -1))
+            F = np.zeros((Jr.shape[0], 2, n_par))
+            F[:, :, 5 * j:5 * j + 5] = Jr
+            blocks.append(F.reshape(-1, n_par))
+        return np.vstack(blocks) if blocks else np.zeros((0, n_par)), self.covariance
 
     def to_photo(self, framelet_index, u_px, v_px):
         """Photographic coordinates (mm) of a reading on a framelet (its file's own pixels)."""
@@ -375,7 +420,11 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
         g = sols[j2]
         r0, hi = f.marks.strips["high"]
         _, lo = g.marks.strips["low"]
-        hi, lo = hi.astype(np.float32), lo.astype(np.float32)
+        # the re-recording dims each framelet toward its long edges — in the overlap, opposite ways
+        # in the two — which would shift the correlation peak across the strip: divide it out,
+        # row by row (the scene's row means are the same in both)
+        hi, lo = (x.astype(np.float32) / np.maximum(x.mean(1, keepdims=True, dtype=np.float64), 1.0).astype(np.float32)
+                  for x in (hi, lo))
         A2, t2 = g.matrix()
         A2i = np.linalg.inv(A2)
         b_lo = film.first_framelet_b_mm + g.index * film.framelet_pitch_mm
@@ -449,6 +498,11 @@ def adjust(photo_dir, detected, film, scale):
     def unpack(x):
         return x[:5 * nf].reshape(nf, 5), x[5 * nf]
 
+    # σ of each kind of observation (µm at spacecraft scale): 1 µm to start with, then estimated
+    # from the residuals (variance components), so that ties across a narrow overlap and sharp
+    # marks each count for what they are worth
+    sig = {"tooth": 1.0, "ref": 1.0, "edge": 1.0, "tie": 1.0}
+
     def resid(x):
         P, off = unpack(x)
         r = []
@@ -457,8 +511,9 @@ def adjust(photo_dir, detected, film, scale):
             d = px - sols[j].centre_px
             pa = xx * d[0] + (sk * xx - yy) * d[1] + ta
             pb = yy * d[0] + (sk * yy + xx) * d[1] + tb
+            w = 1e3 / sig[kind]                   # mm → normalised
             if kind == "edge":
-                r += [pa - a, 0.0]
+                r += [(pa - a) * w, 0.0]
                 continue
             if kind == "tie":
                 j2, q = val
@@ -466,15 +521,19 @@ def adjust(photo_dir, detected, film, scale):
                 d2 = q - sols[j2].centre_px
                 qa = xx2 * d2[0] + (sk2 * xx2 - yy2) * d2[1] + ta2
                 qb = yy2 * d2[0] + (sk2 * yy2 + xx2) * d2[1] + tb2
-                r += [pa - qa, pb - qb]
+                r += [(pa - qa) * w, (pb - qb) * w]
                 continue
             b = val if kind == "tooth" else off + val * pitch
-            r += [pa - a, pb - b]
+            r += [(pa - a) * w, (pb - b) * w]
         # weak priors: skew 0 ± 1e-3 and rotation 0 ± 5e-3 (the re-recording is nearly square-on),
-        # so that a framelet with few marks stays determined; µm-equivalent weights
+        # so that a framelet with few marks stays determined
         for xx, yy, sk, ta, tb in P:
-            r += [sk / 1e-3 * 1e-3, yy / np.hypot(xx, yy) / 5e-3 * 1e-3]
-        return np.array(r) * 1e3      # µm
+            r += [sk / 1e-3, yy / np.hypot(xx, yy) / 5e-3]
+        return np.array(r)
+
+    def residuals_um(sol):
+        """(n_obs, 2) residuals in µm of the current observations."""
+        return sol.fun[:2 * len(obs)].reshape(-1, 2) * np.array([sig[o[0]] for o in obs])[:, None]
 
     x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
     ties = []
@@ -495,7 +554,7 @@ def adjust(photo_dir, detected, film, scale):
             f.params = p
     # marks that disagree with the rest (a notch leg over a shadow, a speck of dust) are dropped
     # — beyond 4 robust σ — and reported; then the adjustment is solved again without them
-    rr = sol.fun[:2 * len(obs)].reshape(-1, 2)
+    rr = residuals_um(sol)
     kinds = np.array([o[0] for o in obs])
     mag = np.hypot(rr[:, 0], rr[:, 1])
     sigma = 1.4826 * np.median(mag[kinds != "edge"]) / 1.1774 + 1e-3
@@ -504,10 +563,26 @@ def adjust(photo_dir, detected, film, scale):
     if dropped:
         obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
         sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+    # variance components: each kind's σ from its residuals, the redundancy shared out evenly
+    # (Helmert's estimate, simplified); three rounds converge to a few per cent
+    for _ in range(3):
+        kinds = np.array([o[0] for o in obs])
+        rr = sol.fun[:2 * len(obs)].reshape(-1, 2)
+        share = max(sol.fun.size - sol.x.size, 1) / sol.fun.size
+        for kind in sig:
+            m = kinds == kind
+            if m.sum() >= 5:
+                r2 = rr[m, 0] ** 2 if kind == "edge" else rr[m].ravel() ** 2
+                sig[kind] = float(np.clip(sig[kind] * np.sqrt(r2.mean() / share), 0.05, 50.0))
+        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
     P, off = unpack(sol.x)
     for f, p in zip(sols, P):
         f.params = p
-    r = sol.fun[:2 * len(obs)].reshape(-1, 2)
+    # the parameters' covariance, scaled by the unit-weight variance (≈ 1 after the components)
+    dof = max(sol.fun.size - sol.x.size, 1)
+    sigma0 = float(np.sqrt(np.sum(sol.fun ** 2) / dof))
+    cov = sigma0 ** 2 * np.linalg.pinv(sol.jac.T @ sol.jac)
+    r = residuals_um(sol)
     rows = []
     for (kind, j, num, px, a, val), rr in zip(obs, r):
         if kind in ("edge", "tie"):
@@ -518,7 +593,8 @@ def adjust(photo_dir, detected, film, scale):
                      "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
                      "residual_a_um": float(rr[0]), "residual_b_um": float(rr[1])})
     mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in rows])
-    red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))))
+    red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))),
+                         covariance=cov, sigma0=sigma0, sigma_um=dict(sig))
     for kind, j, num, px, a, val in dropped:
         red.problems.append({"file": sols[j].file, "problem": f"{'sawtooth' if kind == 'tooth' else 'gray scale'} "
                              f"{num} disagrees with the other marks by more than 4 σ ({4 * sigma:.1f} µm): not used"})

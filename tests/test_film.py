@@ -7,7 +7,7 @@ import pytest
 
 from framelets.detect import SEGMENT_DIGITS
 from framelets.film import DIGIT_SEGMENTS, FilmFormat
-from framelets.photo import reduce_photo
+from framelets.photo import FrameletSolution, reduce_photo
 from framelets.render import RenderOptions, halfplane_coverage, render_site
 from pipeline.camera import load_camera
 from pipeline.io import SAMPLES
@@ -132,6 +132,43 @@ def test_photo_coordinates_and_magnification(reduced, film):
     assert np.sqrt(np.mean(np.square(mag))) < 1e-4
     # the issue's 1 µm at 25 µm scans, scaled by the pixel size (4× here), is 4 µm; asserted tighter
     assert np.sqrt(np.mean(errs ** 2)) < 3.0
+
+
+def test_photo_jacobian_matches_finite_differences():
+    for direction in (1, -1):
+        f = FrameletSolution(0, "f", direction, (240, 4200), np.array([3.4e-3, 2e-6, 2e-4, 1.5, -7.0]),
+                             np.array([2100.0, 120.0]))
+        P = np.array([[10.0, 5.0], [4000.0, 230.0], [2100.0, 120.0]])
+        J = f.photo_jacobian(P)
+        x0 = f.params.copy()
+        for i, h in enumerate((1e-6, 1e-6, 1e-4, 1e-3, 1e-3)):     # bilinear: central differences exact
+            f.params = x0 + h * np.eye(5)[i]
+            up = f.file_to_photo(P)
+            f.params = x0 - h * np.eye(5)[i]
+            dn = f.file_to_photo(P)
+            f.params = x0
+            np.testing.assert_allclose(J[:, :, i], (up - dn) / (2 * h), rtol=1e-6, atol=1e-9)
+
+
+def test_film_covariance_predicts_the_errors(reduced, film):
+    """The adjustment's covariance (variance components per kind of mark) against the true errors
+    of test points: measured z RMS 1.3–1.5 at both scales (errors shared by a mark's kind are not in
+    the model); asserted within a factor 2 either way."""
+    red, truth = reduced
+    z = []
+    rng = np.random.default_rng(1)
+    for f in red.framelets:
+        T = np.array(truth["framelets"][f.index]["pixel_to_photo"])
+        rows, cols = f.shape
+        P = np.stack([rng.uniform(0, cols - 1, 40), rng.uniform(0, rows - 1, 40)], 1)
+        true = P @ T[:, :2].T + T[:, 2]
+        inside = (np.abs(true) <= np.array(film.format_mm) / 2).all(1)
+        C = red.reading_covariance(f.index, P[inside, 0], P[inside, 1])
+        e = f.file_to_photo(P[inside]) - true[inside]
+        z.append(e / np.sqrt(np.stack([C[:, 0, 0], C[:, 1, 1]], 1)))
+    z_rms = np.sqrt(np.mean(np.vstack(z) ** 2))
+    assert 0.5 < z_rms < 2.0, z_rms
+    assert 0.5 < red.sigma0 < 1.5
 
 
 def test_bad_framelets_are_reported_and_the_rest_processed(rendered, film, tmp_path):
