@@ -12,6 +12,7 @@ Measures what issue 3 asks, against ``scan_truth.json``:
 Writes the totals and per-photograph figures as JSON (``--json``), with a progress bar.
 
     python bench/film_accuracy.py SITE_DIR [--scale 1.0] [--photos A01 A02 ...] [--json FILE]
+                                  [--camera lo-high-610mm]   (scans rendered with render --camera)
 """
 import argparse
 import json
@@ -24,7 +25,8 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io import read_site, write_json  # noqa: E402
+from pipeline.camera import load_camera  # noqa: E402
+from pipeline.io import SAMPLES, read_site, write_json  # noqa: E402
 
 
 def _rms(x):
@@ -78,10 +80,13 @@ def main():
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--photos", nargs="+")
     ap.add_argument("--json", help="write the figures to this JSON file")
+    ap.add_argument("--camera", help="a camera of samples/cameras other than the site's: SITE_DIR/scans-<camera>")
     a = ap.parse_args()
     site_dir = Path(a.site_dir)
-    film = FilmFormat.from_camera(read_site(site_dir).camera)
-    dirs = [p for p in sorted((site_dir / "scans").iterdir())
+    camera = load_camera(SAMPLES / "cameras" / f"{a.camera}.toml") if a.camera else read_site(site_dir).camera
+    film = FilmFormat.from_camera(camera)
+    scans = site_dir / (f"scans-{a.camera}" if a.camera else "scans")
+    dirs = [p for p in sorted(scans.iterdir())
             if (p / "scan_truth.json").exists() and (not a.photos or p.name in a.photos)]
     res = {p.name: photo_accuracy(p, film, a.scale) for p in tqdm(dirs, desc="film accuracy", unit="photo")}
     tot = {k: sum(r["counts"][k] for r in res.values()) for k in next(iter(res.values()))["counts"]}

@@ -34,6 +34,7 @@ class Framelet:
     index: int          # 0-based, in order of film advance (increasing b)
     b_start_mm: float   # b where its scan line starts
     direction: int      # +1: the sweep (image columns) runs toward +a; −1 toward −a
+    subframe: int = 0   # which subframe of the re-recording (the high-resolution photo has three)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,7 @@ class FilmFormat:
     tooth_depth_mm: float
     format_edge_a_mm: float
     ed: dict                   # the [edge_data] table
+    subframes: int = 1         # re-recorded in this many subframes of consecutive framelets
 
     @classmethod
     def from_camera(cls, camera):
@@ -67,12 +69,14 @@ class FilmFormat:
                    +1 if f["first_sweep"] == "+a" else -1, float(f["nominal_magnification"]),
                    float(f["framelet_margin_mm"]), float(f["scan_pixel_mm"]),
                    +1 if f["edge_data_side"] == "+a" else -1, teeth, float(st["depth_mm"]),
-                   float(st["format_edge_a_mm"]), dict(ed))
+                   float(st["format_edge_a_mm"]), dict(ed), int(f.get("subframes", 1)))
 
     # ------------------------------------------------------------------ readout
     def framelets(self):
+        per = -(-self.n_framelets // self.subframes)       # framelets per subframe, rounded up
         return [Framelet(k, self.first_framelet_b_mm + k * self.framelet_pitch_mm,
-                         self.first_direction * (1 if k % 2 == 0 else -1)) for k in range(self.n_framelets)]
+                         self.first_direction * (1 if k % 2 == 0 else -1), k // per)
+                for k in range(self.n_framelets)]
 
     def framelet_shape_px(self, scale=1.0):
         """(rows, cols) of a framelet scan at the nominal magnification; ``scale`` < 1 for small fixtures."""

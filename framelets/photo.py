@@ -208,7 +208,9 @@ def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
             out.append(line)
             continue
         u_at = lambda vv: line.point[0] + (vv - line.point[1]) * line.direction[0] / line.direction[1]
-        new = fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, 0.1 * k),
+        # profiles of ±0.2 mm: the first fit can sit ~0.15 mm outside when notches fill most rows
+        # (the high-resolution format at coarse scans); beyond the edge the platen is uniform
+        new = fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, 0.2 * k),
                        positions=v[~notch] / (rows - 1), end_margin=0.0)
         out.append(new if new is not None else line)
     return tuple(out)
@@ -222,7 +224,9 @@ def _edges_from_rows(img, film, k, v):
     prof = np.convolve(prof, np.ones(3) / 3, mode="same")
     dark = np.percentile(prof, 3)
     bright = np.median(prof[cols // 4:3 * cols // 4])
-    is_dark = prof < (dark + bright) / 2
+    # the platen beyond the format is darker than any terrain the median over rows leaves: a low
+    # threshold, so that a broad shadow inside the format is not taken for the gap
+    is_dark = prof < dark + 0.2 * (bright - dark)
     run = int(0.5 * k)
     # from the centre outward, the first column that starts a dark run of 0.5 mm is past the edge
     dark_ahead = np.convolve(is_dark.astype(float), np.ones(run), mode="full")[run - 1:] >= 0.9 * run

@@ -14,7 +14,7 @@ the signed distance over the pixel's projected width (symmetric, so edges stay u
 convex polygon's coverage is the least of its edges'.
 """
 import json
-from dataclasses import dataclass, asdict, field
+from dataclasses import dataclass, asdict, field, replace
 from pathlib import Path
 
 import cv2
@@ -221,11 +221,21 @@ class RenderOptions:
     progress: bool = True
 
 
-def render_site(site_dir, options=RenderOptions(), photos=None):
-    """Render every (or the named) photograph of a simulated site into ``SITE_DIR/scans/<photo>/``."""
+def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
+    """Render every (or the named) photograph of a simulated site into ``SITE_DIR/scans/<photo>/``.
+
+    ``camera`` (a :class:`pipeline.camera.Camera`) renders what another camera of the spacecraft
+    took at the same exposures — the 610 mm high-resolution camera exposes with the 80 mm one and
+    points the same way — into ``SITE_DIR/scans-<camera name>/<photo>/``.
+    """
     site_dir = Path(site_dir)
     site = read_site(site_dir)
     truth = json.loads((site_dir / "truth.json").read_text())
+    if camera is not None and camera.name != site.camera.name:
+        site = replace(site, camera=camera)
+        scans = f"scans-{camera.name}"
+    else:
+        scans = "scans"
     film = FilmFormat.from_camera(site.camera)
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
     f_xyz = np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in truth["features"].values()])
@@ -234,11 +244,11 @@ def render_site(site_dir, options=RenderOptions(), photos=None):
     ids = photos or [p for ps in site.sequences.values() for p in ps]
     written = []
     for pid in ids:
-        written.append(render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options))
+        written.append(render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans))
     return written
 
 
-def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options):
+def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans="scans"):
     ph = truth["photos"][pid]
     att = truth["attitude"][ph["sequence"]]
     rot_ms = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
@@ -261,7 +271,7 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options):
     first_number = int(rng.integers(0, 1000))
     offset = -float(rng.uniform(0, film.ed["unit_pitch_mm"])) + film.first_framelet_b_mm
     shape = film.framelet_shape_px(options.scale)
-    out_dir = site.directory / "scans" / pid
+    out_dir = site.directory / scans / pid
     out_dir.mkdir(parents=True, exist_ok=True)
     # feature positions on this photograph (true, distortion applied, no pointing noise)
     rho = (f_xyz - station) @ M.T
@@ -295,9 +305,9 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options):
             if 0 <= u < shape[1] and 0 <= vv < shape[0]:
                 marks["features"].append({"feature_id": f_ids[i], "a_mm": float(fa[i]), "b_mm": float(fb[i]),
                                           "u_px": float(u), "v_px": float(vv)})
-        fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction,
+        fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction, "subframe": fr.subframe,
                          "pixel_to_photo": T.tolist(), **pert, **marks})
-    doc = {"photo": pid, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
+    doc = {"photo": pid, "camera": camera.name, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
            "edge_data_offset_mm": offset, "degradation": asdict(options.degradation), "framelets": fr_truth}
     write_json(out_dir / "scan_truth.json", doc)
     return out_dir

@@ -329,7 +329,7 @@ class AttitudeResult:
 
 def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20, tol_rad=1e-10,
                    time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0, chunk=131072,
-                   progress=False):
+                   progress=False, reading_cov=None):
     """Gauss–Newton on the attitude (and optionally the times) from the condition equations.
 
     Parameters
@@ -349,6 +349,10 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
         propagated into the covariance.
     progress : bool or str
         Show a progress bar of the iterations (a string names it).
+    reading_cov : (ndarray, list), optional
+        Readings correlated within a photograph (a film reduction, :mod:`pipeline.filmcov`): the
+        independent σ of each reading (replacing ``obs.sigma_mm`` in the covariance) and blocks
+        (reading indices, F, C) whose F C Fᵀ is the correlated part.
     chunk : int
         Combinations processed at a time; every sum over rows is accumulated chunk by chunk, so the
         memory is bounded and the time linear in the number of condition equations.
@@ -450,8 +454,16 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     if time_correction:
         JWEo = np.vstack([JWEo, Z.T @ acc["TWEo"]])
     Go = -(Ninv @ JWEo)
-    s2 = np.repeat(obs.sigma_mm ** 2, 2)
-    cov = (Go * s2) @ Go.T
+    if reading_cov is None:
+        s2 = np.repeat(obs.sigma_mm ** 2, 2)
+        cov = (Go * s2) @ Go.T
+    else:
+        sigma_ind, blocks = reading_cov
+        cov = (Go * np.repeat(np.asarray(sigma_ind) ** 2, 2)) @ Go.T
+        for idx, F, C in blocks:                 # readings interleaved (a, b) in Go's columns
+            cols = (2 * np.asarray(idx)[:, None] + np.arange(2)).ravel()
+            GF = Go[:, cols] @ F
+            cov = cov + GF @ C @ GF.T
     if sigma_time_s > 0:
         JWEt = acc["JWEt"].T                                           # (p, n_ph)
         if time_correction:

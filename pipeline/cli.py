@@ -119,8 +119,16 @@ def _cmd_figure(a):
 def _cmd_render(a):
     from framelets.render import Degradation, RenderOptions, render_site
     deg = Degradation.heavy() if a.heavy else Degradation()
-    out = render_site(a.site_dir, RenderOptions(scale=a.scale, seed=a.seed, degradation=deg), photos=a.photos)
-    print(f"rendered {len(out)} photograph(s) of {a.site_dir} into {Path(a.site_dir) / 'scans'}")
+    from .camera import load_camera
+    from .io import SAMPLES
+    cam = None
+    if a.camera:
+        p = Path(a.camera)
+        cam = load_camera(p if p.suffix == ".toml" else SAMPLES / "cameras" / f"{a.camera}.toml")
+    out = render_site(a.site_dir, RenderOptions(scale=a.scale, seed=a.seed, degradation=deg), photos=a.photos,
+                      camera=cam)
+    where = Path(out[0]).parent if out else Path(a.site_dir) / "scans"
+    print(f"rendered {len(out)} photograph(s) of {a.site_dir} into {where}")
 
 
 def _cmd_framelets(a):
@@ -232,6 +240,9 @@ def build_parser():
                    help="resolution relative to 25 µm per pixel at 35 mm scale (0.25 for small fixtures)")
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--heavy", action="store_true", help="the documented worse degradation setting")
+    s.add_argument("--camera", help="render as taken by another camera of the spacecraft at the same exposures "
+                                    "(a camera file, or a name in samples/cameras, e.g. lo-high-610mm); "
+                                    "written to SITE_DIR/scans-<camera>/")
     s.set_defaults(func=_cmd_render)
 
     s = sub.add_parser("framelets", help="reduce a photograph's framelet scans to photographic coordinates",

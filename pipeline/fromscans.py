@@ -3,7 +3,9 @@
 Until automatic feature measuring exists, each feature's reading is its true pixel on the framelet
 (from the renderer's truth) plus pointing noise of 4 m at lunar scale; everything else — the
 framelets' transforms from their gray scales, sawteeth, format edges and overlaps — comes from the
-film reduction of the rendered scans.
+film reduction of the rendered scans. Each reading's σ is the pointing noise with the film
+reduction's error added (its marginal σ); ``film_covariance.npz`` carries the film part in full,
+correlated within each photograph (:mod:`pipeline.filmcov`).
 """
 import json
 import shutil
@@ -11,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, read_site, write_csv, write_json
 
 POINTING_M = 4.0
@@ -30,6 +33,7 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
         shutil.copyfile(site_dir / f, out_dir / f)
     rng = np.random.default_rng([seed, 11])
     rows, problems, film_stats = [], [], {}
+    fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
     photos = [p for ps in site.sequences.values() for p in ps]
     for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress):
         pdir = site_dir / "scans" / pid
@@ -40,11 +44,14 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
         problems += [{"photo": pid, **p} for p in red.problems]
         st = json.loads((pdir / "scan_truth.json").read_text())
         film_stats[pid] = {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
-                           "edge_data_offset_mm": red.edge_offset_mm}
+                           "edge_data_offset_mm": red.edge_offset_mm, "sigma0": red.sigma0,
+                           "sigma_of_marks_um": red.sigma_um}
+        fc["cov"][pid] = red.covariance
         station = np.array(truth["photos"][pid]["state_true"][:3])
         px_mm = film.scan_pixel_mm / film.magnification / scale
         seen = set()
         by_index = {f.index: f for f in red.framelets}
+        column = {f.index: 5 * j for j, f in enumerate(red.framelets)}
         for fr in st["framelets"]:
             sol = by_index.get(fr["index"])
             if sol is None:
@@ -60,7 +67,16 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
                 v = ft["v_px"] + rng.normal(0, sigma_mm / px_mm)
                 a, b = sol.file_to_photo(np.array([u, v]))
                 if site.camera.in_format(a, b):
-                    rows.append((ft["feature_id"], pid, float(a), float(b), float(sigma_mm)))
+                    J = sol.photo_jacobian(np.array([u, v]))
+                    Cf = J @ red.covariance[column[fr["index"]]:column[fr["index"]] + 5,
+                                            column[fr["index"]]:column[fr["index"]] + 5] @ J.T
+                    sigma_total = np.sqrt(sigma_mm ** 2 + np.trace(Cf) / 2)
+                    rows.append((ft["feature_id"], pid, float(a), float(b), float(sigma_total)))
+                    for key, val in (("feature_id", ft["feature_id"]), ("photo_id", pid),
+                                     ("column", column[fr["index"]]), ("jacobian_mm", J),
+                                     ("sigma_independent_mm", sigma_mm)):
+                        fc[key].append(val)
     write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    write_film_covariance(out_dir / FILM_COV_FILE, **fc)
     write_json(out_dir / "film_reduction.json", {"scale": scale, "photos": film_stats, "problems": problems})
     return out_dir, problems

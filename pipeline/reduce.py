@@ -7,6 +7,7 @@ import numpy as np
 
 from .attitude import Geometry, Observations, solve_attitude, time_constraint_basis, ANGLES
 from .errors import InputError
+from .filmcov import read_film_covariance
 from .frames import moon_stabilized_matrix
 from .io import (FEATURE_COLUMNS, read_measurements, read_site, read_states, write_csv, write_json)
 from .orbit import propagate_each
@@ -63,6 +64,10 @@ def load_inputs(site_dir):
 def reduce_site(site_dir, options=ReduceOptions()):
     """Run Jones' reduction of one site directory; returns a :class:`Reduction` (nothing written)."""
     site, states, meas, duplicates = load_inputs(site_dir)
+    film_cov = read_film_covariance(site_dir)
+    if film_cov is not None:
+        log.info("film reduction's covariance read from %s: readings correlated within each photograph",
+                 Path(site_dir) / "film_covariance.npz")
     screened = [dict(d, reason="duplicated reading: " + d["reason"]) for d in duplicates]
     seq_names = list(site.sequences)
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
@@ -110,8 +115,15 @@ def reduce_site(site_dir, options=ReduceOptions()):
         if obs.feature.size == 0 or len(fu) < 3:
             raise InputError(meas.path, "fewer than three features on two or more photographs: "
                              "nothing to reduce")
+        reading_cov = None
+        if film_cov is not None:
+            try:
+                reading_cov = film_cov.blocks(meas.feature_id[src], meas.photo_id[src])
+            except KeyError as e:
+                raise InputError(Path(site_dir) / "film_covariance.npz", str(e.args[0])) from None
         res = solve_attitude(obs, geom, n_seq, solve_roll=solve_roll, max_iter=options.max_iter,
                              time_correction=tc, sigma_time_s=sigma_t, min_ref_base_km=options.min_ref_base_km,
+                             reading_cov=reading_cov,
                              progress=f"{site.name} attitude, pass {pass_no + 1}" if options.progress else False)
         g = Geometry(geom.position_km + geom.velocity_km_s * res.dt_s[:, None], geom.velocity_km_s,
                      geom.sequence, geom.focal_mm, geom.time_s)

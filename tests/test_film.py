@@ -244,3 +244,49 @@ def test_measurements_from_scans(sites, tmp_path):
     expected = np.hypot(sigma_p, 2.5)                                     # film error at this scale ≤ 2.5 µm
     assert len(rows) > 300
     assert np.sqrt(np.mean(err ** 2)) < 1.15 * expected, (np.sqrt(np.mean(err ** 2)), expected)
+
+
+@pytest.fixture(scope="module")
+def high_resolution(rendered):
+    """The same exposure through the 610 mm camera: the second instance of the film format."""
+    cam = load_camera(SAMPLES / "cameras" / "lo-high-610mm.toml")
+    site_dir = rendered.parent.parent
+    render_site(site_dir, RenderOptions(scale=SCALE, progress=False), photos=["A10"], camera=cam)
+    d = site_dir / "scans-lo-high-610mm" / "A10"
+    hr = FilmFormat.from_camera(cam)
+    return hr, reduce_photo(d, hr, SCALE, progress=False), json.loads((d / "scan_truth.json").read_text())
+
+
+def test_high_resolution_format(high_resolution):
+    """87 framelets in 3 subframes, 286 sawteeth; measured at this ¼ scale on A10: 86 of 87 framelets
+    (one has a format edge inside a long shadow: reported), numbers 168/172 with none wrong, sawteeth
+    0.05 px, references 0.1 px, test points 0.75 µm, magnification 2e-5."""
+    hr, red, truth = high_resolution
+    assert hr.n_framelets == 87 and hr.subframes == 3 and len(hr.sawteeth) == 286
+    assert [f["subframe"] for f in truth["framelets"]].count(2) == 87 - 2 * 29
+    assert len(red.framelets) >= 84
+    missing = {f["file"] for f in truth["framelets"]} - {f.file for f in red.framelets}
+    assert missing <= {p["file"] for p in red.problems}            # every framelet not used is reported
+    teeth, errs, n_read, n_ok = [], [], 0, 0
+    rng = np.random.default_rng(0)
+    for f in red.framelets:
+        t = truth["framelets"][f.index]
+        true_teeth = {s["number"]: s for s in t["sawteeth"]}
+        teeth += [f.marks.to_file_px(x.apex_px) - [true_teeth[x.number]["u_px"], true_teeth[x.number]["v_px"]]
+                  for x in f.marks.teeth]
+        for g in f.marks.gray_scales:
+            px = f.marks.to_file_px(g.reference_px)
+            r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
+            n_read += 1
+            if g.number_ok:
+                assert g.number == r["number"]                          # never silently wrong
+                n_ok += 1
+        T = np.array(t["pixel_to_photo"])
+        rows, cols = f.shape
+        P = np.stack([rng.uniform(0, cols - 1, 40), rng.uniform(0, rows - 1, 40)], 1)
+        true = P @ T[:, :2].T + T[:, 2]
+        inside = (np.abs(true) <= np.array(hr.format_mm) / 2).all(1)
+        errs.append(f.file_to_photo(P[inside]) - true[inside])
+    assert n_ok / n_read > 0.9
+    assert np.sqrt(np.mean(np.square(teeth))) < 0.2                  # as the 80 mm format at this scale
+    assert np.sqrt(np.mean(np.vstack(errs) ** 2)) * 1e3 < 3.0
