@@ -132,3 +132,30 @@ def test_no_condition_equations_is_an_error(ip92):
     obs = Observations(o.feature[one], o.photo[one], o.a_mm[one], o.b_mm[one], o.sigma_mm[one])
     with pytest.raises(ValueError, match="no condition equations"):
         solve_attitude(obs, red.geometry, 2)
+
+
+def test_correlated_reading_covariance(ip92):
+    """The film reduction's F C Fᵀ term: a diagonal one equals the same variance on the diagonal;
+    a part shared by every reading of a photograph (a common shift in b) adds to the covariance."""
+    red, truth = ip92
+    obs = _subset(red.observations, 60)
+    sig_film = 0.6 * obs.sigma_mm
+    full = Observations(obs.feature, obs.photo, obs.a_mm, obs.b_mm, np.hypot(obs.sigma_mm, sig_film))
+    kw = dict(initial=_truth_angles(red, truth), max_iter=3, solve_roll=True)
+    ref = solve_attitude(full, red.geometry, 2, **kw)
+    blocks = []
+    for p in np.unique(obs.photo):
+        idx = np.flatnonzero(obs.photo == p)
+        F = np.eye(2 * idx.size)                       # one parameter per coordinate: diagonal
+        blocks.append((idx, F, np.diag(np.repeat(sig_film[idx] ** 2, 2))))
+    diag = solve_attitude(obs, red.geometry, 2, reading_cov=(obs.sigma_mm, blocks), **kw)
+    np.testing.assert_allclose(diag.covariance, ref.covariance, rtol=1e-9, atol=1e-20)
+    shared = []
+    for p in np.unique(obs.photo):
+        idx = np.flatnonzero(obs.photo == p)
+        F = np.tile([[0.0], [1.0]], (idx.size, 1))     # every reading's b moves with one parameter
+        shared.append((idx, F, np.array([[(2e-3) ** 2]])))
+    corr = solve_attitude(obs, red.geometry, 2, reading_cov=(obs.sigma_mm, shared), **kw)
+    base = solve_attitude(obs, red.geometry, 2, **kw)
+    assert np.all(np.diag(corr.covariance) >= np.diag(base.covariance) - 1e-30)
+    assert np.trace(corr.covariance) > 1.05 * np.trace(base.covariance)

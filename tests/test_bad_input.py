@@ -156,3 +156,20 @@ def test_gross_error_is_screened_and_attitude_unharmed(sites, tmp_path):
     truth = sites.truth("IP-5", exact=True)
     err = red.attitude.angles_rad[0, 1] - truth["attitude"]["A"]["tilt_rad"]
     assert abs(err) < 3 * red.attitude.sigma_rad()[0, 1]
+
+
+def test_bad_film_covariance_file_is_named(tmp_path):
+    import numpy as np
+    from pipeline.errors import InputError
+    from pipeline.filmcov import read_film_covariance
+    np.savez(tmp_path / "film_covariance.npz", feature_id=np.array(["f1"]), photo_id=np.array(["A01"]))
+    with pytest.raises(InputError, match="film_covariance.npz.*missing array"):
+        read_film_covariance(tmp_path)
+    np.savez(tmp_path / "film_covariance.npz", feature_id=np.array(["f1"]), photo_id=np.array(["A01"]),
+             column=np.array([0]), jacobian_mm=np.zeros((1, 2, 5)), sigma_independent_mm=np.array([1e-3]))
+    with pytest.raises(InputError, match="no cov_A01"):
+        read_film_covariance(tmp_path)
+    (tmp_path / "film_covariance.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="cannot read"):
+        read_film_covariance(tmp_path)
+    assert read_film_covariance(tmp_path / "nothing") is None

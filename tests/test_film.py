@@ -240,10 +240,20 @@ def test_measurements_from_scans(sites, tmp_path):
                 truth.setdefault((f["feature_id"], pid), (f["a_mm"], f["b_mm"]))
     err = np.array([[float(r["a_mm"]) - truth[(r["feature_id"], r["photo_id"])][0],
                      float(r["b_mm"]) - truth[(r["feature_id"], r["photo_id"])][1]] for r in rows]) * 1e3
-    sigma_p = np.median([float(r["sigma_mm"]) for r in rows]) * 1e3      # ≈ 5.9 µm: 4 m at lunar scale
-    expected = np.hypot(sigma_p, 2.5)                                     # film error at this scale ≤ 2.5 µm
+    # σ_mm is the marginal σ: pointing (≈ 5.9 µm, 4 m at lunar scale) with the film part added
+    sigma = np.array([float(r["sigma_mm"]) for r in rows]) * 1e3
     assert len(rows) > 300
-    assert np.sqrt(np.mean(err ** 2)) < 1.15 * expected, (np.sqrt(np.mean(err ** 2)), expected)
+    rms = np.sqrt(np.mean(err ** 2))
+    assert 0.85 * np.sqrt(np.mean(sigma ** 2)) < rms < 1.15 * np.sqrt(np.mean(sigma ** 2)), (rms, sigma.mean())
+    # the film part in full beside it, one entry per reading
+    from pipeline.filmcov import read_film_covariance
+    fc = read_film_covariance(out)
+    assert fc.feature_id.size == len(rows) and set(fc.cov) == {"A09", "A10", "A11"}
+    assert np.all(fc.sigma_independent_mm * 1e3 <= sigma + 1e-9)
+    sig_ind, blocks = fc.blocks(np.array([r["feature_id"] for r in rows]), np.array([r["photo_id"] for r in rows]))
+    film_var = np.concatenate([np.einsum("ip,pq,iq->i", F, C, F).reshape(-1, 2).mean(1) for _, F, C in blocks])
+    order = np.concatenate([idx for idx, _, _ in blocks])
+    np.testing.assert_allclose(np.hypot(sig_ind[order], np.sqrt(film_var)) * 1e3, sigma[order], rtol=1e-6)
 
 
 @pytest.fixture(scope="module")
