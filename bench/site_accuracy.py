@@ -28,6 +28,11 @@ def measure(site, seed, exact, tc, root):
                                                                        progress=False))
     truth = json.loads((d / "truth.json").read_text())
     red = reduce_site(d, ReduceOptions(time_correction=tc, charts=False, progress=False))
+    return {"site": site, **evaluate(red, truth)}
+
+
+def evaluate(red, truth):
+    """A reduction against the simulation's truth: angle errors (and z), radii, χ²/n."""
     sig = red.attitude.sigma_rad()
     angles = {}
     for i, s in enumerate(red.sequences):
@@ -37,7 +42,7 @@ def measure(site, seed, exact, tc, root):
                 angles[f"{s}.{a}"] = {"error_rad": e, "z": e / sig[i, k]}
     rt = np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
     err = (red.radii.radius_km - rt) * 1e3
-    return {"site": site, "iterations": len(red.attitude.history), "angles": angles,
+    return {"iterations": len(red.attitude.history), "angles": angles,
             "mean_error_m": float((red.radii.radius_km.mean() - rt.mean()) * 1e3),
             "sigma_site_mean_m": red.radii.sigma_site_mean_m, "rms_m": float(np.sqrt(np.mean(err ** 2))),
             "chi2_per_n": float(np.mean((err / red.radii.sigma_mean_m) ** 2)),

@@ -207,12 +207,19 @@ def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
         if (~notch).sum() < max(20, 0.05 * k):
             out.append(line)
             continue
-        u_at = lambda vv: line.point[0] + (vv - line.point[1]) * line.direction[0] / line.direction[1]
-        # profiles of ±0.2 mm: the first fit can sit ~0.15 mm outside when notches fill most rows
-        # (the high-resolution format at coarse scans); beyond the edge the platen is uniform
-        new = fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, 0.2 * k),
-                       positions=v[~notch] / (rows - 1), end_margin=0.0)
-        out.append(new if new is not None else line)
+        def refit(start, hw_mm):
+            u_at = lambda vv: start.point[0] + (vv - start.point[1]) * start.direction[0] / start.direction[1]
+            return fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, hw_mm * k),
+                            positions=v[~notch] / (rows - 1), end_margin=0.0)
+        # profiles of ±0.1 mm about the first fit; and, for when that sits ~0.15 mm outside (notches
+        # in most rows: the high-resolution format at coarse scans), ±0.2 mm first, then ±0.1 mm
+        # about that: the wide search alone reaches into the scene. The straighter is kept.
+        fits = [refit(line, 0.1)]
+        wide = refit(line, 0.2)
+        if wide is not None:
+            fits.append(refit(wide, 0.1))
+        fits = [f for f in fits if f is not None]
+        out.append(min(fits, key=lambda f: f.rms_px) if fits else line)
     return tuple(out)
 
 
@@ -458,7 +465,7 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
     return out
 
 
-def adjust(photo_dir, detected, film, scale):
+def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     """Least squares over all marks: each framelet's (x, y, skew, t_a, t_b) and the edge-data offset."""
     e = film.ed
     s = film.edge_side
@@ -507,33 +514,67 @@ def adjust(photo_dir, detected, film, scale):
     # marks each count for what they are worth
     sig = {"tooth": 1.0, "ref": 1.0, "edge": 1.0, "tie": 1.0}
 
-    def resid(x):
+    def arrays():
+        """The observations as arrays (rebuilt when the list changes)."""
+        kinds = np.array([o[0] for o in obs])
+        j = np.array([o[1] for o in obs])
+        d = np.array([o[3] for o in obs], float) - np.array([sols[i].centre_px for i in j])
+        tie = kinds == "tie"
+        j2 = np.where(tie, [o[5][0] if o[0] == "tie" else 0 for o in obs], 0)
+        d2 = np.array([o[5][1] - sols[o[5][0]].centre_px if o[0] == "tie" else (0.0, 0.0) for o in obs], float)
+        ta = np.array([o[4] if o[0] != "tie" else 0.0 for o in obs], float)
+        tb = np.array([o[5] if o[0] in ("tooth", "ref") else 0.0 for o in obs], float)
+        is_ref = kinds == "ref"
+        tb = np.where(is_ref, tb * pitch, tb)                 # refs: b = offset + number · pitch
+        w = 1e3 / np.array([sig[k] for k in kinds])           # mm → normalised
+        return dict(j=j, d=d, tie=tie, j2=j2, d2=d2, ta=ta, tb=tb, is_ref=is_ref, w=w, edge=kinds == "edge")
+
+    def _point(P, j, d):
+        x, y, sk, t_a, t_b = P[j].T
+        pa = x * d[:, 0] + (sk * x - y) * d[:, 1] + t_a
+        pb = y * d[:, 0] + (sk * y + x) * d[:, 1] + t_b
+        one, zero = np.ones_like(x), np.zeros_like(x)
+        Ja = np.stack([d[:, 0] + sk * d[:, 1], -d[:, 1], x * d[:, 1], one, zero], 1)
+        Jb = np.stack([d[:, 1], d[:, 0] + sk * d[:, 1], y * d[:, 1], zero, one], 1)
+        return pa, pb, Ja, Jb
+
+    def resid_jac(x):
+        c = arrays()
         P, off = unpack(x)
-        r = []
-        for kind, j, num, px, a, val in obs:
-            xx, yy, sk, ta, tb = P[j]
-            d = px - sols[j].centre_px
-            pa = xx * d[0] + (sk * xx - yy) * d[1] + ta
-            pb = yy * d[0] + (sk * yy + xx) * d[1] + tb
-            w = 1e3 / sig[kind]                   # mm → normalised
-            if kind == "edge":
-                r += [(pa - a) * w, 0.0]
-                continue
-            if kind == "tie":
-                j2, q = val
-                xx2, yy2, sk2, ta2, tb2 = P[j2]
-                d2 = q - sols[j2].centre_px
-                qa = xx2 * d2[0] + (sk2 * xx2 - yy2) * d2[1] + ta2
-                qb = yy2 * d2[0] + (sk2 * yy2 + xx2) * d2[1] + tb2
-                r += [(pa - qa) * w, (pb - qb) * w]
-                continue
-            b = val if kind == "tooth" else off + val * pitch
-            r += [(pa - a) * w, (pb - b) * w]
+        pa, pb, Ja, Jb = _point(P, c["j"], c["d"])
+        qa, qb, Qa, Qb = _point(P, c["j2"], c["d2"])
+        t = c["tie"]
+        ra = np.where(t, pa - qa, pa - c["ta"])
+        rb = np.where(t, pb - qb, np.where(c["edge"], 0.0, pb - c["tb"] - np.where(c["is_ref"], off, 0.0)))
+        n = len(obs)
+        J = np.zeros((2 * n + 2 * nf, 5 * nf + 1))
+        rows = np.arange(n)
+        cols = 5 * c["j"][:, None] + np.arange(5)
+        J[2 * rows[:, None], cols] = Ja * c["w"][:, None]
+        J[2 * rows[:, None] + 1, cols] = np.where(c["edge"][:, None], 0.0, Jb) * c["w"][:, None]
+        cols2 = 5 * c["j2"][:, None] + np.arange(5)
+        tr = rows[t]
+        np.add.at(J, (2 * tr[:, None], cols2[t]), -Qa[t] * c["w"][t, None])
+        np.add.at(J, (2 * tr[:, None] + 1, cols2[t]), -Qb[t] * c["w"][t, None])
+        J[2 * rows[c["is_ref"]] + 1, 5 * nf] = -c["w"][c["is_ref"]]
         # weak priors: skew 0 ± 1e-3 and rotation 0 ± 5e-3 (the re-recording is nearly square-on),
         # so that a framelet with few marks stays determined
-        for xx, yy, sk, ta, tb in P:
-            r += [sk / 1e-3, yy / np.hypot(xx, yy) / 5e-3]
-        return np.array(r)
+        xx, yy, sk = P[:, 0], P[:, 1], P[:, 2]
+        h = np.hypot(xx, yy)
+        k = np.arange(nf)
+        J[2 * n + 2 * k, 5 * k + 2] = 1 / 1e-3
+        J[2 * n + 2 * k + 1, 5 * k] = -xx * yy / h ** 3 / 5e-3
+        J[2 * n + 2 * k + 1, 5 * k + 1] = xx ** 2 / h ** 3 / 5e-3
+        r = np.empty(2 * n + 2 * nf)
+        r[0:2 * n:2], r[1:2 * n:2] = ra * c["w"], rb * c["w"]
+        r[2 * n::2], r[2 * n + 1::2] = sk / 1e-3, yy / h / 5e-3
+        return r, J
+
+    def resid(x):
+        return resid_jac(x)[0]
+
+    def jac(x):
+        return resid_jac(x)[1]
 
     def residuals_um(sol):
         """(n_obs, 2) residuals in µm of the current observations."""
@@ -542,7 +583,7 @@ def adjust(photo_dir, detected, film, scale):
     x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
     ties = []
     # each framelet needs marks enough for its 5 parameters; the rest keep their first map
-    sol = least_squares(resid, x0, method="trf", x_scale="jac")
+    sol = least_squares(resid, x0, jac=jac, method="trf", x_scale="jac")
     # neighbours registered through their overlap, then solved again with the tie points
     P, _ = unpack(sol.x)
     for f, p in zip(sols, P):
@@ -552,7 +593,7 @@ def adjust(photo_dir, detected, film, scale):
     for su, sv in ((16, 8), (4, 3)):
         ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv)
         obs[n_marks:] = ties
-        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
         P, _ = unpack(sol.x)
         for f, p in zip(sols, P):
             f.params = p
@@ -566,7 +607,7 @@ def adjust(photo_dir, detected, film, scale):
     dropped = [obs[i] for i in np.flatnonzero(drop)]
     if dropped:
         obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
-        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
     # variance components: each kind's σ from its residuals, the redundancy shared out evenly
     # (Helmert's estimate, simplified); three rounds converge to a few per cent
     for _ in range(3):
@@ -578,10 +619,12 @@ def adjust(photo_dir, detected, film, scale):
             if m.sum() >= 5:
                 r2 = rr[m, 0] ** 2 if kind == "edge" else rr[m].ravel() ** 2
                 sig[kind] = float(np.clip(sig[kind] * np.sqrt(r2.mean() / share), 0.05, 50.0))
-        sol = least_squares(resid, sol.x, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
     P, off = unpack(sol.x)
     for f, p in zip(sols, P):
         f.params = p
+    if _check_jacobian is not None:            # tests: the analytic Jacobian against differences
+        _check_jacobian(resid, jac, sol.x, [o[0] for o in obs])
     # the parameters' covariance, scaled by the unit-weight variance (≈ 1 after the components)
     dof = max(sol.fun.size - sol.x.size, 1)
     sigma0 = float(np.sqrt(np.sum(sol.fun ** 2) / dof))

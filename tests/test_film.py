@@ -150,6 +150,24 @@ def test_photo_jacobian_matches_finite_differences():
             np.testing.assert_allclose(J[:, :, i], (up - dn) / (2 * h), rtol=1e-6, atol=1e-9)
 
 
+def test_adjustment_jacobian_matches_finite_differences(rendered, film):
+    """Marks, format edges, tie points, the edge-data offset and the priors, all rows."""
+    from framelets.photo import adjust, detect_framelet
+    det = {i: detect_framelet(rendered / f"framelet_{i + 1:02d}.png", i, film, SCALE) for i in range(5)}
+    seen = {}
+
+    def check(resid, jac, x, kinds):
+        J = jac(x)
+        h = np.maximum(np.abs(x) * 1e-7, 1e-10)
+        E = np.eye(x.size)
+        Jn = np.stack([(resid(x + h[i] * E[i]) - resid(x - h[i] * E[i])) / (2 * h[i]) for i in range(x.size)], 1)
+        seen.update(err=np.abs(J - Jn).max() / np.abs(J).max(), kinds=set(kinds))
+
+    adjust(rendered, det, film, SCALE, _check_jacobian=check)
+    assert seen["kinds"] == {"tooth", "ref", "edge", "tie"}
+    assert seen["err"] < 1e-6
+
+
 def test_film_covariance_predicts_the_errors(reduced, film):
     """The adjustment's covariance (variance components per kind of mark) against the true errors
     of test points: measured z RMS 1.3–1.5 at both scales (errors shared by a mark's kind are not in
