@@ -213,9 +213,10 @@ def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
                             positions=v[~notch] / (rows - 1), end_margin=0.0)
         # profiles of ±0.1 mm about the first fit; and, for when that sits ~0.15 mm outside (notches
         # in most rows: the high-resolution format at coarse scans), ±0.2 mm first, then ±0.1 mm
-        # about that: the wide search alone reaches into the scene. The straighter is kept.
+        # about that: the wide search alone reaches into the scene. The straighter is kept; a close
+        # fit as straight as a clean edge (≤ 0.3 px) needs no wide search.
         fits = [refit(line, 0.1)]
-        wide = refit(line, 0.2)
+        wide = refit(line, 0.2) if fits[0] is None or fits[0].rms_px > 0.3 else None
         if wide is not None:
             fits.append(refit(wide, 0.1))
         fits = [f for f in fits if f is not None]
