@@ -105,6 +105,7 @@ def find_gray_scales(img, film, scale, u_of_a):
     band = img[:, int(u0 + 0.25 * (u1 - u0)):int(u1 - 0.25 * (u1 - u0))]
     prof = band.mean(1)
     bg = float(np.percentile(img[:, int(u_of_a(s * (film.format_edge_a_mm + 0.3)))], 20))
+    img = _repair_scratches(img, film, u_of_a, bg)
     thr = bg + 0.5 * (np.percentile(prof, 95) - bg) * 0.25
     out = []
     block_px = len(e["gray_steps"]) * e["step_size_mm"][1] * k
@@ -126,18 +127,50 @@ def find_gray_scales(img, film, scale, u_of_a):
         gs = GrayScale(-1, False, ref, np.array(steps), bg)
         read_number(img, film, scale, gs)
         out.append(gs)
-    # gray scales of one framelet are consecutive units: a number whose numerals are off the
-    # framelet follows from a neighbour that was read
-    for i, gs in enumerate(out):
-        if gs.cut_off:
-            for j, other in enumerate(out):
+    carry_cut_off(out, film, scale)
+    return out
+
+
+def carry_cut_off(gray_scales, film, scale):
+    """Gray scales of one framelet are consecutive units: a number whose numerals are off the
+    framelet follows from a neighbour that was read (again once a tentative reading is confirmed)."""
+    step = film.ed["unit_pitch_mm"] * _px_per_mm(film, scale)
+    for gs in gray_scales:
+        if gs.cut_off and not gs.number_ok:
+            for other in gray_scales:
                 if other.number_ok and not other.cut_off:
-                    steps_apart = int(round((gs.reference_px[1] - other.reference_px[1]) / (e["unit_pitch_mm"] * k)))
-                    gs.number = (other.number + steps_apart) % 1000
+                    gs.number = (other.number + int(round((gs.reference_px[1] - other.reference_px[1]) / step))) % 1000
                     gs.number_ok = True
                     gs.note = f"numerals off the framelet: number carried from {other.number:03d} beside it"
                     break
-    return out
+
+
+def _repair_scratches(img, film, u_of_a, bg):
+    """Rows crossed by a scratch, repaired over the edge-data strip.
+
+    Scratches run along the sweep — parallel to the gray scales' leading edges, which a bright line
+    beside them would move by tenths of a pixel. A scratch shows as a bright row in the dark gap
+    between the notches' apexes and the strip; such rows take the mean of their nearest clean
+    neighbours, over the strip's columns only (a copy: the caller's image is untouched).
+    """
+    s = film.edge_side
+    apex_a = np.abs(film.sawteeth[:, 1]).max()
+    g0, g1 = sorted((u_of_a(s * (apex_a + 0.05)), u_of_a(s * (film.ed["band_a_mm"][0] - 0.05))))
+    if g1 - g0 < 2:
+        return img
+    gap = np.median(img[:, int(np.ceil(g0)):int(g1)], axis=1)
+    bad = gap > bg + 0.15
+    if not bad.any() or bad.mean() > 0.2:
+        return img
+    c0, c1 = sorted((int(g0), int(u_of_a(s * film.sweep_a_mm[1 if s > 0 else 0]))))
+    c0, c1 = max(c0, 0), min(c1 + 1, img.shape[1])
+    img = img.copy()
+    good = np.flatnonzero(~bad)
+    for r in np.flatnonzero(bad):
+        k = np.searchsorted(good, r)
+        nb = [good[i] for i in (k - 1, k) if 0 <= i < good.size]
+        img[r, c0:c1] = np.mean([img[q, c0:c1] for q in nb], axis=0)
+    return img
 
 
 def read_number(img, film, scale, gs):

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pipeline.errors import InputError
-from .detect import FrameletMarks, find_gray_scales, find_teeth, load_scan, _px_per_mm
+from .detect import FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, _px_per_mm
 from .edges import fit_edge
 from .film import Framelet
 
@@ -336,7 +336,7 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
                          "problem": f"out of order: its gray-scale numbers place it at framelet {pos + 1}, "
                                     f"not {i + 1}; reduced as framelet {pos + 1}"})
         detected[i] = detect_framelet(Path(marks.path), i, film, scale, position=pos)
-    problems += check_numbers(detected, film)
+    problems += check_numbers(detected, film, scale)
     for i, (marks, _) in sorted(detected.items()):
         for g in marks.gray_scales:
             if not g.number_ok:
@@ -378,7 +378,7 @@ def framelet_positions(detected, film):
     return out
 
 
-def check_numbers(detected, film):
+def check_numbers(detected, film, scale=1.0):
     """Every number must fit the running count implied by its position along the film.
 
     The first map of each framelet places its gray scales in b (from the framelet's index); b/pitch
@@ -403,6 +403,7 @@ def check_numbers(detected, film):
                 if len(fits) == 1:
                     g.number, g.number_ok = fits[0], True
                     g.note = f"number {fits[0]:03d} read with one segment unclear, confirmed by the sequence"
+                    carry_cut_off(m.gray_scales, film, scale)
                 else:
                     g.note += f"; of the numerals one segment away ({', '.join(f'{n:03d}' for n in g.tentative)}) " \
                               f"{'none fits' if not fits else 'several fit'} the sequence"
