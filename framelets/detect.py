@@ -80,7 +80,7 @@ def load_scan(path, film, scale):
     spread = float(img[::4, ::4].std())
     if spread < 2.0:
         raise InputError(path, f"blank framelet (gray-level standard deviation {spread:.2f})")
-    return img.astype(np.float32) / 255.0
+    return np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32)     # one pass, no temporary
 
 
 def _px_per_mm(film, scale):
@@ -151,7 +151,7 @@ def _repair_scratches(img, film, u_of_a, bg):
     Scratches run along the sweep — parallel to the gray scales' leading edges, which a bright line
     beside them would move by tenths of a pixel. A scratch shows as a bright row in the dark gap
     between the notches' apexes and the strip; such rows take the mean of their nearest clean
-    neighbours, over the strip's columns only (a copy: the caller's image is untouched).
+    neighbours, over the strip's columns only — in place: nothing else is read there.
     """
     s = film.edge_side
     apex_a = np.abs(film.sawteeth[:, 1]).max()
@@ -164,7 +164,6 @@ def _repair_scratches(img, film, u_of_a, bg):
         return img
     c0, c1 = sorted((int(g0), int(u_of_a(s * film.sweep_a_mm[1 if s > 0 else 0]))))
     c0, c1 = max(c0, 0), min(c1 + 1, img.shape[1])
-    img = img.copy()
     good = np.flatnonzero(~bad)
     for r in np.flatnonzero(bad):
         k = np.searchsorted(good, r)

@@ -14,6 +14,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
@@ -227,7 +228,7 @@ def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
 def _edges_from_rows(img, film, k, v):
     rows, cols = img.shape
     rows_used = np.round(v).astype(int)
-    rows_used = rows_used[np.linspace(0, rows_used.size - 1, min(rows_used.size, 96)).astype(int)]
+    rows_used = rows_used[np.linspace(0, rows_used.size - 1, min(rows_used.size, 40)).astype(int)]
     prof = np.median(img[rows_used], axis=0)
     prof = np.convolve(prof, np.ones(3) / 3, mode="same")
     dark = np.percentile(prof, 3)
@@ -263,7 +264,7 @@ def detect_framelet(path, index, film, scale, position=None):
     direction, (left, right) = found
     cols = img.shape[1]
     if direction < 0:
-        img = img[:, ::-1].copy()
+        img = cv2.flip(img, 1)
         left, right = right, left
         for line in (left, right):       # mirrored: the point and the course
             line.point = np.array([cols - 1 - line.point[0], line.point[1]])
@@ -423,7 +424,6 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
     Patches of the later framelet's low rows are found in the earlier one's high rows by normalised
     cross-correlation (cv2.matchTemplate) with a parabolic sub-pixel peak; each match is a tie point.
     """
-    import cv2
     by_pos = {f.index: j for j, f in enumerate(sols)}
     out = []
     for j, f in enumerate(sols):
@@ -585,7 +585,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
     ties = []
     # each framelet needs marks enough for its 5 parameters; the rest keep their first map
-    sol = least_squares(resid, x0, jac=jac, method="trf", x_scale="jac")
+    sol = least_squares(resid, x0, jac=jac, method="lm", x_scale="jac")
     # neighbours registered through their overlap, then solved again with the tie points
     P, _ = unpack(sol.x)
     for f, p in zip(sols, P):
@@ -595,7 +595,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     for su, sv in ((16, 8), (4, 3)):
         ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv)
         obs[n_marks:] = ties
-        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
         P, _ = unpack(sol.x)
         for f, p in zip(sols, P):
             f.params = p
@@ -609,7 +609,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     dropped = [obs[i] for i in np.flatnonzero(drop)]
     if dropped:
         obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
-        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
     # variance components: each kind's σ from its residuals, the redundancy shared out evenly
     # (Helmert's estimate, simplified); three rounds converge to a few per cent
     for _ in range(3):
@@ -621,7 +621,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
             if m.sum() >= 5:
                 r2 = rr[m, 0] ** 2 if kind == "edge" else rr[m].ravel() ** 2
                 sig[kind] = float(np.clip(sig[kind] * np.sqrt(r2.mean() / share), 0.05, 50.0))
-        sol = least_squares(resid, sol.x, jac=jac, method="trf", x_scale="jac")
+        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
     P, off = unpack(sol.x)
     for f, p in zip(sols, P):
         f.params = p
