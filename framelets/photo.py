@@ -5,9 +5,20 @@ For every framelet: read and check the file, recognise its sweep direction, find
 the sawteeth (sub-pixel apexes). Then one least-squares adjustment over all marks of all framelets
 solves each framelet's transform — magnification, rotation, skew and shift, the model of the
 35 mm re-recording — together with where the photograph lies on the edge-data master (the b of the
-gray scales, common to the photograph); residuals of every mark are reported. Problems (a missing,
+gray scales, common to the photograph), with tie points between neighbours from their overlap;
+each kind of observation (sawteeth, gray-scale references, format edges, ties) is weighted by its
+own σ, estimated from its residuals (variance components), and the parameters' covariance is kept
+(:meth:`PhotoReduction.film_factor`). Residuals of every mark are reported. Problems (a missing,
 unreadable or blank framelet; an unread number; a framelet out of order) are reported and the rest
 is processed.
+
+Measured on a rendered 20-photograph site at 25 µm (bench/film_accuracy.py): sawtooth apexes
+0.06 px RMS, gray-scale references 0.04 px, test-point photo coordinates 0.13 µm RMS,
+magnification 3·10⁻⁶.
+
+References
+----------
+Jones 1969, "Film reading procedures" and "Lunar Orbiter photographic data characteristics".
 """
 import logging
 import re
