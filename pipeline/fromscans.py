@@ -19,8 +19,12 @@ from .io import MEASUREMENT_COLUMNS, read_site, write_csv, write_json
 POINTING_M = 4.0
 
 
-def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True):
-    """Write a site directory whose ``measurements.csv`` is read through the film reduction."""
+def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True, reductions=None):
+    """Write a site directory whose ``measurements.csv`` is read through the film reduction.
+
+    ``reductions`` (a dict, photo id → :class:`framelets.photo.PhotoReduction`) keeps the film
+    reductions for another call — a Monte Carlo over the pointing noise reduces the film once.
+    """
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
     from tqdm import tqdm
@@ -40,7 +44,11 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
         if not (pdir / "scan_truth.json").exists():
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
             continue
-        red = reduce_photo(pdir, film, scale, progress=False)
+        red = reductions.get(pid) if reductions is not None else None
+        if red is None:
+            red = reduce_photo(pdir, film, scale, progress=False)
+            if reductions is not None:
+                reductions[pid] = red
         problems += [{"photo": pid, **p} for p in red.problems]
         st = json.loads((pdir / "scan_truth.json").read_text())
         film_stats[pid] = {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
