@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -48,6 +48,15 @@ bench: $(STAMP)
 	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/film-site --seed $(SEED)
 	$(BIN)/lunarshape -q render $(OUT)/bench/film-site --photos A10 --scale 1.0 --seed $(SEED)
 	$(BIN)/python bench/bench_film.py $(OUT)/bench/film-site/scans/A10 --scale 1.0 --out $(OUT)/bench
+
+## make film-site: a whole IP-5 site rendered at 25 µm (≈ 70 min on 2 cores), its film reduction
+## against the renderer's truth, and the chain scans → attitude → radii against the measurement level
+film-site: $(STAMP)
+	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/film-site --seed $(SEED) --exact-times
+	$(BIN)/lunarshape -q render $(OUT)/film-site --seed $(SEED)
+	$(BIN)/python bench/film_accuracy.py $(OUT)/film-site --json $(OUT)/film-site/film_accuracy.json
+	$(BIN)/python bench/from_scans_accuracy.py $(OUT)/film-site --out $(OUT)/film-site-from-scans \
+		--json $(OUT)/film-site/from_scans_accuracy.json
 
 ## make accuracy: every sample site against its truth (exact and truncated times), out/accuracy/
 accuracy: $(STAMP)
