@@ -52,6 +52,7 @@ class FrameletMarks:
     notes: list = field(default_factory=list)
     format_edges: tuple = ()
     strips: dict = field(default_factory=dict)   # "low"/"high": (first row, rows) of the canonical image
+    tone: object = None                          # framelets.tone.Tone from the gray scales, or None
 
     def to_file_px(self, p):
         """Canonical pixel → the file's own pixel (undo the flip of a −a sweep)."""

@@ -42,7 +42,10 @@ def write_photo_reduction(red, film, out_dir):
         "framelets": [{"file": f.file, "index": f.index, "direction": f.direction,
                        "pixel_to_photo": f.pixel_to_photo_affine().tolist(),
                        "magnification": float(f.magnification(film, red_scale(red, film))),
-                       "n_marks": sum(1 for m in red.marks if m["file"] == f.file)} for f in red.framelets],
+                       "n_marks": sum(1 for m in red.marks if m["file"] == f.file),
+                       # scan level = gain · transmittance^gamma, from the framelet's gray scales
+                       "tone": f.marks.tone.to_dict() if f.marks.tone is not None else None}
+                      for f in red.framelets],
         "problems": red.problems})
     write_csv(out / "marks.csv", ["file", "kind", "number", "u_px", "v_px", "a_mm", "b_mm", "residual_a_um",
                                   "residual_b_um"],

@@ -33,6 +33,7 @@ from pipeline.errors import InputError
 from .detect import FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, _px_per_mm
 from .edges import fit_edge
 from .film import Framelet
+from .tone import fit_tone
 
 log = logging.getLogger("lunarshape.framelets")
 FRAMELET_NAME = re.compile(r"framelet_(\d+)\.(png|tif|tiff)$", re.I)
@@ -303,6 +304,8 @@ def detect_framelet(path, index, film, scale, position=None):
     marks.format_edges = (left, right)
     approx = first_map(left, right)
     marks.gray_scales = find_gray_scales(img, film, scale, lambda a: approx(a, b_mid)[0])
+    if marks.gray_scales:
+        marks.tone = fit_tone([g.step_levels for g in marks.gray_scales], film.ed["gray_steps"])
     # +b in the image: the long format edges' common course (both run along b)
     e_b = sum(l.n * l.direction * np.sign(l.direction[1]) for l in (left, right))
     marks.teeth = find_teeth(img, film, scale, approx, b_axis_px=e_b,

@@ -185,10 +185,15 @@ def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_ran
     return img
 
 
-def degrade(img, rng, deg, film, scale):
-    """The readout and 35 mm re-recording: non-linearity, banding, scan lines, ramp, blur, noise, dust."""
+def degrade(img, rng, deg, film, scale, info=None):
+    """The readout and 35 mm re-recording: non-linearity, banding, scan lines, ramp, blur, noise, dust.
+
+    ``info`` (a dict) receives the drawn ``gamma``, for the truth."""
     rows, cols = img.shape
-    out = np.clip(img, 0, 1) ** np.float32(max(0.5, rng.normal(1.0, deg.gamma_sigma)))
+    gamma = max(0.5, rng.normal(1.0, deg.gamma_sigma))
+    if info is not None:
+        info["gamma"] = float(gamma)
+    out = np.clip(img, 0, 1) ** np.float32(gamma)
     band = 1 + deg.banding * cv2.resize(rng.normal(0, 1, (1, max(2, cols // 600))).astype(np.float32),
                                         (cols, 1), interpolation=cv2.INTER_CUBIC)
     lines = 1 - deg.scanline * 0.5 * (1 + np.cos(2 * np.pi * np.arange(cols) / (deg.scanline_period_px * scale)
@@ -285,7 +290,8 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)
         units = film.units_in(b_range[0] - 1.3, b_range[1], offset, first_number)
         img = _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range)
-        scan = degrade(img, rng, options.degradation, film, options.scale)
+        tone = {}
+        scan = degrade(img, rng, options.degradation, film, options.scale, tone)
         ok_png, buf = cv2.imencode(".png", scan)
         name = f"framelet_{fr.index + 1:02d}.png"
         atomic_write(out_dir / name, buf.tobytes())
@@ -305,7 +311,7 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
             if 0 <= u < shape[1] and 0 <= vv < shape[0]:
                 marks["features"].append({"feature_id": f_ids[i], "a_mm": float(fa[i]), "b_mm": float(fb[i]),
                                           "u_px": float(u), "v_px": float(vv)})
-        fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction, "subframe": fr.subframe,
+        fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction, "subframe": fr.subframe, **tone,
                          "pixel_to_photo": T.tolist(), **pert, **marks})
     doc = {"photo": pid, "camera": camera.name, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
            "edge_data_offset_mm": offset, "degradation": asdict(options.degradation), "framelets": fr_truth}

@@ -318,3 +318,25 @@ def test_high_resolution_format(high_resolution):
     assert n_ok / n_read > 0.9
     assert np.sqrt(np.mean(np.square(teeth))) < 0.2                  # as the 80 mm format at this scale
     assert np.sqrt(np.mean(np.vstack(errs) ** 2)) * 1e3 < 3.0
+
+
+def test_fit_tone_recovers_a_power_law_with_noise_and_an_outlier():
+    from framelets.tone import fit_tone
+    rng = np.random.default_rng(3)
+    T = np.array([0.92, 0.78, 0.64, 0.50, 0.36, 0.22])
+    levels = 0.87 * T[None, :] ** 1.13 * (1 + rng.normal(0, 0.003, (3, 6)))
+    levels[1, 4] *= 0.8                                   # a speck on one step
+    tone = fit_tone(levels, T)
+    # 17 steps at 0.3 % level noise over a log-T spread of 1.4: σ(γ) ≈ 0.002
+    assert tone.gamma == pytest.approx(1.13, abs=0.008) and tone.gain == pytest.approx(0.87, rel=0.01)
+    assert tone.n_rejected == 1
+    np.testing.assert_allclose(tone.linearise(0.87 * T ** 1.13), T, rtol=0.01)
+    assert fit_tone(levels[:1, :3], T[:3]) is None         # fewer than four steps
+
+
+def test_tone_from_the_gray_scales_against_truth(reduced, film):
+    """γ of the re-recording's non-linearity, per framelet: measured 0.0026 RMS at this scale."""
+    red, truth = reduced
+    err = [f.marks.tone.gamma - truth["framelets"][f.index]["gamma"] for f in red.framelets if f.marks.tone]
+    assert len(err) >= 24
+    assert np.sqrt(np.mean(np.square(err))) < 0.01
