@@ -152,7 +152,7 @@ def _repair_scratches(img, film, u_of_a, bg):
     Scratches run along the sweep — parallel to the gray scales' leading edges, which a bright line
     beside them would move by tenths of a pixel. A scratch shows as a bright row in the dark gap
     between the notches' apexes and the strip; such rows take the mean of their nearest clean
-    neighbours, over the strip's columns only — in place: nothing else is read there.
+    neighbours, over the gray scales' columns only — in place: nothing else is read there.
     """
     s = film.edge_side
     apex_a = np.abs(film.sawteeth[:, 1]).max()
@@ -163,7 +163,10 @@ def _repair_scratches(img, film, u_of_a, bg):
     bad = gap > bg + 0.15
     if not bad.any() or bad.mean() > 0.2:
         return img
-    c0, c1 = sorted((int(g0), int(u_of_a(s * film.sweep_a_mm[1 if s > 0 else 0]))))
+    # over the gray scales' columns only: a row repaired through the numerals could erase a thin
+    # stroke along it (their reading copes with scratches by itself)
+    ga = film.ed["gray_a_mm"]
+    c0, c1 = sorted((int(u_of_a(s * (ga - 0.05))), int(u_of_a(s * (ga + film.ed["step_size_mm"][0] + 0.05)))))
     c0, c1 = max(c0, 0), min(c1 + 1, img.shape[1])
     good = np.flatnonzero(~bad)
     for r in np.flatnonzero(bad):
