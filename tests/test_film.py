@@ -287,7 +287,7 @@ def high_resolution(rendered):
 
 def test_high_resolution_format(high_resolution):
     """87 framelets in 3 subframes, 286 sawteeth; measured at this ¼ scale on A10: 86 of 87 framelets
-    (one has a format edge inside a long shadow: reported), numbers 168/172 with none wrong, sawteeth
+    (one has a format edge inside a long shadow: reported), numbers 169/172 with none wrong, sawteeth
     0.05 px, references 0.1 px, test points 0.75 µm, magnification 2e-5."""
     hr, red, truth = high_resolution
     assert hr.n_framelets == 87 and hr.subframes == 3 and len(hr.sawteeth) == 286
