@@ -586,11 +586,20 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         r[2 * n::2], r[2 * n + 1::2] = sk / 1e-3, yy / h / 5e-3
         return r, J
 
+    last = {}
+
+    def evaluated(x):
+        """resid_jac at x, once: the solver asks for the residuals and the Jacobian at the same x
+        (``last`` is cleared whenever the observations change)."""
+        if last.get("x") is None or not np.array_equal(last["x"], x) or last.get("sig") != tuple(sig.values()):
+            last.update(x=np.array(x), sig=tuple(sig.values()), rj=resid_jac(x))
+        return last["rj"]
+
     def resid(x):
-        return resid_jac(x)[0]
+        return evaluated(x)[0]
 
     def jac(x):
-        return resid_jac(x)[1]
+        return evaluated(x)[1]
 
     def residuals_um(sol):
         """(n_obs, 2) residuals in µm of the current observations."""
@@ -609,6 +618,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     for su, sv in ((16, 8), (4, 3)):
         ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv)
         obs[n_marks:] = ties
+        last.clear()
         sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
         P, _ = unpack(sol.x)
         for f, p in zip(sols, P):
@@ -623,6 +633,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     dropped = [obs[i] for i in np.flatnonzero(drop)]
     if dropped:
         obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
+        last.clear()
         sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
     # variance components: each kind's σ from its residuals, the redundancy shared out evenly
     # (Helmert's estimate, simplified); three rounds converge to a few per cent
