@@ -147,7 +147,7 @@ def carry_cut_off(gray_scales, film, scale):
 
 
 def _repair_scratches(img, film, u_of_a, bg):
-    """Rows crossed by a scratch, repaired over the edge-data strip.
+    """Rows crossed by a scratch, repaired over the gray scales.
 
     Scratches run along the sweep — parallel to the gray scales' leading edges, which a bright line
     beside them would move by tenths of a pixel. A scratch shows as a bright row in the dark gap
