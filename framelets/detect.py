@@ -51,7 +51,7 @@ class FrameletMarks:
     teeth: list = field(default_factory=list)
     notes: list = field(default_factory=list)
     format_edges: tuple = ()
-    strips: dict = field(default_factory=dict)   # "low"/"high": (first row, rows) of the canonical image
+    strips: dict = field(default_factory=dict)   # "low"/"high": (first row, 8-bit rows, row means) of the canonical image
     tone: object = None                          # framelets.tone.Tone from the gray scales, or None
 
     def to_file_px(self, p):

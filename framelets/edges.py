@@ -20,6 +20,10 @@ class Line:
     n: int                  # edge points used
     width_px: float = 1.0   # width of the edge's ramp (contrast / steepest slope)
 
+    def u_at(self, v):
+        """Column where the line crosses row ``v`` (for lines running down the image)."""
+        return self.point[0] + (v - self.point[1]) * self.direction[0] / self.direction[1]
+
     def intersect(self, other):
         A = np.stack([self.direction, -other.direction], 1)
         t = np.linalg.solve(A, other.point - self.point)

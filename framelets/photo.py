@@ -32,7 +32,6 @@ from scipy.optimize import least_squares
 from pipeline.errors import InputError
 from .detect import FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, _px_per_mm
 from .edges import fit_edge
-from .film import Framelet
 from .tone import fit_tone
 
 log = logging.getLogger("lunarshape.framelets")
@@ -57,11 +56,15 @@ class FrameletSolution:
         A, t = self.matrix()
         return (np.asarray(p, float) - self.centre_px) @ A.T + t
 
-    def file_to_photo(self, p):
+    def canonical(self, p):
+        """The file's own pixels → canonical pixels (columns toward +a)."""
         p = np.asarray(p, float).copy()
         if self.direction < 0:
             p[..., 0] = self.shape[1] - 1 - p[..., 0]
-        return self.canonical_to_photo(p)
+        return p
+
+    def file_to_photo(self, p):
+        return self.canonical_to_photo(self.canonical(p))
 
     def pixel_to_photo_affine(self):
         """2×3 affine from the file's own pixel (u, v) to photo (a, b) mm."""
@@ -80,15 +83,27 @@ class FrameletSolution:
 
     def photo_jacobian(self, p):
         """∂(a, b)/∂(x, y, skew, t_a, t_b) of file pixels ``p`` (…, 2): shape (…, 2, 5)."""
-        p = np.asarray(p, float).copy()
-        if self.direction < 0:
-            p[..., 0] = self.shape[1] - 1 - p[..., 0]
-        d0, d1 = p[..., 0] - self.centre_px[0], p[..., 1] - self.centre_px[1]
-        x, y, sk = self.params[:3]
-        one, zero = np.ones_like(d0), np.zeros_like(d0)
-        ja = np.stack([d0 + sk * d1, -d1, x * d1, one, zero], -1)
-        jb = np.stack([d1, d0 + sk * d1, y * d1, zero, one], -1)
-        return np.stack([ja, jb], -2)
+        d = self.canonical(p) - self.centre_px
+        shape = d.shape[:-1]
+        d = d.reshape(-1, 2)
+        _, _, Ja, Jb = affine_point(np.broadcast_to(self.params, (len(d), 5)), d)
+        return np.stack([Ja, Jb], -2).reshape(shape + (2, 5))
+
+
+def affine_point(P, d):
+    """The re-recording's affine model of a framelet and its derivatives, vectorised.
+
+    ``P`` (n, 5): (x, y, skew, t_a, t_b) per point; ``d`` (n, 2): canonical pixels about the
+    framelet's centre. Returns a, b (n,) mm and ∂a/∂P, ∂b/∂P (n, 5):
+    a = x·d₀ + (skew·x − y)·d₁ + t_a, b = y·d₀ + (skew·y + x)·d₁ + t_b (:meth:`FrameletSolution.matrix`).
+    """
+    x, y, sk, t_a, t_b = np.asarray(P, float).T
+    pa = x * d[:, 0] + (sk * x - y) * d[:, 1] + t_a
+    pb = y * d[:, 0] + (sk * y + x) * d[:, 1] + t_b
+    one, zero = np.ones_like(x), np.zeros_like(x)
+    Ja = np.stack([d[:, 0] + sk * d[:, 1], -d[:, 1], x * d[:, 1], one, zero], 1)
+    Jb = np.stack([d[:, 1], d[:, 0] + sk * d[:, 1], y * d[:, 1], zero, one], 1)
+    return pa, pb, Ja, Jb
 
 
 @dataclass
@@ -142,24 +157,7 @@ class PhotoReduction:
         raise KeyError(f"framelet {framelet_index + 1} was not reduced")
 
 
-def _gap_rows(film, scale, index, rows):
-    """Rows (nominal) between the notches, where the format edge runs clear, as fractions of the height."""
-    k = _px_per_mm(film, scale)
-    b_start = film.first_framelet_b_mm + index * film.framelet_pitch_mm
-    b_mid = b_start + film.scan_length_mm / 2
-    centres = np.unique(film.sawteeth[:, 2])
-    pitch = np.median(np.diff(centres))
-    half = (pitch - 2 * film.tooth_depth_mm) / 2 - 0.06
-    out = []
-    for c in np.r_[centres - pitch / 2, centres[-1] + pitch / 2]:
-        for b in np.linspace(c - half, c + half, max(3, int(2 * half * k))):
-            v = (rows - 1) / 2 + (b - b_mid) * k
-            if 2 <= v <= rows - 3:
-                out.append(v)
-    return np.array(out)
-
-
-def _format_edges(img, film, scale, index=None):
+def _format_edges(img, film, scale):
     """Direction of the sweep and the two format edges (a = ∓27.5 mm) in the *file's* columns.
 
     Only rows between the notches are used: first the median over all rows places the edges
@@ -221,9 +219,8 @@ def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
             out.append(line)
             continue
         def refit(start, hw_mm):
-            u_at = lambda vv: start.point[0] + (vv - start.point[1]) * start.direction[0] / start.direction[1]
-            return fit_edge(img, (u_at(0.0), 0.0), (u_at(rows - 1.0), rows - 1.0), half_width_px=max(4.0, hw_mm * k),
-                            positions=v[~notch] / (rows - 1), end_margin=0.0)
+            return fit_edge(img, (start.u_at(0.0), 0.0), (start.u_at(rows - 1.0), rows - 1.0),
+                            half_width_px=max(4.0, hw_mm * k), positions=v[~notch] / (rows - 1), end_margin=0.0)
         # profiles of ±0.1 mm about the first fit; and, for when that sits ~0.15 mm outside (notches
         # in most rows: the high-resolution format at coarse scans), ±0.2 mm first, then ±0.1 mm
         # about that: the wide search alone reaches into the scene. The straighter is kept; a close
@@ -281,8 +278,7 @@ def detect_framelet(path, index, film, scale, position=None):
         for line in (left, right):       # mirrored: the point and the course
             line.point = np.array([cols - 1 - line.point[0], line.point[1]])
             line.direction = np.array([-line.direction[0], line.direction[1]])
-    expected = Framelet(index, film.first_framelet_b_mm + index * film.framelet_pitch_mm,
-                        film.first_direction * (1 if index % 2 == 0 else -1)).direction
+    expected = film.framelets()[index].direction
     marks = FrameletMarks(str(path), index, direction, img.shape)
     if direction != expected:
         marks.notes.append(f"swept toward {'+' if direction > 0 else '−'}a, expected "
@@ -294,8 +290,7 @@ def detect_framelet(path, index, film, scale, position=None):
 
     def first_map(left, right):
         """Film (a, b) → canonical pixels, from the format edges and the framelet's place."""
-        uL = left.point[0] + (v0 - left.point[1]) * left.direction[0] / left.direction[1]
-        uR = right.point[0] + (v0 - right.point[1]) * right.direction[0] / right.direction[1]
+        uL, uR = left.u_at(v0), right.u_at(v0)
         kk = (uR - uL) / (2 * film.format_edge_a_mm)
         return lambda a, b: np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
 
@@ -315,7 +310,12 @@ def detect_framelet(path, index, film, scale, position=None):
     k = _px_per_mm(film, scale)
     band = int(np.ceil((film.margin_mm + 1.6 * (film.scan_length_mm - film.framelet_pitch_mm)) * k))
     q = lambda x: np.round(x * 255).astype(np.uint8)   # 8 bits, as scanned: a quarter of the memory
-    marks.strips = {"low": (0, q(img[:band])), "high": (img.shape[0] - band, q(img[-band:]))}
+    # with each row's mean: the re-recording dims each framelet toward its long edges — in the
+    # overlap, opposite ways in the two — which would shift the correlation peak across the strip;
+    # patches are divided by their rows' means (the scene's are the same in both)
+    means = lambda x: np.maximum(x.mean(1, dtype=np.float64) * 255, 1.0).astype(np.float32)
+    marks.strips = {"low": (0, q(img[:band]), means(img[:band])),
+                    "high": (img.shape[0] - band, q(img[-band:]), means(img[-band:]))}
     return marks, approx
 
 
@@ -432,6 +432,14 @@ def check_numbers(detected, film, scale=1.0):
     return out
 
 
+def _patch(strip, mean, r_lo, r_hi, c_lo, c_hi):
+    """Rows r_lo:r_hi, columns c_lo:c_hi of an overlap strip, divided by the rows' means (empty
+    when it starts off the strip)."""
+    if r_lo < 0 or c_lo < 0:
+        return np.zeros((0, 0), np.float32)
+    return strip[r_lo:r_hi, c_lo:c_hi].astype(np.float32) / mean[r_lo:r_hi, None]
+
+
 def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
     """Tie points between neighbouring framelets, from their common 0.14 mm of scan line.
 
@@ -445,13 +453,8 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
         if j2 is None:
             continue
         g = sols[j2]
-        r0, hi = f.marks.strips["high"]
-        _, lo = g.marks.strips["low"]
-        # the re-recording dims each framelet toward its long edges — in the overlap, opposite ways
-        # in the two — which would shift the correlation peak across the strip: divide it out,
-        # row by row (the scene's row means are the same in both)
-        hi, lo = (x.astype(np.float32) / np.maximum(x.mean(1, keepdims=True, dtype=np.float64), 1.0).astype(np.float32)
-                  for x in (hi, lo))
+        r0, hi, hi_mean = f.marks.strips["high"]
+        _, lo, lo_mean = g.marks.strips["low"]
         A2, t2 = g.matrix()
         A2i = np.linalg.inv(A2)
         b_lo = film.first_framelet_b_mm + g.index * film.framelet_pitch_mm
@@ -462,9 +465,10 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
             p = np.linalg.solve(f.matrix()[0], np.array([a, b_mid]) - f.matrix()[1]) + f.centre_px
             qi, pi = np.round(q).astype(int), np.round(p).astype(int)
             h = max(2, int((b_hi - b_lo) * _px_per_mm(film, scale) / 2) - 1)
-            tpl = lo[qi[1] - h:qi[1] + h + 1, qi[0] - half:qi[0] + half + 1]
+            tpl = _patch(lo, lo_mean, qi[1] - h, qi[1] + h + 1, qi[0] - half, qi[0] + half + 1)
             rr = pi[1] - r0
-            win = hi[rr - h - search_v:rr + h + search_v + 1, pi[0] - half - search_u:pi[0] + half + search_u + 1]
+            win = _patch(hi, hi_mean, rr - h - search_v, rr + h + search_v + 1, pi[0] - half - search_u,
+                        pi[0] + half + search_u + 1)
             if (tpl.shape != (2 * h + 1, 2 * half + 1) or win.shape != (2 * h + 2 * search_v + 1, 2 * half + 2 * search_u + 1)
                     or tpl.std() < 0.01 or rr - h - search_v < 0):
                 continue
@@ -510,8 +514,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         # the format edges are platen edges at a = ∓27.5 mm: two points of each fitted line, a only
         for line, a_edge in zip(marks.format_edges, (-film.format_edge_a_mm, film.format_edge_a_mm)):
             for vv in (0.15 * marks.shape[0], 0.85 * marks.shape[0]):
-                uu = line.point[0] + (vv - line.point[1]) * line.direction[0] / line.direction[1]
-                obs.append(("edge", len(sols) - 1, 0, np.array([uu, vv]), a_edge, np.nan))
+                obs.append(("edge", len(sols) - 1, 0, np.array([line.u_at(vv), vv]), a_edge, np.nan))
     if not sols:
         raise InputError(photo_dir, "no framelet could be reduced")
     # the edge-data offset: b of the reference point of number 0 (running count)
@@ -545,20 +548,11 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         w = 1e3 / np.array([sig[k] for k in kinds])           # mm → normalised
         return dict(j=j, d=d, tie=tie, j2=j2, d2=d2, ta=ta, tb=tb, is_ref=is_ref, w=w, edge=kinds == "edge")
 
-    def _point(P, j, d):
-        x, y, sk, t_a, t_b = P[j].T
-        pa = x * d[:, 0] + (sk * x - y) * d[:, 1] + t_a
-        pb = y * d[:, 0] + (sk * y + x) * d[:, 1] + t_b
-        one, zero = np.ones_like(x), np.zeros_like(x)
-        Ja = np.stack([d[:, 0] + sk * d[:, 1], -d[:, 1], x * d[:, 1], one, zero], 1)
-        Jb = np.stack([d[:, 1], d[:, 0] + sk * d[:, 1], y * d[:, 1], zero, one], 1)
-        return pa, pb, Ja, Jb
-
     def resid_jac(x):
         c = arrays()
         P, off = unpack(x)
-        pa, pb, Ja, Jb = _point(P, c["j"], c["d"])
-        qa, qb, Qa, Qb = _point(P, c["j2"], c["d2"])
+        pa, pb, Ja, Jb = affine_point(P[c["j"]], c["d"])
+        qa, qb, Qa, Qb = affine_point(P[c["j2"]], c["d2"])
         t = c["tie"]
         ra = np.where(t, pa - qa, pa - c["ta"])
         rb = np.where(t, pb - qb, np.where(c["edge"], 0.0, pb - c["tb"] - np.where(c["is_ref"], off, 0.0)))

@@ -76,8 +76,7 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
                 a, b = sol.file_to_photo(np.array([u, v]))
                 if site.camera.in_format(a, b):
                     J = sol.photo_jacobian(np.array([u, v]))
-                    Cf = J @ red.covariance[column[fr["index"]]:column[fr["index"]] + 5,
-                                            column[fr["index"]]:column[fr["index"]] + 5] @ J.T
+                    Cf = red.reading_covariance(fr["index"], u, v)[0]
                     sigma_total = np.sqrt(sigma_mm ** 2 + np.trace(Cf) / 2)
                     rows.append((ft["feature_id"], pid, float(a), float(b), float(sigma_total)))
                     for key, val in (("feature_id", ft["feature_id"]), ("photo_id", pid),
