@@ -11,11 +11,12 @@ import numpy as np
 log = logging.getLogger("lunarshape.batch")
 
 
-def run_site(site, out_root, seed=1, exact_times=False, charts=True):
-    """Simulate and reduce one sample site into ``out_root/site``; returns its summary and features."""
+def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=None):
+    """Simulate and reduce one sample site into ``out_dir`` (default ``out_root/site``); returns its
+    summary and features."""
     from .reduce import ReduceOptions, reduce_site, write_outputs
     from .simulate import SimOptions, simulate
-    out = Path(out_root) / site
+    out = Path(out_dir) if out_dir is not None else Path(out_root) / site
     # no progress bars inside the tasks: the batch shows one bar over the sites
     inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
     red = reduce_site(inp, ReduceOptions(progress=False))
@@ -34,13 +35,24 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True):
 
 
 def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_workers=2, charts=True,
-              progress=True):
-    """Run ``sites`` as a Dask computation and return their results (in the order given)."""
+              progress=True, out_dirs=None, timeout_s=10.0):
+    """Run ``sites`` as a Dask computation and return their results (in the order given).
+
+    ``out_dirs`` (site → directory) writes each site where its caller publishes it from (the
+    staging directories of :class:`pipeline.io.OutputSet`); the default is ``out_root/site``.
+    A scheduler that does not answer within ``timeout_s`` is an :class:`InputError`.
+    """
     from dask.distributed import Client, LocalCluster, as_completed
     from tqdm import tqdm
+    from .errors import InputError
     cluster = None
+    out_dirs = out_dirs or {}
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        try:
+            client = Client(scheduler, timeout=f"{timeout_s:g}s")
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(scheduler, f"no Dask scheduler answered within {timeout_s:g} s ({type(e).__name__}: "
+                             f"{e}); expected the address of a running scheduler, e.g. tcp://host:8786") from None
         log.info("connected to the Dask scheduler at %s (%d workers)", scheduler,
                  len(client.scheduler_info()["workers"]))
     else:
@@ -50,6 +62,7 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
         log.info("started a local Dask cluster with %d workers", n_workers)
     try:
         futures = {client.submit(run_site, s, str(Path(out_root).resolve()), seed, exact_times, charts,
+                                 str(out_dirs[s]) if s in out_dirs else None,
                                  key=f"site-{s}-{seed}-{int(exact_times)}", pure=False): s for s in sites}
         results = {}
         for fut in tqdm(as_completed(futures), total=len(futures), desc="sites", unit="site",

@@ -12,7 +12,6 @@ Y–Z plane): R = R_τ · R_φ · R_θ.
 """
 from dataclasses import dataclass, field
 from pathlib import Path
-import tomllib
 
 import numpy as np
 
@@ -142,34 +141,47 @@ class Camera:
         return (np.abs(np.asarray(a_mm)) <= w / 2 - margin_mm) & (np.abs(np.asarray(b_mm)) <= h / 2 - margin_mm)
 
 
-def _need(d, key, path, kind=(int, float)):
-    if key not in d:
-        raise InputError(path, f"missing key '{key}'")
-    v = d[key]
-    if kind is not None and not isinstance(v, kind) or isinstance(v, bool):
-        raise InputError(path, f"key '{key}' = {v!r}: expected {kind}")
-    return v
+#: A lens whose modelled distortion reaches 1 mm anywhere on the format is not a mapping lens (the
+#: Lunar Orbiter and Hasselblad lenses of the seeds stay below 0.1 mm), and beyond that the
+#: fixed-point inverse of :meth:`Distortion.distort` stops converging.
+MAX_DISTORTION_MM = 1.0
 
 
 def load_camera(path):
-    """Read and check a camera file; raises :class:`InputError` naming the key on bad content."""
+    """Read and check a camera file; raises :class:`InputError` naming the key (and its line).
+
+    Checked: ``name``; ``focal_mm`` in (1, 5000] mm; ``format_mm`` two sizes in (1, 1000] mm;
+    ``principal_point_mm`` inside the format; ``[distortion]`` of model ``brown`` with finite
+    coefficients whose correction stays below :data:`MAX_DISTORTION_MM` over the format.
+    """
+    from .io import read_toml, toml_get, toml_line
     path = Path(path)
-    try:
-        d = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise InputError(path, f"cannot read camera file: {e}") from None
-    name = _need(d, "name", path, str)
-    focal = float(_need(d, "focal_mm", path))
-    if not focal > 0:
-        raise InputError(path, f"focal_mm = {focal}: expected a positive focal length")
-    pp = _need(d, "principal_point_mm", path, list)
-    fmt = _need(d, "format_mm", path, list)
-    if len(pp) != 2 or len(fmt) != 2:
-        raise InputError(path, "principal_point_mm and format_mm must be [x, y] pairs")
-    dist = d.get("distortion")
-    if not isinstance(dist, dict):
-        raise InputError(path, "missing table [distortion]")
+    d = read_toml(path)
+    name = toml_get(d, "name", path, "str")
+    focal = toml_get(d, "focal_mm", path, "number", lo=1.0, hi=5000.0, unit="mm")
+    fmt = toml_get(d, "format_mm", path, 2)
+    if not all(1.0 <= x <= 1000.0 for x in fmt):
+        raise InputError(path, f"key 'format_mm' = {fmt}: expected [width, height] in [1, 1000] mm",
+                         toml_line(path, "format_mm"))
+    pp = toml_get(d, "principal_point_mm", path, 2)
+    if abs(pp[0]) > fmt[0] / 2 or abs(pp[1]) > fmt[1] / 2:
+        raise InputError(path, f"key 'principal_point_mm' = {pp}: expected a point inside the "
+                         f"{fmt[0]:g} × {fmt[1]:g} mm format", toml_line(path, "principal_point_mm"))
+    dist = toml_get(d, "distortion", path, "table")
     if dist.get("model") != "brown":
-        raise InputError(path, f"[distortion] model = {dist.get('model')!r}: expected 'brown'")
-    coeffs = {k: float(dist.get(k, 0.0)) for k in ("k1", "k2", "k3", "p1", "p2")}
-    return Camera(name, focal, tuple(map(float, pp)), tuple(map(float, fmt)), Distortion(**coeffs), d)
+        raise InputError(path, f"[distortion] model = {dist.get('model')!r}: expected 'brown' "
+                         "(Kenefick 1971 eq. 1)", toml_line(path, "model"))
+    coeffs = {k: toml_get(dist, k, path, "number", "distortion.", default=0.0) for k in ("k1", "k2", "k3", "p1", "p2")}
+    distortion = Distortion(**coeffs)
+    # the largest correction over the format: its corners and edge midpoints bound it for these polynomials
+    w, h = fmt[0] / 2, fmt[1] / 2
+    xs = np.array([w, w, -w, -w, w, 0.0, -w, 0.0])
+    ys = np.array([h, -h, h, -h, 0.0, h, 0.0, -h])
+    with np.errstate(over="ignore", invalid="ignore"):
+        dx, dy = distortion.correction(xs, ys)
+        worst = float(np.max(np.hypot(dx, dy)))
+    if not worst <= MAX_DISTORTION_MM:
+        raise InputError(path, f"[distortion] corrects {worst:.3g} mm at the format's edge; expected less "
+                         f"than {MAX_DISTORTION_MM:g} mm (check the coefficients' units: r in mm)",
+                         toml_line(path, "distortion"))
+    return Camera(name, focal, tuple(pp), tuple(fmt), distortion, d)

@@ -18,24 +18,30 @@ selenocentric radius of every feature, fit the figure over any set of features, 
 
 
 def _cmd_simulate(a):
+    from .io import OutputSet, sample_recipe
     from .simulate import SimOptions, simulate
-    out = simulate(a.site, a.out, SimOptions(seed=a.seed, truncate_times=not a.exact_times,
-                                             feature_scale=a.feature_scale))
-    print(f"wrote synthetic site {a.site} to {out}")
+    sample_recipe(a.site)                  # an unknown site is an error before the output is touched
+    with OutputSet(a.out, "simulate") as stage:
+        simulate(a.site, stage, SimOptions(seed=a.seed, truncate_times=not a.exact_times,
+                                           feature_scale=a.feature_scale))
+    print(f"wrote synthetic site {a.site} to {a.out}")
 
 
 def _reduce_opts(a):
     from .reduce import ReduceOptions
     tc = None if a.time_correction == "auto" else a.time_correction == "on"
-    return ReduceOptions(time_correction=tc, reference_km=a.reference_km, charts=not a.no_charts)
+    return ReduceOptions(time_correction=tc, reference_km=a.reference_km, charts=not a.no_charts,
+                         orbit_tolerance_km=a.orbit_tolerance_km)
 
 
 def _cmd_reduce(a):
+    from .io import OutputSet
     from .reduce import reduce_site, write_outputs
     opts = _reduce_opts(a)
-    red = reduce_site(a.site_dir, opts)
-    out = write_outputs(red, a.out, opts)
-    _print_result(red, out)
+    with OutputSet(a.out, "reduce", inputs=[a.site_dir]) as stage:
+        red = reduce_site(a.site_dir, opts)
+        write_outputs(red, stage, opts)
+    _print_result(red, a.out)
 
 
 def _print_result(red, out):
@@ -50,33 +56,53 @@ def _print_result(red, out):
 
 
 def _cmd_run(a):
+    from .io import OutputSet, sample_recipe
     from .reduce import reduce_site, write_outputs
     from .simulate import SimOptions, simulate
+    sample_recipe(a.site)
     out = Path(a.out or Path("out") / a.site)
-    inp = simulate(a.site, out / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
-    log.info("simulated %s into %s", a.site, inp)
-    if a.from_scans:
-        from framelets.render import RenderOptions, render_site
-        from .fromscans import measure_from_scans
-        render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
-        inp, problems = measure_from_scans(inp, out / "from-scans", a.scale, seed=a.seed)
-        log.info("film reduction of the scans: %d problem(s) reported in %s", len(problems),
-                 inp / "film_reduction.json")
-    opts = _reduce_opts(a)
-    red = reduce_site(inp, opts)
-    _print_result(red, write_outputs(red, out, opts))
+    with OutputSet(out, "run") as stage:
+        inp = simulate(a.site, stage / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
+        log.info("simulated %s into %s", a.site, out / "input")
+        if a.from_scans:
+            from framelets.render import RenderOptions, render_site
+            from .fromscans import measure_from_scans
+            render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
+            inp, problems = measure_from_scans(inp, stage / "from-scans", a.scale, seed=a.seed)
+            log.info("film reduction of the scans: %d problem(s) reported in %s", len(problems),
+                     out / "from-scans" / "film_reduction.json")
+        opts = _reduce_opts(a)
+        red = reduce_site(inp, opts)
+        write_outputs(red, stage, opts)
+    _print_result(red, out)
 
 
 def _cmd_batch(a):
     from .batch import run_batch, stack, write_all_features
     from .figure import figure_document
     from .figure_plot import figure_plot
-    from .io import write_json
+    from .io import OutputSet, sample_recipe, write_json
+    for s in a.sites:
+        sample_recipe(s)
+    if len(set(a.sites)) != len(a.sites):
+        raise InputError(a.sites[0], "a site is named twice; expected each site once")
     out = Path(a.out)
-    results = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
-                        n_workers=a.workers, charts=not a.no_charts)
-    xyz, sig = stack(results)
-    doc = figure_document(xyz)
+    # each site's directory is published whole, all of them after everything is computed
+    sets = {}
+    try:
+        for s in a.sites:
+            sets[s] = OutputSet(out / s, "batch")
+        results = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
+                            n_workers=a.workers, charts=not a.no_charts,
+                            out_dirs={s: st.stage for s, st in sets.items()})
+        xyz, sig = stack(results)
+        doc = figure_document(xyz)
+        for s in a.sites:
+            sets[s].publish()
+    except BaseException:
+        for st in sets.values():
+            st.abort()
+        raise
     write_all_features(results, out / "features.csv")
     write_json(out / "figure.json", doc)
     figure_plot(xyz, doc, out / "figure.png", f"figure over {len(results)} sites")
@@ -92,24 +118,39 @@ def _cmd_batch(a):
 
 
 def _cmd_figure(a):
+    import os
     import numpy as np
+    from .errors import SolutionError
     from .figure import figure_document
     from .figure_plot import figure_plot
-    from .io import FEATURE_COLUMNS, _number, _rows, write_json
-    xyz, sig = [], []
+    from .io import OutputSet, read_features, write_json
+    seen = {}
     for f in a.features:
-        for line, row in _rows(f, FEATURE_COLUMNS):
-            xyz.append([_number(f, line, row, c) for c in ("x_km", "y_km", "z_km")])
-            sig.append(_number(f, line, row, "sigma_mean_m"))
-    if len(xyz) < 10:
-        raise InputError(a.features[0], f"{len(xyz)} features: the figure fits need at least 10")
-    xyz, sig = np.array(xyz), np.array(sig)
-    if a.weighted and np.any(sig <= 0):
-        raise InputError(a.features[0], "a sigma_mean_m is not positive: cannot weight by 1/σ²")
-    doc = figure_document(xyz, sigma_m=sig if a.weighted else None, robust=a.robust)
+        key = os.path.realpath(f)
+        if key in seen:
+            raise InputError(f, f"given twice (also as {seen[key]}): its features would count double")
+        seen[key] = f
+    with OutputSet(a.out, "figure", inputs=a.features) as stage:
+        xyz, sig = [], []
+        for f in a.features:
+            _, x, s = read_features(f)
+            xyz.append(x)
+            sig.append(s)
+        xyz, sig = np.vstack(xyz), np.concatenate(sig)
+        if len(xyz) < 10:
+            raise InputError(a.features[0], f"{len(xyz)} features: the figure fits need at least 10")
+        if a.weighted and np.any(sig <= 0):
+            raise InputError(a.features[0], "a sigma_mean_m is not positive: cannot weight by 1/σ²")
+        try:
+            doc = figure_document(xyz, sigma_m=sig if a.weighted else None, robust=a.robust)
+            write_json(stage / "figure.json", doc)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError) as e:
+            if isinstance(e, InputError):
+                raise
+            raise SolutionError(a.features[0], f"the figure fits failed ({type(e).__name__}: {e}): the "
+                                "features do not determine a surface") from None
+        figure_plot(xyz, doc, stage / "figure.png")
     out = Path(a.out)
-    write_json(out / "figure.json", doc)
-    figure_plot(xyz, doc, out / "figure.png")
     print(f"{doc['n_features']} features: mean radius {doc['mean_radius_km']:.4f} km ± {doc['sigma_mean_m']:.1f} m")
     for name, f in doc["fits"].items():
         print(f"  {name:22s} a {f['a_km']:.3f}  b {f['b_km']:.3f}  c {f['c_km']:.3f} km  rms {f['rms_m']:.0f} m")
@@ -138,9 +179,12 @@ def _cmd_framelets(a):
     from .camera import load_camera
     from .io import SAMPLES
     cam = load_camera(a.camera if a.camera else SAMPLES / "cameras" / "lo-moderate-80mm.toml")
+    from .io import OutputSet
     film = FilmFormat.from_camera(cam)
-    red = reduce_photo(a.photo_dir, film, a.scale)
-    out = write_photo_reduction(red, film, a.out)
+    with OutputSet(a.out, "framelets", inputs=[a.photo_dir]) as stage:
+        red = reduce_photo(a.photo_dir, film, a.scale)
+        write_photo_reduction(red, film, stage)
+    out = Path(a.out)
     print(f"{Path(a.photo_dir).name}: {len(red.framelets)} framelets reduced, {len(red.marks)} marks, "
           f"adjustment RMS {red.rms_um:.2f} µm; {len(red.problems)} problem(s) reported")
     for p in red.problems:
@@ -149,8 +193,10 @@ def _cmd_framelets(a):
 
 
 def _cmd_regression(a):
+    from .io import OutputSet
     from .regression import run_regression
-    lines, failures = run_regression(a.out, accept=a.accept, seed=a.seed)
+    with OutputSet(a.out, "regression") as stage:
+        lines, failures = run_regression(stage, accept=a.accept, seed=a.seed)
     for ln in lines:
         print(ln)
     for f in failures:
@@ -176,6 +222,9 @@ def build_parser():
         sp.add_argument("--reference-km", type=float, default=1735.0,
                         help="reference sphere of the contour chart (default Jones' 1735.000 km)")
         sp.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
+        sp.add_argument("--orbit-tolerance-km", type=float, default=1.0,
+                        help="how far a state may lie from the two-body orbit through the other states of "
+                             "its sequence before it is refused as a wrong row (default 1 km)")
 
     s = sub.add_parser("simulate", help="write a synthetic site directory for a sample site",
                        description=f"Simulate a Lunar Orbiter I site of samples/ ({sites}) at the "
@@ -263,17 +312,32 @@ def build_parser():
     return p
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv=None):
+    import signal
     args = build_parser().parse_args(argv)
     level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("distributed").setLevel(logging.WARNING)
     logging.getLogger("matplotlib").setLevel(logging.WARNING)
     try:
+        previous = signal.signal(signal.SIGTERM, _terminate)   # SIGTERM cleans up as Ctrl-C does
+    except ValueError:                                          # not the main thread (tests, embedding)
+        previous = None
+    try:
         args.func(args)
     except InputError as e:
         print(f"lunarshape: error: {e}", file=sys.stderr)
         sys.exit(2)
+    except KeyboardInterrupt:
+        print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
+        sys.exit(130)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
 
 

@@ -9,3 +9,11 @@ class InputError(ValueError):
         self.line = line
         where = f"{self.path}:{line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+
+class SolutionError(InputError):
+    """A result that cannot be accepted — diverged, singular, or outside the physical range.
+
+    It names the input that led to it and what to check; the command exits with code 2 like any
+    other bad input, and nothing is published.
+    """

@@ -24,3 +24,24 @@ LDEM_REFERENCE_KM = 1737.4
 
 #: Jones' mean radius from about 2000 features (km).
 JONES_MEAN_RADIUS_KM = 1735.7
+
+# ---- physical ranges for checking input and results (generous; a value outside is an error) ----
+
+#: Distances of the lunar surface from the centre (km): LOLA's lowest point is about 1727.7 km,
+#: its highest about 1747.9 km; the range adds about 8–12 km either side for noisy estimates.
+SURFACE_RADIUS_RANGE_KM = (1720.0, 1760.0)
+
+#: Distances of an orbiting spacecraft from the centre (km): above the highest terrain, within
+#: the Moon's Hill sphere (about 60,000 km).
+STATION_RADIUS_RANGE_KM = (1740.0, 60000.0)
+
+#: Speed above which no lunar orbit exists anywhere outside the surface (escape speed at 1720 km
+#: is 2.39 km/s); the bound orbit itself is checked by energy.
+MAX_ORBITAL_SPEED_KM_S = 2.5
+
+#: Exposure times are seconds from an epoch of the user's choosing; beyond ±10⁹ s (32 years) a
+#: time cannot be of one mission and loses sub-millisecond precision in float64 arithmetic.
+MAX_ABS_TIME_S = 1e9
+
+#: A reading's standard deviation (mm on the film): 1 nm … 1 mm.
+SIGMA_READING_RANGE_MM = (1e-6, 1.0)

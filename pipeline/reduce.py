@@ -6,10 +6,12 @@ from pathlib import Path
 import numpy as np
 
 from .attitude import Geometry, Observations, solve_attitude, time_constraint_basis, ANGLES
-from .errors import InputError
+from .errors import InputError, SolutionError
 from .filmcov import read_film_covariance
 from .frames import moon_stabilized_matrix
 from .io import (FEATURE_COLUMNS, read_measurements, read_site, read_states, write_csv, write_json)
+from .moon import STATION_RADIUS_RANGE_KM, SURFACE_RADIUS_RANGE_KM
+from .sitecheck import DEFAULT_TOLERANCE_KM, check_site_states
 from .orbit import propagate_each
 from .radii import feature_coordinates
 from .screening import flag_inconsistent, studentized_residuals, intersect, reprojection_residuals
@@ -27,6 +29,8 @@ class ReduceOptions:
     reference_km: float = 1735.0    # reference sphere of the contour chart
     charts: bool = True
     progress: bool = True
+    orbit_tolerance_km: float = DEFAULT_TOLERANCE_KM   # states against one two-body orbit per sequence
+    max_chi2: float = 100.0         # residuals 10× the stated σ: the σ (or the readings) are wrong
 
 
 @dataclass
@@ -53,17 +57,45 @@ def _observations(feature_ids, photo_index, a, b, sigma):
     return fu, order, Observations(finv, photo_index[order], a[order], b[order], sigma[order])
 
 
-def load_inputs(site_dir):
+def load_inputs(site_dir, orbit_tolerance_km=DEFAULT_TOLERANCE_KM):
     """Read and check every input of a site before anything is computed or written."""
     site = read_site(site_dir)
     states = read_states(Path(site_dir) / "states.csv", site)
+    check_site_states(site, states, orbit_tolerance_km)
     meas, duplicates = read_measurements(Path(site_dir) / "measurements.csv", site.camera, states.photo_id)
+    _check_spread(meas, site.camera)
     return site, states, meas, duplicates
 
 
+def _check_spread(meas, camera, fraction=0.1):
+    """Readings must spread over the format: all at one point (or in another unit) give no attitude."""
+    w, h = camera.format_mm
+    da, db = np.ptp(meas.a_mm), np.ptp(meas.b_mm)
+    if da < fraction * w or db < fraction * h:
+        raise InputError(meas.path, f"the readings span only {da:.3g} × {db:.3g} mm of the {w:g} × {h:g} mm "
+                         f"format; expected features spread over the photographs (readings in mm on the film, "
+                         "about the principal point)")
+
+
 def reduce_site(site_dir, options=ReduceOptions()):
-    """Run Jones' reduction of one site directory; returns a :class:`Reduction` (nothing written)."""
-    site, states, meas, duplicates = load_inputs(site_dir)
+    """Run Jones' reduction of one site directory; returns a :class:`Reduction` (nothing written).
+
+    Bad input raises :class:`InputError`; a result outside the physical range, a solution that does
+    not converge or is singular, raises :class:`SolutionError` with a diagnosis — never a result.
+    """
+    site, states, meas, duplicates = load_inputs(site_dir, options.orbit_tolerance_km)
+    try:
+        return _reduce(site_dir, site, states, meas, duplicates, options)
+    except (np.linalg.LinAlgError, ZeroDivisionError, FloatingPointError, OverflowError, ValueError) as e:
+        if isinstance(e, InputError):
+            raise
+        log.debug("numerical failure", exc_info=True)
+        raise SolutionError(site_dir, f"the reduction failed numerically ({type(e).__name__}: {e}); the "
+                            "readings and states do not determine an attitude — check that the features "
+                            "are spread over photographs taken from distinct stations") from None
+
+
+def _reduce(site_dir, site, states, meas, duplicates, options):
     film_cov = read_film_covariance(site_dir)
     if film_cov is not None:
         log.info("film reduction's covariance read from %s: readings correlated within each photograph",
@@ -131,6 +163,21 @@ def reduce_site(site_dir, options=ReduceOptions()):
         radii = feature_coordinates(obs, g, res.angles_rad, site.datum_position_km, M, res.covariance,
                                     sigma_t, P)
         resid = reprojection_residuals(obs, g, res.angles_rad, intersect(obs, g, res.angles_rad))
+        _check_solution(res, site_dir, options)
+        far = _outside_the_moon(radii, obs, st, site_dir)
+        if far.size:
+            # a feature off the Moon or above its stations: its readings screened, the attitude redone
+            for f in far:
+                for r in np.flatnonzero(obs.feature == f):
+                    i = src[r]
+                    screened.append({"feature_id": meas.feature_id[i], "photo_id": meas.photo_id[i],
+                                     "line": int(meas.line[i]),
+                                     "reason": f"feature's radius {radii.radius_km[f]:.3f} km is outside the "
+                                               f"lunar surface's range {SURFACE_RADIUS_RANGE_KM[0]:g}–"
+                                               f"{SURFACE_RADIUS_RANGE_KM[1]:g} km or above its stations"})
+            log.info("screening pass %d: %d features off the lunar surface rejected", pass_no + 1, far.size)
+            rows = rows[~np.isin(rows, src[np.isin(obs.feature, far)])]
+            continue
         reject, score = flag_inconsistent(studentized_residuals(obs, g, res.angles_rad), obs, options.screen_k)
         if reject.size == 0 or pass_no == options.screen_passes:
             break
@@ -151,9 +198,63 @@ def reduce_site(site_dir, options=ReduceOptions()):
                              "reason": "feature on one photograph only after screening"})
         rows = rows[~alone]
 
+    if far.size:
+        raise SolutionError(site_dir, f"after {options.screen_passes + 1} passes, {far.size} features still lie "
+                            "off the lunar surface; check focal_mm and the units of the readings and states")
+    chi2 = _chi2_per_dof(resid, obs, res)
+    if chi2 > options.max_chi2:
+        raise SolutionError(meas.path, f"the readings' residuals are {np.sqrt(chi2):.1f}× their stated sigma_mm "
+                            f"(χ²/n = {chi2:.3g}); expected about 1 — the σ understate the errors by that "
+                            "factor, or the readings, states or camera do not belong together")
+    if chi2 > 4.0:
+        log.warning("χ²/n of the readings is %.2f: their sigma_mm understate the errors by about %.1f×", chi2,
+                    np.sqrt(chi2))
     red = Reduction(site, fu, radii, res, seq_names, screened, g, obs, M, resid, states.photo_id, shift)
     red.summary = summarise(red, tc, dmax)
+    red.summary["chi2_per_dof"] = chi2
     return red
+
+
+def _check_solution(res, site_dir, options):
+    """A diverged, non-converged or singular attitude is an error with a diagnosis, not a result."""
+    cov = res.covariance
+    free = res.solved.ravel()
+    if not (np.all(np.isfinite(res.angles_rad)) and np.all(np.isfinite(cov))):
+        raise SolutionError(site_dir, "the attitude solution is not finite: the condition equations are singular")
+    if np.any(np.diag(cov)[free] <= 0):
+        raise SolutionError(site_dir, "the attitude's covariance is singular: the readings do not determine "
+                            "swing and tilt (features on too few photographs, or all in one place)")
+    if not res.converged:
+        last = np.max(np.abs(res.history[-1]["corrections_rad"])) if res.history else float("nan")
+        raise SolutionError(site_dir, f"the attitude did not converge in {options.max_iter} iterations (last "
+                            f"correction {last:.3g} rad): the readings, states and camera are inconsistent")
+    big = np.abs(res.angles_rad[res.solved])
+    if big.size and big.max() > 1.0:
+        raise SolutionError(site_dir, f"the attitude solution has an angle of {big.max():.3f} rad; Jones' "
+                            "reduction is for near-vertical photographs (angles of a few hundredths of a rad) — "
+                            "check the readings' orientation (a right, b in the direction of flight)")
+
+
+def _outside_the_moon(radii, obs, st, site_dir):
+    """Indices of features whose radius is off the lunar surface or not below every station seeing it."""
+    r = radii.radius_km
+    station_r = np.linalg.norm(st[:, :3], axis=1)
+    lowest = np.full(r.size, np.inf)
+    np.minimum.at(lowest, obs.feature, station_r[obs.photo])
+    lo, hi = SURFACE_RADIUS_RANGE_KM
+    bad = ~np.isfinite(r) | (r < lo) | (r > hi) | (r >= lowest - 1.0)
+    if bad.mean() > 0.1:
+        raise SolutionError(site_dir, f"{bad.sum()} of {r.size} features lie off the lunar surface (radii "
+                            f"{np.nanmin(r):.1f}–{np.nanmax(r):.1f} km, expected {lo:g}–{hi:g} km): check "
+                            "focal_mm, the units of the readings (mm) and of the states (km, km/s)")
+    return np.flatnonzero(bad)
+
+
+def _chi2_per_dof(resid_mm, obs, res):
+    """χ² of the reprojection residuals per degree of freedom (2 per reading − 3 per feature − angles)."""
+    n_f = int(obs.feature.max()) + 1
+    dof = max(2 * obs.a_mm.size - 3 * n_f - int(res.solved.sum()), 1)
+    return float(np.sum((resid_mm / obs.sigma_mm[:, None]) ** 2) / dof)
 
 
 def summarise(red, time_correction, max_distortion_mm):

@@ -21,6 +21,7 @@ def out(tmp_path):
     o = tmp_path / "out"
     o.mkdir()
     (o / "attitude.json").write_text("previous result\n")
+    (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 16}}\n')
     return o
 
 
@@ -32,7 +33,8 @@ def _reduce(site, out, capsys):
 
 
 def _untouched(out):
-    assert sorted(p.name for p in out.iterdir()) == ["attitude.json"]
+    assert sorted(p.name for p in out.iterdir()) == [".lunarshape.json", "attitude.json"]
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".lunarshape-")]   # no stage, no lock
     assert (out / "attitude.json").read_text() == "previous result\n"
 
 
