@@ -15,7 +15,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from geographiclib.geodesic import Geodesic  # noqa: E402
 
-from pipeline.io import save_figure  # noqa: E402
+from pipeline.io import FILE_MODE, save_figure  # noqa: E402
 from .depth import depth_matrix  # noqa: E402
 
 CONTOUR_INTERVAL_M = 100.0
@@ -85,7 +85,8 @@ def write_geotiff(dm, path):
     dlon = dm.lon_deg[1] - dm.lon_deg[0]
     tr = Affine.translation(dm.lon_deg[0] - dlon / 2, dm.lat_deg[0] + dlat / 2) @ Affine.scale(dlon, -dlat)
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tif")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, FILE_MODE)
     os.close(fd)
     try:
         with rasterio.open(tmp, "w", driver="GTiff", width=dm.lon_deg.size, height=dm.lat_deg.size,

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .io import FILE_MODE
 
 FILE = "film_covariance.npz"
 
@@ -68,7 +69,8 @@ def write_film_covariance(path, feature_id, photo_id, column, jacobian_mm, sigma
               "column": np.asarray(column, np.int64), "jacobian_mm": np.asarray(jacobian_mm, float).reshape(-1, 2, 5),
               "sigma_independent_mm": np.asarray(sigma_independent_mm, float)}
     arrays.update({f"cov_{pid}": np.asarray(C, float) for pid, C in cov.items()})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, FILE_MODE)
     with os.fdopen(fd, "wb") as fh:
         np.savez_compressed(fh, **arrays)
     os.replace(tmp, path)

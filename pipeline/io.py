@@ -40,7 +40,7 @@ def _umask():
     return m
 
 
-_FILE_MODE = 0o666 & ~_umask()      # what open() would give: outputs readable as the user's umask says
+FILE_MODE = 0o666 & ~_umask()      # what open() would give: outputs readable as the user's umask says
 
 
 def atomic_write(path, data):
@@ -50,7 +50,7 @@ def atomic_write(path, data):
     mode = "wb" if isinstance(data, (bytes, bytearray)) else "w"
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name[:40]}.", suffix=".tmp")
     try:
-        os.fchmod(fd, _FILE_MODE)
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, mode, **({} if mode == "wb" else {"encoding": "utf-8"})) as fh:
             fh.write(data)
         os.replace(tmp, path)
@@ -140,22 +140,25 @@ class OutputSet:
         self.parent = self.out.parent
         self.stage = None
         self._lock = None
-        where = self.out
-        while not where.exists():
-            if where == where.parent:
-                break
-            where = where.parent
-        if where.exists() and not where.is_dir():
-            raise InputError(out_dir, f"lies below {where}, which is a file; expected a directory path")
-        if self.out.exists():
-            if not self.out.is_dir():
+        try:
+            if len(os.fsencode(self.out.name)) > os.pathconf("/", "PC_NAME_MAX"):
+                raise InputError(out_dir, f"its name has {len(os.fsencode(self.out.name))} bytes; the "
+                                 f"filesystem allows {os.pathconf('/', 'PC_NAME_MAX')}")
+            if self.out.exists() and not self.out.is_dir():
                 raise InputError(out_dir, "exists and is not a directory; expected a directory (new, or one "
                                  "lunarshape wrote)")
-            entries = [p.name for p in self.out.iterdir()]
-            if entries and MANIFEST not in entries:
-                raise InputError(out_dir, f"holds files lunarshape did not write ({', '.join(sorted(entries)[:3])}"
-                                 f"{', …' if len(entries) > 3 else ''}); expected a new directory or one lunarshape "
-                                 "wrote, which is replaced whole")
+            where = self.out
+            while not where.exists() and where != where.parent:
+                where = where.parent
+            if not where.is_dir():
+                raise InputError(out_dir, f"lies below {where}, which is a file; expected a directory path")
+            entries = [p.name for p in self.out.iterdir()] if self.out.exists() else []
+        except OSError as e:
+            raise InputError(out_dir, f"is not a usable output path: {e.strerror or e}") from None
+        if entries and MANIFEST not in entries:
+            raise InputError(out_dir, f"holds files lunarshape did not write ({', '.join(sorted(entries)[:3])}"
+                             f"{', …' if len(entries) > 3 else ''}); expected a new directory or one lunarshape "
+                             "wrote, which is replaced whole")
         for i in inputs:
             ip = Path(os.path.abspath(i))
             if ip == self.out or self.out in ip.parents:
@@ -188,7 +191,7 @@ class OutputSet:
               "out": str(self.out), "since": _now()}
         for _ in range(3):
             try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, _FILE_MODE)
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
             except FileExistsError:
                 try:
                     other = json.loads(lock.read_text())
@@ -476,8 +479,9 @@ def find_camera(site_dir, name):
 
 def check_state(path, where, position_km, velocity_km_s, line=None):
     """A spacecraft state must be in lunar orbit: radius, speed and a bound (elliptic) orbit."""
-    r = float(np.linalg.norm(position_km))
-    v = float(np.linalg.norm(velocity_km_s))
+    with np.errstate(over="ignore"):          # 1e300 km is refused below, not warned about
+        r = float(np.linalg.norm(position_km))
+        v = float(np.linalg.norm(velocity_km_s))
     lo, hi = STATION_RADIUS_RANGE_KM
     if not lo <= r <= hi:
         raise InputError(path, f"{where}: the spacecraft is {r:.3f} km from the Moon's centre; expected a "

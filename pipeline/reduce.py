@@ -30,7 +30,9 @@ class ReduceOptions:
     charts: bool = True
     progress: bool = True
     orbit_tolerance_km: float = DEFAULT_TOLERANCE_KM   # states against one two-body orbit per sequence
-    max_chi2: float = 100.0         # residuals 10× the stated σ: the σ (or the readings) are wrong
+    # residuals 100× the stated σ: the σ (or the readings) are wrong. Not lower: a site with truncated
+    # times reduced without Jones' step 6 legitimately gives χ²/n ≈ 100 (a study the tests make)
+    max_chi2: float = 1e4
 
 
 @dataclass
