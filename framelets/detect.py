@@ -64,7 +64,10 @@ class FrameletMarks:
 
 def load_scan(path, film, scale):
     """Read an 8-bit framelet scan and check it: decodable, the expected size, not blank."""
-    data = np.fromfile(str(path), np.uint8) if path.exists() else None
+    try:
+        data = np.fromfile(str(path), np.uint8) if path.exists() else None
+    except OSError as e:          # a directory, no permission, an I/O error: named, never a bare exception
+        raise InputError(path, f"cannot read the file ({e.strerror or e})") from e
     if data is None:
         raise InputError(path, "framelet file not found")
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None

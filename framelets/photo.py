@@ -12,6 +12,20 @@ own σ, estimated from its residuals (variance components), and the parameters' 
 unreadable or blank framelet; an unread number; a framelet out of order) are reported and the rest
 is processed.
 
+Failures are loud and carried. Each place of the film takes one file, decided by the gray-scale
+numbers (:func:`place_framelets`): swapped framelets go to their places, a duplicate name or a
+second claim on a place is refused, a framelet whose numbers fit no place of this photograph is
+foreign and refused, a number beyond the format is refused; each is named in ``problems``. After
+the adjustment a framelet whose transform is not determined by what it kept — no mark and no tie,
+overlaps that match nowhere, gray scales off the sequence where its sawteeth hold it, a transform
+no re-recording makes, or a corner σ above :data:`MAX_CORNER_SIGMA_UM` — is *unusable*
+(:attr:`FrameletSolution.usable`, ``reason``): masked in the composite, and
+:meth:`PhotoReduction.to_photo`, :meth:`~PhotoReduction.reading_covariance` and
+:meth:`~PhotoReduction.film_factor` raise :class:`UnusableFramelet` for it rather than return a
+place nothing determines (a NaN would travel further than an exception). Its covariance is kept
+honest: a prior of one scan line on its place along b stands where marks are missing, so an
+undetermined framelet shows σ of mm, not the 0.01 µm a pseudo-inverse gave its null direction.
+
 Measured on a rendered 20-photograph site at 25 µm (bench/film_accuracy.py): sawtooth apexes
 0.06 px RMS, gray-scale references 0.04 px, test-point photo coordinates 0.13 µm RMS,
 magnification 3·10⁻⁶.
@@ -47,6 +61,13 @@ class FrameletSolution:
     params: np.ndarray            # x, y, skew, t_a, t_b
     centre_px: np.ndarray         # canonical pixel about which the map is written
     marks: FrameletMarks = None
+    # whether its transform is determined by what the adjustment kept (marks, overlap ties) to
+    # within the bound of :func:`adjust`; an unusable framelet is masked and gives no reading
+    usable: bool = True
+    reason: str = ""              # why not, when not usable
+    n_marks: int = 0              # sawteeth and gray-scale references the adjustment kept
+    n_ties: int = 0               # overlap ties with its neighbours the adjustment kept
+    sigma_corner_um: float = float("nan")   # largest σ (a or b) of its image corners, from the covariance
 
     def matrix(self):
         x, y, sk, ta, tb = self.params
@@ -121,12 +142,48 @@ class PhotoReduction:
     sigma0: float = float("nan")      # unit-weight σ of the adjustment's normalised residuals
     sigma_um: dict = field(default_factory=dict)   # σ of each kind of observation, estimated
 
+    refused: list = field(default_factory=list)     # dicts: file, reason — files not reduced at all
+    rejected_marks: list = field(default_factory=list)   # marks the adjustment rejected (dicts as marks)
+
+    def framelet(self, framelet_index):
+        """The solution of the framelet at a place (0-based), usable or not.
+
+        Raises
+        ------
+        UnusableFramelet
+            No file was reduced at that place (missing, refused, out of range).
+        """
+        for f in self.framelets:
+            if f.index == framelet_index:
+                return f
+        raise UnusableFramelet(framelet_index, "", "not reduced (missing or refused: see the problems)")
+
+    def usable_framelet(self, framelet_index):
+        """The solution of a framelet readings may be taken from.
+
+        Raises
+        ------
+        UnusableFramelet
+            The framelet was not reduced, or its transform is not determined by marks (its
+            ``reason`` says why): readings on it are refused, never given a made-up place.
+        """
+        f = self.framelet(framelet_index)
+        if not f.usable:
+            raise UnusableFramelet(framelet_index, f.file, f.reason)
+        return f
+
+    @property
+    def usable(self):
+        """0-based places of the framelets readings may be taken from."""
+        return {f.index for f in self.framelets if f.usable}
+
     def reading_covariance(self, framelet_index, u_px, v_px):
         """Covariance (mm²) of the photo coordinates of readings on one framelet, from the errors
         of its adjusted transform: shape (n, 2, 2) for n readings (u_px, v_px arrays).
 
         Readings on one framelet share these errors, and framelets of one photograph share them
-        through the adjustment: :meth:`film_factor` gives the whole correlated part.
+        through the adjustment: :meth:`film_factor` gives the whole correlated part. Raises
+        :class:`UnusableFramelet` on a framelet that is not usable.
         """
         F, C = self.film_factor([(framelet_index, u_px, v_px)])
         J = F.reshape(-1, 2, F.shape[1])
@@ -137,11 +194,13 @@ class PhotoReduction:
 
         ``readings``: (framelet index, u_px array, v_px array) groups; returns F of shape
         (2 · n readings, n parameters) — rows a, b per reading, in the order given — and C.
+        Raises :class:`UnusableFramelet` when a group is on a framelet that is not usable.
         """
         pos = {f.index: j for j, f in enumerate(self.framelets)}
         blocks = []
         n_par = self.covariance.shape[0]
         for fi, u, v in readings:
+            self.usable_framelet(fi)
             j = pos[fi]
             Jr = self.framelets[j].photo_jacobian(np.stack([np.atleast_1d(u), np.atleast_1d(v)], -1))
             F = np.zeros((Jr.shape[0], 2, n_par))
@@ -150,11 +209,21 @@ class PhotoReduction:
         return np.vstack(blocks) if blocks else np.zeros((0, n_par)), self.covariance
 
     def to_photo(self, framelet_index, u_px, v_px):
-        """Photographic coordinates (mm) of a reading on a framelet (its file's own pixels)."""
-        for f in self.framelets:
-            if f.index == framelet_index:
-                return f.file_to_photo(np.stack([np.asarray(u_px, float), np.asarray(v_px, float)], -1))
-        raise KeyError(f"framelet {framelet_index + 1} was not reduced")
+        """Photographic coordinates (mm) of a reading on a framelet (its file's own pixels).
+
+        Raises :class:`UnusableFramelet` when the framelet was not reduced or is not usable: a
+        reading there has no determined place, and a NaN would travel further than an exception.
+        """
+        f = self.usable_framelet(framelet_index)
+        return f.file_to_photo(np.stack([np.asarray(u_px, float), np.asarray(v_px, float)], -1))
+
+
+class UnusableFramelet(LookupError):
+    """A reading was asked of a framelet that was not reduced or whose transform is not determined."""
+
+    def __init__(self, index, file, reason):
+        self.index, self.file, self.reason = index, file, reason
+        super().__init__(f"framelet {index + 1}{f' ({file})' if file else ''}: {reason}")
 
 
 def _format_edges(img, film, scale):
@@ -266,6 +335,8 @@ def _edges_from_rows(img, film, k, v):
 def detect_framelet(path, index, film, scale, position=None):
     """Marks of one framelet file; ``position`` (0-based) is where on the film it lies, when its
     numbers say so, else its index."""
+    if not 0 <= index < film.n_framelets:
+        raise InputError(path, f"framelet number {index + 1} outside 1–{film.n_framelets} of this format")
     img = load_scan(path, film, scale)
     found = _format_edges(img, film, scale)
     if found is None or None in found[1]:
@@ -319,46 +390,256 @@ def detect_framelet(path, index, film, scale, position=None):
     return marks, approx
 
 
+# the numbers of a genuine framelet, placed by its first map (format edges and its place), fit the
+# photograph's running count to the first map's error: the re-recording's registration and the
+# magnification over half a framelet, measured ≤ 0.05 units (64 µm) on rendered photographs. A
+# misread number is off by whole units; a framelet of another photograph by any amount (each
+# photograph lies elsewhere on the edge-data master). Off by more than this in the fraction of a
+# unit is therefore no misread and no other place of this photograph.
+FIT_UNITS = 0.15
+
+
+def _wrap(x):
+    """Differences of running counts, wrapped into [−500, 500) (the numbers repeat every 1000)."""
+    return (np.asarray(x, float) + 500) % 1000 - 500
+
+
+def _sequence_base(c):
+    """The photograph's running-count offset b/pitch − number, from every read number.
+
+    The mode, not the median: a foreign or misplaced framelet's numbers stay out of it, and the
+    count wraps at 1000 (a median of values either side of 0 ≡ 1000 would fall between).
+    """
+    c = np.asarray(c, float)
+    D = _wrap(c[None, :] - c[:, None])
+    k = int(np.argmax((np.abs(D) <= FIT_UNITS).sum(1)))
+    near = D[k][np.abs(D[k]) <= FIT_UNITS]
+    return float((c[k] + np.median(near)) % 1000)
+
+
 def reduce_photo(photo_dir, film, scale=1.0, progress=True):
-    """Reduce every framelet scan in ``photo_dir``; returns a :class:`PhotoReduction`."""
+    """Reduce every framelet scan in ``photo_dir``; returns a :class:`PhotoReduction`.
+
+    Every file named ``framelet_N`` is a candidate for place N; its gray-scale numbers confirm
+    the place, move it (out of order, swapped) or refuse it (another photograph's: foreign).
+    Files out of the format's range, duplicate names, two files claiming one place, missing
+    places, framelets without gray scales and framelets the adjustment cannot determine are all
+    reported in ``problems`` (each naming its file); only one file is ever reduced per place.
+
+    Raises
+    ------
+    InputError
+        ``photo_dir`` is missing, not a directory, unreadable, holds no framelet files, or no
+        framelet in it could be reduced.
+    """
     from tqdm import tqdm
     photo_dir = Path(photo_dir)
-    files = {}
-    for p in sorted(photo_dir.iterdir()):
+    if not photo_dir.exists():
+        raise InputError(photo_dir, "photograph directory not found")
+    if not photo_dir.is_dir():
+        raise InputError(photo_dir, "not a directory: expected a photograph's directory of framelet scans")
+    try:
+        entries = sorted(photo_dir.iterdir())
+    except OSError as e:
+        raise InputError(photo_dir, f"cannot list the directory ({e.strerror or e})") from e
+    problems, refused, named = [], [], {}
+    for p in entries:
         m = FRAMELET_NAME.search(p.name)
-        if m:
-            files[int(m.group(1)) - 1] = p
-    if not files:
-        raise InputError(photo_dir, "no framelet_NN.png files")
-    problems, detected = [], {}
-    for i in range(film.n_framelets):
-        if i not in files:
-            problems.append({"file": f"framelet_{i + 1:02d}", "problem": "missing: its area is masked in the composite"})
-    for i, p in tqdm(sorted(files.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
-                     disable=not progress):
-        try:
-            marks, approx = detect_framelet(p, i, film, scale)
-        except InputError as e:
-            problems.append({"file": p.name, "problem": str(e)})
+        if not m:
             continue
-        for n in marks.notes:
-            problems.append({"file": p.name, "problem": n})
-        detected[i] = (marks, approx)
-    moved = framelet_positions(detected, film)
-    for i, pos in moved.items():
-        marks, _ = detected[i]
-        problems.append({"file": Path(marks.path).name,
-                         "problem": f"out of order: its gray-scale numbers place it at framelet {pos + 1}, "
-                                    f"not {i + 1}; reduced as framelet {pos + 1}"})
-        detected[i] = detect_framelet(Path(marks.path), i, film, scale, position=pos)
+        n = int(m.group(1))
+        if not 1 <= n <= film.n_framelets:
+            why = f"framelet number {n} outside 1–{film.n_framelets} of this format: not used"
+            problems.append({"file": p.name, "problem": why})
+            refused.append({"file": p.name, "reason": why})
+            continue
+        named.setdefault(n - 1, []).append(p)
+    if not named:
+        raise InputError(photo_dir, f"no framelet_NN.png files numbered 1–{film.n_framelets}")
+    for i, ps in sorted(named.items()):
+        if len(ps) > 1:
+            names = ", ".join(p.name for p in ps)
+            for p in ps:
+                problems.append({"file": p.name, "problem": f"duplicate name: {names} all name framelet {i + 1}; "
+                                 "which is used is decided by their gray-scale numbers (below)"})
+    cands = []
+    for i, ps in tqdm(sorted(named.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
+                      disable=not progress):
+        for p in ps:
+            try:
+                marks, approx = detect_framelet(p, i, film, scale)
+            except InputError as e:
+                problems.append({"file": p.name, "problem": str(e)})
+                refused.append({"file": p.name, "reason": str(e)})
+                continue
+            problems += [{"file": p.name, "problem": n} for n in marks.notes]
+            cands.append(_Candidate(p, i, marks, approx))
+    used, place_problems, place_refused = place_framelets(cands, film)
+    for i, ps in sorted(named.items()):
+        if len(ps) > 1 and i in used and used[i].named == i:
+            place_problems.append({"file": used[i].path.name, "problem": f"of the files named framelet {i + 1}, "
+                                   f"this one is used as framelet {i + 1}"
+                                   + (": its numbers fit there" if used[i].kind == "fits" else "")})
+    problems += place_problems
+    refused += place_refused
+    detected = {}
+    for pos, c in sorted(used.items()):
+        if pos != c.named:
+            detected[pos] = detect_framelet(c.path, c.named, film, scale, position=pos)
+        else:
+            detected[pos] = (c.marks, c.approx)
+    for i in range(film.n_framelets):
+        if i not in detected:
+            why = place_problems_for(i, cands, used)
+            problems.append({"file": f"framelet_{i + 1:02d}", "problem": "missing: its area is masked in the composite"
+                             + (f" ({why})" if why else "")})
     problems += check_numbers(detected, film, scale)
     for i, (marks, _) in sorted(detected.items()):
+        name = Path(marks.path).name
+        if not marks.gray_scales:
+            problems.append({"file": name, "problem": "no gray scales found: its place rests on its sawteeth, "
+                             "format edges and overlap ties alone"})
         for g in marks.gray_scales:
             if not g.number_ok:
-                problems.append({"file": Path(marks.path).name, "problem": g.note})
+                problems.append({"file": name, "problem": g.note})
+    if not detected:
+        raise InputError(photo_dir, "no framelet could be reduced")
     red = adjust(photo_dir, detected, film, scale)
     red.problems = problems + red.problems
+    red.refused = refused
     return red
+
+
+@dataclass
+class _Candidate:
+    """A file that names a place, with what its numbers say (``kind``: fits, moved, foreign, name)."""
+    path: Path
+    named: int                    # 0-based place from its file name
+    marks: FrameletMarks
+    approx: object
+    kind: str = "name"            # fits: numbers confirm the named place; moved: they place it at
+    place: int = -1               # ``place``; foreign: they fit no place; name: they say nothing
+    offsets: np.ndarray = None    # its numbers' running-count offsets from the photograph's (units)
+    single: bool = False          # moved on the word of one number
+
+
+def place_problems_for(i, cands, used):
+    """Why place ``i`` holds no framelet, from the files that named it (empty when none did)."""
+    out = []
+    for c in cands:
+        if c.named == i and used.get(i) is not c:
+            where = (f"its numbers place it at framelet {c.place + 1}" if c.kind == "moved"
+                     else "its numbers fit no place of this photograph" if c.kind == "foreign" else "not used")
+            out.append(f"{c.path.name}: {where}")
+    return "; ".join(out)
+
+
+def place_framelets(cands, film):
+    """Decide which file holds each place of the film, from the gray-scale numbers.
+
+    Each candidate's read numbers, placed by its first map, are compared with the photograph's
+    running count (:func:`_sequence_base`): they fit its named place, or all agree on another
+    place a whole number of framelets away (out of order, swapped), or are off by a fraction of a
+    unit — no misread does that — and the file is another photograph's (foreign). A single number
+    off by whole units may be a misread: it moves the file only to a place no file's numbers
+    confirm. Then each place takes one file: a file whose numbers say so before one placed by its
+    name alone; of several whose numbers fit, the one with the place's own two-digit name; two
+    files moved onto one place are both refused (neither is known to be the one).
+
+    Returns
+    -------
+    used : dict
+        place → :class:`_Candidate`.
+    problems, refused : list of dict
+        ``file, problem`` for every decision that is not "fits its name", and ``file, reason`` for
+        every file not used.
+    """
+    problems, refused = [], []
+    rows = _number_offsets({k: (c.marks, c.approx) for k, c in enumerate(cands)}, film)
+    per_unit = film.ed["unit_pitch_mm"] / film.framelet_pitch_mm
+    base = _sequence_base([r[2] for r in rows]) if rows else 0.0
+    for k, c in enumerate(cands):
+        d = _wrap(np.array([r[2] for r in rows if r[0] == k]) - base)
+        c.offsets, c.place = d, c.named
+        if d.size == 0:
+            continue
+        fit = np.abs(d) <= FIT_UNITS
+        if fit.sum() >= max((~fit).sum(), 1):
+            c.kind = "fits"            # a misread among them is flagged by check_numbers
+            continue
+        off = d[~fit]
+        common = float(np.median(off))
+        agree = np.abs(off - common) <= FIT_UNITS
+        units = round(common)
+        if abs(common - units) > FIT_UNITS and agree.all():
+            c.kind = "foreign"
+        elif (agree.all() and abs(units * per_unit - round(units * per_unit)) < 1e-6
+              and 0 <= c.named - round(units * per_unit) < film.n_framelets):
+            c.kind, c.place = "moved", c.named - round(units * per_unit)
+            c.single = off.size == 1
+        elif agree.all() and off.size >= 2:
+            c.kind = "foreign"         # agreeing numbers, yet no place of this photograph's film
+    confirmed = {c.named for c in cands if c.kind == "fits"}
+    for c in cands:
+        if c.kind == "moved" and c.single and c.place in confirmed:
+            c.kind, c.place = "name", c.named        # one number, maybe misread, against a confirmed place
+    used = {}
+    nums = lambda c: ", ".join(f"{g.number:03d}" for g in c.marks.gray_scales if g.number_ok)
+    for c in cands:
+        if c.kind == "foreign":
+            why = (f"foreign: its gray-scale numbers ({nums(c)}) are {float(np.median(c.offsets)):+.2f} units off this "
+                   "photograph's edge-data sequence — not a misread (whole units), not another framelet's place: "
+                   "a framelet of another photograph? not used")
+            problems.append({"file": c.path.name, "problem": why})
+            refused.append({"file": c.path.name, "reason": why})
+    by_place = {}
+    for c in cands:
+        if c.kind != "foreign":
+            by_place.setdefault(c.place, []).append(c)
+    for pos, L in sorted(by_place.items()):
+        fits = [c for c in L if c.kind == "fits"]
+        moved = [c for c in L if c.kind == "moved"]
+        plain = [c for c in L if c.kind == "name"]
+        own = re.compile(rf"framelet_{pos + 1:02d}\.", re.I)
+        if fits:
+            winner = sorted(fits, key=lambda c: (not own.match(c.path.name), c.path.name))[0]
+        elif len(moved) == 1:
+            winner = moved[0]
+        elif not moved and len(plain) == 1:
+            winner = plain[0]
+        else:
+            winner = None
+        if winner is not None:
+            used[pos] = winner
+            if winner.kind == "moved":
+                problems.append({"file": winner.path.name, "problem":
+                                 f"out of order: its gray-scale numbers place it at framelet {pos + 1}, not "
+                                 f"{winner.named + 1}; reduced as framelet {pos + 1}"})
+        for c in L:
+            if c is winner:
+                continue
+            if winner is None:
+                why = (f"{len(L)} files claim framelet {pos + 1} ({', '.join(x.path.name for x in L)}) and "
+                       "their numbers do not tell which it is: none used")
+            else:
+                why = (f"framelet {pos + 1} is held by {winner.path.name}, "
+                       f"{'whose numbers fit there' if winner.kind != 'name' else 'the only file placed there'}; "
+                       f"this file's {'numbers also place it there' if c.kind != 'name' else 'numbers do not confirm it'}"
+                       f"{' (the same scan)' if _same_file(c.path, winner.path) else ''}: not used")
+            problems.append({"file": c.path.name, "problem": why})
+            refused.append({"file": c.path.name, "reason": why})
+    for pos, c in used.items():
+        if c.kind == "name" and c.marks.gray_scales and not any(g.number_ok for g in c.marks.gray_scales):
+            problems.append({"file": c.path.name, "problem": f"no gray-scale number read: placed at framelet "
+                             f"{pos + 1} by its file name alone"})
+    return used, problems, refused
+
+
+def _same_file(p, q):
+    try:
+        return p.stat().st_size == q.stat().st_size and p.read_bytes() == q.read_bytes()
+    except OSError:
+        return False
 
 
 def _number_offsets(detected, film):
@@ -375,24 +656,6 @@ def _number_offsets(detected, film):
     return rows
 
 
-def framelet_positions(detected, film):
-    """Framelets whose numbers all say they lie elsewhere: {file index: position}."""
-    rows = _number_offsets(detected, film)
-    if len(rows) < 4:
-        return {}
-    base = np.median(np.mod([r[2] for r in rows], 1000))
-    per_unit = film.ed["unit_pitch_mm"] / film.framelet_pitch_mm
-    out = {}
-    for i in sorted({r[0] for r in rows}):
-        d = np.array([(r[2] - base + 500) % 1000 - 500 for r in rows if r[0] == i])
-        shift = -np.median(d) * per_unit          # framelets
-        # two numbers at least, agreeing, a whole number of framelets off, to a place on the film
-        if (d.size >= 2 and np.all(np.abs(d) > 0.4) and np.ptp(d) < 0.4 and abs(shift - round(shift)) < 0.2
-                and round(shift) and 0 <= i + round(shift) < film.n_framelets):
-            out[i] = int(i + round(shift))
-    return out
-
-
 def check_numbers(detected, film, scale=1.0):
     """Every number must fit the running count implied by its position along the film.
 
@@ -405,8 +668,7 @@ def check_numbers(detected, film, scale=1.0):
     rows = [(detected[i][0], g, c) for i, g, c in _number_offsets(detected, film)]
     if len(rows) < 2:
         return out
-    c = np.array([r[2] for r in rows])
-    base = np.median(np.mod(c, 1000))
+    base = _sequence_base([r[2] for r in rows])
     # a tentative reading (one unclear segment) is accepted only where the sequence confirms it
     pitch = film.ed["unit_pitch_mm"]
     for i, (m, approx) in sorted(detected.items()):
@@ -440,11 +702,15 @@ def _patch(strip, mean, r_lo, r_hi, c_lo, c_hi):
     return strip[r_lo:r_hi, c_lo:c_hi].astype(np.float32) / mean[r_lo:r_hi, None]
 
 
-def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
+def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3, stats=None):
     """Tie points between neighbouring framelets, from their common 0.14 mm of scan line.
 
     Patches of the later framelet's low rows are found in the earlier one's high rows by normalised
     cross-correlation (cv2.matchTemplate) with a parabolic sub-pixel peak; each match is a tie point.
+    ``stats`` (a dict), when given, receives for each neighbour pair (j, j2) of ``sols`` the
+    number of patches with texture enough to be searched and the number that matched: an overlap
+    whose textured patches match nowhere is not the same ground (a framelet of another photograph,
+    or a wrong place).
     """
     by_pos = {f.index: j for j, f in enumerate(sols)}
     out = []
@@ -460,6 +726,7 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
         b_lo = film.first_framelet_b_mm + g.index * film.framelet_pitch_mm
         b_hi = film.first_framelet_b_mm + f.index * film.framelet_pitch_mm + film.scan_length_mm
         b_mid = (b_lo + b_hi) / 2
+        tried = matched = 0
         for a in np.linspace(-film.format_edge_a_mm + 1.5, film.format_edge_a_mm - 1.5, n):
             q = A2i @ (np.array([a, b_mid]) - t2) + g.centre_px           # in g (canonical)
             p = np.linalg.solve(f.matrix()[0], np.array([a, b_mid]) - f.matrix()[1]) + f.centre_px
@@ -472,16 +739,20 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3):
             if (tpl.shape != (2 * h + 1, 2 * half + 1) or win.shape != (2 * h + 2 * search_v + 1, 2 * half + 2 * search_u + 1)
                     or tpl.std() < 0.01 or rr - h - search_v < 0):
                 continue
+            tried += 1
             cc = cv2.matchTemplate(win, tpl, cv2.TM_CCOEFF_NORMED)
             y, x = np.unravel_index(np.argmax(cc), cc.shape)
             if cc[y, x] < 0.8 or not (0 < y < cc.shape[0] - 1 and 0 < x < cc.shape[1] - 1):
                 continue
+            matched += 1
             dx = 0.5 * (cc[y, x - 1] - cc[y, x + 1]) / (cc[y, x - 1] - 2 * cc[y, x] + cc[y, x + 1])
             dy = 0.5 * (cc[y - 1, x] - cc[y + 1, x]) / (cc[y - 1, x] - 2 * cc[y, x] + cc[y + 1, x])
             # the template's centre q in g matches this point of f (canonical pixels)
             pf = np.array([pi[0] - half - search_u + x + dx + half, r0 + rr - h - search_v + y + dy + h])
             qg = np.array([qi[0], qi[1]], float)
             out.append(("tie", j, 0, pf, np.nan, (j2, qg)))
+        if stats is not None:
+            stats[(j, j2)] = (tried, matched)
     return out
 
 
@@ -557,7 +828,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         ra = np.where(t, pa - qa, pa - c["ta"])
         rb = np.where(t, pb - qb, np.where(c["edge"], 0.0, pb - c["tb"] - np.where(c["is_ref"], off, 0.0)))
         n = len(obs)
-        J = np.zeros((2 * n + 2 * nf, 5 * nf + 1))
+        J = np.zeros((2 * n + 3 * nf, 5 * nf + 1))
         rows = np.arange(n)
         cols = 5 * c["j"][:, None] + np.arange(5)
         J[2 * rows[:, None], cols] = Ja * c["w"][:, None]
@@ -568,16 +839,24 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         np.add.at(J, (2 * tr[:, None] + 1, cols2[t]), -Qb[t] * c["w"][t, None])
         J[2 * rows[c["is_ref"]] + 1, 5 * nf] = -c["w"][c["is_ref"]]
         # weak priors: skew 0 ± 1e-3 and rotation 0 ± 5e-3 (the re-recording is nearly square-on),
-        # so that a framelet with few marks stays determined
+        # so that a framelet with few marks stays determined; and its place along b, t_b, at the
+        # first map's (from its file name or numbers) ± one scan line: the format edges fix a only,
+        # so a framelet without marks or ties has nothing else to say where along b it lies — it
+        # could be mirrored, or another place's — and its covariance must say so rather than
+        # leave t_b out of the inverse (zero variance, the 0.01 µm of an undetermined framelet).
+        # Against marks of ~1 µm this prior weighs (1 µm / 2.7 mm)² ≈ 10⁻⁷: nothing.
         xx, yy, sk = P[:, 0], P[:, 1], P[:, 2]
         h = np.hypot(xx, yy)
         k = np.arange(nf)
-        J[2 * n + 2 * k, 5 * k + 2] = 1 / 1e-3
-        J[2 * n + 2 * k + 1, 5 * k] = -xx * yy / h ** 3 / 5e-3
-        J[2 * n + 2 * k + 1, 5 * k + 1] = xx ** 2 / h ** 3 / 5e-3
-        r = np.empty(2 * n + 2 * nf)
+        m = 2 * n + 3 * k
+        J[m, 5 * k + 2] = 1 / 1e-3
+        J[m + 1, 5 * k] = -xx * yy / h ** 3 / 5e-3
+        J[m + 1, 5 * k + 1] = xx ** 2 / h ** 3 / 5e-3
+        J[m + 2, 5 * k + 4] = 1 / film.scan_length_mm
+        r = np.empty(2 * n + 3 * nf)
         r[0:2 * n:2], r[1:2 * n:2] = ra * c["w"], rb * c["w"]
-        r[2 * n::2], r[2 * n + 1::2] = sk / 1e-3, yy / h / 5e-3
+        r[2 * n::3], r[2 * n + 1::3] = sk / 1e-3, yy / h / 5e-3
+        r[2 * n + 2::3] = (P[:, 4] - tb_first) / film.scan_length_mm
         return r, J
 
     last = {}
@@ -600,6 +879,7 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         return sol.fun[:2 * len(obs)].reshape(-1, 2) * np.array([sig[o[0]] for o in obs])[:, None]
 
     x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
+    tb_first = np.array([f.params[4] for f in sols])     # the first maps' places along b
     ties = []
     # each framelet needs marks enough for its 5 parameters; the rest keep their first map
     sol = least_squares(resid, x0, jac=jac, method="lm", x_scale="jac")
@@ -610,7 +890,8 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     # first a wide search (a framelet with few marks may be several pixels off), then a close one
     n_marks = len(obs)
     for su, sv in ((16, 8), (4, 3)):
-        ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv)
+        tie_stats = {}       # of the last (close) search: patches tried and matched per neighbour pair
+        ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv, stats=tie_stats)
         obs[n_marks:] = ties
         last.clear()
         sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
@@ -646,33 +927,148 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         f.params = p
     if _check_jacobian is not None:            # tests: the analytic Jacobian against differences
         _check_jacobian(resid, jac, sol.x, [o[0] for o in obs])
-    # the parameters' covariance, scaled by the unit-weight variance (≈ 1 after the components)
-    dof = max(sol.fun.size - sol.x.size, 1)
-    sigma0 = float(np.sqrt(np.sum(sol.fun ** 2) / dof))
-    cov = sigma0 ** 2 * np.linalg.pinv(sol.jac.T @ sol.jac)
+
+    def covariance(sol):
+        """The parameters' covariance, scaled by the unit-weight variance (≈ 1 after the components).
+
+        With the priors on t_b, skew and rotation the normal matrix is regular: its inverse, not a
+        pseudo-inverse (which gives an undetermined direction zero variance)."""
+        dof = max(sol.fun.size - sol.x.size, 1)
+        s0 = float(np.sqrt(np.sum(sol.fun ** 2) / dof))
+        N = sol.jac.T @ sol.jac
+        try:
+            return s0, s0 ** 2 * np.linalg.inv(N)
+        except np.linalg.LinAlgError:
+            return s0, s0 ** 2 * np.linalg.pinv(N)
+
+    verdict = _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch)
+    # what a refuted framelet's refs and ties say is not to be believed: they would pull the
+    # photograph's edge-data offset and its neighbours; solved again without them, the framelet
+    # keeps its own sawteeth and edges, and its covariance says how little that determines
+    bad = {j for j, why in verdict.items() if why}
+    if bad and any(o[0] in ("ref", "tie") and (o[1] in bad or (o[0] == "tie" and o[5][0] in bad)) for o in obs):
+        obs[:] = [o for o in obs if not (o[0] in ("ref", "tie") and (o[1] in bad or (o[0] == "tie" and o[5][0] in bad)))]
+        last.clear()
+        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
+        P, off = unpack(sol.x)
+        for f, p in zip(sols, P):
+            f.params = p
+    sigma0, cov = covariance(sol)
+    corner = _corner_sigma_um(sols, cov)
+    for j, f in enumerate(sols):
+        f.n_marks = sum(1 for o in obs if o[1] == j and o[0] in ("tooth", "ref"))
+        f.n_ties = sum(1 for o in obs if o[0] == "tie" and j in (o[1], o[5][0]))
+        f.sigma_corner_um = float(corner[j])
+        if not verdict[j] and corner[j] > MAX_CORNER_SIGMA_UM:
+            verdict[j] = (f"σ at its corners {corner[j]:.1f} µm, above {MAX_CORNER_SIGMA_UM:g} µm: not determined "
+                          f"by its {f.n_marks} marks and {f.n_ties} overlap ties")
+        f.usable, f.reason = not verdict[j], verdict[j]
     r = residuals_um(sol)
-    rows = []
-    for (kind, j, num, px, a, val), rr in zip(obs, r):
-        if kind in ("edge", "tie"):
-            continue
+
+    def mark_row(o, res_um):
+        kind, j, num, px, a, val = o
         fpx = sols[j].marks.to_file_px(px)
-        rows.append({"file": sols[j].file, "kind": "sawtooth" if kind == "tooth" else "gray-scale reference",
-                     "number": num, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
-                     "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
-                     "residual_a_um": float(rr[0]), "residual_b_um": float(rr[1])})
-    mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in rows])
-    red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off), float(np.sqrt(np.mean(mark_r ** 2))),
-                         covariance=cov, sigma0=sigma0, sigma_um=dict(sig))
+        return {"file": sols[j].file, "kind": "sawtooth" if kind == "tooth" else "gray-scale reference",
+                "number": num, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
+                "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
+                "residual_a_um": float(res_um[0]), "residual_b_um": float(res_um[1])}
+
+    rows = [mark_row(o, rr) for o, rr in zip(obs, r) if o[0] not in ("edge", "tie")]
+    rejected = []
+    for o in dropped:              # their residuals against the final transforms
+        kind, j, num, px, a, val = o
+        pa, pb, _, _ = affine_point(sols[j].params[None, :], (np.asarray(px, float) - sols[j].centre_px)[None, :])
+        b_true = val if kind == "tooth" else off + val * pitch
+        rejected.append(mark_row(o, ((pa[0] - a) * 1e3, (pb[0] - b_true) * 1e3)))
+    good = [m for m in rows if sols[[f.file for f in sols].index(m["file"])].usable]
+    mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in good]).reshape(-1, 2)
+    red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off),
+                         float(np.sqrt(np.mean(mark_r ** 2))) if mark_r.size else float("nan"),
+                         covariance=cov, sigma0=sigma0, sigma_um=dict(sig), rejected_marks=rejected)
     for kind, j, num, px, a, val in dropped:
         red.problems.append({"file": sols[j].file, "problem": f"{'sawtooth' if kind == 'tooth' else 'gray scale'} "
                              f"{num} disagrees with the other marks by more than 4 σ ({4 * sigma:.1f} µm): not used"})
-    red.n_ties = len(ties)
-    counts = {}
-    for kind, j, *_ in obs:
-        if kind not in ("edge", "tie"):
-            counts[j] = counts.get(j, 0) + 1
-    for j, f in enumerate(sols):
-        if counts.get(j, 0) < 2:
-            red.problems.append({"file": f.file, "problem": f"only {counts.get(j, 0)} marks besides the format "
-                                 "edges: transform weakly determined"})
+    red.n_ties = sum(1 for o in obs if o[0] == "tie")
+    for f in sols:
+        if not f.usable:
+            red.problems.append({"file": f.file, "problem": f"unusable: {f.reason}; its area is masked in the "
+                                 "composite and no reading is taken from it"})
+        elif f.n_marks < 2:
+            red.problems.append({"file": f.file, "problem": f"only {f.n_marks} marks besides the format edges, "
+                                 f"{f.n_ties} overlap ties: usable, corner σ {f.sigma_corner_um:.1f} µm"})
     return red
+
+
+# σ of a framelet's image corners above which it is not determined. The error model: a feature is
+# pointed to 4 m on the Moon, ≈ 5 µm on the 80 mm camera's film from the sites' 50–60 km; a
+# framelet held by its marks and ties is at 0.5–2 µm there at the ¼-scale fixture (marks of
+# 0.05–0.1 px of 13.9 µm, a few per framelet; less at full scale). A transform known worse than the
+# pointing would dominate every reading on the framelet, and that error is shared by all of them —
+# it does not average out over features — so beyond it the framelet gives no reading; a framelet
+# that nothing but the priors holds is at hundreds of µm to mm (the t_b prior), far past it.
+MAX_CORNER_SIGMA_UM = 5.0
+
+
+def _corner_sigma_um(sols, cov):
+    """Largest σ (a or b, µm) over each framelet's four image corners, from the covariance."""
+    out = []
+    for j, f in enumerate(sols):
+        rows, cols = f.shape
+        Jc = f.photo_jacobian(np.array([[0.0, 0.0], [cols - 1.0, 0.0], [0.0, rows - 1.0], [cols - 1.0, rows - 1.0]]))
+        C = cov[5 * j:5 * j + 5, 5 * j:5 * j + 5]
+        var = np.einsum("nip,pq,niq->ni", Jc, C, Jc)
+        out.append(float(np.sqrt(max(var.max(), 0.0)) * 1e3))
+    return np.array(out)
+
+
+def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
+    """Framelets (positions in ``sols``) whose own observations are not to be believed:
+    {j: reason, or "" when none}.
+
+    From what the adjustment kept, not from what detection found: the sawteeth and gray-scale
+    references left after the outlier rejection (gray scales all rejected while sawteeth or ties
+    hold it: foreign edge data), the overlap ties (textured overlaps that match nowhere), no mark
+    and no tie at all, and a transform beyond what a re-recording does. The posterior σ is judged
+    afterwards (:data:`MAX_CORNER_SIGMA_UM`), once these are out of the adjustment.
+    """
+    nf = len(sols)
+    marks = np.zeros(nf, int)
+    refs = np.zeros(nf, int)
+    ties = np.zeros(nf, int)
+    for o in obs:
+        if o[0] in ("tooth", "ref"):
+            marks[o[1]] += 1
+            refs[o[1]] += o[0] == "ref"
+        elif o[0] == "tie":
+            ties[o[1]] += 1
+            ties[o[5][0]] += 1
+    # an overlap that is textured but matches nowhere: patches searched ≥ 4, none alike. A
+    # framelet whose every overlap fails so, beside a neighbour that ties elsewhere (so it is the
+    # neighbour that is in place), is not this ground: another photograph's, or a wrong place
+    tied = {j for (j, j2), (tried, hit) in tie_stats.items() for j in (j, j2) if hit > 0}
+    failed = {}
+    for (j, j2), (tried, hit) in tie_stats.items():
+        if tried >= 4 and hit == 0:
+            failed.setdefault(j, []).append(j2)
+            failed.setdefault(j2, []).append(j)
+    out = {}
+    for j, f in enumerate(sols):
+        why = ""
+        d_refs = [o for o in dropped if o[0] == "ref" and o[1] == j]
+        x, y, sk = f.params[:3]
+        mag_err = f.magnification(film, scale) / film.magnification - 1
+        if d_refs and refs[j] == 0 and (marks[j] > 0 or ties[j] > 0):
+            db = [(sols[j].canonical_to_photo(o[3])[1] - off - o[5] * pitch) * 1e3 for o in d_refs]
+            why = (f"its gray scales lie {np.median(db):+.0f} µm off this photograph's edge-data sequence where its "
+                   f"{'sawteeth' if marks[j] else 'overlap ties'} place it: a framelet of another photograph (foreign)?")
+        elif j in failed and j not in tied and any(k in tied for k in failed[j]):
+            why = ("its overlap with " + " and ".join(sols[k].file for k in failed[j]) +
+                   " matches nowhere (textured patches, none alike): not the same ground — another photograph's "
+                   "(foreign), mirrored or swapped, or too degraded to match")
+        elif marks[j] == 0 and ties[j] == 0:
+            why = "no sawtooth or gray-scale reference kept and no overlap tie: its place is not determined by marks"
+        elif abs(mag_err) > 0.05 or abs(np.arctan2(y, x)) > 0.02 or abs(sk) > 0.01:
+            why = (f"transform out of what a re-recording does (magnification {mag_err:+.1%} from nominal, rotation "
+                   f"{np.arctan2(y, x):+.3f} rad, skew {sk:+.4f})")
+        out[j] = why
+    return out

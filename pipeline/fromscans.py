@@ -6,6 +6,10 @@ framelets' transforms from their gray scales, sawteeth, format edges and overlap
 film reduction of the rendered scans. Each reading's σ is the pointing noise with the film
 reduction's error added (its marginal σ); ``film_covariance.npz`` carries the film part in full,
 correlated within each photograph (:mod:`pipeline.filmcov`).
+
+No reading is taken from a framelet the film reduction did not reduce (missing, refused) or
+flagged unusable (its transform not determined by marks): each feature that could only have been
+read there is reported in the returned problems (and ``film_reduction.json``) with the reason.
 """
 import json
 import shutil
@@ -26,7 +30,7 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
     reductions for another call — a Monte Carlo over the pointing noise reduces the film once.
     """
     from framelets.film import FilmFormat
-    from framelets.photo import reduce_photo
+    from framelets.photo import UnusableFramelet, reduce_photo
     from tqdm import tqdm
     site_dir, out_dir = Path(site_dir), Path(out_dir)
     site = read_site(site_dir)
@@ -53,17 +57,21 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
         st = json.loads((pdir / "scan_truth.json").read_text())
         film_stats[pid] = {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
                            "edge_data_offset_mm": red.edge_offset_mm, "sigma0": red.sigma0,
-                           "sigma_of_marks_um": red.sigma_um}
+                           "sigma_of_marks_um": red.sigma_um,
+                           "usable_framelets": sorted(i + 1 for i in red.usable),
+                           "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
         fc["cov"][pid] = red.covariance
         station = np.array(truth["photos"][pid]["state_true"][:3])
         px_mm = film.scan_pixel_mm / film.magnification / scale
-        seen = set()
-        by_index = {f.index: f for f in red.framelets}
+        seen, refused = set(), {}
         column = {f.index: 5 * j for j, f in enumerate(red.framelets)}
         for fr in st["framelets"]:
-            sol = by_index.get(fr["index"])
-            if sol is None:
-                continue                       # a framelet the reduction could not use
+            try:
+                sol = red.usable_framelet(fr["index"])
+            except UnusableFramelet as e:      # not reduced, or not determined: no reading there
+                for ft in fr["features"]:
+                    refused.setdefault(ft["feature_id"], (e.file or f"framelet_{fr['index'] + 1:02d}", e.reason))
+                continue
             for ft in fr["features"]:
                 if ft["feature_id"] in seen:
                     continue                   # on two framelets (the overlap): read once
@@ -83,6 +91,11 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
                                      ("column", column[fr["index"]]), ("jacobian_mm", J),
                                      ("sigma_independent_mm", sigma_mm)):
                         fc[key].append(val)
+        # a feature also on a usable neighbour (the overlap) was read there: only the lost ones
+        for fid, (file, reason) in sorted(refused.items()):
+            if fid not in seen:
+                problems.append({"photo": pid, "file": file, "feature_id": fid,
+                                 "problem": f"reading of feature {fid} refused: {file} is not usable ({reason})"})
     write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
     write_film_covariance(out_dir / FILM_COV_FILE, **fc)
     write_json(out_dir / "film_reduction.json", {"scale": scale, "photos": film_stats, "problems": problems})
