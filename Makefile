@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -24,6 +24,15 @@ demo: $(STAMP)
 ## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+## make fuzz: the mutation fuzz suite at length (FUZZ_EXAMPLES per command, default 500), its counts
+## per file and class in out/fuzz/counts.json
+FUZZ_EXAMPLES ?= 500
+fuzz: $(STAMP)
+	mkdir -p $(OUT)/fuzz
+	LUNARSHAPE_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) LUNARSHAPE_FUZZ_REPORT=$(OUT)/fuzz/counts.json \
+		$(BIN)/python -m pytest -q tests/test_fuzz.py
+	$(BIN)/python -c "import json; [print(f'{n:5d}  {k}') for k, n in json.load(open('$(OUT)/fuzz/counts.json')).items() if ' exit ' in k]"
 
 ## make IP-5 etc.: one site of Jones' Table I
 $(SITES): $(STAMP)
