@@ -18,6 +18,7 @@ A framelet on the 35 mm re-recording is an image whose column axis u runs along 
 row axis v runs along b; :func:`framelet_transform` gives the nominal pixel → photo affine map.
 """
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -60,16 +61,55 @@ class FilmFormat:
 
     @classmethod
     def from_camera(cls, camera):
-        """Build the format from a :class:`pipeline.camera.Camera` (its camera file)."""
-        r = camera.raw
-        f, st, ed = r["film"], r["sawtooth_shape"], r["edge_data"]
-        teeth = np.array(r["sawteeth"]["table"], float)
-        return cls(tuple(camera.format_mm), float(f["framelet_pitch_mm"]), float(f["scan_length_mm"]),
-                   tuple(f["sweep_a_mm"]), float(f["first_framelet_b_mm"]), int(f["framelets_per_photo"]),
-                   +1 if f["first_sweep"] == "+a" else -1, float(f["nominal_magnification"]),
-                   float(f["framelet_margin_mm"]), float(f["scan_pixel_mm"]),
-                   +1 if f["edge_data_side"] == "+a" else -1, teeth, float(st["depth_mm"]),
-                   float(st["format_edge_a_mm"]), dict(ed), int(f.get("subframes", 1)))
+        """Build the format from a :class:`pipeline.camera.Camera` (its camera file).
+
+        Every key is checked (type, finiteness, sign); a camera file without the film tables, or
+        with a malformed one, is an :class:`~pipeline.errors.InputError` naming the file and key.
+        """
+        from pipeline.errors import InputError
+        from pipeline.io import toml_get, toml_line
+        r, path = camera.raw, Path(camera.path or camera.name)
+
+        def pos(t, k, where, hi=1e4):
+            return toml_get(t, k, path, "number", where, lo=1e-9, hi=hi, unit="mm")
+
+        f = toml_get(r, "film", path, "table")
+        st = toml_get(r, "sawtooth_shape", path, "table")
+        ed = toml_get(r, "edge_data", path, "table")
+        saw = toml_get(r, "sawteeth", path, "table")
+        table = saw.get("table")
+        if (not isinstance(table, list) or len(table) < 4
+                or not all(isinstance(row, list) and len(row) == 3 and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in row)
+                    for row in table)):
+            raise InputError(path, "key 'sawteeth.table': expected at least four [number, x_mm, y_mm] rows of "
+                             "finite numbers", toml_line(path, "table"))
+        teeth = np.array(table, float)
+        sweep = toml_get(f, "sweep_a_mm", path, 2, "film.")
+        if not sweep[0] < sweep[1]:
+            raise InputError(path, f"key 'film.sweep_a_mm' = {sweep}: expected [from, to] with from < to",
+                             toml_line(path, "sweep_a_mm"))
+        n = toml_get(f, "framelets_per_photo", path, "number", "film.", lo=1, hi=1000)
+        sub = toml_get(f, "subframes", path, "number", "film.", default=1, lo=1, hi=n)
+        for k in ("first_sweep", "edge_data_side"):
+            if f.get(k) not in ("+a", "-a"):
+                raise InputError(path, f"key 'film.{k}' = {f.get(k)!r}: expected '+a' or '-a'", toml_line(path, k))
+        for k in ("unit_pitch_mm", "gray_a_mm", "gray_offset_b_mm"):
+            toml_get(ed, k, path, "number", "edge_data.")
+        for k in ("band_a_mm", "digit_size_mm", "step_size_mm"):
+            toml_get(ed, k, path, 2, "edge_data.")
+        steps = ed.get("gray_steps")
+        if not (isinstance(steps, list) and len(steps) >= 2
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in steps)):
+            raise InputError(path, "key 'edge_data.gray_steps': expected two or more transmittances in (0, 1]",
+                             toml_line(path, "gray_steps"))
+        return cls(tuple(camera.format_mm), pos(f, "framelet_pitch_mm", "film."), pos(f, "scan_length_mm", "film."),
+                   tuple(sweep), toml_get(f, "first_framelet_b_mm", path, "number", "film."), int(n),
+                   +1 if f["first_sweep"] == "+a" else -1, pos(f, "nominal_magnification", "film.", 1e3),
+                   toml_get(f, "framelet_margin_mm", path, "number", "film.", lo=0.0, hi=100.0, unit="mm"),
+                   pos(f, "scan_pixel_mm", "film.", 10.0),
+                   +1 if f["edge_data_side"] == "+a" else -1, teeth, pos(st, "depth_mm", "sawtooth_shape."),
+                   pos(st, "format_edge_a_mm", "sawtooth_shape."), dict(ed), int(sub))
 
     # ------------------------------------------------------------------ readout
     def framelets(self):

@@ -134,6 +134,7 @@ class Camera:
     format_mm: tuple
     distortion: Distortion
     raw: dict = field(default_factory=dict, compare=False, repr=False)
+    path: str = field(default="", compare=False, repr=False)     # the camera file, for messages
 
     def in_format(self, a_mm, b_mm, margin_mm=0.0):
         """True where (a, b) lies inside the format (about the principal point), less a margin."""
@@ -184,4 +185,4 @@ def load_camera(path):
         raise InputError(path, f"[distortion] corrects {worst:.3g} mm at the format's edge; expected less "
                          f"than {MAX_DISTORTION_MM:g} mm (check the coefficients' units: r in mm)",
                          toml_line(path, "distortion"))
-    return Camera(name, focal, tuple(pp), tuple(fmt), distortion, d)
+    return Camera(name, focal, tuple(pp), tuple(fmt), distortion, d, str(path))

@@ -161,11 +161,17 @@ def _cmd_render(a):
     from framelets.render import Degradation, RenderOptions, render_site
     deg = Degradation.heavy() if a.heavy else Degradation()
     from .camera import load_camera
-    from .io import SAMPLES
-    cam = None
-    if a.camera:
-        p = Path(a.camera)
-        cam = load_camera(p if p.suffix == ".toml" else SAMPLES / "cameras" / f"{a.camera}.toml")
+    from .io import read_site, resolve_camera
+    cam = load_camera(resolve_camera(a.camera)) if a.camera else None
+    site = read_site(a.site_dir)
+    if not (Path(a.site_dir) / "truth.json").is_file():
+        raise InputError(Path(a.site_dir) / "truth.json", "not found: render draws a simulated site "
+                         "(lunarshape simulate writes truth.json)")
+    known = [p for ps in site.sequences.values() for p in ps]
+    unknown = [p for p in (a.photos or []) if p not in known]
+    if unknown:
+        raise InputError(Path(a.site_dir) / "site.toml", f"photograph(s) {unknown} are not of this site; "
+                         f"expected some of {known}")
     out = render_site(a.site_dir, RenderOptions(scale=a.scale, seed=a.seed, degradation=deg), photos=a.photos,
                       camera=cam)
     where = Path(out[0]).parent if out else Path(a.site_dir) / "scans"
@@ -177,9 +183,8 @@ def _cmd_framelets(a):
     from framelets.output import write_photo_reduction
     from framelets.photo import reduce_photo
     from .camera import load_camera
-    from .io import SAMPLES
-    cam = load_camera(a.camera if a.camera else SAMPLES / "cameras" / "lo-moderate-80mm.toml")
-    from .io import OutputSet
+    from .io import OutputSet, resolve_camera
+    cam = load_camera(resolve_camera(a.camera or "lo-moderate-80mm"))
     film = FilmFormat.from_camera(cam)
     with OutputSet(a.out, "framelets", inputs=[a.photo_dir]) as stage:
         red = reduce_photo(a.photo_dir, film, a.scale)
@@ -301,7 +306,8 @@ def build_parser():
     s.add_argument("photo_dir")
     s.add_argument("--out", required=True)
     s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
-    s.add_argument("--camera", help="camera file (default the 80 mm moderate-resolution camera)")
+    s.add_argument("--camera", help="camera file or name in samples/cameras (default lo-moderate-80mm; "
+                                    "e.g. lo-high-610mm)")
     s.set_defaults(func=_cmd_framelets)
 
     s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json")

@@ -477,6 +477,20 @@ def find_camera(site_dir, name):
                      f"or in samples/cameras/", toml_line(Path(site_dir) / "site.toml", "camera"))
 
 
+def resolve_camera(arg):
+    """A camera named on the command line: a camera file's path, or a name in ``samples/cameras``."""
+    p = Path(arg)
+    if p.suffix == ".toml" or p.exists():
+        return p if p.is_file() else _no_camera(arg)
+    q = SAMPLES / "cameras" / f"{arg}.toml"
+    return q if q.is_file() else _no_camera(arg)
+
+
+def _no_camera(arg):
+    names = sorted(p.stem for p in (SAMPLES / "cameras").glob("*.toml"))
+    raise InputError(arg, f"no camera file of that path or name; expected a camera .toml file or one of {names}")
+
+
 def check_state(path, where, position_km, velocity_km_s, line=None):
     """A spacecraft state must be in lunar orbit: radius, speed and a bound (elliptic) orbit."""
     with np.errstate(over="ignore"):          # 1e300 km is refused below, not warned about

@@ -478,3 +478,38 @@ def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     _complete(o)
     assert not [x for x in tmp_path.iterdir() if x.name.startswith(".lunarshape-")]
     assert "old" in seen     # at least one interrupt fell before the publication
+
+
+# --------------------------------------------------------------------------- film-side inputs
+@pytest.mark.parametrize("edit,needle", [
+    (lambda d: d.pop("film"), "missing key 'film'"),
+    (lambda d: d["film"].__setitem__("framelet_pitch_mm", -2.54), "key 'film.framelet_pitch_mm' = -2.54"),
+    (lambda d: d["film"].__setitem__("first_sweep", "up"), "expected '+a' or '-a'"),
+    (lambda d: d["sawteeth"].__setitem__("table", [[1, 2]]), "key 'sawteeth.table'"),
+    (lambda d: d["edge_data"].__setitem__("gray_steps", [2.0, 0.5]), "transmittances in (0, 1]"),
+])
+def test_film_format_keys(tmp_path, capsys, edit, needle):
+    cam = tmp_path / "cam.toml"
+    cam.write_text((REPO / "samples" / "cameras" / "lo-moderate-80mm.toml").read_text())
+    edit_toml(cam, edit)
+    (tmp_path / "photo").mkdir()
+    code, err = run(["framelets", str(tmp_path / "photo"), "--out", str(tmp_path / "o"), "--camera", str(cam)], capsys)
+    assert code == 2 and "cam.toml" in err and needle in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_camera_by_name_or_path(tmp_path, capsys):
+    code, err = run(["framelets", str(tmp_path / "nothing"), "--out", str(tmp_path / "o"), "--camera", "lo-hig"],
+                    capsys)
+    assert code == 2 and "expected a camera .toml file or one of ['lo-high-610mm', 'lo-moderate-80mm']" in err
+
+
+def test_render_needs_a_simulated_site(site, capsys):
+    (site / "truth.json").unlink()
+    code, err = run(["render", str(site), "--scale", "0.1"], capsys)
+    assert code == 2 and "truth.json: not found" in err
+
+
+def test_render_unknown_photograph(site, capsys):
+    code, err = run(["render", str(site), "--photos", "Z9", "--scale", "0.1"], capsys)
+    assert code == 2 and "['Z9'] are not of this site" in err
