@@ -310,6 +310,14 @@ def build_parser():
                                     "e.g. lo-high-610mm)")
     s.set_defaults(func=_cmd_framelets)
 
+    try:            # the self-calibrating bundle adjustment registers its own commands (calibrate, …)
+        from .bundle.command import register as register_bundle
+    except ModuleNotFoundError as e:
+        if e.name not in ("pipeline.bundle", "pipeline.bundle.command"):
+            raise
+    else:
+        register_bundle(sub)
+
     s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json")
     s.add_argument("--out", default="out/regression")
     s.add_argument("--seed", type=int, default=1)
