@@ -36,10 +36,14 @@ def _rms(x):
     return float(np.sqrt(np.mean(x ** 2))) if x.size else float("nan")
 
 
-def photo_accuracy(pdir, film, scale, n_test=50):
-    """Errors of one photograph's film reduction against its truth (a dict of arrays and counts)."""
+def photo_accuracy(pdir, film, scale, n_test=50, red=None):
+    """Errors of one photograph's film reduction against its truth (a dict of arrays and counts).
+
+    ``red``: its :class:`framelets.photo.PhotoReduction` when already reduced (else reduced here).
+    """
     truth = json.loads((pdir / "scan_truth.json").read_text())
-    red = reduce_photo(pdir, film, scale, progress=False)
+    if red is None:
+        red = reduce_photo(pdir, film, scale, progress=False)
     c = dict(on_framelet=0, correct=0, flagged=0, wrong=0, cut_off=0, cut_off_right=0)
     tp, mags, teeth, refs, per_framelet = [], [], [], [], []
     rejected_teeth, rejected_refs = [], []
