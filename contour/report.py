@@ -39,7 +39,13 @@ def site_report(red, out_dir):
         ("condition equations", s["n_condition_equations"]),
         ("iterations", f"{s['iterations']} ({'converged' if s['converged'] else 'NOT converged'})"),
         ("weighted residual RMS", f"{s['weighted_rms_m']:.1f} m"),
-        ("mean radius", f"{s['mean_radius_km']:.4f} km ± {s['sigma_mean_m']:.1f} m (σ of the mean)"),
+        ("mean radius", f"{s['mean_radius_km']:.4f} km ± {s['sigma_site_mean_m']:.1f} m (σ of the site mean from "
+                        "the error model: readings, exposure times and attitude, correlated parts together — "
+                        "the σ to quote)"),
+        ("scatter of the radii / √n", f"{s['sigma_mean_m']:.1f} m (spread of the terrain over the site, not an "
+                                      "error of the mean: the features are not repeated measurements of one radius)"),
+        ("χ²/n of the readings' residuals", f"{s.get('chi2_per_dof', float('nan')):.2f} (about 1 when sigma_mm "
+                                            "describes the readings' errors)"),
         ("median σ of the mean per feature", f"{s['median_sigma_mean_m']:.1f} m"),
         ("features with σ of the mean < 45 m", f"{100 * s['fraction_sigma_below_45m']:.0f} %"),
         ("time correction (Jones step 6)", "solved" if s["time_correction"] else "not solved"),

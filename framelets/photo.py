@@ -44,6 +44,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pipeline.errors import InputError
+from pipeline.io import quiet
 from .detect import FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, _px_per_mm
 from .edges import fit_edge
 from .tone import fit_tone
@@ -464,7 +465,7 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
                                  "which is used is decided by their gray-scale numbers (below)"})
     cands = []
     for i, ps in tqdm(sorted(named.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
-                      disable=not progress):
+                      disable=not progress or quiet()):
         for p in ps:
             try:
                 marks, approx = detect_framelet(p, i, film, scale)

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from pipeline.camera import project, rotation
 from pipeline.frames import latlon_radius, moon_stabilized_matrix
-from pipeline.io import atomic_write, read_site, write_json
+from pipeline.io import atomic_write, quiet, read_site, write_json
 from pipeline.terrain import CraterField
 from .edges import remap_points
 from .film import FilmFormat
@@ -285,7 +285,7 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
     fa, fb = camera.distortion.distort(np.where(ok, fa, 0), np.where(ok, fb, 0))
     fr_truth = []
     for fr in tqdm(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
-                   disable=not options.progress):
+                   disable=not options.progress or quiet()):
         T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)
         units = film.units_in(b_range[0] - 1.3, b_range[1], offset, first_number)

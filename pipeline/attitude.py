@@ -426,8 +426,10 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
         return N, gvec, acc
 
     from tqdm import tqdm
-    bar = tqdm(total=max_iter, desc=progress if isinstance(progress, str) else "attitude", unit="it",
-               leave=False, disable=not progress)
+    from .io import quiet
+    # no total: the number of iterations is not known in advance (max_iter is only a limit)
+    bar = tqdm(desc=progress if isinstance(progress, str) else "attitude", unit="it",
+               leave=False, disable=not progress or quiet())
     for it in range(1, max_iter + 1):
         bar.update()
         N, gvec, acc = linearise()

@@ -45,6 +45,7 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
     from dask.distributed import Client, LocalCluster, as_completed
     from tqdm import tqdm
     from .errors import InputError
+    from .io import quiet
     cluster = None
     out_dirs = out_dirs or {}
     if scheduler:
@@ -66,7 +67,7 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
                                  key=f"site-{s}-{seed}-{int(exact_times)}", pure=False): s for s in sites}
         results = {}
         for fut in tqdm(as_completed(futures), total=len(futures), desc="sites", unit="site",
-                        disable=not progress):
+                        disable=not progress or quiet()):
             res = fut.result()
             results[res["site"]] = res
             log.info("%s: mean radius %.4f km from %d features", res["site"],

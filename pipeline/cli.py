@@ -190,8 +190,10 @@ def _cmd_framelets(a):
         red = reduce_photo(a.photo_dir, film, a.scale)
         write_photo_reduction(red, film, stage)
     out = Path(a.out)
-    print(f"{Path(a.photo_dir).name}: {len(red.framelets)} framelets reduced, {len(red.marks)} marks, "
-          f"adjustment RMS {red.rms_um:.2f} µm; {len(red.problems)} problem(s) reported")
+    usable = [f for f in red.framelets if f.usable]
+    print(f"{Path(a.photo_dir).name}: {len(usable)} of {film.n_framelets} framelets reduced and usable, "
+          f"{len(red.framelets) - len(usable)} unusable (masked; no reading is taken from them), "
+          f"{len(red.marks)} marks, adjustment RMS {red.rms_um:.2f} µm; {len(red.problems)} problem(s) reported")
     for p in red.problems:
         print(f"  {p['file']}: {p['problem']}")
     print(f"  {out / 'transforms.json'}\n  {out / 'marks.csv'}\n  {out / 'composite.png'}")
@@ -213,11 +215,22 @@ def _cmd_regression(a):
 
 def build_parser():
     from .io import sample_sites
-    p = argparse.ArgumentParser(prog="lunarshape", description=DESCRIPTION,
+    from . import __version__
+    # -q / -v are accepted before or after the command (default SUPPRESS keeps the earlier one)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                        help="log every step (and tracebacks of numerical failures)")
+    common.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                        help="warnings and errors only: no progress bars, no step log")
+    p = argparse.ArgumentParser(prog="lunarshape", description=DESCRIPTION, parents=[common],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("-v", "--verbose", action="store_true", help="log every step")
-    p.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
+    p.add_argument("--version", action="version", version=f"lunarshape {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add = sub.add_parser
+
+    def add_parser(name, **kw):
+        return _add(name, parents=[common], **kw)
+    sub.add_parser = add_parser
     sites = ", ".join(sample_sites())
 
     def reduce_args(sp):
@@ -234,9 +247,9 @@ def build_parser():
     s = sub.add_parser("simulate", help="write a synthetic site directory for a sample site",
                        description=f"Simulate a Lunar Orbiter I site of samples/ ({sites}) at the "
                                    "measurement level: states, readings, truth.json.")
-    s.add_argument("site")
-    s.add_argument("--out", required=True, help="site directory to write")
-    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("site", help=f"a sample site: {sites}")
+    s.add_argument("--out", required=True, help="site directory to write (replaced whole)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the pointing noise and of the features picked")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times to 0.1 s")
     s.add_argument("--feature-scale", type=float, default=1.0, help="multiply the number of features")
     s.set_defaults(func=_cmd_simulate)
@@ -245,16 +258,16 @@ def build_parser():
                        description="Read SITE_DIR/{site.toml, states.csv, measurements.csv} and the camera "
                                    "file; write attitude.json, features.csv, screening.csv, the contour "
                                    "chart (PNG, SVG, GeoTIFF), plots and report.html to OUT_DIR.")
-    s.add_argument("site_dir")
-    s.add_argument("--out", required=True)
+    s.add_argument("site_dir", help="site directory: site.toml, states.csv, measurements.csv (+ camera file)")
+    s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
     reduce_args(s)
     s.set_defaults(func=_cmd_reduce)
 
     s = sub.add_parser("run", help="simulate and reduce one sample site (make SITE)",
                        description=f"Simulate a sample site ({sites}) into OUT/input and reduce it into OUT.")
-    s.add_argument("site")
-    s.add_argument("--out", help="output directory (default out/SITE)")
-    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("site", help=f"a sample site: {sites}")
+    s.add_argument("--out", help="output directory (default out/SITE; replaced whole)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the simulation (and of the rendering)")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
     s.add_argument("--from-scans", action="store_true",
                    help="render the framelet scans and read the photographic coordinates through the film "
@@ -266,20 +279,22 @@ def build_parser():
     s = sub.add_parser("batch", help="many sites on Dask, then the figure over all",
                        description="Run sample sites as a Dask computation (a local cluster, or an existing "
                                    "one with --scheduler), then fit the figure over all their features.")
-    s.add_argument("sites", nargs="+")
-    s.add_argument("--out", default="out")
-    s.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786")
+    s.add_argument("sites", nargs="+", help=f"sample sites: {sites}")
+    s.add_argument("--out", default="out", help="root directory: OUT/SITE per site (each replaced whole), and "
+                                                "OUT/features.csv, figure.json, figure.png over all")
+    s.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 "
+                                       "(default: a local cluster)")
     s.add_argument("--workers", type=int, default=2, help="workers of the local cluster")
-    s.add_argument("--seed", type=int, default=1)
-    s.add_argument("--exact-times", action="store_true")
-    s.add_argument("--no-charts", action="store_true")
+    s.add_argument("--seed", type=int, default=1, help="seed of every site's simulation")
+    s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
+    s.add_argument("--no-charts", action="store_true", help="skip each site's charts, plots and report")
     s.set_defaults(func=_cmd_batch)
 
     s = sub.add_parser("figure", help="figure fits over any features.csv files",
                        description="Mean radius, sphere, equatorial ellipse, spheroid and triaxial "
                                    "ellipsoid (fixed and free centre) over the features of the files.")
-    s.add_argument("features", nargs="+")
-    s.add_argument("--out", required=True)
+    s.add_argument("features", nargs="+", help="features.csv files (of reduce, run or batch)")
+    s.add_argument("--out", required=True, help="output directory for figure.json and figure.png (replaced whole)")
     s.add_argument("--weighted", action="store_true", help="weight by 1/sigma_mean_m²")
     s.add_argument("--robust", action="store_true", help="Huber weights against mountains and valleys")
     s.set_defaults(func=_cmd_figure)
@@ -288,11 +303,11 @@ def build_parser():
                        description="Render every photograph of a simulated site (lunarshape simulate) as "
                                    "Lunar Orbiter framelet scans: SITE_DIR/scans/<photo>/framelet_NN.png and "
                                    "scan_truth.json.")
-    s.add_argument("site_dir")
+    s.add_argument("site_dir", help="a simulated site directory (lunarshape simulate; it holds truth.json)")
     s.add_argument("--photos", nargs="+", help="only these photographs")
     s.add_argument("--scale", type=float, default=1.0,
                    help="resolution relative to 25 µm per pixel at 35 mm scale (0.25 for small fixtures)")
-    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--seed", type=int, default=1, help="seed of the film degradations")
     s.add_argument("--heavy", action="store_true", help="the documented worse degradation setting")
     s.add_argument("--camera", help="render as taken by another camera of the spacecraft at the same exposures "
                                     "(a camera file, or a name in samples/cameras, e.g. lo-high-610mm); "
@@ -303,24 +318,31 @@ def build_parser():
                        description="Find gray scales (numbers, reference points), sawteeth and format edges on "
                                    "every framelet of PHOTO_DIR, adjust every framelet's transform together, and "
                                    "write transforms.json, marks.csv (with residuals), problems and a composite.")
-    s.add_argument("photo_dir")
-    s.add_argument("--out", required=True)
+    s.add_argument("photo_dir", help="directory of one photograph's framelet_NN.png scans")
+    s.add_argument("--out", required=True, help="output directory (replaced whole)")
     s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
     s.add_argument("--camera", help="camera file or name in samples/cameras (default lo-moderate-80mm; "
                                     "e.g. lo-high-610mm)")
     s.set_defaults(func=_cmd_framelets)
 
-    try:            # the self-calibrating bundle adjustment registers its own commands (calibrate, …)
-        from .bundle.command import register as register_bundle
-    except ModuleNotFoundError as e:
-        if e.name not in ("pipeline.bundle", "pipeline.bundle.command"):
-            raise
-    else:
-        register_bundle(sub)
+    # commands that register themselves: the measuring on scans (measure), the self-calibrating
+    # bundle adjustment (calibrate, …)
+    import importlib
+    for mod in ("pipeline.measure", "pipeline.bundle.command"):
+        try:
+            m = importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if not mod.startswith(str(e.name)):
+                raise
+        else:
+            m.register(sub)
 
-    s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json")
-    s.add_argument("--out", default="out/regression")
-    s.add_argument("--seed", type=int, default=1)
+    s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json",
+                       description="Simulate and reduce every sample site and compare each site's mean radius "
+                                   "and the all-site figure with the accepted results in samples/regression.json "
+                                   "(a change larger than the result's σ fails, exit 1).")
+    s.add_argument("--out", default="out/regression", help="where the sites are reduced (replaced whole)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the simulations (the accepted results use 1)")
     s.add_argument("--accept", action="store_true", help="record the current results as accepted")
     s.set_defaults(func=_cmd_regression)
     return p
@@ -332,8 +354,14 @@ def _terminate(signum, frame):
 
 def main(argv=None):
     import signal
+    import os
     args = build_parser().parse_args(argv)
-    level = logging.WARNING if args.quiet else logging.DEBUG if args.verbose else logging.INFO
+    quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
+    if quiet:
+        os.environ["LUNARSHAPE_QUIET"] = "1"          # progress bars off, here and in Dask workers
+    else:
+        os.environ.pop("LUNARSHAPE_QUIET", None)
+    level = logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("distributed").setLevel(logging.WARNING)
     logging.getLogger("matplotlib").setLevel(logging.WARNING)

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
-from .io import MEASUREMENT_COLUMNS, read_site, write_csv, write_json
+from .io import MEASUREMENT_COLUMNS, quiet, read_site, write_csv, write_json
 
 POINTING_M = 4.0
 
@@ -43,7 +43,7 @@ def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, 
     rows, problems, film_stats = [], [], {}
     fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
     photos = [p for ps in site.sequences.values() for p in ps]
-    for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress):
+    for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = site_dir / "scans" / pid
         if not (pdir / "scan_truth.json").exists():
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})

@@ -85,6 +85,14 @@ def save_figure(fig, path, **kw):
     atomic_write(path, buf.getvalue())
 
 
+def quiet():
+    """True when the user asked for quiet output (``lunarshape -q``): no progress bars anywhere.
+
+    Carried in the environment (``LUNARSHAPE_QUIET=1``) so that Dask worker processes see it too.
+    """
+    return os.environ.get("LUNARSHAPE_QUIET") == "1"
+
+
 # ---------------------------------------------------------------------------------- output sets
 MANIFEST = ".lunarshape.json"
 _STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"

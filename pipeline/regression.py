@@ -18,7 +18,7 @@ from tqdm import tqdm
 from . import __version__
 from .batch import run_site, stack
 from .figure import fit_surface, mean_radius
-from .io import SAMPLES, sample_sites, write_json
+from .io import SAMPLES, quiet, sample_sites, write_json
 
 log = logging.getLogger("lunarshape.regression")
 REGRESSION_FILE = SAMPLES / "regression.json"
@@ -26,7 +26,7 @@ REGRESSION_FILE = SAMPLES / "regression.json"
 
 def current_results(out_root, seed=1, sites=None):
     results = []
-    for s in tqdm(sites or sample_sites(), desc="regression sites", unit="site"):
+    for s in tqdm(sites or sample_sites(), desc="regression sites", unit="site", disable=quiet()):
         results.append(run_site(s, out_root, seed=seed, charts=False))
     return results
 

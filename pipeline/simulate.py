@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from . import camera as cam
 from .frames import latlon_radius, moon_stabilized_matrix
-from .io import (SAMPLES, find_camera, sample_recipe, write_csv, write_json, write_toml,
+from .io import (SAMPLES, quiet, find_camera, sample_recipe, write_csv, write_json, write_toml,
                  MEASUREMENT_COLUMNS, STATE_COLUMNS)
 from .orbit import propagate
 from .terrain import CraterField, intersect_rays, ldem4_radius_km
@@ -127,7 +127,7 @@ def simulate(site, out_dir, options=SimOptions()):
 
     # carry every feature to every photograph it falls on
     rows = []
-    for p in tqdm(photos, desc=f"simulate {site}", unit="photo", leave=False, disable=not options.progress):
+    for p in tqdm(photos, desc=f"simulate {site}", unit="photo", leave=False, disable=not options.progress or quiet()):
         rho_ms = (f_xyz - p["state"][:3]) @ M.T
         a, b = cam.project(rho_ms, p["rot"], camera.focal_mm)
         rng_km = np.linalg.norm(rho_ms, axis=1)
