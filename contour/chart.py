@@ -75,26 +75,52 @@ def _scale_bar(ax, reference_km):
 
 
 def write_geotiff(dm, path):
-    """Write the depth matrix (elevation above the reference sphere, m) as a GeoTIFF, CRS IAU_2015:30100."""
+    """Write the depth matrix as a GeoTIFF a GIS reads without help.
+
+    The band holds heights in metres **above the CRS sphere** (IAU_2015:30100, radius 1737.4 km),
+    so the values and the CRS agree; the chart's reference (Jones' 1735.000 km by default) is
+    recorded as metadata with the offset to it (``chart_reference_km``,
+    ``add_to_get_height_above_chart_reference_m``). Band unit ``m`` and a description, NaN as
+    nodata, DEFLATE compression with a floating-point predictor, 256 × 256 tiles and overviews when
+    the grid is larger than a tile. The CRS is written as its WKT with the ESRI PE citation, and the
+    IAU code in the metadata (GeoTIFF has no key for IAU codes).
+    """
     import os
     import tempfile
     import rasterio
     from affine import Affine
     from pyproj import CRS
+    from pipeline.moon import LDEM_REFERENCE_KM
+    crs = CRS("IAU_2015:30100")
+    sphere_km = crs.ellipsoid.semi_major_metre / 1e3
+    assert abs(sphere_km - LDEM_REFERENCE_KM) < 1e-9
     dlat = abs(dm.lat_deg[1] - dm.lat_deg[0])
     dlon = dm.lon_deg[1] - dm.lon_deg[0]
     tr = Affine.translation(dm.lon_deg[0] - dlon / 2, dm.lat_deg[0] + dlat / 2) @ Affine.scale(dlon, -dlat)
+    offset_m = (dm.reference_km - sphere_km) * 1e3                  # chart reference − CRS sphere
+    height_m = (dm.elevation_m + offset_m).astype("float32")
+    rows, cols = height_m.shape
+    tiled = rows > 256 or cols > 256
+    opts = dict(compress="deflate", predictor=3, geotiff_keys_flavor="ESRI_PE")
+    if tiled:
+        opts.update(tiled=True, blockxsize=256, blockysize=256)
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     os.fchmod(fd, FILE_MODE)
     os.close(fd)
     try:
-        with rasterio.open(tmp, "w", driver="GTiff", width=dm.lon_deg.size, height=dm.lat_deg.size,
-                           count=1, dtype="float32", crs=CRS("IAU_2015:30100").to_wkt(), transform=tr,
-                           nodata=np.nan) as ds:
-            ds.write(dm.elevation_m.astype("float32"), 1)
-            ds.update_tags(reference_sphere_km=str(dm.reference_km), units="m",
-                           description="elevation above the reference sphere (lunarshape depth matrix)")
+        with rasterio.open(tmp, "w", driver="GTiff", width=cols, height=rows, count=1, dtype="float32",
+                           crs=crs.to_wkt(), transform=tr, nodata=np.nan, **opts) as ds:
+            ds.write(height_m, 1)
+            ds.set_band_unit(1, "m")
+            ds.set_band_description(1, f"height above the IAU 2015 lunar sphere ({sphere_km:.1f} km), m")
+            ds.update_tags(crs_code="IAU_2015:30100", crs_sphere_km=f"{sphere_km:.1f}",
+                           chart_reference_km=f"{dm.reference_km:.3f}",
+                           add_to_get_height_above_chart_reference_m=f"{-offset_m:.1f}",
+                           source="lunarshape depth matrix (thin-plate spline of the features' radii)")
+            ds.update_tags(1, units="m", masked="NaN: farther than the extrapolation limit from every feature")
+            if tiled:
+                ds.build_overviews([f for f in (2, 4, 8, 16) if max(rows, cols) // f >= 64] or [2])
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):

@@ -34,3 +34,33 @@ def test_depth_matrix_masks_far_cells():
     LON, LAT = np.meshgrid(dm.lon_deg, dm.lat_deg)
     far = np.abs(LAT - 0.5) < 0.3
     assert np.isnan(dm.elevation_m[far]).all()
+
+
+def test_geotiff_reads_back_in_a_gis(tmp_path):
+    """Heights above the CRS sphere, unit, description, compression, tiles, overviews: as rasterio reads them."""
+    import rasterio
+    from pyproj import CRS
+    from contour.chart import write_geotiff
+    from contour.depth import DepthMatrix
+    lat_deg = np.linspace(3.0, -3.0, 301)                       # rows north to south, as depth_matrix
+    lon_deg = np.linspace(10.0, 16.0, 321)
+    elev = 1000.0 + 100.0 * lat_deg[:, None] + 0.0 * lon_deg
+    elev[:20, :20] = np.nan                                      # a masked corner
+    dm = DepthMatrix(lat_deg, lon_deg, elev, 1735.0, np.zeros(elev.shape, bool))
+    write_geotiff(dm, tmp_path / "d.tif")
+    with rasterio.open(tmp_path / "d.tif") as ds:
+        h = ds.read(1)
+        assert ds.units == ("m",) and "IAU 2015 lunar sphere" in ds.descriptions[0]
+        assert ds.compression.value == "DEFLATE" and ds.block_shapes[0] == (256, 256) and ds.overviews(1)
+        tags = ds.tags()
+        assert tags["crs_code"] == "IAU_2015:30100" and tags["chart_reference_km"] == "1735.000"
+        crs = CRS.from_wkt(ds.crs.to_wkt())
+        assert crs.ellipsoid.semi_major_metre == pytest.approx(1737400.0)
+        assert "Moon" in crs.name or "Moon" in crs.datum.name
+        # the same ground: height above 1737.4 km = elevation above 1735 km − 2400 m
+        ok = np.isfinite(h)
+        assert np.allclose(h[ok], dm.elevation_m[ok] - 2400.0, atol=1e-2)
+        assert float(tags["add_to_get_height_above_chart_reference_m"]) == pytest.approx(2400.0)
+        # a pixel's centre lies where the depth matrix puts it
+        x, y = ds.xy(0, 0)
+        assert (x, y) == (pytest.approx(dm.lon_deg[0]), pytest.approx(dm.lat_deg[0]))
