@@ -153,7 +153,10 @@ def _cmd_figure(a):
     out = Path(a.out)
     print(f"{doc['n_features']} features: mean radius {doc['mean_radius_km']:.4f} km ± {doc['sigma_mean_m']:.1f} m")
     for name, f in doc["fits"].items():
-        print(f"  {name:22s} a {f['a_km']:.3f}  b {f['b_km']:.3f}  c {f['c_km']:.3f} km  rms {f['rms_m']:.0f} m")
+        print(f"  {name:22s} " + "  ".join(
+            f"{ax} {f[ax + '_km']:.3f} ± {f['sigma'][ax + '_km']:.3f}" if f["sigma"].get(ax + "_km") is not None
+            else f"{ax} undetermined" for ax in "abc") + f" km  rms {f['rms_m']:.0f} m"
+            + (f"  (not determined by the data: {', '.join(f['undetermined'])})" if f["undetermined"] else ""))
     print(f"  {out / 'figure.json'}")
 
 

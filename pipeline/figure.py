@@ -73,16 +73,27 @@ class SurfaceFit:
     n: int
     iterations: int
     condition_number: float = float("nan")
+    undetermined: dict = None        # parameter -> why the data do not determine it
 
     def document(self):
         a, b, c = self.axes_km
         return {"a_km": a, "b_km": b, "c_km": c, "centre_km": list(self.centre_km), "sigma": self.sigma,
                 "rms_m": self.rms_m, "n": self.n, "function_evaluations": self.iterations,
                 "condition_number": self.condition_number,
-                "determined": bool(self.condition_number < 1e12)}
+                "determined": not self.undetermined,
+                "undetermined": dict(self.undetermined or {})}
 
 
-def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=False, huber_k=2.0):
+#: A fitted semi-axis or centre coordinate with a standard error above this is not determined by the
+#: data: the Moon's axes differ by about 2 km, so a σ of 1 km says nothing about them.
+MAX_SIGMA_KM = 1.0
+#: Parameters correlated above this cannot be told apart by the data (e.g. c and the centre's z from
+#: near-equatorial sites).
+MAX_CORRELATION = 0.999
+
+
+def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=False, huber_k=2.0,
+                max_sigma_km=MAX_SIGMA_KM):
     """Least-squares fit of one surface to selenographic points (km).
 
     Solved by scipy's trust-region reflective least squares with the analytic Jacobian, the axes
@@ -99,6 +110,10 @@ def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=Fals
         σ of each point's radius (m): weights 1/σ².
     robust : bool
         Huber loss (``huber_k`` robust σ of a first plain fit), against mountains and valleys.
+    max_sigma_km : float
+        A parameter whose standard error exceeds this, that ends at a bound, or that is correlated
+        above :data:`MAX_CORRELATION` with another is reported in ``undetermined`` (with the
+        reason) and its σ as None: the data do not determine it, whatever number the fit ends at.
     """
     from scipy.optimize import least_squares
     names, to_axes, T = _MODELS[surface]
@@ -140,6 +155,8 @@ def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=Fals
     dof = max(r.size - J.shape[1], 1)
     s0 = np.sum(w * sol.fun ** 2) / dof
     cond = float(np.linalg.cond(N))
+    pnames = list(names) + (["centre_x_km", "centre_y_km", "centre_z_km"] if free_centre else [])
+    undetermined = {}
     try:
         cov = np.linalg.inv(N) * s0
         sig = np.sqrt(np.abs(np.diag(cov)))
@@ -147,11 +164,29 @@ def fit_surface(points_km, surface, free_centre=False, sigma_m=None, robust=Fals
         sigma = {"a_km": float(sa[0]), "b_km": float(sa[1]), "c_km": float(sa[2])}
         if free_centre:
             sigma["centre_km"] = [float(x) for x in sig[k:]]
+        corr = cov / np.outer(sig, sig)
+        for i, nm in enumerate(pnames):
+            if sig[i] > max_sigma_km:
+                undetermined[nm] = f"standard error {sig[i]:.3g} km > {max_sigma_km:g} km"
+            others = [j for j in range(len(pnames)) if j != i and abs(corr[i, j]) > MAX_CORRELATION]
+            if others:
+                undetermined.setdefault(nm, f"correlated {corr[i, others[0]]:+.4f} with {pnames[others[0]]}")
     except np.linalg.LinAlgError:
         sigma = {"a_km": None, "b_km": None, "c_km": None}
+        undetermined = {nm: "singular normal equations" for nm in pnames}
+    at_bound = np.isclose(sol.x, lo, rtol=0, atol=1e-6 * rm) | np.isclose(sol.x, hi, rtol=0, atol=1e-6 * rm)
+    for i in np.flatnonzero(at_bound):
+        undetermined.setdefault(pnames[i], "ends at the bound of the search")
+    # the σ of what is not determined is not a number to quote
+    axis_of = {"r_km": "abc", "a_km": "a" if surface != "spheroid" else "ab", "b_km": "b", "c_km": "c"}
+    for nm in undetermined:
+        for ax_name in axis_of.get(nm, ""):
+            sigma[f"{ax_name}_km"] = None
+        if nm.startswith("centre_") and "centre_km" in sigma:
+            sigma["centre_km"]["xyz".index(nm[7])] = None
     return SurfaceFit(surface + ("_free_centre" if free_centre else ""),
                       tuple(float(x) for x in ax), tuple(float(x) for x in c), sigma,
-                      float(np.sqrt(np.mean(eps ** 2)) * 1e3), int(r.size), int(sol.nfev), cond)
+                      float(np.sqrt(np.mean(eps ** 2)) * 1e3), int(r.size), int(sol.nfev), cond, undetermined)
 
 
 def mean_radius(radius_km, weights=None):

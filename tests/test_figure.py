@@ -98,3 +98,25 @@ def test_all_sites_ellipse_agrees_with_truth(sites):
     # and the mean radius over all sites within 20 m of the truth
     re, rt = np.linalg.norm(np.vstack(est), axis=1), np.linalg.norm(np.vstack(tru), axis=1)
     assert abs(re.mean() - rt.mean()) * 1e3 < 20
+
+
+def test_polar_axis_from_equatorial_data_is_reported_undetermined():
+    """Near-equatorial features (|lat| ≤ 5°, as Jones' sites) cannot determine c: say so, not a number."""
+    from pipeline.figure import fit_surface
+    rng = np.random.default_rng(3)
+    n = 400
+    lat, lon = np.radians(rng.uniform(-5, 5, n)), np.radians(rng.uniform(-60, 60, n))
+    u = np.c_[np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)]
+    a, b = 1738.0, 1737.0
+    c = (a + b) / 2          # the ellipse model ties c so: exact for it
+    rho = (u[:, 0] ** 2 / a ** 2 + u[:, 1] ** 2 / b ** 2 + u[:, 2] ** 2 / c ** 2) ** -0.5
+    p = u * (rho + rng.normal(0, 0.3, n))[:, None]
+    sph = fit_surface(p, "spheroid")
+    assert "c_km" in sph.undetermined and sph.sigma["c_km"] is None
+    assert sph.sigma["a_km"] is not None and "a_km" not in sph.undetermined
+    tri = fit_surface(p, "triaxial", free_centre=True)
+    assert not tri.document()["determined"] and "c_km" in tri.undetermined
+    # the equatorial ellipse is determined, and its axes are right within 3σ
+    ell = fit_surface(p, "ellipse")
+    assert ell.document()["determined"]
+    assert abs(ell.axes_km[0] - a) < 3 * ell.sigma["a_km"] and abs(ell.axes_km[1] - b) < 3 * ell.sigma["b_km"]
