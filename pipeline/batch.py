@@ -28,7 +28,7 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
     except (ImportError, ValueError):
         worker = None
     return {"site": site, "summary": red.summary, "out": str(out), "worker": worker,
-            "feature_id": [f"{site}/{f}" for f in red.feature_ids], "xyz_km": r.xyz_km.tolist(),
+            "feature_id": [str(f) for f in red.feature_ids], "xyz_km": r.xyz_km.tolist(),
             "sigma_mean_m": r.sigma_mean_m.tolist(), "lat_deg": r.lat_deg.tolist(),
             "lon_deg": r.lon_deg.tolist(), "radius_km": r.radius_km.tolist(),
             "n_photos": r.n_photos.tolist()}
@@ -80,14 +80,14 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
 
 
 def write_all_features(results, path):
-    """One ``features.csv`` over every site (feature ids prefixed with the site)."""
+    """One ``features.csv`` over every site; the ``site`` column with ``feature_id`` names each feature."""
     from .io import FEATURE_COLUMNS, write_csv
     rows = []
     for r in results:
         for i, f in enumerate(r["feature_id"]):
             rows.append((f, r["n_photos"][i], r["lat_deg"][i], r["lon_deg"][i], r["radius_km"][i],
-                         r["sigma_mean_m"][i], *r["xyz_km"][i]))
-    write_csv(path, FEATURE_COLUMNS, rows)
+                         r["sigma_mean_m"][i], *r["xyz_km"][i], r["site"]))
+    write_csv(path, FEATURE_COLUMNS + ["site"], rows)
 
 
 def stack(results):

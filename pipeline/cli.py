@@ -131,9 +131,14 @@ def _cmd_figure(a):
             raise InputError(f, f"given twice (also as {seen[key]}): its features would count double")
         seen[key] = f
     with OutputSet(a.out, "figure", inputs=a.features) as stage:
-        xyz, sig = [], []
+        xyz, sig, first = [], [], {}
         for f in a.features:
-            _, x, s = read_features(f)
+            keys, x, s, lines = read_features(f)
+            for k, ln in zip(keys, lines):
+                if k in first:
+                    raise InputError(f, f"feature {k[1]!r} of site {k[0]!r} again (first in {first[k][0]} line "
+                                     f"{first[k][1]}); expected each feature once — the same site given twice?", ln)
+                first[k] = (f, ln)
             xyz.append(x)
             sig.append(s)
         xyz, sig = np.vstack(xyz), np.concatenate(sig)

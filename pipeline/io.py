@@ -676,13 +676,14 @@ def read_measurements(path, camera, photo_ids):
 def read_features(path):
     """Read a ``features.csv`` for the figure fits: coordinates checked to lie on the Moon.
 
-    Returns (feature ids, xyz_km (n, 3), sigma_mean_m (n,)). Errors name file and line: a
+    Returns (keys, xyz_km (n, 3), sigma_mean_m (n,), lines) where a key is (site, feature_id) — the
+    ``site`` column when the file has one, else the file itself. Errors name file and line: a
     coordinate that is not finite, a point whose distance from the centre is outside
     :data:`~pipeline.moon.SURFACE_RADIUS_RANGE_KM`, or a ``radius_km`` that disagrees with |x, y, z|
     by more than 50 m (a corrupted row).
     """
     path = Path(path)
-    ids, xyz, sig = [], [], []
+    ids, xyz, sig, lines = [], [], [], []
     lo, hi = SURFACE_RADIUS_RANGE_KM
     for line, row in _rows(path, FEATURE_COLUMNS):
         p = [_number(path, line, row, c, -hi, hi, "km") for c in ("x_km", "y_km", "z_km")]
@@ -695,9 +696,13 @@ def read_features(path):
             raise InputError(path, f"radius_km = {rk!r} but |(x, y, z)| = {r:.4f} km; expected the same "
                              "radius (within 50 m)", line)
         sig.append(_number(path, line, row, "sigma_mean_m", 0.0, 1e5, "m"))
-        ids.append(row["feature_id"].strip())
+        fid = row["feature_id"].strip()
+        if not fid:
+            raise InputError(path, "empty feature_id", line)
+        ids.append((row.get("site", "").strip() or str(path), fid))
         xyz.append(p)
-    return ids, np.array(xyz, float).reshape(-1, 3), np.array(sig, float)
+        lines.append(line)
+    return ids, np.array(xyz, float).reshape(-1, 3), np.array(sig, float), lines
 
 
 def sample_recipe(site):

@@ -313,11 +313,13 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
     out.mkdir(parents=True, exist_ok=True)
     r = red.radii
     write_json(out / "attitude.json", attitude_document(red))
+    # after SPEC's columns: Jones' sample σ, and the site, which with feature_id names a feature
+    # uniquely across sites (every site numbers its features F0001, …)
     rows = [(red.feature_ids[i], int(r.n_photos[i]), float(r.lat_deg[i]), float(r.lon_deg[i]),
              float(r.radius_km[i]), float(r.sigma_mean_m[i]), *map(float, r.xyz_km[i]),
-             float(r.sigma_sample_m[i]) if np.isfinite(r.sigma_sample_m[i]) else "")
+             float(r.sigma_sample_m[i]) if np.isfinite(r.sigma_sample_m[i]) else "", red.site.name)
             for i in range(r.radius_km.size)]
-    write_csv(out / "features.csv", FEATURE_COLUMNS + ["sigma_sample_m"], rows)
+    write_csv(out / "features.csv", FEATURE_COLUMNS + ["sigma_sample_m", "site"], rows)
     write_csv(out / "screening.csv", ["feature_id", "photo_id", "line", "reason"],
               [(s["feature_id"], s["photo_id"], s["line"], s["reason"]) for s in red.screened])
     write_json(out / "summary.json", red.summary)

@@ -513,3 +513,11 @@ def test_render_needs_a_simulated_site(site, capsys):
 def test_render_unknown_photograph(site, capsys):
     code, err = run(["render", str(site), "--photos", "Z9", "--scale", "0.1"], capsys)
     assert code == 2 and "['Z9'] are not of this site" in err
+
+
+def test_figure_refuses_a_feature_twice(sites, tmp_path, capsys):
+    f = _features(tmp_path, capsys, sites)
+    g = tmp_path / "copy.csv"
+    shutil.copyfile(f, g)                 # the same site under another name: its features collide
+    code, err = run(["figure", str(f), str(g), "--out", str(tmp_path / "fig")], capsys)
+    assert code == 2 and "copy.csv:2" in err and "of site 'IP-1' again (first in" in err
