@@ -1,0 +1,253 @@
+"""Image matching on framelet scans: normalised cross-correlation, then least-squares matching.
+
+A feature is a small window of a *reference* scan centred on its pixel. To find it on another scan
+near a predicted pixel: (1) resample the window into the other scan's pixel geometry (the predicted
+local affine, e.g. the two framelets' re-recording transforms and a reversed sweep), (2) search a
+square around the prediction by normalised cross-correlation (``cv2.matchTemplate``), peak refined
+to sub-pixel by a parabola, with the second-best peak kept for ambiguity, and (3) refine by
+least-squares matching (Gruen 1985): the reference window ``g1(p1 + x)`` is modelled as
+``r0 + r1 · g2(t + A x)`` — six affine parameters (``t``, ``A``) and two radiometric ones (offset
+``r0``, gain ``r1``) — solved by Gauss–Newton on the search scan's bicubic interpolating spline
+(``scipy.interpolate.RectBivariateSpline``, whose derivatives are analytic). The matched point is
+``t``; its covariance is ``σ0² N⁻¹`` restricted to ``t``, with ``σ0²`` the residual variance.
+
+Nothing here knows the geometry: positions come in and go out as pixel arrays.
+
+References
+----------
+Gruen, A. W. 1985, "Adaptive least squares correlation: a powerful image matching technique",
+South African Journal of Photogrammetry, Remote Sensing and Cartography 14(3), 175–187.
+"""
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.interpolate import RectBivariateSpline
+
+#: parameters of the least-squares matching, in order
+PARAMS = ("t_u", "t_v", "a_uu", "a_uv", "a_vu", "a_vv", "r0", "r1")
+
+
+@dataclass
+class Match:
+    """Result of matching one window.
+
+    ``ok`` False carries ``reason``; ``uv_px`` is the matched point on the search scan (its own
+    pixels: column u, row v), ``cov_px`` its 2×2 covariance (px²) from the matching.
+    """
+
+    ok: bool
+    reason: str = ""
+    uv_px: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    cov_px: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))
+    ncc: float = float("nan")           # correlation of the search stage
+    ncc_second: float = float("nan")    # best correlation away from the peak (ambiguity)
+    ncc_final: float = float("nan")     # correlation of the window with the fitted model
+    affine: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))
+    gain: float = float("nan")
+    offset: float = float("nan")
+    sigma0: float = float("nan")        # residual σ (gray levels of the reference window)
+    iterations: int = 0
+    shift_px: float = float("nan")      # |LSM − NCC| position change
+
+    @property
+    def sigma_px(self):
+        """Root-mean of the two standard deviations of the position (px)."""
+        return float(np.sqrt(np.trace(self.cov_px) / 2))
+
+
+def window_offsets(half_px):
+    """Integer offsets (n, 2) as (du, dv) of a square window of side 2·half + 1, row-major."""
+    r = np.arange(-half_px, half_px + 1, dtype=float)
+    dv, du = np.meshgrid(r, r, indexing="ij")
+    return np.stack([du.ravel(), dv.ravel()], 1)
+
+
+def ncc_search(template, image, centre_px, radius_px):
+    """Best position of ``template`` in ``image`` within ``radius_px`` of ``centre_px`` by NCC.
+
+    ``template`` is (2h+1)² in the search image's pixel geometry, its centre the point sought.
+    Returns (uv_px (2,), peak, second) with sub-pixel refinement by a parabola through the peak and
+    its neighbours; ``second`` is the best correlation at least 3 px away from the peak. Returns
+    None when the search window leaves the image.
+    """
+    h = template.shape[0] // 2
+    cu, cv = int(round(centre_px[0])), int(round(centre_px[1]))
+    r = int(np.ceil(radius_px))
+    u0, u1, v0, v1 = cu - r - h, cu + r + h + 1, cv - r - h, cv + r + h + 1
+    if u0 < 0 or v0 < 0 or u1 > image.shape[1] or v1 > image.shape[0]:
+        return None
+    res = cv2.matchTemplate(np.ascontiguousarray(image[v0:v1, u0:u1], np.float32),
+                            np.ascontiguousarray(template, np.float32), cv2.TM_CCOEFF_NORMED)
+    res = np.nan_to_num(res, nan=-1.0)
+    iv, iu = np.unravel_index(int(np.argmax(res)), res.shape)
+    peak = float(res[iv, iu])
+    du = dv = 0.0
+    if 0 < iu < res.shape[1] - 1:
+        l, c, rr = res[iv, iu - 1], res[iv, iu], res[iv, iu + 1]
+        den = l - 2 * c + rr
+        du = 0.5 * (l - rr) / den if den < 0 else 0.0
+    if 0 < iv < res.shape[0] - 1:
+        l, c, rr = res[iv - 1, iu], res[iv, iu], res[iv + 1, iu]
+        den = l - 2 * c + rr
+        dv = 0.5 * (l - rr) / den if den < 0 else 0.0
+    away = res.copy()
+    away[max(0, iv - 2):iv + 3, max(0, iu - 2):iu + 3] = -1.0
+    second = float(away.max()) if away.size else -1.0
+    return np.array([u0 + h + iu + du, v0 + h + iv + dv]), peak, second
+
+
+def resample(image, points_uv):
+    """Bilinear samples of ``image`` at (n, 2) points (u, v) (cv2.remap; outside → NaN)."""
+    p = np.asarray(points_uv, np.float32)
+    out = cv2.remap(np.ascontiguousarray(image, np.float32), p[:, 0].reshape(1, -1), p[:, 1].reshape(1, -1),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+    return out.ravel()
+
+
+def predicted_template(ref_image, ref_px, affine, half_px):
+    """The reference window resampled into the search scan's pixel geometry.
+
+    ``affine`` (2×2) maps reference-pixel offsets to search-pixel offsets; the returned
+    (2h+1)² window, on the search scan's integer offsets, is ``g1(p1 + A⁻¹ y)``.
+    """
+    y = window_offsets(half_px)
+    x = y @ np.linalg.inv(affine).T
+    n = 2 * half_px + 1
+    return resample(ref_image, np.asarray(ref_px, float) + x).reshape(n, n)
+
+
+class _Spline:
+    """Bicubic interpolating spline of an image crop, evaluated with its gradients."""
+
+    def __init__(self, image, u0, v0, u1, v1):
+        crop = np.asarray(image[v0:v1, u0:u1], float)
+        self.u0, self.v0, self.u1, self.v1 = u0, v0, u1 - 1, v1 - 1
+        self.s = RectBivariateSpline(np.arange(v0, v1, dtype=float), np.arange(u0, u1, dtype=float), crop,
+                                     kx=3, ky=3, s=0)
+
+    def inside(self, uv, pad=1.0):
+        return bool(np.all((uv[:, 0] >= self.u0 + pad) & (uv[:, 0] <= self.u1 - pad)
+                           & (uv[:, 1] >= self.v0 + pad) & (uv[:, 1] <= self.v1 - pad)))
+
+    def __call__(self, uv):
+        v, u = uv[:, 1], uv[:, 0]
+        return self.s.ev(v, u), self.s.ev(v, u, dy=1), self.s.ev(v, u, dx=1)
+
+
+def lsm_model(params, offsets, spline):
+    """Model window and Jacobian of least-squares matching (Gruen 1985, eq. 4–8).
+
+    ``params`` = (t_u, t_v, a_uu, a_uv, a_vu, a_vv, r0, r1); the model at reference offsets x is
+    r0 + r1·g2(t + A x). Returns (model (n,), J (n, 8), positions (n, 2)).
+    """
+    t = params[:2]
+    A = params[2:6].reshape(2, 2)
+    r0, r1 = params[6], params[7]
+    y = t + offsets @ A.T
+    g, gu, gv = spline(y)
+    xu, xv = offsets[:, 0], offsets[:, 1]
+    J = np.stack([r1 * gu, r1 * gv, r1 * gu * xu, r1 * gu * xv, r1 * gv * xu, r1 * gv * xv,
+                  np.ones_like(g), g], 1)
+    return r0 + r1 * g, J, y
+
+
+def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=1e-3, max_move_px=3.0):
+    """Least-squares matching of the window of ``ref_image`` at integer pixel ``ref_px`` onto ``image``.
+
+    Parameters
+    ----------
+    ref_image, image : 2-D arrays (gray levels, any scale)
+    ref_px : (2,) int-valued pixel (u, v) of the feature on the reference scan
+    start_px : (2,) start position on the search scan (the NCC peak)
+    affine : (2, 2) start of A (reference offsets → search offsets)
+    half_px : half side of the window
+    max_move_px : how far the solution may move from the start before it is refused
+
+    Returns
+    -------
+    Match
+        ``uv_px`` = t, ``cov_px`` = σ0² (N⁻¹)[t, t], ``sigma0`` = √(vᵀv / (n − 8)).
+
+    References
+    ----------
+    Gruen 1985: the affine geometric and linear radiometric model, Gauss–Newton, precision from
+    the inverse of the normal matrix scaled by the a-posteriori variance of unit weight.
+    """
+    ref_px = np.round(np.asarray(ref_px, float))
+    x = window_offsets(half_px)
+    rv, ru = int(ref_px[1]), int(ref_px[0])
+    if rv - half_px < 0 or ru - half_px < 0 or rv + half_px >= ref_image.shape[0] or ru + half_px >= ref_image.shape[1]:
+        return Match(False, "window leaves the reference scan")
+    g1 = np.asarray(ref_image[rv - half_px:rv + half_px + 1, ru - half_px:ru + half_px + 1], float).ravel()
+    A = np.asarray(affine, float)
+    reach = int(np.ceil(np.abs(A).sum(1).max() * half_px + max_move_px + 4))
+    su, sv = int(round(start_px[0])), int(round(start_px[1]))
+    u0, v0 = max(0, su - reach), max(0, sv - reach)
+    u1, v1 = min(image.shape[1], su + reach + 1), min(image.shape[0], sv + reach + 1)
+    if u1 - u0 < 8 or v1 - v0 < 8:
+        return Match(False, "window leaves the search scan")
+    spline = _Spline(image, u0, v0, u1, v1)
+    # start the radiometry from the windows' means and spreads
+    g2_0 = spline(np.asarray(start_px, float) + x @ A.T)[0]
+    r1 = g1.std() / max(g2_0.std(), 1e-9)
+    p = np.concatenate([np.asarray(start_px, float), A.ravel(), [g1.mean() - r1 * g2_0.mean(), r1]])
+    for it in range(1, max_iter + 1):
+        y = p[:2] + x @ p[2:6].reshape(2, 2).T
+        if not spline.inside(y):
+            return Match(False, "window leaves the search scan", iterations=it)
+        m, J, _ = lsm_model(p, x, spline)
+        v = g1 - m
+        N = J.T @ J
+        try:
+            dp = np.linalg.solve(N, J.T @ v)
+        except np.linalg.LinAlgError:
+            return Match(False, "normal equations singular (no texture)", iterations=it)
+        p = p + dp
+        if np.linalg.norm(p[:2] - start_px) > max_move_px:
+            return Match(False, f"moved more than {max_move_px:g} px from the correlation peak", iterations=it)
+        if np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < 1e-4:
+            break
+    else:
+        return Match(False, f"did not converge in {max_iter} iterations", iterations=max_iter)
+    y = p[:2] + x @ p[2:6].reshape(2, 2).T
+    if not spline.inside(y):
+        return Match(False, "window leaves the search scan", iterations=it)
+    m, J, _ = lsm_model(p, x, spline)
+    v = g1 - m
+    n = len(v)
+    s0sq = float(v @ v) / (n - len(PARAMS))
+    N = J.T @ J
+    try:
+        Q = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        return Match(False, "normal equations singular (no texture)", iterations=it)
+    ncc_final = float(np.corrcoef(g1, m)[0, 1]) if g1.std() > 0 else float("nan")
+    return Match(True, "", p[:2].copy(), s0sq * Q[:2, :2], affine=p[2:6].reshape(2, 2).copy(),
+                 gain=float(p[7]), offset=float(p[6]), sigma0=float(np.sqrt(s0sq)), iterations=it,
+                 ncc_final=ncc_final, shift_px=float(np.linalg.norm(p[:2] - start_px)))
+
+
+def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, min_ncc=0.6,
+          max_ambiguity=0.9):
+    """Find a reference window on ``image`` near ``predicted_px``: NCC search, then LSM.
+
+    Refused (``ok`` False, with ``reason``): the search leaves the scan, the correlation peak is
+    below ``min_ncc``, a second peak reaches ``max_ambiguity`` of the first (a repeated pattern),
+    or the least-squares matching fails (see :func:`lsm`).
+    """
+    tpl = predicted_template(ref_image, ref_px, affine, half_px)
+    if not np.all(np.isfinite(tpl)):
+        return Match(False, "window leaves the reference scan")
+    found = ncc_search(tpl, image, predicted_px, search_px)
+    if found is None:
+        return Match(False, "search area leaves the scan")
+    uv, peak, second = found
+    if peak < min_ncc:
+        return Match(False, f"correlation {peak:.2f} below {min_ncc:g}", ncc=peak, ncc_second=second)
+    if second > max_ambiguity * peak:
+        return Match(False, f"ambiguous: a second correlation peak {second:.2f} against {peak:.2f}",
+                     ncc=peak, ncc_second=second)
+    m = lsm(ref_image, ref_px, image, uv, affine, half_px)
+    m.ncc, m.ncc_second = peak, second
+    return m

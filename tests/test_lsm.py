@@ -1,0 +1,120 @@
+"""Least-squares matching (Gruen 1985) and the correlation search on synthetic images with known truth.
+
+The texture is a sum of Gaussian blobs evaluated analytically, so the search image is the reference
+seen through an exact affine map and shift; independent noise is added to both images.
+"""
+import numpy as np
+import pytest
+
+from framelets.lsm import _Spline, lsm_model, match, ncc_search, predicted_template, window_offsets
+
+SIZE = 80
+
+
+class Texture:
+    def __init__(self, seed, n=260):
+        rng = np.random.default_rng(seed)
+        self.q = rng.uniform(0, SIZE, (n, 2))
+        self.c = rng.normal(0, 1, n)
+        self.s = rng.uniform(1.2, 3.0, n)
+
+    def __call__(self, P):
+        d2 = (P ** 2).sum(1)[:, None] + (self.q ** 2).sum(1)[None] - 2 * P @ self.q.T
+        return np.exp(-d2 / (2 * self.s ** 2)) @ self.c
+
+
+def pair(seed, A, t, p1=(40.0, 40.0), gain=1.0, offset=0.0):
+    """Reference image and the search image where reference point p1 + x lies at t + A x."""
+    f = Texture(seed)
+    V, U = np.mgrid[0:SIZE, 0:SIZE]
+    P = np.stack([U.ravel(), V.ravel()], 1).astype(float)
+    img1 = f(P).reshape(SIZE, SIZE)
+    img2 = offset + gain * f(np.asarray(p1) + (P - t) @ np.linalg.inv(A).T).reshape(SIZE, SIZE)
+    return img1, img2
+
+
+A_TRUE = np.array([[1.02, 0.03], [-0.02, 0.97]])
+T_TRUE = np.array([41.37, 38.71])
+
+
+@pytest.fixture(scope="module")
+def images():
+    return pair(3, A_TRUE, T_TRUE, gain=0.8, offset=0.3)
+
+
+def test_jacobian_against_finite_differences(images):
+    img1, img2 = images
+    spline = _Spline(img2, 10, 10, 70, 70)
+    x = window_offsets(6)
+    p = np.array([40.3, 39.6, 1.01, 0.02, -0.01, 0.98, 0.1, 0.9])
+    _, J, _ = lsm_model(p, x, spline)
+    for k in range(len(p)):
+        h = 1e-6 * max(1.0, abs(p[k]))
+        dp = np.zeros_like(p)
+        dp[k] = h
+        num = (lsm_model(p + dp, x, spline)[0] - lsm_model(p - dp, x, spline)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, k], num, rtol=1e-5, atol=1e-7 * np.abs(num).max())
+
+
+def test_noise_free_recovers_shift_affine_and_radiometry(images):
+    img1, img2 = images
+    m = match(img1, (40, 40), img2, T_TRUE + [2.4, -1.7], np.eye(2), 10, 5)
+    assert m.ok, m.reason
+    np.testing.assert_allclose(m.uv_px, T_TRUE, atol=2e-3)
+    np.testing.assert_allclose(m.affine, A_TRUE, atol=2e-3)
+    assert m.gain == pytest.approx(1 / 0.8, rel=1e-2)      # g1 = r0 + r1 g2: r1 = 1/gain
+    assert m.ncc > 0.8 and m.ncc_final > 0.999
+
+
+def test_sigma_from_covariance_agrees_with_scatter(images):
+    """150 noisy realisations: the bias is below the scatter's error, the scatter matches σ."""
+    img1, img2 = images
+    rng = np.random.default_rng(7)
+    noise = 0.05 * img1.std()
+    err, sd = [], []
+    for _ in range(150):
+        g1 = img1 + rng.normal(0, noise, img1.shape)
+        g2 = img2 + rng.normal(0, noise * 0.8, img2.shape)
+        m = match(g1, (40, 40), g2, T_TRUE + rng.uniform(-2, 2, 2), np.eye(2), 10, 5)
+        assert m.ok, m.reason
+        err.append(m.uv_px - T_TRUE)
+        sd.append(np.sqrt(np.diag(m.cov_px)))
+    err, sd = np.array(err), np.array(sd)
+    scatter = err.std(0)
+    # the standard error of a mean of 150 is scatter/√150; allow 4 of them and the bicubic
+    # interpolation's bias of a few thousandths of a pixel
+    assert np.all(np.abs(err.mean(0)) < 4 * scatter / np.sqrt(150) + 0.005)
+    ratio = scatter / sd.mean(0)
+    # a ratio's estimate from 150 draws is good to ≈ 6 %; Gruen's covariance ignores the noise in
+    # the search image's gradients, which makes it ≈ 10–15 % optimistic here
+    assert np.all((ratio > 0.85) & (ratio < 1.35)), ratio
+
+
+def test_reversed_sweep_and_predicted_template(images):
+    """A search scan whose columns run the other way (a reversed framelet) matches through the
+    predicted affine, and the template resampled into its geometry correlates."""
+    A = np.array([[-1.0, 0.0], [0.0, 1.0]]) @ A_TRUE
+    t = np.array([38.2, 41.6])
+    img1, img2 = pair(5, A, t)
+    tpl = predicted_template(img1, (40, 40), np.diag([-1.0, 1.0]), 10)
+    uv, peak, _ = ncc_search(tpl, img2, t + [2, 2], 5)
+    assert peak > 0.9 and np.hypot(*(uv - t)) < 0.5
+    m = match(img1, (40, 40), img2, t + [2, 2], np.diag([-1.0, 1.0]), 10, 5)
+    assert m.ok, m.reason
+    np.testing.assert_allclose(m.uv_px, t, atol=2e-3)
+
+
+def test_refusals(images):
+    img1, img2 = images
+    flat = np.full_like(img2, 0.5)
+    assert not match(img1, (40, 40), flat, T_TRUE, np.eye(2), 10, 5).ok
+    other = pair(11, A_TRUE, T_TRUE)[1]          # a different texture: no correlation
+    m = match(img1, (40, 40), other, T_TRUE, np.eye(2), 10, 5)
+    assert not m.ok and m.reason
+    m = match(img1, (40, 40), img2, (5, 5), np.eye(2), 10, 5)     # the search leaves the scan
+    assert not m.ok and "leaves" in m.reason
+    # a periodic texture: the second peak is as high as the first
+    u = np.arange(SIZE)
+    stripes = np.sin(2 * np.pi * u / 9.0)[None, :] * np.ones((SIZE, 1)) + 0.01 * np.sin(u)[:, None]
+    m = match(stripes, (40, 40), stripes, (41, 40), np.eye(2), 10, 8)
+    assert not m.ok
