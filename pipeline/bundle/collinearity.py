@@ -1,0 +1,111 @@
+"""Observation equations of the self-calibrating bundle (Kenefick 1971 eq. 1) and their Jacobians.
+
+For the reading (x, y) of point j on photograph i, with x̄ = x − x_p, ȳ = y − y_p, r² = x̄² + ȳ²,
+K = k₁r² + k₂r⁴ + k₃r⁶ and U = T_i (X_j − X^c_i) (:mod:`.rotation`), the two equations are
+
+    F_x = x̄ + x̄K + p₁(r² + 2x̄²) + 2p₂x̄ȳ + c·U_x/U_z = 0
+    F_y = ȳ + ȳK + 2p₁x̄ȳ + p₂(r² + 2ȳ²) + c·U_y/U_z = 0
+
+— the measured coordinate corrected for distortion (the convention of SPEC and ``camera.toml``,
+:meth:`pipeline.camera.Distortion.correction`) equals the central projection −c·U_x/U_z onto the
+positive. (The seed's OCR prints the projection without its sign; with the camera's z axis pointing
+away from the object, U_z < 0 in front of the camera, and −c·U/U_z puts a point at +X of a vertical
+photograph at +x on the positive.) The distortion is evaluated at the *measured* coordinates, as in
+Kenefick's linearisation "evaluated with measured quantities" (eq. 2); F is the residual v of eq. 2.
+
+The inner cone is ordered x_p, y_p, c, k₁, k₂, k₃, p₁, p₂ (:data:`INNER`); an exposure φ, ω, κ,
+X^c, Y^c, Z^c (:data:`EXTERIOR`); a point X, Y, Z. Image units mm, object units km, angles rad.
+
+References
+----------
+Kenefick, Gyer & Harp (1971), NASA CR-115176: eq. 1 (observation equations), eq. 2 (their
+linearised form v + Ḃδ̇ + B̈δ̈ + B⃛δ⃛ = ε, whose three matrices are returned here).
+Brown, D. C. (1965), Decentering distortion of lenses (p₁, p₂).
+"""
+import numpy as np
+
+from .rotation import orientation_derivatives
+
+INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
+INNER_UNITS = ("mm", "mm", "mm", "mm^-2", "mm^-4", "mm^-6", "mm^-1", "mm^-1")
+EXTERIOR = ("phi", "omega", "kappa", "X", "Y", "Z")
+POINT = ("X", "Y", "Z")
+
+
+def _distortion(inner, x_mm, y_mm):
+    """x̄, ȳ, the corrections (Δx, Δy) and the partials of (x̄ + Δx, ȳ + Δy) w.r.t. (x̄, ȳ)."""
+    xp, yp, _, k1, k2, k3, p1, p2 = inner
+    xb, yb = x_mm - xp, y_mm - yp
+    r2 = xb * xb + yb * yb
+    K = r2 * (k1 + r2 * (k2 + r2 * k3))
+    dK = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))          # ∂K/∂(x̄) = dK·x̄
+    dx = xb * K + p1 * (r2 + 2 * xb * xb) + 2 * p2 * xb * yb
+    dy = yb * K + 2 * p1 * xb * yb + p2 * (r2 + 2 * yb * yb)
+    gxx = 1 + K + xb * xb * dK + 6 * p1 * xb + 2 * p2 * yb
+    gxy = xb * yb * dK + 2 * p1 * yb + 2 * p2 * xb
+    gyy = 1 + K + yb * yb * dK + 2 * p1 * xb + 6 * p2 * yb
+    return xb, yb, r2, dx, dy, gxx, gxy, gyy
+
+
+def residuals(inner, exterior, points, photo, point, xy_mm):
+    """F of the observation equations (mm), shape (n_obs, 2); see the module docstring."""
+    return evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=False)[0]
+
+
+def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
+    """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
+
+    Parameters
+    ----------
+    inner : array_like, shape (8,)
+        x_p, y_p, c (mm), k₁, k₂, k₃, p₁, p₂ (:data:`INNER`).
+    exterior : ndarray, shape (n_photos, 6)
+        φ, ω, κ (rad), X^c, Y^c, Z^c (km) of each exposure.
+    points : ndarray, shape (n_points, 3)
+        X, Y, Z (km).
+    photo, point : ndarray of int, shape (n_obs,)
+        Photograph and point of each reading.
+    xy_mm : ndarray, shape (n_obs, 2)
+        The readings (x, y) on the positive, mm.
+
+    Returns
+    -------
+    F : ndarray (n_obs, 2), mm
+    J_inner : ndarray (n_obs, 2, 8)
+    J_exterior : ndarray (n_obs, 2, 6)
+    J_point : ndarray (n_obs, 2, 3)
+        ∂F/∂(parameters); None when ``jacobians`` is false.
+    u_z : ndarray (n_obs,)
+        U_z (km); positive where the point lies behind the camera.
+    """
+    inner = np.asarray(inner, float)
+    c = inner[2]
+    ext = exterior[photo]
+    T, dT = orientation_derivatives(ext[:, 0], ext[:, 1], ext[:, 2])
+    d = points[point] - ext[:, 3:]
+    U = np.einsum("nij,nj->ni", T, d)
+    iz = 1.0 / U[:, 2]
+    qx, qy = U[:, 0] * iz, U[:, 1] * iz
+    xb, yb, r2, dx, dy, gxx, gxy, gyy = _distortion(inner, xy_mm[:, 0], xy_mm[:, 1])
+    F = np.stack([xb + dx + c * qx, yb + dy + c * qy], -1)
+    if not jacobians:
+        return F, None, None, None, U[:, 2]
+    n = F.shape[0]
+    Ji = np.empty((n, 2, 8))
+    Ji[:, 0, 0], Ji[:, 0, 1] = -gxx, -gxy
+    Ji[:, 1, 0], Ji[:, 1, 1] = -gxy, -gyy
+    Ji[:, 0, 2], Ji[:, 1, 2] = qx, qy
+    r4 = r2 * r2
+    Ji[:, 0, 3], Ji[:, 0, 4], Ji[:, 0, 5] = xb * r2, xb * r4, xb * r4 * r2
+    Ji[:, 1, 3], Ji[:, 1, 4], Ji[:, 1, 5] = yb * r2, yb * r4, yb * r4 * r2
+    Ji[:, 0, 6], Ji[:, 0, 7] = r2 + 2 * xb * xb, 2 * xb * yb
+    Ji[:, 1, 6], Ji[:, 1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
+    # ∂(c U_x/U_z, c U_y/U_z)/∂U = c/U_z · [[1, 0, −q_x], [0, 1, −q_y]]
+    D = np.zeros((n, 2, 3))
+    D[:, 0, 0] = D[:, 1, 1] = c * iz
+    D[:, 0, 2], D[:, 1, 2] = -c * iz * qx, -c * iz * qy
+    Jp = D @ T                                               # ∂F/∂X_j
+    Je = np.empty((n, 2, 6))
+    Je[:, :, :3] = np.einsum("nik,nkj->nij", D, np.einsum("nkla,nl->nka", dT, d))
+    Je[:, :, 3:] = -Jp
+    return F, Ji, Je, Jp, U[:, 2]

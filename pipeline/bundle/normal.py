@@ -1,0 +1,172 @@
+"""The normal equations reduced by eliminating the points (Kenefick 1971 §2.2; Brown's reduced system).
+
+With the readings whitened (divided by σ and multiplied by √(robust weight)) the Gauss–Newton
+step of the merged observation equations (Kenefick eq. 6) solves the normal equations (eqs. 7, 8)
+
+    [ N_cc + W_cc    N_cp       ] [δ_c]   [b_c]
+    [ N_cpᵀ          N_pp + W_pp] [δ_p] = [b_p]
+
+where c collects the inner cone (8) and the exposures (6 per photograph), p the points (3 each),
+and the W's are the a-priori weights. N_pp + W_pp is block diagonal in 3 × 3 (one block per point,
+independent points), so the points are eliminated block by block:
+
+    S = N_cc + W_cc − N_cp V⁻¹ N_cpᵀ,      S δ_c = b_c − N_cp V⁻¹ b_p,
+    δ_p = V⁻¹ (b_p − N_cpᵀ δ_c)           (back-substitution).
+
+S (the reduced camera system, order 8 + 6m) is formed from the per-reading blocks: N_cp has one
+6 × 3 block per reading (photograph × point) and an 8 × 3 block per point (inner cone × point);
+the exposure–exposure part of N_cp V⁻¹ N_cpᵀ is a sparse product over the pairs of photographs that
+share points. Everything is vectorised over readings and points (segment sums by ``np.bincount``).
+Fixed parameters are carried with zero columns and a unit diagonal, so their correction is zero.
+Levenberg–Marquardt damping multiplies every diagonal element of the normal matrix by (1 + λ).
+
+References
+----------
+Kenefick, Gyer & Harp (1971), NASA CR-115176, §2.2, eqs. 7–8. Brown, Davis & Johnson (1964).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def segment_sum(index, values, n):
+    """Σ of ``values`` (n_obs, …) grouped by ``index`` into ``n`` groups → (n, …); one bincount per element."""
+    shape = values.shape[1:]
+    flat = values.reshape(values.shape[0], -1)
+    out = np.empty((n, flat.shape[1]))
+    for k in range(flat.shape[1]):          # loop over the ≤ 64 matrix elements, never over readings
+        out[:, k] = np.bincount(index, flat[:, k], minlength=n)
+    return out.reshape((n,) + shape)
+
+
+def inv3(V):
+    """Inverses of 3 × 3 blocks (n, 3, 3) by the adjugate; singular blocks give inf/nan for the caller to catch."""
+    a, b, c = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
+    d, e, f = V[:, 1, 0], V[:, 1, 1], V[:, 1, 2]
+    g, h, i = V[:, 2, 0], V[:, 2, 1], V[:, 2, 2]
+    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B + c * C
+    adj = np.stack([np.stack([A, -(b * i - c * h), b * f - c * e], -1),
+                    np.stack([B, a * i - c * g, -(a * f - c * d)], -1),
+                    np.stack([C, -(a * h - b * g), a * e - b * d], -1)], -2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return adj / det[:, None, None]
+
+
+@dataclass
+class Structure:
+    """Index arrays that depend only on which point is read on which photograph (kept over iterations)."""
+
+    order: np.ndarray       # readings sorted by photograph (for the block-sparse N_cp)
+    indptr: np.ndarray      # BSR row pointer over photographs
+    n_photos: int
+    n_points: int
+
+    @classmethod
+    def of(cls, photo, point, n_photos, n_points):
+        order = np.lexsort((point, photo))
+        counts = np.bincount(photo, minlength=n_photos)
+        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points)
+
+
+@dataclass
+class Reduced:
+    """The reduced camera system and what back-substitution needs."""
+
+    S: object               # ndarray or scipy.sparse.csc_matrix, order 8 + 6m (undamped? see damping)
+    rhs: np.ndarray
+    Vinv: np.ndarray        # (n_points, 3, 3)
+    bp: np.ndarray          # (n_points, 3)
+    Wi: np.ndarray          # (n_points, 8, 3) inner × point
+    We: np.ndarray          # (n_obs, 6, 3) exposure × point, per reading
+    photo: np.ndarray
+    point: np.ndarray
+    diag_full: np.ndarray   # diagonal of the whole (unreduced, undamped) normal matrix over c
+
+    def back_substitute(self, dc):
+        """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c) for a camera correction dc (8 + 6m,) → (n_points, 3)."""
+        di, de = dc[:8], dc[8:].reshape(-1, 6)
+        t = self.bp - np.einsum("pka,k->pa", self.Wi, di)
+        t -= segment_sum(self.point, np.einsum("nka,nk->na", self.We, de[self.photo]), self.Vinv.shape[0])
+        return np.einsum("pab,pb->pa", self.Vinv, t)
+
+    def point_covariance(self, solve, points):
+        """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ (3 right-hand sides each)."""
+        out = []
+        nc = self.rhs.size
+        for p in np.atleast_1d(points):          # chosen points only: a handful, never all
+            B = np.zeros((nc, 3))
+            B[:8] = self.Wi[p]
+            sel = np.flatnonzero(self.point == p)
+            for o in sel:
+                j = self.photo[o]
+                B[8 + 6 * j: 14 + 6 * j] += self.We[o]
+            B = B @ self.Vinv[p]
+            out.append(self.Vinv[p] + B.T @ solve(B))
+        return np.array(out)
+
+
+def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True):
+    """Form the reduced camera system from whitened residuals and Jacobians.
+
+    Parameters
+    ----------
+    F : ndarray (n_obs, 2)
+        Whitened residuals.
+    Ji, Je, Jp : ndarray (n_obs, 2, 8), (n_obs, 2, 6), (n_obs, 2, 3)
+        Whitened Jacobians, fixed columns already zeroed.
+    priors : dict
+        ``C0`` (8, 8) and ``g0`` (8,) for the inner cone, ``U0`` (m, 6, 6), ``ge`` (m, 6) for the
+        exposures, ``V0`` (n, 3, 3), ``gp`` (n, 3) for the points: the a-priori weights (plus unit
+        diagonals for fixed parameters) and their right-hand sides −W(x − x₀).
+    lam : float
+        Levenberg–Marquardt λ: the diagonal of the normal matrix is multiplied by (1 + λ).
+    dense : bool
+        Return S as a dense array (small blocks) or as a sparse CSC matrix.
+    """
+    m, n = structure.n_photos, structure.n_points
+    # per-reading products JᵀJ and −JᵀF
+    C = np.einsum("nki,nkj->ij", Ji, Ji) + priors["C0"]
+    gi = -np.einsum("nki,nk->i", Ji, F) + priors["g0"]
+    U = segment_sum(photo, np.einsum("nki,nkj->nij", Je, Je), m) + priors["U0"]
+    ge = segment_sum(photo, -np.einsum("nki,nk->ni", Je, F), m) + priors["ge"]
+    V = segment_sum(point, np.einsum("nki,nkj->nij", Jp, Jp), n) + priors["V0"]
+    gp = segment_sum(point, -np.einsum("nki,nk->ni", Jp, F), n) + priors["gp"]
+    H = segment_sum(photo, np.einsum("nki,nkj->nij", Ji, Je), m)             # inner × exposure
+    We = np.einsum("nki,nkj->nij", Je, Jp)                                   # exposure × point
+    Wi = segment_sum(point, np.einsum("nki,nkj->nij", Ji, Jp), n)             # inner × point
+    diag_full = np.r_[np.diag(C), np.einsum("jii->ji", U).ravel()]
+    if lam:
+        f = 1.0 + lam
+        C = C + np.diag(np.diag(C)) * lam
+        idx = np.arange(6)
+        U = U.copy()
+        U[:, idx, idx] *= f
+        idx = np.arange(3)
+        V = V.copy()
+        V[:, idx, idx] *= f
+    Vinv = inv3(V)
+    Zi = np.einsum("pka,pab->pkb", Wi, Vinv)                                 # N_ip V⁻¹
+    Ye = np.einsum("nka,nab->nkb", We, Vinv[point])                          # N_ep V⁻¹ per reading
+    S_ii = C - np.einsum("pka,pla->kl", Zi, Wi)
+    S_ie = H - segment_sum(photo, np.einsum("nka,nla->nkl", Zi[point], We), m)   # (m, 8, 6)
+    r_i = gi - np.einsum("pka,pa->k", Zi, gp)
+    r_e = ge - segment_sum(photo, np.einsum("nka,na->nk", Ye, gp[point]), m)
+    o = structure.order
+    Yb = sp.bsr_matrix((Ye[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
+    Wb = sp.bsr_matrix((We[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
+    S_ee = (Yb @ Wb.T).tocsr()
+    S_ee = sp.bsr_matrix((U, np.arange(m), np.arange(m + 1)), shape=(6 * m, 6 * m)).tocsr() - S_ee
+    S_ie_full = S_ie.transpose(1, 0, 2).reshape(8, 6 * m)
+    rhs = np.r_[r_i, r_e.ravel()]
+    if dense:
+        S = np.empty((8 + 6 * m, 8 + 6 * m))
+        S[:8, :8] = S_ii
+        S[:8, 8:] = S_ie_full
+        S[8:, :8] = S_ie_full.T
+        S[8:, 8:] = S_ee.toarray()
+    else:
+        S = sp.bmat([[sp.csr_matrix(S_ii), sp.csr_matrix(S_ie_full)],
+                     [sp.csr_matrix(S_ie_full.T), S_ee]], format="csc")
+    return Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full)

@@ -1,0 +1,390 @@
+"""Levenberg–Marquardt solution of the self-calibrating bundle, σ₀, robust weights, covariances.
+
+Each iteration evaluates the observation equations and their Jacobians at the current parameters
+(:mod:`.collinearity`), forms the reduced camera system (:mod:`.normal`, points eliminated),
+factors it (:mod:`.cholesky`, dense or CHOLMOD), solves for the corrections of the inner cone and
+the exposures, and back-substitutes the points. Marquardt's damping (diagonal × (1 + λ)) is
+lowered after a step that lowers the weighted sum of squares and raised (the step retried) after
+one that does not. The iteration stops when the relative change of σ₀ falls below ``tol_sigma0``.
+
+    σ₀² = (Σ vᵀ Λ⁻¹ v over the readings + the a-priori observations) / redundancy,
+    redundancy = observations (2 per reading + the observed parameters) − unknowns.
+
+Robust estimation (``robust = "huber" | "cauchy"``): iteratively reweighted, each reading weighted
+by ψ(e)/e of its normalised residual e = |v|/(σ·ŝ), ŝ the robust scale of the normalised residuals
+(median of the 2-D norm / 1.1774, the median of a χ₂ variable); then every reading with e above
+``reject_k`` is rejected (weight 0, reported with its photograph, point and line) and the block
+re-adjusted by ordinary least squares, so the covariance is that of the kept readings.
+
+Posterior covariance Σ = σ₀² S⁻¹ of the inner cone (and of chosen exposures) from solving S X = E
+with unit vectors E — never the whole inverse — and of chosen points by
+Q_pp = V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹.
+
+References
+----------
+Kenefick, Gyer & Harp (1971), NASA CR-115176, §2.2 (reduced normal equations, σ from the
+inverse), §3.2 (mean error of the residuals). Marquardt (1963). Huber (1964).
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import SolutionError
+from .block import Block
+from .cholesky import DENSE_MAX, Factor, Singular
+from .collinearity import EXTERIOR, INNER, evaluate
+from .datum import minimal_constraints, null_space, to_inner_datum
+from .normal import Structure, reduce_normals, segment_sum
+
+CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
+
+
+@dataclass
+class Options:
+    """Options of :func:`adjust`.
+
+    datum : "minimal" | "inner" | "none"
+        "none": the a-priori observations of exposures or points must fix the datum.
+    datum_photo : int or None
+        The exposure held fixed by minimal constraints (default: the one nearest the centroid).
+    robust : None | "huber" | "cauchy"
+    robust_k : float
+        Huber / Cauchy constant in units of the normalised 2-D residual.
+    reject_k : float
+        Rejection threshold of the normalised 2-D residual (after a robust solution).
+    """
+
+    datum: str = "minimal"
+    datum_photo: int = None
+    max_iterations: int = 60
+    tol_sigma0: float = 1e-7
+    lam0: float = 1e-4
+    robust: str = None
+    robust_k: float = 2.0
+    reject_k: float = 4.0
+    dense_max: int = DENSE_MAX
+    covariance_photos: tuple = ()
+    covariance_points: tuple = ()
+
+
+@dataclass
+class Result:
+    """An adjusted block.
+
+    ``inner_covariance_mm`` is σ₀² Q of the inner cone (zero rows for fixed parameters);
+    ``inner_cofactor`` is Q (the covariance for σ₀ = 1, the precision a design predicts).
+    """
+
+    block: Block
+    converged: bool
+    sigma0: float
+    redundancy: int
+    history: list
+    residuals_mm: np.ndarray
+    used: np.ndarray                     # bool per reading
+    rejected: list
+    inner_cofactor: np.ndarray
+    inner_covariance: np.ndarray
+    exterior_covariance: dict = field(default_factory=dict)
+    point_covariance: dict = field(default_factory=dict)
+    factor: object = None
+    reduced: object = None
+    diagnostics: list = field(default_factory=list)
+    mean_error_um: float = None
+
+    @property
+    def inner_sigma(self):
+        return np.sqrt(np.diag(self.inner_covariance))
+
+
+class _Problem:
+    """Masks, priors and whitening of a block; evaluates the cost and the reduced system."""
+
+    def __init__(self, block, opts):
+        self.b = block
+        self.o = opts
+        m, n = block.n_photos, block.n_points
+        self.fi = block.inner_free.astype(float)
+        self.fe = (~block.exterior_fixed).astype(float)
+        self.fp = (~block.point_fixed).astype(float)
+        self.structure = Structure.of(block.photo, block.point, m, n)
+        self.dense = 8 + 6 * m <= opts.dense_max
+        self.weight = np.ones(block.n_obs)
+        self.Pi = np.zeros((8, 8)) if block.inner_prior is None else block.inner_prior.weight * np.outer(self.fi, self.fi)
+        self.Pe = (np.zeros((m, 6, 6)) if block.exterior_prior is None
+                   else block.exterior_prior.weight * self.fe[:, :, None] * self.fe[:, None, :])
+        self.Pp = (np.zeros((n, 3, 3)) if block.point_prior is None
+                   else block.point_prior.weight * self.fp[:, :, None] * self.fp[:, None, :])
+
+    def n_unknowns(self):
+        return int(self.fi.sum() + self.fe.sum() + self.fp.sum())
+
+    def n_prior_obs(self):
+        return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
+                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)))
+
+    def prior_terms(self, inner, ext, pts):
+        b = self.b
+        di = inner - b.inner_prior.value if b.inner_prior is not None else np.zeros(8)
+        de = ext - b.exterior_prior.value if b.exterior_prior is not None else np.zeros_like(ext)
+        dp = pts - b.point_prior.value if b.point_prior is not None else np.zeros_like(pts)
+        if b.exterior_prior is not None:
+            de[:, 2] = (de[:, 2] + np.pi) % (2 * np.pi) - np.pi          # κ near ±π
+        gi = -self.Pi @ di
+        ge = -np.einsum("jab,jb->ja", self.Pe, de)
+        gp = -np.einsum("jab,jb->ja", self.Pp, dp)
+        cost = float(-di @ gi - np.sum(de * ge) - np.sum(dp * gp))
+        return cost, gi, ge, gp
+
+    def cost(self, inner, ext, pts):
+        b = self.b
+        F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False)
+        w = self.weight / b.sigma_mm ** 2
+        return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0], F
+
+    def reduced(self, inner, ext, pts, lam):
+        b = self.b
+        F, Ji, Je, Jp, uz = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm)
+        s = np.sqrt(self.weight) / b.sigma_mm
+        Fw = F * s[:, None]
+        Ji = Ji * s[:, None, None] * self.fi
+        Je = Je * s[:, None, None] * self.fe[b.photo][:, None, :]
+        Jp = Jp * s[:, None, None] * self.fp[b.point][:, None, :]
+        _, gi, ge, gp = self.prior_terms(inner, ext, pts)
+        pri = {"C0": self.Pi + np.diag(1.0 - self.fi), "g0": gi,
+               "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
+               "V0": self.Pp + np.einsum("ja,ab->jab", 1.0 - self.fp, np.eye(3)), "gp": gp}
+        return reduce_normals(Fw, Ji, Je, Jp, b.photo, b.point, self.structure, pri, lam, self.dense), uz
+
+
+def _param_names(block):
+    names = [f"inner {n}" for n in INNER]
+    names += [f"photo {p} {e}" for p in block.photo_ids for e in EXTERIOR]
+    return names
+
+
+def check_block(block):
+    """Readings that cannot enter the adjustment, named (not a crash later).
+
+    A point read on fewer than two photographs (and not observed a priori) cannot be intersected:
+    its readings are dropped and the point reported. A photograph with no readings left is an
+    error unless fixed or observed a priori. Non-finite readings are an error.
+    """
+    notes = []
+    if not np.all(np.isfinite(block.xy_mm)) or not np.all(block.sigma_mm > 0):
+        raise SolutionError("block", "readings must be finite with a positive σ")
+    n = block.n_points
+    pairs = np.unique(block.point * block.n_photos + block.photo)
+    n_photos_of = np.bincount(pairs // block.n_photos, minlength=n)
+    observed = (np.zeros(n, bool) if block.point_prior is None
+                else np.einsum("jii->j", np.abs(block.point_prior.weight)) > 0) | block.point_fixed.all(1)
+    lonely = (n_photos_of < 2) & ~observed
+    keep = ~lonely[block.point]
+    if lonely.any():
+        names = [block.point_ids[i] for i in np.flatnonzero(lonely & (n_photos_of > 0))]
+        if names:
+            notes.append(f"{len(names)} point(s) read on one photograph only, which cannot fix their three "
+                         f"coordinates: dropped ({', '.join(names[:10])}{', …' if len(names) > 10 else ''})")
+    b = block.copy(photo=block.photo[keep], point=block.point[keep], xy_mm=block.xy_mm[keep],
+                   sigma_mm=block.sigma_mm[keep], line=None if block.line is None else block.line[keep])
+    b.point_fixed[lonely] = True          # no readings left: carried unchanged, out of the system
+    counts = np.bincount(b.photo, minlength=b.n_photos)
+    observed_e = (np.zeros(b.n_photos, bool) if b.exterior_prior is None
+                  else np.einsum("jii->j", np.abs(b.exterior_prior.weight)) > 0) | b.exterior_fixed.all(1)
+    empty = np.flatnonzero((counts == 0) & ~observed_e)
+    if empty.size:
+        raise SolutionError("block", f"photograph(s) {[b.photo_ids[i] for i in empty]} have no readings of points "
+                            "seen on another photograph; expected each photograph to share points with the block")
+    if b.n_obs == 0:
+        raise SolutionError("block", "no reading of a point seen on two photographs")
+    return b, keep, notes
+
+
+def _apply_datum(block, opts):
+    """Fix the minimal-constraint parameters (for ``minimal`` and ``inner``); notes what was fixed."""
+    notes = []
+    if opts.datum in ("minimal", "inner"):
+        j, far, axis = minimal_constraints(block.exterior, opts.datum_photo)
+        block.exterior_fixed[j] = True
+        block.exterior_fixed[far, 3 + axis] = True
+        notes.append(f"datum by minimal constraints: exposure {block.photo_ids[j]} fixed, and "
+                     f"{EXTERIOR[3 + axis]} of exposure {block.photo_ids[far]} (the scale)"
+                     + ("; then carried to the inner constraints over the points" if opts.datum == "inner" else ""))
+    elif opts.datum == "none":
+        has = (block.exterior_prior is not None and np.any(block.exterior_prior.weight)) or \
+              (block.point_prior is not None and np.any(block.point_prior.weight)) or \
+              block.point_fixed.any() or block.exterior_fixed.any()
+        if not has:
+            raise SolutionError("datum", "the datum is undefined: no exposure or point is fixed or observed a "
+                                "priori, so the block can move by a translation, rotation and scale (7 "
+                                "degrees of freedom); choose datum 'minimal' or 'inner', or give control")
+    else:
+        raise SolutionError("datum", f"datum kind {opts.datum!r}: expected 'minimal', 'inner' or 'none'")
+    return notes
+
+
+def _robust_weights(Fw_norm, kind, k):
+    s = np.median(Fw_norm) / CHI2_MEDIAN_2DOF
+    e = Fw_norm / max(s, 1e-300)
+    if kind == "huber":
+        w = np.where(e <= k, 1.0, k / np.maximum(e, 1e-300))
+    elif kind == "cauchy":
+        w = 1.0 / (1.0 + (e / k) ** 2)
+    else:
+        raise SolutionError("robust", f"robust loss {kind!r}: expected 'huber' or 'cauchy'")
+    return w, e
+
+
+def _iterate(pb, x, opts, history):
+    """LM iterations at fixed reading weights; returns (x, converged)."""
+    inner, ext, pts = x
+    cost, _ = pb.cost(inner, ext, pts)
+    red_n = max(pb.redundancy, 1)
+    sigma0 = np.sqrt(cost / red_n)
+    lam = opts.lam0
+    if opts.max_iterations == 0:
+        return (inner, ext, pts), True, ""
+    for it in range(opts.max_iterations):
+        accepted = False
+        for _ in range(12):
+            red, _ = pb.reduced(inner, ext, pts, lam)
+            try:
+                fac = Factor(red.S)
+            except Singular:
+                lam *= 10
+                continue
+            dc = fac.solve(red.rhs)
+            dp = red.back_substitute(dc)
+            ni, ne, npt = inner + dc[:8], ext + dc[8:].reshape(-1, 6), pts + dp
+            new_cost, _ = pb.cost(ni, ne, npt)
+            if np.isfinite(new_cost) and new_cost <= cost:
+                accepted = True
+                break
+            lam *= 10
+        if not accepted:
+            return (inner, ext, pts), False, "the sum of squares would not decrease (damping exhausted)"
+        inner, ext, pts = ni, ne, npt
+        new_sigma0 = np.sqrt(new_cost / red_n)
+        history.append({"iteration": len(history) + 1, "sigma0": float(new_sigma0), "lambda": float(lam)})
+        change = abs(sigma0 - new_sigma0) / max(sigma0, 1e-300)
+        cost, sigma0 = new_cost, new_sigma0
+        lam = max(lam / 10, 1e-12)
+        if change < opts.tol_sigma0:
+            return (inner, ext, pts), True, ""
+    return (inner, ext, pts), False, f"σ₀ still changing after {opts.max_iterations} iterations"
+
+
+def adjust(block, opts=None):
+    """Adjust a block; returns a :class:`Result`. Raises :class:`SolutionError` with a diagnosis.
+
+    References
+    ----------
+    Kenefick, Gyer & Harp (1971), NASA CR-115176, eqs. 6–8 and §2.2.
+    """
+    from .diagnose import diagnose_singular, diagnose_weak
+    opts = opts or Options()
+    original = block
+    block, keep, notes = check_block(block)
+    block = block.copy()
+    notes += _apply_datum(block, opts)
+    pb = _Problem(block, opts)
+    pb.redundancy = 2 * block.n_obs + pb.n_prior_obs() - pb.n_unknowns()
+    if pb.redundancy <= 0:
+        raise SolutionError("block", f"{2 * block.n_obs} observations for {pb.n_unknowns()} unknowns: "
+                            "no redundancy; expected more points or photographs")
+    approx_points = block.points.copy()
+    x = (block.inner.copy(), block.exterior.copy(), block.points.copy())
+    history = []
+    x, converged, why = _iterate(pb, x, opts, history)
+    rejected = []
+    if opts.robust:
+        for _ in range(8):
+            cost, F = pb.cost(*x)
+            norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
+            w, _ = _robust_weights(norm, opts.robust, opts.robust_k)
+            pb.weight = w
+            x, converged, why = _iterate(pb, x, opts, history)
+        cost, F = pb.cost(*x)
+        norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
+        _, e = _robust_weights(norm, opts.robust, opts.robust_k)
+        bad = e > opts.reject_k
+        pb.weight = (~bad).astype(float)
+        n_used = int((~bad).sum())
+        pb.redundancy = 2 * n_used + pb.n_prior_obs() - pb.n_unknowns()
+        idx_kept = np.flatnonzero(keep)
+        for o in np.flatnonzero(bad):
+            rejected.append({"reading": int(idx_kept[o]), "photo_id": block.photo_ids[block.photo[o]],
+                             "point_id": block.point_ids[block.point[o]],
+                             "line": None if block.line is None else int(block.line[o]),
+                             "normalised_residual": float(e[o]),
+                             "residual_um": [float(F[o, 0] * 1e3), float(F[o, 1] * 1e3)]})
+        x, converged, why = _iterate(pb, x, opts, history)
+    if not converged:
+        notes.append(f"not converged: {why}")
+    inner, ext, pts = x
+    cost, F = pb.cost(inner, ext, pts)
+    sigma0 = float(np.sqrt(cost / pb.redundancy))
+    red, uz = pb.reduced(inner, ext, pts, 0.0)
+    behind = np.flatnonzero((uz > 0) & (pb.weight > 0))
+    if behind.size:
+        notes.append(f"{behind.size} reading(s) of points behind their camera after the adjustment; check the "
+                     "a-priori orientation")
+    try:
+        fac = Factor(red.S)
+    except Singular as e:
+        raise SolutionError("block", diagnose_singular(red, e, block, _param_names(block))) from None
+    free_i = np.flatnonzero(block.inner_free)
+    Q = np.zeros((8, 8))
+    if free_i.size:
+        Q[np.ix_(free_i, free_i)] = fac.inverse_diagonal_block(free_i)
+    b = block.copy(inner=inner, exterior=ext, points=pts)
+    ext_cov, pt_cov = {}, {}
+    for j in opts.covariance_photos:
+        idx = 8 + 6 * int(j) + np.arange(6)
+        ext_cov[int(j)] = sigma0 ** 2 * fac.inverse_diagonal_block(idx) * np.outer(pb.fe[j], pb.fe[j])
+    if len(opts.covariance_points):
+        qs = red.point_covariance(fac.solve, np.asarray(opts.covariance_points, int))
+        for p, q in zip(opts.covariance_points, qs):
+            pt_cov[int(p)] = sigma0 ** 2 * q * np.outer(pb.fp[p], pb.fp[p])
+    if opts.datum == "inner":
+        _inner_datum(b, approx_points, fac, red, pb, ext_cov, pt_cov, sigma0)
+    used = np.zeros(original.n_obs, bool)
+    used[np.flatnonzero(keep)[pb.weight > 0]] = True
+    resid = np.full((original.n_obs, 2), np.nan)
+    resid[np.flatnonzero(keep)] = F
+    w = pb.weight > 0
+    mean_error_um = float(np.sqrt(np.sum(F[w] ** 2) / max(2 * w.sum() - pb.n_unknowns() + pb.n_prior_obs(), 1)) * 1e3)
+    res = Result(b, converged, sigma0, int(pb.redundancy), history, resid, used, rejected, Q,
+                 sigma0 ** 2 * Q, ext_cov, pt_cov, fac, red, notes, mean_error_um)
+    res.diagnostics += diagnose_weak(res, pb)
+    return res
+
+
+def _inner_datum(b, approx_points, fac, red, pb, ext_cov, pt_cov, sigma0):
+    """Carry estimates and the chosen covariances from minimal constraints to the inner datum (S-transformation)."""
+    ext, pts = to_inner_datum(b.exterior, b.points, approx_points)
+    Ge, Gp = null_space(ext, pts)       # the whole G (fixed rows too: under the inner datum they vary)
+    # Z = Σ_min E: solve the full normal system with right-hand sides E (the point rows of G)
+    nc = red.rhs.size
+    rc = -np.einsum("pka,pab,pbq->kq", red.Wi, red.Vinv, Gp)
+    rc_e = -segment_sum(red.photo, np.einsum("nka,nab,nbq->nkq", red.We, red.Vinv[red.point], Gp[red.point]),
+                        b.n_photos)
+    Zc = fac.solve(np.r_[rc, rc_e.reshape(-1, 7)])
+    # Z_p = V⁻¹ (E_p − N_cpᵀ Z_c)
+    t = Gp - np.einsum("pka,kq->paq", red.Wi, Zc[:8])
+    t -= segment_sum(red.point, np.einsum("nka,nkq->naq", red.We, Zc[8:].reshape(-1, 6, 7)[red.photo]), b.n_points)
+    Zp = np.einsum("pab,pbq->paq", red.Vinv, t)
+    H = np.linalg.inv(np.einsum("pak,paq->kq", Gp, Gp))          # (EᵀG)⁻¹ with E = G_p
+    EZ = np.einsum("pak,paq->kq", Gp, Zp)
+    Ze = Zc[8:].reshape(-1, 6, 7)
+    for j in list(ext_cov):
+        g, z = Ge[j], Ze[j]
+        q = ext_cov[j] / sigma0 ** 2
+        q = q - g @ H @ z.T - z @ H.T @ g.T + g @ H @ EZ @ H.T @ g.T
+        ext_cov[j] = sigma0 ** 2 * q
+    for p in list(pt_cov):
+        g, z = Gp[p], Zp[p]
+        q = pt_cov[p] / sigma0 ** 2
+        q = q - g @ H @ z.T - z @ H.T @ g.T + g @ H @ EZ @ H.T @ g.T
+        pt_cov[p] = sigma0 ** 2 * q
+    b.exterior, b.points = ext, pts

@@ -1,0 +1,90 @@
+"""Bundle model: Kenefick's orientation matrix and the observation equations' analytic Jacobians
+against central differences (Kenefick 1971 eq. 1, eq. 2)."""
+import numpy as np
+import pytest
+
+from pipeline.bundle.collinearity import evaluate
+from pipeline.bundle.rotation import angles_of, looking_at, orientation, orientation_derivatives
+
+
+def test_orientation_matches_kenefick_elements():
+    phi, omega, kappa = 0.3, -0.2, 1.1
+    T = orientation(phi, omega, kappa)
+    cp, sp, cw, sw, ck, sk = np.cos(phi), np.sin(phi), np.cos(omega), np.sin(omega), np.cos(kappa), np.sin(kappa)
+    expected = [[cp * ck, cw * sk - sw * sp * ck, sw * sk + cw * sp * ck],
+                [-cp * sk, cw * ck + sw * sp * sk, sw * ck - cw * sp * sk],
+                [-sp, -sw * cp, cw * cp]]
+    np.testing.assert_allclose(T, expected, atol=1e-15)
+    np.testing.assert_allclose(T @ T.T, np.eye(3), atol=1e-15)
+    np.testing.assert_allclose(angles_of(T), [phi, omega, kappa], atol=1e-14)
+
+
+@pytest.mark.parametrize("k", range(3))
+def test_orientation_derivatives_fd(k):
+    a = np.array([0.3, -0.2, 1.1])
+    _, dT = orientation_derivatives(*a)
+    h = 1e-6
+    ap, am = a.copy(), a.copy()
+    ap[k] += h
+    am[k] -= h
+    np.testing.assert_allclose(dT[..., k], (orientation(*ap) - orientation(*am)) / (2 * h), atol=1e-9)
+
+
+def test_looking_at_puts_target_on_axis():
+    st = np.array([[90.0, 30.0, 108.5]])
+    T = looking_at(st, np.zeros((1, 3)), 0.7)
+    U = T[0] @ (np.zeros(3) - st[0])
+    assert U[2] < 0 and abs(U[0]) < 1e-12 and abs(U[1]) < 1e-12
+
+
+def _random_case(rng, n_obs=40):
+    inner = np.array([0.012, -0.008, 80.3, 3e-6, -2e-9, 1e-12, 4e-6, -3e-6])
+    ext = np.c_[rng.normal(0, 0.3, (4, 3)), rng.normal(0, 5, (4, 2)), 100 + rng.normal(0, 2, 4)]
+    pts = np.c_[rng.normal(0, 10, (6, 2)), rng.normal(0, 1, 6)]
+    photo = rng.integers(0, 4, n_obs)
+    point = rng.integers(0, 6, n_obs)
+    xy = rng.uniform(-25, 25, (n_obs, 2))
+    return inner, ext, pts, photo, point, xy
+
+
+def test_jacobians_against_finite_differences():
+    rng = np.random.default_rng(3)
+    inner, ext, pts, photo, point, xy = _random_case(rng)
+    F, Ji, Je, Jp, _ = evaluate(inner, ext, pts, photo, point, xy)
+    # inner cone: each parameter stepped relative to its size (k3 multiplies r^6 ≈ 1e8)
+    steps = np.array([1e-4, 1e-4, 1e-4, 1e-10, 1e-13, 1e-16, 1e-8, 1e-8])
+    for k in range(8):
+        ip, im = inner.copy(), inner.copy()
+        ip[k] += steps[k]
+        im[k] -= steps[k]
+        fd = (evaluate(ip, ext, pts, photo, point, xy, False)[0] - evaluate(im, ext, pts, photo, point, xy, False)[0]) / (2 * steps[k])
+        np.testing.assert_allclose(Ji[:, :, k], fd, rtol=1e-6, atol=1e-8 * np.abs(fd).max())
+    for k in range(6):
+        h = 1e-7 if k < 3 else 1e-6
+        e = np.zeros((4, 6))
+        e[:, k] = h
+        fd = (evaluate(inner, ext + e, pts, photo, point, xy, False)[0]
+              - evaluate(inner, ext - e, pts, photo, point, xy, False)[0]) / (2 * h)
+        np.testing.assert_allclose(Je[:, :, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+    for k in range(3):
+        e = np.zeros((6, 3))
+        e[:, k] = 1e-6
+        fd = (evaluate(inner, ext, pts + e, photo, point, xy, False)[0]
+              - evaluate(inner, ext, pts - e, photo, point, xy, False)[0]) / 2e-6
+        np.testing.assert_allclose(Jp[:, :, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+
+
+def test_residual_vanishes_on_exact_projection():
+    """Readings made by projecting and distorting (the inverse of eq. 1) satisfy F = 0."""
+    from pipeline.bundle.simulator import project
+    rng = np.random.default_rng(5)
+    inner, ext, pts, photo, point, _ = _random_case(rng)
+    ext[:, :2] *= 0.1
+    xy, uz = project(inner, ext, pts, photo, point)
+    assert np.all(uz < 0)
+    F = evaluate(inner, ext, pts, photo, point, xy, False)[0]
+    assert np.abs(F).max() < 1e-10
+    # a vertical photograph: a point at +X images at +x on the positive
+    e0 = np.array([[0, 0, 0, 0, 0, 100.0]])
+    xy0, _ = project(np.r_[0, 0, 100.0, np.zeros(5)], e0, np.array([[10.0, 0, 0]]), np.array([0]), np.array([0]))
+    np.testing.assert_allclose(xy0, [[10.0, 0.0]], atol=1e-12)

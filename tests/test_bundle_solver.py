@@ -1,0 +1,161 @@
+"""Self-calibrating bundle solver on synthetic convergent blocks with known truth and noise.
+
+Tolerances follow from the error model: an inner-cone estimate's Mahalanobis distance from the
+truth is χ²₈ (99.9 % point 26.1); σ₀ of r redundant observations has σ ≈ 1/√(2r).
+"""
+import numpy as np
+import pytest
+
+from pipeline.bundle.block import Prior
+from pipeline.bundle.collinearity import INNER
+from pipeline.bundle.datum import null_space
+from pipeline.bundle.simulator import Design, build_block
+from pipeline.bundle.solver import Options, adjust
+from pipeline.errors import SolutionError
+
+TRUE_INNER = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
+CHI2_8_999 = 26.12
+
+
+def _design(**kw):
+    base = dict(focal_mm=50.0, format_mm=(55.0, 55.0), balance_radius_mm=30.0, count=120, relief_km=2.0,
+                sigma_image_um=15.0, inner_truth=TRUE_INNER, free=("xp", "yp", "c", "k1", "k2", "p1", "p2"))
+    base.update(kw)
+    return Design(**base)
+
+
+def _noisy(block, rng, perturb=True):
+    b = block.copy(xy_mm=block.xy_mm + rng.normal(0, 1, block.xy_mm.shape) * block.sigma_mm[:, None])
+    if perturb:
+        b.exterior[:, :3] += rng.normal(0, 2e-3, b.exterior[:, :3].shape)
+        b.exterior[:, 3:] += rng.normal(0, 0.2, b.exterior[:, 3:].shape)
+        b.points += rng.normal(0, 0.2, b.points.shape)
+        b.inner[2] += 0.3
+        b.inner[3:] = 0.0
+    return b
+
+
+@pytest.fixture(scope="module")
+def block():
+    return build_block(_design(), np.random.default_rng(11))
+
+
+@pytest.fixture(scope="module")
+def solved(block):
+    b = _noisy(block, np.random.default_rng(12))
+    return b, adjust(b, Options(datum="minimal"))
+
+
+def _mahalanobis(res, truth):
+    free = np.flatnonzero(res.block.inner_free)
+    d = (res.block.inner - np.asarray(truth))[free]
+    return float(d @ np.linalg.solve(res.inner_covariance[np.ix_(free, free)], d))
+
+
+def test_recovers_injected_calibration(solved):
+    b, res = solved
+    assert res.converged
+    assert _mahalanobis(res, TRUE_INNER) < CHI2_8_999
+    r = res.redundancy
+    assert abs(res.sigma0 - 1.0) < 4 / np.sqrt(2 * r)
+    assert res.block.inner[5] == 0.0                       # k3 fixed
+    assert res.inner_covariance[5, 5] == 0.0
+    assert len(res.history) >= 2 and res.history[-1]["sigma0"] <= res.history[0]["sigma0"]
+
+
+def test_dense_and_sparse_agree(solved):
+    b, res = solved
+    sp = adjust(b, Options(datum="minimal", dense_max=0))
+    np.testing.assert_allclose(sp.block.inner, res.block.inner, rtol=0, atol=1e-9 * np.abs(res.block.inner).max())
+    np.testing.assert_allclose(sp.inner_covariance, res.inner_covariance, rtol=1e-6, atol=1e-20)
+    assert sp.sigma0 == pytest.approx(res.sigma0, rel=1e-9)
+
+
+def test_inner_datum_same_calibration_and_constraints_hold(solved):
+    b, res = solved
+    inn = adjust(b, Options(datum="inner", covariance_photos=(0,), covariance_points=(0, 5)))
+    np.testing.assert_allclose(inn.block.inner, res.block.inner, atol=1e-8 * abs(res.block.inner[2]))
+    np.testing.assert_allclose(inn.inner_covariance, res.inner_covariance, rtol=1e-5, atol=1e-20)
+    assert inn.sigma0 == pytest.approx(res.sigma0, rel=1e-6)
+    _, Gp = null_space(inn.block.exterior, inn.block.points)
+    # corrections from the approximations carry no translation, rotation or scale
+    dx = inn.block.points - b.points
+    g = np.einsum("pak,pa->k", Gp, dx) / np.sqrt(np.einsum("pak,pak->k", Gp, Gp))
+    assert np.abs(g).max() < 1e-6 * np.linalg.norm(dx)
+    # S-transformed covariances: positive definite, and a point's covariance no longer zero anywhere
+    for c in list(inn.exterior_covariance.values()) + list(inn.point_covariance.values()):
+        assert np.all(np.linalg.eigvalsh(c) > 0)
+
+
+def test_minimal_datum_fixes_exposure(solved):
+    b, res = solved
+    fixed = np.flatnonzero(res.block.exterior_fixed.all(1))
+    assert fixed.size == 1
+    j = fixed[0]
+    np.testing.assert_array_equal(res.block.exterior[j], b.exterior[j])
+
+
+def test_prior_on_inner_cone_pulls_estimate(block):
+    b = _noisy(block, np.random.default_rng(13))
+    value = np.array(TRUE_INNER)
+    value[0] += 0.05                           # a wrong principal point, observed with 1 µm
+    cov = np.diag([1e-6 ** 2, 1e-6 ** 2] + [1.0] * 6)
+    b.inner_prior = Prior.from_covariance(value, cov)
+    res = adjust(b)
+    assert res.block.inner[0] == pytest.approx(value[0], abs=5e-6)
+    assert np.sqrt(res.inner_covariance[0, 0]) < 1.1e-6
+
+
+def test_exterior_priors_define_the_datum(block):
+    b = _noisy(block, np.random.default_rng(14), perturb=False)
+    cov = np.diag([1e-4 ** 2] * 3 + [0.01 ** 2] * 3)
+    truth_ext = block.exterior.copy()
+    b.exterior_prior = Prior.from_covariance(truth_ext, np.broadcast_to(cov, (b.n_photos, 6, 6)))
+    res = adjust(b, Options(datum="none", covariance_photos=(1,)))
+    assert res.converged
+    assert _mahalanobis(res, TRUE_INNER) < CHI2_8_999
+    assert np.abs(res.block.exterior[:, 3:] - truth_ext[:, 3:]).max() < 0.05
+
+
+def test_unconstrained_datum_is_diagnosed(block):
+    b = _noisy(block, np.random.default_rng(15), perturb=False)
+    with pytest.raises(SolutionError, match="datum is undefined"):
+        adjust(b, Options(datum="none"))
+
+
+def test_singular_system_is_diagnosed(block):
+    """A datum of priors on one exposure only leaves a rotation and scale free: a clear message."""
+    b = _noisy(block, np.random.default_rng(16), perturb=False)
+    w = np.zeros((b.n_photos, 6, 6))
+    w[0] = np.eye(6) * 1e6
+    b.exterior_prior = Prior(b.exterior.copy(), w)
+    with pytest.raises(SolutionError, match="singular") as e:
+        adjust(b, Options(datum="none"))
+    assert "null direction" in str(e.value) or "singular at" in str(e.value)
+
+
+def test_point_on_one_photograph_is_dropped_and_named(block):
+    b = _noisy(block, np.random.default_rng(17), perturb=False)
+    lone = np.flatnonzero(b.point == 3)
+    keep = np.ones(b.n_obs, bool)
+    keep[lone[1:]] = False
+    b = b.copy(photo=b.photo[keep], point=b.point[keep], xy_mm=b.xy_mm[keep], sigma_mm=b.sigma_mm[keep])
+    res = adjust(b)
+    assert any("one photograph only" in n and "Q4" in n for n in res.diagnostics)
+    assert np.isnan(res.residuals_mm[lone[0]]).all() and not res.used[lone[0]]
+    assert np.all(np.isfinite(res.inner_sigma))
+
+
+def test_robust_rejects_blunders_and_reports_them(block):
+    rng = np.random.default_rng(18)
+    b = _noisy(block, rng)
+    bad = rng.choice(b.n_obs, 6, replace=False)
+    b.xy_mm[bad] += rng.choice([-1, 1], (6, 2)) * 0.5           # 0.5 mm: 33 σ
+    res = adjust(b, Options(robust="huber"))
+    found = {r["reading"] for r in res.rejected}
+    assert set(bad.tolist()) <= found
+    assert len(found) <= 6 + 5                                   # a 4σ₀ cut rejects ~0.03 % of good readings
+    assert _mahalanobis(res, TRUE_INNER) < CHI2_8_999
+    assert abs(res.sigma0 - 1.0) < 0.1
+    plain = adjust(b)
+    assert plain.sigma0 > 3                                      # without it the blunders dominate
