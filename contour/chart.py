@@ -44,24 +44,44 @@ def draw_chart(ax, dm, lat, lon, comparison=(), title="", interval_m=CONTOUR_INT
     # a colour ramp without white at either end, so that no level reads as a hole
     cmap = matplotlib.colors.LinearSegmentedColormap.from_list(
         "relief", plt.get_cmap("gist_earth")(np.linspace(0.15, 0.85, 256)))
-    ax.contourf(LON, LAT, z, levels=levels, cmap=cmap, alpha=0.6)
+    ax.set_facecolor("0.93")          # cells left unfilled (no data near) read as grey, not as paper
+    filled = ax.contourf(LON, LAT, z, levels=levels, cmap=cmap, alpha=0.6)
     cs = ax.contour(LON, LAT, z, levels=levels, colors="k", linewidths=0.6)
-    ax.clabel(cs, levels, fmt="%d", fontsize=6, inline_spacing=2)
+    labels = ax.clabel(cs, levels, fmt="%d", fontsize=6, inline_spacing=2)
+    for t in labels:                  # upright whatever the line's course (a label along a line
+        t.set_rotation(0)             # heading south reads upside down otherwise)
     # extrapolated (outside the convex hull of the features): lightly hatched
     ext = np.where(dm.extrapolated & np.isfinite(z), 1.0, np.nan)
     with matplotlib.rc_context({"hatch.linewidth": 0.3, "hatch.color": "0.4"}):
         ax.contourf(LON, LAT, ext, levels=[0.5, 1.5], colors="none", hatches=["//"])
-    ax.plot(lon, lat, "+", color="0.25", ms=3, mew=0.6, label="features")
+    ax.plot(lon, lat, "+", color="0.25", ms=3, mew=0.6)
     for c in comparison:
         ax.plot(c["lon_deg"], c["lat_deg"], "o", color="k", ms=6)
         ax.annotate(f"{c['point']}: V/H {c['vh_radius_km']:.2f} km", (c["lon_deg"], c["lat_deg"]),
-                    xytext=(5, 5), textcoords="offset points", fontsize=7)
+                    xytext=(5, 5), textcoords="offset points", fontsize=7,
+                    bbox=dict(fc="w", ec="none", alpha=0.7, pad=0.5))
     ax.set_aspect("equal")   # cylindrical, tangent at the equator
     ax.xaxis.set_major_formatter(lambda x, p: _deg_min(x, p, "EW"))
     ax.yaxis.set_major_formatter(lambda y, p: _deg_min(y, p, "NS"))
     ax.tick_params(labelsize=7)
+    ax.set_xlabel("selenographic longitude (plate carrée, tangent at the equator)", fontsize=8)
+    ax.set_ylabel("selenographic latitude", fontsize=8)
     ax.set_title(title, fontsize=10)
-    return cs
+    _legend(ax, bool(comparison), dm)
+    return cs, filled
+
+
+def _legend(ax, with_comparison, dm):
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+    h = [Line2D([], [], ls="none", marker="+", color="0.25", ms=5, label="feature (radius measured)"),
+         Patch(fc="none", ec="0.4", hatch="//", lw=0.3, label="outside the features' hull: extrapolated"),
+         Patch(fc="0.93", ec="0.6", lw=0.3, label=f"no contours: farther than {dm.max_extrapolation_deg:g}° "
+                                                   "from every feature")]
+    if with_comparison:
+        h.append(Line2D([], [], ls="none", marker="o", color="k", ms=5,
+                        label="Jones' Table II point: V/H sensor radius"))
+    ax.legend(handles=h, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2, fontsize=7, frameon=False)
 
 
 def _scale_bar(ax, reference_km):
@@ -132,9 +152,12 @@ def site_chart(red, out_dir, reference_km=1735.0):
     r = red.radii
     dm = depth_matrix(r.lat_deg, r.lon_deg, r.radius_km, r.sigma_mean_m, reference_km)
     fig, ax = plt.subplots(figsize=(9, 9 * dm.lat_deg.size / max(dm.lon_deg.size, 1) + 1.5))
-    draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison,
-               f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, "
-               f"contour interval {CONTOUR_INTERVAL_M:.0f} m")
+    _, filled = draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison,
+                           f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, "
+                           f"contour interval {CONTOUR_INTERVAL_M:.0f} m")
+    from mpl_toolkits.axes_grid1 import make_axes_locatable
+    cax = make_axes_locatable(ax).append_axes("right", size="2%", pad=0.1)    # as tall as the chart
+    fig.colorbar(filled, cax=cax, label=f"elevation above {reference_km:.3f} km (m)")
     _scale_bar(ax, reference_km)
     fig.tight_layout()
     out = Path(out_dir)

@@ -20,6 +20,7 @@ class DepthMatrix:
     elevation_m: np.ndarray   # (rows, cols), NaN where not filled
     reference_km: float
     extrapolated: np.ndarray  # (rows, cols) bool: outside the convex hull of the features
+    max_extrapolation_deg: float = 0.15   # cells farther than this from every feature are NaN
 
 
 def depth_matrix(lat_deg, lon_deg, radius_km, sigma_m=None, reference_km=1735.0, spacing_deg=1 / 60,
@@ -54,4 +55,5 @@ def depth_matrix(lat_deg, lon_deg, radius_km, sigma_m=None, reference_km=1735.0,
     z[near] = rbf(grid[near])
     from scipy.spatial import Delaunay
     outside = Delaunay(xy).find_simplex(grid) < 0
-    return DepthMatrix(lat_g, lon_g, z.reshape(LAT.shape), reference_km, outside.reshape(LAT.shape))
+    return DepthMatrix(lat_g, lon_g, z.reshape(LAT.shape), reference_km, outside.reshape(LAT.shape),
+                       max_extrapolation_deg)

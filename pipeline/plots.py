@@ -7,7 +7,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .attitude import ANGLES  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
+
 from .io import save_figure  # noqa: E402
+
+#: Jones' Fig. 9 bound: the share of features whose σ of the mean radius is below 45 m.
+JONES_SIGMA_BOUND_M = 45.0
 
 
 def convergence(red, path):
@@ -25,6 +30,8 @@ def convergence(red, path):
     axes[0].set(xlabel="iteration", ylabel="correction (rad)", title=f"{red.site.name}: attitude corrections")
     axes[1].set(xlabel="iteration", ylabel="|correction| (rad)", title="convergence")
     axes[0].legend(fontsize=8)
+    for ax in axes:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))     # iterations are whole numbers
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
@@ -37,35 +44,64 @@ def sigma_histogram(red, path):
     top = np.nanmax(np.r_[s, sm])
     width = 10.0 if top > 100 else 2.0     # Jones' (σ ± 5) m bins when the spread is that wide
     edges = np.arange(-width / 2, max(50.0, top + width), width)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.hist(s, edges, weights=np.full(s.size, 100.0 / s.size), alpha=0.7, label="propagated (sigma_mean_m)")
+    fig, ax = plt.subplots(figsize=(8, 5))
+    ax.hist(s, edges, weights=np.full(s.size, 100.0 / s.size), alpha=0.7,
+            label="propagated from the error model (features.csv sigma_mean_m)")
     good = np.isfinite(sm)
     ax.hist(sm[good], edges, weights=np.full(good.sum(), 100.0 / s.size), histtype="step", lw=2,
-            label="sample scatter / √m (Jones)")
-    ax.axvline(45, color="k", ls="--", lw=1)
-    ax.set(xlabel=f"standard deviation of the mean radius (m), bins of {width:g} m", ylabel="percent of features",
-           title=f"{red.site.name}: {s.size} features")
-    ax.legend(fontsize=8)
+            label="Jones' estimate: scatter of the feature's radii over its m photographs / √m "
+                  "(sigma_sample_m)")
+    ax.axvline(JONES_SIGMA_BOUND_M, color="k", ls="--", lw=1,
+               label=f"{JONES_SIGMA_BOUND_M:.0f} m: Jones' Fig. 9 bound "
+                     f"({100 * np.mean(s < JONES_SIGMA_BOUND_M):.0f} % of features below it)")
+    ax.set(xlabel=f"σ of a feature's mean radius (m), bins of {width:g} m", ylabel="percent of features",
+           title=f"{red.site.name}: σ of the mean radius of {s.size} features (Jones 1969 Fig. 9)")
+    ax.title.set_fontsize(10)
+    ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
 
 
-def residuals(red, path):
-    """Reprojection residuals of the readings over the format (µm), with their distribution."""
+def residuals(red, path, bins=(5, 6)):
+    """Reprojection residuals of the readings over the format, binned, with their distribution.
+
+    Left: the mean residual vector of the readings in each cell of a ``bins`` grid over the format
+    (arrows scaled so that the key arrow's length is stated), coloured by the cell's RMS; right:
+    the distribution of the residual components against the readings' stated σ.
+    """
     obs, res = red.observations, red.residual_mm * 1e3
     w, h = red.site.camera.format_mm
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    q = axes[0].quiver(obs.a_mm, obs.b_mm, res[:, 0], res[:, 1], np.hypot(res[:, 0], res[:, 1]),
-                       angles="xy", scale_units="xy", scale=0.5, width=0.002, cmap="viridis")
-    fig.colorbar(q, ax=axes[0], label="|residual| (µm)")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": [1.1, 1]})
+    ex, ey = np.linspace(-w / 2, w / 2, bins[0] + 1), np.linspace(-h / 2, h / 2, bins[1] + 1)
+    ix = np.clip(np.digitize(obs.a_mm, ex) - 1, 0, bins[0] - 1)
+    iy = np.clip(np.digitize(obs.b_mm, ey) - 1, 0, bins[1] - 1)
+    cell = ix * bins[1] + iy
+    n = np.bincount(cell, minlength=bins[0] * bins[1])
+    mean = np.stack([np.bincount(cell, res[:, k], bins[0] * bins[1]) for k in range(2)], 1) / np.maximum(n, 1)[:, None]
+    rms = np.sqrt(np.bincount(cell, (res ** 2).sum(1), bins[0] * bins[1]) / np.maximum(n, 1))
+    cx, cy = np.meshgrid((ex[:-1] + ex[1:]) / 2, (ey[:-1] + ey[1:]) / 2, indexing="ij")
+    key_um = float(np.round(max(np.percentile(np.hypot(mean[:, 0], mean[:, 1])[n > 0], 90), 0.1), 1)) if n.any() else 1.0
+    scale = key_um / (0.4 * min(w / bins[0], h / bins[1]))     # µm per mm of arrow: the key fills 40 % of a cell
+    ok = n > 0
+    q = axes[0].quiver(cx.ravel()[ok], cy.ravel()[ok], mean[ok, 0], mean[ok, 1], rms[ok], angles="xy",
+                       scale_units="xy", scale=scale, width=0.006, cmap="viridis")
+    fig.colorbar(q, ax=axes[0], label="RMS of the cell's residuals (µm)")
+    axes[0].quiverkey(q, w / 2 - 4, h / 2 + 3.5, key_um, f"key: {key_um:g} µm", labelpos="W", coordinates="data",
+                      fontproperties={"size": 8})
+    for x, y, k in zip(cx.ravel()[ok], cy.ravel()[ok], n[ok]):
+        axes[0].text(x, y - 0.4 * h / bins[1], f"n={k}", ha="center", fontsize=6, color="0.4")
     axes[0].add_patch(plt.Rectangle((-w / 2, -h / 2), w, h, fill=False))
-    axes[0].set(xlim=(-w / 2 - 2, w / 2 + 2), ylim=(-h / 2 - 2, h / 2 + 2), aspect="equal",
-                xlabel="a (mm)", ylabel="b (mm, direction of flight)",
-                title="reprojection residuals (arrows ×2000)")
-    axes[1].hist(res.ravel(), 60, color="0.4")
-    axes[1].set(xlabel="residual (µm)", ylabel="count",
-                title=f"RMS {np.sqrt(np.mean(res ** 2)):.1f} µm; median σ {np.median(obs.sigma_mm) * 1e3:.1f} µm")
+    axes[0].set(xlim=(-w / 2 - 2, w / 2 + 2), ylim=(-h / 2 - 2, h / 2 + 6), aspect="equal",
+                xlabel="a (mm, right)", ylabel="b (mm, direction of flight)")
+    axes[0].set_title(f"{red.site.name}: mean reprojection residual per cell of the format", fontsize=10)
+    sig_um = np.median(obs.sigma_mm) * 1e3
+    axes[1].hist(res.ravel(), 60, color="0.4", label="a and b residuals of every reading")
+    axes[1].axvline(-sig_um, color="k", ls="--", lw=1, label=f"± median stated σ ({sig_um:.1f} µm)")
+    axes[1].axvline(sig_um, color="k", ls="--", lw=1)
+    axes[1].set(xlabel="residual (µm on the film)", ylabel="number of residuals",
+                title=f"{res.shape[0]} readings: RMS {np.sqrt(np.mean(res ** 2)):.1f} µm")
+    axes[1].legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
