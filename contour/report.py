@@ -15,7 +15,48 @@ def _table(rows, header):
     return f"<table><tr>{h}</tr>{b}</table>"
 
 
-def site_report(red, out_dir):
+def _table_ii(red, dm):
+    """Jones' Table II points: his photogrammetric and V/H radii beside ours, read off the depth matrix."""
+    rows = []
+    for c in red.site.comparison:
+        ours = ""
+        if dm is not None:
+            i = int(np.argmin(np.abs(dm.lat_deg - c["lat_deg"])))
+            j = int(np.argmin(np.abs(dm.lon_deg - c["lon_deg"])))
+            z = dm.elevation_m[i, j]
+            if np.isfinite(z):
+                ours = f"{dm.reference_km + z / 1e3:.3f}"
+        photo = c.get("photo_radius_km")
+        diff = (f"{(float(ours) - c['vh_radius_km']) * 1e3:+.0f}" if ours else "")
+        rows.append((c["point"], c.get("sequence", ""), f"{c['lat_deg']:.2f}", f"{c['lon_deg']:.2f}",
+                     f"{photo:.2f}" if isinstance(photo, (int, float)) else "", f"{c['vh_radius_km']:.2f}",
+                     ours or "outside the chart", diff))
+    return rows
+
+
+def _film_section(red):
+    """After --from-scans: the film reduction's summary and its problems (film_reduction.json)."""
+    p = Path(red.site.directory) / "film_reduction.json"
+    if not p.is_file():
+        return ""
+    try:
+        d = json.loads(p.read_text())
+    except ValueError:
+        return "<h2>Film reduction</h2><p>film_reduction.json could not be read.</p>"
+    rows = [(pid, f"{v.get('adjustment_rms_um', float('nan')):.2f}", v.get("n_marks", ""), v.get("n_ties", ""),
+             len(v.get("usable", [])) if isinstance(v.get("usable"), list) else "",
+             ", ".join(v.get("unusable", [])) if isinstance(v.get("unusable"), list) else "")
+            for pid, v in sorted(d.get("photos", {}).items())]
+    probs = d.get("problems", [])
+    return (f"<h2>Film reduction (scans → photographic coordinates)</h2><p>Scan scale {d.get('scale')}; "
+            f"{len(rows)} photographs reduced; {len(probs)} problem(s).</p>"
+            + _table(rows, ["photograph", "adjustment RMS (µm)", "marks", "overlap ties", "usable framelets",
+                            "unusable framelets"])
+            + (_table([(x.get("photo", ""), x.get("file", ""), x.get("problem", "")) for x in probs[:300]],
+                      ["photograph", "file", "problem"]) if probs else ""))
+
+
+def site_report(red, out_dir, dm=None):
     """Write ``report.html`` beside the outputs; compares with ``truth.json`` when the site has one."""
     out = Path(out_dir)
     s = red.summary
@@ -61,6 +102,17 @@ def site_report(red, out_dir):
             ("truth: per-feature radius error RMS", f"{np.sqrt(np.mean(err ** 2)):.1f} m"),
             ("truth: χ²/n of the errors against sigma_mean_m", f"{np.mean((err / rad.sigma_mean_m) ** 2):.2f}"),
         ]
+    tc_rows = [(p, f"{s['time_corrections_s'][p]:+.4f}") for p in red.photo_ids] if s["time_correction"] else []
+    prov = s.get("provenance", {})
+    prov_rows = [("lunarshape", prov.get("lunarshape", "")), ("python", prov.get("python", "")),
+                 ("run", prov.get("date", "")), ("command", prov.get("command", "")),
+                 ("site directory", prov.get("site_dir", "")),
+                 ("simulation seed", prov.get("simulation_seed") if prov.get("simulation_seed") is not None else "—")]
+    prov_rows += [(f"SHA-256 of {k}", v) for k, v in prov.get("inputs_sha256", {}).items()]
+    t2 = _table_ii(red, dm)
+    outputs = ["attitude.json", "features.csv", "screening.csv", "summary.json", "contour.png", "contour.svg",
+               "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", ".lunarshape.json"]
+    links = " · ".join(f'<a href="{f}">{f}</a>' for f in outputs)
     scr = _table([(x["feature_id"], x["photo_id"], x["line"], x["reason"]) for x in red.screened[:200]],
                  ["feature", "photograph", "line", "reason"]) if red.screened else "<p>nothing screened</p>"
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>lunarshape — {html.escape(red.site.name)}</title>
@@ -70,14 +122,22 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 <p>Jones (1969) reduction: states in the moon-stabilized frame of the datum photograph
 {html.escape(red.site.datum_photo)}, lens distortion removed, attitude from the condition equations
 (eqs. 8–18), radii from every photograph of each feature, averaged.</p>
+<p>Files of this reduction: {links}</p>
 <h2>Summary</h2>{_table(summary_rows, ["quantity", "value"])}
 <h2>Attitude</h2>{_table(att_rows, ["sequence", "angle", "estimate (rad)", "σ (rad)", "truth (rad)", "z"])}
 <h2>Contour chart</h2><img src="contour.png" alt="contour chart">
+<h2>Jones' Table II points</h2>{_table(t2, ["point", "sequence", "lat (°)", "lon (°)", "Jones: photogrammetric radius (km)",
+    "Jones: V/H sensor radius (km)", "this reduction at the point (km)", "this − V/H (m)"]) if t2 else
+    "<p>The site names no Table II points.</p>"}
 <p>Depth matrix as GeoTIFF: <a href="depth.tif">depth.tif</a>; features: <a href="features.csv">features.csv</a>.</p>
 <h2>Convergence (Jones Fig. 8)</h2><img src="convergence.png" alt="convergence">
 <h2>Standard deviations of the mean (Jones Fig. 9)</h2><img src="sigma_mean.png" alt="sigma">
 <h2>Residuals</h2><img src="residuals.png" alt="residuals">
+<h2>Time corrections (Jones' step 6)</h2>{_table(tc_rows, ["photograph", "correction (s)"]) if tc_rows else
+    "<p>Not solved for this reduction.</p>"}
+{_film_section(red)}
 <h2>Screened readings</h2>{scr}
+<h2>Provenance</h2>{_table(prov_rows, ["", ""])}
 </body></html>
 """
     atomic_write(out / "report.html", doc)

@@ -23,8 +23,19 @@ from .errors import InputError
 from .moon import (GM_KM3_S2, MAX_ABS_TIME_S, MAX_ORBITAL_SPEED_KM_S, SIGMA_READING_RANGE_MM,
                    STATION_RADIUS_RANGE_KM, SURFACE_RADIUS_RANGE_KM)
 
-REPO = Path(__file__).resolve().parent.parent
-SAMPLES = REPO / "samples"
+def _samples():
+    """The sample data: ``pipeline.samples`` as installed (wheel), else the checkout's ``samples/``."""
+    from importlib.resources import files
+    try:
+        p = Path(str(files("pipeline.samples")))
+        if (p / "sites").is_dir():
+            return p
+    except (ModuleNotFoundError, TypeError):
+        pass
+    return Path(__file__).resolve().parent.parent / "samples"
+
+
+SAMPLES = _samples()
 
 STATE_COLUMNS = ["photo_id", "sequence", "time_s", "x_km", "y_km", "z_km", "vx_km_s", "vy_km_s", "vz_km_s"]
 MEASUREMENT_COLUMNS = ["feature_id", "photo_id", "a_mm", "b_mm", "sigma_mm"]

@@ -214,7 +214,34 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
     red = Reduction(site, fu, radii, res, seq_names, screened, g, obs, M, resid, states.photo_id, shift)
     red.summary = summarise(red, tc, dmax)
     red.summary["chi2_per_dof"] = chi2
+    red.summary["provenance"] = provenance(site_dir, site)
     return red
+
+
+def provenance(site_dir, site):
+    """What produced a result: version, time, command line, and the SHA-256 of every input file."""
+    import datetime
+    import hashlib
+    import platform
+    import sys
+    from . import __version__
+    files = [Path(site_dir) / f for f in ("site.toml", "states.csv", "measurements.csv", "film_covariance.npz")]
+    if site.camera.path:
+        files.append(Path(site.camera.path))
+    truth = Path(site_dir) / "truth.json"
+    seed = None
+    if truth.is_file():
+        try:
+            import json
+            seed = json.loads(truth.read_text()).get("seed")
+        except ValueError:
+            pass
+    return {"lunarshape": __version__, "python": platform.python_version(),
+            "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+            "command": " ".join(["lunarshape", *sys.argv[1:]]) if Path(sys.argv[0]).name == "lunarshape" else
+            " ".join(sys.argv),
+            "site_dir": str(Path(site_dir).resolve()), "simulation_seed": seed,
+            "inputs_sha256": {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in files if p.is_file()}}
 
 
 def _check_solution(res, site_dir, options):
@@ -329,7 +356,7 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
         plots.convergence(red, out / "convergence.png")
         plots.sigma_histogram(red, out / "sigma_mean.png")
         plots.residuals(red, out / "residuals.png")
-        chart.site_chart(red, out, reference_km=options.reference_km)
-        report.site_report(red, out)
+        dm = chart.site_chart(red, out, reference_km=options.reference_km)
+        report.site_report(red, out, dm)
     log.info("wrote %s", out)
     return out

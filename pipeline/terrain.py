@@ -13,8 +13,9 @@ from pathlib import Path
 import numpy as np
 
 from .moon import LDEM_REFERENCE_KM
+from .io import SAMPLES
 
-LDEM4_PATH = Path(__file__).resolve().parent.parent / "samples" / "terrain" / "ldem_4.img"
+LDEM4_PATH = SAMPLES / "terrain" / "ldem_4.img"
 LDEM4_SHA256 = "c04632eba6449af49e3108ed7c25b3b1c450600abd3690df4fc815853a1af476"
 LDEM4_SHAPE = (720, 1440)
 PIXELS_PER_DEG = 4
