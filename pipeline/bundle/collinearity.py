@@ -80,9 +80,9 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
     """
     inner = np.asarray(inner, float)
     c = inner[2]
-    ext = exterior[photo]
-    T, dT = orientation_derivatives(ext[:, 0], ext[:, 1], ext[:, 2])
-    d = points[point] - ext[:, 3:]
+    Tp, dTp = orientation_derivatives(exterior[:, 0], exterior[:, 1], exterior[:, 2])   # once per photograph
+    T = Tp[photo]
+    d = points[point] - exterior[photo, 3:]
     U = np.einsum("nij,nj->ni", T, d)
     iz = 1.0 / U[:, 2]
     qx, qy = U[:, 0] * iz, U[:, 1] * iz
@@ -106,6 +106,6 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
     D[:, 0, 2], D[:, 1, 2] = -c * iz * qx, -c * iz * qy
     Jp = D @ T                                               # ∂F/∂X_j
     Je = np.empty((n, 2, 6))
-    Je[:, :, :3] = np.einsum("nik,nkj->nij", D, np.einsum("nkla,nl->nka", dT, d))
+    Je[:, :, :3] = np.einsum("nik,nkj->nij", D, np.einsum("nkla,nl->nka", dTp[photo], d))
     Je[:, :, 3:] = -Jp
     return F, Ji, Je, Jp, U[:, 2]

@@ -9,8 +9,9 @@ N_ii the diagonal of the unreduced normal matrix (the information on i were ever
 point known) and S_ii the diagonal of the inner cone's system after exposures and points are
 eliminated, S = (Q_inner)⁻¹ (what is left of it). The correlations of the inner-cone parameters
 among themselves (k₁, k₂, k₃ are always correlated above 0.99: they are terms of one polynomial)
-do not enter. A parameter with R_i above :data:`WEAK_CORRELATION` (0.9999: less than 0.02 % of
-its information survives the compensation) is *weak*: its σ is reported as ``None``, it is named,
+do not enter. A parameter with R_i above :data:`WEAK_CORRELATION` (0.99999: less than 0.002 %
+of its information survives the compensation; the Apollo 14 c of Kenefick's Table 1, recovered
+to ±2 mm, has 0.99990 in our simulation of that geometry, its x_p and y_p 0.99999998) is *weak*: its σ is reported as ``None``, it is named,
 and the user is told what the geometry lacks — the projective compensations of Kenefick eqs. 9–13:
 
 - x_p, y_p with the station's X^c, Y^c for near-vertical photographs (eqs. 10–11) and with the
@@ -30,7 +31,7 @@ import numpy as np
 
 from .collinearity import EXTERIOR, INNER
 
-WEAK_CORRELATION = 0.9999
+WEAK_CORRELATION = 0.99999
 
 ADVICE = {
     "xp": "x_p compensates the exposures' attitude (φ) and station (X^c) (Kenefick eqs. 9–13): expose the "

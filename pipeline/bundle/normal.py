@@ -126,16 +126,17 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         Return S as a dense array (small blocks) or as a sparse CSC matrix.
     """
     m, n = structure.n_photos, structure.n_points
-    # per-reading products JᵀJ and −JᵀF
-    C = np.einsum("nki,nkj->ij", Ji, Ji) + priors["C0"]
-    gi = -np.einsum("nki,nk->i", Ji, F) + priors["g0"]
-    U = segment_sum(photo, np.einsum("nki,nkj->nij", Je, Je), m) + priors["U0"]
-    ge = segment_sum(photo, -np.einsum("nki,nk->ni", Je, F), m) + priors["ge"]
-    V = segment_sum(point, np.einsum("nki,nkj->nij", Jp, Jp), n) + priors["V0"]
-    gp = segment_sum(point, -np.einsum("nki,nk->ni", Jp, F), n) + priors["gp"]
-    H = segment_sum(photo, np.einsum("nki,nkj->nij", Ji, Je), m)             # inner × exposure
-    We = np.einsum("nki,nkj->nij", Je, Jp)                                   # exposure × point
-    Wi = segment_sum(point, np.einsum("nki,nkj->nij", Ji, Jp), n)             # inner × point
+    # per-reading products JᵀJ and −JᵀF (batched matmul; tensordot for the sums over all readings)
+    JiT, JeT, JpT = Ji.transpose(0, 2, 1), Je.transpose(0, 2, 1), Jp.transpose(0, 2, 1)
+    Fc = F[:, :, None]
+    C = np.tensordot(Ji, Ji, axes=([0, 1], [0, 1])) + priors["C0"]
+    gi = -np.tensordot(Ji, F, axes=([0, 1], [0, 1])) + priors["g0"]
+    U = segment_sum(photo, JeT @ Je, m) + priors["U0"]
+    ge = segment_sum(photo, -(JeT @ Fc)[:, :, 0], m) + priors["ge"]
+    V = segment_sum(point, JpT @ Jp, n) + priors["V0"]
+    gp = segment_sum(point, -(JpT @ Fc)[:, :, 0], n) + priors["gp"]
+    We = JeT @ Jp                                                            # exposure × point
+    Wi = segment_sum(point, JiT @ Jp, n)                                     # inner × point
     diag_full = np.r_[np.diag(C), np.einsum("jii->ji", U).ravel()]
     if lam:
         f = 1.0 + lam
@@ -147,12 +148,12 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         V = V.copy()
         V[:, idx, idx] *= f
     Vinv = inv3(V)
-    Zi = np.einsum("pka,pab->pkb", Wi, Vinv)                                 # N_ip V⁻¹
-    Ye = np.einsum("nka,nab->nkb", We, Vinv[point])                          # N_ep V⁻¹ per reading
-    S_ii = C - np.einsum("pka,pla->kl", Zi, Wi)
-    S_ie = H - segment_sum(photo, np.einsum("nka,nla->nkl", Zi[point], We), m)   # (m, 8, 6)
-    r_i = gi - np.einsum("pka,pa->k", Zi, gp)
-    r_e = ge - segment_sum(photo, np.einsum("nka,na->nk", Ye, gp[point]), m)
+    Zi = Wi @ Vinv                                                           # N_ip V⁻¹
+    Ye = We @ Vinv[point]                                                    # N_ep V⁻¹ per reading
+    S_ii = C - np.tensordot(Zi, Wi, axes=([0, 2], [0, 2]))
+    S_ie = segment_sum(photo, JiT @ Je - Zi[point] @ We.transpose(0, 2, 1), m)   # (m, 8, 6)
+    r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
+    r_e = ge - segment_sum(photo, (Ye @ gp[point][:, :, None])[:, :, 0], m)
     o = structure.order
     Yb = sp.bsr_matrix((Ye[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
     Wb = sp.bsr_matrix((We[o], point[o], structure.indptr), shape=(6 * m, 3 * n))

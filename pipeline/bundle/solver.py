@@ -91,6 +91,7 @@ class Result:
     reduced: object = None
     diagnostics: list = field(default_factory=list)
     mean_error_um: float = None
+    original: Block = None               # the block as given: residuals_mm and used follow its readings
 
     @property
     def inner_sigma(self):
@@ -179,12 +180,22 @@ def check_block(block):
     observed = (np.zeros(n, bool) if block.point_prior is None
                 else np.einsum("jii->j", np.abs(block.point_prior.weight)) > 0) | block.point_fixed.all(1)
     lonely = (n_photos_of < 2) & ~observed
+    names = [block.point_ids[i] for i in np.flatnonzero(lonely & (n_photos_of > 0))]
+    if names:
+        notes.append(f"{len(names)} point(s) read on one photograph only, which cannot fix their three "
+                     f"coordinates: dropped ({', '.join(names[:10])}{', …' if len(names) > 10 else ''})")
+    # rays that do not intersect: every station of a point on one line through it (e.g. one station)
+    d = block.points[block.point] - block.exterior[block.photo, 3:]
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    s = segment_sum(block.point, d, n)
+    cnt = np.maximum(np.bincount(block.point, minlength=n), 1)
+    parallel = (1.0 - np.linalg.norm(s, axis=1) / cnt < 1e-10) & ~observed & ~lonely & (n_photos_of >= 2)
+    if parallel.any():
+        names = [block.point_ids[i] for i in np.flatnonzero(parallel)]
+        notes.append(f"{len(names)} point(s) whose rays are parallel (photographs from one station) cannot be "
+                     f"intersected: dropped ({', '.join(names[:10])}{', …' if len(names) > 10 else ''})")
+    lonely = lonely | parallel
     keep = ~lonely[block.point]
-    if lonely.any():
-        names = [block.point_ids[i] for i in np.flatnonzero(lonely & (n_photos_of > 0))]
-        if names:
-            notes.append(f"{len(names)} point(s) read on one photograph only, which cannot fix their three "
-                         f"coordinates: dropped ({', '.join(names[:10])}{', …' if len(names) > 10 else ''})")
     b = block.copy(photo=block.photo[keep], point=block.point[keep], xy_mm=block.xy_mm[keep],
                    sigma_mm=block.sigma_mm[keep], line=None if block.line is None else block.line[keep])
     b.point_fixed[lonely] = True          # no readings left: carried unchanged, out of the system
@@ -285,6 +296,7 @@ def adjust(block, opts=None):
     opts = opts or Options()
     original = block
     block, keep, notes = check_block(block)
+    notes = list(original.notes) + notes
     block = block.copy()
     notes += _apply_datum(block, opts)
     pb = _Problem(block, opts)
@@ -356,6 +368,7 @@ def adjust(block, opts=None):
     mean_error_um = float(np.sqrt(np.sum(F[w] ** 2) / max(2 * w.sum() - pb.n_unknowns() + pb.n_prior_obs(), 1)) * 1e3)
     res = Result(b, converged, sigma0, int(pb.redundancy), history, resid, used, rejected, Q,
                  sigma0 ** 2 * Q, ext_cov, pt_cov, fac, red, notes, mean_error_um)
+    res.original = original
     res.diagnostics += diagnose_weak(res, pb)
     return res
 

@@ -1,0 +1,95 @@
+"""The precision simulator's CONFIG file (``lunarshape calibrate --simulate CONFIG.toml``).
+
+Keys (units in the names; every key is checked, an error names the file, the key and its line):
+
+``[camera]``
+    ``focal_mm`` — focal length (1–5000 mm); ``format_mm = [w, h]`` — format (mm);
+    ``balance_radius_mm`` — radius where the balanced radial distortion is zero (Kenefick: 30 mm);
+    ``free = [...]`` — the inner-cone parameters carried, names among
+    ``["xp", "yp", "c", "k1", "k2", "k3", "p1", "p2"]`` (the rest fixed at zero distortion).
+``[orbit]``
+    ``passes`` — number of consecutive passes; ``altitude_km`` — height of the stations above the
+    reference plane; ``cross_track_km`` — ground-track spacing of successive passes;
+    ``exposures_per_pass``; ``convergence_deg`` — angle between the optical axes of the end
+    photographs of a pass, all axes aimed at the ground beneath the centre frame of the middle
+    pass; ``kappa_step_deg`` — κ added at each successive exposure over the whole block (0: all
+    frames at one κ).
+``[points]``
+    ``count`` — pass points; ``relief_km`` — their heights uniform within ±relief/2.
+``[errors]``
+    ``sigma_image_um`` — σ of each image coordinate.
+``[datum]``
+    ``kind = "minimal" | "inner"``.
+``[montecarlo]`` (optional)
+    ``trials`` (0: none), ``seed``.
+``[truth]`` (optional)
+    the injected inner cone the Monte Carlo readings are made with and its scatter is measured
+    about: ``xp_mm, yp_mm`` and ``k1, k2, k3`` (mm⁻², mm⁻⁴, mm⁻⁶), ``p1, p2`` (mm⁻¹), Kenefick's
+    eq. 1 convention; c is ``focal_mm``. Default: no distortion, principal point at the origin.
+"""
+from pathlib import Path
+
+from ..errors import InputError
+from ..io import read_toml, toml_get, toml_line
+from .collinearity import INNER
+from .simulator import Design
+
+
+def _int(d, key, path, where, lo, hi, default=None):
+    kw = {} if default is None else {"default": default}
+    v = toml_get(d, key, path, "number", where, lo=lo, hi=hi, **kw)
+    if v != int(v):
+        raise InputError(path, f"key '{where}{key}' = {v!r}: expected a whole number", toml_line(path, key))
+    return int(v)
+
+
+def read_design(path):
+    """A :class:`~.simulator.Design` from a CONFIG file; :class:`InputError` on any bad key."""
+    path = Path(path)
+    d = read_toml(path)
+    cam = toml_get(d, "camera", path, "table")
+    orb = toml_get(d, "orbit", path, "table")
+    pts = toml_get(d, "points", path, "table")
+    err = toml_get(d, "errors", path, "table")
+    dat = toml_get(d, "datum", path, "table", default={"kind": "minimal"})
+    mc = toml_get(d, "montecarlo", path, "table", default={})
+    focal = toml_get(cam, "focal_mm", path, "number", "camera.", lo=1.0, hi=5000.0, unit="mm")
+    fmt = toml_get(cam, "format_mm", path, 2, "camera.")
+    if not all(1.0 <= x <= 1000.0 for x in fmt):
+        raise InputError(path, f"key 'camera.format_mm' = {fmt}: expected [width, height] in [1, 1000] mm",
+                         toml_line(path, "format_mm"))
+    half_diag = (fmt[0] ** 2 + fmt[1] ** 2) ** 0.5 / 2
+    r0 = toml_get(cam, "balance_radius_mm", path, "number", "camera.", lo=0.1, hi=half_diag, unit="mm")
+    free = toml_get(cam, "free", path, "strs", "camera.")
+    bad = [n for n in free if n not in INNER]
+    if bad or not free:
+        raise InputError(path, f"key 'camera.free' = {free}: expected a non-empty list of names among {list(INNER)}",
+                         toml_line(path, "free"))
+    kind = toml_get(dat, "kind", path, "str", "datum.")
+    if kind not in ("minimal", "inner"):
+        raise InputError(path, f"key 'datum.kind' = {kind!r}: expected 'minimal' or 'inner'", toml_line(path, "kind"))
+    tr = toml_get(d, "truth", path, "table", default={})
+    truth = [toml_get(tr, "xp_mm", path, "number", "truth.", default=0.0, lo=-fmt[0] / 2, hi=fmt[0] / 2, unit="mm"),
+             toml_get(tr, "yp_mm", path, "number", "truth.", default=0.0, lo=-fmt[1] / 2, hi=fmt[1] / 2, unit="mm"),
+             focal] + [toml_get(tr, k, path, "number", "truth.", default=0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
+    from ..camera import Distortion
+    dx, dy = Distortion(*truth[3:]).correction(fmt[0] / 2, fmt[1] / 2)
+    if not (dx * dx + dy * dy) ** 0.5 < 1.0:
+        raise InputError(path, "[truth] distortion reaches 1 mm or more at the format corner; expected a mapping "
+                         "lens (check the coefficients' units: r in mm)", toml_line(path, "truth"))
+    return Design(
+        focal_mm=focal, format_mm=tuple(fmt), balance_radius_mm=r0, free=tuple(free),
+        passes=_int(orb, "passes", path, "orbit.", 1, 50),
+        altitude_km=toml_get(orb, "altitude_km", path, "number", "orbit.", lo=0.1, hi=10000.0, unit="km"),
+        cross_track_km=toml_get(orb, "cross_track_km", path, "number", "orbit.", lo=0.0, hi=1000.0, unit="km"),
+        exposures_per_pass=_int(orb, "exposures_per_pass", path, "orbit.", 1, 100),
+        convergence_deg=toml_get(orb, "convergence_deg", path, "number", "orbit.", lo=0.0, hi=160.0, unit="°"),
+        kappa_step_deg=toml_get(orb, "kappa_step_deg", path, "number", "orbit.", lo=-360.0, hi=360.0, unit="°"),
+        count=_int(pts, "count", path, "points.", 5, 100000),
+        relief_km=toml_get(pts, "relief_km", path, "number", "points.", lo=0.0, hi=100.0, unit="km"),
+        sigma_image_um=toml_get(err, "sigma_image_um", path, "number", "errors.", lo=1e-3, hi=1000.0, unit="µm"),
+        datum=kind,
+        trials=_int(mc, "trials", path, "montecarlo.", 0, 100000, default=0),
+        seed=_int(mc, "seed", path, "montecarlo.", 0, 2 ** 31, default=1),
+        inner_truth=tuple(truth),
+    )

@@ -1,0 +1,142 @@
+"""A block from files: ``lunarshape calibrate MEASUREMENTS_DIR``.
+
+MEASUREMENTS_DIR holds
+
+- ``camera.toml`` — the camera file of the SPEC contract (``focal_mm``, ``principal_point_mm``,
+  ``format_mm``, ``[distortion]`` in Kenefick's eq. 1 convention): the a-priori inner cone;
+- ``photos.csv`` — ``photo_id, phi_rad, omega_rad, kappa_rad, x_km, y_km, z_km`` (Kenefick's
+  angles, :mod:`.rotation`; station in the object frame, km), the a-priori exterior orientation,
+  optionally with ``sigma_angle_rad, sigma_position_km`` (> 0: the exposure is observed a priori
+  with that σ; empty or 0: an approximation only);
+- ``measurements.csv`` — ``feature_id, photo_id, a_mm, b_mm, sigma_mm`` (SPEC: on the positive,
+  about the principal point, distortion not removed; a = x, b = y);
+- optionally ``points.csv`` — ``feature_id, x_km, y_km, z_km, sigma_km``: approximations of the
+  points (σ > 0: control, observed a priori). Points without a row are intersected from the
+  a-priori orientations.
+
+Every row and key is checked; an error names the file and the line (:class:`InputError`, exit 2).
+"""
+from pathlib import Path
+
+import numpy as np
+
+from ..camera import load_camera
+from ..errors import InputError
+from ..io import _number, _rows, read_measurements
+from .block import Block, Prior
+from .normal import segment_sum
+from .rotation import orientation
+
+PHOTO_COLUMNS = ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km"]
+POINT_COLUMNS = ["feature_id", "x_km", "y_km", "z_km", "sigma_km"]
+
+
+def _optional(path, line, row, col, lo, hi, unit):
+    if col not in row or not row[col].strip():
+        return 0.0
+    return _number(path, line, row, col, lo, hi, unit)
+
+
+def read_photos(path):
+    path = Path(path)
+    ids, ext, sig, lines = [], [], [], {}
+    for line, row in _rows(path, PHOTO_COLUMNS):
+        pid = row["photo_id"].strip()
+        if not pid:
+            raise InputError(path, "empty photo_id", line)
+        if pid in lines:
+            raise InputError(path, f"photograph {pid!r} appears again (first on line {lines[pid]})", line)
+        lines[pid] = line
+        a = [_number(path, line, row, c, -2 * np.pi, 2 * np.pi, "rad") for c in PHOTO_COLUMNS[1:4]]
+        x = [_number(path, line, row, c, -1e6, 1e6, "km") for c in PHOTO_COLUMNS[4:]]
+        s = [_optional(path, line, row, "sigma_angle_rad", 0.0, 1.0, "rad"),
+             _optional(path, line, row, "sigma_position_km", 0.0, 1e4, "km")]
+        ids.append(pid)
+        ext.append(a + x)
+        sig.append(s)
+    if len(ids) < 2:
+        raise InputError(path, f"{len(ids)} photograph(s); expected at least two")
+    return ids, np.array(ext, float), np.array(sig, float)
+
+
+def read_points(path):
+    path = Path(path)
+    out, lines = {}, {}
+    for line, row in _rows(path, POINT_COLUMNS):
+        fid = row["feature_id"].strip()
+        if not fid:
+            raise InputError(path, "empty feature_id", line)
+        if fid in lines:
+            raise InputError(path, f"feature {fid!r} appears again (first on line {lines[fid]})", line)
+        lines[fid] = line
+        xyz = [_number(path, line, row, c, -1e6, 1e6, "km") for c in ("x_km", "y_km", "z_km")]
+        out[fid] = (xyz, _optional(path, line, row, "sigma_km", 0.0, 1e4, "km"))
+    return out
+
+
+def intersect(exterior, inner, photo, point, xy_mm, n_points):
+    """Least-squares intersection of the rays of every point (vectorised): Σ(I − ddᵀ)X = Σ(I − ddᵀ)S."""
+    from ..camera import Distortion
+    xb, yb = xy_mm[:, 0] - inner[0], xy_mm[:, 1] - inner[1]
+    ux, uy = Distortion(*inner[3:8]).undistort(xb, yb)
+    T = orientation(exterior[photo, 0], exterior[photo, 1], exterior[photo, 2])
+    d = np.einsum("nji,nj->ni", T, np.stack([ux, uy, np.full(ux.size, -inner[2])], -1))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    P = np.eye(3) - d[:, :, None] * d[:, None, :]
+    A = segment_sum(point, P, n_points)
+    b = segment_sum(point, np.einsum("nij,nj->ni", P, exterior[photo, 3:]), n_points)
+    ok = np.linalg.cond(A) < 1e12
+    X = np.full((n_points, 3), np.nan)
+    X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+    return X, ok
+
+
+def read_block(meas_dir, free):
+    """The block of MEASUREMENTS_DIR and its camera (:class:`~pipeline.camera.Camera`)."""
+    d = Path(meas_dir)
+    if not d.is_dir():
+        raise InputError(d, "is not a directory; expected one holding camera.toml, photos.csv and measurements.csv")
+    camera = load_camera(d / "camera.toml")
+    ids, ext, sig = read_photos(d / "photos.csv")
+    m, _ = read_measurements(d / "measurements.csv", camera, ids)
+    index = {p: i for i, p in enumerate(ids)}
+    fids, point = np.unique(m.feature_id, return_inverse=True)
+    photo = np.array([index[p] for p in m.photo_id])
+    xy = np.stack([m.a_mm, m.b_mm], -1)
+    dist = camera.distortion
+    inner = np.array([camera.principal_point_mm[0], camera.principal_point_mm[1], camera.focal_mm,
+                      dist.k1, dist.k2, dist.k3, dist.p1, dist.p2])
+    pts, ok = intersect(ext, inner, photo, point, xy, len(fids))
+    point_prior = None
+    if (d / "points.csv").exists():
+        given = read_points(d / "points.csv")
+        w = np.zeros((len(fids), 3, 3))
+        val = pts.copy()
+        for i, f in enumerate(fids):            # per named control point of the file (reading files, not iterating)
+            if f in given:
+                xyz, s = given[f]
+                val[i] = xyz
+                pts[i] = xyz
+                ok[i] = True
+                if s > 0:
+                    w[i] = np.eye(3) / s ** 2
+        if np.any(w):
+            point_prior = Prior(val, w)
+    if not np.all(ok):
+        bad = [fids[i] for i in np.flatnonzero(~ok)][:10]
+        pts[~ok] = np.nanmean(pts[ok], 0) if ok.any() else 0.0
+        note = (f"{int((~ok).sum())} point(s) could not be intersected from the a-priori orientations "
+                f"(one photograph, or parallel rays): {', '.join(bad)}")
+    else:
+        note = None
+    w = np.zeros((len(ids), 6, 6))
+    has = (sig[:, 0] > 0) | (sig[:, 1] > 0)
+    for k, s in ((0, sig[:, 0]), (1, sig[:, 1])):
+        idx = np.arange(3) + 3 * k
+        w[:, idx, idx] = np.where(s > 0, 1.0 / np.maximum(s, 1e-300) ** 2, 0.0)[:, None]
+    block = Block(photo, point, xy, m.sigma_mm, inner, ext, pts, inner_free=free,
+                  exterior_prior=Prior(ext.copy(), w) if has.any() else None, point_prior=point_prior,
+                  photo_ids=list(ids), point_ids=[str(f) for f in fids], line=m.line)
+    if note:
+        block.notes.append(note)
+    return block, camera
