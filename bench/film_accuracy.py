@@ -44,6 +44,7 @@ def photo_accuracy(pdir, film, scale, n_test=50, red=None):
     truth = json.loads((pdir / "scan_truth.json").read_text())
     if red is None:
         red = reduce_photo(pdir, film, scale, progress=False)
+    scale = red.scale
     c = dict(on_framelet=0, correct=0, flagged=0, wrong=0, cut_off=0, cut_off_right=0)
     tp, mags, teeth, refs, per_framelet = [], [], [], [], []
     rejected_teeth, rejected_refs = [], []
@@ -104,7 +105,7 @@ def photo_accuracy(pdir, film, scale, n_test=50, red=None):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("site_dir")
-    ap.add_argument("--scale", type=float, default=1.0)
+    ap.add_argument("--scale", type=float, default=None, help="scan resolution (default: read from the scans)")
     ap.add_argument("--photos", nargs="+")
     ap.add_argument("--json", help="write the figures to this JSON file")
     ap.add_argument("--camera", help="a camera of samples/cameras other than the site's: SITE_DIR/scans-<camera>")
@@ -122,7 +123,7 @@ def main():
     rej_teeth, rej_refs = cat("rejected_teeth_px"), cat("rejected_refs_px")
     p99 = lambda x: float(np.percentile(np.hypot(*x.T), 99)) if len(x) else float("nan")
     doc = {
-        "site_dir": str(site_dir), "scale": a.scale, "photos": len(res),
+        "site_dir": str(site_dir), "scale": a.scale, "photos": len(res),  # None: read from the scans
         "framelets": int(sum(r["n_framelets"] for r in res.values())),
         "unusable_framelets": int(sum(r["n_unusable"] for r in res.values())),
         "marks_on_unusable_framelets": int(sum(r["n_marks_on_unusable"] for r in res.values())), "numbers": tot,
@@ -158,4 +159,9 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    from pipeline.errors import InputError
+    try:
+        main()
+    except InputError as e:
+        print(f"film_accuracy: error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -87,6 +87,52 @@ def load_scan(path, film, scale):
     return np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32)     # one pass, no temporary
 
 
+def image_size(path):
+    """(rows, cols) of a scan from its header (PNG: the IHDR chunk, no decoding), else by decoding."""
+    with open(path, "rb") as fh:
+        head = fh.read(32)
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
+    img = cv2.imdecode(np.fromfile(str(path), np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(path, "cannot decode the image (truncated or corrupt PNG/TIFF)")
+    return img.shape[:2]
+
+
+def scan_scale(paths, film, stated=None):
+    """The scan resolution (relative to 25 µm per pixel) read from the framelets' image size.
+
+    The size of a framelet scan follows from the film format (scan length, sweep, margins,
+    magnification) and the resolution, so the resolution is read, not typed: the most common size
+    among ``paths`` gives it (a wrongly sized file among them is reported by :func:`load_scan`).
+    A ``stated`` scale that contradicts it is an :class:`InputError` naming both.
+    """
+    from collections import Counter
+    sizes = Counter()
+    for p in paths:
+        try:
+            sizes[tuple(image_size(p))] += 1
+        except (OSError, InputError):
+            continue                       # unreadable files are reported when they are loaded
+    if not sizes:
+        return stated if stated is not None else 1.0
+    (rows, cols), _ = sizes.most_common(1)[0]
+    rows1 = film.framelet_shape_px(1.0)[0]
+    found = None
+    for s in (round(rows / rows1, 4), round(rows / rows1, 3), rows / rows1):
+        if film.framelet_shape_px(s) == (rows, cols):
+            found = float(s)
+            break
+    if found is None:
+        raise InputError(Path(paths[0]).parent, f"framelet scans of {cols} × {rows} pixels fit no resolution of "
+                         f"this film format (at 25 µm per pixel a framelet is {film.framelet_shape_px(1.0)[1]} × "
+                         f"{rows1}); wrong camera, or not framelet scans?")
+    if stated is not None and film.framelet_shape_px(stated) != (rows, cols):
+        raise InputError(Path(paths[0]).parent, f"--scale {stated:g} contradicts the scans: {cols} × {rows} pixels "
+                         f"are scale {found:g} ({25 / found:g} µm per pixel); omit --scale to read it from the scans")
+    return found
+
+
 def _px_per_mm(film, scale):
     return film.magnification * scale / film.scan_pixel_mm
 

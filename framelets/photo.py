@@ -45,7 +45,8 @@ from scipy.optimize import least_squares
 
 from pipeline.errors import InputError
 from pipeline.io import quiet
-from .detect import FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, _px_per_mm
+from .detect import (FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, scan_scale,
+                     _px_per_mm)
 from .edges import fit_edge
 from .tone import fit_tone
 
@@ -145,6 +146,7 @@ class PhotoReduction:
 
     refused: list = field(default_factory=list)     # dicts: file, reason — files not reduced at all
     rejected_marks: list = field(default_factory=list)   # marks the adjustment rejected (dicts as marks)
+    scale: float = None               # scan resolution relative to 25 µm per pixel (read from the scans)
 
     def framelet(self, framelet_index):
         """The solution of the framelet at a place (0-based), usable or not.
@@ -418,8 +420,12 @@ def _sequence_base(c):
     return float((c[k] + np.median(near)) % 1000)
 
 
-def reduce_photo(photo_dir, film, scale=1.0, progress=True):
+def reduce_photo(photo_dir, film, scale=None, progress=True):
     """Reduce every framelet scan in ``photo_dir``; returns a :class:`PhotoReduction`.
+
+    ``scale`` (the scan resolution relative to 25 µm per pixel) is read from the scans' size when
+    None; a stated one that contradicts the scans is an :class:`InputError`
+    (:func:`framelets.detect.scan_scale`). The scale used is ``PhotoReduction.scale``.
 
     Every file named ``framelet_N`` is a candidate for place N; its gray-scale numbers confirm
     the place, move it (out of order, swapped) or refuse it (another photograph's: foreign).
@@ -457,6 +463,7 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
         named.setdefault(n - 1, []).append(p)
     if not named:
         raise InputError(photo_dir, f"no framelet_NN.png files numbered 1–{film.n_framelets}")
+    scale = scan_scale([p for ps in named.values() for p in ps], film, scale)
     for i, ps in sorted(named.items()):
         if len(ps) > 1:
             names = ", ".join(p.name for p in ps)
@@ -508,6 +515,7 @@ def reduce_photo(photo_dir, film, scale=1.0, progress=True):
     red = adjust(photo_dir, detected, film, scale)
     red.problems = problems + red.problems
     red.refused = refused
+    red.scale = scale
     return red
 
 

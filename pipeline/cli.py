@@ -328,7 +328,9 @@ def build_parser():
                                    "write transforms.json, marks.csv (with residuals), problems and a composite.")
     s.add_argument("photo_dir", help="directory of one photograph's framelet_NN.png scans")
     s.add_argument("--out", required=True, help="output directory (replaced whole)")
-    s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
+    s.add_argument("--scale", type=float, default=None,
+                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' size; a "
+                        "stated one must agree with it)")
     s.add_argument("--camera", help="camera file or name in samples/cameras (default lo-moderate-80mm; "
                                     "e.g. lo-high-610mm)")
     s.set_defaults(func=_cmd_framelets)

@@ -295,3 +295,14 @@ def test_film_accuracy_counts_only_the_marks_the_adjustment_used(faulty, film):
     rows = list(csv.DictReader((out / "marks.csv").open()))
     assert sum(r_["used"] == "1" for r_ in rows) == len(red.marks)
     assert sum(r_["used"] == "0" for r_ in rows) == len(red.rejected_marks)
+
+
+def test_scale_is_read_from_the_scans(site, film):
+    """The resolution follows from the framelet size; a stated scale that contradicts it is refused."""
+    from framelets.detect import scan_scale
+    from pipeline.errors import InputError
+    files = sorted((site / "scans" / "A10").glob("framelet_*.png"))
+    assert scan_scale(files, film) == pytest.approx(SCALE)
+    assert scan_scale(files, film, stated=SCALE) == pytest.approx(SCALE)
+    with pytest.raises(InputError, match=r"--scale 1 contradicts the scans: .* are scale 0.25"):
+        scan_scale(files, film, stated=1.0)
