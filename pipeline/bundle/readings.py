@@ -133,7 +133,8 @@ def read_block(meas_dir, free):
     has = (sig[:, 0] > 0) | (sig[:, 1] > 0)
     for k, s in ((0, sig[:, 0]), (1, sig[:, 1])):
         idx = np.arange(3) + 3 * k
-        w[:, idx, idx] = np.where(s > 0, 1.0 / np.maximum(s, 1e-300) ** 2, 0.0)[:, None]
+        inv = np.divide(1.0, s * s, out=np.zeros_like(s), where=s > 0)
+        w[:, idx, idx] = inv[:, None]
     block = Block(photo, point, xy, m.sigma_mm, inner, ext, pts, inner_free=free,
                   exterior_prior=Prior(ext.copy(), w) if has.any() else None, point_prior=point_prior,
                   photo_ids=list(ids), point_ids=[str(f) for f in fids], line=m.line)

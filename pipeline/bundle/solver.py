@@ -320,6 +320,16 @@ def adjust(block, opts=None):
         norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
         _, e = _robust_weights(norm, opts.robust, opts.robust_k)
         bad = e > opts.reject_k
+        # a point left with readings on fewer than two photographs is taken out with them
+        used_pairs = np.unique(block.point[~bad] * block.n_photos + block.photo[~bad])
+        n_left = np.bincount(used_pairs // block.n_photos, minlength=block.n_points)
+        orphan = (n_left < 2) & ~block.point_fixed.all(1) & (pb.Pp.reshape(block.n_points, -1) == 0).all(1)
+        if orphan.any():
+            notes.append(f"{int(orphan.sum())} point(s) left on fewer than two photographs by the rejections: "
+                         f"taken out ({', '.join(block.point_ids[i] for i in np.flatnonzero(orphan)[:10])})")
+            bad |= orphan[block.point]
+            block.point_fixed[orphan] = True
+            pb.fp[orphan] = 0.0
         pb.weight = (~bad).astype(float)
         n_used = int((~bad).sum())
         pb.redundancy = 2 * n_used + pb.n_prior_obs() - pb.n_unknowns()

@@ -1,0 +1,104 @@
+"""``lunarshape calibrate MEASUREMENTS_DIR``: a simulated block written as files, calibrated, and the
+calibrated camera.toml read back by the pipeline; bad files named with their line, exit 2, nothing written."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.bundle.simulator import Design, build_block
+from pipeline.camera import load_camera
+
+TRUE = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
+
+
+def _write_dir(d, rng, blunders=0):
+    design = Design(focal_mm=50.0, format_mm=(55.0, 55.0), balance_radius_mm=30.0, count=100, relief_km=2.0,
+                    sigma_image_um=10.0, inner_truth=TRUE)
+    b = build_block(design, rng)
+    d.mkdir()
+    (d / "camera.toml").write_text('name = "test-50mm"\nfocal_mm = 50.3\nprincipal_point_mm = [0.0, 0.0]\n'
+                                   'format_mm = [55.0, 55.0]\n\n[distortion]\nmodel = "brown"\n'
+                                   'k1 = 0.0\nk2 = 0.0\nk3 = 0.0\np1 = 0.0\np2 = 0.0\n')
+    ext = b.exterior.copy()
+    ext[:, :3] += rng.normal(0, 2e-3, ext[:, :3].shape)
+    ext[:, 3:] += rng.normal(0, 0.3, ext[:, 3:].shape)
+    rows = ["photo_id,phi_rad,omega_rad,kappa_rad,x_km,y_km,z_km"]
+    rows += [f"{p}," + ",".join(repr(float(v)) for v in e) for p, e in zip(b.photo_ids, ext)]
+    (d / "photos.csv").write_text("\n".join(rows) + "\n")
+    xy = b.xy_mm + rng.normal(0, 10e-3, b.xy_mm.shape)
+    bad = rng.choice(b.n_obs, blunders, replace=False) if blunders else np.array([], int)
+    xy[bad] += 0.3
+    xy = np.clip(xy, -27.5, 27.5)
+    rows = ["feature_id,photo_id,a_mm,b_mm,sigma_mm"]
+    rows += [f"{b.point_ids[i]},{b.photo_ids[j]},{float(x)!r},{float(y)!r},0.01" for i, j, (x, y) in zip(b.point, b.photo, xy)]
+    (d / "measurements.csv").write_text("\n".join(rows) + "\n")
+    return b, bad
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    from pipeline.cli import main
+    root = tmp_path_factory.mktemp("cal")
+    b, bad = _write_dir(root / "block", np.random.default_rng(21), blunders=4)
+    main(["-q", "calibrate", str(root / "block"), "--out", str(root / "out"), "--robust", "huber"])
+    return root, b, bad
+
+
+def test_calibrated_camera_is_read_by_the_pipeline(calibrated):
+    root, b, _ = calibrated
+    cam = load_camera(root / "out" / "camera.toml")
+    doc = json.loads((root / "out" / "calibration.json").read_text())
+    est = np.array([cam.principal_point_mm[0], cam.principal_point_mm[1], cam.focal_mm, cam.distortion.k1,
+                    cam.distortion.k2, cam.distortion.k3, cam.distortion.p1, cam.distortion.p2])
+    cov = np.array(doc["inner_covariance"])
+    free = [0, 1, 2, 3, 4, 6, 7]
+    dlt = (est - np.array(TRUE))[free]
+    assert dlt @ np.linalg.solve(cov[np.ix_(free, free)], dlt) < 26.1        # χ²₇ 99.99 %
+    assert abs(doc["sigma0"] - 1) < 0.1
+    assert doc["c_balanced_mm"]["sigma"] > 0 and "balancing" in doc["definitions"]
+    assert cam.raw["calibration"]["balance_radius_mm"] == doc["balance_radius_mm"]
+    for f in ("distortion.csv", "distortion.png", "exterior.csv", "points.csv", "residuals.csv"):
+        assert (root / "out" / f).stat().st_size > 0
+
+
+def test_blunders_rejected_and_reported_with_their_line(calibrated):
+    root, b, bad = calibrated
+    doc = json.loads((root / "out" / "calibration.json").read_text())
+    lines = {r["line"] for r in doc["rejected"]}
+    assert {int(i) + 2 for i in bad} <= lines                 # header is line 1
+    res = (root / "out" / "residuals.csv").read_text().splitlines()
+    assert len(res) == b.n_obs + 1
+
+
+@pytest.mark.parametrize("target, old, new, what", [
+    ("measurements.csv", None, "Q1,P1E1,abc,1.0,0.01", "a_mm"),
+    ("measurements.csv", None, "Q1,NOPE,1.0,1.0,0.01", "NOPE"),
+    ("photos.csv", None, "P9E9,0.1,0.1", "field"),
+    ("camera.toml", "focal_mm = 50.3", "focal_mm = 0.0", "focal_mm"),
+])
+def test_bad_files_named_exit_2_nothing_written(tmp_path, capsys, target, old, new, what):
+    from pipeline.cli import main
+    _write_dir(tmp_path / "block", np.random.default_rng(22))
+    p = tmp_path / "block" / target
+    text = p.read_text()
+    text = text.replace(old, new) if old else text + new + "\n"
+    p.write_text(text)
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "calibrate", str(tmp_path / "block"), "--out", str(tmp_path / "out")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert str(p) in err and what in err
+    if old is None:
+        assert f":{len(text.splitlines())}:" in err                   # the line of the bad row
+    assert not (tmp_path / "out").exists()
+
+
+def test_unconstrained_datum_exit_2(tmp_path, capsys):
+    from pipeline.cli import main
+    _write_dir(tmp_path / "block", np.random.default_rng(23))
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "calibrate", str(tmp_path / "block"), "--out", str(tmp_path / "out"), "--datum", "none"])
+    assert e.value.code == 2
+    assert "datum is undefined" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
