@@ -44,7 +44,7 @@ def photo_accuracy(pdir, film, scale, n_test=50, red=None):
     truth = json.loads((pdir / "scan_truth.json").read_text())
     if red is None:
         red = reduce_photo(pdir, film, scale, progress=False)
-    scale = red.scale
+    scale = red.scale or scale
     c = dict(on_framelet=0, correct=0, flagged=0, wrong=0, cut_off=0, cut_off_right=0)
     tp, mags, teeth, refs, per_framelet = [], [], [], [], []
     rejected_teeth, rejected_refs = [], []

@@ -456,21 +456,21 @@ def _complete(o):
     return man
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     o = tmp_path / "o"
     cmd = [sys.executable, "-m", "pipeline.cli", "-q", "reduce", str(site), "--out", str(o)]
     subprocess.run(cmd, check=True, capture_output=True)
     first = _complete(o)
     seen = set()
-    for delay in (0.3, 1.0, 2.0, 3.0, 4.5, 8.0):
+    for delay in (0.5, 1.5, 3.0, 5.0):
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         time.sleep(delay)
         p.send_signal(sig)
         p.wait(timeout=120)
         man = _complete(o)
         seen.add("old" if man["written"] == first["written"] and p.returncode != 0 else "new")
-        if sig == signal.SIGINT and p.returncode == 130:
+        if sig != signal.SIGKILL and p.returncode == 130:        # cleaned up after itself
             assert not [x for x in tmp_path.iterdir() if x.name.startswith(".lunarshape-")]
         first = man
     # a later run recovers whatever a SIGKILL left (stale lock, staging) and publishes
