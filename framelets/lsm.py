@@ -63,13 +63,14 @@ def window_offsets(half_px):
     return np.stack([du.ravel(), dv.ravel()], 1)
 
 
-def ncc_search(template, image, centre_px, radius_px):
+def ncc_search(template, image, centre_px, radius_px, lobe_px=None):
     """Best position of ``template`` in ``image`` within ``radius_px`` of ``centre_px`` by NCC.
 
     ``template`` is (2h+1)² in the search image's pixel geometry, its centre the point sought.
     Returns (uv_px (2,), peak, second) with sub-pixel refinement by a parabola through the peak and
-    its neighbours; ``second`` is the best correlation at least 3 px away from the peak. Returns
-    None when the search window leaves the image.
+    its neighbours; ``second`` is the best correlation outside the peak's lobe (``lobe_px``,
+    default max(3, h/2) px from the peak: a smooth texture has a broad peak). Returns None when
+    the search window leaves the image.
     """
     h = template.shape[0] // 2
     cu, cv = int(round(centre_px[0])), int(round(centre_px[1]))
@@ -91,8 +92,9 @@ def ncc_search(template, image, centre_px, radius_px):
         l, c, rr = res[iv - 1, iu], res[iv, iu], res[iv + 1, iu]
         den = l - 2 * c + rr
         dv = 0.5 * (l - rr) / den if den < 0 else 0.0
+    lobe = int(np.ceil(lobe_px if lobe_px is not None else max(3, h / 2)))
     away = res.copy()
-    away[max(0, iv - 2):iv + 3, max(0, iu - 2):iu + 3] = -1.0
+    away[max(0, iv - lobe):iv + lobe + 1, max(0, iu - lobe):iu + lobe + 1] = -1.0
     second = float(away.max()) if away.size else -1.0
     return np.array([u0 + h + iu + du, v0 + h + iv + dv]), peak, second
 
@@ -167,7 +169,8 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     Returns
     -------
     Match
-        ``uv_px`` = t, ``cov_px`` = σ0² (N⁻¹)[t, t], ``sigma0`` = √(vᵀv / (n − 8)).
+        ``uv_px`` = t, ``cov_px`` = k σ0² (N⁻¹)[t, t] with k the residuals' correlation factor
+        (:func:`correlation_factor`), ``sigma0`` = √(vᵀv / (n − 8)).
 
     References
     ----------
@@ -223,9 +226,32 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     except np.linalg.LinAlgError:
         return Match(False, "normal equations singular (no texture)", iterations=it)
     ncc_final = float(np.corrcoef(g1, m)[0, 1]) if g1.std() > 0 else float("nan")
-    return Match(True, "", p[:2].copy(), s0sq * Q[:2, :2], affine=p[2:6].reshape(2, 2).copy(),
+    k = correlation_factor(v.reshape(2 * half_px + 1, 2 * half_px + 1))
+    return Match(True, "", p[:2].copy(), k * s0sq * Q[:2, :2], affine=p[2:6].reshape(2, 2).copy(),
                  gain=float(p[7]), offset=float(p[6]), sigma0=float(np.sqrt(s0sq)), iterations=it,
                  ncc_final=ncc_final, shift_px=float(np.linalg.norm(p[:2] - start_px)))
+
+
+def correlation_factor(resid, max_lag=3):
+    """Variance inflation of a least-squares estimate for spatially correlated residuals.
+
+    Gruen's σ0² N⁻¹ assumes independent pixels; residuals correlated over a few pixels (blur,
+    texture the model does not carry) leave fewer independent observations. The factor is the
+    sum of the residuals' normalised autocorrelation over lags |du|, |dv| ≤ ``max_lag`` (the
+    effective correlation area in pixels), at least 1: for white residuals it is ≈ 1.
+    """
+    r = resid - resid.mean()
+    var = float((r * r).mean())
+    if var <= 0:
+        return 1.0
+    n = r.shape[0]
+    tot = 0.0
+    for dv in range(-max_lag, max_lag + 1):
+        for du in range(-max_lag, max_lag + 1):
+            a = r[max(0, dv):n + min(0, dv), max(0, du):n + min(0, du)]
+            b = r[max(0, -dv):n + min(0, -dv), max(0, -du):n + min(0, -du)]
+            tot += float((a * b).mean()) / var
+    return max(1.0, tot)
 
 
 def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, min_ncc=0.6,

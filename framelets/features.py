@@ -1,0 +1,137 @@
+"""Feature selection on framelet scans: point-like, sharp, well-textured, spread as Jones spread them.
+
+Jones (1969, "Feature selection and size") picked on each photograph features small enough to be
+points (≤ 25 m on the Moon) and sharp enough to be pointed quickly, about 15 new ones per
+photograph, more of them near the line down the framelet of the 44th sawtooth (b ≈ 0, where the
+optical distortion is least). Here:
+
+* **where** (:func:`framelet_region`, :func:`selection_mask`): inside the format less a margin
+  (never on the sawteeth or the edge data), the whole matching window inside the framelet's own
+  scan line (never across a seam into the overlap or the dark margin; a framelet that is not
+  usable is never offered), no shadow (dark pixels) and no saturated pixel in the window;
+* **what** (:func:`candidates`): corners and blobs of the Shi–Tomasi detector
+  (``cv2.goodFeaturesToTrack``, a small block: point-like and sharp), each scored by the
+  smaller eigenvalue of the gradient structure tensor over the whole matching window
+  (``cv2.cornerMinEigenVal``) — the precision a least-squares match will have in its weakest
+  direction (Förstner's interest operator) — and by the window's local contrast (σ of its gray
+  levels);
+* **how many and where on the photograph** (:func:`choose`): the best-scored candidates taken
+  greedily with a minimum separation from each other and from the features already carried onto
+  the photograph, weighted by a Gaussian in b about the principal line.
+
+Everything works on pixel arrays and photo-mm arrays; nothing here knows the geometry of the
+orbit or the attitude.
+
+References
+----------
+Jones 1969, "Feature selection and size"; Shi & Tomasi 1994, "Good features to track" (CVPR);
+Förstner & Gülch 1987, "A fast operator for detection and precise location of distinct points".
+"""
+import cv2
+import numpy as np
+
+#: a window with more than this fraction of dark pixels is in a shadow
+MAX_DARK_FRACTION = 0.02
+
+
+def framelet_region(sol, film, shape, half_px, scale, format_margin_mm=1.0):
+    """Pixels of a framelet file where a feature's window lies wholly on this framelet's own film.
+
+    ``sol`` is the framelet's :class:`~framelets.photo.FrameletSolution`; the window of half side
+    ``half_px`` (+1 px) must stay within the framelet's scan line (b from its start to start +
+    scan length: not across a seam, not in the dark margin) and inside the format less
+    ``format_margin_mm`` (no sawtooth, no edge data). Returns a bool mask of the file's shape.
+    """
+    rows, cols = shape
+    P = sol.pixel_to_photo_affine()
+    px_mm = film.scan_pixel_mm / film.magnification / scale
+    d = (half_px + 1) * px_mm * 1.5          # the window's reach in b, with room for its rotation
+    fr = film.framelets()[sol.index]
+    V, U = np.mgrid[0:rows, 0:cols].astype(np.float32)
+    a = P[0, 0] * U + P[0, 1] * V + P[0, 2]
+    b = P[1, 0] * U + P[1, 1] * V + P[1, 2]
+    w, h = film.format_mm
+    return ((np.abs(a) <= w / 2 - format_margin_mm - d) & (np.abs(b) <= h / 2 - format_margin_mm - d)
+            & (b >= fr.b_start_mm + d) & (b <= fr.b_start_mm + film.scan_length_mm - d))
+
+
+def selection_mask(img, region, half_px, dark=0.12, bright=0.98):
+    """``region`` less the windows that hold a shadow (dark pixels) or a saturated pixel.
+
+    ``img`` is the scan as float in [0, 1]. A window is in shadow when more than
+    :data:`MAX_DARK_FRACTION` of its pixels are below ``dark``; saturated when any pixel reaches
+    ``bright``.
+    """
+    k = 2 * half_px + 1
+    dark_frac = cv2.boxFilter((img < dark).astype(np.float32), -1, (k, k), normalize=True,
+                              borderType=cv2.BORDER_REPLICATE)
+    sat = cv2.dilate((img >= bright).astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return region & (dark_frac <= MAX_DARK_FRACTION) & ~sat
+
+
+def local_contrast(img, half_px):
+    """σ of the gray levels over the window about every pixel (box filters of g and g²)."""
+    k = (2 * half_px + 1,) * 2
+    m = cv2.boxFilter(img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
+    m2 = cv2.boxFilter(img * img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
+    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+def candidates(img, mask, half_px, max_n=400, min_distance_px=None, block_px=None, smooth_px=0.0):
+    """Point-like, sharp, well-textured candidates in the ``mask`` of a scan.
+
+    Returns (uv_px (n, 2) integer pixels, cornerness (n,), contrast (n,)): Shi–Tomasi corners
+    (``cv2.goodFeaturesToTrack``, ``block_px`` block, default the window's half side) in the mask
+    of the scan smoothed by a Gaussian of ``smooth_px`` (the scale of the features sought: detail
+    finer than the ground's own, such as film grain, is not a feature); cornerness the smaller
+    eigenvalue of the structure tensor summed over the matching window (``cv2.cornerMinEigenVal``
+    with the window as block, so it scales as the inverse variance of a match's weakest
+    direction); contrast :func:`local_contrast`.
+    """
+    img = np.ascontiguousarray(img, np.float32)
+    if smooth_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), smooth_px)
+    if block_px is None:
+        block_px = half_px | 1
+    if min_distance_px is None:
+        min_distance_px = 2 * half_px
+    pts = cv2.goodFeaturesToTrack(img, maxCorners=max_n, qualityLevel=0.02, minDistance=float(min_distance_px),
+                                  mask=mask.astype(np.uint8), blockSize=block_px)
+    if pts is None:
+        return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
+    uv = np.round(pts.reshape(-1, 2)).astype(int)
+    k = 2 * half_px + 1
+    eig = cv2.cornerMinEigenVal(img, blockSize=k, ksize=3)
+    con = local_contrast(img, half_px)
+    ok = mask[uv[:, 1], uv[:, 0]]
+    uv = uv[ok]
+    return uv, eig[uv[:, 1], uv[:, 0]].astype(float), con[uv[:, 1], uv[:, 0]].astype(float)
+
+
+def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min_score=0.0):
+    """Pick ``n`` candidates spread as Jones spread his: denser near the principal line (b = 0).
+
+    Greedy: candidates in decreasing order of score × exp(−b² / 2σ_b²) (the score normalised by
+    its median), each taken when it is at least ``min_separation_mm`` from every one already taken
+    and from ``taken_ab_mm`` (features carried onto this photograph), and its score reaches
+    ``min_score``. Returns the indices taken.
+    """
+    ab = np.asarray(ab_mm, float).reshape(-1, 2)
+    score = np.asarray(score, float)
+    if len(ab) == 0 or n <= 0:
+        return np.zeros(0, int)
+    value = score / max(np.median(score), 1e-30) * np.exp(-0.5 * (ab[:, 1] / sigma_b_mm) ** 2)
+    order = np.argsort(-value)
+    taken = [] if taken_ab_mm is None else [np.asarray(taken_ab_mm, float).reshape(-1, 2)]
+    occupied = np.vstack(taken) if taken else np.zeros((0, 2))
+    out = []
+    for i in order:
+        if score[i] < min_score:
+            continue
+        if len(occupied) and np.min(np.hypot(*(occupied - ab[i]).T)) < min_separation_mm:
+            continue
+        out.append(i)
+        occupied = np.vstack([occupied, ab[i]])
+        if len(out) == n:
+            break
+    return np.array(out, int)

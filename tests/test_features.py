@@ -1,0 +1,83 @@
+"""Feature selection (framelets/features.py) on synthetic scans with known blobs, shadows and seams."""
+import numpy as np
+import pytest
+
+from framelets.features import candidates, choose, framelet_region, selection_mask
+from framelets.film import FilmFormat
+from framelets.photo import FrameletSolution
+from pipeline.camera import load_camera
+from pipeline.io import SAMPLES
+
+SCALE = 0.25
+
+
+@pytest.fixture(scope="module")
+def film():
+    return FilmFormat.from_camera(load_camera(SAMPLES / "cameras" / "lo-moderate-80mm.toml"))
+
+
+def _blobs(shape, centres, sigma=2.5, amp=0.3):
+    V, U = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
+    img = np.full(shape, 0.5)
+    for k, (u, v) in enumerate(centres):
+        img += (amp if k % 2 else -amp) * np.exp(-((U - u) ** 2 + (V - v) ** 2) / (2 * sigma ** 2))
+    return img.astype(np.float32)
+
+
+def test_candidates_find_the_blobs_and_avoid_shadow_and_saturation():
+    rng = np.random.default_rng(2)
+    shape = (200, 600)
+    centres = np.column_stack([rng.uniform(30, 570, 40), rng.uniform(30, 170, 40)])
+    img = _blobs(shape, centres) + rng.normal(0, 0.005, shape).astype(np.float32)
+    img[:, 400:480] = 0.02               # a shadow
+    img[20:60, 100:160] = 1.0            # saturated
+    region = np.ones(shape, bool)
+    region[:, 540:] = False              # a masked area (a seam, the edge data)
+    mask = selection_mask(img, region, 8)
+    uv, eig, con = candidates(img, mask, 8, max_n=100, min_distance_px=6)
+    assert len(uv) >= 10
+    assert np.all(mask[uv[:, 1], uv[:, 0]])
+    # no window of 17 px reaches the shadow, the saturated patch or the masked area
+    assert not np.any((uv[:, 0] > 400 - 9) & (uv[:, 0] < 480 + 9))
+    assert not np.any((uv[:, 0] > 100 - 9) & (uv[:, 0] < 160 + 9) & (uv[:, 1] < 60 + 9))
+    assert np.all(uv[:, 0] < 540)
+    # each candidate is near a blob (within the blob's σ and the window)
+    ok = [c for c in centres if not (400 - 12 < c[0] < 480 + 12) and c[0] < 530]
+    d = np.min(np.hypot(*(uv[:, None, :] - np.array(ok)[None]).transpose(2, 0, 1)), 1)
+    assert np.median(d) < 6
+    assert np.all(eig > 0) and np.all(con > 0)
+
+
+def test_choose_is_denser_near_the_principal_line_and_keeps_its_distance():
+    rng = np.random.default_rng(4)
+    ab = np.column_stack([rng.uniform(-26, 26, 4000), rng.uniform(-31, 31, 4000)])
+    score = rng.uniform(0.5, 1.5, 4000)
+    taken = np.array([[0.0, 0.0], [5.0, 5.0]])
+    idx = choose(ab, score, 200, sigma_b_mm=13.0, min_separation_mm=1.5, taken_ab_mm=taken)
+    assert len(idx) == 200
+    sel = ab[idx]
+    d = np.hypot(*(sel[:, None] - sel[None]).transpose(2, 0, 1)) + np.eye(len(sel)) * 1e9
+    assert d.min() >= 1.5
+    assert np.min(np.hypot(*(sel[:, None] - taken[None]).transpose(2, 0, 1))) >= 1.5
+    # denser near b = 0: the inner third of the format holds more than its share (1/3)
+    assert np.mean(np.abs(sel[:, 1]) < 31 / 3) > 0.45
+    assert len(choose(ab, score, 10, 13.0, 1.5, min_score=2.0)) == 0     # nothing good enough
+
+
+def test_framelet_region_stays_on_the_framelets_own_film(film):
+    fr = film.framelets()[12]
+    rows, cols = film.framelet_shape_px(SCALE)
+    px = film.scan_pixel_mm / film.magnification / SCALE
+    centre = np.array([(cols - 1) / 2, (rows - 1) / 2])
+    t_a = 0.5 * (film.sweep_a_mm[0] + film.sweep_a_mm[1])
+    t_b = fr.b_start_mm - film.margin_mm + px / 2 + centre[1] * px
+    sol = FrameletSolution(12, "framelet_13.png", +1, (rows, cols), np.array([px, 0.0, 0.0, t_a, t_b]), centre)
+    half = 10
+    reg = framelet_region(sol, film, (rows, cols), half, SCALE)
+    V, U = np.nonzero(reg)
+    a, b = sol.file_to_photo(np.column_stack([U, V]).astype(float)).T
+    reach = (half + 1) * px
+    assert b.min() >= fr.b_start_mm + reach and b.max() <= fr.b_start_mm + film.scan_length_mm - reach
+    assert np.abs(a).max() <= film.format_mm[0] / 2 - 1.0 - reach
+    # most of the scan line is offered: the seams and margins take only the window's reach
+    assert reg.any(axis=1).sum() > (film.scan_length_mm - 2 * 1.5 * reach) / px - 3
