@@ -124,10 +124,10 @@ def test_unconstrained_datum_is_diagnosed(block):
 
 
 def test_singular_system_is_diagnosed(block):
-    """A datum of priors on one exposure only leaves a rotation and scale free: a clear message."""
+    """A datum of priors on one exposure only leaves the scale free: a clear message."""
     b = _noisy(block, np.random.default_rng(16), perturb=False)
     w = np.zeros((b.n_photos, 6, 6))
-    w[0] = np.eye(6) * 1e6
+    w[0] = np.eye(6) * 1e12                    # σ 1 µrad, 1 mm: position and attitude fixed, scale free
     b.exterior_prior = Prior(b.exterior.copy(), w)
     with pytest.raises(SolutionError, match="singular") as e:
         adjust(b, Options(datum="none"))

@@ -3,8 +3,11 @@
 The system is first scaled to a unit diagonal (Jacobi), which makes the pivots comparable across
 parameters of different units (k₃ multiplies r⁶ ≈ 10⁹ mm⁶) and makes "pivot / diagonal" the
 fraction of a parameter's information not explained by the parameters eliminated before it.
-A pivot that is not positive, or smaller than ``tiny`` (default 1e-13 of the diagonal), is a
-singular system: :class:`Singular` is raised with the index of the parameter where it failed.
+A pivot that is not positive, or smaller than ``tiny``, is a singular system: :class:`Singular`
+is raised with the index of the parameter where it failed. The default 1e-8 of the diagonal (the
+parameter keeps less than 1e-8 of its information, its σ inflated 10⁴ times) lies between the
+pivots an exactly singular reduced system shows after rounding (about 1e-9) and those of the
+weakest real design here (Apollo 14 at one κ: 3e-7).
 
 The sparse path uses CHOLMOD (SuiteSparse, through scikit-sparse) with its fill-reducing ordering;
 where scikit-sparse is not installed the sparse system is factored densely (a warning in the log).
@@ -28,7 +31,7 @@ except ImportError:          # pragma: no cover - exercised only where scikit-sp
     CholmodNotPositiveDefiniteError = None
 
 #: the reduced system is factored densely up to this order, sparsely (CHOLMOD) beyond
-DENSE_MAX = 1500
+DENSE_MAX = 400
 
 
 class Singular(Exception):
@@ -46,7 +49,7 @@ def have_cholmod():
 class Factor:
     """A factored, Jacobi-scaled symmetric positive-definite matrix; :meth:`solve` solves the original."""
 
-    def __init__(self, S, tiny=1e-13):
+    def __init__(self, S, tiny=1e-8):
         self.sparse = sp.issparse(S)
         d = S.diagonal() if self.sparse else np.diag(S).copy()
         bad = np.flatnonzero(~(d > 0))

@@ -56,18 +56,54 @@ def inv3(V):
 
 @dataclass
 class Structure:
-    """Index arrays that depend only on which point is read on which photograph (kept over iterations)."""
+    """Index arrays that depend only on which point is read on which photograph (kept over iterations).
+
+    ``by_photo`` and ``by_point`` are sparse 0/1 matrices (groups × readings): a segment sum over
+    the readings of each photograph or point is one sparse product with them.
+    """
 
     order: np.ndarray       # readings sorted by photograph (for the block-sparse N_cp)
     indptr: np.ndarray      # BSR row pointer over photographs
     n_photos: int
     n_points: int
+    by_photo: object = None
+    by_point: object = None
 
     @classmethod
     def of(cls, photo, point, n_photos, n_points):
         order = np.lexsort((point, photo))
         counts = np.bincount(photo, minlength=n_photos)
-        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points)
+        n = photo.size
+        ones = np.ones(n)
+        by_photo = sp.csr_matrix((ones, (photo, np.arange(n))), shape=(n_photos, n))
+        by_point = sp.csr_matrix((ones, (point, np.arange(n))), shape=(n_points, n))
+        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points, by_photo, by_point)
+
+
+def group_sum(G, values):
+    """Σ of ``values`` (n_obs, …) by the 0/1 group matrix ``G`` (groups × n_obs) → (groups, …)."""
+    flat = values.reshape(values.shape[0], -1)
+    return np.asarray(G @ flat).reshape((G.shape[0],) + values.shape[1:])
+
+
+def atb(A, B):
+    """Per-reading AᵀB for A (n, 2, p), B (n, 2, q) → (n, p, q), by broadcasting (no small matmuls)."""
+    return A[:, 0, :, None] * B[:, 0, None, :] + A[:, 1, :, None] * B[:, 1, None, :]
+
+
+def ab3(A, B):
+    """Per-item A B for A (n, p, 3), B (n, 3, q) → (n, p, q), by broadcasting."""
+    return A[:, :, 0, None] * B[:, None, 0, :] + A[:, :, 1, None] * B[:, None, 1, :] + A[:, :, 2, None] * B[:, None, 2, :]
+
+
+def abt3(A, B):
+    """Per-item A Bᵀ for A (n, p, 3), B (n, q, 3) → (n, p, q), by broadcasting."""
+    return A[:, :, None, 0] * B[:, None, :, 0] + A[:, :, None, 1] * B[:, None, :, 1] + A[:, :, None, 2] * B[:, None, :, 2]
+
+
+def matvec3(A, v):
+    """Per-item A v for A (n, p, 3), v (n, 3) → (n, p)."""
+    return A[:, :, 0] * v[:, None, 0] + A[:, :, 1] * v[:, None, 1] + A[:, :, 2] * v[:, None, 2]
 
 
 @dataclass
@@ -88,8 +124,11 @@ class Reduced:
         """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c) for a camera correction dc (8 + 6m,) → (n_points, 3)."""
         di, de = dc[:8], dc[8:].reshape(-1, 6)
         t = self.bp - np.einsum("pka,k->pa", self.Wi, di)
-        t -= segment_sum(self.point, np.einsum("nka,nk->na", self.We, de[self.photo]), self.Vinv.shape[0])
-        return np.einsum("pab,pb->pa", self.Vinv, t)
+        dp = de[self.photo]
+        t -= segment_sum(self.point, self.We[:, 0] * dp[:, 0, None] + self.We[:, 1] * dp[:, 1, None]
+                         + self.We[:, 2] * dp[:, 2, None] + self.We[:, 3] * dp[:, 3, None]
+                         + self.We[:, 4] * dp[:, 4, None] + self.We[:, 5] * dp[:, 5, None], self.Vinv.shape[0])
+        return matvec3(self.Vinv, t)
 
     def point_covariance(self, solve, points):
         """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ (3 right-hand sides each)."""
@@ -126,17 +165,24 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         Return S as a dense array (small blocks) or as a sparse CSC matrix.
     """
     m, n = structure.n_photos, structure.n_points
-    # per-reading products JᵀJ and −JᵀF (batched matmul; tensordot for the sums over all readings)
-    JiT, JeT, JpT = Ji.transpose(0, 2, 1), Je.transpose(0, 2, 1), Jp.transpose(0, 2, 1)
-    Fc = F[:, :, None]
+    # per-reading products JᵀJ and −JᵀF (broadcast products; group sums by sparse 0/1 matrices)
+    Gj, Gp_ = structure.by_photo, structure.by_point
     C = np.tensordot(Ji, Ji, axes=([0, 1], [0, 1])) + priors["C0"]
     gi = -np.tensordot(Ji, F, axes=([0, 1], [0, 1])) + priors["g0"]
-    U = segment_sum(photo, JeT @ Je, m) + priors["U0"]
-    ge = segment_sum(photo, -(JeT @ Fc)[:, :, 0], m) + priors["ge"]
-    V = segment_sum(point, JpT @ Jp, n) + priors["V0"]
-    gp = segment_sum(point, -(JpT @ Fc)[:, :, 0], n) + priors["gp"]
-    We = JeT @ Jp                                                            # exposure × point
-    Wi = segment_sum(point, JiT @ Jp, n)                                     # inner × point
+    Jpe = np.concatenate([Je, Jp], 2)                                        # (n, 2, 9)
+    PE = atb(Jpe, np.concatenate([Jpe, F[:, :, None]], 2))                   # (n, 9, 10)
+    sums_photo = group_sum(Gj, np.concatenate([PE[:, :6, :6].reshape(-1, 36), PE[:, :6, 9],
+                                               atb(Ji, Je).reshape(-1, 48)], 1))
+    U = sums_photo[:, :36].reshape(m, 6, 6) + priors["U0"]
+    ge = -sums_photo[:, 36:42] + priors["ge"]
+    H = sums_photo[:, 42:].reshape(m, 8, 6)
+    Wi_o = atb(Ji, Jp)                                                       # (n, 8, 3)
+    sums_point = group_sum(Gp_, np.concatenate([PE[:, 6:9, 6:9].reshape(-1, 9), PE[:, 6:9, 9],
+                                                Wi_o.reshape(-1, 24)], 1))
+    V = sums_point[:, :9].reshape(n, 3, 3) + priors["V0"]
+    gp = -sums_point[:, 9:12] + priors["gp"]
+    Wi = sums_point[:, 12:].reshape(n, 8, 3)                                 # inner × point
+    We = PE[:, :6, 6:9]                                                      # exposure × point, (n, 6, 3)
     diag_full = np.r_[np.diag(C), np.einsum("jii->ji", U).ravel()]
     if lam:
         f = 1.0 + lam
@@ -148,12 +194,12 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         V = V.copy()
         V[:, idx, idx] *= f
     Vinv = inv3(V)
-    Zi = Wi @ Vinv                                                           # N_ip V⁻¹
-    Ye = We @ Vinv[point]                                                    # N_ep V⁻¹ per reading
+    Zi = ab3(Wi, Vinv)                                                       # N_ip V⁻¹
+    Ye = ab3(We, Vinv[point])                                                # N_ep V⁻¹ per reading
     S_ii = C - np.tensordot(Zi, Wi, axes=([0, 2], [0, 2]))
-    S_ie = segment_sum(photo, JiT @ Je - Zi[point] @ We.transpose(0, 2, 1), m)   # (m, 8, 6)
+    S_ie = H - group_sum(Gj, abt3(Zi[point], We))                            # (m, 8, 6)
     r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
-    r_e = ge - segment_sum(photo, (Ye @ gp[point][:, :, None])[:, :, 0], m)
+    r_e = ge - group_sum(Gj, matvec3(Ye, gp[point]))
     o = structure.order
     Yb = sp.bsr_matrix((Ye[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
     Wb = sp.bsr_matrix((We[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
