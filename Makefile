@@ -7,9 +7,11 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
+	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
+	@test -f /usr/include/suitesparse/cholmod.h || (apt-get update && apt-get install -y libsuitesparse-dev)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
@@ -73,3 +75,11 @@ accuracy: $(STAMP)
 
 clean:
 	rm -rf $(OUT)
+
+## make bench-bundle: our self-calibrating bundle adjustment against pycolmap's (Ceres) on one synthetic
+## block of 1000 photographs and 100 000 points (same data, model, start and stopping rule), and our
+## scaling from 100 to 10 000 photographs; written to out/bench/bundle*.json
+bench-bundle: $(STAMP)
+	$(BIN)/pip install --quiet -e '.[bench]'
+	$(BIN)/python bench/bench_bundle.py --photos 1000 --points 100000 --json $(OUT)/bench/bundle.json
+	$(BIN)/python bench/bench_bundle.py --scaling 100 1000 10000 --json $(OUT)/bench/bundle_scaling.json
