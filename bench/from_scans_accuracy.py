@@ -2,7 +2,8 @@
 
 For a simulated site whose scans are rendered (``lunarshape render SITE_DIR``), reduce the site twice
 — from its simulated measurements (the spine's measurement level) and from the scans through the
-film reduction (:func:`pipeline.fromscans.measure_from_scans`) — and compare both with the truth:
+film reduction with the features at their true pixels plus pointing noise
+(:func:`pipeline.fromscans.readings_from_truth`; the measuring itself: bench/measure_accuracy.py) — and compare both with the truth:
 angle errors and their z, site-mean radius error, per-feature RMS, χ²/n.
 
     python bench/from_scans_accuracy.py SITE_DIR [--scale 1.0] [--out DIR] [--json FILE]
@@ -21,7 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.fromscans import POINTING_M, measure_from_scans  # noqa: E402
+from pipeline.fromscans import POINTING_M, readings_from_truth  # noqa: E402
 from pipeline.io import write_json  # noqa: E402
 from pipeline.reduce import ReduceOptions, reduce_site  # noqa: E402
 from site_accuracy import evaluate  # noqa: E402
@@ -40,14 +41,14 @@ def main():
     out = Path(a.out) if a.out else site_dir.parent / f"{site_dir.name}-from-scans"
     truth = json.loads((site_dir / "truth.json").read_text())
     cache = {}
-    fs_dir, problems = measure_from_scans(site_dir, out, a.scale, pointing_m=a.pointing_m, reductions=cache)
+    fs_dir, problems = readings_from_truth(site_dir, out, a.scale, pointing_m=a.pointing_m, reductions=cache)
     opts = ReduceOptions(charts=False, progress=False)
     doc = {"measurement level": evaluate(reduce_site(site_dir, opts), truth),
            "from scans": evaluate(reduce_site(fs_dir, opts), truth), "film problems": len(problems)}
     if a.draws:
         z = []
         for seed in range(10, 10 + a.draws):
-            d, _ = measure_from_scans(site_dir, out.parent / f"{out.name}-draw", a.scale, seed=seed,
+            d, _ = readings_from_truth(site_dir, out.parent / f"{out.name}-draw", a.scale, seed=seed,
                                       pointing_m=a.pointing_m, progress=False, reductions=cache)
             r = evaluate(reduce_site(d, opts), truth)
             z.append([v["z"] for v in r["angles"].values()] + [r["mean_error_m"] / r["sigma_site_mean_m"]])

@@ -9,8 +9,8 @@ optical distortion is least). Here:
   (never on the sawteeth or the edge data), the whole matching window inside the framelet's own
   scan line (never across a seam into the overlap or the dark margin; a framelet that is not
   usable is never offered), no shadow (dark pixels) and no saturated pixel in the window;
-* **what** (:func:`candidates`): corners and blobs of the Shi–Tomasi detector
-  (``cv2.goodFeaturesToTrack``, a small block: point-like and sharp), each scored by the
+* **what** (:func:`candidates`): blobs — extrema of a difference of Gaussians at the scale of
+  the smallest ground detail the photographs share (small craters), each scored by the
   smaller eigenvalue of the gradient structure tensor over the whole matching window
   (``cv2.cornerMinEigenVal``) — the precision a least-squares match will have in its weakest
   direction (Förstner's interest operator) — and by the window's local contrast (σ of its gray
@@ -24,8 +24,8 @@ orbit or the attitude.
 
 References
 ----------
-Jones 1969, "Feature selection and size"; Shi & Tomasi 1994, "Good features to track" (CVPR);
-Förstner & Gülch 1987, "A fast operator for detection and precise location of distinct points".
+Jones 1969, "Feature selection and size"; Lowe 2004 (difference-of-Gaussians blobs);
+Shi & Tomasi 1994, "Good features to track" (the smaller eigenvalue); Förstner & Gülch 1987, "A fast operator for detection and precise location of distinct points".
 """
 import cv2
 import numpy as np
@@ -47,12 +47,23 @@ def framelet_region(sol, film, shape, half_px, scale, format_margin_mm=1.0):
     px_mm = film.scan_pixel_mm / film.magnification / scale
     d = (half_px + 1) * px_mm * 1.5          # the window's reach in b, with room for its rotation
     fr = film.framelets()[sol.index]
-    V, U = np.mgrid[0:rows, 0:cols].astype(np.float32)
-    a = P[0, 0] * U + P[0, 1] * V + P[0, 2]
-    b = P[1, 0] * U + P[1, 1] * V + P[1, 2]
     w, h = film.format_mm
-    return ((np.abs(a) <= w / 2 - format_margin_mm - d) & (np.abs(b) <= h / 2 - format_margin_mm - d)
-            & (b >= fr.b_start_mm + d) & (b <= fr.b_start_mm + film.scan_length_mm - d))
+    a_lim = w / 2 - format_margin_mm - d
+    b_lo = max(-h / 2 + format_margin_mm + d, fr.b_start_mm + d)
+    b_hi = min(h / 2 - format_margin_mm - d, fr.b_start_mm + film.scan_length_mm - d)
+    mask = np.zeros(shape, np.uint8)
+    if b_hi > b_lo and a_lim > 0:
+        # the allowed rectangle of (a, b) is a parallelogram of pixels (the transform is affine)
+        corners = np.array([[-a_lim, b_lo], [a_lim, b_lo], [a_lim, b_hi], [-a_lim, b_hi]])
+        uv = np.linalg.solve(P[:, :2], (corners - P[:, 2]).T).T
+        cv2.fillConvexPoly(mask, np.round(uv * 16).astype(np.int32), 1, shift=4)
+        # fillConvexPoly rounds at the border: keep only pixels whose centre is inside
+        V, U = np.nonzero(mask)
+        a = P[0, 0] * U + P[0, 1] * V + P[0, 2]
+        b = P[1, 0] * U + P[1, 1] * V + P[1, 2]
+        out = (np.abs(a) <= a_lim) & (b >= b_lo) & (b <= b_hi)
+        mask[V[~out], U[~out]] = 0
+    return mask.astype(bool)
 
 
 def selection_mask(img, region, half_px, dark=0.12, bright=0.98):
@@ -77,35 +88,42 @@ def local_contrast(img, half_px):
     return np.sqrt(np.maximum(m2 - m * m, 0.0))
 
 
-def candidates(img, mask, half_px, max_n=400, min_distance_px=None, block_px=None, smooth_px=0.0):
+def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0):
     """Point-like, sharp, well-textured candidates in the ``mask`` of a scan.
 
-    Returns (uv_px (n, 2) integer pixels, cornerness (n,), contrast (n,)): Shi–Tomasi corners
-    (``cv2.goodFeaturesToTrack``, ``block_px`` block, default the window's half side) in the mask
-    of the scan smoothed by a Gaussian of ``smooth_px`` (the scale of the features sought: detail
-    finer than the ground's own, such as film grain, is not a feature); cornerness the smaller
-    eigenvalue of the structure tensor summed over the matching window (``cv2.cornerMinEigenVal``
-    with the window as block, so it scales as the inverse variance of a match's weakest
-    direction); contrast :func:`local_contrast`.
+    Point-like: extrema of the difference of Gaussians at ``blob_px`` (σ) and 1.6 × that (blobs
+    such as small fresh craters, bright or dark), found on the half-resolution scan
+    (``cv2.pyrDown``) as maxima of a ``cv2.dilate`` neighbourhood; finer detail
+    than the ground's own is not a feature. Returns (uv_px (n, 2) integer pixels, cornerness (n,),
+    contrast (n,)): cornerness the smaller eigenvalue of the structure tensor summed over the
+    matching window (``cv2.cornerMinEigenVal`` with the window as block, so it scales as the
+    inverse variance of a match's weakest direction), contrast :func:`local_contrast`.
     """
     img = np.ascontiguousarray(img, np.float32)
-    if smooth_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), smooth_px)
-    if block_px is None:
-        block_px = half_px | 1
     if min_distance_px is None:
         min_distance_px = 2 * half_px
-    pts = cv2.goodFeaturesToTrack(img, maxCorners=max_n, qualityLevel=0.02, minDistance=float(min_distance_px),
-                                  mask=mask.astype(np.uint8), blockSize=block_px)
-    if pts is None:
+    # at half resolution: the blobs are several pixels wide, and it is 4× less work
+    small = cv2.pyrDown(img)
+    m_small = cv2.resize(mask.astype(np.uint8), (small.shape[1], small.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+    s = blob_px / 2
+    g1 = cv2.GaussianBlur(small, (0, 0), s)
+    dog = np.abs(g1 - cv2.GaussianBlur(small, (0, 0), 1.6 * s))
+    # a blob's |DoG| has a weaker ring of the other sign about 2σ out: the neighbourhood of a
+    # maximum reaches beyond it (and the minimum distance asked)
+    k = max(int(min_distance_px // 2) | 1, 2 * int(np.ceil(2 * s)) + 1)
+    # and stands out of the texture: three times the median response over the offered area
+    floor = 3.0 * float(np.median(dog[m_small])) if m_small.any() else 0.0
+    peak = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & m_small & (dog > max(floor, 0.0))
+    vs, us = np.nonzero(peak)
+    if len(vs) == 0:
         return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
-    uv = np.round(pts.reshape(-1, 2)).astype(int)
-    k = 2 * half_px + 1
-    eig = cv2.cornerMinEigenVal(img, blockSize=k, ksize=3)
-    con = local_contrast(img, half_px)
-    ok = mask[uv[:, 1], uv[:, 0]]
-    uv = uv[ok]
-    return uv, eig[uv[:, 1], uv[:, 0]].astype(float), con[uv[:, 1], uv[:, 0]].astype(float)
+    order = np.argsort(-dog[vs, us])[:max_n]
+    uv = np.stack([us[order], vs[order]], 1) * 2
+    uv = uv[mask[uv[:, 1], uv[:, 0]]]
+    hb = half_px // 2 * 2 + 1
+    eig = cv2.cornerMinEigenVal(g1, blockSize=hb, ksize=3)
+    con = local_contrast(small, half_px // 2)
+    return uv.astype(int), eig[uv[:, 1] // 2, uv[:, 0] // 2].astype(float), con[uv[:, 1] // 2, uv[:, 0] // 2].astype(float)
 
 
 def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min_score=0.0):

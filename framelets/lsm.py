@@ -66,16 +66,16 @@ def window_offsets(half_px):
 def ncc_search(template, image, centre_px, radius_px, lobe_px=None):
     """Best position of ``template`` in ``image`` within ``radius_px`` of ``centre_px`` by NCC.
 
-    ``template`` is (2h+1)² in the search image's pixel geometry, its centre the point sought.
-    Returns (uv_px (2,), peak, second) with sub-pixel refinement by a parabola through the peak and
+    ``template`` is (2h+1)² in the search image's pixel geometry, its centre the point sought;
+    ``radius_px`` a number or (radius along u, radius along v). Returns (uv_px (2,), peak, second) with sub-pixel refinement by a parabola through the peak and
     its neighbours; ``second`` is the best correlation outside the peak's lobe (``lobe_px``,
     default max(3, h/2) px from the peak: a smooth texture has a broad peak). Returns None when
     the search window leaves the image.
     """
     h = template.shape[0] // 2
     cu, cv = int(round(centre_px[0])), int(round(centre_px[1]))
-    r = int(np.ceil(radius_px))
-    u0, u1, v0, v1 = cu - r - h, cu + r + h + 1, cv - r - h, cv + r + h + 1
+    ru, rv = (int(np.ceil(x)) for x in np.broadcast_to(np.asarray(radius_px, float), 2))
+    u0, u1, v0, v1 = cu - ru - h, cu + ru + h + 1, cv - rv - h, cv + rv + h + 1
     if u0 < 0 or v0 < 0 or u1 > image.shape[1] or v1 > image.shape[0]:
         return None
     res = cv2.matchTemplate(np.ascontiguousarray(image[v0:v1, u0:u1], np.float32),
@@ -260,15 +260,41 @@ def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, mi
 
     Refused (``ok`` False, with ``reason``): the search leaves the scan, the correlation peak is
     below ``min_ncc``, a second peak reaches ``max_ambiguity`` of the first (a repeated pattern),
-    or the least-squares matching fails (see :func:`lsm`).
+    or the least-squares matching fails (see :func:`lsm`). ``search_px`` is a radius or (u, v) radii.
     """
-    tpl = predicted_template(ref_image, ref_px, affine, half_px)
-    if not np.all(np.isfinite(tpl)):
-        return Match(False, "window leaves the reference scan")
-    found = ncc_search(tpl, image, predicted_px, search_px)
-    if found is None:
-        return Match(False, "search area leaves the scan")
-    uv, peak, second = found
+    return match_any(ref_image, ref_px, [(image, predicted_px, affine, search_px)], half_px, min_ncc,
+                     max_ambiguity)[1]
+
+
+def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0.9):
+    """:func:`match` over several search areas (e.g. two framelets either side of a seam, each
+    clamped to where the window lies whole): the best correlation peak wins, the second peak is
+    the best of all the others. ``searches``: (image, predicted_px, affine, search_px) tuples.
+    Returns (index of the search area used or −1, Match)."""
+    best, seconds = None, []
+    for k, (image, predicted_px, affine, search_px) in enumerate(searches):
+        tpl = predicted_template(ref_image, ref_px, affine, half_px)
+        if not np.all(np.isfinite(tpl)):
+            return -1, Match(False, "window leaves the reference scan")
+        found = ncc_search(tpl, image, predicted_px, search_px)
+        if found is None:
+            continue
+        if best is None or found[1] > best[1][1]:
+            if best is not None:
+                seconds.append(best[1][1])
+            best = (k, found)
+        else:
+            seconds.append(found[1])
+        seconds.append(found[2])
+    if best is None:
+        return -1, Match(False, "search area leaves the scan")
+    k, (uv, peak, _) = best
+    image, _, affine, _ = searches[k]
+    second = max(seconds) if seconds else -1.0
+    return k, _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity)
+
+
+def _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity):
     if peak < min_ncc:
         return Match(False, f"correlation {peak:.2f} below {min_ncc:g}", ncc=peak, ncc_second=second)
     if second > max_ambiguity * peak:

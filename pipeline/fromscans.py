@@ -1,15 +1,17 @@
 """Photographic coordinates from scans: the chain scans → film reduction → measurements.csv.
 
-Until automatic feature measuring exists, each feature's reading is its true pixel on the framelet
-(from the renderer's truth) plus pointing noise of 4 m at lunar scale; everything else — the
-framelets' transforms from their gray scales, sawteeth, format edges and overlaps — comes from the
-film reduction of the rendered scans. Each reading's σ is the pointing noise with the film
-reduction's error added (its marginal σ); ``film_covariance.npz`` carries the film part in full,
-correlated within each photograph (:mod:`pipeline.filmcov`).
+:func:`measure_from_scans` (``lunarshape run SITE --from-scans``) measures the scans themselves
+(:func:`pipeline.measure.measure_site`): features found, carried and read by image matching, the
+framelets' transforms from the film reduction. It reads no truth file.
 
-No reading is taken from a framelet the film reduction did not reduce (missing, refused) or
-flagged unusable (its transform not determined by marks): each feature that could only have been
-read there is reported in the returned problems (and ``film_reduction.json``) with the reason.
+:func:`readings_from_truth` is the benchmark's reference chain (``bench/from_scans_accuracy.py``),
+*not* a measurement: each feature's reading is its true pixel on the framelet (from the renderer's
+``scan_truth.json``) plus pointing noise of 4 m at lunar scale, everything else from the film
+reduction of the rendered scans. Each reading's σ is the pointing noise with the film reduction's
+error added (its marginal σ); ``film_covariance.npz`` carries the film part in full, correlated
+within each photograph (:mod:`pipeline.filmcov`). No reading is taken from a framelet the film
+reduction did not reduce or flagged unusable: each feature that could only have been read there is
+reported in the returned problems (and ``film_reduction.json``) with the reason.
 """
 import json
 import shutil
@@ -23,9 +25,23 @@ from .io import MEASUREMENT_COLUMNS, quiet, read_site, write_csv, write_json
 POINTING_M = 4.0
 
 
-def measure_from_scans(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True, reductions=None):
-    """Write a site directory whose ``measurements.csv`` is read through the film reduction.
+def measure_from_scans(site_dir, out_dir, scale, seed=1, progress=True, reductions=None, options=None):
+    """Measure the scans of a site (no truth read): a site directory ready for ``reduce``.
 
+    ``seed`` is accepted for the command line's sake and unused: the measuring is deterministic.
+    ``reductions`` (photo id → :class:`framelets.photo.PhotoReduction`) reuses film reductions
+    already done and keeps the new ones. Returns (out_dir, problems).
+    """
+    from .measure import MeasureOptions, measure_site
+    opt = options or MeasureOptions(progress=progress)
+    out, problems, _ = measure_site(site_dir, out_dir, scale, opt, reductions=reductions)
+    return out, problems
+
+
+def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True, reductions=None):
+    """The benchmark's reference: true feature pixels + pointing noise through the film reduction.
+
+    Reads ``truth.json`` and every ``scan_truth.json`` — for benchmarks only, never a measurement.
     ``reductions`` (a dict, photo id → :class:`framelets.photo.PhotoReduction`) keeps the film
     reductions for another call — a Monte Carlo over the pointing noise reduces the film once.
     """

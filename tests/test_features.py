@@ -34,12 +34,12 @@ def test_candidates_find_the_blobs_and_avoid_shadow_and_saturation():
     region = np.ones(shape, bool)
     region[:, 540:] = False              # a masked area (a seam, the edge data)
     mask = selection_mask(img, region, 8)
-    uv, eig, con = candidates(img, mask, 8, max_n=100, min_distance_px=6)
+    uv, eig, con = candidates(img, mask, 8, max_n=100, min_distance_px=6, blob_px=2.5)
     assert len(uv) >= 10
     assert np.all(mask[uv[:, 1], uv[:, 0]])
     # no window of 17 px reaches the shadow, the saturated patch or the masked area
-    assert not np.any((uv[:, 0] > 400 - 9) & (uv[:, 0] < 480 + 9))
-    assert not np.any((uv[:, 0] > 100 - 9) & (uv[:, 0] < 160 + 9) & (uv[:, 1] < 60 + 9))
+    assert not np.any((uv[:, 0] > 400 - 9) & (uv[:, 0] < 479 + 9))   # shadow: columns 400–479
+    assert not np.any((uv[:, 0] > 100 - 9) & (uv[:, 0] < 159 + 9) & (uv[:, 1] > 20 - 9) & (uv[:, 1] < 59 + 9))   # saturated: rows 20–59
     assert np.all(uv[:, 0] < 540)
     # each candidate is near a blob (within the blob's σ and the window)
     ok = [c for c in centres if not (400 - 12 < c[0] < 480 + 12) and c[0] < 530]

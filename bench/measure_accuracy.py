@@ -1,0 +1,183 @@
+"""The measuring on scans (``lunarshape measure``) against the renderer's truth.
+
+    python bench/measure_accuracy.py SITE_DIR MEASURED_DIR [--json FILE] [--no-reduce] [--blunders]
+
+SITE_DIR is the rendered site (``truth.json``, ``scans/<photo>/scan_truth.json``), MEASURED_DIR the
+output of ``lunarshape measure`` (``measurements.csv``, ``matching.csv``). The truth of an
+automatically chosen feature: the ground point where the ray through its pixel on its reference
+photograph (through the *true* framelet transform, true state and attitude) meets the true terrain
+(LDEM_4 + the site's crater field, :func:`pipeline.terrain.intersect_rays`), projected into every
+other photograph with the true states and attitude, lens distortion applied. Reported:
+
+* features, readings, against the site's Jones Table I count (``samples/sites/<site>.toml``);
+* the readings' errors against their σ: fraction within 3σ (each coordinate, and 2-D:
+  |e|² / σ² ≤ χ²₂(99.73 %) = 11.83), χ²/n; pointing RMS at lunar scale (m);
+* the reduction of MEASURED_DIR (``reduce_site``): swing, tilt errors and z, the mean radius
+  against the truth surface at the measured features;
+* ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
+  direction, screened again with the reduced attitude (:func:`pipeline.measure.screen`): the
+  fraction of the displaced rejected and of the clean kept.
+"""
+import argparse
+import csv
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from pipeline.camera import project, rotation  # noqa: E402
+from pipeline.frames import moon_stabilized_matrix  # noqa: E402
+from pipeline.io import SAMPLES, read_site, read_states, write_json  # noqa: E402
+from pipeline.terrain import CraterField, intersect_rays  # noqa: E402
+
+CHI2_2_9973 = 11.829
+
+
+def _csv(path):
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def true_readings(site_dir, measured_dir):
+    """Per reading of measurements.csv: measured (a, b), σ, true (a, b), range (km), is-reference."""
+    site_dir, measured_dir = Path(site_dir), Path(measured_dir)
+    site = read_site(site_dir)
+    truth = json.loads((site_dir / "truth.json").read_text())
+    cam = site.camera
+    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
+    craters = CraterField.generate(**truth["craters"])
+    seq = {p: s for s, ps in site.sequences.items() for p in ps}
+    rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
+    station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}
+    st_cache = {}
+
+    def scan_truth(p):
+        if p not in st_cache:
+            st_cache[p] = json.loads((site_dir / "scans" / p / "scan_truth.json").read_text())
+        return st_cache[p]
+
+    refs = {r["feature_id"]: r for r in _csv(measured_dir / "matching.csv") if r["status"] == "reference"}
+    X = {}
+    for fid, r in refs.items():
+        fr = scan_truth(r["photo_id"])["framelets"][int(r["framelet"]) - 1]
+        T = np.array(fr["pixel_to_photo"])
+        a, b = T @ [float(r["u_px"]), float(r["v_px"]), 1.0]
+        ai, bi = cam.distortion.undistort(a, b)
+        d = (np.array([ai, bi, -cam.focal_mm]) @ rot[r["photo_id"]].T) @ M
+        X[fid] = intersect_rays(station[r["photo_id"]][None], d[None], craters)[0][0]
+    out = []
+    for r in _csv(measured_dir / "measurements.csv"):
+        fid, p = r["feature_id"], r["photo_id"]
+        rho = (X[fid] - station[p]) @ M.T
+        a, b = project(rho, rot[p], cam.focal_mm)
+        a, b = cam.distortion.distort(a, b)
+        out.append((fid, p, float(r["a_mm"]), float(r["b_mm"]), float(r["sigma_mm"]), float(a), float(b),
+                    float(np.linalg.norm(rho)), refs[fid]["photo_id"] == p))
+    return out, X, truth
+
+
+def reading_stats(rows, focal_mm):
+    e = np.array([[r[2] - r[5], r[3] - r[6]] for r in rows])
+    s = np.array([r[4] for r in rows])
+    rng = np.array([r[7] for r in rows])
+    ref = np.array([r[8] for r in rows])
+    m_per_mm = rng / focal_mm * 1e3
+    out = {}
+    for name, sel in (("all", np.ones(len(rows), bool)), ("matched", ~ref), ("reference", ref)):
+        if not sel.any():
+            continue
+        es, ss = e[sel], s[sel]
+        z2 = (es ** 2).sum(1) / ss ** 2
+        out[name] = {"n": int(sel.sum()),
+                     "within_3sigma_each": float(np.mean(np.all(np.abs(es) <= 3 * ss[:, None], 1))),
+                     "within_3sigma_2d": float(np.mean(z2 <= CHI2_2_9973)),
+                     "chi2_per_coordinate": float(np.mean(z2) / 2),
+                     "pointing_rms_m": float(np.sqrt(np.mean((es * m_per_mm[sel, None]) ** 2))),
+                     "pointing_median_m": float(np.median(np.hypot(*es.T) * m_per_mm[sel] / np.sqrt(2))),
+                     "sigma_median_m": float(np.median(ss * m_per_mm[sel])),
+                     "max_error_sigma": float(np.sqrt(z2.max() / 2))}
+    return out
+
+
+def reduction_stats(measured_dir, X, truth):
+    from pipeline.reduce import ReduceOptions, reduce_site
+    red = reduce_site(measured_dir, ReduceOptions(charts=False, progress=False))
+    sig = red.attitude.sigma_rad()
+    angles = {}
+    for i, s in enumerate(red.sequences):
+        for k, a in enumerate(("swing", "tilt", "roll")):
+            if red.attitude.solved[i, k]:
+                e = float(red.attitude.angles_rad[i, k] - truth["attitude"][s][f"{a}_rad"])
+                angles[f"{s}.{a}"] = {"error_rad": e, "sigma_rad": float(sig[i, k]), "z": e / float(sig[i, k])}
+    rt = np.array([np.linalg.norm(X[f]) for f in red.feature_ids])
+    err_m = (red.radii.radius_km - rt) * 1e3
+    return red, {"angles": angles, "n_features": int(len(red.feature_ids)),
+                 "mean_radius_error_m": float(err_m.mean()), "sigma_site_mean_m": float(red.radii.sigma_site_mean_m),
+                 "radius_rms_m": float(np.sqrt(np.mean(err_m ** 2))), "screened": len(red.screened)}
+
+
+def blunder_stats(site_dir, measured_dir, red, seed=5, fraction=0.05):
+    """Displace 5 % of the readings by 5–50σ and screen them with the reduced attitude."""
+    from pipeline.measure import Feature, Reading, screen
+    from pipeline.measure_geometry import SiteGeometry
+    site = read_site(measured_dir)
+    states = read_states(Path(measured_dir) / "states.csv", site)
+    att = {s: tuple(red.attitude.angles_rad[i]) for i, s in enumerate(red.sequences)}
+    geom = SiteGeometry.of(site, states, {s: tuple(0.0 if not np.isfinite(x) else x for x in v) for s, v in att.items()})
+    refs = {r["feature_id"]: r["photo_id"] for r in _csv(Path(measured_dir) / "matching.csv") if r["status"] == "reference"}
+    feats = {}
+    for r in _csv(Path(measured_dir) / "measurements.csv"):
+        fid = r["feature_id"]
+        f = feats.setdefault(fid, Feature(fid, refs[fid], 0, np.zeros(2), None))
+        s = float(r["sigma_mm"])
+        f.readings[r["photo_id"]] = Reading(0, np.zeros(2), np.array([float(r["a_mm"]), float(r["b_mm"])]),
+                                            np.eye(2) * s * s, s,
+                                            "reference" if refs[fid] == r["photo_id"] else "accepted")
+    rng = np.random.default_rng(seed)
+    cand = [(f, p) for f in feats.values() for p, r in f.readings.items() if r.status == "accepted"]
+    pick = rng.choice(len(cand), int(round(fraction * sum(len(f.readings) for f in feats.values()))), replace=False)
+    displaced = set()
+    for i in pick:
+        f, p = cand[i]
+        r = f.readings[p]
+        ang = rng.uniform(0, 2 * np.pi)
+        r.ab_mm = r.ab_mm + rng.uniform(5, 50) * r.sigma_match_mm * np.array([np.cos(ang), np.sin(ang)])
+        displaced.add((f.fid, p))
+    for f in feats.values():        # start point: the reference ray on a sphere
+        r = f.readings[f.ref_photo]
+        f.X_km = geom.on_sphere(f.ref_photo, r.ab_mm[0], r.ab_mm[1], 1737.0)
+    screen(geom, list(feats.values()), robust=False, pass_no=2)
+    rej = {(f.fid, p) for f in feats.values() for p, r in f.readings.items() if r.status == "rejected"}
+    n_clean = len(cand) - len(displaced)
+    return {"n_displaced": len(displaced), "rejected_displaced": len(rej & displaced) / max(1, len(displaced)),
+            "clean_rejected": len(rej - displaced) / max(1, n_clean)}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("site_dir")
+    ap.add_argument("measured_dir")
+    ap.add_argument("--json")
+    ap.add_argument("--no-reduce", action="store_true")
+    ap.add_argument("--blunders", action="store_true")
+    a = ap.parse_args()
+    rows, X, truth = true_readings(a.site_dir, a.measured_dir)
+    site = read_site(a.site_dir)
+    recipe = SAMPLES / "sites" / f"{site.name}.toml"
+    jones = tomllib.loads(recipe.read_text())["n_features"] if recipe.exists() else None
+    doc = {"site": site.name, "n_features": len(X), "n_features_jones_table_I": jones,
+           "n_readings": len(rows), "readings": reading_stats(rows, site.camera.focal_mm)}
+    if not a.no_reduce:
+        red, doc["reduction"] = reduction_stats(a.measured_dir, X, truth)
+        if a.blunders:
+            doc["blunders"] = blunder_stats(a.site_dir, a.measured_dir, red)
+    if a.json:
+        write_json(a.json, doc)
+    print(json.dumps(doc, indent=1))
+
+
+if __name__ == "__main__":
+    main()

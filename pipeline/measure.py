@@ -1,0 +1,701 @@
+"""Measuring on the scans: find features, carry them to every photograph, read them (``lunarshape measure``).
+
+What Jones (1969, "Feature selection and size", "Film reading procedures") did by eye at the
+comparator, from the framelet scans of a site alone — no truth file is read:
+
+1. **Film reduction** of every photograph (:func:`framelets.photo.reduce_photo`, or one already
+   done, passed in ``reductions``): each framelet's pixel → photo-mm transform and its covariance.
+   A photograph without scans, whose reduction fails, or whose scans are of another camera (their
+   size does not fit the site's camera), is reported and left out; so are framelets the reduction
+   found unusable.
+2. **Selection** on every photograph but the first and last of a sequence (Jones: none new there):
+   about ``per_photo`` new point-like, well-textured features (:mod:`framelets.features`), denser
+   near the principal line, away from those already carried onto the photograph, never in a
+   shadow, a saturated area, across a framelet seam, in a masked framelet or on the edge data.
+3. **Transfer** to every other photograph the feature falls on, nearest in time first: the
+   position predicted from the states, the attitude and the ground point (first the ray's
+   meeting with a sphere of the guessed terrain radius, then the forward intersection of the
+   readings so far), the window resampled into the target framelet's pixel geometry through both
+   framelets' transforms and the photo-to-photo map, a search by normalised cross-correlation,
+   then least-squares matching (:mod:`framelets.lsm`, Gruen 1985) on the framelet that holds the
+   window whole (a window across a seam on both neighbours is dropped and reported). Each
+   reading's covariance: the matching's own (pixels → mm through the framelet's transform) plus
+   the film reduction's (:meth:`~framelets.photo.PhotoReduction.reading_covariance`).
+4. **Blunders**: every feature's readings are intersected (:func:`pipeline.measure_geometry.intersect`)
+   and a reading whose 2-D residual statistic exceeds the χ²₂ bound is rejected, worst first,
+   while three or more photographs remain (closure); per-photograph systematic residuals (a wrong
+   start attitude, truncated times) are removed by their median before testing. Then a **second
+   pass** after a first attitude solution (:func:`pipeline.reduce.reduce_site` on the first-pass
+   readings): every reading re-predicted, the rejected and the missed re-matched in a smaller
+   search area, and screened again with the solved attitude. A feature left on fewer than
+   ``min_photos`` photographs is dropped (no closure check).
+
+Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), copies of
+``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
+(every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
+
+References
+----------
+Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985, "Adaptive least
+squares correlation"; Baarda 1968 (data snooping).
+"""
+import logging
+import shutil
+import tempfile
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
+from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
+from .measure_geometry import SiteGeometry, intersect
+from .moon import LOLA_MEAN_RADIUS_KM
+
+log = logging.getLogger("lunarshape.measure")
+
+REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its definition) on its reference
+CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
+MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
+                 "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
+
+
+@dataclass
+class MeasureOptions:
+    """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
+
+    per_photo: int = 18              # new features per photograph (Jones ≈ 15, + a margin for losses)
+    half_window_px: int = None       # LSM window half side (default 12 px at scale 0.25)
+    blur_px: float = None            # Gaussian σ applied to the scans before matching (default 2.5 px at 0.25)
+    detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
+    search_first_px: float = None    # NCC search radius on the first transfer (default 30 px at 0.25)
+    search_px: float = None          # once the ground point is intersected (default 10 px at 0.25)
+    search_second_px: float = None   # in the second pass (default 5 px at 0.25)
+    radius_guess_km: float = LOLA_MEAN_RADIUS_KM
+    start_attitude: dict = None      # sequence → (swing, tilt, roll) rad; default the site's or zero
+    min_ncc: float = 0.6
+    min_photos: int = 3
+    sigma_b_mm: float = 0.2 * 65.0   # Jones' concentration about the principal line (b = 0)
+    second_pass: bool = True
+    chips: int = 12
+    progress: bool = True
+
+    def px(self, scale, base, least=3.0):
+        return max(least, base * scale / 0.25)
+
+
+@dataclass
+class Reading:
+    framelet: int
+    uv_px: np.ndarray
+    ab_mm: np.ndarray
+    cov_mm: np.ndarray               # total: matching + film
+    sigma_match_mm: float
+    status: str = "accepted"         # accepted | rejected | reference
+    reason: str = ""
+    ncc: float = float("nan")
+    ncc_final: float = float("nan")
+    sigma_px: float = float("nan")
+    test: float = float("nan")
+    pass_no: int = 1
+    cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the variance factor
+
+
+@dataclass
+class Feature:
+    fid: str
+    ref_photo: str
+    ref_framelet: int
+    ref_uv: np.ndarray
+    X_km: np.ndarray
+    readings: dict = field(default_factory=dict)     # photo id → Reading
+    tried: dict = field(default_factory=dict)        # photo id → Reading (failed attempts)
+
+    def accepted(self):
+        return {p: r for p, r in self.readings.items() if r.status in ("accepted", "reference")}
+
+
+class _Scans:
+    """Framelet images of the site, loaded on demand (float32, [0, 1]), the most recent kept."""
+
+    def __init__(self, site_dir, reductions, blur_px=0.0, keep=120):
+        self.site_dir, self.red, self.keep, self.blur_px = Path(site_dir), reductions, keep, blur_px
+        self.cache = OrderedDict()
+
+    def image(self, pid, index):
+        import cv2
+        key = (pid, index)
+        if key in self.cache:
+            self.cache.move_to_end(key)
+            return self.cache[key]
+        sol = self.red[pid].framelet(index)
+        img = cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+        img = img.astype(np.float32) / 255.0
+        if self.blur_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), self.blur_px)
+        self.cache[key] = img
+        if len(self.cache) > self.keep:
+            self.cache.popitem(last=False)
+        return img
+
+
+def _start_attitude(site, given):
+    """Sequence → (swing, tilt, roll): the given one, else the site.toml's nominal values, else zero."""
+    out = {}
+    raw = {s.get("name"): s for s in site.raw.get("sequence", []) if isinstance(s, dict)}
+    for name in site.sequences:
+        if given and name in given:
+            out[name] = tuple(float(x) for x in given[name])
+        else:
+            s = raw.get(name, {})
+            out[name] = tuple(float(s.get(k, 0.0)) for k in ("swing_rad", "tilt_rad", "roll_rad"))
+    return out
+
+
+def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress):
+    """Film reduction of every photograph with scans; returns photo id → PhotoReduction."""
+    from framelets.film import FilmFormat
+    from framelets.photo import reduce_photo
+    from tqdm import tqdm
+    film = FilmFormat.from_camera(site.camera)
+    out = {}
+    for pid in tqdm(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
+        pdir = Path(site_dir) / "scans" / pid
+        if not pdir.is_dir() or not any(pdir.glob("framelet_*")):
+            problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
+            continue
+        red = reductions.get(pid) if reductions is not None else None
+        if red is None:
+            try:
+                red = reduce_photo(pdir, film, scale, progress=False)
+            except InputError as e:
+                problems.append({"photo": pid, "file": str(e.path), "problem": f"film reduction failed: {e}"})
+                continue
+            if reductions is not None:
+                reductions[pid] = red
+        problems += [{"photo": pid, **p} for p in red.problems]
+        if not red.usable:
+            problems.append({"photo": pid, "file": str(pdir), "problem": "no usable framelet (film reduction "
+                             "failed or scans of another camera): not measured"})
+            continue
+        out[pid] = red
+    return film, out
+
+
+class _Measurer:
+    def __init__(self, site_dir, site, states, film, reds, scale, opt):
+        from framelets import lsm
+        self.lsm = lsm
+        self.site, self.states, self.film, self.reds, self.scale, self.opt = site, states, film, reds, scale, opt
+        self.blur = opt.blur_px if opt.blur_px is not None else opt.px(scale, 2.5, 0.0)
+        self.smooth = opt.detect_smooth_px if opt.detect_smooth_px is not None else opt.px(scale, 4.0, 1.0)
+        self.scans = _Scans(site_dir, reds, self.blur)
+        self.h = int(round(opt.half_window_px or opt.px(scale, 12)))
+        self.px_mm = film.scan_pixel_mm / film.magnification / scale
+        self.time = dict(zip(states.photo_id, states.time_s))
+        self.frs = film.framelets()
+        self.variance_factor = 1.0       # of the matching's covariance, estimated in the second pass
+
+    # -- pixels ↔ photo mm
+    def locate(self, pid, ab, reach_px):
+        """Framelet and file pixel holding a window of ``reach_px`` about photo point ``ab`` whole,
+        with the largest margin; None if none does (a seam, a masked framelet, off the scans)."""
+        red = self.reds[pid]
+        k = int(np.floor((ab[1] - self.film.first_framelet_b_mm) / self.film.framelet_pitch_mm))
+        best = None
+        for i in (k - 1, k, k + 1):
+            if i not in red.usable:
+                continue
+            sol = red.framelet(i)
+            P = sol.pixel_to_photo_affine()
+            uv = np.linalg.solve(P[:, :2], ab - P[:, 2])
+            b0 = self.frs[i].b_start_mm
+            margin_mm = min(ab[1] - b0, b0 + self.film.scan_length_mm - ab[1])
+            need_mm = (reach_px + 1.5) * self.px_mm
+            rows, cols = sol.shape
+            if margin_mm < need_mm or not (reach_px + 2 <= uv[0] <= cols - reach_px - 3):
+                continue
+            if best is None or margin_mm > best[2]:
+                best = (i, uv, margin_mm)
+        return None if best is None else best[:2]
+
+    def search_boxes(self, pid, ab, search_px):
+        """Search areas for a window about predicted photo point ``ab``: on each usable framelet
+        near it, the square of ``search_px`` clamped along the sweep's normal to where the window
+        lies whole on the framelet's own film (framelet, centre uv, (radius u, radius v))."""
+        red = self.reds[pid]
+        k = int(np.floor((ab[1] - self.film.first_framelet_b_mm) / self.film.framelet_pitch_mm))
+        out = []
+        need = self.h * 1.05 + 2.5                      # px from the scan line's ends
+        for i in (k - 1, k, k + 1):
+            if i not in red.usable:
+                continue
+            sol = red.framelet(i)
+            P = sol.pixel_to_photo_affine()
+            uv = np.linalg.solve(P[:, :2], ab - P[:, 2])
+            b0 = self.frs[i].b_start_mm
+            # rows of this framelet's own film, as distances (px) from the predicted point along v
+            dv_px = P[1, 1]                             # mm of b per row (v runs along b)
+            lo = (b0 - ab[1]) / dv_px + need            # rows below the point that are allowed
+            hi = (b0 + self.film.scan_length_mm - ab[1]) / dv_px - need
+            v_lo, v_hi = max(-search_px, lo), min(search_px, hi)
+            if v_hi - v_lo < 1.0:
+                continue
+            rows, cols = sol.shape
+            if not (need + search_px <= uv[0] <= cols - need - search_px - 1):
+                continue
+            c = uv + [0.0, 0.5 * (v_lo + v_hi)]
+            out.append((i, c, (search_px, 0.5 * (v_hi - v_lo))))
+        return out
+
+    def reading(self, pid, fr, uv, cov_px):
+        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv``."""
+        red = self.reds[pid]
+        sol = red.framelet(fr)
+        L = sol.pixel_to_photo_affine()[:, :2]
+        ab = sol.file_to_photo(np.asarray(uv, float))
+        Cm = L @ cov_px @ L.T * self.variance_factor
+        Cf = red.reading_covariance(fr, np.array([uv[0]]), np.array([uv[1]]))[0]
+        return ab, Cm + Cf, float(np.sqrt(np.trace(Cm) / 2))
+
+    # -- selection
+    def select(self, pid, n, taken_ab):
+        from framelets.features import candidates, choose, framelet_region, selection_mask
+        red = self.reds[pid]
+        uv_all, ab_all, sc_all, fr_all = [], [], [], []
+        for i in sorted(red.usable):
+            img = self.scans.image(pid, i)
+            sol = red.framelet(i)
+            region = framelet_region(sol, self.film, img.shape, self.h, self.scale)
+            mask = selection_mask(img, region, self.h)
+            uv, eig, con = candidates(img, mask, self.h, max_n=60, blob_px=np.sqrt(max(self.smooth ** 2 - self.blur ** 2, 1.0)))
+            if len(uv) == 0:
+                continue
+            uv_all.append(uv)
+            ab_all.append(sol.file_to_photo(uv.astype(float)))
+            sc_all.append(eig)
+            fr_all.append(np.full(len(uv), i))
+        if not uv_all:
+            return []
+        uv, ab, sc, fr = map(np.concatenate, (uv_all, ab_all, sc_all, fr_all))
+        idx = choose(ab, sc, n, self.opt.sigma_b_mm, min_separation_mm=2.0, taken_ab_mm=taken_ab,
+                     min_score=np.percentile(sc, 25))
+        return [(int(fr[i]), uv[i], ab[i]) for i in idx]
+
+    # -- transfer
+    def match(self, f, pid, X, search_px, pass_no):
+        """Predict feature ``f`` on photograph ``pid`` from ground point X and match it there.
+
+        Returns a Reading (status accepted or rejected with a reason) or None when the feature does
+        not fall on the photograph."""
+        g = self.geom
+        a, b, ahead = g.project(pid, X[None])
+        if not ahead[0] or not self.site.camera.in_format(a[0], b[0], 1.0):
+            return None
+        ab_k = np.array([a[0], b[0]])
+        boxes = self.search_boxes(pid, ab_k, search_px)
+        if not boxes:
+            return Reading(-1, np.full(2, np.nan), ab_k, np.eye(2), np.nan, "rejected",
+                           "window crosses a framelet seam or a masked framelet: not matched", pass_no=pass_no)
+        ref = self.reds[f.ref_photo].framelet(f.ref_framelet)
+        ab_j = ref.file_to_photo(f.ref_uv.astype(float))
+        Jjk = g.photo_to_photo_jacobian(f.ref_photo, pid, ab_j[0], ab_j[1], float(np.linalg.norm(X)))
+        Lj = ref.pixel_to_photo_affine()[:, :2]
+        searches = []
+        for fr, centre, radius in boxes:
+            Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
+            searches.append((self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius))
+        k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv, searches, self.h,
+                                  min_ncc=self.opt.min_ncc)
+        fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
+        uv_k = boxes[k][1] if k >= 0 else boxes[0][1]
+        sol_k = self.reds[pid].framelet(fr_k)
+        if not m.ok:
+            return Reading(fr_k, uv_k, ab_k, np.eye(2), np.nan, "rejected", f"matching: {m.reason}",
+                           ncc=m.ncc, pass_no=pass_no)
+        # the matched window must lie on this framelet's own film (never across its seam)
+        b_m = sol_k.file_to_photo(m.uv_px)[1]
+        b0 = self.frs[fr_k].b_start_mm
+        if min(b_m - b0, b0 + self.film.scan_length_mm - b_m) < (self.h + 1) * self.px_mm:
+            return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
+                           "matched window crosses a framelet seam", ncc=m.ncc, pass_no=pass_no)
+        ab, C, s_match = self.reading(pid, fr_k, m.uv_px, m.cov_px)
+        return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
+                       pass_no=pass_no, cov_match_px=m.cov_px)
+
+    def refine(self, f):
+        """Forward intersection of the accepted readings (the ground point for predictions)."""
+        acc = f.accepted()
+        if len(acc) < 2:
+            return
+        pids = list(acc)
+        try:
+            X, _, _ = intersect(self.geom, pids, np.array([acc[p].ab_mm for p in pids]),
+                                np.array([acc[p].cov_mm for p in pids]), f.X_km)
+        except np.linalg.LinAlgError:
+            return
+        if np.all(np.isfinite(X)) and abs(np.linalg.norm(X) - np.linalg.norm(f.X_km)) < 20.0:
+            f.X_km = X
+
+    def carry(self, f, pids, search_first, search_later, pass_no, only=None):
+        """Match feature ``f`` on photographs ``pids``, nearest in time to its reference first."""
+        t0 = self.time[f.ref_photo]
+        for pid in sorted(pids, key=lambda p: abs(self.time[p] - t0)):
+            if pid == f.ref_photo or (only is not None and pid not in only):
+                continue
+            n_acc = len(f.accepted())
+            r = self.match(f, pid, f.X_km, search_first if n_acc < 2 else search_later, pass_no)
+            if r is None:
+                f.readings.pop(pid, None)
+                continue
+            f.readings[pid] = r
+            if r.status == "accepted":
+                self.refine(f)
+
+    def set_reference_sigma(self, f):
+        """The reference reading's σ: its pixel *is* the feature's point, so its matching part is
+        nil by definition (a floor of :data:`REFERENCE_SIGMA_PX`) and each match carries the
+        relative error of both windows; plus the film reduction's part."""
+        ref = f.readings[f.ref_photo]
+        s_px = REFERENCE_SIGMA_PX / np.sqrt(self.variance_factor)
+        ab, C, sm = self.reading(f.ref_photo, f.ref_framelet, f.ref_uv.astype(float), np.eye(2) * s_px ** 2)
+        ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
+
+def screen(geom, features, robust, pass_no, min_photos=3):
+    """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
+
+    Each feature's accepted readings are intersected (:func:`~pipeline.measure_geometry.intersect`);
+    the per-photograph median of the residuals (a systematic part: attitude, timing) is removed;
+    the reading with the largest 2-D statistic is rejected when it exceeds the χ²₂ 0.1 % bound
+    (times the median statistic / its expectation when ``robust``, for a start attitude that
+    may be wrong), and the feature is intersected again. The reference reading defines the
+    feature and is never rejected. Readings get ``test`` (the statistic) and, when rejected,
+    ``status`` and ``reason``.
+    """
+    for _ in range(6):
+        res = {}
+        for f in features:
+            acc = f.accepted()
+            if len(acc) < min_photos:
+                continue
+            pids = list(acc)
+            try:
+                X, v, T = intersect(geom, pids, np.array([acc[p].ab_mm for p in pids]),
+                                    np.array([acc[p].cov_mm for p in pids]), f.X_km)
+            except np.linalg.LinAlgError:
+                continue
+            f.X_km = X
+            res[f.fid] = (f, pids, v, T)
+        # per-photograph systematic part of the residuals (attitude, timing): their median
+        by_photo = {}
+        for f, pids, v, T in res.values():
+            for p, vi in zip(pids, v):
+                by_photo.setdefault(p, []).append(vi)
+        bias = {p: np.median(np.array(vs), 0) if len(vs) >= 5 else np.zeros(2) for p, vs in by_photo.items()}
+        stats = []
+        for f, pids, v, T in res.values():
+            for p, vi, Ti in zip(pids, v, T):
+                C = f.readings[p].cov_mm
+                d = vi - bias[p]
+                t = float(d @ np.linalg.solve(C, d)) * (np.nan_to_num(Ti, nan=0) / max(float(vi @ np.linalg.solve(C, vi)), 1e-30))
+                f.readings[p].test = t
+                stats.append(t)
+        if not stats:
+            return
+        scale = max(1.0, float(np.median(stats)) / 1.386) if robust else 1.0
+        changed = False
+        for f, pids, v, T in res.values():
+            cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"]
+            if not cand:
+                continue
+            t, p = max(cand)
+            if t > CHI2_2_999 * scale:
+                r = f.readings[p]
+                r.status, r.pass_no = "rejected", pass_no
+                r.reason = (f"forward intersection: residual statistic {t:.1f} > {CHI2_2_999 * scale:.1f} "
+                            f"(χ²₂ 0.1 %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
+                            f"{len(pids)} photographs")
+                changed = True
+        if not changed:
+            return
+
+
+
+def variance_factor(geom, features, min_photos=3):
+    """A-posteriori variance factor of the matching's covariance from the features' closure.
+
+    With the solved attitude, the forward intersection's 2-D statistics of the accepted readings
+    are χ²₂ if their covariances are right; their median over 1.386 (the median of χ²₂) is the
+    factor by which the matching's own covariance (Gruen's σ0² N⁻¹ with the residuals'
+    correlation area) understates the real scatter — what the model does not carry (relief
+    within the window, lighting that differs between the photographs). Robust to the blunders
+    the screening will reject. Returns ≥ 1 (never makes a σ smaller); 1 without enough features.
+    """
+    stats = []
+    for f in features:
+        acc = {p: r for p, r in f.accepted().items()}
+        if len(acc) < min_photos:
+            continue
+        pids = list(acc)
+        try:
+            _, _, T = intersect(geom, pids, np.array([acc[p].ab_mm for p in pids]),
+                                np.array([acc[p].cov_mm for p in pids]), f.X_km)
+        except np.linalg.LinAlgError:
+            continue
+        stats += [t for p, t in zip(pids, T) if p != f.ref_photo and np.isfinite(t)]
+    if len(stats) < 20:
+        return 1.0
+    return max(1.0, float(np.median(stats)) / 1.386)
+
+
+def _photos_by_sequence(site, measured):
+    return {s: [p for p in ps if p in measured] for s, ps in site.sequences.items()}
+
+
+def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
+    """Find, carry and read features on the scans of a site; write a site directory for ``reduce``.
+
+    Parameters
+    ----------
+    site_dir : site directory with ``site.toml``, ``states.csv``, the camera and ``scans/<photo>/``
+    out_dir : directory to write (created; the caller publishes it, e.g. through ``OutputSet``)
+    scale : scan resolution relative to 25 µm per pixel
+    options : :class:`MeasureOptions`
+    reductions : dict photo id → PhotoReduction, reused and filled (film reductions already done)
+
+    Returns
+    -------
+    (out_dir, problems, summary)
+    """
+    opt = options or MeasureOptions()
+    site_dir, out_dir = Path(site_dir), Path(out_dir)
+    site = read_site(site_dir)
+    states = read_states(site_dir / "states.csv", site)
+    pids = [p for ps in site.sequences.values() for p in ps]
+    problems = []
+    film, reds = _reduce_film(site_dir, site, pids, scale, reductions if reductions is not None else {},
+                              problems, opt.progress)
+    if len(reds) < 2:
+        raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least two are "
+                         "needed (see the problems: " + "; ".join(p["problem"] for p in problems[:3]) + ")")
+    me = _Measurer(site_dir, site, states, film, reds, scale, opt)
+    att0 = _start_attitude(site, opt.start_attitude)
+    me.geom = SiteGeometry.of(site, states, att0)
+    s_first, s_later = opt.search_first_px or opt.px(scale, 30), opt.search_px or opt.px(scale, 10)
+    s_second = opt.search_second_px or opt.px(scale, 5)
+    seqs = _photos_by_sequence(site, reds)
+    features = []
+    from tqdm import tqdm
+    bar = tqdm(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
+               disable=not opt.progress or quiet())
+    for name, ps in site.sequences.items():
+        for j, pid in enumerate(ps):
+            if pid not in reds:
+                continue
+            bar.update()
+            if j == 0 or j == len(ps) - 1:
+                continue                 # Jones: no new features on the first and last photograph
+            taken = []
+            for f in features:
+                a, b, ahead = me.geom.project(pid, f.X_km[None])
+                if ahead[0]:
+                    taken.append((a[0], b[0]))
+            for fr, uv, ab in me.select(pid, opt.per_photo, np.array(taken) if taken else None):
+                X = me.geom.on_sphere(pid, ab[0], ab[1], opt.radius_guess_km)
+                if not np.all(np.isfinite(X)):
+                    continue
+                f = Feature(f"P{pid}-{len([g for g in features if g.ref_photo == pid]) + 1:02d}", pid, fr,
+                            uv.astype(float), X)
+                f.readings[pid] = Reading(fr, uv.astype(float), ab, np.eye(2), np.nan, "reference")
+                me.carry(f, list(reds), s_first, s_later, 1)
+                features.append(f)
+    bar.close()
+    for f in features:
+        me.set_reference_sigma(f)
+    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos)
+    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()}}
+    if opt.second_pass:
+        att1 = _first_attitude(site_dir, site, states, features, me, problems)
+        if att1 is not None:
+            summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
+            me.geom = SiteGeometry.of(site, states, att1)
+            for f in tqdm(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
+                retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
+                for p in retry:
+                    f.readings.pop(p, None)
+                me.refine(f)
+                me.carry(f, retry, s_second * 2, s_second, 2)
+                me.set_reference_sigma(f)
+            k2 = variance_factor(me.geom, features, opt.min_photos)
+            summary["matching_variance_factor"] = k2
+            if k2 > 1.0:
+                me.variance_factor = k2
+                for f in features:
+                    for p, r in f.readings.items():
+                        if r.status == "accepted":
+                            r.ab_mm, r.cov_mm, r.sigma_match_mm = me.reading(p, r.framelet, r.uv_px, r.cov_match_px)
+                    me.set_reference_sigma(f)
+            screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
+    for f in features:
+        acc = f.accepted()
+        if len(acc) < opt.min_photos:
+            for r in f.readings.values():
+                if r.status != "rejected":
+                    r.status = "rejected"
+                    r.reason = f"feature on {len(acc)} photograph(s): fewer than {opt.min_photos}, no closure check"
+    _write(out_dir, site_dir, site, me, features, problems, summary, opt)
+    return out_dir, problems, summary
+
+
+def _first_attitude(site_dir, site, states, features, me, problems):
+    """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts)."""
+    from .errors import SolutionError
+    from .reduce import ReduceOptions, reduce_site
+    with tempfile.TemporaryDirectory(prefix="lunarshape-measure-") as tmp:
+        tmp = Path(tmp)
+        _copy_site(site_dir, site, tmp)
+        write_csv(tmp / "measurements.csv", MEASUREMENT_COLUMNS, _rows(features, 3))
+        try:
+            red = reduce_site(tmp, ReduceOptions(charts=False, progress=False))
+        except (InputError, SolutionError) as e:
+            problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
+                             f"({e}); the second pass is skipped"})
+            return None
+    ang = red.attitude.angles_rad
+    return {s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)}
+
+
+def _rows(features, min_photos):
+    rows = []
+    for f in features:
+        acc = f.accepted()
+        if len(acc) < min_photos:
+            continue
+        for p, r in acc.items():
+            rows.append((f.fid, p, float(r.ab_mm[0]), float(r.ab_mm[1]), float(np.sqrt(np.trace(r.cov_mm) / 2))))
+    return rows
+
+
+def _copy_site(site_dir, site, out):
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(site_dir / "site.toml", out / "site.toml")
+    shutil.copyfile(site_dir / "states.csv", out / "states.csv")
+    cam = find_camera(site_dir, site.raw["camera"])
+    shutil.copyfile(cam, out / (cam.name if cam.parent == site_dir else "camera.toml"))
+
+
+def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _copy_site(site_dir, site, out_dir)
+    rows = _rows(features, opt.min_photos)
+    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    mrows = []
+    fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
+    for f in features:
+        for p, r in f.readings.items():
+            mrows.append((f.fid, p, r.status, r.reason, r.pass_no, r.framelet + 1 if r.framelet >= 0 else "",
+                          *(float(x) for x in r.uv_px), r.ncc, r.ncc_final, r.sigma_px, r.sigma_match_mm, r.test,
+                          float(r.ab_mm[0]), float(r.ab_mm[1])))
+            if r.status in ("accepted", "reference") and len(f.accepted()) >= opt.min_photos:
+                red = me.reds[p]
+                col = [j for j, s in enumerate(red.framelets) if s.index == r.framelet][0]
+                fc["feature_id"].append(f.fid)
+                fc["photo_id"].append(p)
+                fc["column"].append(5 * col)
+                fc["jacobian_mm"].append(red.framelet(r.framelet).photo_jacobian(np.asarray(r.uv_px, float)))
+                fc["sigma_independent_mm"].append(max(r.sigma_match_mm, 1e-7))
+                fc["cov"][p] = red.covariance
+    write_csv(out_dir / "matching.csv", MATCH_COLUMNS, mrows)
+    write_film_covariance(out_dir / FILM_COV_FILE, **fc)
+    write_csv(out_dir / "problems.csv", ["photo", "file", "problem"],
+              [(p.get("photo", ""), p.get("file", ""), p["problem"]) for p in problems])
+    n_feat = len({r[0] for r in rows})
+    status = [r.status for f in features for r in f.readings.values()]
+    summary.update({"scale": me.scale, "n_photos_measured": len(me.reds), "n_features_selected": len(features),
+                    "n_features": n_feat, "n_readings": len(rows),
+                    "n_rejected": status.count("rejected"), "half_window_px": me.h, "problems": len(problems)})
+    write_json(out_dir / "measure.json", summary)
+    if opt.chips:
+        write_chips(out_dir / "chips.png", me, features, opt.chips)
+
+
+def write_chips(path, me, features, n):
+    """A sheet of chips for a person to look at: per row a feature, its reference window, then its
+    matched windows on the other photographs (cross at the reading; red frame when rejected)."""
+    import cv2
+    from .io import atomic_write
+    good = [f for f in features if len(f.accepted()) >= 3]
+    if not good:
+        return
+    pick = [good[i] for i in np.linspace(0, len(good) - 1, min(n, len(good))).astype(int)]
+    h, zoom = me.h * 2, 3
+    side = (2 * h + 1) * zoom
+    ncol = 1 + max(len(f.readings) for f in pick)
+    sheet = np.full((len(pick) * (side + 4), ncol * (side + 4), 3), 40, np.uint8)
+    for i, f in enumerate(pick):
+        order = [f.ref_photo] + sorted(p for p in f.readings if p != f.ref_photo)
+        for j, p in enumerate(order):
+            r = f.readings[p]
+            if r.framelet < 0 or not np.all(np.isfinite(r.uv_px)):
+                continue
+            img = me.scans.image(p, r.framelet)
+            u, v = np.round(r.uv_px).astype(int)
+            crop = np.zeros((2 * h + 1, 2 * h + 1), np.float32)
+            v0, u0 = max(0, v - h), max(0, u - h)
+            c = img[v0:v + h + 1, u0:u + h + 1]
+            crop[v0 - (v - h):v0 - (v - h) + c.shape[0], u0 - (u - h):u0 - (u - h) + c.shape[1]] = c
+            chip = cv2.resize((crop * 255).astype(np.uint8), (side, side), interpolation=cv2.INTER_NEAREST)
+            chip = cv2.cvtColor(chip, cv2.COLOR_GRAY2BGR)
+            cx = int((h + r.uv_px[0] - u + 0.5) * zoom)
+            cy = int((h + r.uv_px[1] - v + 0.5) * zoom)
+            colour = (0, 255, 0) if r.status != "rejected" else (0, 0, 255)
+            cv2.drawMarker(chip, (cx, cy), colour, cv2.MARKER_CROSS, 8, 1)
+            if r.status == "rejected":
+                cv2.rectangle(chip, (0, 0), (side - 1, side - 1), colour, 2)
+            y0, x0 = i * (side + 4) + 2, j * (side + 4) + 2
+            sheet[y0:y0 + side, x0:x0 + side] = chip
+    ok, buf = cv2.imencode(".png", sheet)
+    atomic_write(path, buf.tobytes())
+
+
+# ----------------------------------------------------------------------------------------- command
+def _cmd_measure(a):
+    from .io import OutputSet, resolve_camera
+    from .camera import load_camera
+    site = read_site(a.site_dir)
+    if a.camera:
+        cam = load_camera(resolve_camera(a.camera))
+        if cam.name != site.camera.name:
+            raise InputError(a.camera, f"camera {cam.name!r}, but the site {a.site_dir} was taken with "
+                             f"{site.camera.name!r} (site.toml): its scans would be misread")
+    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass)
+    with OutputSet(a.out, "measure", inputs=[a.site_dir]) as stage:
+        _, problems, s = measure_site(a.site_dir, stage, a.scale, opt)
+    print(f"{site.name}: {s['n_features']} features, {s['n_readings']} readings on {s['n_photos_measured']} "
+          f"photograph(s); {s['n_rejected']} readings rejected (matching.csv); {len(problems)} problem(s) "
+          f"(problems.csv)")
+    for f in ("measurements.csv", "matching.csv", "chips.png"):
+        print(f"  {Path(a.out) / f}")
+
+
+def register(sub):
+    """Add ``lunarshape measure`` to the command line (called by :func:`pipeline.cli.build_parser`)."""
+    s = sub.add_parser("measure", help="find, carry and read features on the scans of a site",
+                       description="Reduce the film of every photograph under SITE_DIR/scans/<photo>/, select "
+                                   "point-like features on each (about 15 new per photograph, denser near the "
+                                   "principal line), carry each to every photograph it falls on by correlation "
+                                   "and least-squares matching, screen blunders by forward intersection, and "
+                                   "write a site directory ready for `lunarshape reduce`: measurements.csv, "
+                                   "matching.csv, chips.png. Reads no truth file.")
+    s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
+    s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
+    s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
+    s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
+                                    "refused when it is not the site's")
+    s.add_argument("--per-photo", type=int, default=MeasureOptions.per_photo,
+                   help="new features selected per photograph (Jones: about 15)")
+    s.add_argument("--no-second-pass", action="store_true",
+                   help="skip the second pass after a first attitude solution")
+    s.set_defaults(func=_cmd_measure)

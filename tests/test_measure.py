@@ -1,0 +1,129 @@
+"""Measuring on the scans (pipeline/measure.py) on a rendered IP-5 subset, the hard way.
+
+One rendering is shared by every test here: four photographs of IP-5 (A09–A12) at scale 0.25,
+plus two bad photographs — A13 holds A10's scans at another size (scans of another camera or
+resolution), A14 unreadable files. ``truth.json`` and every ``scan_truth.json`` are moved out of
+the tree while the site is measured and reduced, then put back to evaluate the result.
+"""
+import csv
+import shutil
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from framelets.render import RenderOptions, render_site
+from pipeline.io import read_measurements, read_site
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+from measure_accuracy import blunder_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
+
+SCALE = 0.25
+PHOTOS = ["A09", "A10", "A11", "A12"]
+
+
+@pytest.fixture(scope="module")
+def measured(sites, tmp_path_factory):
+    from pipeline.measure import MeasureOptions, measure_site
+    root = tmp_path_factory.mktemp("measure")
+    d = root / "IP-5"
+    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
+    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=PHOTOS)
+    for f in (d / "scans" / "A10").glob("framelet_*.png"):          # another camera's size
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        (d / "scans" / "A13").mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(d / "scans" / "A13" / f.name), cv2.resize(img, None, fx=0.8, fy=0.8))
+    (d / "scans" / "A14").mkdir()
+    for i in range(1, 27):
+        (d / "scans" / "A14" / f"framelet_{i:02d}.png").write_bytes(b"not a png")
+    # the hard way: no truth anywhere in the tree while measuring and reducing
+    away = root / "away"
+    away.mkdir()
+    moved = [d / "truth.json"] + sorted((d / "scans").glob("*/scan_truth.json"))
+    for k, p in enumerate(moved):
+        shutil.move(p, away / f"{k}.json")
+    try:
+        out, problems, summary = measure_site(d, root / "out", SCALE, MeasureOptions(progress=False, chips=6))
+        from pipeline.reduce import ReduceOptions, reduce_site
+        red = reduce_site(out, ReduceOptions(charts=False, progress=False))
+    finally:
+        for k, p in enumerate(moved):
+            shutil.move(away / f"{k}.json", p)
+    return d, out, problems, summary, red
+
+
+def _rows(path):
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_writes_a_site_directory_for_reduce(measured):
+    d, out, problems, summary, red = measured
+    for f in ("measurements.csv", "matching.csv", "site.toml", "states.csv", "camera.toml", "chips.png",
+              "film_covariance.npz", "problems.csv"):
+        assert (out / f).is_file(), f
+    assert not (out / "truth.json").exists()
+    site = read_site(out)
+    meas = read_measurements(out / "measurements.csv", site.camera, [p for ps in site.sequences.values() for p in ps])
+    assert set(meas.photo_id) <= set(PHOTOS)
+    # every feature on three or more photographs, one reading per photograph
+    fids, counts = np.unique(meas.feature_id, return_counts=True)
+    assert counts.min() >= 3 and len(fids) >= 30
+    assert len(set(zip(meas.feature_id, meas.photo_id))) == len(meas.feature_id)
+    # every rejection with its reason; references are the features' own pixels
+    rows = _rows(out / "matching.csv")
+    assert all(r["reason"] for r in rows if r["status"] == "rejected")
+    assert {r["status"] for r in rows} <= {"accepted", "rejected", "reference"}
+    assert red.summary["converged"]
+
+
+def test_bad_photographs_are_reported_and_the_rest_measured(measured):
+    d, out, problems, summary, red = measured
+    by = {}
+    for p in problems:
+        by.setdefault(p["photo"], []).append(p["problem"])
+    assert sum("no scans" in m for ms in by.values() for m in ms) == 20 - len(PHOTOS) - 2
+    assert any("not measured" in m for m in by["A13"])           # another size: refused, reported
+    assert any("not measured" in m or "failed" in m for m in by["A14"])
+    assert summary["n_photos_measured"] == len(PHOTOS)
+    assert not {"A13", "A14"} & {r["photo_id"] for r in _rows(out / "measurements.csv")}
+
+
+def test_readings_against_the_truth(measured):
+    """The truth of an automatically chosen feature: its reference pixel's ray (true transform,
+    state, attitude) on the true terrain, projected into the other photographs."""
+    d, out, problems, summary, red = measured
+    rows, X, truth = true_readings(d, out)
+    s = reading_stats(rows, 80.0)["matched"]
+    assert s["n"] >= 60
+    assert s["within_3sigma_2d"] >= 0.95, s
+    assert s["pointing_rms_m"] < 15.0, s      # measured ≈ 3–6 m at ¼ resolution (see the report)
+
+
+def test_reduction_from_the_measured_site(measured):
+    d, out, problems, summary, red = measured
+    rows, X, truth = true_readings(d, out)
+    _, r = reduction_stats(out, X, truth)
+    for k, a in r["angles"].items():
+        assert abs(a["error_rad"]) < max(2e-4, 3 * a["sigma_rad"]) and abs(a["z"]) < 3.5, (k, a)
+    assert abs(r["mean_radius_error_m"]) < max(25.0, 3 * r["sigma_site_mean_m"]), r
+
+
+def test_blunders_are_rejected(measured):
+    """5 % of the readings displaced by 5–50σ: screened by forward intersection."""
+    d, out, problems, summary, red = measured
+    b = blunder_stats(d, out, red)
+    assert b["n_displaced"] >= 5
+    assert b["rejected_displaced"] >= 0.9, b
+    assert b["clean_rejected"] < 0.05, b
+
+
+def test_command_refuses_another_camera(measured, tmp_path):
+    from pipeline.cli import main
+    d = measured[0]
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "measure", str(d), "--out", str(tmp_path / "m"), "--camera", "lo-high-610mm"])
+    assert e.value.code == 2
+    assert not (tmp_path / "m").exists()
