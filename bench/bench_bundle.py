@@ -169,15 +169,32 @@ def run_pycolmap(d):
             proj = img.project_point(p.xyz)
             err.append(proj - img.points2D[el.point2D_idx].xy)
     err = np.asarray(err)
-    return {"wall_s": wall, "rms_px": float(np.sqrt(np.mean(err ** 2))),
-            "iterations": int(getattr(summary, "num_iterations", -1)) if not callable(getattr(summary, "num_iterations", None)) else -1,
-            "f_px": float(cam.params[0]), "summary": str(getattr(summary, "termination_type", ""))}
+    cs = getattr(summary, "ceres_summary", None)
+    iters = None
+    if cs is not None:
+        it = getattr(cs, "iterations", None)
+        iters = len(it) - 1 if it is not None else getattr(cs, "num_successful_steps", None)
+    return {"wall_s": wall, "rms_px": float(np.sqrt(np.mean(err ** 2))), "iterations": iters,
+            "f_px": float(cam.params[0]), "report": summary.brief_report().strip()[:300],
+            "termination": str(summary.termination_type)}
+
+
+def _peak_rss_mb():
+    """This process's peak resident memory (VmHWM: reset at exec, unlike ru_maxrss, which Linux carries
+    over from the parent that forked it)."""
+    try:
+        for ln in Path("/proc/self/status").read_text().splitlines():
+            if ln.startswith("VmHWM:"):
+                return int(ln.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _child(which, path):
     d = dict(np.load(path))
     out = run_ours(d) if which == "ours" else run_pycolmap(d)
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    out["peak_rss_mb"] = _peak_rss_mb()
     print(json.dumps(out))
 
 

@@ -136,3 +136,26 @@ def test_bad_config_is_named_and_nothing_written(tmp_path, capsys, edit, key):
     assert not out.exists()
     with pytest.raises(InputError):
         read_design(cfg)
+
+
+def test_near_vertical_geometry_names_focal_length_and_principal_point():
+    """Kenefick eqs. 10–11: near-vertical photographs (tilts of 1°) of flat ground cannot separate c from
+    the flying height nor x_p, y_p from the stations; the diagnosis names them and says what to do."""
+    from pipeline.bundle.block import Block, free_set
+    from pipeline.bundle.simulator import project
+    from pipeline.bundle.solver import Options, adjust
+    rng = np.random.default_rng(3)
+    X, Y = np.meshgrid(np.arange(6) * 9.0, np.arange(2) * 20.0)       # two strips, 60 % overlap, 50 km up
+    m = X.size
+    ext = np.c_[rng.normal(0, 0.02, (m, 2)), np.zeros(m), X.ravel(), Y.ravel(), np.full(m, 50.0)]
+    pts = np.c_[rng.uniform(-10, 55, 400), rng.uniform(-10, 30, 400), np.zeros(400)]
+    inner = np.array([0, 0, 80.0, 0, 0, 0, 0, 0])
+    photo, point = np.repeat(np.arange(m), 400), np.tile(np.arange(400), m)
+    xy, _ = project(inner, ext, pts, photo, point)
+    ok = (np.abs(xy) < 27.5).all(1)
+    b = Block(photo[ok], point[ok], xy[ok], 0.01, inner, ext, pts, inner_free=free_set(["xp", "yp", "c", "k1", "p1", "p2"]))
+    res = adjust(b, Options(max_iterations=0))
+    assert {"c", "xp", "yp"} <= set(res.weak)
+    assert "k1" not in res.weak
+    advice = " ".join(x["advice"] for x in res.weak_details)
+    assert "converge" in advice and "Z^c" in advice

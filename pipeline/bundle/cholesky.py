@@ -11,6 +11,9 @@ weakest real design here (Apollo 14 at one κ: 3e-7).
 
 The sparse path uses CHOLMOD (SuiteSparse, through scikit-sparse) with its fill-reducing ordering;
 where scikit-sparse is not installed the sparse system is factored densely (a warning in the log).
+Dense factorisations (order ≤ :data:`DENSE_MAX`) run on one BLAS thread: LAPACK's blocked Cholesky
+of a small matrix issues many short BLAS calls, and on a busy machine waking a second BLAS
+thread for each made a 188 × 188 factorisation take a second instead of half a millisecond.
 
 References
 ----------
@@ -21,6 +24,7 @@ import logging
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +82,8 @@ class Factor:
             A = S.toarray() if self.sparse else S
             A = A * self.scale[:, None] * self.scale[None, :]
             try:
-                L = np.linalg.cholesky(A)
+                with threadpool_limits(1, user_api="blas"):
+                    L = np.linalg.cholesky(A)
             except np.linalg.LinAlgError:
                 col = _first_bad_pivot(A)
                 raise Singular(col, "not positive definite") from None
@@ -96,7 +101,8 @@ class Factor:
         s = self.scale if B.ndim == 1 else self.scale[:, None]
         Bs = B * s
         if self._dense is not None:
-            X = sla.cho_solve((self._dense, True), Bs)
+            with threadpool_limits(1, user_api="blas"):
+                X = sla.cho_solve((self._dense, True), Bs)
         else:
             X = self._f(Bs)
         return np.asarray(X) * s

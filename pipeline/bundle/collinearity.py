@@ -24,7 +24,7 @@ Brown, D. C. (1965), Decentering distortion of lenses (p₁, p₂).
 """
 import numpy as np
 
-from .rotation import orientation_derivatives
+from .rotation import orientation
 
 INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
 INNER_UNITS = ("mm", "mm", "mm", "mm^-2", "mm^-4", "mm^-6", "mm^-1", "mm^-1")
@@ -45,6 +45,18 @@ def _distortion(inner, x_mm, y_mm):
     gxy = xb * yb * dK + 2 * p1 * yb + 2 * p2 * xb
     gyy = 1 + K + yb * yb * dK + 2 * p1 * xb + 6 * p2 * yb
     return xb, yb, r2, dx, dy, gxx, gxy, gyy
+
+
+def _photo_frames(exterior):
+    """T of every photograph and the axes a_φ = R₃e_y, a_ω = −R₃R₂e_x (∂U/∂φ = a_φ × U, ∂U/∂ω = a_ω × U;
+    ∂U/∂κ = −e_z × U), from T = R₃(κ) R₂(φ) R₁(ω) (:mod:`.rotation`)."""
+    phi, kappa = exterior[:, 0], exterior[:, 2]
+    T = orientation(exterior[:, 0], exterior[:, 1], exterior[:, 2])
+    ck, sk = np.cos(kappa), np.sin(kappa)
+    cp, sp = np.cos(phi), np.sin(phi)
+    a_phi = np.stack([sk, ck, np.zeros_like(ck)], -1)                 # R₃ e_y
+    a_omega = -np.stack([ck * cp, -sk * cp, -sp], -1)                 # −R₃ R₂ e_x
+    return T, np.stack([a_phi, a_omega], 1)
 
 
 def residuals(inner, exterior, points, photo, point, xy_mm):
@@ -80,7 +92,7 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
     """
     inner = np.asarray(inner, float)
     c = inner[2]
-    Tp, dTp = orientation_derivatives(exterior[:, 0], exterior[:, 1], exterior[:, 2])   # once per photograph
+    Tp, axes = _photo_frames(exterior)                       # once per photograph
     T = Tp[photo]
     d = points[point] - exterior[photo, 3:]
     U = np.einsum("nij,nj->ni", T, d)
@@ -100,12 +112,16 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
     Ji[:, 1, 3], Ji[:, 1, 4], Ji[:, 1, 5] = yb * r2, yb * r4, yb * r4 * r2
     Ji[:, 0, 6], Ji[:, 0, 7] = r2 + 2 * xb * xb, 2 * xb * yb
     Ji[:, 1, 6], Ji[:, 1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
-    # ∂(c U_x/U_z, c U_y/U_z)/∂U = c/U_z · [[1, 0, −q_x], [0, 1, −q_y]]
-    D = np.zeros((n, 2, 3))
-    D[:, 0, 0] = D[:, 1, 1] = c * iz
-    D[:, 0, 2], D[:, 1, 2] = -c * iz * qx, -c * iz * qy
-    Jp = D @ T                                               # ∂F/∂X_j
+    # ∂(c U_x/U_z, c U_y/U_z)/∂U = c/U_z · [[1, 0, −q_x], [0, 1, −q_y]]; ∂U/∂X_j = T;
+    # ∂U/∂(φ, ω, κ) = a × U with the axes a of :func:`_photo_frames`; ∂U/∂X^c = −T
+    ci = c * iz
     Je = np.empty((n, 2, 6))
-    Je[:, :, :3] = np.einsum("nik,nkj->nij", D, np.einsum("nkla,nl->nka", dTp[photo], d))
+    Jp = np.empty((n, 2, 3))
+    Jp[:, 0] = ci[:, None] * (T[:, 0] - qx[:, None] * T[:, 2])
+    Jp[:, 1] = ci[:, None] * (T[:, 1] - qy[:, None] * T[:, 2])
+    for k in range(3):                                       # the three angles
+        dU = np.cross(axes[photo, k], U) if k < 2 else np.stack([U[:, 1], -U[:, 0], np.zeros(n)], -1)
+        Je[:, 0, k] = ci * (dU[:, 0] - qx * dU[:, 2])
+        Je[:, 1, k] = ci * (dU[:, 1] - qy * dU[:, 2])
     Je[:, :, 3:] = -Jp
     return F, Ji, Je, Jp, U[:, 2]

@@ -68,6 +68,8 @@ class Structure:
     n_points: int
     by_photo: object = None
     by_point: object = None
+    order_point: np.ndarray = None      # readings sorted by point
+    indptr_point: np.ndarray = None
 
     @classmethod
     def of(cls, photo, point, n_photos, n_points):
@@ -77,7 +79,10 @@ class Structure:
         ones = np.ones(n)
         by_photo = sp.csr_matrix((ones, (photo, np.arange(n))), shape=(n_photos, n))
         by_point = sp.csr_matrix((ones, (point, np.arange(n))), shape=(n_points, n))
-        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points, by_photo, by_point)
+        order_point = np.argsort(point, kind="stable")
+        indptr_point = np.r_[0, np.cumsum(np.bincount(point, minlength=n_points))]
+        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points, by_photo, by_point,
+                   order_point, indptr_point)
 
 
 def group_sum(G, values):
@@ -165,24 +170,23 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         Return S as a dense array (small blocks) or as a sparse CSC matrix.
     """
     m, n = structure.n_photos, structure.n_points
-    # per-reading products JᵀJ and −JᵀF (broadcast products; group sums by sparse 0/1 matrices)
-    Gj, Gp_ = structure.by_photo, structure.by_point
-    C = np.tensordot(Ji, Ji, axes=([0, 1], [0, 1])) + priors["C0"]
-    gi = -np.tensordot(Ji, F, axes=([0, 1], [0, 1])) + priors["g0"]
-    Jpe = np.concatenate([Je, Jp], 2)                                        # (n, 2, 9)
-    PE = atb(Jpe, np.concatenate([Jpe, F[:, :, None]], 2))                   # (n, 9, 10)
-    sums_photo = group_sum(Gj, np.concatenate([PE[:, :6, :6].reshape(-1, 36), PE[:, :6, 9],
-                                               atb(Ji, Je).reshape(-1, 48)], 1))
-    U = sums_photo[:, :36].reshape(m, 6, 6) + priors["U0"]
-    ge = -sums_photo[:, 36:42] + priors["ge"]
-    H = sums_photo[:, 42:].reshape(m, 8, 6)
-    Wi_o = atb(Ji, Jp)                                                       # (n, 8, 3)
-    sums_point = group_sum(Gp_, np.concatenate([PE[:, 6:9, 6:9].reshape(-1, 9), PE[:, 6:9, 9],
-                                                Wi_o.reshape(-1, 24)], 1))
-    V = sums_point[:, :9].reshape(n, 3, 3) + priors["V0"]
-    gp = -sums_point[:, 9:12] + priors["gp"]
-    Wi = sums_point[:, 12:].reshape(n, 8, 3)                                 # inner × point
-    We = PE[:, :6, 6:9]                                                      # exposure × point, (n, 6, 3)
+    # JᵀJ and −JᵀF: per-reading blocks by broadcast products and sums by sparse 0/1 matrices; the
+    # inner-cone couplings by block-sparse products (Jᵀ sorted by photograph or point) with dense Jᵢ
+    nobs = F.shape[0]
+    Gj, Gq = structure.by_photo, structure.by_point
+    Ji2, F2 = Ji.reshape(2 * nobs, 8), F.reshape(2 * nobs)
+    C = Ji2.T @ Ji2 + priors["C0"]
+    gi = -(Ji2.T @ F2) + priors["g0"]
+    o, q = structure.order, structure.order_point
+    JeT = sp.bsr_matrix((Je[o].transpose(0, 2, 1), o, structure.indptr), shape=(6 * m, 2 * nobs))
+    JpT = sp.bsr_matrix((Jp[q].transpose(0, 2, 1), q, structure.indptr_point), shape=(3 * n, 2 * nobs))
+    H = (JeT @ Ji2).reshape(m, 6, 8)                                          # exposure × inner
+    ge = -(JeT @ F2).reshape(m, 6) + priors["ge"]
+    Wi = (JpT @ Ji2).reshape(n, 3, 8).transpose(0, 2, 1)                      # inner × point
+    gp = -(JpT @ F2).reshape(n, 3) + priors["gp"]
+    U = group_sum(Gj, atb(Je, Je)) + priors["U0"]
+    V = group_sum(Gq, atb(Jp, Jp)) + priors["V0"]
+    We = atb(Je, Jp)                                                         # exposure × point, (n, 6, 3)
     diag_full = np.r_[np.diag(C), np.einsum("jii->ji", U).ravel()]
     if lam:
         f = 1.0 + lam
@@ -194,18 +198,17 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         V = V.copy()
         V[:, idx, idx] *= f
     Vinv = inv3(V)
-    Zi = ab3(Wi, Vinv)                                                       # N_ip V⁻¹
+    Zi = ab3(Wi, Vinv)                                                       # N_ip V⁻¹ (n, 8, 3)
     Ye = ab3(We, Vinv[point])                                                # N_ep V⁻¹ per reading
-    S_ii = C - np.tensordot(Zi, Wi, axes=([0, 2], [0, 2]))
-    S_ie = H - group_sum(Gj, abt3(Zi[point], We))                            # (m, 8, 6)
-    r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
-    r_e = ge - group_sum(Gj, matvec3(Ye, gp[point]))
-    o = structure.order
     Yb = sp.bsr_matrix((Ye[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
     Wb = sp.bsr_matrix((We[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
-    S_ee = (Yb @ Wb.T).tocsr()
+    S_ii = C - np.tensordot(Zi, Wi, axes=([0, 2], [0, 2]))
+    S_ei = H.reshape(6 * m, 8) - Wb @ Zi.transpose(0, 2, 1).reshape(3 * n, 8)   # (6m, 8)
+    r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
+    r_e = ge - (Yb @ gp.ravel()).reshape(m, 6)
+    S_ee = (Yb @ Wb.T).tocsr()                                               # pairs of photographs sharing points
     S_ee = sp.bsr_matrix((U, np.arange(m), np.arange(m + 1)), shape=(6 * m, 6 * m)).tocsr() - S_ee
-    S_ie_full = S_ie.transpose(1, 0, 2).reshape(8, 6 * m)
+    S_ie_full = np.ascontiguousarray(S_ei.T)
     rhs = np.r_[r_i, r_e.ravel()]
     if dense:
         S = np.empty((8 + 6 * m, 8 + 6 * m))

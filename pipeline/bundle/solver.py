@@ -288,10 +288,19 @@ def _iterate(pb, x, opts, history):
 def adjust(block, opts=None):
     """Adjust a block; returns a :class:`Result`. Raises :class:`SolutionError` with a diagnosis.
 
+    The numpy BLAS runs on one thread here: the products are many and small, and a second BLAS
+    thread woken for each cost more than it gained on a shared machine (see :mod:`.cholesky`).
+
     References
     ----------
     Kenefick, Gyer & Harp (1971), NASA CR-115176, eqs. 6–8 and §2.2.
     """
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(1, user_api="blas"):
+        return _adjust(block, opts)
+
+
+def _adjust(block, opts=None):
     from .diagnose import diagnose_singular, diagnose_weak
     opts = opts or Options()
     original = block
