@@ -464,7 +464,9 @@ def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     first = _complete(o)
     seen = set()
     for delay in (0.5, 1.5, 3.0, 5.0):
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # a shell's background job inherits SIGINT ignored; the child is given Python's usual Ctrl-C
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
         time.sleep(delay)
         p.send_signal(sig)
         p.wait(timeout=120)
