@@ -11,6 +11,7 @@ scale), gray-scale separation → magnification, the numbers carry readings from
 framelet; the sawteeth, calibrated relative to the principal point.
 """
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np

@@ -12,10 +12,10 @@ two such, σ 34 µm against a true 33–34 µm (unusable); the usable ones σ 0.
 errors of 0.4–3.9 µm (≤ 3 σ).
 """
 import csv
-from pathlib import Path
 import dataclasses
 import json
 import shutil
+from pathlib import Path
 
 import cv2
 import numpy as np
