@@ -66,7 +66,7 @@ MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet
 class MeasureOptions:
     """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
 
-    per_photo: int = 18              # new features per photograph (Jones ≈ 15, + a margin for losses)
+    per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
     half_window_px: int = None       # LSM window half side (default 12 px at scale 0.25)
     blur_px: float = None            # Gaussian σ applied to the scans before matching (default 2.5 px at 0.25)
     detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
@@ -199,28 +199,6 @@ class _Measurer:
         self.variance_factor = 1.0       # of the matching's covariance, estimated in the second pass
 
     # -- pixels ↔ photo mm
-    def locate(self, pid, ab, reach_px):
-        """Framelet and file pixel holding a window of ``reach_px`` about photo point ``ab`` whole,
-        with the largest margin; None if none does (a seam, a masked framelet, off the scans)."""
-        red = self.reds[pid]
-        k = int(np.floor((ab[1] - self.film.first_framelet_b_mm) / self.film.framelet_pitch_mm))
-        best = None
-        for i in (k - 1, k, k + 1):
-            if i not in red.usable:
-                continue
-            sol = red.framelet(i)
-            P = sol.pixel_to_photo_affine()
-            uv = np.linalg.solve(P[:, :2], ab - P[:, 2])
-            b0 = self.frs[i].b_start_mm
-            margin_mm = min(ab[1] - b0, b0 + self.film.scan_length_mm - ab[1])
-            need_mm = (reach_px + 1.5) * self.px_mm
-            rows, cols = sol.shape
-            if margin_mm < need_mm or not (reach_px + 2 <= uv[0] <= cols - reach_px - 3):
-                continue
-            if best is None or margin_mm > best[2]:
-                best = (i, uv, margin_mm)
-        return None if best is None else best[:2]
-
     def search_boxes(self, pid, ab, search_px):
         """Search areas for a window about predicted photo point ``ab``: on each usable framelet
         near it, the square of ``search_px`` clamped along the sweep's normal to where the window
@@ -617,6 +595,11 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
                     "n_features": n_feat, "n_readings": len(rows),
                     "n_rejected": status.count("rejected"), "half_window_px": me.h, "problems": len(problems)})
     write_json(out_dir / "measure.json", summary)
+    film_stats = {pid: {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
+                        "sigma0": red.sigma0, "usable_framelets": sorted(i + 1 for i in red.usable),
+                        "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
+                  for pid, red in me.reds.items()}
+    write_json(out_dir / "film_reduction.json", {"scale": me.scale, "photos": film_stats, "problems": problems})
     if opt.chips:
         write_chips(out_dir / "chips.png", me, features, opt.chips)
 

@@ -99,7 +99,7 @@ def test_readings_against_the_truth(measured):
     s = reading_stats(rows, 80.0)["matched"]
     assert s["n"] >= 60
     assert s["within_3sigma_2d"] >= 0.95, s
-    assert s["pointing_rms_m"] < 15.0, s      # measured ≈ 3–6 m at ¼ resolution (see the report)
+    assert s["pointing_rms_m"] < 15.0, s      # measured 11 m RMS at ¼ resolution on the whole IP-5 site
 
 
 def test_reduction_from_the_measured_site(measured):
@@ -114,10 +114,15 @@ def test_reduction_from_the_measured_site(measured):
 def test_blunders_are_rejected(measured):
     """5 % of the readings displaced by 5–50σ: screened by forward intersection."""
     d, out, problems, summary, red = measured
-    b = blunder_stats(d, out, red)
-    assert b["n_displaced"] >= 5
-    assert b["rejected_displaced"] >= 0.9, b
-    assert b["clean_rejected"] < 0.05, b
+    runs = [blunder_stats(d, out, red, seed=s) for s in (5, 6, 7, 8)]      # pooled: ≈ 40 blunders
+    n = sum(b["n_displaced"] for b in runs)
+    caught = sum(b["rejected_displaced"] * b["n_displaced"] for b in runs) / n
+    clean = np.mean([b["clean_rejected"] for b in runs])
+    assert n >= 20
+    # measured on the whole IP-5 site: 98 % caught (5σ displacements on features seen on three
+    # photographs are the ones that slip), 0.6 % of the clean readings rejected
+    assert caught >= 0.9, runs
+    assert clean < 0.05, runs
 
 
 def test_command_refuses_another_camera(measured, tmp_path):
