@@ -459,11 +459,11 @@ def _complete(o):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     o = tmp_path / "o"
-    cmd = [sys.executable, "-m", "pipeline.cli", "-q", "reduce", str(site), "--out", str(o)]
+    cmd = [sys.executable, "-m", "pipeline.cli", "-q", "reduce", str(site), "--out", str(o), "--no-charts"]
     subprocess.run(cmd, check=True, capture_output=True)
     first = _complete(o)
     seen = set()
-    for delay in (0.5, 1.5, 3.0, 5.0):
+    for delay in (0.3, 0.8, 1.3, 2.5):         # during the imports, the reduction, the writing, after
         # a shell's background job inherits SIGINT ignored; the child is given Python's usual Ctrl-C
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
