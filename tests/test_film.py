@@ -240,14 +240,15 @@ def test_framelet_in_the_wrong_direction_is_recognised(rendered, film, tmp_path)
 
 
 def test_measurements_from_scans(sites, tmp_path):
-    """scans → film reduction → measurements.csv: the readings scatter about the truth as the
-    pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
+    """scans → film reduction → measurements.csv, at the features' true pixels plus pointing noise
+    (``readings_from_truth``: the film's error model tested alone): the readings scatter about the
+    truth as the pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
     import csv
-    from pipeline.fromscans import measure_from_scans
+    from pipeline.fromscans import readings_from_truth
     d = tmp_path / "IP-5"
     shutil.copytree(sites.site_dir("IP-5", exact=True), d)
     render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A09", "A10", "A11"])
-    out, problems = measure_from_scans(d, tmp_path / "from-scans", SCALE, progress=False)
+    out, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False)
     assert sum("no scans" in p["problem"] for p in problems) == 17
     rows = list(csv.DictReader((out / "measurements.csv").open()))
     truth = {}

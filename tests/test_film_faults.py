@@ -238,10 +238,10 @@ def test_composite_masks_unusable_and_missing_framelets(faulty, film):
 
 
 def test_no_reading_from_a_framelet_that_was_not_reduced(faulty, tmp_path):
-    """measure_from_scans takes readings only on usable framelets and reports each lost one."""
-    from pipeline.fromscans import measure_from_scans
+    """The chain from scans (readings at the true pixels, the film reduction's transforms) takes readings only on usable framelets and reports each lost one."""
+    from pipeline.fromscans import readings_from_truth
     red, out, truth, d = faulty
-    fs, problems = measure_from_scans(d, tmp_path / "from-scans", SCALE, progress=False, reductions={"A10": red})
+    fs, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False, reductions={"A10": red})
     rows = [r for r in csv.DictReader((fs / "measurements.csv").open()) if r["photo_id"] == "A10"]
     read = {r["feature_id"]: r for r in rows}
     usable = red.usable
