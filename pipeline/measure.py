@@ -34,6 +34,15 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
+Measured on IP-5 (20 photographs rendered at scale 0.25, exact times, zero start attitude;
+``bench/measure_accuracy.py``): 278 features (Jones' Table I: 269), 1269 readings; 98.5 % of the
+matched readings within 3σ of the truth (χ²/n 1.08 per coordinate), pointing RMS 11 m at lunar
+scale; reduced: swing −4.8·10⁻⁵ rad (z −1.4), tilt −1.6·10⁻⁴ rad (z −0.9), mean radius +3.0 m
+(σ 3.4 m); 5 % of the readings displaced by 5–50σ: 63 of 63 rejected, 0.5 % of the clean ones.
+The renderer draws each photograph's fine relief (the sub-crater roughness) anew, so the only
+detail the photographs share is crater-sized (≈ 150 m): features are small craters and the
+matching scans are smoothed (``blur_px``); the variance factor (≈ 6) carries what differs.
+
 References
 ----------
 Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985, "Adaptive least

@@ -66,7 +66,7 @@ def test_writes_a_site_directory_for_reduce(measured):
         assert (out / f).is_file(), f
     assert not (out / "truth.json").exists()
     site = read_site(out)
-    meas = read_measurements(out / "measurements.csv", site.camera, [p for ps in site.sequences.values() for p in ps])
+    meas, _ = read_measurements(out / "measurements.csv", site.camera, [p for ps in site.sequences.values() for p in ps])
     assert set(meas.photo_id) <= set(PHOTOS)
     # every feature on three or more photographs, one reading per photograph
     fids, counts = np.unique(meas.feature_id, return_counts=True)
