@@ -85,7 +85,7 @@ def test_bad_photographs_are_reported_and_the_rest_measured(measured):
     for p in problems:
         by.setdefault(p["photo"], []).append(p["problem"])
     assert sum("no scans" in m for ms in by.values() for m in ms) == 20 - len(PHOTOS) - 2
-    assert any("not measured" in m for m in by["A13"])           # another size: refused, reported
+    assert any("film reduction failed" in m and "3370" in m for m in by["A13"])   # another size: refused, named
     assert any("not measured" in m or "failed" in m for m in by["A14"])
     assert summary["n_photos_measured"] == len(PHOTOS)
     assert not {"A13", "A14"} & {r["photo_id"] for r in _rows(out / "measurements.csv")}
