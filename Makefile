@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: test-full bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -23,8 +23,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/lunarshape run IP-5 --out $(OUT)/IP-5 --seed $(SEED)
 
-## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests)
+## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests), less
+## the few marked slow (end-to-end measuring on rendered scans); make test-full runs those too
 test: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow"
+
+test-full: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 ## make fuzz: the mutation fuzz suite at length (FUZZ_EXAMPLES per command, default 500), its counts

@@ -278,8 +278,8 @@ def build_parser():
     s.add_argument("--seed", type=int, default=1, help="seed of the simulation (and of the rendering)")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
     s.add_argument("--from-scans", action="store_true",
-                   help="render the framelet scans and read the photographic coordinates through the film "
-                        "reduction (features at their true pixels plus 4 m pointing noise)")
+                   help="render the framelet scans, reduce their film and measure the features on them "
+                        "(lunarshape measure: nothing of the truth is read after rendering)")
     s.add_argument("--scale", type=float, default=1.0, help="scan resolution for --from-scans (1: 25 µm)")
     reduce_args(s)
     s.set_defaults(func=_cmd_run)

@@ -17,6 +17,9 @@ import pytest
 from framelets.render import RenderOptions, render_site
 from pipeline.io import read_measurements, read_site
 
+# rendering six photographs takes minutes: run by `make test-full`, not by `make test`
+pytestmark = pytest.mark.slow
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
 from measure_accuracy import blunder_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
 
