@@ -41,3 +41,22 @@ def sites(tmp_path_factory):
 
 def truth_radii(red, truth):
     return np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
+
+
+@pytest.fixture
+def site(sites, tmp_path):
+    """A copy of simulated site IP-1 (exact times) to damage."""
+    import shutil
+    d = tmp_path / "site"
+    shutil.copytree(sites.site_dir("IP-1", exact=True), d)
+    return d
+
+
+@pytest.fixture
+def out(tmp_path):
+    """A previous complete output set (manifest and one file) that a failed run must not touch."""
+    o = tmp_path / "out"
+    o.mkdir()
+    (o / "attitude.json").write_text("previous result\n")
+    (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 16}}\n')
+    return o

@@ -9,22 +9,6 @@ import pytest
 from pipeline.cli import main
 
 
-@pytest.fixture
-def site(sites, tmp_path):
-    d = tmp_path / "site"
-    shutil.copytree(sites.site_dir("IP-1", exact=True), d)
-    return d
-
-
-@pytest.fixture
-def out(tmp_path):
-    o = tmp_path / "out"
-    o.mkdir()
-    (o / "attitude.json").write_text("previous result\n")
-    (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 16}}\n')
-    return o
-
-
 def _reduce(site, out, capsys):
     with pytest.raises(SystemExit) as e:
         main(["-q", "reduce", str(site), "--out", str(out), "--no-charts"])

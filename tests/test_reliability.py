@@ -25,23 +25,6 @@ from pipeline.cli import main
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture
-def site(sites, tmp_path):
-    d = tmp_path / "site"
-    shutil.copytree(sites.site_dir("IP-1", exact=True), d)
-    return d
-
-
-@pytest.fixture
-def out(tmp_path):
-    """A previous complete output set (manifest and one file) that a failed run must not touch."""
-    o = tmp_path / "out"
-    o.mkdir()
-    (o / "attitude.json").write_text("previous result\n")
-    (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 16}}\n')
-    return o
-
-
 def run(args, capsys):
     """Run the command in-process; returns (exit code, stderr). A traceback fails the test."""
     try:
