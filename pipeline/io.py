@@ -465,6 +465,20 @@ def _number(path, line, row, col, lo=None, hi=None, unit=""):
     return v
 
 
+def unique_id(path, line, row, col, first_line, what="photograph"):
+    """The id in column ``col`` of a CSV row: non-empty and not seen before in the file.
+
+    ``first_line`` (id → line) is updated; a repeat names the line it first appeared on.
+    """
+    v = row[col].strip()
+    if not v:
+        raise InputError(path, f"empty {col}", line)
+    if v in first_line:
+        raise InputError(path, f"{what} {v!r} appears again (first on line {first_line[v]})", line)
+    first_line[v] = line
+    return v
+
+
 @dataclass
 class Site:
     """A site directory: ``site.toml``, ``states.csv``, ``measurements.csv`` and its camera."""
@@ -602,12 +616,7 @@ def read_states(path, site):
     path = Path(path)
     ids, seqs, times, st, lines = [], [], [], [], {}
     for line, row in _rows(path, STATE_COLUMNS):
-        pid = row["photo_id"].strip()
-        if not pid:
-            raise InputError(path, "empty photo_id", line)
-        if pid in lines:
-            raise InputError(path, f"photograph {pid!r} appears again (first on line {lines[pid]})", line)
-        lines[pid] = line
+        pid = unique_id(path, line, row, "photo_id", lines)
         ids.append(pid)
         seqs.append(row["sequence"].strip())
         times.append(_number(path, line, row, "time_s", -MAX_ABS_TIME_S, MAX_ABS_TIME_S, "s"))

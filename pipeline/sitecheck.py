@@ -23,10 +23,12 @@ from .orbit import propagate_each
 DEFAULT_TOLERANCE_KM = 1.0
 
 
-def _misfit(ref_state, ref_time_s, states, times_s):
-    """Position (km) and velocity (km/s) misfit of ``states`` against the orbit through ``ref_state``."""
-    pred = propagate_each(np.repeat(ref_state[None, :], len(states), 0), times_s - ref_time_s)
-    return np.linalg.norm(pred[:, :3] - states[:, :3], axis=1), np.linalg.norm(pred[:, 3:] - states[:, 3:], axis=1)
+def _misfit(from_states, from_times_s, to_states, to_times_s):
+    """Position (km) and velocity (km/s) misfit of each ``to`` state against the orbit through its
+    ``from`` state (row by row, one integration for all)."""
+    pred = propagate_each(from_states, to_times_s - from_times_s)
+    return (np.linalg.norm(pred[:, :3] - to_states[:, :3], axis=1),
+            np.linalg.norm(pred[:, 3:] - to_states[:, 3:], axis=1))
 
 
 def check_site_states(site, states, tolerance_km=DEFAULT_TOLERANCE_KM):
@@ -58,10 +60,11 @@ def check_site_states(site, states, tolerance_km=DEFAULT_TOLERANCE_KM):
             # the state most of the others agree with (a wrong row cannot pull the reference away)
             n = len(photos)
             ii, jj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-            dp, _ = _misfit_pairs(st, t, ii.ravel(), jj.ravel())
+            i, j = ii.ravel(), jj.ravel()
+            dp, _ = _misfit(st[i], t[i], st[j], t[j])
             k = int(np.argmin(np.median(dp.reshape(n, n), axis=1)))
             ref, t_ref, what = st[k], t[k], f"the orbit through the other states of sequence {name}"
-        dp, dv = _misfit(ref, t_ref, st, t)
+        dp, dv = _misfit(np.repeat(ref[None, :], len(st), 0), np.full(len(t), t_ref), st, t)
         bad = np.flatnonzero((dp > tolerance_km) | (dv > v_tol))
         if bad.size:
             b = bad[np.argmax(dp[bad])]
@@ -71,8 +74,3 @@ def check_site_states(site, states, tolerance_km=DEFAULT_TOLERANCE_KM):
                              f"another orbit{'' if bad.size == 1 else f' ({bad.size} rows disagree)'}",
                              states.line[rows[b]])
 
-
-def _misfit_pairs(st, t, i, j):
-    """Misfit of state j against the orbit through state i, for index arrays (one integration)."""
-    pred = propagate_each(st[i], t[j] - t[i])
-    return np.linalg.norm(pred[:, :3] - st[j, :3], axis=1), np.linalg.norm(pred[:, 3:] - st[j, 3:], axis=1)

@@ -52,11 +52,25 @@ def site(sites, tmp_path):
     return d
 
 
-@pytest.fixture
-def out(tmp_path):
+PREVIOUS = "previous result\n"
+
+
+def previous_output_set(root):
     """A previous complete output set (manifest and one file) that a failed run must not touch."""
-    o = tmp_path / "out"
+    o = Path(root) / "out"
     o.mkdir()
-    (o / "attitude.json").write_text("previous result\n")
+    (o / "attitude.json").write_text(PREVIOUS)
     (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 16}}\n')
     return o
+
+
+def assert_untouched(o):
+    """The previous set is exactly as it was, and no staging directory or lock is left beside it."""
+    assert sorted(p.name for p in o.iterdir()) == [".lunarshape.json", "attitude.json"]
+    assert (o / "attitude.json").read_text() == PREVIOUS
+    assert not [p for p in o.parent.iterdir() if p.name.startswith(".lunarshape-")]
+
+
+@pytest.fixture
+def out(tmp_path):
+    return previous_output_set(tmp_path)

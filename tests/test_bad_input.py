@@ -6,6 +6,7 @@ import sys
 
 import pytest
 
+from conftest import assert_untouched
 from pipeline.cli import main
 
 
@@ -16,10 +17,7 @@ def _reduce(site, out, capsys):
     return e.value.code, err
 
 
-def _untouched(out):
-    assert sorted(p.name for p in out.iterdir()) == [".lunarshape.json", "attitude.json"]
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(".lunarshape-")]   # no stage, no lock
-    assert (out / "attitude.json").read_text() == "previous result\n"
+_untouched = assert_untouched
 
 
 def _edit_measurements(site, fn):

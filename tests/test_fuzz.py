@@ -29,6 +29,7 @@ import pytest
 import tomli_w
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from conftest import assert_untouched, previous_output_set
 from pipeline.cli import main
 from pipeline.moon import SURFACE_RADIUS_RANGE_KM
 
@@ -168,20 +169,6 @@ def _run(args):
     return code, err.getvalue()
 
 
-def _previous(root):
-    o = root / "out"
-    o.mkdir()
-    (o / "attitude.json").write_text("previous\n")
-    (o / ".lunarshape.json").write_text('{"command": "reduce", "files": {"attitude.json": 9}}\n')
-    return o
-
-
-def _untouched(o):
-    assert sorted(p.name for p in o.iterdir()) == [".lunarshape.json", "attitude.json"]
-    assert (o / "attitude.json").read_text() == "previous\n"
-    assert not [p for p in o.parent.iterdir() if p.name.startswith(".lunarshape-")]
-
-
 def _complete(o):
     man = json.loads((o / ".lunarshape.json").read_text())
     for f, size in man["files"].items():
@@ -241,14 +228,14 @@ def test_reduce_survives_mutated_site(base_site, target, data):
         site = root / "site"
         shutil.copytree(base_site, site)
         kind = mutate(site / target, data.draw)
-        o = _previous(root)
+        o = previous_output_set(root)
         code, err = _run(["reduce", str(site), "--out", str(o), "--no-charts"])
         _record("reduce", target, kind, code, err, [str(site)])
         if code == 0:
             _complete(o)
             _plausible_reduction(o)
         else:
-            _untouched(o)
+            assert_untouched(o)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 

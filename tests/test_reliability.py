@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import tomli_w
 
+from conftest import assert_untouched
 from pipeline.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -35,10 +36,7 @@ def run(args, capsys):
     return code, capsys.readouterr().err
 
 
-def untouched(out):
-    assert sorted(p.name for p in out.iterdir()) == [".lunarshape.json", "attitude.json"]
-    assert (out / "attitude.json").read_text() == "previous result\n"
-    assert not [p for p in out.parent.iterdir() if p.name.startswith(".lunarshape-")]
+untouched = assert_untouched
 
 
 def reduce_fails(site, out, capsys, *needles):

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..camera import load_camera
 from ..errors import InputError
-from ..io import _number, _rows, read_measurements
+from ..io import _number, _rows, read_measurements, unique_id
 from .block import Block, Prior
 from .normal import segment_sum
 from .rotation import orientation
@@ -41,12 +41,7 @@ def read_photos(path):
     path = Path(path)
     ids, ext, sig, lines = [], [], [], {}
     for line, row in _rows(path, PHOTO_COLUMNS):
-        pid = row["photo_id"].strip()
-        if not pid:
-            raise InputError(path, "empty photo_id", line)
-        if pid in lines:
-            raise InputError(path, f"photograph {pid!r} appears again (first on line {lines[pid]})", line)
-        lines[pid] = line
+        pid = unique_id(path, line, row, "photo_id", lines)
         a = [_number(path, line, row, c, -2 * np.pi, 2 * np.pi, "rad") for c in PHOTO_COLUMNS[1:4]]
         x = [_number(path, line, row, c, -1e6, 1e6, "km") for c in PHOTO_COLUMNS[4:]]
         s = [_optional(path, line, row, "sigma_angle_rad", 0.0, 1.0, "rad"),
@@ -63,12 +58,7 @@ def read_points(path):
     path = Path(path)
     out, lines = {}, {}
     for line, row in _rows(path, POINT_COLUMNS):
-        fid = row["feature_id"].strip()
-        if not fid:
-            raise InputError(path, "empty feature_id", line)
-        if fid in lines:
-            raise InputError(path, f"feature {fid!r} appears again (first on line {lines[fid]})", line)
-        lines[fid] = line
+        fid = unique_id(path, line, row, "feature_id", lines, "feature")
         xyz = [_number(path, line, row, c, -1e6, 1e6, "km") for c in ("x_km", "y_km", "z_km")]
         out[fid] = (xyz, _optional(path, line, row, "sigma_km", 0.0, 1e4, "km"))
     return out
