@@ -174,7 +174,9 @@ def find_gray_scales(img, film, scale, u_of_a):
         steps = []
         for i in range(len(e["gray_steps"])):
             vv = ref[1] + (i + 0.5) * e["step_size_mm"][1] * k
-            steps.append(float(img[int(vv) - 1:int(vv) + 2, int(u0 + 0.3 * (u1 - u0)):int(u1 - 0.3 * (u1 - u0))].mean()))
+            patch = img[max(int(vv) - 1, 0):int(vv) + 2, int(u0 + 0.3 * (u1 - u0)):int(u1 - 0.3 * (u1 - u0))]
+            # a step beyond the scan's edge (the gray scale cut off) has no level: NaN, not a warning
+            steps.append(float(patch.mean()) if patch.size else float("nan"))
         gs = GrayScale(-1, False, ref, np.array(steps), bg)
         read_number(img, film, scale, gs)
         out.append(gs)

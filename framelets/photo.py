@@ -527,9 +527,11 @@ class _Candidate:
     marks: FrameletMarks
     approx: object
     kind: str = "name"            # fits: numbers confirm the named place; moved: they place it at
-    place: int = -1               # ``place``; foreign: they fit no place; name: they say nothing
+    place: int = -1               # ``place``; foreign: they fit no place; name: they say nothing;
+                                  # swapped: none read, but a moved file left ``place`` to it
     offsets: np.ndarray = None    # its numbers' running-count offsets from the photograph's (units)
     single: bool = False          # moved on the word of one number
+    swapped_with: str = ""        # swapped: the moved file whose named place this one takes
 
 
 def place_problems_for(i, cands, used):
@@ -551,7 +553,9 @@ def place_framelets(cands, film):
     place a whole number of framelets away (out of order, swapped), or are off by a fraction of a
     unit — no misread does that — and the file is another photograph's (foreign). A single number
     off by whole units may be a misread: it moves the file only to a place no file's numbers
-    confirm. Then each place takes one file: a file whose numbers say so before one placed by its
+    confirm. A file with no number read whose named place a moved file takes, while that file's
+    own named place is left to no one, is the other half of a swap and takes that place. Then each
+    place takes one file: a file whose numbers say so before one placed by its
     name alone; of several whose numbers fit, the one with the place's own two-digit name; two
     files moved onto one place are both refused (neither is known to be the one).
 
@@ -592,6 +596,17 @@ def place_framelets(cands, film):
     for c in cands:
         if c.kind == "moved" and c.single and c.place in confirmed:
             c.kind, c.place = "name", c.named        # one number, maybe misread, against a confirmed place
+    # a swap: a file whose numbers say nothing, whose named place another file's numbers take, while
+    # the place that file's name gave is claimed by no other — the two files were exchanged
+    movers = {}
+    for c in cands:
+        if c.kind == "moved":
+            movers.setdefault(c.place, []).append(c)
+    for c in cands:
+        m = movers.get(c.named, [])
+        if c.kind == "name" and len(m) == 1 and not any(
+                x.kind != "foreign" and x.place == m[0].named for x in cands):
+            c.kind, c.place, c.swapped_with = "swapped", m[0].named, m[0].path.name
     used = {}
     nums = lambda c: ", ".join(f"{g.number:03d}" for g in c.marks.gray_scales if g.number_ok)
     for c in cands:
@@ -607,7 +622,7 @@ def place_framelets(cands, film):
             by_place.setdefault(c.place, []).append(c)
     for pos, L in sorted(by_place.items()):
         fits = [c for c in L if c.kind == "fits"]
-        moved = [c for c in L if c.kind == "moved"]
+        moved = [c for c in L if c.kind in ("moved", "swapped")]
         plain = [c for c in L if c.kind == "name"]
         own = re.compile(rf"framelet_{pos + 1:02d}\.", re.I)
         if fits:
@@ -624,6 +639,12 @@ def place_framelets(cands, film):
                 problems.append({"file": winner.path.name, "problem":
                                  f"out of order: its gray-scale numbers place it at framelet {pos + 1}, not "
                                  f"{winner.named + 1}; reduced as framelet {pos + 1}"})
+            elif winner.kind == "swapped":
+                problems.append({"file": winner.path.name, "problem":
+                                 f"swapped: no gray-scale number of its own read, but {winner.swapped_with}'s "
+                                 f"numbers move that file to framelet {winner.named + 1} and leave framelet "
+                                 f"{pos + 1} empty: place it at framelet {pos + 1}, as the file it was "
+                                 f"exchanged with; reduced as framelet {pos + 1} (its marks must fit there)"})
         for c in L:
             if c is winner:
                 continue
@@ -1016,6 +1037,9 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
 # it does not average out over features — so beyond it the framelet gives no reading; a framelet
 # that nothing but the priors holds is at hundreds of µm to mm (the t_b prior), far past it.
 MAX_CORNER_SIGMA_UM = 5.0
+# a framelet with no mark of its own is held by its overlap ties only if they are this many, over
+# at least half its scan line
+MIN_TIES_ALONE = 6
 
 
 def _corner_sigma_um(sols, cov):
@@ -1044,6 +1068,7 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     marks = np.zeros(nf, int)
     refs = np.zeros(nf, int)
     ties = np.zeros(nf, int)
+    tie_u = [[] for _ in range(nf)]          # where along the scan line each framelet's ties lie (px)
     for o in obs:
         if o[0] in ("tooth", "ref"):
             marks[o[1]] += 1
@@ -1051,6 +1076,8 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
         elif o[0] == "tie":
             ties[o[1]] += 1
             ties[o[5][0]] += 1
+            tie_u[o[1]].append(float(o[3][0]))
+            tie_u[o[5][0]].append(float(o[5][1][0]))
     # an overlap that is textured but matches nowhere: patches searched ≥ 4, none alike. A
     # framelet whose every overlap fails so, beside a neighbour that ties elsewhere (so it is the
     # neighbour that is in place), is not this ground: another photograph's, or a wrong place
@@ -1076,6 +1103,12 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
                    "(foreign), mirrored or swapped, or too degraded to match")
         elif marks[j] == 0 and ties[j] == 0:
             why = "no sawtooth or gray-scale reference kept and no overlap tie: its place is not determined by marks"
+        elif marks[j] == 0 and (ties[j] < MIN_TIES_ALONE or np.ptp(tie_u[j]) < 0.5 * f.shape[1]):
+            # the priors on rotation and scale, not the data, would then give its σ: a blurred
+            # framelet held so was measured 81 µm off at a corner σ of 3.5 µm
+            why = (f"no sawtooth or gray-scale reference kept, and its {ties[j]} overlap ties span "
+                   f"{np.ptp(tie_u[j]) / f.shape[1]:.0%} of its scan line (≥ {MIN_TIES_ALONE} over half needed): "
+                   "its rotation and scale along the line are not determined")
         elif abs(mag_err) > 0.05 or abs(np.arctan2(y, x)) > 0.02 or abs(sk) > 0.01:
             why = (f"transform out of what a re-recording does (magnification {mag_err:+.1%} from nominal, rotation "
                    f"{np.arctan2(y, x):+.3f} rad, skew {sk:+.4f})")

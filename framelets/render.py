@@ -269,9 +269,14 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
     od = d @ station
     t = -od - np.sqrt(od ** 2 - (station @ station - 1736.0 ** 2))
     la, lo, _ = latlon_radius(station + t[:, None] * d)
+    # the ground's texture belongs to the site (its crater seed), not to the photograph; the draw
+    # that once seeded it is kept so that the film's random stream (edge data, framelet
+    # transforms, degradation) stays what it was
+    rng.integers(2 ** 31)
     ground = build_ground((la.min() - 0.02, la.max() + 0.02), (lo.min() - 0.02, lo.max() + 0.02), craters,
-                          seed=int(rng.integers(2 ** 31)), step_m=options.ground_step_m,
-                          sun_elevation_deg=options.sun_elevation_deg)
+                          seed=int(truth["craters"]["seed"]) + options.seed, step_m=options.ground_step_m,
+                          sun_elevation_deg=options.sun_elevation_deg,
+                          lat_ref_deg=float(np.mean(truth["craters"]["lat_range_deg"])))
     # where the photograph lies on the edge-data master
     first_number = int(rng.integers(0, 1000))
     offset = -float(rng.uniform(0, film.ed["unit_pitch_mm"])) + film.first_framelet_b_mm

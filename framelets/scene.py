@@ -3,8 +3,15 @@
 The ground is LOLA LDEM_4 plus the site's crater field (``pipeline.terrain``), sampled on a
 latitude–longitude grid over the photograph's footprint (about 15 m per cell for the moderate-
 resolution camera at 50 km). Brightness is the Lommel–Seeliger law of the incidence and emission
-angles times an albedo with broad variations and bright ejecta of fresh craters, with cast shadows
-from a Sun due east or west (shadows run along rows of the grid, found by a running maximum).
+angles times an albedo with broad variations, a fine mottling and bright ejecta of fresh craters,
+with cast shadows from a Sun due east or west (shadows run along rows of the grid, found by a
+running maximum).
+
+The albedo is a function of the ground, not of the photograph: :func:`ground_noise` draws its
+values on a lattice fixed in latitude and longitude, seeded per site, so every photograph of a
+site sees the same texture at the same place — as real film of one surface does, and as image
+matching between photographs needs. The heights are exactly LDEM_4 plus the crater field, the
+truth every accuracy study intersects its rays with (no unrecorded roughness).
 """
 from dataclasses import dataclass
 
@@ -29,16 +36,50 @@ class Ground:
                             (self.lat0_deg - np.asarray(lat_deg)) / self.step_deg)
 
 
-def _smooth_noise(shape, rng, cell):
-    """Band-limited random field with features of about ``cell`` grid cells (bicubic upsampling)."""
-    small = rng.normal(0.0, 1.0, (max(2, shape[0] // cell + 2), max(2, shape[1] // cell + 2))).astype(np.float32)
-    return cv2.resize(small, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC)
+def _hash_uniform(i, j, seed):
+    """Uniform [0, 1) from integer lattice indices and a seed (splitmix64 finaliser, vectorised)."""
+    with np.errstate(over="ignore"):
+        z = (i.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ j.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * np.uint64(0x165667B19E3779F9))
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def ground_noise(lat_deg, lon_deg, cell_deg, seed, lat_ref_deg):
+    """Smooth zero-mean, unit-variance field on a grid of latitudes (descending) and longitudes.
+
+    Values are drawn on the lattice (lat = i·cell, lon = j·cell / cos lat_ref) — the same lattice
+    for every grid of the site — and interpolated bicubically, so the field at a ground point does
+    not depend on which photograph's grid samples it. ``lat_deg`` (rows) and ``lon_deg`` (columns)
+    are 1-D; the result has shape (len(lat_deg), len(lon_deg)).
+    """
+    cell_lon = cell_deg / np.cos(np.radians(lat_ref_deg))
+    u = np.asarray(lon_deg, float) / cell_lon          # lattice column coordinate
+    v = np.asarray(lat_deg, float) / cell_deg           # lattice row coordinate (ascending index)
+    j0, j1 = int(np.floor(u.min())) - 2, int(np.ceil(u.max())) + 3
+    i0, i1 = int(np.floor(v.min())) - 2, int(np.ceil(v.max())) + 3
+    I, J = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
+    # uniform on [−√3, √3): unit variance before interpolation
+    lattice = ((_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)).astype(np.float32)
+    mx, my = np.meshgrid((u - j0).astype(np.float32), (v - i0).astype(np.float32))
+    return cv2.remap(lattice, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+
+
+#: albedo mottling: (cell size in metres on the ground, relative amplitude), broad to fine. The
+#: finest, about 3 ground cells, is the texture image matching locks onto.
+ALBEDO_TEXTURE = ((6000.0, 0.12), (600.0, 0.05), (45.0, 0.10), (25.0, 0.06))
 
 
 def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation_deg=18.0,
-                 sun_from_east=True, radius_ref_km=1737.0):
-    """Height field and shaded brightness over a lat/lon box."""
-    rng = np.random.default_rng(seed)
+                 sun_from_east=True, radius_ref_km=1737.0, lat_ref_deg=0.0):
+    """Height field and shaded brightness over a lat/lon box.
+
+    ``seed`` and ``lat_ref_deg`` identify the site's albedo texture (:func:`ground_noise`); two
+    boxes of one site with the same pair see the same ground.
+    """
     step = np.degrees(step_m * 1e-3 / radius_ref_km)
     lat = np.arange(lat_range[1], lat_range[0] - step, -step)
     lon = np.arange(lon_range[0], lon_range[1] + step, step)
@@ -46,7 +87,10 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     r = ldem4_radius_km(LAT, LON)
     # craters rasterised in windows: each touches only a few radii around itself
     k = np.radians(1.0) * radius_ref_km
-    albedo = 1.0 + 0.12 * _smooth_noise(r.shape, rng, 400) + 0.05 * _smooth_noise(r.shape, rng, 40)
+    albedo = np.ones(r.shape, np.float32)
+    for octave, (cell_m, amplitude) in enumerate(ALBEDO_TEXTURE):
+        albedo += amplitude * ground_noise(lat, lon, np.degrees(cell_m * 1e-3 / radius_ref_km),
+                                           seed + 7919 * octave, lat_ref_deg)
     inside = ((craters.lat_deg > lat[-1] - 0.1) & (craters.lat_deg < lat[0] + 0.1)
               & (craters.lon_deg > lon[0] - 0.1) & (craters.lon_deg < lon[-1] + 0.1))
     for la, lo, d, fr in zip(craters.lat_deg[inside], craters.lon_deg[inside],
@@ -65,8 +109,6 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
                                     rim * np.clip(rho, 1.0, None) ** -3 * (rho < 4.0))
         if fr > 0.8:   # fresh: bright ejecta
             albedo[r0:r1, c0:c1] *= 1.0 + 0.35 * (fr - 0.8) / 0.2 * np.exp(-np.clip(rho - 1, 0, None) * 1.5) * (rho < 4)
-    # roughness below the crater field
-    r += 0.004 * _smooth_noise(r.shape, rng, 3)
     # slopes (east, north) and Lommel–Seeliger shading with a Sun due east or west
     dr_dn = -np.gradient(r, axis=0) / (step_m * 1e-3)
     dr_de = np.gradient(r, axis=1) / (step_m * 1e-3 * np.cos(np.radians(LAT)))

@@ -21,32 +21,41 @@ comparator, from the framelet scans of a site alone — no truth file is read:
    window whole (a window across a seam on both neighbours is dropped and reported). Each
    reading's covariance: the matching's own (pixels → mm through the framelet's transform) plus
    the film reduction's (:meth:`~framelets.photo.PhotoReduction.reading_covariance`).
-4. **Blunders**: every feature's readings are intersected (:func:`pipeline.measure_geometry.intersect`)
-   and a reading whose 2-D residual statistic exceeds the χ²₂ bound is rejected, worst first,
-   while three or more photographs remain (closure); per-photograph systematic residuals (a wrong
-   start attitude, truncated times) are removed by their median before testing. Then a **second
-   pass** after a first attitude solution (:func:`pipeline.reduce.reduce_site` on the first-pass
-   readings): every reading re-predicted, the rejected and the missed re-matched in a smaller
-   search area, and screened again with the solved attitude. A feature left on fewer than
-   ``min_photos`` photographs is dropped (no closure check).
+4. **Blunders**: every feature's readings are intersected (:func:`closure`) and a reading whose
+   2-D residual statistic exceeds the χ²₂ bound is rejected, worst first, while three or more
+   photographs remain (closure). What the geometry gets wrong for a whole photograph is solved
+   alongside the ground points, not taken for a blunder: a shift, and — once the attitude is
+   solved — a time correction (a truncated exposure time moves the station up to 95 m along the
+   track, a shift with a parallax). Then a **second pass** after a first attitude solution
+   (:func:`pipeline.reduce.reduce_site` on the first-pass readings): every reading re-predicted,
+   the rejected and the missed re-matched in a smaller search area, and screened again with the
+   solved attitude. A feature left on fewer than ``min_photos`` photographs is dropped.
+5. **Error model** (:func:`matching_noise`): σ² = k·σ²_LSM + σ²_floor from the closure of the
+   second pass, a variance component estimate — Gruen's covariance follows the window's texture
+   but not what differs between two views.
+
+Predictions: from the states centred on the exposure (:func:`pipeline.orbit.at_exposure`, as the
+reduction does), the start attitude, and a ground point on a sphere of the radius of the features
+intersected so far; each photograph's recent offsets from its predictions (median) re-centre the
+narrow searches, and a failed narrow search is tried once wide.
 
 Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), copies of
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
-Measured on IP-5 (20 photographs rendered at scale 0.25, exact times, zero start attitude;
-``bench/measure_accuracy.py``): 278 features (Jones' Table I: 269), 1269 readings; 98.5 % of the
-matched readings within 3σ of the truth (χ²/n 1.08 per coordinate), pointing RMS 11 m at lunar
-scale; reduced: swing −4.8·10⁻⁵ rad (z −1.4), tilt −1.6·10⁻⁴ rad (z −0.9), mean radius +3.0 m
-(σ 3.4 m); 5 % of the readings displaced by 5–50σ: 63 of 63 rejected, 0.5 % of the clean ones.
-The renderer draws each photograph's fine relief (the sub-crater roughness) anew, so the only
-detail the photographs share is crater-sized (≈ 150 m): features are small craters and the
-matching scans are smoothed (``blur_px``); the variance factor (≈ 6) carries what differs.
+Measured on IP-5 (20 photographs rendered at scale 0.25, truncated times, zero start attitude;
+``bench/measure_accuracy.py``): 338 features (Jones' Table I: 269), 1621 readings; 98.8 % of the
+matched readings within 3σ of the truth (2-D; χ²/n 0.77 per coordinate), pointing RMS 2.4 m at
+lunar scale (median 1.5 m); error model σ² = 8.8·σ²_LSM + (0.13 px)²; reduced: swing
+−2.2·10⁻⁵ rad (z −2.3), tilt −1.9·10⁻⁵ rad (z −0.4), mean radius −1.7 m (σ 18 m). The ground's
+texture is tied to the ground (:mod:`framelets.scene`), so the photographs share their detail
+down to the 15 m scene cells.
 
 References
 ----------
 Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985, "Adaptive least
-squares correlation"; Baarda 1968 (data snooping).
+squares correlation"; Baarda 1968 (data snooping); Förstner 1979, "Ein Verfahren zur Schätzung
+von Varianz- und Kovarianzkomponenten" (variance components).
 """
 import logging
 import shutil
@@ -66,6 +75,7 @@ from .moon import LOLA_MEAN_RADIUS_KM
 log = logging.getLogger("lunarshape.measure")
 
 REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its definition) on its reference
+MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
                  "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
@@ -79,7 +89,7 @@ class MeasureOptions:
     half_window_px: int = None       # LSM window half side (default 12 px at scale 0.25)
     blur_px: float = None            # Gaussian σ applied to the scans before matching (default 2.5 px at 0.25)
     detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
-    search_first_px: float = None    # NCC search radius on the first transfer (default 30 px at 0.25)
+    search_first_px: float = None    # NCC search radius on the first transfer (default 40 px at 0.25)
     search_px: float = None          # once the ground point is intersected (default 10 px at 0.25)
     search_second_px: float = None   # in the second pass (default 5 px at 0.25)
     radius_guess_km: float = LOLA_MEAN_RADIUS_KM
@@ -205,7 +215,8 @@ class _Measurer:
         self.px_mm = film.scan_pixel_mm / film.magnification / scale
         self.time = dict(zip(states.photo_id, states.time_s))
         self.frs = film.framelets()
-        self.variance_factor = 1.0       # of the matching's covariance, estimated in the second pass
+        self.noise = (1.0, 0.0)          # (k, σ²_floor mm²) of the matching, estimated in the second pass
+        self.shifts = {}                 # photo id → offsets of its matches from their predictions (mm)
 
     # -- pixels ↔ photo mm
     def search_boxes(self, pid, ab, search_px):
@@ -237,13 +248,15 @@ class _Measurer:
             out.append((i, c, (search_px, 0.5 * (v_hi - v_lo))))
         return out
 
-    def reading(self, pid, fr, uv, cov_px):
-        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv``."""
+    def reading(self, pid, fr, uv, cov_px, reference=False):
+        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv``: the matching
+        part k·Σ_LSM + σ²_floor·I (:func:`matching_noise`), or Σ as given for a reference."""
         red = self.reds[pid]
         sol = red.framelet(fr)
         L = sol.pixel_to_photo_affine()[:, :2]
         ab = sol.file_to_photo(np.asarray(uv, float))
-        Cm = L @ cov_px @ L.T * self.variance_factor
+        k, floor2 = (1.0, 0.0) if reference else self.noise
+        Cm = L @ cov_px @ L.T * k + floor2 * np.eye(2)
         Cf = red.reading_covariance(fr, np.array([uv[0]]), np.array([uv[1]]))[0]
         return ab, Cm + Cf, float(np.sqrt(np.trace(Cm) / 2))
 
@@ -281,7 +294,8 @@ class _Measurer:
         a, b, ahead = g.project(pid, X[None])
         if not ahead[0] or not self.site.camera.in_format(a[0], b[0], 1.0):
             return None
-        ab_k = np.array([a[0], b[0]])
+        ab_pred = np.array([a[0], b[0]])
+        ab_k = ab_pred + self.photo_shift(pid)
         boxes = self.search_boxes(pid, ab_k, search_px)
         if not boxes:
             return Reading(-1, np.full(2, np.nan), ab_k, np.eye(2), np.nan, "rejected",
@@ -308,9 +322,23 @@ class _Measurer:
         if min(b_m - b0, b0 + self.film.scan_length_mm - b_m) < (self.h + 1) * self.px_mm:
             return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
                            "matched window crosses a framelet seam", ncc=m.ncc, pass_no=pass_no)
+        if m.sigma_px > MAX_MATCH_SIGMA_PX:
+            return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
+                           f"matching: σ {m.sigma_px:.2f} px above {MAX_MATCH_SIGMA_PX:g} px (too little texture "
+                           "in the window)", ncc=m.ncc, pass_no=pass_no)
         ab, C, s_match = self.reading(pid, fr_k, m.uv_px, m.cov_px)
+        self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
                        pass_no=pass_no, cov_match_px=m.cov_px)
+
+    def photo_shift(self, pid, last=40, least=5):
+        """Median offset (mm) of the recent matches on ``pid`` from their predictions.
+
+        What the start attitude and the states get wrong is nearly common to a photograph's
+        features (a time error moves the whole photograph along the track); removing it keeps
+        the narrow searches centred. Zero until ``least`` matches are known."""
+        d = self.shifts.get(pid, [])[-last:]
+        return np.median(d, axis=0) if len(d) >= least else np.zeros(2)
 
     def refine(self, f):
         """Forward intersection of the accepted readings (the ground point for predictions)."""
@@ -332,8 +360,11 @@ class _Measurer:
         for pid in sorted(pids, key=lambda p: abs(self.time[p] - t0)):
             if pid == f.ref_photo or (only is not None and pid not in only):
                 continue
-            n_acc = len(f.accepted())
-            r = self.match(f, pid, f.X_km, search_first if n_acc < 2 else search_later, pass_no)
+            narrow = len(f.accepted()) >= 2
+            r = self.match(f, pid, f.X_km, search_later if narrow else search_first, pass_no)
+            if narrow and r is not None and r.status == "rejected" and r.reason.startswith(
+                    ("matching: correlation", "matching: ambiguous", "matching: moved")):
+                r = self.match(f, pid, f.X_km, search_first, pass_no)   # the wide search once more
             if r is None:
                 f.readings.pop(pid, None)
                 continue
@@ -346,55 +377,97 @@ class _Measurer:
         nil by definition (a floor of :data:`REFERENCE_SIGMA_PX`) and each match carries the
         relative error of both windows; plus the film reduction's part."""
         ref = f.readings[f.ref_photo]
-        s_px = REFERENCE_SIGMA_PX / np.sqrt(self.variance_factor)
-        ab, C, sm = self.reading(f.ref_photo, f.ref_framelet, f.ref_uv.astype(float), np.eye(2) * s_px ** 2)
+        s_px = REFERENCE_SIGMA_PX
+        ab, C, sm = self.reading(f.ref_photo, f.ref_framelet, f.ref_uv.astype(float), np.eye(2) * s_px ** 2,
+                                 reference=True)
         ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
 
-def screen(geom, features, robust, pass_no, min_photos=3):
-    """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
+def closure(geom, features, min_photos=3, sweeps=6, time_corrections=True):
+    """Forward intersection of every feature on ≥ ``min_photos`` photographs, and the 2-D test
+    statistic of each accepted reading, with a systematic offset per photograph solved alongside.
 
-    Each feature's accepted readings are intersected (:func:`~pipeline.measure_geometry.intersect`);
-    the per-photograph median of the residuals (a systematic part: attitude, timing) is removed;
-    the reading with the largest 2-D statistic is rejected when it exceeds the χ²₂ 0.1 % bound
-    (times the median statistic / its expectation when ``robust``, for a start attitude that
-    may be wrong), and the feature is intersected again. The reference reading defines the
-    feature and is never rejected. Readings get ``test`` (the statistic) and, when rejected,
-    ``status`` and ``reason``.
+    What the attitude and the station get wrong is nearly common to all features of a photograph
+    (a truncated exposure time moves a station up to 95 m along the track); it is a base error for
+    the reduction's time corrections (Jones 1969, step 6), not a bad reading. Each photograph's
+    time correction (its station moved along its velocity: a shift of the image with a parallax
+    that follows each feature's height) and a residual shift (mm) are therefore estimated with the
+    ground points — block Gauss–Seidel: intersect every feature with the corrected geometry and
+    readings, then move each photograph's corrections by the median of what its residuals ask,
+    ``sweeps`` times (the median keeps a blunder from steering them). Without ``time_corrections``
+    (a start attitude still far off, whose errors are no time error) only the shift. Sets
+    ``f.X_km`` and each reading's ``test``; returns [(feature, photo ids, statistics, residuals
+    (mm), redundancy numbers)].
     """
-    for _ in range(6):
-        res = {}
+    offset, dt = {}, {}
+    res = []
+    base = geom
+    for sweep in range(sweeps):
+        geom = base.shifted(dt) if dt else base
+        res = []
         for f in features:
             acc = f.accepted()
             if len(acc) < min_photos:
                 continue
             pids = list(acc)
+            ab = np.array([acc[p].ab_mm - offset.get(p, 0.0) for p in pids])
             try:
-                X, v, T = intersect(geom, pids, np.array([acc[p].ab_mm for p in pids]),
-                                    np.array([acc[p].cov_mm for p in pids]), f.X_km)
+                X, v, T, red = intersect(geom, pids, ab, np.array([acc[p].cov_mm for p in pids]), f.X_km,
+                                         with_redundancy=True)
             except np.linalg.LinAlgError:
                 continue
             f.X_km = X
-            res[f.fid] = (f, pids, v, T)
-        # per-photograph systematic part of the residuals (attitude, timing): their median
+            res.append((f, pids, v, T, red))
+        if sweep == sweeps - 1:
+            break
         by_photo = {}
-        for f, pids, v, T in res.values():
+        for f, pids, v, T, _ in res:
             for p, vi in zip(pids, v):
-                by_photo.setdefault(p, []).append(vi)
-        bias = {p: np.median(np.array(vs), 0) if len(vs) >= 5 else np.zeros(2) for p, vs in by_photo.items()}
-        stats = []
-        for f, pids, v, T in res.values():
-            for p, vi, Ti in zip(pids, v, T):
-                C = f.readings[p].cov_mm
-                d = vi - bias[p]
-                t = float(d @ np.linalg.solve(C, d)) * (np.nan_to_num(Ti, nan=0) / max(float(vi @ np.linalg.solve(C, vi)), 1e-30))
-                f.readings[p].test = t
-                stats.append(t)
+                by_photo.setdefault(p, []).append((vi, f.X_km))
+        for p, items in by_photo.items():
+            if len(items) < 5:
+                continue
+            v = np.array([it[0] for it in items])
+            X = np.array([it[1] for it in items])
+            # the time correction: per reading the dt that best explains its residual along the
+            # image motion g = ∂(a, b)/∂t of the station moving at its velocity; their median
+            eps = 0.01
+            a0, b0, _ = geom.project(p, X)
+            a1, b1, _ = geom.shifted({p: eps}).project(p, X)
+            g = np.stack([a1 - a0, b1 - b0], 1) / eps           # ∂model/∂t; residual = reading − model
+            gg = np.einsum("ij,ij->i", g, g)
+            if time_corrections and np.median(gg) > 0:
+                dt[p] = dt.get(p, 0.0) + float(np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)))
+            # what is left common to the photograph (attitude): a shift, by the median
+            step = np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)) if time_corrections else 0.0
+            offset[p] = offset.get(p, 0.0) + np.median(v - g * step, 0)
+    out = []
+    for f, pids, v, T, red in res:
+        tests = [float(np.nan_to_num(t, nan=0.0)) for t in T]
+        for p, t in zip(pids, tests):
+            f.readings[p].test = t
+        out.append((f, pids, tests, v, red))
+    return out
+
+
+def screen(geom, features, robust, pass_no, min_photos=3):
+    """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
+
+    Each feature's accepted readings are intersected and tested (:func:`closure`); the reading
+    with the largest 2-D statistic is rejected when it exceeds the χ²₂ 0.1 % bound (times the
+    median statistic / its expectation when ``robust``, for a start attitude that may be wrong),
+    and the feature is intersected again. The reference reading defines the feature and is never
+    rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
+    """
+    for _ in range(6):
+        res = closure(geom, features, min_photos, time_corrections=not robust)
+        stats = [t for _, _, ts, _, _ in res for t in ts]
         if not stats:
             return
         scale = max(1.0, float(np.median(stats)) / 1.386) if robust else 1.0
         changed = False
-        for f, pids, v, T in res.values():
-            cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"]
+        for f, pids, *_ in res:
+            cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"
+                    and p != f.ref_photo and np.isfinite(f.readings[p].test)]
             if not cand:
                 continue
             t, p = max(cand)
@@ -409,46 +482,60 @@ def screen(geom, features, robust, pass_no, min_photos=3):
             return
 
 
+def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
+    """The matching's error model from the features' closure: σ² = k·σ²_LSM + σ²_floor (+ film).
 
-def variance_factor(geom, features, min_photos=3):
-    """A-posteriori variance factor of the matching's covariance from the features' closure.
-
-    With the solved attitude, the forward intersection's 2-D statistics of the accepted readings
-    are χ²₂ if their covariances are right; their median over 1.386 (the median of χ²₂) is the
-    factor by which the matching's own covariance (Gruen's σ0² N⁻¹ with the residuals'
-    correlation area) understates the real scatter — what the model does not carry (relief
-    within the window, lighting that differs between the photographs). Robust to the blunders
-    the screening will reject. Returns ≥ 1 (never makes a σ smaller); 1 without enough features.
+    Gruen's covariance σ0²·N⁻¹ (scaled by the residuals' correlation area) follows the texture of
+    the window, but the real error has also a part no window shows — the relief and lighting that
+    differ between two views, the resampling. With the solved attitude, each accepted reading's
+    closure residual (:func:`closure`, photograph offsets removed) has E|v|² = 2·r·σ² (r its
+    redundancy). The readings are binned by their LSM variance; in each bin the robust variance
+    median(|v|²/r)/1.386 less the film's part is fitted, non-negatively, by k·σ²_LSM + σ²_floor
+    (a MINQUE-like variance component estimate, Förstner 1979). Two rounds, since the weights
+    change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
     """
-    stats = []
-    for f in features:
-        acc = {p: r for p, r in f.accepted().items()}
-        if len(acc) < min_photos:
-            continue
-        pids = list(acc)
-        try:
-            _, _, T = intersect(geom, pids, np.array([acc[p].ab_mm for p in pids]),
-                                np.array([acc[p].cov_mm for p in pids]), f.X_km)
-        except np.linalg.LinAlgError:
-            continue
-        stats += [t for p, t in zip(pids, T) if p != f.ref_photo and np.isfinite(t)]
-    if len(stats) < 20:
-        return 1.0
-    return max(1.0, float(np.median(stats)) / 1.386)
+    from scipy.optimize import nnls
+    for _ in range(rounds):
+        x, y, film = [], [], []
+        for f, pids, _, v, red in closure(me.geom, features, min_photos):
+            for p, vi, ri in zip(pids, v, red):
+                r = f.readings[p]
+                if p == f.ref_photo or ri < 0.2 or r.cov_match_px is None:
+                    continue
+                L = me.reds[p].framelet(r.framelet).pixel_to_photo_affine()[:, :2]
+                x.append(0.5 * np.trace(L @ r.cov_match_px @ L.T))
+                film.append(0.5 * np.trace(me.reds[p].reading_covariance(r.framelet, r.uv_px[:1], r.uv_px[1:])[0]))
+                y.append(float(vi @ vi) / ri)
+        if len(x) < 20 * bins:
+            return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
+        x, y, film = map(np.array, (x, y, film))
+        edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+        idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
+        xb = np.array([np.median(x[idx == b]) for b in range(bins)])
+        yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
+        (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
+        me.noise = (max(float(k), 1.0), float(floor2))   # never below Gruen's own
+        for f in features:
+            for p, r in f.readings.items():
+                if r.status == "accepted":
+                    r.ab_mm, r.cov_mm, r.sigma_match_mm = me.reading(p, r.framelet, r.uv_px, r.cov_match_px)
+    return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
 
 
 def _photos_by_sequence(site, measured):
     return {s: [p for p in ps if p in measured] for s, ps in site.sequences.items()}
 
 
-def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
+def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     """Find, carry and read features on the scans of a site; write a site directory for ``reduce``.
 
     Parameters
     ----------
     site_dir : site directory with ``site.toml``, ``states.csv``, the camera and ``scans/<photo>/``
     out_dir : directory to write (created; the caller publishes it, e.g. through ``OutputSet``)
-    scale : scan resolution relative to 25 µm per pixel
+    scale : scan resolution relative to 25 µm per pixel; None reads it from the scans' image size
+        (every photograph's; a photograph scanned at another resolution than most is reported and
+        left out)
     options : :class:`MeasureOptions`
     reductions : dict photo id → PhotoReduction, reused and filled (film reductions already done)
 
@@ -464,13 +551,22 @@ def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
     problems = []
     film, reds = _reduce_film(site_dir, site, pids, scale, reductions if reductions is not None else {},
                               problems, opt.progress)
+    if scale is None and reds:
+        from collections import Counter
+        scale = Counter(r.scale for r in reds.values()).most_common(1)[0][0]
+        for pid in [p for p, r in reds.items() if r.scale != scale]:
+            problems.append({"photo": pid, "file": str(site_dir / "scans" / pid),
+                             "problem": f"scanned at scale {reds[pid].scale:g}, the site's other photographs at "
+                                        f"{scale:g}: not measured"})
+            del reds[pid]
+        log.info("scan resolution read from the scans: scale %g", scale)
     if len(reds) < 2:
         raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least two are "
                          "needed (see the problems: " + "; ".join(p["problem"] for p in problems[:3]) + ")")
     me = _Measurer(site_dir, site, states, film, reds, scale, opt)
     att0 = _start_attitude(site, opt.start_attitude)
     me.geom = SiteGeometry.of(site, states, att0)
-    s_first, s_later = opt.search_first_px or opt.px(scale, 30), opt.search_px or opt.px(scale, 10)
+    s_first, s_later = opt.search_first_px or opt.px(scale, 40), opt.search_px or opt.px(scale, 10)
     s_second = opt.search_second_px or opt.px(scale, 5)
     seqs = _photos_by_sequence(site, reds)
     features = []
@@ -489,8 +585,13 @@ def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
                 a, b, ahead = me.geom.project(pid, f.X_km[None])
                 if ahead[0]:
                     taken.append((a[0], b[0]))
+            # the terrain radius guessed for a new feature's first prediction: the median of the
+            # features intersected so far (nearest first), since a 1 km error in it moves the
+            # prediction by its parallax, about 100 m per 6 km of base at 50 km height
+            known = [np.linalg.norm(g.X_km) for g in features[::-1] if len(g.accepted()) >= 2][:40]
+            r_guess = float(np.median(known)) if len(known) >= 5 else opt.radius_guess_km
             for fr, uv, ab in me.select(pid, opt.per_photo, np.array(taken) if taken else None):
-                X = me.geom.on_sphere(pid, ab[0], ab[1], opt.radius_guess_km)
+                X = me.geom.on_sphere(pid, ab[0], ab[1], r_guess)
                 if not np.all(np.isfinite(X)):
                     continue
                 f = Feature(f"P{pid}-{len([g for g in features if g.ref_photo == pid]) + 1:02d}", pid, fr,
@@ -508,6 +609,7 @@ def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
         if att1 is not None:
             summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
             me.geom = SiteGeometry.of(site, states, att1)
+            me.shifts = {}               # offsets from the start attitude's predictions no longer apply
             for f in tqdm(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
                 retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
                 for p in retry:
@@ -515,15 +617,9 @@ def measure_site(site_dir, out_dir, scale=1.0, options=None, reductions=None):
                 me.refine(f)
                 me.carry(f, retry, s_second * 2, s_second, 2)
                 me.set_reference_sigma(f)
-            k2 = variance_factor(me.geom, features, opt.min_photos)
-            summary["matching_variance_factor"] = k2
-            if k2 > 1.0:
-                me.variance_factor = k2
-                for f in features:
-                    for p, r in f.readings.items():
-                        if r.status == "accepted":
-                            r.ab_mm, r.cov_mm, r.sigma_match_mm = me.reading(p, r.framelet, r.uv_px, r.cov_match_px)
-                    me.set_reference_sigma(f)
+            k, floor_px = matching_noise(me, features, opt.min_photos)
+            summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
+            log.info("matching error model from the closure: σ² = %.2f·σ²_LSM + (%.3f px)²", k, floor_px)
             screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
     for f in features:
         acc = f.accepted()
@@ -683,7 +779,9 @@ def register(sub):
                                    "matching.csv, chips.png. Reads no truth file.")
     s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
     s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
-    s.add_argument("--scale", type=float, default=1.0, help="scan resolution relative to 25 µm per pixel")
+    s.add_argument("--scale", type=float, default=None,
+                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' image size; "
+                        "a stated value that contradicts them is refused)")
     s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
                                     "refused when it is not the site's")
     s.add_argument("--per-photo", type=int, default=MeasureOptions.per_photo,

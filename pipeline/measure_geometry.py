@@ -20,6 +20,7 @@ import numpy as np
 
 from .camera import project, rotation
 from .frames import moon_stabilized_matrix
+from .orbit import at_exposure
 
 
 @dataclass
@@ -30,15 +31,26 @@ class SiteGeometry:
     stations_km: dict             # photo id → (3,) selenographic
     rotations: dict               # photo id → (3, 3) camera → moon-stabilized
     camera: object
+    velocities_km_s: dict = None  # photo id → (3,) selenographic (for station shifts along the track)
 
     @classmethod
     def of(cls, site, states, attitude):
-        """``attitude``: sequence name → (swing, tilt, roll) rad."""
+        """``attitude``: sequence name → (swing, tilt, roll) rad. Truncated times are centred as
+        the reduction centres them (:func:`pipeline.orbit.at_exposure`): a 0.1 s truncation
+        otherwise moves a station up to 190 m along the track."""
         M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
         seq_of = {p: s for s, ps in site.sequences.items() for p in ps}
-        stations = {p: np.asarray(states.state[i, :3], float) for i, p in enumerate(states.photo_id)}
+        st, _, _ = at_exposure(states.state, states.time_s, site.time_truncation_s)
+        stations = {p: np.asarray(st[i, :3], float) for i, p in enumerate(states.photo_id)}
         rot = {p: rotation(*attitude[seq_of[p]]) for p in stations}
-        return cls(M, stations, rot, site.camera)
+        vel = {p: np.asarray(st[i, 3:], float) for i, p in enumerate(states.photo_id)}
+        return cls(M, stations, rot, site.camera, vel)
+
+    def shifted(self, dt_s):
+        """The geometry with each photograph's station moved along its velocity by ``dt_s[p]``
+        seconds (a time correction; straight-line over the fraction of a second at stake)."""
+        st = {p: S + self.velocities_km_s[p] * dt_s.get(p, 0.0) for p, S in self.stations_km.items()}
+        return SiteGeometry(self.M, st, self.rotations, self.camera, self.velocities_km_s)
 
     def ray(self, pid, a_mm, b_mm):
         """Unit ray (selenographic) of readings (a, b) (distortion included) on photograph ``pid``."""
@@ -89,7 +101,7 @@ class SiteGeometry:
         return np.array([a, b]), dc @ B
 
 
-def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6):
+def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=False):
     """Forward intersection of one feature's readings and each reading's 2-D test statistic.
 
     Parameters
@@ -102,7 +114,9 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6):
     -------
     X_km : (3,) the ground point;  v_mm : (n, 2) residuals (reading − model, ideal coordinates);
     T : (n,) vᵢᵀ (Q_vv)ᵢ⁻¹ vᵢ, χ² with 2 degrees of freedom for a good reading (NaN where the
-    residual has no redundancy, e.g. a feature on two photographs along the base).
+    residual has no redundancy, e.g. a feature on two photographs along the base); with
+    ``with_redundancy`` also each reading's redundancy number tr(Q_vv W)/2 ∈ [0, 1] (the share of
+    its variance left in its residual: E|v|² = 2·r·σ² for an isotropic σ).
     """
     n = len(pids)
     ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
@@ -125,8 +139,10 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6):
     N = np.einsum("nia,nij,njb->ab", J, W, J)
     Ni = np.linalg.inv(N)
     T = np.full(n, np.nan)
+    redundancy = np.zeros(n)
     for i in range(n):
         Qvv = cov_mm[i] - J[i] @ Ni @ J[i].T
+        redundancy[i] = 0.5 * np.trace(Qvv @ W[i])
         ev = np.linalg.eigvalsh(Qvv)
         if ev.min() > 1e-6 * ev.max() and ev.min() > 0:
             T[i] = float(v[i] @ np.linalg.solve(Qvv, v[i]))
@@ -134,4 +150,6 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6):
             w, U = np.linalg.eigh(Qvv)
             k = int(np.argmax(w))
             T[i] = float((U[:, k] @ v[i]) ** 2 / w[k])
+    if with_redundancy:
+        return X, v, T, redundancy
     return X, v, T

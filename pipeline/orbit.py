@@ -69,6 +69,25 @@ def propagate_each(states, dt_s, gm=GM_KM3_S2):
     return np.hstack([r_bf, v_bf])
 
 
+def at_exposure(states, time_s, truncation_s):
+    """States and times at the exposures, given times recorded truncated to ``truncation_s``.
+
+    A time truncated to a step Δ lies on average Δ/2 before the exposure, so each state is carried
+    forward by Δ/2 along its orbit (Jones 1969, "Timing"; the residual error is uniform in ±Δ/2,
+    σ = Δ/√12). With Δ = 0 the states are returned as they are.
+
+    Returns
+    -------
+    (ndarray (n, 6), ndarray (n,), float) — states, times (s), and the shift applied (s)
+    """
+    shift = float(truncation_s) / 2.0
+    t = np.asarray(time_s, float) + shift
+    st = np.asarray(states, float)
+    if shift:
+        st = propagate_each(st, np.full(len(t), shift))
+    return st, t, shift
+
+
 def propagate(state, dt_s, gm=GM_KM3_S2):
     """States at several time steps from one body-fixed state, shape (len(dt_s), 6)."""
     dt = np.atleast_1d(np.asarray(dt_s, float))

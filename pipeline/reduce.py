@@ -12,7 +12,7 @@ from .frames import moon_stabilized_matrix
 from .io import (FEATURE_COLUMNS, read_measurements, read_site, read_states, write_csv, write_json)
 from .moon import STATION_RADIUS_RANGE_KM, SURFACE_RADIUS_RANGE_KM
 from .sitecheck import DEFAULT_TOLERANCE_KM, check_site_states
-from .orbit import propagate_each
+from .orbit import at_exposure
 from .radii import feature_coordinates
 from .screening import flag_inconsistent, studentized_residuals, intersect, reprojection_residuals
 
@@ -107,10 +107,8 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
 
     # step 2: states in the moon-stabilized frame, at the exposure times (+0.05 s for truncated times)
-    shift = site.time_truncation_s / 2.0
-    st, t = states.state, states.time_s + shift
+    st, t, shift = at_exposure(states.state, states.time_s, site.time_truncation_s)
     if shift:
-        st = propagate_each(st, np.full(len(t), shift))
         log.info("exposure times truncated to %.2f s: added %.3f s to each (Jones 1969)",
                  site.time_truncation_s, shift)
     geom = Geometry((st[:, :3] - site.datum_position_km) @ M.T, st[:, 3:] @ M.T,
