@@ -87,7 +87,8 @@ class MeasureOptions:
 
     per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
     half_window_px: int = None       # LSM window half side (default 12 px at scale 0.25)
-    blur_px: float = None            # Gaussian σ applied to the scans before matching (default 2.5 px at 0.25)
+    blur_px: float = None            # Gaussian σ applied to the scans before matching (default 1.5 px at 0.25: of
+                                     # 1.0–2.5 px on IP-5, 1.3–1.7 point best (1.9–2.0 m RMS); 1.0 loses the first attitude)
     detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
     search_first_px: float = None    # NCC search radius on the first transfer (default 40 px at 0.25)
     search_px: float = None          # once the ground point is intersected (default 10 px at 0.25)
@@ -208,7 +209,7 @@ class _Measurer:
         from framelets import lsm
         self.lsm = lsm
         self.site, self.states, self.film, self.reds, self.scale, self.opt = site, states, film, reds, scale, opt
-        self.blur = opt.blur_px if opt.blur_px is not None else opt.px(scale, 2.5, 0.0)
+        self.blur = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
         self.smooth = opt.detect_smooth_px if opt.detect_smooth_px is not None else opt.px(scale, 4.0, 1.0)
         self.scans = _Scans(site_dir, reds, self.blur)
         self.h = int(round(opt.half_window_px or opt.px(scale, 12)))
