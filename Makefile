@@ -12,6 +12,8 @@ SEED    ?= 1
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
 	@test -f /usr/include/suitesparse/cholmod.h || (apt-get update && apt-get install -y libsuitesparse-dev)
+	@# headless Chromium: the report's page is tested in a browser (tests/browser.py)
+	@command -v chromium >/dev/null || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'

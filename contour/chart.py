@@ -152,9 +152,11 @@ def site_chart(red, out_dir, reference_km=1735.0):
     r = red.radii
     dm = depth_matrix(r.lat_deg, r.lon_deg, r.radius_km, r.sigma_mean_m, reference_km)
     fig, ax = plt.subplots(figsize=(9, 9 * dm.lat_deg.size / max(dm.lon_deg.size, 1) + 1.5))
+    from .accuracy import accuracy_statement
+    statement = accuracy_statement(float(np.median(r.sigma_mean_m)), CONTOUR_INTERVAL_M)
     _, filled = draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison,
                            f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, "
-                           f"contour interval {CONTOUR_INTERVAL_M:.0f} m")
+                           f"contour interval {CONTOUR_INTERVAL_M:.0f} m\n{statement}")
     from mpl_toolkits.axes_grid1 import make_axes_locatable
     cax = make_axes_locatable(ax).append_axes("right", size="2%", pad=0.1)    # as tall as the chart
     fig.colorbar(filled, cax=cax, label=f"elevation above {reference_km:.3f} km (m)")

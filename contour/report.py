@@ -1,12 +1,15 @@
 """The HTML report of a reduced site: what was done, the attitude, the radii, the pictures."""
 import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.attitude import ANGLES
 from pipeline.io import atomic_write
+from .accuracy import accuracy_statement
+from .chart import CONTOUR_INTERVAL_M
 
 
 def _table(rows, header):
@@ -54,6 +57,41 @@ def _film_section(red):
                             "unusable framelets"])
             + (_table([(x.get("photo", ""), x.get("file", ""), x.get("problem", "")) for x in probs[:300]],
                       ["photograph", "file", "problem"]) if probs else ""))
+
+
+def _measure_section(red, out):
+    """After measuring on the scans: what the matching did (matching.csv of the site directory)."""
+    import csv
+    import os
+    d = Path(red.site.directory)
+    p = d / "matching.csv"
+    if not p.is_file():
+        return ""
+    with open(p, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    from collections import Counter
+    status = Counter(r["status"] for r in rows)
+    # reasons without their numbers, so that alike rejections count together
+    reasons = Counter(re.sub(r"[-+]?\d+(\.\d+)?", "N", r["reason"]) for r in rows if r["status"] == "rejected")
+    sig = np.array([float(r["sigma_mm"]) for r in rows if r["status"] == "accepted"], float) * 1e3
+    rel = os.path.relpath(d, out)
+    meta = {}
+    try:
+        meta = json.loads((d / "measure.json").read_text())
+    except (OSError, ValueError):
+        pass
+    noise = meta.get("matching_noise") or {}
+    model = (f"σ² = {noise['k']:.2f}·σ²_LSM + ({noise['floor_um']:.2f} µm)² from the features' closure"
+             if noise else "the matching's own covariance (no second pass)")
+    chips = d / "chips.png"
+    return (f"<h2>Measuring on the scans</h2><p>{status.get('reference', 0)} features selected and kept, "
+            f"{status.get('accepted', 0)} readings matched and accepted, {status.get('rejected', 0)} rejected "
+            f"(every one in <a href=\"{html.escape(rel)}/matching.csv\">matching.csv</a> with its reason). "
+            f"Median σ of an accepted reading {np.median(sig) if sig.size else float('nan'):.2f} µm on the film; "
+            f"error model {html.escape(model)}.</p>"
+            + _table(sorted(reasons.items(), key=lambda x: -x[1]), ["rejected because", "readings"])
+            + (f'<p>Chips of a sample of features across their photographs (green: accepted, red: rejected):</p>'
+               f'<img src="{html.escape(rel)}/chips.png" alt="feature chips">' if chips.is_file() else ""))
 
 
 def site_report(red, out_dir, dm=None):
@@ -126,6 +164,7 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 <h2>Summary</h2>{_table(summary_rows, ["quantity", "value"])}
 <h2>Attitude</h2>{_table(att_rows, ["sequence", "angle", "estimate (rad)", "σ (rad)", "truth (rad)", "z"])}
 <h2>Contour chart</h2><img src="contour.png" alt="contour chart">
+<p>Map accuracy: {html.escape(accuracy_statement(float(np.median(rad.sigma_mean_m)), CONTOUR_INTERVAL_M))}.</p>
 <h2>Jones' Table II points</h2>{_table(t2, ["point", "sequence", "lat (°)", "lon (°)", "Jones: photogrammetric radius (km)",
     "Jones: V/H sensor radius (km)", "this reduction at the point (km)", "this − V/H (m)"]) if t2 else
     "<p>The site names no Table II points.</p>"}
@@ -136,6 +175,9 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 <h2>Time corrections (Jones' step 6)</h2>{_table(tc_rows, ["photograph", "correction (s)"]) if tc_rows else
     "<p>Not solved for this reduction.</p>"}
 {_film_section(red)}
+{_measure_section(red, out)}
+<h2>3-D view of the site</h2>{'<img src="view3d.png" alt="3-D view of the features and the interpolated surface">'
+    if (out / "view3d.png").is_file() else "<p>No 3-D view: off-screen rendering was not available (see the log).</p>"}
 <h2>Screened readings</h2>{scr}
 <h2>Provenance</h2>{_table(prov_rows, ["", ""])}
 </body></html>

@@ -2,6 +2,12 @@
 
 Each site (simulate + reduce) is one task; the tasks return their features as data, so the workers
 need not share a filesystem with the client. The figure is then fitted over all sites together.
+
+With ``from_scans`` the grain is a photograph: per site a simulation task, then one task per
+photograph (render its framelets, reduce its film), then the site's task (measure on the scans,
+reusing those film reductions, and reduce), which waits on its photographs only — so the
+photographs of all sites spread over the workers and a site is measured as soon as its own are
+done. The scans are files: on an existing cluster OUT must be on a filesystem every worker sees.
 """
 import logging
 from pathlib import Path
@@ -34,20 +40,54 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
             "n_photos": r.n_photos.tolist()}
 
 
-def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_workers=2, charts=True,
-              progress=True, out_dirs=None, timeout_s=10.0):
-    """Run ``sites`` as a Dask computation and return their results (in the order given).
+def _site_result(site, red, out):
+    """What a site task returns to the client: its summary and features as data."""
+    return _site_result(site, red, out)
 
-    ``out_dirs`` (site → directory) writes each site where its caller publishes it from (the
-    staging directories of :class:`pipeline.io.OutputSet`); the default is ``out_root/site``.
-    A scheduler that does not answer within ``timeout_s`` is an :class:`InputError`.
-    """
-    from dask.distributed import Client, LocalCluster, as_completed
-    from tqdm import tqdm
+
+def simulate_site(site, out, seed=1, exact_times=False):
+    """Simulate a sample site into ``out/input``; returns the input directory and its photo ids."""
+    from .io import read_site
+    from .simulate import SimOptions, simulate
+    inp = simulate(site, Path(out) / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
+    s = read_site(inp)
+    return str(inp), [p for ps in s.sequences.values() for p in ps]
+
+
+def film_photo(site_dir, photo, scale, seed=1):
+    """Render one photograph's framelets and reduce its film (a task of the photograph grain).
+
+    Returns (photo id, :class:`framelets.photo.PhotoReduction` or None, problem or None): a failed
+    film reduction is carried as a problem to the site's measuring, which reports it."""
+    from framelets.film import FilmFormat
+    from framelets.photo import reduce_photo
+    from framelets.render import RenderOptions, render_site
     from .errors import InputError
-    from .io import quiet
-    cluster = None
-    out_dirs = out_dirs or {}
+    from .io import read_site
+    render_site(site_dir, RenderOptions(scale=scale, seed=seed, progress=False), photos=[photo])
+    film = FilmFormat.from_camera(read_site(site_dir).camera)
+    try:
+        return photo, reduce_photo(Path(site_dir) / "scans" / photo, film, None, progress=False), None
+    except InputError as e:
+        return photo, None, str(e)
+
+
+def measure_reduce_site(site, site_dir, out, charts, *photos):
+    """Measure a site on its scans with its photographs' film reductions, reduce it, write its outputs."""
+    from .measure import MeasureOptions, measure_site
+    from .reduce import ReduceOptions, reduce_site, write_outputs
+    reductions = {p: red for p, red, _ in photos if red is not None}
+    meas, _, _ = measure_site(site_dir, Path(out) / "from-scans", None, MeasureOptions(progress=False),
+                              reductions=reductions)
+    red = reduce_site(meas, ReduceOptions(progress=False))
+    write_outputs(red, out, ReduceOptions(charts=charts))
+    return _site_result(site, red, out)
+
+
+def _connect(scheduler, n_workers, timeout_s):
+    """A Dask client: to ``scheduler`` (checked within ``timeout_s``) or to a new local cluster."""
+    from dask.distributed import Client, LocalCluster
+    from .errors import InputError
     if scheduler:
         try:
             client = Client(scheduler, timeout=f"{timeout_s:g}s")
@@ -56,11 +96,33 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
                              f"{e}); expected the address of a running scheduler, e.g. tcp://host:8786") from None
         log.info("connected to the Dask scheduler at %s (%d workers)", scheduler,
                  len(client.scheduler_info()["workers"]))
-    else:
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
-        client = Client(cluster)
-        log.info("started a local Dask cluster with %d workers", n_workers)
+        return client, None
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    log.info("started a local Dask cluster with %d workers", n_workers)
+    return Client(cluster), cluster
+
+
+def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_workers=2, charts=True,
+              progress=True, out_dirs=None, timeout_s=10.0, from_scans=False, scale=0.25):
+    """Run ``sites`` as a Dask computation and return their results (in the order given).
+
+    ``out_dirs`` (site → directory) writes each site where its caller publishes it from (the
+    staging directories of :class:`pipeline.io.OutputSet`); the default is ``out_root/site``.
+    A scheduler that does not answer within ``timeout_s`` is an :class:`InputError`.
+    """
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+    from .io import quiet
+    out_dirs = out_dirs or {}
+    client, cluster = _connect(scheduler, n_workers, timeout_s)
+    if from_scans:
+        try:
+            return _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts, scale,
+                                   progress and not quiet())
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
     try:
         futures = {client.submit(run_site, s, str(Path(out_root).resolve()), seed, exact_times, charts,
                                  str(out_dirs[s]) if s in out_dirs else None,
@@ -77,6 +139,39 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts, scale, progress):
+    """The photograph-grain graph of :func:`run_batch` with ``from_scans``."""
+    from dask.distributed import as_completed
+    from tqdm import tqdm
+    outs = {s: str(out_dirs.get(s, Path(out_root).resolve() / s)) for s in sites}
+    sims = {client.submit(simulate_site, s, outs[s], seed, exact_times, key=f"simulate-{s}-{seed}", pure=False): s
+            for s in sites}
+    results, site_futures = {}, {}
+    bar = tqdm(total=len(sites), desc="sites (from scans)", unit="site", disable=not progress)
+    photo_bar = tqdm(total=0, desc="photographs", unit="photo", disable=not progress)
+    for fut in as_completed(sims):
+        s = sims[fut]
+        site_dir, photos = fut.result()
+        log.info("%s simulated: %d photographs to render and reduce", s, len(photos))
+        pf = [client.submit(film_photo, site_dir, p, scale, seed, key=f"film-{s}-{p}-{seed}", pure=False)
+              for p in photos]
+        photo_bar.total += len(pf)
+        photo_bar.refresh()
+        for f in pf:
+            f.add_done_callback(lambda _f: photo_bar.update())
+        site_futures[client.submit(measure_reduce_site, s, site_dir, outs[s], charts, *pf,
+                                   key=f"measure-{s}-{seed}", pure=False)] = s
+    for fut in as_completed(site_futures):
+        res = fut.result()
+        results[res["site"]] = res
+        bar.update()
+        log.info("%s: mean radius %.4f km from %d features measured on its scans", res["site"],
+                 res["summary"]["mean_radius_km"], res["summary"]["n_features"])
+    photo_bar.close()
+    bar.close()
+    return [results[s] for s in sites]
 
 
 def write_all_features(results, path):

@@ -94,7 +94,8 @@ def _cmd_batch(a):
             sets[s] = OutputSet(out / s, "batch")
         results = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
                             n_workers=a.workers, charts=not a.no_charts,
-                            out_dirs={s: st.stage for s, st in sets.items()})
+                            out_dirs={s: st.stage for s, st in sets.items()},
+                            from_scans=a.from_scans, scale=a.scale)
         xyz, sig = stack(results)
         doc = figure_document(xyz)
         for s in a.sites:
@@ -296,6 +297,13 @@ def build_parser():
     s.add_argument("--seed", type=int, default=1, help="seed of every site's simulation")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
     s.add_argument("--no-charts", action="store_true", help="skip each site's charts, plots and report")
+    s.add_argument("--from-scans", action="store_true",
+                   help="render every site's framelet scans and measure the features on them (nothing of the "
+                        "truth is read after rendering); one Dask task per photograph renders and reduces its "
+                        "film, one per site measures and reduces. On an existing cluster OUT must be on a "
+                        "filesystem all workers see")
+    s.add_argument("--scale", type=float, default=0.25,
+                   help="scan resolution for --from-scans (1: 25 µm per pixel; default 0.25)")
     s.set_defaults(func=_cmd_batch)
 
     s = sub.add_parser("figure", help="figure fits over any features.csv files",

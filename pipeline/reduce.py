@@ -355,6 +355,13 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
         plots.sigma_histogram(red, out / "sigma_mean.png")
         plots.residuals(red, out / "residuals.png")
         dm = chart.site_chart(red, out, reference_km=options.reference_km)
+        try:
+            from contour.view3d import site_view_3d
+            r = red.radii
+            site_view_3d(dm, r.lat_deg, r.lon_deg, r.radius_km, out / "view3d.png",
+                         title=f"Site {red.site.name}: {r.radius_km.size} features and the interpolated surface")
+        except Exception as e:       # no OpenGL here: the reduction stands, the report says what is missing
+            log.warning("no 3-D view of %s (off-screen rendering failed: %s: %s)", red.site.name, type(e).__name__, e)
         report.site_report(red, out, dm)
     log.info("wrote %s", out)
     return out

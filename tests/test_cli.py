@@ -27,11 +27,35 @@ def reduced(sites, tmp_path_factory):
 
 def test_reduce_writes_every_output(reduced):
     for f in ("attitude.json", "features.csv", "screening.csv", "summary.json", "contour.png",
-              "contour.svg", "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", "report.html"):
+              "contour.svg", "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", "report.html",
+              "view3d.png"):
         assert (reduced / f).stat().st_size > 0, f
     doc = json.loads((reduced / "attitude.json").read_text())
     assert set(doc["sequences"]) == {"A", "B"}
     assert doc["sequences"]["A"]["roll_rad"] is not None
+
+
+def test_report_loads_in_a_browser_with_every_image(reduced):
+    """Headless Chromium: the page loads, no console error, every image it names exists and decodes."""
+    from browser import open_page
+    n, bad, console = open_page(reduced / "report.html")
+    assert n >= 5 and bad == [] and console == [], (n, bad, console)   # chart, 3 plots, 3-D view
+    # and the probe can fail: a page naming a missing image is caught
+    (reduced / "broken.html").write_text('<html><body><img src="nowhere.png"></body></html>')
+    n, bad, _ = open_page(reduced / "broken.html")
+    assert n == 1 and bad == ["nowhere.png"]
+    (reduced / "broken.html").unlink()
+
+
+def test_report_states_the_map_accuracy_class(reduced):
+    import csv
+    import numpy as np
+    from contour.accuracy import class_a_interval_m
+    text = (reduced / "report.html").read_text()
+    sig = [float(r["sigma_mean_m"]) for r in csv.DictReader((reduced / "features.csv").open())]
+    need = float(class_a_interval_m(np.median(sig)))
+    assert f"class-A interval here {np.ceil(need):.0f} m" in text
+    assert ("is class A" in text) == (need <= 100.0)
 
 
 @pytest.mark.skipif(not CONTRACT.exists(), reason="../shared is absent")

@@ -64,3 +64,36 @@ def test_geotiff_reads_back_in_a_gis(tmp_path):
         # a pixel's centre lies where the depth matrix puts it
         x, y = ds.xy(0, 0)
         assert (x, y) == (pytest.approx(dm.lon_deg[0]), pytest.approx(dm.lat_deg[0]))
+
+
+def test_view3d_local_coordinates_signs_and_wrap():
+    from contour.view3d import local_xyz_km
+    k = np.radians(1.0) * 1735.0
+    x, y, z = local_xyz_km([0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 100.0], 0.0, 0.0, 1735.0, 10.0)
+    np.testing.assert_allclose(x, [k, 0.0, 0.0], atol=1e-12)          # east is +x
+    np.testing.assert_allclose(y, [0.0, k, 0.0], atol=1e-12)          # north is +y
+    np.testing.assert_allclose(z, [0.0, 0.0, 1.0])                    # 100 m × 10 = 1 km up
+    # across the antimeridian: 179.9°E and −179.9° are 0.2° apart, not 359.8°
+    x, _, _ = local_xyz_km([0.0, 0.0], [179.9, -179.9], [0.0, 0.0], 0.0, 180.0, 1735.0, 1.0)
+    np.testing.assert_allclose(x, [-0.1 * k, 0.1 * k], rtol=1e-9)
+    x, _, _ = local_xyz_km([60.0], [1.0], [0.0], 60.0, 0.0, 1735.0, 1.0)
+    np.testing.assert_allclose(x, [0.5 * k], rtol=1e-12)               # cos 60° shrinks the east
+
+
+def test_view3d_renders_the_surface_and_features(tmp_path):
+    """Off-screen pyvista: a PNG that decodes, with the surface coloured by elevation and the
+    features in red; the cells left NaN by the depth matrix are not drawn."""
+    import cv2
+    from contour.depth import depth_matrix
+    from contour.view3d import site_view_3d
+    rng = np.random.default_rng(3)
+    lat, lon = rng.uniform(-0.2, 0.2, 60), rng.uniform(10.0, 10.6, 60)
+    radius = 1735.0 + 1e-3 * (200 * np.sin(8 * lon) + 50 * lat)
+    dm = depth_matrix(lat, lon, radius, np.full(60, 20.0), 1735.0)
+    assert np.isnan(dm.elevation_m).any()
+    p = site_view_3d(dm, lat, lon, radius, tmp_path / "v.png", title="test")
+    img = cv2.imread(str(p))
+    assert img is not None and img.shape[:2] == (800, 1200)
+    b, g, r = (img[..., i].astype(int) for i in range(3))
+    assert ((r > 150) & (g < 60) & (b < 60)).sum() > 100              # the red features
+    assert (np.abs(r - g) + np.abs(g - b) > 60).mean() > 0.05           # a coloured surface, not a blank page
