@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: test-full bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: test-full bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -65,6 +65,14 @@ bench: $(STAMP)
 	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/film-site --seed $(SEED)
 	$(BIN)/lunarshape -q render $(OUT)/bench/film-site --photos A10 --scale 1.0 --seed $(SEED)
 	$(BIN)/python bench/bench_film.py $(OUT)/bench/film-site/scans/A10 --scale 1.0 --out $(OUT)/bench
+
+## make bench-scans: image to contour at ¼ scale — measuring time per photograph against its film
+## reduction (IP-5), and the batch of three sites from scans on two local Dask workers against one
+bench-scans: $(STAMP)
+	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/scans-site --seed $(SEED)
+	$(BIN)/lunarshape -q render $(OUT)/bench/scans-site --scale 0.25 --seed $(SEED)
+	$(BIN)/python bench/bench_measure.py $(OUT)/bench/scans-site --scale 0.25 --json $(OUT)/bench/measure.json
+	$(BIN)/python bench/bench_batch_scans.py --scale 0.25 --json $(OUT)/bench/batch_scans.json
 
 ## make film-site: a whole IP-5 site rendered at 25 µm (≈ 70 min on 2 cores), its film reduction
 ## against the renderer's truth, and the chain scans → attitude → radii against the measurement level

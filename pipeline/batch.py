@@ -27,6 +27,11 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
     inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
     red = reduce_site(inp, ReduceOptions(progress=False))
     write_outputs(red, out, ReduceOptions(charts=charts))
+    return _site_result(site, red, out)
+
+
+def _site_result(site, red, out):
+    """What a site task returns to the client: its summary and features as data."""
     r = red.radii
     try:
         from distributed import get_worker
@@ -38,11 +43,6 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
             "sigma_mean_m": r.sigma_mean_m.tolist(), "lat_deg": r.lat_deg.tolist(),
             "lon_deg": r.lon_deg.tolist(), "radius_km": r.radius_km.tolist(),
             "n_photos": r.n_photos.tolist()}
-
-
-def _site_result(site, red, out):
-    """What a site task returns to the client: its summary and features as data."""
-    return _site_result(site, red, out)
 
 
 def simulate_site(site, out, seed=1, exact_times=False):
@@ -85,8 +85,21 @@ def measure_reduce_site(site, site_dir, out, charts, *photos):
 
 
 def _connect(scheduler, n_workers, timeout_s):
-    """A Dask client: to ``scheduler`` (checked within ``timeout_s``) or to a new local cluster."""
+    """A Dask client: to ``scheduler`` (checked within ``timeout_s``) or to a new local cluster.
+
+    Dask's own INFO lines (scheduler, nanny and worker start-up) are news only with ``-v``: below
+    that its loggers, here and in the worker processes (which inherit the environment), are set
+    to warnings."""
+    import os
+    if not logging.getLogger("lunarshape").isEnabledFor(logging.DEBUG):
+        os.environ["DASK_LOGGING__DISTRIBUTED"] = "warning"
+        import dask
+        dask.config.set({"logging.distributed": "warning"})
     from dask.distributed import Client, LocalCluster
+    if not logging.getLogger("lunarshape").isEnabledFor(logging.DEBUG):
+        for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
+                     "distributed.core", "distributed.http.proxy"):
+            logging.getLogger(name).setLevel(logging.WARNING)
     from .errors import InputError
     if scheduler:
         try:

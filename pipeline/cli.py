@@ -112,9 +112,16 @@ def _cmd_batch(a):
         print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km  "
               f"(worker {r['worker']})")
     e = doc["fits"]["ellipse"]
-    print(f"all sites: {doc['n_features']} features, mean radius {doc['mean_radius_km']:.4f} km "
-          f"± {doc['sigma_mean_m']:.1f} m; ellipse a = {e['a_km']:.3f} ± {e['sigma']['a_km']:.3f} km, "
-          f"b = {e['b_km']:.3f} ± {e['sigma']['b_km']:.3f} km")
+
+    def val(v, digits, unit):       # a fit the data do not determine has null values and σ
+        return "undetermined" if v is None else f"{v:.{digits}f} {unit}"
+
+    sig = e.get("sigma") or {}
+    ellipse = ("undetermined by these sites (figure.json says why)" if e.get("a_km") is None else
+               f"a = {val(e['a_km'], 3, 'km')} ± {val(sig.get('a_km'), 3, 'km')}, "
+               f"b = {val(e['b_km'], 3, 'km')} ± {val(sig.get('b_km'), 3, 'km')}")
+    print(f"all sites: {doc['n_features']} features, mean radius {val(doc['mean_radius_km'], 4, 'km')} "
+          f"± {val(doc['sigma_mean_m'], 1, 'm')}; ellipse {ellipse}")
     print(f"  {out / 'figure.json'}\n  {out / 'features.csv'}\n  {out / 'figure.png'}")
 
 
