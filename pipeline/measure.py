@@ -44,12 +44,15 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
 Measured on IP-5 (20 photographs rendered at scale 0.25, truncated times, zero start attitude;
-``bench/measure_accuracy.py``): 338 features (Jones' Table I: 269), 1621 readings; 98.8 % of the
-matched readings within 3σ of the truth (2-D; χ²/n 0.77 per coordinate), pointing RMS 2.4 m at
-lunar scale (median 1.5 m); error model σ² = 8.8·σ²_LSM + (0.13 px)²; reduced: swing
-−2.2·10⁻⁵ rad (z −2.3), tilt −1.9·10⁻⁵ rad (z −0.4), mean radius −1.7 m (σ 18 m). The ground's
-texture is tied to the ground (:mod:`framelets.scene`), so the photographs share their detail
-down to the 15 m scene cells.
+``bench/measure_accuracy.py``): 353 features (Jones' Table I: 269), 1728 readings; 99.9 % of the
+matched readings within 3σ of the truth (2-D; χ²/n 0.42 per coordinate: σ on the safe side),
+pointing RMS 2.0 m at lunar scale (median 1.2 m); error model σ² = 3.2·σ²_LSM + (0.22 px)²;
+reduced: swing −7·10⁻⁶ rad (z −0.9), tilt −2.2·10⁻⁵ rad (z −0.6), mean radius −3.5 m (σ 18 m);
+5 % of the readings displaced by 5–50σ: 85 of 86 rejected, 0.08 % of the clean ones. The
+ground's texture is tied to the ground (:mod:`framelets.scene`), so the photographs share their
+detail down to the 15 m scene cells. Not yet right: the closure's photograph shifts and time
+corrections are found by alternating with the ground points, which converges slowly along a
+strip — a fifth of the good readings of distant photographs are rejected with it.
 
 References
 ----------
@@ -75,6 +78,12 @@ from .moon import LOLA_MEAN_RADIUS_KM
 log = logging.getLogger("lunarshape.measure")
 
 REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its definition) on its reference
+# A match's error the features' closure cannot see: a bias common to a feature's matches along the
+# parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
+# scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
+# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (scaled with the resolution, so the same
+# on the ground).
+MATCH_FLOOR_PX = 0.2
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
@@ -515,7 +524,8 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
         xb = np.array([np.median(x[idx == b]) for b in range(bins)])
         yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
         (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
-        me.noise = (max(float(k), 1.0), float(floor2))   # never below Gruen's own
+        # never below Gruen's own, nor below the floor the closure cannot see (MATCH_FLOOR_PX)
+        me.noise = (max(float(k), 1.0), max(float(floor2), (MATCH_FLOOR_PX * me.scale / 0.25 * me.px_mm) ** 2))
         for f in features:
             for p, r in f.readings.items():
                 if r.status == "accepted":
