@@ -652,7 +652,9 @@ def _first_attitude(site_dir, site, states, features, me, problems):
         _copy_site(site_dir, site, tmp)
         write_csv(tmp / "measurements.csv", MEASUREMENT_COLUMNS, _rows(features, 3))
         try:
-            red = reduce_site(tmp, ReduceOptions(charts=False, progress=False))
+            # first-pass readings still hold the blunders a far-off start attitude let through:
+            # features off the surface are screened by the dozen, the reduction not refused for it
+            red = reduce_site(tmp, ReduceOptions(charts=False, progress=False, max_off_surface_fraction=0.5))
         except (InputError, SolutionError) as e:
             problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
                              f"({e}); the second pass is skipped"})

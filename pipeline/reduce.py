@@ -30,6 +30,10 @@ class ReduceOptions:
     charts: bool = True
     progress: bool = True
     orbit_tolerance_km: float = DEFAULT_TOLERANCE_KM   # states against one two-body orbit per sequence
+    # share of the features off the lunar surface beyond which the readings are taken to be wrong
+    # as a whole (units, focal length) and the reduction refused; below it they are screened. The
+    # measuring's first attitude from unscreened matches allows more (pipeline.measure)
+    max_off_surface_fraction: float = 0.1
     # residuals 100× the stated σ: the σ (or the readings) are wrong. Not lower: a site with truncated
     # times reduced without Jones' step 6 legitimately gives χ²/n ≈ 100 (a study the tests make)
     max_chi2: float = 1e4
@@ -164,7 +168,7 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
                                     sigma_t, P)
         resid = reprojection_residuals(obs, g, res.angles_rad, intersect(obs, g, res.angles_rad))
         _check_solution(res, site_dir, options)
-        far = _outside_the_moon(radii, obs, st, site_dir)
+        far = _outside_the_moon(radii, obs, st, site_dir, options.max_off_surface_fraction)
         if far.size:
             # a feature off the Moon or above its stations: its readings screened, the attitude redone
             for f in far:
@@ -262,7 +266,7 @@ def _check_solution(res, site_dir, options):
                             "check the readings' orientation (a right, b in the direction of flight)")
 
 
-def _outside_the_moon(radii, obs, st, site_dir):
+def _outside_the_moon(radii, obs, st, site_dir, max_fraction=0.1):
     """Indices of features whose radius is off the lunar surface or not below every station seeing it."""
     r = radii.radius_km
     station_r = np.linalg.norm(st[:, :3], axis=1)
@@ -270,7 +274,7 @@ def _outside_the_moon(radii, obs, st, site_dir):
     np.minimum.at(lowest, obs.feature, station_r[obs.photo])
     lo, hi = SURFACE_RADIUS_RANGE_KM
     bad = ~np.isfinite(r) | (r < lo) | (r > hi) | (r >= lowest - 1.0)
-    if bad.mean() > 0.1:
+    if bad.mean() > max_fraction:
         raise SolutionError(site_dir, f"{bad.sum()} of {r.size} features lie off the lunar surface (radii "
                             f"{np.nanmin(r):.1f}–{np.nanmax(r):.1f} km, expected {lo:g}–{hi:g} km): check "
                             "focal_mm, the units of the readings (mm) and of the states (km, km/s)")
