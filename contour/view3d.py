@@ -48,8 +48,7 @@ def site_view_3d(dm, lat_deg, lon_deg, radius_km, path, title="", exaggeration=1
     p.add_mesh(grid, scalars="elevation (m)", cmap="gist_earth", show_edges=False,
                scalar_bar_args={"title": f"elevation above {dm.reference_km:.3f} km (m)", "color": "black",
                                 "fmt": "%.0f"})
-    p.add_points(np.stack([fx, fy, fz], 1), color="red", point_size=7, render_points_as_spheres=True,
-                 label="features")
+    p.add_points(np.stack([fx, fy, fz], 1), color="red", point_size=7, render_points_as_spheres=True)
     p.add_text(f"{title}\nvertical exaggeration ×{exaggeration:g}; x east, y north (km)", font_size=10,
                color="black")
     p.show_bounds(xtitle="east (km)", ytitle="north (km)", ztitle=f"up (km ×{exaggeration:g})", color="black")

@@ -57,8 +57,9 @@ def simulate_site(site, out, seed=1, exact_times=False):
 def film_photo(site_dir, photo, scale, seed=1):
     """Render one photograph's framelets and reduce its film (a task of the photograph grain).
 
-    Returns (photo id, :class:`framelets.photo.PhotoReduction` or None, problem or None): a failed
-    film reduction is carried as a problem to the site's measuring, which reports it."""
+    Returns (photo id, :class:`framelets.photo.PhotoReduction` or None). A failed film reduction
+    is None: the site's measuring, finding no reduction of the photograph, tries it again and
+    reports its problem with the others (a failure is rare; its message is kept in one place)."""
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
     from framelets.render import RenderOptions, render_site
@@ -67,16 +68,16 @@ def film_photo(site_dir, photo, scale, seed=1):
     render_site(site_dir, RenderOptions(scale=scale, seed=seed, progress=False), photos=[photo])
     film = FilmFormat.from_camera(read_site(site_dir).camera)
     try:
-        return photo, reduce_photo(Path(site_dir) / "scans" / photo, film, None, progress=False), None
-    except InputError as e:
-        return photo, None, str(e)
+        return photo, reduce_photo(Path(site_dir) / "scans" / photo, film, None, progress=False)
+    except InputError:
+        return photo, None
 
 
 def measure_reduce_site(site, site_dir, out, charts, *photos):
     """Measure a site on its scans with its photographs' film reductions, reduce it, write its outputs."""
     from .measure import MeasureOptions, measure_site
     from .reduce import ReduceOptions, reduce_site, write_outputs
-    reductions = {p: red for p, red, _ in photos if red is not None}
+    reductions = {p: red for p, red in photos if red is not None}
     meas, _, _ = measure_site(site_dir, Path(out) / "from-scans", None, MeasureOptions(progress=False),
                               reductions=reductions)
     red = reduce_site(meas, ReduceOptions(progress=False))
@@ -91,12 +92,13 @@ def _connect(scheduler, n_workers, timeout_s):
     that its loggers, here and in the worker processes (which inherit the environment), are set
     to warnings."""
     import os
-    if not logging.getLogger("lunarshape").isEnabledFor(logging.DEBUG):
+    hush = not logging.getLogger("lunarshape").isEnabledFor(logging.DEBUG)
+    if hush:
         os.environ["DASK_LOGGING__DISTRIBUTED"] = "warning"
         import dask
         dask.config.set({"logging.distributed": "warning"})
     from dask.distributed import Client, LocalCluster
-    if not logging.getLogger("lunarshape").isEnabledFor(logging.DEBUG):
+    if hush:
         for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.worker",
                      "distributed.core", "distributed.http.proxy"):
             logging.getLogger(name).setLevel(logging.WARNING)
@@ -128,15 +130,10 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
     from .io import quiet
     out_dirs = out_dirs or {}
     client, cluster = _connect(scheduler, n_workers, timeout_s)
-    if from_scans:
-        try:
+    try:
+        if from_scans:
             return _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts, scale,
                                    progress and not quiet())
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    try:
         futures = {client.submit(run_site, s, str(Path(out_root).resolve()), seed, exact_times, charts,
                                  str(out_dirs[s]) if s in out_dirs else None,
                                  key=f"site-{s}-{seed}-{int(exact_times)}", pure=False): s for s in sites}

@@ -81,8 +81,8 @@ REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its def
 # A match's error the features' closure cannot see: a bias common to a feature's matches along the
 # parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
 # scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
-# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (scaled with the resolution, so the same
-# on the ground).
+# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (MeasureOptions.px scales it with the
+# resolution, so it is the same on the ground).
 MATCH_FLOOR_PX = 0.2
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
@@ -129,7 +129,7 @@ class Reading:
     sigma_px: float = float("nan")
     test: float = float("nan")
     pass_no: int = 1
-    cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the variance factor
+    cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the error model
 
 
 @dataclass
@@ -341,6 +341,14 @@ class _Measurer:
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
                        pass_no=pass_no, cov_match_px=m.cov_px)
 
+    def set_noise(self, k, floor2_mm2, features):
+        """Adopt the matching error model (k, σ²_floor) and recompute every accepted reading's covariance."""
+        self.noise = (k, floor2_mm2)
+        for f in features:
+            for p, r in f.readings.items():
+                if r.status == "accepted":
+                    r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, r.uv_px, r.cov_match_px)
+
     def photo_shift(self, pid, last=40, least=5):
         """Median offset (mm) of the recent matches on ``pid`` from their predictions.
 
@@ -445,10 +453,11 @@ def closure(geom, features, min_photos=3, sweeps=6, time_corrections=True):
             a1, b1, _ = geom.shifted({p: eps}).project(p, X)
             g = np.stack([a1 - a0, b1 - b0], 1) / eps           # ∂model/∂t; residual = reading − model
             gg = np.einsum("ij,ij->i", g, g)
+            step = 0.0
             if time_corrections and np.median(gg) > 0:
-                dt[p] = dt.get(p, 0.0) + float(np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)))
+                step = float(np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)))
+                dt[p] = dt.get(p, 0.0) + step
             # what is left common to the photograph (attitude): a shift, by the median
-            step = np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)) if time_corrections else 0.0
             offset[p] = offset.get(p, 0.0) + np.median(v - g * step, 0)
     out = []
     for f, pids, v, T, red in res:
@@ -505,6 +514,7 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
     change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
     """
     from scipy.optimize import nnls
+    floor2_min = (me.opt.px(me.scale, MATCH_FLOOR_PX, 0.0) * me.px_mm) ** 2
     for _ in range(rounds):
         x, y, film = [], [], []
         for f, pids, _, v, red in closure(me.geom, features, min_photos):
@@ -516,8 +526,9 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
                 x.append(0.5 * np.trace(L @ r.cov_match_px @ L.T))
                 film.append(0.5 * np.trace(me.reds[p].reading_covariance(r.framelet, r.uv_px[:1], r.uv_px[1:])[0]))
                 y.append(float(vi @ vi) / ri)
-        if len(x) < 20 * bins:
-            return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
+        if len(x) < 20 * bins:            # too few to fit: the a-priori floor alone
+            me.set_noise(me.noise[0], max(me.noise[1], floor2_min), features)
+            break
         x, y, film = map(np.array, (x, y, film))
         edges = np.quantile(x, np.linspace(0, 1, bins + 1))
         idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
@@ -525,11 +536,7 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
         yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
         (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
         # never below Gruen's own, nor below the floor the closure cannot see (MATCH_FLOOR_PX)
-        me.noise = (max(float(k), 1.0), max(float(floor2), (MATCH_FLOOR_PX * me.scale / 0.25 * me.px_mm) ** 2))
-        for f in features:
-            for p, r in f.readings.items():
-                if r.status == "accepted":
-                    r.ab_mm, r.cov_mm, r.sigma_match_mm = me.reading(p, r.framelet, r.uv_px, r.cov_match_px)
+        me.set_noise(max(float(k), 1.0), max(float(floor2), floor2_min), features)
     return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
 
 

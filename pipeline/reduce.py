@@ -266,7 +266,7 @@ def _check_solution(res, site_dir, options):
                             "check the readings' orientation (a right, b in the direction of flight)")
 
 
-def _outside_the_moon(radii, obs, st, site_dir, max_fraction=0.1):
+def _outside_the_moon(radii, obs, st, site_dir, max_fraction):
     """Indices of features whose radius is off the lunar surface or not below every station seeing it."""
     r = radii.radius_km
     station_r = np.linalg.norm(st[:, :3], axis=1)

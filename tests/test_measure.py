@@ -102,7 +102,7 @@ def test_readings_against_the_truth(measured):
     s = reading_stats(rows, 80.0)["matched"]
     assert s["n"] >= 60
     assert s["within_3sigma_2d"] >= 0.95, s
-    assert s["pointing_rms_m"] < 6.0, s       # measured 2.0 m RMS at ¼ resolution on the whole IP-5 site
+    assert s["pointing_rms_m"] < 6.0, s       # 2.5 × the error model's median σ (2.4 m on the ground); 2.0 m measured on the whole site
 
 
 def test_reduction_from_the_measured_site(measured):
