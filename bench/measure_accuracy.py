@@ -16,7 +16,9 @@ other photograph with the true states and attitude, lens distortion applied. Rep
   against the truth surface at the measured features;
 * ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
   direction, screened again with the reduced attitude (:func:`pipeline.measure.screen`): the
-  fraction of the displaced rejected and of the clean kept.
+  fraction of the displaced rejected and of the clean kept, and the reduction of what is left;
+  separately, 2 % of the features carried to the wrong crater of a look-alike pair
+  (:func:`lookalike_stats`), the same figures.
 """
 import argparse
 import csv
@@ -119,14 +121,9 @@ def reduction_stats(measured_dir, X, truth):
                  "radius_rms_m": float(np.sqrt(np.mean(err_m ** 2))), "screened": len(red.screened)}
 
 
-def blunder_stats(site_dir, measured_dir, red, seed=5, fraction=0.05):
-    """Displace 5 % of the readings by 5–50σ and screen them with the reduced attitude."""
-    from pipeline.measure import Feature, Reading, screen
-    from pipeline.measure_geometry import SiteGeometry
-    site = read_site(measured_dir)
-    states = read_states(Path(measured_dir) / "states.csv", site)
-    att = {s: tuple(red.attitude.angles_rad[i]) for i, s in enumerate(red.sequences)}
-    geom = SiteGeometry.of(site, states, {s: tuple(0.0 if not np.isfinite(x) else x for x in v) for s, v in att.items()})
+def _measured_features(measured_dir):
+    """measurements.csv as :class:`pipeline.measure.Feature` objects (reference readings marked)."""
+    from pipeline.measure import Feature, Reading
     refs = {r["feature_id"]: r["photo_id"] for r in _csv(Path(measured_dir) / "matching.csv") if r["status"] == "reference"}
     feats = {}
     for r in _csv(Path(measured_dir) / "measurements.csv"):
@@ -136,6 +133,39 @@ def blunder_stats(site_dir, measured_dir, red, seed=5, fraction=0.05):
         f.readings[r["photo_id"]] = Reading(0, np.zeros(2), np.array([float(r["a_mm"]), float(r["b_mm"])]),
                                             np.eye(2) * s * s, s,
                                             "reference" if refs[fid] == r["photo_id"] else "accepted")
+    return feats
+
+
+def _screen_and_reduce(measured_dir, red, feats, planted, X, truth):
+    """Screen ``feats`` with the reduced attitude, then reduce what is left; the planted readings'
+    fate and the reduction's figures."""
+    import tempfile
+    from pipeline.measure import _copy_site, _rows, screen
+    from pipeline.measure_geometry import SiteGeometry
+    from pipeline.io import MEASUREMENT_COLUMNS, write_csv
+    site = read_site(measured_dir)
+    states = read_states(Path(measured_dir) / "states.csv", site)
+    att = {s: tuple(red.attitude.angles_rad[i]) for i, s in enumerate(red.sequences)}
+    geom = SiteGeometry.of(site, states, {s: tuple(0.0 if not np.isfinite(x) else x for x in v) for s, v in att.items()})
+    n_clean = sum(1 for f in feats.values() for p, r in f.readings.items() if r.status == "accepted") - len(planted)
+    for f in feats.values():        # start point: the reference ray on a sphere
+        r = f.readings[f.ref_photo]
+        f.X_km = geom.on_sphere(f.ref_photo, r.ab_mm[0], r.ab_mm[1], 1737.0)
+    screen(geom, list(feats.values()), robust=False, pass_no=2)
+    kept = {(f.fid, p) for f in feats.values() if len(f.accepted()) >= 3 for p in f.accepted()}
+    rej = {(f.fid, p) for f in feats.values() for p, r in f.readings.items() if r.status != "reference"} - kept
+    out = {"n_planted": len(planted), "rejected_planted": len(rej & planted) / max(1, len(planted)),
+           "clean_rejected": len(rej - planted) / max(1, n_clean)}
+    with tempfile.TemporaryDirectory() as tmp:
+        _copy_site(Path(measured_dir), site, Path(tmp))
+        write_csv(Path(tmp) / "measurements.csv", MEASUREMENT_COLUMNS, _rows(list(feats.values()), 3))
+        out["reduction"] = reduction_stats(tmp, X, truth)[1]
+    return out
+
+
+def blunder_stats(site_dir, measured_dir, red, X, truth, seed=5, fraction=0.05):
+    """Displace 5 % of the readings by 5–50σ, screen them with the reduced attitude, reduce again."""
+    feats = _measured_features(measured_dir)
     rng = np.random.default_rng(seed)
     cand = [(f, p) for f in feats.values() for p, r in f.readings.items() if r.status == "accepted"]
     pick = rng.choice(len(cand), int(round(fraction * sum(len(f.readings) for f in feats.values()))), replace=False)
@@ -146,14 +176,50 @@ def blunder_stats(site_dir, measured_dir, red, seed=5, fraction=0.05):
         ang = rng.uniform(0, 2 * np.pi)
         r.ab_mm = r.ab_mm + rng.uniform(5, 50) * r.sigma_match_mm * np.array([np.cos(ang), np.sin(ang)])
         displaced.add((f.fid, p))
-    for f in feats.values():        # start point: the reference ray on a sphere
-        r = f.readings[f.ref_photo]
-        f.X_km = geom.on_sphere(f.ref_photo, r.ab_mm[0], r.ab_mm[1], 1737.0)
-    screen(geom, list(feats.values()), robust=False, pass_no=2)
-    rej = {(f.fid, p) for f in feats.values() for p, r in f.readings.items() if r.status == "rejected"}
-    n_clean = len(cand) - len(displaced)
-    return {"n_displaced": len(displaced), "rejected_displaced": len(rej & displaced) / max(1, len(displaced)),
-            "clean_rejected": len(rej - displaced) / max(1, n_clean)}
+    return _screen_and_reduce(measured_dir, red, feats, displaced, X, truth)
+
+
+def lookalike_stats(site_dir, measured_dir, red, X, truth, seed=6, fraction=0.02, offset_m=(150.0, 600.0)):
+    """2 % of the features carried to the wrong crater of a look-alike pair: from the reference's
+    nearer neighbour on, every reading on one side of the reference (later or earlier photographs)
+    is moved to where a twin point 150–600 m away on the ground falls (the true projection's
+    difference added to the reading, its matching error kept) — a consistent wrong transfer over
+    two or more photographs, the hard case for a closure check. Screened and reduced again."""
+    site = read_site(site_dir)
+    cam = site.camera
+    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
+    seq = {p: s for s, ps in site.sequences.items() for p in ps}
+    order = {p: i for i, p in enumerate(p for ps in site.sequences.values() for p in ps)}
+    rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
+    station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}
+
+    def proj(p, Xk):
+        a, b = project((Xk - station[p]) @ M.T, rot[p], cam.focal_mm)
+        return np.array(cam.distortion.distort(a, b))
+
+    feats = _measured_features(measured_dir)
+    rng = np.random.default_rng(seed)
+    cand = [f for f in feats.values() if len(f.readings) >= 4]
+    planted = set()
+    for i in rng.choice(len(cand), max(1, int(round(fraction * len(feats)))), replace=False):
+        f = cand[i]
+        ref = order[f.ref_photo]
+        others = sorted((p for p in f.readings if p != f.ref_photo), key=lambda p: order[p])
+        later = [p for p in others if order[p] > ref]
+        earlier = [p for p in others if order[p] < ref]
+        side = later if len(later) >= len(earlier) else earlier[::-1]
+        if len(side) < 2:
+            continue
+        Xt = X[f.fid]
+        up = Xt / np.linalg.norm(Xt)
+        e = np.cross(up, rng.normal(size=3))
+        twin = Xt + e / np.linalg.norm(e) * rng.uniform(*offset_m) * 1e-3
+        for p in side:              # all of one side: the wrong crater from the first transfer on
+            f.readings[p].ab_mm = f.readings[p].ab_mm + proj(p, twin) - proj(p, Xt)
+            planted.add((f.fid, p))
+    out = _screen_and_reduce(measured_dir, red, feats, planted, X, truth)
+    out["n_features"] = len({f for f, _ in planted})
+    return out
 
 
 def main():
@@ -173,7 +239,8 @@ def main():
     if not a.no_reduce:
         red, doc["reduction"] = reduction_stats(a.measured_dir, X, truth)
         if a.blunders:
-            doc["blunders"] = blunder_stats(a.site_dir, a.measured_dir, red)
+            doc["blunders"] = blunder_stats(a.site_dir, a.measured_dir, red, X, truth)
+            doc["lookalikes"] = lookalike_stats(a.site_dir, a.measured_dir, red, X, truth)
     if a.json:
         write_json(a.json, doc)
     print(json.dumps(doc, indent=1))

@@ -8,6 +8,9 @@ photograph (render its framelets, reduce its film), then the site's task (measur
 reusing those film reductions, and reduce), which waits on its photographs only — so the
 photographs of all sites spread over the workers and a site is measured as soon as its own are
 done. The scans are files: on an existing cluster OUT must be on a filesystem every worker sees.
+
+A site that fails (bad input, a solution refused, or a fault) fails alone: its task's error is
+returned as a failure record — the site, the error's type and message — and the other sites go on.
 """
 import logging
 from pathlib import Path
@@ -117,9 +120,29 @@ def _connect(scheduler, n_workers, timeout_s):
     return Client(cluster), cluster
 
 
+def _failure(site, exc):
+    """A failed site's record: what went wrong, in the words of its error; a fault (not bad input)
+    is logged with its traceback at debug level."""
+    from .errors import InputError
+    if not isinstance(exc, InputError):
+        log.debug("%s failed", site, exc_info=exc)
+    return {"site": site, "failed": True, "error_type": type(exc).__name__, "error": str(exc)}
+
+
+def _outcome(fut, site):
+    """A finished site future's result, or its failure record."""
+    try:
+        return fut.result()
+    except Exception as e:          # noqa: BLE001 — any site's failure is reported, the batch goes on
+        log.error("%s failed: %s: %s", site, type(e).__name__, e)
+        return _failure(site, e)
+
+
 def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_workers=2, charts=True,
               progress=True, out_dirs=None, timeout_s=10.0, from_scans=False, scale=0.25):
-    """Run ``sites`` as a Dask computation and return their results (in the order given).
+    """Run ``sites`` as a Dask computation and return their results (in the order given): each
+    a site's result (:func:`_site_result`) or, for a site that failed, its failure record
+    (``"failed": True``, ``error_type``, ``error``).
 
     ``out_dirs`` (site → directory) writes each site where its caller publishes it from (the
     staging directories of :class:`pipeline.io.OutputSet`); the default is ``out_root/site``.
@@ -140,10 +163,11 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
         results = {}
         for fut in tqdm(as_completed(futures), total=len(futures), desc="sites", unit="site",
                         disable=not progress or quiet()):
-            res = fut.result()
-            results[res["site"]] = res
-            log.info("%s: mean radius %.4f km from %d features", res["site"],
-                     res["summary"]["mean_radius_km"], res["summary"]["n_features"])
+            s = futures[fut]
+            results[s] = res = _outcome(fut, s)
+            if not res.get("failed"):
+                log.info("%s: mean radius %.4f km from %d features", s,
+                         res["summary"]["mean_radius_km"], res["summary"]["n_features"])
         return [results[s] for s in sites]
     finally:
         client.close()
@@ -163,7 +187,12 @@ def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts
     photo_bar = tqdm(total=0, desc="photographs", unit="photo", disable=not progress)
     for fut in as_completed(sims):
         s = sims[fut]
-        site_dir, photos = fut.result()
+        res = _outcome(fut, s)
+        if isinstance(res, dict):                   # the simulation failed: nothing to render
+            results[s] = res
+            bar.update()
+            continue
+        site_dir, photos = res
         log.info("%s simulated: %d photographs to render and reduce", s, len(photos))
         pf = [client.submit(film_photo, site_dir, p, scale, seed, key=f"film-{s}-{p}-{seed}", pure=False)
               for p in photos]
@@ -174,11 +203,12 @@ def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts
         site_futures[client.submit(measure_reduce_site, s, site_dir, outs[s], charts, *pf,
                                    key=f"measure-{s}-{seed}", pure=False)] = s
     for fut in as_completed(site_futures):
-        res = fut.result()
-        results[res["site"]] = res
+        s = site_futures[fut]
+        results[s] = res = _outcome(fut, s)
         bar.update()
-        log.info("%s: mean radius %.4f km from %d features measured on its scans", res["site"],
-                 res["summary"]["mean_radius_km"], res["summary"]["n_features"])
+        if not res.get("failed"):
+            log.info("%s: mean radius %.4f km from %d features measured on its scans", s,
+                     res["summary"]["mean_radius_km"], res["summary"]["n_features"])
     photo_bar.close()
     bar.close()
     return [results[s] for s in sites]

@@ -81,25 +81,33 @@ def _cmd_batch(a):
     from .batch import run_batch, stack, write_all_features
     from .figure import figure_document
     from .figure_plot import figure_plot
-    from .io import OutputSet, sample_recipe, write_json
+    from .io import OutputSet, sample_recipe, write_csv, write_json
     for s in a.sites:
         sample_recipe(s)
     if len(set(a.sites)) != len(a.sites):
         raise InputError(a.sites[0], "a site is named twice; expected each site once")
     out = Path(a.out)
-    # each site's directory is published whole, all of them after everything is computed
+    # each site's directory is published whole, all of them after everything is computed; a site
+    # that failed is reported (batch_failures.csv) and the others published
     sets = {}
     try:
         for s in a.sites:
             sets[s] = OutputSet(out / s, "batch")
-        results = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
+        outcome = run_batch(a.sites, out, scheduler=a.scheduler, seed=a.seed, exact_times=a.exact_times,
                             n_workers=a.workers, charts=not a.no_charts,
                             out_dirs={s: st.stage for s, st in sets.items()},
                             from_scans=a.from_scans, scale=a.scale)
+        results = [r for r in outcome if not r.get("failed")]
+        failures = [r for r in outcome if r.get("failed")]
+        if not results:
+            raise InputError(a.sites[0], f"every site failed — {failures[0]['site']}: {failures[0]['error']}"
+                             + (f" (and {len(failures) - 1} more)" if len(failures) > 1 else ""))
         xyz, sig = stack(results)
         doc = figure_document(xyz)
-        for s in a.sites:
-            sets[s].publish()
+        for r in results:
+            sets[r["site"]].publish()
+        for r in failures:
+            sets[r["site"]].abort()
     except BaseException:
         for st in sets.values():
             st.abort()
@@ -107,10 +115,17 @@ def _cmd_batch(a):
     write_all_features(results, out / "features.csv")
     write_json(out / "figure.json", doc)
     figure_plot(xyz, doc, out / "figure.png", f"figure over {len(results)} sites")
+    fail_csv = out / "batch_failures.csv"
+    if failures:
+        write_csv(fail_csv, ["site", "error_type", "error"], [(r["site"], r["error_type"], r["error"]) for r in failures])
+    elif fail_csv.exists():
+        fail_csv.unlink()                  # a stale list from an earlier batch into the same OUT
     for r in results:
         s = r["summary"]
         print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km  "
               f"(worker {r['worker']})")
+    for r in failures:
+        print(f"{r['site']:8s} FAILED: {r['error_type']}: {r['error']}")
     e = doc["fits"]["ellipse"]
 
     def val(v, digits, unit):       # a fit the data do not determine has null values and σ
@@ -123,6 +138,11 @@ def _cmd_batch(a):
     print(f"all sites: {doc['n_features']} features, mean radius {val(doc['mean_radius_km'], 4, 'km')} "
           f"± {val(doc['sigma_mean_m'], 1, 'm')}; ellipse {ellipse}")
     print(f"  {out / 'figure.json'}\n  {out / 'features.csv'}\n  {out / 'figure.png'}")
+    if failures:
+        # the batch is not whole: exit 2 as for bad input, the failed sites named
+        raise InputError(fail_csv, f"{len(failures)} of {len(a.sites)} sites failed "
+                         f"({', '.join(r['site'] for r in failures)}); the others are published and the "
+                         "figure fitted over them")
 
 
 def _cmd_figure(a):

@@ -7,8 +7,14 @@ class InputError(ValueError):
     def __init__(self, path, message, line=None):
         self.path = str(path)
         self.line = line
+        self.message = message
         where = f"{self.path}:{line}" if line is not None else self.path
         super().__init__(f"{where}: {message}")
+
+    def __reduce__(self):
+        # rebuilt from its parts, not from the formatted text: a Dask worker's error must unpickle
+        # on the client (the default, cls(*args), fails on the missing arguments and hangs the batch)
+        return self.__class__, (self.path, self.message, self.line)
 
 
 class SolutionError(InputError):

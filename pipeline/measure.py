@@ -24,15 +24,18 @@ comparator, from the framelet scans of a site alone — no truth file is read:
 4. **Blunders**: every feature's readings are intersected (:func:`closure`) and a reading whose
    2-D residual statistic exceeds the χ²₂ bound is rejected, worst first, while three or more
    photographs remain (closure). What the geometry gets wrong for a whole photograph is solved
-   alongside the ground points, not taken for a blunder: a shift, and — once the attitude is
-   solved — a time correction (a truncated exposure time moves the station up to 95 m along the
-   track, a shift with a parallax). Then a **second pass** after a first attitude solution
-   (:func:`pipeline.reduce.reduce_site` on the first-pass readings): every reading re-predicted,
-   the rejected and the missed re-matched in a smaller search area, and screened again with the
-   solved attitude. A feature left on fewer than ``min_photos`` photographs is dropped.
+   with the ground points, not taken for a blunder: a small rotation of its camera (a start
+   attitude 0.03 rad off turns and tilts the bundle of rays) and a time correction (a truncated
+   exposure time moves the station up to 95 m along the track, a shift with a parallax) — one
+   robust least-squares solution (:func:`pipeline.measure_geometry.photo_corrections`). Then a
+   **second pass** after a first attitude solution (:func:`pipeline.reduce.reduce_site` on the
+   first-pass readings): every reading re-predicted, the rejected and the missed re-matched in a
+   smaller search area, and screened again with the solved attitude. A feature left on fewer
+   than ``min_photos`` photographs is dropped.
 5. **Error model** (:func:`matching_noise`): σ² = k·σ²_LSM + σ²_floor from the closure of the
    second pass, a variance component estimate — Gruen's covariance follows the window's texture
-   but not what differs between two views.
+   but not what differs between two views — alternated with the screening (a blunder still held
+   inflates the variances that would reject it).
 
 Predictions: from the states centred on the exposure (:func:`pipeline.orbit.at_exposure`, as the
 reduction does), the start attitude, and a ground point on a sphere of the radius of the features
@@ -43,16 +46,23 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
-Measured on IP-5 (20 photographs rendered at scale 0.25, truncated times, zero start attitude;
-``bench/measure_accuracy.py``): 353 features (Jones' Table I: 269), 1728 readings; 99.9 % of the
-matched readings within 3σ of the truth (2-D; χ²/n 0.42 per coordinate: σ on the safe side),
-pointing RMS 2.0 m at lunar scale (median 1.2 m); error model σ² = 3.2·σ²_LSM + (0.22 px)²;
-reduced: swing −7·10⁻⁶ rad (z −0.9), tilt −2.2·10⁻⁵ rad (z −0.6), mean radius −3.5 m (σ 18 m);
-5 % of the readings displaced by 5–50σ: 85 of 86 rejected, 0.08 % of the clean ones. The
-ground's texture is tied to the ground (:mod:`framelets.scene`), so the photographs share their
-detail down to the 15 m scene cells. Not yet right: the closure's photograph shifts and time
-corrections are found by alternating with the ground points, which converges slowly along a
-strip — a fifth of the good readings of distant photographs are rejected with it.
+Measured (``bench/measure_accuracy.py``; scans rendered at scale 0.25, truncated times, zero
+start attitude), matched readings against the truth:
+
+======  ========  ========  ==========  =====  ========  ===========  ============  ========
+site    features  readings  within 3σ   χ²/n   pointing  swing z      mean radius   blunders
+======  ========  ========  ==========  =====  ========  ===========  ============  ========
+IP-5    351       2018      99.5 %      0.65   1.9 m     −2.6         −1.5 m (18)   100/101
+IP-7    249       1349      99.6 %      0.79   2.1 m     −2.2         +39 m (28)    67/67
+======  ========  ========  ==========  =====  ========  ===========  ============  ========
+
+(Jones' Table I: 269 and 200 features; pointing RMS at lunar scale; mean radius against the truth
+surface at the features, σ_site in brackets; blunders: 5 % of the readings displaced by 5–50σ,
+rejected of displaced, none of the clean rejected.) The ground's texture is tied to the ground
+(:mod:`framelets.scene`), so the photographs share their detail down to the 15 m scene cells.
+Not yet right: area matching measures a window's mean plane, not its centre, so a reading
+carries a bias along the parallax that grows with the base (≈ 1.5 µm per photograph of
+separation); the closure sees part of it and rejects some good readings of distant photographs.
 
 References
 ----------
@@ -72,7 +82,7 @@ import numpy as np
 from .errors import InputError
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
-from .measure_geometry import SiteGeometry, intersect
+from .measure_geometry import SiteGeometry, intersect, photo_corrections
 from .moon import LOLA_MEAN_RADIUS_KM
 
 log = logging.getLogger("lunarshape.measure")
@@ -108,6 +118,7 @@ class MeasureOptions:
     min_photos: int = 3
     sigma_b_mm: float = 0.2 * 65.0   # Jones' concentration about the principal line (b = 0)
     second_pass: bool = True
+    noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
 
@@ -400,71 +411,48 @@ class _Measurer:
                                  reference=True)
         ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
 
-def closure(geom, features, min_photos=3, sweeps=6, time_corrections=True):
+def closure(geom, features, min_photos=3, time_corrections=True):
     """Forward intersection of every feature on ≥ ``min_photos`` photographs, and the 2-D test
-    statistic of each accepted reading, with a systematic offset per photograph solved alongside.
+    statistic of each accepted reading, with a correction per photograph solved alongside.
 
     What the attitude and the station get wrong is nearly common to all features of a photograph
-    (a truncated exposure time moves a station up to 95 m along the track); it is a base error for
-    the reduction's time corrections (Jones 1969, step 6), not a bad reading. Each photograph's
-    time correction (its station moved along its velocity: a shift of the image with a parallax
-    that follows each feature's height) and a residual shift (mm) are therefore estimated with the
-    ground points — block Gauss–Seidel: intersect every feature with the corrected geometry and
-    readings, then move each photograph's corrections by the median of what its residuals ask,
-    ``sweeps`` times (the median keeps a blunder from steering them). Without ``time_corrections``
-    (a start attitude still far off, whose errors are no time error) only the shift. Sets
-    ``f.X_km`` and each reading's ``test``; returns [(feature, photo ids, statistics, residuals
-    (mm), redundancy numbers)].
+    (a truncated exposure time moves a station up to 95 m along the track; a start attitude 0.03 rad
+    off turns and tilts the whole bundle of rays); it is a base error for the reduction (Jones 1969,
+    step 6), not a bad reading. Each photograph's small rotation and time correction (its station
+    moved along its velocity: a shift of the image with a parallax that follows each feature's
+    height, held to its a-priori size) are therefore solved with the ground points
+    (:func:`pipeline.measure_geometry.photo_corrections`, robust); then every feature is
+    intersected with the corrected geometry and its readings tested. Without
+    ``time_corrections`` the rotations only. Sets ``f.X_km`` and each reading's ``test``; returns [(feature, photo ids,
+    statistics, residuals (mm), redundancy numbers)].
     """
-    offset, dt = {}, {}
-    res = []
-    base = geom
-    for sweep in range(sweeps):
-        geom = base.shifted(dt) if dt else base
-        res = []
-        for f in features:
-            acc = f.accepted()
-            if len(acc) < min_photos:
-                continue
-            pids = list(acc)
-            ab = np.array([acc[p].ab_mm - offset.get(p, 0.0) for p in pids])
-            try:
-                X, v, T, red = intersect(geom, pids, ab, np.array([acc[p].cov_mm for p in pids]), f.X_km,
-                                         with_redundancy=True)
-            except np.linalg.LinAlgError:
-                continue
-            f.X_km = X
-            res.append((f, pids, v, T, red))
-        if sweep == sweeps - 1:
-            break
-        by_photo = {}
-        for f, pids, v, T, _ in res:
-            for p, vi in zip(pids, v):
-                by_photo.setdefault(p, []).append((vi, f.X_km))
-        for p, items in by_photo.items():
-            if len(items) < 5:
-                continue
-            v = np.array([it[0] for it in items])
-            X = np.array([it[1] for it in items])
-            # the time correction: per reading the dt that best explains its residual along the
-            # image motion g = ∂(a, b)/∂t of the station moving at its velocity; their median
-            eps = 0.01
-            a0, b0, _ = geom.project(p, X)
-            a1, b1, _ = geom.shifted({p: eps}).project(p, X)
-            g = np.stack([a1 - a0, b1 - b0], 1) / eps           # ∂model/∂t; residual = reading − model
-            gg = np.einsum("ij,ij->i", g, g)
-            step = 0.0
-            if time_corrections and np.median(gg) > 0:
-                step = float(np.median(np.einsum("ij,ij->i", g, v) / np.maximum(gg, 1e-30)))
-                dt[p] = dt.get(p, 0.0) + step
-            # what is left common to the photograph (attitude): a shift, by the median
-            offset[p] = offset.get(p, 0.0) + np.median(v - g * step, 0)
+    feats = [f for f in features if len(f.accepted()) >= min_photos]
+    if not feats:
+        return []
+    pids, fidx, ab, cov = [], [], [], []
+    for i, f in enumerate(feats):
+        for p, r in f.accepted().items():
+            pids.append(p)
+            fidx.append(i)
+            ab.append(r.ab_mm)
+            cov.append(r.cov_mm)
+    X0 = np.array([f.X_km for f in feats], float)
+    dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0, time_corrections)
+    geom = geom.corrected(dt, rot)
     out = []
-    for f, pids, v, T, red in res:
+    for f, Xf in zip(feats, X):
+        acc = f.accepted()
+        ps = list(acc)
+        try:
+            Xf, v, T, red = intersect(geom, ps, np.array([acc[p].ab_mm for p in ps]),
+                                      np.array([acc[p].cov_mm for p in ps]), Xf, with_redundancy=True)
+        except np.linalg.LinAlgError:
+            continue
+        f.X_km = Xf
         tests = [float(np.nan_to_num(t, nan=0.0)) for t in T]
-        for p, t in zip(pids, tests):
+        for p, t in zip(ps, tests):
             f.readings[p].test = t
-        out.append((f, pids, tests, v, red))
+        out.append((f, ps, tests, v, red))
     return out
 
 
@@ -478,7 +466,7 @@ def screen(geom, features, robust, pass_no, min_photos=3):
     rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
     """
     for _ in range(6):
-        res = closure(geom, features, min_photos, time_corrections=not robust)
+        res = closure(geom, features, min_photos)
         stats = [t for _, _, ts, _, _ in res for t in ts]
         if not stats:
             return
@@ -535,6 +523,7 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
         xb = np.array([np.median(x[idx == b]) for b in range(bins)])
         yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
         (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
+        log.debug("error model bins: σ²_LSM %s, closure σ² %s (mm²)", np.array2string(xb, precision=3), np.array2string(yb, precision=3))
         # never below Gruen's own, nor below the floor the closure cannot see (MATCH_FLOOR_PX)
         me.set_noise(max(float(k), 1.0), max(float(floor2), floor2_min), features)
     return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
@@ -635,10 +624,13 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.refine(f)
                 me.carry(f, retry, s_second * 2, s_second, 2)
                 me.set_reference_sigma(f)
-            k, floor_px = matching_noise(me, features, opt.min_photos)
+            # the error model and the screening, alternately: readings the second pass still
+            # holds wrong inflate the model's variances, which let them through the screening
+            for _ in range(opt.noise_rounds):
+                k, floor_px = matching_noise(me, features, opt.min_photos)
+                log.info("matching error model from the closure: σ² = %.2f·σ²_LSM + (%.3f px)²", k, floor_px)
+                screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
             summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
-            log.info("matching error model from the closure: σ² = %.2f·σ²_LSM + (%.3f px)²", k, floor_px)
-            screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
     for f in features:
         acc = f.accepted()
         if len(acc) < opt.min_photos:

@@ -32,6 +32,7 @@ class SiteGeometry:
     rotations: dict               # photo id → (3, 3) camera → moon-stabilized
     camera: object
     velocities_km_s: dict = None  # photo id → (3,) selenographic (for station shifts along the track)
+    time_sigma_s: float = 0.03    # a-priori σ of an exposure time: truncation step / √12
 
     @classmethod
     def of(cls, site, states, attitude):
@@ -44,13 +45,19 @@ class SiteGeometry:
         stations = {p: np.asarray(st[i, :3], float) for i, p in enumerate(states.photo_id)}
         rot = {p: rotation(*attitude[seq_of[p]]) for p in stations}
         vel = {p: np.asarray(st[i, 3:], float) for i, p in enumerate(states.photo_id)}
-        return cls(M, stations, rot, site.camera, vel)
+        # a time recorded exactly is still known to a few ms only (the clock's own resolution)
+        sigma_t = max(float(site.time_truncation_s or 0.0) / np.sqrt(12.0), 0.005)
+        return cls(M, stations, rot, site.camera, vel, sigma_t)
 
-    def shifted(self, dt_s):
+    def corrected(self, dt_s=None, rotvec_rad=None):
         """The geometry with each photograph's station moved along its velocity by ``dt_s[p]``
-        seconds (a time correction; straight-line over the fraction of a second at stake)."""
+        seconds (a time correction; straight-line over the fraction of a second at stake) and its
+        camera turned by the small rotation vector ``rotvec_rad[p]`` (camera frame: R ← R·exp([ω]×),
+        an attitude correction of that photograph alone)."""
+        dt_s, rotvec_rad = dt_s or {}, rotvec_rad or {}
         st = {p: S + self.velocities_km_s[p] * dt_s.get(p, 0.0) for p, S in self.stations_km.items()}
-        return SiteGeometry(self.M, st, self.rotations, self.camera, self.velocities_km_s)
+        rot = {p: (R @ _exp_so3(rotvec_rad[p]) if p in rotvec_rad else R) for p, R in self.rotations.items()}
+        return SiteGeometry(self.M, st, rot, self.camera, self.velocities_km_s, self.time_sigma_s)
 
     def ray(self, pid, a_mm, b_mm):
         """Unit ray (selenographic) of readings (a, b) (distortion included) on photograph ``pid``."""
@@ -99,6 +106,16 @@ class SiteGeometry:
         a, b = f * c[0] / c[2], f * c[1] / c[2]
         dc = np.array([[f / c[2], 0.0, -f * c[0] / c[2] ** 2], [0.0, f / c[2], -f * c[1] / c[2] ** 2]])
         return np.array([a, b]), dc @ B
+
+
+def _exp_so3(w):
+    """Rotation matrix of the rotation vector ``w`` (rad), Rodrigues' formula."""
+    w = np.asarray(w, float)
+    t = float(np.linalg.norm(w))
+    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    if t < 1e-12:
+        return np.eye(3) + K
+    return np.eye(3) + np.sin(t) / t * K + (1 - np.cos(t)) / t ** 2 * (K @ K)
 
 
 def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=False):
@@ -153,3 +170,128 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=Fa
     if with_redundancy:
         return X, v, T, redundancy
     return X, v, T
+
+
+def _skew(c):
+    """[c]× of vectors c (..., 3): [c]× w = c × w."""
+    z = np.zeros(c.shape[:-1])
+    return np.stack([np.stack([z, -c[..., 2], c[..., 1]], -1), np.stack([c[..., 2], z, -c[..., 0]], -1),
+                     np.stack([-c[..., 1], c[..., 0], z], -1)], -2)
+
+
+def reading_jacobians(geom, pids, X_km):
+    """Ideal photo coordinates of ground points and their partials, one reading per row.
+
+    Parameters
+    ----------
+    geom : SiteGeometry;  pids : (n,) photo ids;  X_km : (n, 3) selenographic ground points.
+
+    Returns
+    -------
+    ab_mm : (n, 2) ideal (undistorted) coordinates;  J_X : (n, 2, 3) ∂(a, b)/∂X;
+    J_w : (n, 2, 3) ∂(a, b)/∂ω, ω the small rotation vector of the camera frame (R ← R·exp([ω]×),
+    :meth:`SiteGeometry.corrected`: c ← c + [c]×ω);  J_t : (n, 2) ∂(a, b)/∂t, the station moved
+    along its velocity.
+    """
+    B = np.array([geom.rotations[p].T @ geom.M for p in pids])          # selenographic → camera
+    S = np.array([geom.stations_km[p] for p in pids])
+    V = np.array([geom.velocities_km_s[p] for p in pids])
+    c = np.einsum("nij,nj->ni", B, np.asarray(X_km, float) - S)
+    f = -geom.camera.focal_mm
+    z = np.zeros(len(c))
+    dc = np.stack([np.stack([f / c[:, 2], z, -f * c[:, 0] / c[:, 2] ** 2], -1),
+                   np.stack([z, f / c[:, 2], -f * c[:, 1] / c[:, 2] ** 2], -1)], 1)
+    J_X = dc @ B
+    return (np.stack([f * c[:, 0] / c[:, 2], f * c[:, 1] / c[:, 2]], 1), J_X, dc @ _skew(c),
+            -np.einsum("nij,nj->ni", J_X, V))
+
+
+def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corrections=True,
+                      sigma_rotation_rad=0.05, iterations=10, huber=2.0):
+    """Each photograph's small rotation (and time step) solved with every ground point: a bundle
+    adjustment with the stations held (to their along-track time step), robust.
+
+    Unknowns: per photograph the rotation vector ω (rad, camera frame) and, with
+    ``time_corrections``, a time step dt (s, the station moved along its velocity); per feature
+    its ground point. Gauss–Newton on the collinearity of every reading, the ground points
+    eliminated per feature (the reduced normal equations over the photographs' 3–4 unknowns each,
+    Brown 1958), Huber weights (``huber`` on each reading's 2-D normalised residual, its scale the
+    median over all readings), a-priori σ of ω (``sigma_rotation_rad``: the start attitude's
+    error) and of dt (:attr:`SiteGeometry.time_sigma_s`) — the rotations common to all
+    photographs are weakly fixed by the base alone. Converges from a start attitude 0.03 rad off
+    (IP-7) where alternating the two kinds of unknowns does not.
+
+    Parameters
+    ----------
+    geom : SiteGeometry;  pids : (n,) photo id of each reading;  feature_index : (n,) ints, the
+    feature of each reading (0…m−1);  ab_mm : (n, 2) readings (distortion not removed);
+    cov_mm : (n, 2, 2);  X0_km : (m, 3) start ground points.
+
+    Returns
+    -------
+    dt_s : dict photo → s;  rotvec_rad : dict photo → (3,);  X_km : (m, 3).
+    """
+    pids = np.asarray(pids)
+    fi = np.asarray(feature_index)
+    photos = list(dict.fromkeys(pids.tolist()))
+    pix = np.array([photos.index(p) for p in pids])
+    k = 4 if time_corrections else 3
+    P, m = len(photos), len(X0_km)
+    ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
+    obs = np.stack([ai, bi], 1)
+    Wr = np.linalg.inv(cov_mm)
+    X = np.array(X0_km, float)
+    rot, dt = np.zeros((P, 3)), np.zeros(P)
+    prior = np.tile([1 / sigma_rotation_rad ** 2] * 3 + ([1 / geom.time_sigma_s ** 2] if time_corrections else []), P)
+    for _ in range(iterations):
+        g = geom.corrected({p: dt[i] for i, p in enumerate(photos)}, {p: rot[i] for i, p in enumerate(photos)})
+        pred, J_X, J_w, J_t = reading_jacobians(g, pids, X[fi])
+        v = obs - pred
+        z2 = np.einsum("ni,nij,nj->n", v, Wr, v)
+        s2 = max(float(np.median(z2)) / 1.386, 1e-12)          # median of χ²₂ is 1.386
+        w = np.minimum(1.0, huber / np.sqrt(np.maximum(z2 / s2, 1e-30)))
+        W = Wr * (w / s2)[:, None, None]
+        J_c = np.concatenate([J_w, J_t[:, :, None]], 2) if time_corrections else J_w   # (n, 2, k)
+        WJX, WJc = W @ J_X, W @ J_c
+        Nxx = np.zeros((m, 3, 3))
+        np.add.at(Nxx, fi, np.einsum("nia,nib->nab", J_X, WJX))
+        gx = np.zeros((m, 3))
+        np.add.at(gx, fi, np.einsum("nia,ni->na", WJX, v))
+        Nxc = np.einsum("nia,nib->nab", WJX, J_c)                 # (n, 3, k): one photograph per reading
+        Ncc = np.zeros((P, P, k, k))
+        np.add.at(Ncc, (pix, pix), np.einsum("nia,nib->nab", J_c, WJc))
+        gc = np.zeros((P, k))
+        np.add.at(gc, pix, np.einsum("nia,ni->na", WJc, v))
+        Nxx_inv = np.linalg.inv(Nxx + 1e-12 * np.eye(3))
+        A = np.einsum("nab,nbc->nac", Nxx_inv[fi], Nxc)            # (n, 3, k)
+        # Schur complement over the pairs of readings of a feature
+        order = np.argsort(fi, kind="stable")
+        r_, s_ = _same_feature_pairs(fi[order])
+        r_, s_ = order[r_], order[s_]
+        np.add.at(Ncc, (pix[r_], pix[s_]), -np.einsum("nak,nal->nkl", Nxc[r_], A[s_]))
+        np.add.at(gc, pix, -np.einsum("nak,na->nk", Nxc, np.einsum("nab,nb->na", Nxx_inv[fi], gx[fi])))
+        S = Ncc.transpose(0, 2, 1, 3).reshape(P * k, P * k) + np.diag(prior)
+        x_prior = np.concatenate([rot, dt[:, None]], 1) if time_corrections else rot
+        rhs = gc.reshape(-1) - prior * x_prior.reshape(-1)
+        d = np.linalg.solve(S, rhs).reshape(P, k)
+        dX = np.einsum("mab,mb->ma", Nxx_inv, gx)
+        np.add.at(dX, fi, -np.einsum("nab,nb->na", A, d[pix]))
+        rot += d[:, :3]
+        if time_corrections:
+            dt += d[:, 3]
+        X += dX
+        if np.abs(d[:, :3]).max() < 1e-8 and np.abs(dX).max() < 1e-6:
+            break
+    return ({p: float(dt[i]) for i, p in enumerate(photos)}, {p: rot[i].copy() for i, p in enumerate(photos)}, X)
+
+
+def _same_feature_pairs(sorted_fi):
+    """Index pairs (r, s) of readings of the same feature, ``sorted_fi`` sorted (all pairs, r = s too)."""
+    starts = np.flatnonzero(np.r_[True, sorted_fi[1:] != sorted_fi[:-1]])
+    ends = np.r_[starts[1:], len(sorted_fi)]
+    r, s = [], []
+    for a, b in zip(starts, ends):
+        idx = np.arange(a, b)
+        r.append(np.repeat(idx, b - a))
+        s.append(np.tile(idx, b - a))
+    return np.concatenate(r), np.concatenate(s)

@@ -21,7 +21,7 @@ from pipeline.io import read_measurements, read_site
 pytestmark = pytest.mark.slow
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from measure_accuracy import blunder_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
+from measure_accuracy import blunder_stats, lookalike_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
 
 SCALE = 0.25
 PHOTOS = ["A09", "A10", "A11", "A12"]
@@ -117,15 +117,31 @@ def test_reduction_from_the_measured_site(measured):
 def test_blunders_are_rejected(measured):
     """5 % of the readings displaced by 5–50σ: screened by forward intersection."""
     d, out, problems, summary, red = measured
-    runs = [blunder_stats(d, out, red, seed=s) for s in (5, 6, 7, 8)]      # pooled: ≈ 40 blunders
-    n = sum(b["n_displaced"] for b in runs)
-    caught = sum(b["rejected_displaced"] * b["n_displaced"] for b in runs) / n
+    rows, X, truth = true_readings(d, out)
+    runs = [blunder_stats(d, out, red, X, truth, seed=s) for s in (5, 6, 7, 8)]      # pooled: ≈ 40 blunders
+    n = sum(b["n_planted"] for b in runs)
+    caught = sum(b["rejected_planted"] * b["n_planted"] for b in runs) / n
     clean = np.mean([b["clean_rejected"] for b in runs])
     assert n >= 20
-    # measured on the whole IP-5 site: 98 % caught (5σ displacements on features seen on three
-    # photographs are the ones that slip), 0.6 % of the clean readings rejected
+    # measured on the whole IP-5 site: 99 % caught (5σ displacements on features seen on three
+    # photographs are the ones that slip), none of the clean readings rejected
     assert caught >= 0.9, runs
     assert clean < 0.05, runs
+    for b in runs:                      # and what is left reduces as the clean site does
+        assert abs(b["reduction"]["mean_radius_error_m"]) < max(25.0, 3 * b["reduction"]["sigma_site_mean_m"])
+
+
+def test_lookalike_craters_are_rejected(measured):
+    """Features carried to the wrong crater of a look-alike pair on every photograph of one side
+    of the reference: a consistent wrong transfer, caught by the closure with the reference."""
+    d, out, problems, summary, red = measured
+    rows, X, truth = true_readings(d, out)
+    runs = [lookalike_stats(d, out, red, X, truth, seed=s, fraction=0.1) for s in (6, 7)]
+    n = sum(b["n_planted"] for b in runs)
+    assert n >= 10
+    assert sum(b["rejected_planted"] * b["n_planted"] for b in runs) / n >= 0.95, runs
+    for b in runs:
+        assert abs(b["reduction"]["mean_radius_error_m"]) < max(25.0, 3 * b["reduction"]["sigma_site_mean_m"])
 
 
 def test_command_refuses_another_camera(measured, tmp_path):

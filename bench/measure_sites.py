@@ -1,0 +1,128 @@
+"""Image to contour over the sample sites, the hard way: render, hide the truth, measure, evaluate.
+
+For each site and each timing (truncated times, and ``--exact`` exact times too): simulate, render
+at ``--scale``, move ``truth.json`` and every ``scan_truth.json`` out of the site directory, run
+``lunarshape measure`` (nothing of the truth in reach), put the truth back, then evaluate the
+measured site as ``bench/measure_accuracy.py`` does (readings against their truth, the reduction's
+attitude and mean radius against the truth surface at the measured features, the blunder screen).
+Over all sites of a timing: the ellipse fitted to the measured features against the ellipse of
+the true surface at the same features (their difference over the fits' combined standard error).
+
+    python bench/measure_sites.py [--sites IP-1 IP-2 ...] [--scale 0.25] [--exact] [--work DIR]
+                                  [--json FILE]
+"""
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from measure_accuracy import blunder_stats, lookalike_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
+from pipeline.figure import fit_surface  # noqa: E402
+from pipeline.io import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
+
+BIN = Path(sys.executable).parent
+
+
+def _run(*args):
+    subprocess.run([str(BIN / "lunarshape"), "-q", *map(str, args)], check=True)
+
+
+def hide_truth(site_dir, vault):
+    """Move every truth file of ``site_dir`` under ``vault`` (same relative paths); returns them."""
+    moved = []
+    for f in [site_dir / "truth.json", *sorted((site_dir / "scans").glob("*/scan_truth.json"))]:
+        dest = vault / f.relative_to(site_dir)
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(f), dest)
+        moved.append((f, dest))
+    return moved
+
+
+def one_site(site, work, scale, exact, seed):
+    d = work / f"{site}-{'exact' if exact else 'trunc'}"
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    _run("simulate", site, "--out", d / "site", "--seed", seed, *(["--exact-times"] if exact else []))
+    t0 = time.perf_counter()
+    _run("render", d / "site", "--scale", scale, "--seed", seed)
+    t_render = time.perf_counter() - t0
+    moved = hide_truth(d / "site", d / "vault")
+    try:
+        t0 = time.perf_counter()
+        _run("measure", d / "site", "--out", d / "measured")
+        t_measure = time.perf_counter() - t0
+    finally:
+        for f, dest in moved:
+            shutil.move(str(dest), f)
+    rows, X, truth = true_readings(d / "site", d / "measured")
+    s = read_site(d / "site")
+    jones = tomllib.loads((SAMPLES / "sites" / f"{site}.toml").read_text())["n_features"]
+    red, rstats = reduction_stats(d / "measured", X, truth)
+    doc = {"site": site, "exact_times": exact, "n_features": len(X), "n_features_jones_table_I": jones,
+           "n_readings": len(rows), "readings": reading_stats(rows, s.camera.focal_mm)["matched"],
+           "reduction": rstats, "blunders": blunder_stats(d / "site", d / "measured", red, X, truth),
+           "lookalikes": lookalike_stats(d / "site", d / "measured", red, X, truth),
+           "render_s": t_render, "measure_s": t_measure,
+           "matching_noise": json.loads((d / "measured" / "measure.json").read_text()).get("matching_noise")}
+    xyz = red.radii.xyz_km
+    true_xyz = np.array([X[f] for f in red.feature_ids])
+    return doc, xyz, true_xyz
+
+
+def ellipse_check(xyz, true_xyz):
+    e, t = fit_surface(xyz, "ellipse"), fit_surface(true_xyz, "ellipse")
+    out = {}
+    for k, ax in (("a_km", 0), ("b_km", 1)):
+        d = float(e.axes_km[ax] - t.axes_km[ax])
+        s = float(np.hypot(e.sigma[k], t.sigma[k]))
+        out[k] = {"measured": float(e.axes_km[ax]), "truth": float(t.axes_km[ax]), "difference_km": d,
+                  "sigma_km": s, "z": d / s}
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sites", nargs="+", default=sample_sites())
+    ap.add_argument("--scale", type=float, default=0.25)
+    ap.add_argument("--exact", action="store_true", help="also with exact times")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--work", default="out/bench/measure-sites")
+    ap.add_argument("--json")
+    a = ap.parse_args()
+    work = Path(a.work).resolve()
+    doc = {"scale": a.scale, "sites": [], "ellipse": {}}
+    for exact in ([False, True] if a.exact else [False]):
+        xyz, txyz = [], []
+        for site in tqdm(a.sites, desc=f"sites ({'exact' if exact else 'truncated'} times)", unit="site"):
+            d, x, t = one_site(site, work, a.scale, exact, a.seed)
+            doc["sites"].append(d)
+            xyz.append(x)
+            txyz.append(t)
+            r, red = d["readings"], d["reduction"]
+            print(f"{site:7s} {'exact' if exact else 'trunc'}: {d['n_features']} features (Table I "
+                  f"{d['n_features_jones_table_I']}), {r['within_3sigma_2d']:.1%} within 3σ, χ²/n "
+                  f"{r['chi2_per_coordinate']:.2f}, pointing {r['pointing_rms_m']:.2f} m; mean radius "
+                  f"{red['mean_radius_error_m']:+.1f} m (σ {red['sigma_site_mean_m']:.1f}); blunders "
+                  f"{d['blunders']['rejected_planted']:.1%}, look-alikes {d['lookalikes']['rejected_planted']:.1%}; " +
+                  ", ".join(f"{k} z {v['z']:+.1f}" for k, v in red["angles"].items()), flush=True)
+            if a.json:
+                write_json(a.json, doc)
+        if len(xyz) > 1:
+            doc["ellipse"]["exact" if exact else "truncated"] = ell = ellipse_check(np.vstack(xyz), np.vstack(txyz))
+            print("ellipse over the sites: " + ", ".join(f"{k} {v['measured']:.3f} vs {v['truth']:.3f} km "
+                                                           f"(z {v['z']:+.1f})" for k, v in ell.items()))
+    if a.json:
+        write_json(a.json, doc)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""A batch in which a site fails: the failure is reported, the other sites published, exit code 2."""
+import csv
+import json
+import pickle
+
+import pytest
+
+from pipeline import batch, cli
+from pipeline.errors import InputError, SolutionError
+
+
+def test_errors_survive_pickling():
+    # a Dask worker's error reaches the client pickled; rebuilt from its parts it reads the same
+    for e in (InputError("a/site.toml", "bad value; expected a number", 12), SolutionError("x", "diverged")):
+        back = pickle.loads(pickle.dumps(e))
+        assert type(back) is type(e) and str(back) == str(e) and back.line == e.line
+
+
+@pytest.fixture()
+def threads_cluster():
+    # workers as threads of this process, so a patched module function is the one they run
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as c:
+        yield c.scheduler_address
+
+
+def test_a_failing_site_fails_alone(threads_cluster, tmp_path, monkeypatch, capsys):
+    real = batch.run_site
+
+    def run_site(site, *args, **kw):
+        if site == "IP-8.1":
+            raise SolutionError(f"{site}/input", "the attitude did not converge (planted)")
+        return real(site, *args, **kw)
+
+    monkeypatch.setattr(batch, "run_site", run_site)
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as ex:
+        cli.main(["-q", "batch", "IP-1", "IP-8.1", "--scheduler", threads_cluster, "--out", str(out),
+                  "--exact-times", "--no-charts"])
+    assert ex.value.code == 2
+    err = capsys.readouterr()
+    assert "1 of 2 sites failed (IP-8.1)" in err.err
+    assert "IP-8.1   FAILED: SolutionError" in err.out
+    rows = list(csv.DictReader(open(out / "batch_failures.csv")))
+    assert [(r["site"], r["error_type"]) for r in rows] == [("IP-8.1", "SolutionError")]
+    assert "planted" in rows[0]["error"]
+    # the good site is published whole, the failed one not at all, the figure over the good one
+    assert (out / "IP-1" / "attitude.json").exists()
+    assert not (out / "IP-8.1").exists()
+    doc = json.loads((out / "figure.json").read_text())
+    feats = list(csv.DictReader(open(out / "features.csv")))
+    assert doc["n_features"] == len(feats) > 100 and {r["site"] for r in feats} == {"IP-1"}
+    # a later batch with no failure removes the stale list
+    monkeypatch.setattr(batch, "run_site", real)
+    cli.main(["-q", "batch", "IP-1", "--scheduler", threads_cluster, "--out", str(out), "--exact-times",
+              "--no-charts"])
+    assert not (out / "batch_failures.csv").exists()

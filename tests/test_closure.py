@@ -1,0 +1,165 @@
+"""The measuring's consistency check (pipeline.measure.closure / screen) on simulated readings.
+
+Readings are the true projections of a simulated site's features (true stations and attitude,
+lens distortion applied) plus Gaussian noise of known σ; the check runs with the geometry the
+measuring has — the recorded states, and a start attitude of zero (IP-7's is 0.02 rad of swing and
+0.03 of tilt) or the true one with truncated times."""
+import csv
+
+import numpy as np
+import pytest
+
+from pipeline.camera import rotation
+from pipeline.io import read_site, read_states
+from pipeline.measure import CHI2_2_999, Feature, Reading, closure, screen
+from pipeline.measure_geometry import SiteGeometry, _exp_so3, photo_corrections, reading_jacobians
+
+SIGMA_MM = 0.002          # 2 µm, the matching's σ at ¼ scale
+
+
+def _site_readings(sites, name, exact, seed=3):
+    d = sites.site_dir(name, exact=exact)
+    site, truth = read_site(d), sites.truth(name, exact=exact)
+    states = read_states(d / "states.csv", site)
+    seq = {p: s for s, ps in site.sequences.items() for p in ps}
+    att = {s: tuple(truth["attitude"][s][k] for k in ("swing_rad", "tilt_rad", "roll_rad")) for s in site.sequences}
+    geom0 = SiteGeometry.of(site, states, att)
+    true = SiteGeometry(geom0.M, {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq},
+                        {p: rotation(*att[seq[p]]) for p in seq}, site.camera, geom0.velocities_km_s)
+    on = {}
+    with open(d / "measurements.csv", newline="") as fh:
+        for r in csv.DictReader(fh):
+            on.setdefault(r["feature_id"], []).append(r["photo_id"])
+    rng = np.random.default_rng(seed)
+    feats = []
+    for fid, photos in on.items():
+        tf = truth["features"][fid]
+        X = np.array([tf["x_km"], tf["y_km"], tf["z_km"]])
+        f = Feature(fid, tf["picked_on"], 0, np.zeros(2), X * (1 + 1e-4))   # a start point 170 m off
+        for p in photos:
+            a, b, ahead = true.project(p, X[None])
+            ref = p == f.ref_photo
+            s = SIGMA_MM / 4 if ref else SIGMA_MM
+            ab = np.array([a[0], b[0]]) + rng.normal(0, s, 2)
+            f.readings[p] = Reading(0, np.zeros(2), ab, np.eye(2) * s * s, s, "reference" if ref else "accepted")
+        feats.append(f)
+    return site, states, att, feats
+
+
+def test_exp_so3_is_a_rotation_and_its_small_angle_limit():
+    for w in ([0.0, 0.0, 0.0], [1e-9, -2e-9, 0.0], [0.03, -0.02, 0.01], [0.0, 0.0, np.pi / 2]):
+        R = _exp_so3(w)
+        assert np.allclose(R @ R.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(R), 1.0)
+    # a turn about the optical axis by θ turns the photograph by θ: (a, b) → R_z(θ)·(a, b)
+    assert np.allclose(_exp_so3([0, 0, np.pi / 2]) @ [1.0, 0, 0], [0, 1.0, 0], atol=1e-15)
+    w = np.array([2e-6, -1e-6, 3e-6])
+    assert np.allclose(_exp_so3(w), np.eye(3) + np.cross(w, np.eye(3)).T, atol=1e-11)   # I + [w]×
+
+
+def test_a_corrected_camera_moves_the_image_as_the_rotation_says(sites):
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    geom = SiteGeometry.of(site, states, att)
+    p = site.sequences["A"][3]
+    X = np.array([f.X_km for f in feats if p in f.readings])
+    a0, b0, _ = geom.project(p, X)
+    # a turn of the camera frame by +ε about its z axis turns the object's image by −ε
+    a1, b1, _ = geom.corrected(rotvec_rad={p: np.array([0.0, 0.0, 1e-4])}).project(p, X)
+    assert np.allclose(a1 - a0, 1e-4 * b0, atol=2e-6) and np.allclose(b1 - b0, -1e-4 * a0, atol=2e-6)
+    # a time step moves the station along its velocity: dt·v
+    g = geom.corrected(dt_s={p: 0.05})
+    assert np.allclose(g.stations_km[p] - geom.stations_km[p], 0.05 * geom.velocities_km_s[p])
+    assert g.rotations[p] is geom.rotations[p]
+
+
+@pytest.mark.parametrize("name", ["IP-7", "IP-5"])
+def test_screening_from_a_zero_start_attitude(sites, name):
+    """The first pass: start attitude zero, recorded (truncated) times. Each photograph's
+    rotation is solved with the ground points, so the attitude error is not taken for blunders."""
+    site, states, att, feats = _site_readings(sites, name, exact=False)
+    geom = SiteGeometry.of(site, states, {s: (0.0, 0.0, 0.0) for s in site.sequences})
+    rng = np.random.default_rng(11)
+    cand = [(f, p) for f in feats for p, r in f.readings.items() if r.status == "accepted" and len(f.readings) >= 4]
+    bad = [cand[i] for i in rng.choice(len(cand), len(cand) // 20, replace=False)]
+    for f, p in bad:                  # 5 % of the readings displaced by 10–50σ
+        d = rng.normal(size=2)
+        f.readings[p].ab_mm = f.readings[p].ab_mm + d / np.linalg.norm(d) * rng.uniform(10, 50) * SIGMA_MM
+    screen(geom, feats, robust=True, pass_no=1)
+    bad_set = {(f.fid, p) for f, p in bad}
+    rejected = {(f.fid, p) for f in feats for p, r in f.readings.items() if r.status == "rejected"}
+    clean = sum(1 for f, p in cand if (f.fid, p) not in bad_set)
+    assert len(rejected & bad_set) >= 0.95 * len(bad_set)
+    assert len(rejected - bad_set) <= 0.02 * clean
+
+
+def test_closure_statistics_follow_chi2_with_the_attitude_known(sites):
+    """After the first attitude (here the true one), truncated times: each photograph's time step
+    and rotation solved, the clean readings' 2-D statistics have χ²₂'s mean (2) and tail."""
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=False)
+    geom = SiteGeometry.of(site, states, att)
+    res = closure(geom, feats, time_corrections=True)
+    T = np.array([t for f, pids, ts, *_ in res for p, t in zip(pids, ts) if p != f.ref_photo])
+    # the per-photograph corrections take a few degrees of freedom: the mean a little below 2
+    assert 1.5 < T.mean() < 2.3, T.mean()
+    assert np.mean(T > CHI2_2_999) < 0.005
+
+
+def test_reading_jacobians_against_finite_differences(sites):
+    site, states, att, feats = _site_readings(sites, "IP-7", exact=True)
+    geom = SiteGeometry.of(site, states, att)
+    pairs = [(p, f.X_km) for f in feats[:40] for p in f.readings]
+    pids, X = [p for p, _ in pairs], np.array([x for _, x in pairs])
+    ab, J_X, J_w, J_t = reading_jacobians(geom, pids, X)
+    h = 1e-4                                       # km; rad 1e-7; s 1e-4
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        num = (reading_jacobians(geom, pids, X + e)[0] - reading_jacobians(geom, pids, X - e)[0]) / (2 * h)
+        assert np.allclose(J_X[:, :, k], num, rtol=1e-6, atol=1e-9)
+        e = np.zeros(3)
+        e[k] = 1e-7
+        plus = reading_jacobians(geom.corrected(rotvec_rad={p: e for p in set(pids)}), pids, X)[0]
+        minus = reading_jacobians(geom.corrected(rotvec_rad={p: -e for p in set(pids)}), pids, X)[0]
+        assert np.allclose(J_w[:, :, k], (plus - minus) / 2e-7, rtol=1e-5, atol=1e-6)
+    plus = reading_jacobians(geom.corrected(dt_s={p: 1e-4 for p in set(pids)}), pids, X)[0]
+    minus = reading_jacobians(geom.corrected(dt_s={p: -1e-4 for p in set(pids)}), pids, X)[0]
+    assert np.allclose(J_t, (plus - minus) / 2e-4, rtol=1e-6, atol=1e-9)
+    # and the ideal coordinates are the projection's, before distortion
+    a, b, _ = geom.project(pids[0], X[:1])
+    assert np.allclose(np.ravel(geom.camera.distortion.undistort(a, b)), ab[0], atol=1e-9)
+
+
+def test_photo_corrections_recover_planted_rotations_and_time_steps(sites):
+    """Readings made with each photograph turned by up to 0.01 rad and its station moved by up to
+    0.05 s: the solution finds the turns and the time steps, and explains the readings."""
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    base = SiteGeometry.of(site, states, att)
+    rng = np.random.default_rng(4)
+    photos = [p for ps in site.sequences.values() for p in ps]
+    rot = {p: rng.uniform(-0.01, 0.01, 3) for p in photos}
+    dt = {p: rng.uniform(-0.05, 0.05) for p in photos}
+    planted = base.corrected(dt, rot)
+    pids, fidx, ab, cov, X0 = [], [], [], [], []
+    for i, f in enumerate(feats):
+        X0.append(f.X_km)
+        for p, r in f.readings.items():
+            a, b, _ = planted.project(p, (f.X_km / (1 + 1e-4))[None])
+            pids.append(p)
+            fidx.append(i)
+            ab.append([a[0] + rng.normal(0, r.sigma_match_mm), b[0] + rng.normal(0, r.sigma_match_mm)])
+            cov.append(r.cov_mm)
+    dt_hat, rot_hat, X = photo_corrections(base, pids, fidx, np.array(ab), np.array(cov), np.array(X0))
+    err_w = np.array([rot_hat[p] - rot[p] for p in photos])
+    err_t = np.array([dt_hat[p] - dt[p] for p in photos])
+    # 2 µm over ±30 mm of format at 80 mm focal length: each photograph's turn relative to the
+    # others known to ~1e-5 rad. A turn common to all (with the ground points moved to suit) is
+    # fixed by the base alone, weakly: it is free here to some 1e-3 rad — the reduction, not
+    # this check, determines the attitude
+    assert np.abs(err_w - err_w.mean(0)).max() < 2e-4, np.abs(err_w - err_w.mean(0)).max(0)
+    assert np.abs(err_w.mean(0)).max() < 0.01
+    assert np.abs(err_t - err_t.mean()).max() < 0.02, np.abs(err_t).max()
+    # the readings are explained to their noise: the photographs' corrections absorb the plants
+    g = base.corrected(dt_hat, rot_hat)
+    pred, *_ = reading_jacobians(g, pids, X[np.array(fidx)])
+    ai, bi = g.camera.distortion.undistort(np.array(ab)[:, 0], np.array(ab)[:, 1])
+    z = (np.stack([ai, bi], 1) - pred) / np.sqrt(np.array(cov)[:, 0, 0])[:, None]
+    assert np.sqrt(np.mean(z ** 2)) < 1.0          # below 1: the ground points take a share
