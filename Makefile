@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: test-full bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -73,6 +73,12 @@ bench-scans: $(STAMP)
 	$(BIN)/lunarshape -q render $(OUT)/bench/scans-site --scale 0.25 --seed $(SEED)
 	$(BIN)/python bench/bench_measure.py $(OUT)/bench/scans-site --scale 0.25 --json $(OUT)/bench/measure.json
 	$(BIN)/python bench/bench_batch_scans.py --scale 0.25 --json $(OUT)/bench/batch_scans.json
+
+## make measure-sites: image to contour over the six sites at ¼ scale, the hard way (the truth moved
+## out of the tree while measuring), truncated and exact times; against the truth (≈ 70 min)
+measure-sites: $(STAMP)
+	$(BIN)/python bench/measure_sites.py --exact --scale 0.25 --work $(OUT)/bench/measure-sites \
+		--json $(OUT)/bench/measure_sites.json
 
 ## make film-site: a whole IP-5 site rendered at 25 µm (≈ 70 min on 2 cores), its film reduction
 ## against the renderer's truth, and the chain scans → attitude → radii against the measurement level

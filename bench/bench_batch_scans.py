@@ -32,6 +32,9 @@ def main():
             res = run_batch(a.sites, tmp, n_workers=workers, charts=False, from_scans=True, scale=a.scale,
                             progress=False)
             dt = time.perf_counter() - t0
+        failed = [r for r in res if r.get("failed")]
+        if failed:                  # a timing of a batch that did not finish its sites says nothing
+            raise SystemExit(f"{workers} worker(s): " + "; ".join(f"{r['site']} failed: {r['error']}" for r in failed))
         doc["runs"][workers] = {"wall_s": dt, "mean_radius_km": {r["site"]: r["summary"]["mean_radius_km"] for r in res},
                                 "workers_used": sorted({r["worker"] for r in res if r["worker"]})}
         print(f"{workers} worker(s): {dt:.0f} s", flush=True)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.camera import project, rotation  # noqa: E402
+from pipeline.camera import image_vector, project, rotation  # noqa: E402
 from pipeline.frames import moon_stabilized_matrix  # noqa: E402
 from pipeline.io import SAMPLES, read_site, read_states, write_json  # noqa: E402
 from pipeline.terrain import CraterField, intersect_rays  # noqa: E402
@@ -68,7 +68,7 @@ def true_readings(site_dir, measured_dir):
         T = np.array(fr["pixel_to_photo"])
         a, b = T @ [float(r["u_px"]), float(r["v_px"]), 1.0]
         ai, bi = cam.distortion.undistort(a, b)
-        d = (np.array([ai, bi, -cam.focal_mm]) @ rot[r["photo_id"]].T) @ M
+        d = (image_vector(ai, bi, cam.focal_mm) @ rot[r["photo_id"]].T) @ M
         X[fid] = intersect_rays(station[r["photo_id"]][None], d[None], craters)[0][0]
     out = []
     for r in _csv(measured_dir / "measurements.csv"):

@@ -53,7 +53,12 @@ def one_site(site, work, scale, exact, seed):
     d.mkdir(parents=True)
     _run("simulate", site, "--out", d / "site", "--seed", seed, *(["--exact-times"] if exact else []))
     t0 = time.perf_counter()
-    _run("render", d / "site", "--scale", scale, "--seed", seed)
+    other = work / f"{site}-trunc" / "site" / "scans"
+    if exact and other.is_dir():
+        # the scans do not depend on how the times were recorded (same truth, same film): reuse them
+        shutil.copytree(other, d / "site" / "scans")
+    else:
+        _run("render", d / "site", "--scale", scale, "--seed", seed)
     t_render = time.perf_counter() - t0
     moved = hide_truth(d / "site", d / "vault")
     try:

@@ -47,8 +47,9 @@ def _film_section(red):
     except ValueError:
         return "<h2>Film reduction</h2><p>film_reduction.json could not be read.</p>"
     rows = [(pid, f"{v.get('adjustment_rms_um', float('nan')):.2f}", v.get("n_marks", ""), v.get("n_ties", ""),
-             len(v.get("usable", [])) if isinstance(v.get("usable"), list) else "",
-             ", ".join(v.get("unusable", [])) if isinstance(v.get("unusable"), list) else "")
+             len(v.get("usable_framelets", [])) if isinstance(v.get("usable_framelets"), list) else "",
+             "; ".join(f"{k}: {r}" for k, r in v.get("unusable_framelets", {}).items())
+             if isinstance(v.get("unusable_framelets"), dict) else "")
             for pid, v in sorted(d.get("photos", {}).items())]
     probs = d.get("problems", [])
     return (f"<h2>Film reduction (scans → photographic coordinates)</h2><p>Scan scale {d.get('scale')}; "
@@ -84,6 +85,19 @@ def _measure_section(red, out):
     model = (f"σ² = {noise['k']:.2f}·σ²_LSM + ({noise['floor_um']:.2f} µm)² from the features' closure"
              if noise else "the matching's own covariance (no second pass)")
     chips = d / "chips.png"
+    comps = sorted((d / "composites").glob("*.jpg"))
+    resid = d / "matching_residuals.png"
+    pictures = ""
+    if resid.is_file():
+        pictures += (f'<p>Closure residuals of the accepted readings (each photograph\'s rotation and time '
+                     f'step solved with the ground points):</p><img src="{html.escape(rel)}/matching_residuals.png" '
+                     f'alt="matching residuals">')
+    if comps:
+        pictures += ("<p>Each photograph's composite with its readings (circles accepted, crosses rejected, "
+                     "squares the features' references); click for the full picture:</p><p>" +
+                     "".join(f'<a href="{html.escape(rel)}/composites/{c.name}"><img src="{html.escape(rel)}/'
+                             f'composites/{c.name}" alt="composite {c.stem}" width="170"></a> ' for c in comps)
+                     + "</p>")
     return (f"<h2>Measuring on the scans</h2><p>{status.get('reference', 0)} features selected and kept, "
             f"{status.get('accepted', 0)} readings matched and accepted, {status.get('rejected', 0)} rejected "
             f"(every one in <a href=\"{html.escape(rel)}/matching.csv\">matching.csv</a> with its reason). "
@@ -91,7 +105,8 @@ def _measure_section(red, out):
             f"error model {html.escape(model)}.</p>"
             + _table(sorted(reasons.items(), key=lambda x: -x[1]), ["rejected because", "readings"])
             + (f'<p>Chips of a sample of features across their photographs (green: accepted, red: rejected):</p>'
-               f'<img src="{html.escape(rel)}/chips.png" alt="feature chips">' if chips.is_file() else ""))
+               f'<img src="{html.escape(rel)}/chips.png" alt="feature chips">' if chips.is_file() else "")
+            + pictures)
 
 
 def site_report(red, out_dir, dm=None):

@@ -57,8 +57,10 @@ def framelet_region(sol, film, shape, half_px, scale, format_margin_mm=1.0):
         corners = np.array([[-a_lim, b_lo], [a_lim, b_lo], [a_lim, b_hi], [-a_lim, b_hi]])
         uv = np.linalg.solve(P[:, :2], (corners - P[:, 2]).T).T
         cv2.fillConvexPoly(mask, np.round(uv * 16).astype(np.int32), 1, shift=4)
-        # fillConvexPoly rounds at the border: keep only pixels whose centre is inside
-        V, U = np.nonzero(mask)
+        # fillConvexPoly rounds at the border: keep only pixels whose centre is inside (those a
+        # pixel or more within the raster's edge are; the edge band is tested)
+        band = mask & ~cv2.erode(mask, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+        V, U = np.nonzero(band)
         a = P[0, 0] * U + P[0, 1] * V + P[0, 2]
         b = P[1, 0] * U + P[1, 1] * V + P[1, 2]
         out = (np.abs(a) <= a_lim) & (b >= b_lo) & (b <= b_hi)

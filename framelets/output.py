@@ -7,10 +7,11 @@ import numpy as np
 from pipeline.io import atomic_write, write_csv, write_json
 
 
-def composite(red, film, mm_per_px=0.02):
+def composite(red, film, mm_per_px=0.02, load=None):
     """Mosaic of the framelets in photo coordinates (a right, b up); missing, refused and unusable
     framelets are left black (masked): an unusable framelet's transform does not say where its
-    pixels belong."""
+    pixels belong. ``load(framelet)`` gives a framelet's image (uint8) when the caller has it
+    decoded already; by default it is read from its file."""
     w = film.sweep_a_mm[1] - film.sweep_a_mm[0]
     b0 = film.first_framelet_b_mm
     b1 = b0 + (film.n_framelets - 1) * film.framelet_pitch_mm + film.scan_length_mm
@@ -21,7 +22,8 @@ def composite(red, film, mm_per_px=0.02):
     for f in red.framelets:
         if not f.usable:
             continue
-        img = cv2.imdecode(np.fromfile(str(red.photo_dir / f.file), np.uint8), cv2.IMREAD_GRAYSCALE)
+        img = (load(f) if load is not None else
+               cv2.imdecode(np.fromfile(str(red.photo_dir / f.file), np.uint8), cv2.IMREAD_GRAYSCALE))
         A = f.pixel_to_photo_affine()
         # composite → framelet pixels: inverse(A) ∘ C
         Ai = np.linalg.inv(A[:, :2])
@@ -52,7 +54,8 @@ def _entry(f, red, film):
 
 
 def write_photo_reduction(red, film, out_dir):
-    """Write ``transforms.json``, ``marks.csv``, ``problems.csv``, ``composite.png`` (+ .json).
+    """Write ``transforms.json``, ``marks.csv``, ``problems.csv``, ``composite.png`` (+ .json) and
+    ``composite_marks.png`` (a small overview with the marks, :func:`marks_overview`).
 
     ``transforms.json`` has one entry per reduced framelet (one per place: ``index`` is unique),
     each with ``usable`` and, when false, ``reason``; files that were not reduced at all (out of
@@ -78,6 +81,41 @@ def write_photo_reduction(red, film, out_dir):
     ok, buf = cv2.imencode(".png", img)
     atomic_write(out / "composite.png", buf.tobytes())
     write_json(out / "composite.json", {"composite_px_to_photo_mm": C.tolist()})
+    ok, buf = cv2.imencode(".png", marks_overview(red, film))
+    atomic_write(out / "composite_marks.png", buf.tobytes())
+    return out
+
+
+def marks_overview(red, film, mm_per_px=0.08):
+    """A small composite (0.08 mm per pixel: about 700 × 800) with the marks the film reduction
+    found drawn where its adjustment put them: green the used, red the rejected ones (circles
+    sawteeth, squares gray-scale references), unusable framelets' bands hatched in red, a key."""
+    img, C = composite(red, film, mm_per_px)
+    out = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    rows, cols = img.shape
+
+    def px(a, b):
+        return int(round((a - C[0, 2]) / C[0, 0])), int(round((b - C[1, 2]) / C[1, 1]))
+
+    for f in red.framelets:
+        if f.usable:
+            continue
+        bs = film.first_framelet_b_mm + f.index * film.framelet_pitch_mm
+        y1, y0 = px(0, bs)[1], px(0, bs + film.scan_length_mm)[1]
+        for x in range(-rows, cols, 12):
+            cv2.line(out, (x, y1), (x + (y1 - y0), y0), (40, 40, 200), 1)
+    for ms, colour in ((red.marks, (60, 200, 60)), (red.rejected_marks, (40, 40, 255))):
+        for m in ms:
+            x, y = px(m["a_mm"], m["b_mm"])
+            if m["kind"] == "sawtooth":
+                cv2.circle(out, (x, y), 4, colour, 1)
+            else:
+                cv2.rectangle(out, (x - 3, y - 3), (x + 3, y + 3), colour, 1)
+    cv2.rectangle(out, (0, 0), (cols, 34), (0, 0, 0), -1)
+    cv2.putText(out, "marks used (green) / rejected (red): o sawtooth apex, [] gray-scale reference",
+                (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(out, "red hatching: framelet unusable (see transforms.json)", (6, 28),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 

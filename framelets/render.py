@@ -1,8 +1,10 @@
-"""Rendered Lunar Orbiter framelet scans of a simulated site (``lunarshape render``).
+"""Rendered Lunar Orbiter framelet scans of one photograph: its film, read out and re-recorded.
 
-For each photograph: the scene on the spacecraft film (``scene.py``: the ground ray-cast from the
-camera at its true state and attitude, lens distortion included), the sawteeth and the edge data of
-the film format (``film.py``), then the readout into framelets and the 35 mm re-recording with the
+Given the photograph's scene as arrays (a :class:`~framelets.scene.Ground` and a function giving
+the rays of film points — both from the geometry half, :mod:`pipeline.scene`, through
+:func:`pipeline.render.render_site`, ``lunarshape render``): the scene on the spacecraft film
+(the ground ray-cast, :func:`framelets.scene.cast`), the sawteeth and the edge data of the film
+format (``film.py``), then the readout into framelets and the 35 mm re-recording with the
 degradations of a real scan: per-framelet magnification within ±0.5 %, small rotation, skew and
 shift; gray-level non-linearity, banding along the sweep, the kinescope's scan-line structure, a
 brightness ramp at the framelet's edges, blur, noise, dust and scratches; 8-bit PNG, one file per
@@ -13,21 +15,16 @@ Marks are drawn with analytic anti-aliasing: the coverage of a pixel by a half-p
 the signed distance over the pixel's projected width (symmetric, so edges stay unbiased), and a
 convex polygon's coverage is the least of its edges'.
 """
-import json
-from dataclasses import dataclass, asdict, field, replace
+from dataclasses import dataclass, asdict, field
 from pathlib import Path
 
 import cv2
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.camera import project, rotation
-from pipeline.frames import latlon_radius, moon_stabilized_matrix
-from pipeline.io import atomic_write, quiet, read_site, write_json
-from pipeline.terrain import CraterField
+from pipeline.io import atomic_write, quiet, write_json
 from .edges import remap_points
-from .film import FilmFormat
-from .scene import build_ground, cast, ray_geometry
+from .scene import cast
 
 BACKGROUND = 0.03        # transmittance outside the format and the edge-data marks
 
@@ -119,8 +116,11 @@ def true_transform(film, fr, rng, deg, scale):
                                         "skew": skew, "shift_mm": shift.tolist()}
 
 
-def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range):
-    """Transmittance of the spacecraft film over a framelet's pixels (before the readout)."""
+def _film_image(film, rays, ground, T, shape, units, b_range):
+    """Transmittance of the spacecraft film over a framelet's pixels (before the readout).
+
+    ``rays(a_mm, b_mm, r0_km)`` gives the rays' geometry at film points
+    (:func:`pipeline.scene.ray_geometry` of the photograph's camera, station and attitude)."""
     rows, cols = shape
     Ti = _affine_inv(T)
     # aperture: the format rectangle (clipped to what the framelet sees) and the notches
@@ -161,8 +161,8 @@ def _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_ran
     vc = np.arange(0, rows + step, step, dtype=float)
     UC, VC = np.meshgrid(uc, vc)
     abc = _apply(T, np.stack([UC.ravel(), VC.ravel()], 1)).reshape(UC.shape + (2,))
-    r0 = float(np.median(ground.radius_km))
-    gc = ray_geometry(station, rot_ms, M, camera, abc[..., 0], abc[..., 1], r0)
+    r0 = ground.median_radius_km
+    gc = rays(abc[..., 0], abc[..., 1], r0)
     vv, uu = np.nonzero(lit)
     mu, mv = (uu / step).astype(np.float32), (vv / step).astype(np.float32)
     g = {}
@@ -226,75 +226,36 @@ class RenderOptions:
     progress: bool = True
 
 
-def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
-    """Render every (or the named) photograph of a simulated site into ``SITE_DIR/scans/<photo>/``.
+def render_film(film, pid, camera_name, ground, rays, features, options, out_dir):
+    """Render one photograph's framelets into ``out_dir`` (PNG per framelet, ``scan_truth.json``).
 
-    ``camera`` (a :class:`pipeline.camera.Camera`) renders what another camera of the spacecraft
-    took at the same exposures — the 610 mm high-resolution camera exposes with the 80 mm one and
-    points the same way — into ``SITE_DIR/scans-<camera name>/<photo>/``.
+    Parameters
+    ----------
+    film : FilmFormat;  pid : photo id (seeds the film's random stream with ``options.seed``);
+    camera_name : recorded in the truth;  ground : :class:`~framelets.scene.Ground`;
+    rays : function (a_mm, b_mm, r0_km) → ray geometry (:func:`pipeline.scene.ray_geometry`);
+    features : (ids, a_mm, b_mm, on_format) — the true positions of the features on the film
+    (distortion applied), for the truth;  options : RenderOptions;  out_dir : Path.
     """
-    site_dir = Path(site_dir)
-    site = read_site(site_dir)
-    truth = json.loads((site_dir / "truth.json").read_text())
-    if camera is not None and camera.name != site.camera.name:
-        site = replace(site, camera=camera)
-        scans = f"scans-{camera.name}"
-    else:
-        scans = "scans"
-    film = FilmFormat.from_camera(site.camera)
-    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
-    f_xyz = np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in truth["features"].values()])
-    f_ids = list(truth["features"])
-    craters = CraterField.generate(**truth["craters"])
-    ids = photos or [p for ps in site.sequences.values() for p in ps]
-    written = []
-    for pid in ids:
-        written.append(render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans))
-    return written
-
-
-def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans="scans"):
-    ph = truth["photos"][pid]
-    att = truth["attitude"][ph["sequence"]]
-    rot_ms = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
-    station = np.array(ph["state_true"][:3])
-    camera = site.camera
+    f_ids, fa, fb, ok = features
     rng = np.random.default_rng([options.seed, *pid.encode(), 7])   # distinct for every photo id
-    # footprint → ground grid
-    w, h = film.format_mm
-    corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) * 1.08
-    v = np.stack([corners[:, 0], corners[:, 1], np.full(4, -camera.focal_mm)], -1)
-    d = (v @ rot_ms.T) @ M
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    od = d @ station
-    t = -od - np.sqrt(od ** 2 - (station @ station - 1736.0 ** 2))
-    la, lo, _ = latlon_radius(station + t[:, None] * d)
     # the ground's texture belongs to the site (its crater seed), not to the photograph; the draw
     # that once seeded it is kept so that the film's random stream (edge data, framelet
     # transforms, degradation) stays what it was
     rng.integers(2 ** 31)
-    ground = build_ground((la.min() - 0.02, la.max() + 0.02), (lo.min() - 0.02, lo.max() + 0.02), craters,
-                          seed=int(truth["craters"]["seed"]) + options.seed, step_m=options.ground_step_m,
-                          sun_elevation_deg=options.sun_elevation_deg,
-                          lat_ref_deg=float(np.mean(truth["craters"]["lat_range_deg"])))
     # where the photograph lies on the edge-data master
     first_number = int(rng.integers(0, 1000))
     offset = -float(rng.uniform(0, film.ed["unit_pitch_mm"])) + film.first_framelet_b_mm
     shape = film.framelet_shape_px(options.scale)
-    out_dir = site.directory / scans / pid
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    # feature positions on this photograph (true, distortion applied, no pointing noise)
-    rho = (f_xyz - station) @ M.T
-    fa, fb = project(rho, rot_ms, camera.focal_mm)
-    ok = camera.in_format(fa, fb, 0.0) & ((rho @ rot_ms[:, 2]) < 0)
-    fa, fb = camera.distortion.distort(np.where(ok, fa, 0), np.where(ok, fb, 0))
     fr_truth = []
     for fr in tqdm(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
                    disable=not options.progress or quiet()):
         T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)
         units = film.units_in(b_range[0] - 1.3, b_range[1], offset, first_number)
-        img = _film_image(film, camera, ground, station, rot_ms, M, T, shape, units, b_range)
+        img = _film_image(film, rays, ground, T, shape, units, b_range)
         tone = {}
         scan = degrade(img, rng, options.degradation, film, options.scale, tone)
         ok_png, buf = cv2.imencode(".png", scan)
@@ -318,7 +279,7 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
                                           "u_px": float(u), "v_px": float(vv)})
         fr_truth.append({"file": name, "index": fr.index, "direction": fr.direction, "subframe": fr.subframe, **tone,
                          "pixel_to_photo": T.tolist(), **pert, **marks})
-    doc = {"photo": pid, "camera": camera.name, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
+    doc = {"photo": pid, "camera": camera_name, "scale": options.scale, "shape_px": list(shape), "edge_data_first_number": first_number,
            "edge_data_offset_mm": offset, "degradation": asdict(options.degradation), "framelets": fr_truth}
     write_json(out_dir / "scan_truth.json", doc)
     return out_dir

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .camera import rotation_derivatives
+from .camera import image_vector, rotation_derivatives
 
 ANGLES = ("swing", "tilt", "roll")
 
@@ -122,7 +122,7 @@ def normal_coordinates(obs, angles, geom, derivatives=True):
     """
     s = geom.sequence[obs.photo]
     R, dR = rotation_derivatives(angles[s, 0], angles[s, 1], angles[s, 2])
-    v = np.stack([obs.a_mm, obs.b_mm, np.full(obs.a_mm.shape, -geom.focal_mm)], -1)
+    v = image_vector(obs.a_mm, obs.b_mm, geom.focal_mm)
     p = np.einsum("nij,nj->ni", R, v)
     q = p[:, :2] / p[:, 2:3]
     if not derivatives:

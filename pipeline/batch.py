@@ -65,7 +65,7 @@ def film_photo(site_dir, photo, scale, seed=1):
     reports its problem with the others (a failure is rare; its message is kept in one place)."""
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
-    from framelets.render import RenderOptions, render_site
+    from .render import RenderOptions, render_site
     from .errors import InputError
     from .io import read_site
     render_site(site_dir, RenderOptions(scale=scale, seed=seed, progress=False), photos=[photo])

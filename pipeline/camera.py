@@ -62,6 +62,16 @@ def rotation_derivatives(theta, tau, phi):
     return R, dR
 
 
+def image_vector(a_mm, b_mm, focal_mm):
+    """The camera-frame vector (a, b, f), f = −focal_mm, of photo points (a, b) — the one place the
+    sign convention of the camera frame is written (Jones 1969, "Transformation equations").
+
+    Shape: broadcast of ``a_mm`` and ``b_mm`` plus a last axis of 3.
+    """
+    a, b = np.broadcast_arrays(np.asarray(a_mm, float), np.asarray(b_mm, float))
+    return np.stack([a, b, np.full(a.shape, -float(focal_mm))], -1)
+
+
 def project(rho_ms, R, focal_mm):
     """Positive-plane photo coordinates (mm) of rays given in the moon-stabilized frame.
 

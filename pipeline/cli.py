@@ -65,7 +65,7 @@ def _cmd_run(a):
         inp = simulate(a.site, stage / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
         log.info("simulated %s into %s", a.site, out / "input")
         if a.from_scans:
-            from framelets.render import RenderOptions, render_site
+            from .render import RenderOptions, render_site
             from .fromscans import measure_from_scans
             render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
             inp, problems = measure_from_scans(inp, stage / "from-scans", a.scale, seed=a.seed)
@@ -194,7 +194,7 @@ def _cmd_figure(a):
 
 
 def _cmd_render(a):
-    from framelets.render import Degradation, RenderOptions, render_site
+    from .render import Degradation, RenderOptions, render_site
     deg = Degradation.heavy() if a.heavy else Degradation()
     from .camera import load_camera
     from .io import read_site, resolve_camera

@@ -59,7 +59,7 @@ IP-7    249       1349      99.6 %      0.79   2.1 m     −2.2         +39 m (2
 (Jones' Table I: 269 and 200 features; pointing RMS at lunar scale; mean radius against the truth
 surface at the features, σ_site in brackets; blunders: 5 % of the readings displaced by 5–50σ,
 rejected of displaced, none of the clean rejected.) The ground's texture is tied to the ground
-(:mod:`framelets.scene`), so the photographs share their detail down to the 15 m scene cells.
+(:mod:`pipeline.scene`), so the photographs share their detail down to the 15 m scene cells.
 Not yet right: area matching measures a window's mean plane, not its centre, so a reading
 carries a bias along the parallax that grows with the base (≈ 1.5 µm per photograph of
 separation); the closure sees part of it and rejects some good readings of distant photographs.
@@ -141,6 +141,7 @@ class Reading:
     test: float = float("nan")
     pass_no: int = 1
     cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the error model
+    residual_mm: np.ndarray = None   # its closure residual (reading − model, ideal coordinates)
 
 
 @dataclass
@@ -160,8 +161,12 @@ class Feature:
 class _Scans:
     """Framelet images of the site, loaded on demand (float32, [0, 1]), the most recent kept."""
 
-    def __init__(self, site_dir, reductions, blur_px=0.0, keep=120):
-        self.site_dir, self.red, self.keep, self.blur_px = Path(site_dir), reductions, keep, blur_px
+    def __init__(self, site_dir, reductions, blur_px=0.0, budget_bytes=2 << 30):
+        self.site_dir, self.red, self.blur_px = Path(site_dir), reductions, blur_px
+        # as many as fit in the budget: the carrying visits every photograph for each new one, so
+        # a cache smaller than the site decodes each file many times (IP-7 at ¼ scale: all 390)
+        rows, cols = next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1)
+        self.keep = max(30, int(budget_bytes // (4 * rows * cols)))
         self.cache = OrderedDict()
 
     def image(self, pid, index):
@@ -450,8 +455,8 @@ def closure(geom, features, min_photos=3, time_corrections=True):
             continue
         f.X_km = Xf
         tests = [float(np.nan_to_num(t, nan=0.0)) for t in T]
-        for p, t in zip(ps, tests):
-            f.readings[p].test = t
+        for p, t, vi in zip(ps, tests, v):
+            f.readings[p].test, f.readings[p].residual_mm = t, vi
         out.append((f, ps, tests, v, red))
     return out
 
@@ -717,47 +722,11 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
                         "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
                   for pid, red in me.reds.items()}
     write_json(out_dir / "film_reduction.json", {"scale": me.scale, "photos": film_stats, "problems": problems})
+    from .measure_plots import write_chips, write_composites, write_residual_plot
     if opt.chips:
         write_chips(out_dir / "chips.png", me, features, opt.chips)
-
-
-def write_chips(path, me, features, n):
-    """A sheet of chips for a person to look at: per row a feature, its reference window, then its
-    matched windows on the other photographs (cross at the reading; red frame when rejected)."""
-    import cv2
-    from .io import atomic_write
-    good = [f for f in features if len(f.accepted()) >= 3]
-    if not good:
-        return
-    pick = [good[i] for i in np.linspace(0, len(good) - 1, min(n, len(good))).astype(int)]
-    h, zoom = me.h * 2, 3
-    side = (2 * h + 1) * zoom
-    ncol = 1 + max(len(f.readings) for f in pick)
-    sheet = np.full((len(pick) * (side + 4), ncol * (side + 4), 3), 40, np.uint8)
-    for i, f in enumerate(pick):
-        order = [f.ref_photo] + sorted(p for p in f.readings if p != f.ref_photo)
-        for j, p in enumerate(order):
-            r = f.readings[p]
-            if r.framelet < 0 or not np.all(np.isfinite(r.uv_px)):
-                continue
-            img = me.scans.image(p, r.framelet)
-            u, v = np.round(r.uv_px).astype(int)
-            crop = np.zeros((2 * h + 1, 2 * h + 1), np.float32)
-            v0, u0 = max(0, v - h), max(0, u - h)
-            c = img[v0:v + h + 1, u0:u + h + 1]
-            crop[v0 - (v - h):v0 - (v - h) + c.shape[0], u0 - (u - h):u0 - (u - h) + c.shape[1]] = c
-            chip = cv2.resize((crop * 255).astype(np.uint8), (side, side), interpolation=cv2.INTER_NEAREST)
-            chip = cv2.cvtColor(chip, cv2.COLOR_GRAY2BGR)
-            cx = int((h + r.uv_px[0] - u + 0.5) * zoom)
-            cy = int((h + r.uv_px[1] - v + 0.5) * zoom)
-            colour = (0, 255, 0) if r.status != "rejected" else (0, 0, 255)
-            cv2.drawMarker(chip, (cx, cy), colour, cv2.MARKER_CROSS, 8, 1)
-            if r.status == "rejected":
-                cv2.rectangle(chip, (0, 0), (side - 1, side - 1), colour, 2)
-            y0, x0 = i * (side + 4) + 2, j * (side + 4) + 2
-            sheet[y0:y0 + side, x0:x0 + side] = chip
-    ok, buf = cv2.imencode(".png", sheet)
-    atomic_write(path, buf.tobytes())
+    write_composites(out_dir / "composites", me, features)
+    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm)
 
 
 # ----------------------------------------------------------------------------------------- command

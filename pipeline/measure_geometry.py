@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import project, rotation
+from .camera import image_vector, project, rotation
 from .frames import moon_stabilized_matrix
 from .orbit import at_exposure
 
@@ -62,7 +62,7 @@ class SiteGeometry:
     def ray(self, pid, a_mm, b_mm):
         """Unit ray (selenographic) of readings (a, b) (distortion included) on photograph ``pid``."""
         ai, bi = self.camera.distortion.undistort(a_mm, b_mm)
-        v = np.stack([ai, bi, np.full(np.shape(ai), -self.camera.focal_mm)], -1)
+        v = image_vector(ai, bi, self.camera.focal_mm)
         d = (v @ self.rotations[pid].T) @ self.M
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 

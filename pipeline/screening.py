@@ -10,7 +10,7 @@ feature per pass, and the attitude solved again. Every rejection is reported wit
 """
 import numpy as np
 
-from .camera import project, rotation
+from .camera import image_vector, project, rotation
 
 RAYLEIGH_MEDIAN = 1.1774100225154747   # median of |N(0, I₂)|
 
@@ -18,7 +18,7 @@ RAYLEIGH_MEDIAN = 1.1774100225154747   # median of |N(0, I₂)|
 def _rays(obs, geom, angles):
     s = geom.sequence[obs.photo]
     R = rotation(angles[s, 0], angles[s, 1], angles[s, 2])
-    v = np.stack([obs.a_mm, obs.b_mm, np.full(obs.a_mm.shape, -geom.focal_mm)], -1)
+    v = image_vector(obs.a_mm, obs.b_mm, geom.focal_mm)
     d = np.einsum("nij,nj->ni", R, v)
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]

@@ -118,7 +118,7 @@ def simulate(site, out_dir, options=SimOptions()):
         for p, n in zip(inner, counts):
             a = rng.uniform(-0.45 * w, 0.45 * w, n)
             b = np.clip(rng.normal(0.0, 0.12 * h, n), -0.45 * h, 0.45 * h)
-            ray_ms = np.einsum("ij,nj->ni", p["rot"], np.stack([a, b, np.full(n, -camera.focal_mm)], -1))
+            ray_ms = np.einsum("ij,nj->ni", p["rot"], cam.image_vector(a, b, camera.focal_mm))
             xyz, _ = intersect_rays(np.broadcast_to(p["state"][:3], (n, 3)), ray_ms @ M, craters)
             f_xyz.append(xyz)
             f_origin += [p["id"]] * n

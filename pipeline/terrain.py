@@ -56,6 +56,31 @@ def ldem4_radius_km(lat_deg, lon_deg):
     return top * (1 - fr) + bot * fr
 
 
+def ldem4_radius_grid_km(lat_deg, lon_deg):
+    """:func:`ldem4_radius_km` on the grid ``lat_deg`` (rows) × ``lon_deg`` (columns), 1-D arrays.
+
+    The same bilinear interpolation, separable on a grid: R = W_lat · G · W_lonᵀ with two weights
+    per row of W (G the few LDEM_4 rows and columns the grid touches) — a matrix product instead
+    of four gathers over the whole grid. Equal to :func:`ldem4_radius_km` to rounding (1e-9 km).
+    """
+    grid = load_ldem4()
+    row = np.clip((90.0 - np.asarray(lat_deg, float)) * PIXELS_PER_DEG - 0.5, 0.0, LDEM4_SHAPE[0] - 1.000001)
+    col = np.mod(np.asarray(lon_deg, float), 360.0) * PIXELS_PER_DEG - 0.5
+    r0, c0 = np.floor(row).astype(int), np.floor(col).astype(int)
+    fr, fc = row - r0, col - c0
+    rows = np.unique(np.r_[r0, r0 + 1])
+    cols = np.unique(np.r_[np.mod(c0, LDEM4_SHAPE[1]), np.mod(c0 + 1, LDEM4_SHAPE[1])])
+    Wr = np.zeros((len(row), len(rows)))
+    Wc = np.zeros((len(col), len(cols)))
+    i, j = np.arange(len(row)), np.arange(len(col))
+    np.add.at(Wr, (i, np.searchsorted(rows, r0)), 1 - fr)
+    np.add.at(Wr, (i, np.searchsorted(rows, r0 + 1)), fr)
+    np.add.at(Wc, (j, np.searchsorted(cols, np.mod(c0, LDEM4_SHAPE[1]))), 1 - fc)
+    np.add.at(Wc, (j, np.searchsorted(cols, np.mod(c0 + 1, LDEM4_SHAPE[1]))), fc)
+    G = np.asarray(grid[np.ix_(rows, cols)], float)
+    return (Wr @ G) @ Wc.T
+
+
 @dataclass(frozen=True)
 class CraterField:
     """Craters of a site region: centres (lat, lon in degrees), diameters (km), degradation (0..1]."""

@@ -8,7 +8,8 @@ import pytest
 from framelets.detect import SEGMENT_DIGITS
 from framelets.film import DIGIT_SEGMENTS, FilmFormat
 from framelets.photo import FrameletSolution, reduce_photo
-from framelets.render import RenderOptions, halfplane_coverage, render_site
+from framelets.render import RenderOptions, halfplane_coverage
+from pipeline.render import render_site
 from pipeline.camera import load_camera
 from pipeline.io import SAMPLES
 

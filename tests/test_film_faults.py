@@ -24,7 +24,8 @@ import pytest
 from framelets.film import FilmFormat
 from framelets.output import write_photo_reduction
 from framelets.photo import MAX_CORNER_SIGMA_UM, UnusableFramelet, reduce_photo
-from framelets.render import RenderOptions, render_photo, render_site
+from framelets.render import RenderOptions
+from pipeline.render import render_photo, render_site
 from pipeline.camera import load_camera
 from pipeline.errors import InputError
 from pipeline.frames import moon_stabilized_matrix

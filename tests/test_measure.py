@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from framelets.render import RenderOptions, render_site
+from pipeline.render import RenderOptions, render_site
 from pipeline.io import read_measurements, read_site
 
 # rendering six photographs takes minutes: run by `make test-full`, not by `make test`
@@ -80,6 +80,18 @@ def test_writes_a_site_directory_for_reduce(measured):
     assert all(r["reason"] for r in rows if r["status"] == "rejected")
     assert {r["status"] for r in rows} <= {"accepted", "rejected", "reference"}
     assert red.summary["converged"]
+
+
+def test_pictures_for_a_person(measured):
+    """Each measured photograph's composite with its readings marked, and the closure residuals."""
+    d, out, problems, summary, red = measured
+    for p in PHOTOS:
+        img = cv2.imread(str(out / "composites" / f"{p}.jpg"))
+        assert img is not None and img.shape[0] > 500
+        # the marks are drawn in colour on the gray composite: some pixels far from gray
+        assert np.mean(np.ptp(img.astype(int), axis=2) > 100) > 1e-4
+    assert not (out / "composites" / "A13.jpg").exists()          # refused photographs: no composite
+    assert cv2.imread(str(out / "matching_residuals.png")) is not None
 
 
 def test_bad_photographs_are_reported_and_the_rest_measured(measured):
@@ -151,3 +163,22 @@ def test_command_refuses_another_camera(measured, tmp_path):
         main(["-q", "measure", str(d), "--out", str(tmp_path / "m"), "--camera", "lo-high-610mm"])
     assert e.value.code == 2
     assert not (tmp_path / "m").exists()
+
+
+def test_report_of_a_measured_site_in_a_browser(measured, tmp_path):
+    """The site report after measuring: its measuring section names the composites, the residual
+    plot and the chips; headless Chromium loads it with no console error and every image decodes."""
+    from browser import open_page
+    from pipeline.reduce import ReduceOptions, write_outputs
+    d, out, problems, summary, red = measured
+    write_outputs(red, tmp_path / "report", ReduceOptions(progress=False))
+    html = (tmp_path / "report" / "report.html").read_text()
+    assert "Measuring on the scans" in html and "matching_residuals.png" in html
+    assert all(f"composites/{p}.jpg" in html for p in PHOTOS)
+    # the film reduction's table gives each photograph's usable framelets
+    import re
+    for p in PHOTOS:
+        m = re.search(rf"<tr><td>{p}</td><td>[^<]*</td><td>[^<]*</td><td>[^<]*</td><td>(\d+)</td>", html)
+        assert m and 20 <= int(m.group(1)) <= 26, p
+    n, bad, console = open_page(tmp_path / "report" / "report.html")
+    assert n >= 5 + 2 + len(PHOTOS) and bad == [] and console == [], (n, bad, console)

@@ -107,3 +107,16 @@ def test_moon_stabilized_axes():
 def test_moon_stabilized_rejects_radial_velocity():
     with pytest.raises(ValueError, match="parallel"):
         moon_stabilized_matrix([1.0, 0.0, 0.0], [2.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("a, b", [(0.0, 0.0), (-0.0, 0.0), (12.5, -30.0), (-27.5, 32.5)])
+def test_image_vector_is_a_b_minus_focal(a, b):
+    """The camera frame's one convention: (a, b, −focal), the positive on the object side."""
+    from pipeline.camera import image_vector, project
+    v = image_vector(a, b, 80.0)
+    assert v.shape == (3,) and v[2] == -80.0 and v[0] == a and v[1] == b
+    assert np.copysign(1.0, v[0]) == np.copysign(1.0, a)          # −0 stays −0
+    # and it is the inverse of project: the ray through (a, b) projects back onto (a, b)
+    pa, pb = project(image_vector(a, b, 80.0) * 7.0, np.eye(3), 80.0)
+    assert np.allclose([pa, pb], [a, b], atol=1e-12)
+    assert image_vector(np.zeros((4, 2)), 1.0, 610.0).shape == (4, 2, 3)

@@ -42,3 +42,15 @@ def test_ray_intersection_lands_on_the_ground():
     lon = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
     np.testing.assert_allclose(np.linalg.norm(p, axis=1), surface_radius_km(lat, lon, cf), atol=1e-6)
     assert mismatch.max() < 1e-6
+
+
+@pytest.mark.parametrize("lat0, lon0", [(0.8, 23.47), (-9.0, 359.8), (-9.0, -0.2), (89.99, 10.0), (-89.99, 180.0)])
+def test_ldem4_grid_equals_the_pointwise_interpolation(lat0, lon0):
+    """The separable grid form against the pointwise bilinear one, across the 0°/360° seam and at
+    the poles (where the rows are clipped)."""
+    from pipeline.terrain import ldem4_radius_grid_km, ldem4_radius_km
+    lat = lat0 - np.arange(0, 0.3, 0.0013)
+    lon = lon0 + np.arange(0, 0.5, 0.0017)
+    lat = np.clip(lat, -90, 90)
+    LON, LAT = np.meshgrid(lon, lat)
+    assert np.abs(ldem4_radius_grid_km(lat, lon) - ldem4_radius_km(LAT, LON)).max() < 1e-9

@@ -1,0 +1,154 @@
+"""The lunar scene of one photograph: a height field under the footprint, shaded at a low Sun.
+
+The ground is LOLA LDEM_4 plus the site's crater field (:mod:`pipeline.terrain`), sampled on a
+latitude–longitude grid over the photograph's footprint (about 15 m per cell for the moderate-
+resolution camera at 50 km). Brightness is the Lommel–Seeliger law of the incidence and emission
+angles times an albedo with broad variations, a fine mottling and bright ejecta of fresh craters,
+with cast shadows from a Sun due east or west (shadows run along rows of the grid, found by a
+running maximum).
+
+The albedo is a function of the ground, not of the photograph: :func:`ground_noise` draws its
+values on a lattice fixed in latitude and longitude, seeded per site, so every photograph of a
+site sees the same texture at the same place — as real film of one surface does, and as image
+matching between photographs needs. The heights are exactly LDEM_4 plus the crater field, the
+truth every accuracy study intersects its rays with (no unrecorded roughness).
+
+The film half (:mod:`framelets.render`) images the result: it gets the :class:`framelets.scene.Ground`
+arrays and a function of film points giving their rays (:func:`ray_geometry` bound to a station
+and attitude), never this module.
+"""
+import cv2
+import numpy as np
+
+from framelets.scene import Ground
+from .camera import image_vector
+from .terrain import ldem4_radius_grid_km
+
+
+def _hash_uniform(i, j, seed):
+    """Uniform [0, 1) from integer lattice indices and a seed (splitmix64 finaliser, vectorised)."""
+    with np.errstate(over="ignore"):
+        z = (i.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)
+             ^ j.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F)
+             ^ np.uint64(seed & 0xFFFFFFFFFFFFFFFF) * np.uint64(0x165667B19E3779F9))
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return (z >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def ground_noise(lat_deg, lon_deg, cell_deg, seed, lat_ref_deg):
+    """Smooth zero-mean, unit-variance field on a grid of latitudes (descending) and longitudes.
+
+    Values are drawn on the lattice (lat = i·cell, lon = j·cell / cos lat_ref) — the same lattice
+    for every grid of the site — and interpolated bicubically, so the field at a ground point does
+    not depend on which photograph's grid samples it. ``lat_deg`` (rows) and ``lon_deg`` (columns)
+    are 1-D; the result has shape (len(lat_deg), len(lon_deg)).
+    """
+    cell_lon = cell_deg / np.cos(np.radians(lat_ref_deg))
+    u = np.asarray(lon_deg, float) / cell_lon          # lattice column coordinate
+    v = np.asarray(lat_deg, float) / cell_deg           # lattice row coordinate (ascending index)
+    j0, j1 = int(np.floor(u.min())) - 2, int(np.ceil(u.max())) + 3
+    i0, i1 = int(np.floor(v.min())) - 2, int(np.ceil(v.max())) + 3
+    I, J = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
+    # uniform on [−√3, √3): unit variance before interpolation
+    lattice = ((_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)).astype(np.float32)
+    mx, my = np.meshgrid((u - j0).astype(np.float32), (v - i0).astype(np.float32))
+    return cv2.remap(lattice, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+
+
+#: albedo mottling: (cell size in metres on the ground, relative amplitude), broad to fine. The
+#: finest, about 3 ground cells, is the texture image matching locks onto.
+ALBEDO_TEXTURE = ((6000.0, 0.12), (600.0, 0.05), (45.0, 0.10), (25.0, 0.06))
+
+
+def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation_deg=18.0,
+                 sun_from_east=True, radius_ref_km=1737.0, lat_ref_deg=0.0):
+    """Height field and shaded brightness over a lat/lon box.
+
+    ``seed`` and ``lat_ref_deg`` identify the site's albedo texture (:func:`ground_noise`); two
+    boxes of one site with the same pair see the same ground.
+    """
+    step = np.degrees(step_m * 1e-3 / radius_ref_km)
+    lat = np.arange(lat_range[1], lat_range[0] - step, -step)
+    lon = np.arange(lon_range[0], lon_range[1] + step, step)
+    LON, LAT = np.meshgrid(lon, lat)
+    r = ldem4_radius_grid_km(lat, lon)
+    # craters rasterised in windows: each touches only a few radii around itself
+    k = np.radians(1.0) * radius_ref_km
+    albedo = np.ones(r.shape, np.float32)
+    for octave, (cell_m, amplitude) in enumerate(ALBEDO_TEXTURE):
+        albedo += amplitude * ground_noise(lat, lon, np.degrees(cell_m * 1e-3 / radius_ref_km),
+                                           seed + 7919 * octave, lat_ref_deg)
+    inside = ((craters.lat_deg > lat[-1] - 0.1) & (craters.lat_deg < lat[0] + 0.1)
+              & (craters.lon_deg > lon[0] - 0.1) & (craters.lon_deg < lon[-1] + 0.1))
+    for la, lo, d, fr in zip(craters.lat_deg[inside], craters.lon_deg[inside],
+                             craters.diameter_km[inside], craters.freshness[inside]):
+        R = d / 2
+        ext = 4 * R / k
+        r0, r1 = np.searchsorted(-lat, [-(la + ext), -(la - ext)])
+        c0, c1 = np.searchsorted(lon, [lo - ext / np.cos(np.radians(la)), lo + ext / np.cos(np.radians(la))])
+        if r1 <= r0 or c1 <= c0:
+            continue
+        dy = (LAT[r0:r1, c0:c1] - la) * k
+        dx = (LON[r0:r1, c0:c1] - lo) * k * np.cos(np.radians(la))
+        rho = np.hypot(dx, dy) / R
+        depth, rim = 0.2 * d * fr, 0.04 * d * fr
+        r[r0:r1, c0:c1] += np.where(rho < 1.0, depth * (rho ** 2 - 1.0) + rim,
+                                    rim * np.clip(rho, 1.0, None) ** -3 * (rho < 4.0))
+        if fr > 0.8:   # fresh: bright ejecta
+            albedo[r0:r1, c0:c1] *= 1.0 + 0.35 * (fr - 0.8) / 0.2 * np.exp(-np.clip(rho - 1, 0, None) * 1.5) * (rho < 4)
+    # slopes (east, north) and Lommel–Seeliger shading with a Sun due east or west
+    dr_dn = -np.gradient(r, axis=0) / (step_m * 1e-3)
+    dr_de = np.gradient(r, axis=1) / (step_m * 1e-3 * np.cos(np.radians(LAT)))
+    n = np.stack([-dr_de, -dr_dn, np.ones_like(r)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    e = np.radians(sun_elevation_deg)
+    s = np.array([np.cos(e) if sun_from_east else -np.cos(e), 0.0, np.sin(e)])
+    mu0 = np.clip(n @ s, 0.0, None)
+    mu = n[..., 2]
+    bright = albedo * mu0 / (mu0 + mu)
+    # cast shadows: lit if h − x·tan(e) is not exceeded by any point toward the Sun along the row
+    x = np.arange(r.shape[1]) * step_m * 1e-3
+    g = (r - radius_ref_km) - (x if sun_from_east else -x)[None, :] * np.tan(e) * np.cos(np.radians(LAT))
+    if sun_from_east:
+        horizon = np.maximum.accumulate(g[:, ::-1], axis=1)[:, ::-1]
+        horizon = np.concatenate([horizon[:, 1:], np.full((r.shape[0], 1), -np.inf)], 1)
+    else:
+        horizon = np.maximum.accumulate(g, axis=1)
+        horizon = np.concatenate([np.full((r.shape[0], 1), -np.inf), horizon[:, :-1]], 1)
+    shadow = g < horizon
+    bright = np.where(shadow, 0.04 * albedo * mu0 / (mu0 + mu + 1e-9) + 0.01, bright)
+    return Ground(float(lat[0]), float(lon[0]), float(step), r.astype(np.float32),
+                  (bright / np.percentile(bright, 99.5)).clip(0, 1.2).astype(np.float32),
+                  float(np.median(r.astype(np.float32))))
+
+
+def ray_geometry(station_km, rot_ms, M, camera, a_mm, b_mm, r0_km):
+    """What the ground height does not change about the rays of film points (a, b):
+
+    q = |o|² − (o·d)² (squared distance of the ray from the Moon's centre) and the latitude,
+    longitude of the ray's point at radius r0 with their rates per km along the ray. Along a
+    near-radial ray latitude and longitude change linearly with distance over the few kilometres
+    of relief (second-order error about Δt²/2R < 2 m). All are smooth over the film, so a framelet
+    evaluates them on a coarse grid and interpolates.
+    """
+    ai, bi = camera.distortion.undistort(a_mm, b_mm)
+    v = image_vector(ai, bi, camera.focal_mm)
+    d = (v @ rot_ms.T) @ M
+    d /= np.sqrt(np.einsum("...i,...i->...", d, d))[..., None]
+    o = np.asarray(station_km, float)
+    od = d @ o
+    q = o @ o - od ** 2
+
+    def latlon(t):
+        p = o + t[..., None] * d
+        return (np.degrees(np.arctan2(p[..., 2], np.hypot(p[..., 0], p[..., 1]))),
+                np.degrees(np.arctan2(p[..., 1], p[..., 0])))
+
+    t0 = -od - np.sqrt(np.maximum(r0_km ** 2 - q, 0.0))
+    lat0, lon0 = latlon(t0)
+    lat1, lon1 = latlon(t0 + 1.0)
+    return {"q": q, "lat0": lat0, "lon0": lon0, "dlat": lat1 - lat0, "dlon": lon1 - lon0}
+
+
