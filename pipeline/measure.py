@@ -161,13 +161,21 @@ class Feature:
 class _Scans:
     """Framelet images of the site, loaded on demand (float32, [0, 1]), the most recent kept."""
 
-    def __init__(self, site_dir, reductions, blur_px=0.0, budget_bytes=2 << 30):
+    def __init__(self, site_dir, reductions, blur_px=0.0, budget_bytes=4 << 30):
         self.site_dir, self.red, self.blur_px = Path(site_dir), reductions, blur_px
         # as many as fit in the budget: the carrying visits every photograph for each new one, so
         # a cache smaller than the site decodes each file many times (IP-7 at ¼ scale: all 390)
         rows, cols = next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1)
         self.keep = max(30, int(budget_bytes // (4 * rows * cols)))
         self.cache = OrderedDict()
+
+    def cached_uint8(self, pid, sol):
+        """Framelet ``sol`` of ``pid`` as uint8: from the cache if there, else read from its file."""
+        import cv2
+        img = self.cache.get((pid, sol.index))
+        if img is not None:
+            return (img * 255).astype(np.uint8)
+        return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
 
     def image(self, pid, index):
         import cv2
@@ -470,7 +478,10 @@ def screen(geom, features, robust, pass_no, min_photos=3):
     and the feature is intersected again. The reference reading defines the feature and is never
     rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
     """
-    for _ in range(6):
+    # one reading per feature per round, until none is rejected: a feature carried to the wrong
+    # crater on many photographs (a look-alike pair) loses them one by one — a fixed number of
+    # rounds would leave the rest accepted (IP-9.2: features on up to 14 photographs)
+    for _ in range(max((len(f.readings) for f in features), default=0)):
         res = closure(geom, features, min_photos)
         stats = [t for _, _, ts, _, _ in res for t in ts]
         if not stats:

@@ -59,9 +59,9 @@ def write_composites(out_dir, me, features, mm_per_px=0.08):
             if np.all(np.isfinite(r.ab_mm)):
                 by_photo.setdefault(p, []).append(r)
     for pid, red in sorted(me.reds.items()):
-        # the measuring's own decoded (lightly blurred) images: the blur is below the mosaic's pixel
-        img, C = composite(red, me.film, mm_per_px,
-                           load=lambda f, pid=pid: (me.scans.image(pid, f.index) * 255).astype(np.uint8))
+        # the measuring's decoded (lightly blurred) images where it still holds them — the blur is
+        # below the mosaic's pixel — else the files (decoding and blurring anew costs more)
+        img, C = composite(red, me.film, mm_per_px, load=lambda f, pid=pid: me.scans.cached_uint8(pid, f))
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
         for r in by_photo.get(pid, []):
             # photo (a, b) → composite pixel: the inverse of C

@@ -43,6 +43,7 @@ def _site_readings(sites, name, exact, seed=3):
             ab = np.array([a[0], b[0]]) + rng.normal(0, s, 2)
             f.readings[p] = Reading(0, np.zeros(2), ab, np.eye(2) * s * s, s, "reference" if ref else "accepted")
         feats.append(f)
+    _site_readings.true_geometry = true
     return site, states, att, feats
 
 
@@ -163,3 +164,28 @@ def test_photo_corrections_recover_planted_rotations_and_time_steps(sites):
     ai, bi = g.camera.distortion.undistort(np.array(ab)[:, 0], np.array(ab)[:, 1])
     z = (np.stack([ai, bi], 1) - pred) / np.sqrt(np.array(cov)[:, 0, 0])[:, None]
     assert np.sqrt(np.mean(z ** 2)) < 1.0          # below 1: the ground points take a share
+
+
+def test_a_wrong_crater_on_many_photographs_is_rejected_whole(sites):
+    """Features seen on 9 or more photographs (IP-9.2: two strips with sidelap), carried to a twin
+    crater 300 m away on all but the reference and one other: the screening goes on, one reading
+    per feature per round, until every twin reading is out (a fixed number of rounds left some)."""
+    site, states, att, feats = _site_readings(sites, "IP-9.2", exact=True)
+    true = _site_readings.true_geometry
+    geom = SiteGeometry.of(site, states, att)
+    rng = np.random.default_rng(8)
+    many = [f for f in feats if len(f.readings) >= 9]
+    assert len(many) >= 5
+    planted = set()
+    for f in many[:10]:
+        up = f.X_km / np.linalg.norm(f.X_km)
+        e = np.cross(up, rng.normal(size=3))
+        twin = f.X_km / (1 + 1e-4) + e / np.linalg.norm(e) * 0.3
+        others = [p for p in f.readings if p != f.ref_photo][1:]
+        for p in others:
+            a, b, _ = true.project(p, twin[None])
+            f.readings[p].ab_mm = np.array([a[0], b[0]]) + rng.normal(0, SIGMA_MM, 2)
+            planted.add((f.fid, p))
+    screen(geom, feats, robust=False, pass_no=2)
+    kept = {(f.fid, p) for f in feats if len(f.accepted()) >= 3 for p in f.accepted()}
+    assert not (kept & planted), len(kept & planted)
