@@ -77,7 +77,7 @@ bench-scans: $(STAMP)
 ## make measure-sites: image to contour over the six sites at ¼ scale, the hard way (the truth moved
 ## out of the tree while measuring), truncated and exact times; against the truth (≈ 70 min)
 measure-sites: $(STAMP)
-	$(BIN)/python bench/measure_sites.py --exact --scale 0.25 --work $(OUT)/bench/measure-sites \
+	$(BIN)/python bench/measure_sites.py --times both --scale 0.25 --work $(OUT)/bench/measure-sites \
 		--json $(OUT)/bench/measure_sites.json
 
 ## make film-site: a whole IP-5 site rendered at 25 µm (≈ 70 min on 2 cores), its film reduction

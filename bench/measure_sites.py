@@ -1,6 +1,6 @@
 """Image to contour over the sample sites, the hard way: render, hide the truth, measure, evaluate.
 
-For each site and each timing (truncated times, and ``--exact`` exact times too): simulate, render
+For each site and each timing (``--times``: truncated, exact or both): simulate, render
 at ``--scale``, move ``truth.json`` and every ``scan_truth.json`` out of the site directory, run
 ``lunarshape measure`` (nothing of the truth in reach), put the truth back, then evaluate the
 measured site as ``bench/measure_accuracy.py`` does (readings against their truth, the reduction's
@@ -8,7 +8,7 @@ attitude and mean radius against the truth surface at the measured features, the
 Over all sites of a timing: the ellipse fitted to the measured features against the ellipse of
 the true surface at the same features (their difference over the fits' combined standard error).
 
-    python bench/measure_sites.py [--sites IP-1 IP-2 ...] [--scale 0.25] [--exact] [--work DIR]
+    python bench/measure_sites.py [--sites IP-1 IP-2 ...] [--scale 0.25] [--times both] [--work DIR]
                                   [--json FILE]
 """
 import argparse
@@ -98,14 +98,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sites", nargs="+", default=sample_sites())
     ap.add_argument("--scale", type=float, default=0.25)
-    ap.add_argument("--exact", action="store_true", help="also with exact times")
+    ap.add_argument("--times", choices=("truncated", "exact", "both"), default="truncated",
+                    help="exposure times as recorded (truncated to 0.1 s), exact, or both; the exact-time "
+                         "runs reuse the truncated runs' scans from --work when they are there")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--work", default="out/bench/measure-sites")
     ap.add_argument("--json")
     a = ap.parse_args()
     work = Path(a.work).resolve()
     doc = {"scale": a.scale, "sites": [], "ellipse": {}}
-    for exact in ([False, True] if a.exact else [False]):
+    for exact in {"truncated": [False], "exact": [True], "both": [False, True]}[a.times]:
         xyz, txyz = [], []
         for site in tqdm(a.sites, desc=f"sites ({'exact' if exact else 'truncated'} times)", unit="site"):
             d, x, t = one_site(site, work, a.scale, exact, a.seed)

@@ -46,23 +46,32 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
-Measured (``bench/measure_accuracy.py``; scans rendered at scale 0.25, truncated times, zero
-start attitude), matched readings against the truth:
+Measured the hard way (``bench/measure_sites.py``: scans rendered at scale 0.25, the truth moved
+out of the tree while measuring; truncated times, zero start attitude), matched readings against
+the truth:
 
-======  ========  ========  ==========  =====  ========  ===========  ============  ========
-site    features  readings  within 3σ   χ²/n   pointing  swing z      mean radius   blunders
-======  ========  ========  ==========  =====  ========  ===========  ============  ========
-IP-5    351       2018      99.5 %      0.65   1.9 m     −2.6         −1.5 m (18)   100/101
-IP-7    249       1349      99.6 %      0.79   2.1 m     −2.2         +39 m (28)    67/67
-======  ========  ========  ==========  =====  ========  ===========  ============  ========
+======  ==============  ========  ==========  =====  ========  ==============  ========
+site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius     blunders
+======  ==============  ========  ==========  =====  ========  ==============  ========
+IP-1    233 (178)       1265      99.4 %      0.76   2.3 m     −18.6 m (31)    63/63
+IP-2    467 (358)       2711      99.2 %      0.80   2.2 m     +6.4 m (12)     136/136
+IP-5    352 (269)       2026      99.5 %      0.66   1.9 m     −1.4 m (18)     100/101
+IP-7    249 (200)       1349      99.6 %      0.79   2.1 m     +39 m (28)      67/67
+IP-8.1  233 (184)       1275      99.5 %      0.67   2.1 m     +2.2 m (31)     63/64
+IP-9.2  621 (495)       5894      99.3 %      0.69   1.9 m     −4.9 m (14)     295/295
+======  ==============  ========  ==========  =====  ========  ==============  ========
 
-(Jones' Table I: 269 and 200 features; pointing RMS at lunar scale; mean radius against the truth
-surface at the features, σ_site in brackets; blunders: 5 % of the readings displaced by 5–50σ,
-rejected of displaced, none of the clean rejected.) The ground's texture is tied to the ground
+(I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
+features, σ_site in brackets; blunders: 5 % of the readings displaced by 5–50σ, rejected of
+displaced, ≤ 0.3 % of the clean rejected; 2 % of the features carried to a look-alike crater on
+all photographs on one side of the reference: all rejected. Swing and tilt within 7·10⁻⁵ rad and
+|z| < 3 everywhere.) With exact times every site's mean radius is 4.7–7.4 m high (σ 0.2–0.4 m):
+see below. The ground's texture is tied to the ground
 (:mod:`pipeline.scene`), so the photographs share their detail down to the 15 m scene cells.
-Not yet right: area matching measures a window's mean plane, not its centre, so a reading
-carries a bias along the parallax that grows with the base (≈ 1.5 µm per photograph of
-separation); the closure sees part of it and rejects some good readings of distant photographs.
+Not yet right: area matching measures a window's mean plane, not its centre. The selection's
+blobs are small craters whose centre lies below their window's mean (4.6 m on average on
+IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1 µm per
+photograph of separation on IP-5) and the features come out high (exact times: +4.7 to +7.4 m).
 
 References
 ----------
