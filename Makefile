@@ -21,9 +21,10 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-## make demo: simulate and reduce site I P-5, write its contour chart and report under out/IP-5/
+## make demo: site IP-5 from simulated scans (rendered at ¼ scale, measured, reduced) to its contour
+## chart and report under out/IP-5/
 demo: $(STAMP)
-	$(BIN)/lunarshape run IP-5 --out $(OUT)/IP-5 --seed $(SEED)
+	$(BIN)/lunarshape run IP-5 --from-scans --scale 0.25 --out $(OUT)/IP-5 --seed $(SEED)
 
 ## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests), less
 ## the few marked slow (end-to-end measuring on rendered scans); make test-full runs those too
