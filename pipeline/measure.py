@@ -178,13 +178,14 @@ class _Scans:
         self.keep = max(30, int(budget_bytes // (4 * rows * cols)))
         self.cache = OrderedDict()
 
+    def _read(self, pid, sol):
+        import cv2
+        return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+
     def cached_uint8(self, pid, sol):
         """Framelet ``sol`` of ``pid`` as uint8: from the cache if there, else read from its file."""
-        import cv2
         img = self.cache.get((pid, sol.index))
-        if img is not None:
-            return (img * 255).astype(np.uint8)
-        return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+        return (img * 255).astype(np.uint8) if img is not None else self._read(pid, sol)
 
     def image(self, pid, index):
         import cv2
@@ -192,9 +193,7 @@ class _Scans:
         if key in self.cache:
             self.cache.move_to_end(key)
             return self.cache[key]
-        sol = self.red[pid].framelet(index)
-        img = cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
-        img = img.astype(np.float32) / 255.0
+        img = self._read(pid, self.red[pid].framelet(index)).astype(np.float32) / 255.0
         if self.blur_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_px)
         self.cache[key] = img
@@ -433,7 +432,7 @@ class _Measurer:
                                  reference=True)
         ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
 
-def closure(geom, features, min_photos=3, time_corrections=True):
+def closure(geom, features, min_photos=3):
     """Forward intersection of every feature on ≥ ``min_photos`` photographs, and the 2-D test
     statistic of each accepted reading, with a correction per photograph solved alongside.
 
@@ -444,9 +443,9 @@ def closure(geom, features, min_photos=3, time_corrections=True):
     moved along its velocity: a shift of the image with a parallax that follows each feature's
     height, held to its a-priori size) are therefore solved with the ground points
     (:func:`pipeline.measure_geometry.photo_corrections`, robust); then every feature is
-    intersected with the corrected geometry and its readings tested. Without
-    ``time_corrections`` the rotations only. Sets ``f.X_km`` and each reading's ``test``; returns [(feature, photo ids,
-    statistics, residuals (mm), redundancy numbers)].
+    intersected with the corrected geometry and its readings tested. Sets ``f.X_km`` and each
+    reading's ``test`` and ``residual_mm``; returns [(feature, photo ids, statistics, residuals
+    (mm), redundancy numbers)].
     """
     feats = [f for f in features if len(f.accepted()) >= min_photos]
     if not feats:
@@ -459,7 +458,7 @@ def closure(geom, features, min_photos=3, time_corrections=True):
             ab.append(r.ab_mm)
             cov.append(r.cov_mm)
     X0 = np.array([f.X_km for f in feats], float)
-    dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0, time_corrections)
+    dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0)
     geom = geom.corrected(dt, rot)
     out = []
     for f, Xf in zip(feats, X):

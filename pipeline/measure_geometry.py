@@ -97,22 +97,12 @@ class SiteGeometry:
             out[:, c] = [(a[0] - a[1]) / (2 * step_mm), (b[0] - b[1]) / (2 * step_mm)]
         return out
 
-    def _ideal_and_jacobian(self, pid, X):
-        """Ideal (undistorted) photo coordinates of X and ∂(a, b)/∂X (2 × 3)."""
-        R = self.rotations[pid]
-        f = -self.camera.focal_mm
-        B = R.T @ self.M                      # selenographic → camera
-        c = B @ (X - self.stations_km[pid])
-        a, b = f * c[0] / c[2], f * c[1] / c[2]
-        dc = np.array([[f / c[2], 0.0, -f * c[0] / c[2] ** 2], [0.0, f / c[2], -f * c[1] / c[2] ** 2]])
-        return np.array([a, b]), dc @ B
-
 
 def _exp_so3(w):
     """Rotation matrix of the rotation vector ``w`` (rad), Rodrigues' formula."""
     w = np.asarray(w, float)
     t = float(np.linalg.norm(w))
-    K = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    K = _skew(w)
     if t < 1e-12:
         return np.eye(3) + K
     return np.eye(3) + np.sin(t) / t * K + (1 - np.cos(t)) / t ** 2 * (K @ K)
@@ -141,8 +131,7 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=Fa
     W = np.linalg.inv(cov_mm)
     X = np.asarray(X0_km, float).copy()
     for _ in range(iterations):
-        pred, J = zip(*(geom._ideal_and_jacobian(p, X) for p in pids))
-        pred, J = np.array(pred), np.array(J)
+        pred, J = reading_jacobians(geom, pids, np.broadcast_to(X, (n, 3)))[:2]
         v = obs - pred
         N = np.einsum("nia,nij,njb->ab", J, W, J)
         g = np.einsum("nia,nij,nj->a", J, W, v)
@@ -150,8 +139,7 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=Fa
         X += dX
         if np.linalg.norm(dX) < 1e-7:
             break
-    pred, J = zip(*(geom._ideal_and_jacobian(p, X) for p in pids))
-    pred, J = np.array(pred), np.array(J)
+    pred, J = reading_jacobians(geom, pids, np.broadcast_to(X, (n, 3)))[:2]
     v = obs - pred
     N = np.einsum("nia,nij,njb->ab", J, W, J)
     Ni = np.linalg.inv(N)
@@ -242,6 +230,10 @@ def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corr
     Wr = np.linalg.inv(cov_mm)
     X = np.array(X0_km, float)
     rot, dt = np.zeros((P, 3)), np.zeros(P)
+    # the Schur complement runs over the pairs of readings of a feature: found once
+    order = np.argsort(fi, kind="stable")
+    r_, s_ = _same_feature_pairs(fi[order])
+    r_, s_ = order[r_], order[s_]
     prior = np.tile([1 / sigma_rotation_rad ** 2] * 3 + ([1 / geom.time_sigma_s ** 2] if time_corrections else []), P)
     for _ in range(iterations):
         g = geom.corrected({p: dt[i] for i, p in enumerate(photos)}, {p: rot[i] for i, p in enumerate(photos)})
@@ -264,10 +256,6 @@ def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corr
         np.add.at(gc, pix, np.einsum("nia,ni->na", WJc, v))
         Nxx_inv = np.linalg.inv(Nxx + 1e-12 * np.eye(3))
         A = np.einsum("nab,nbc->nac", Nxx_inv[fi], Nxc)            # (n, 3, k)
-        # Schur complement over the pairs of readings of a feature
-        order = np.argsort(fi, kind="stable")
-        r_, s_ = _same_feature_pairs(fi[order])
-        r_, s_ = order[r_], order[s_]
         np.add.at(Ncc, (pix[r_], pix[s_]), -np.einsum("nak,nal->nkl", Nxc[r_], A[s_]))
         np.add.at(gc, pix, -np.einsum("nak,na->nk", Nxc, np.einsum("nab,nb->na", Nxx_inv[fi], gx[fi])))
         S = Ncc.transpose(0, 2, 1, 3).reshape(P * k, P * k) + np.diag(prior)

@@ -97,7 +97,7 @@ def test_closure_statistics_follow_chi2_with_the_attitude_known(sites):
     and rotation solved, the clean readings' 2-D statistics have χ²₂'s mean (2) and tail."""
     site, states, att, feats = _site_readings(sites, "IP-5", exact=False)
     geom = SiteGeometry.of(site, states, att)
-    res = closure(geom, feats, time_corrections=True)
+    res = closure(geom, feats)
     T = np.array([t for f, pids, ts, *_ in res for p, t in zip(pids, ts) if p != f.ref_photo])
     # the per-photograph corrections take a few degrees of freedom: the mean a little below 2
     assert 1.5 < T.mean() < 2.3, T.mean()
