@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -33,6 +33,10 @@ test: $(STAMP)
 
 test-full: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+## make test-slow: only the tests marked slow (CI runs make test, then these)
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -q -m slow
 
 ## make fuzz: the mutation fuzz suite at length (FUZZ_EXAMPLES per command, default 500), its counts
 ## per file and class in out/fuzz/counts.json

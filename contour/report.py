@@ -140,7 +140,9 @@ def site_report(red, out_dir, dm=None):
                                       "error of the mean: the features are not repeated measurements of one radius)"),
         ("χ²/n of the readings' residuals", f"{s.get('chi2_per_dof', float('nan')):.2f} (about 1 when sigma_mm "
                                             "describes the readings' errors)"),
-        ("median σ of the mean per feature", f"{s['median_sigma_mean_m']:.1f} m"),
+        ("median σ of the mean per feature", f"{s['median_sigma_mean_m']:.1f} m, of which its own readings "
+                                             f"{s['median_sigma_independent_m']:.1f} m; the rest is common to the "
+                                             "site's features (attitude, exposure times)"),
         ("features with σ of the mean < 45 m", f"{100 * s['fraction_sigma_below_45m']:.0f} %"),
         ("time correction (Jones step 6)", "solved" if s["time_correction"] else "not solved"),
         ("time added to truncated times", f"{s['time_shift_added_s']:.3f} s"),
@@ -153,7 +155,10 @@ def site_report(red, out_dir, dm=None):
         summary_rows += [
             ("truth: mean radius", f"{tr.mean():.4f} km (error of the estimate {(rad.radius_km.mean() - tr.mean()) * 1e3:+.1f} m)"),
             ("truth: per-feature radius error RMS", f"{np.sqrt(np.mean(err ** 2)):.1f} m"),
-            ("truth: χ²/n of the errors against sigma_mean_m", f"{np.mean((err / rad.sigma_mean_m) ** 2):.2f}"),
+            ("truth: χ²/n of the errors against sigma_mean_m", f"{np.mean((err / rad.sigma_mean_m) ** 2):.2f} (each "
+             "feature alone: the part common to the site is realised once, so this may lie far from 1)"),
+            ("truth: χ²/n against the full covariance", f"{rad.chi2(err) / err.size:.2f} (own readings and the "
+             f"common part together; 1 ± {3 * np.sqrt(2 / err.size):.2f} when the error model holds)"),
         ]
     tc_rows = [(p, f"{s['time_corrections_s'][p]:+.4f}") for p in red.photo_ids] if s["time_correction"] else []
     prov = s.get("provenance", {})

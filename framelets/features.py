@@ -29,6 +29,7 @@ Shi & Tomasi 1994, "Good features to track" (the smaller eigenvalue); Förstner 
 """
 import cv2
 import numpy as np
+from skimage.feature import peak_local_max
 
 #: a window with more than this fraction of dark pixels is in a shadow
 MAX_DARK_FRACTION = 0.02
@@ -95,7 +96,8 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
 
     Point-like: extrema of the difference of Gaussians at ``blob_px`` (σ) and 1.6 × that (blobs
     such as small fresh craters, bright or dark), found on the half-resolution scan
-    (``cv2.pyrDown``) as maxima of a ``cv2.dilate`` neighbourhood; finer detail
+    (``cv2.pyrDown``) as local maxima (``skimage.feature.peak_local_max``) at least the window's
+    half side apart; finer detail
     than the ground's own is not a feature. Returns (uv_px (n, 2) integer pixels, cornerness (n,),
     contrast (n,)): cornerness the smaller eigenvalue of the structure tensor summed over the
     matching window (``cv2.cornerMinEigenVal`` with the window as block, so it scales as the
@@ -113,13 +115,19 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     # a blob's |DoG| has a weaker ring of the other sign about 2σ out: the neighbourhood of a
     # maximum reaches beyond it (and the minimum distance asked)
     k = max(int(min_distance_px // 2) | 1, 2 * int(np.ceil(2 * s)) + 1)
-    # and stands out of the texture: three times the median response over the offered area
-    floor = 3.0 * float(np.median(dog[m_small])) if m_small.any() else 0.0
-    peak = (dog >= cv2.dilate(dog, np.ones((k, k), np.uint8))) & m_small & (dog > max(floor, 0.0))
-    vs, us = np.nonzero(peak)
-    if len(vs) == 0:
+    if not m_small.any():
         return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
-    order = np.argsort(-dog[vs, us])[:max_n]
+    # local maxima over a k × k neighbourhood (scikit-image) that stand out of the texture:
+    # three times the median response over the offered area
+    floor = max(3.0 * float(np.median(dog[m_small])), 1e-12)
+    # over the whole scan, then kept inside the mask: a slope at the mask's edge toward a blob
+    # outside it is no maximum
+    vu = peak_local_max(dog, min_distance=k // 2, threshold_abs=floor, exclude_border=False)
+    vu = vu[m_small[vu[:, 0], vu[:, 1]]]
+    if len(vu) == 0:
+        return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
+    vs, us = vu[:, 0], vu[:, 1]
+    order = np.argsort(-dog[vs, us], kind="stable")[:max_n]
     uv = np.stack([us[order], vs[order]], 1) * 2
     uv = uv[mask[uv[:, 1], uv[:, 0]]]
     hb = half_px // 2 * 2 + 1

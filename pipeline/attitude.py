@@ -322,6 +322,10 @@ class AttitudeResult:
     weighted_rms_km: float
     converged: bool
     combinations: Combinations = field(repr=False, default=None)
+    # ∂(angles, dt)/∂(readings a, b interleaved) and ∂(angles, dt)/∂(true time errors): rows the
+    # 3·n_seq angles then the n_photos time corrections (zero rows for what is not solved)
+    sensitivity_readings: np.ndarray = field(repr=False, default=None)
+    sensitivity_times: np.ndarray = field(repr=False, default=None)
 
     def sigma_rad(self):
         return np.sqrt(np.clip(np.diag(self.covariance), 0, None)).reshape(-1, 3)
@@ -476,4 +480,14 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     full = np.zeros((3 * n_seq, 3 * n_seq))
     full[np.ix_(free, free)] = cov[:free.size, :free.size]
     rms = float(np.sqrt(acc["wee"] / acc["w"]))
-    return AttitudeResult(angles, solved, full, dt, history, int(2 * len(comb)), rms, converged, comb)
+    # the sensitivities, for the radii's propagation with every correlation kept
+    sens_r, sens_t = np.zeros((3 * n_seq + n_ph, 2 * n_obs)), np.zeros((3 * n_seq + n_ph, n_ph))
+    sens_r[free] = Go[:free.size]
+    if time_correction:
+        sens_r[3 * n_seq:] = Z @ Go[free.size:]
+    if sigma_time_s > 0:
+        sens_t[free] = Gt[:free.size]
+        if time_correction:
+            sens_t[3 * n_seq:] = Z @ Gt[free.size:]
+    return AttitudeResult(angles, solved, full, dt, history, int(2 * len(comb)), rms, converged, comb,
+                          sens_r, sens_t)

@@ -447,9 +447,14 @@ def closure(geom, features, min_photos=3):
     reading's ``test`` and ``residual_mm``; returns [(feature, photo ids, statistics, residuals
     (mm), redundancy numbers)].
     """
+    return _closure(geom, features, min_photos)[1]
+
+
+def _closure(geom, features, min_photos):
+    """:func:`closure`, also returning the corrected geometry."""
     feats = [f for f in features if len(f.accepted()) >= min_photos]
     if not feats:
-        return []
+        return geom, []
     pids, fidx, ab, cov = [], [], [], []
     for i, f in enumerate(feats):
         for p, r in f.accepted().items():
@@ -459,14 +464,21 @@ def closure(geom, features, min_photos=3):
             cov.append(r.cov_mm)
     X0 = np.array([f.X_km for f in feats], float)
     dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0)
-    geom = geom.corrected(dt, rot)
-    out = []
     for f, Xf in zip(feats, X):
+        f.X_km = Xf
+    geom = geom.corrected(dt, rot)
+    return geom, _test(geom, feats)
+
+
+def _test(geom, feats):
+    """Intersect each feature with the (corrected) geometry and test its readings (see :func:`closure`)."""
+    out = []
+    for f in feats:
         acc = f.accepted()
         ps = list(acc)
         try:
             Xf, v, T, red = intersect(geom, ps, np.array([acc[p].ab_mm for p in ps]),
-                                      np.array([acc[p].cov_mm for p in ps]), Xf, with_redundancy=True)
+                                      np.array([acc[p].cov_mm for p in ps]), f.X_km, with_redundancy=True)
         except np.linalg.LinAlgError:
             continue
         f.X_km = Xf
@@ -477,7 +489,7 @@ def closure(geom, features, min_photos=3):
     return out
 
 
-def screen(geom, features, robust, pass_no, min_photos=3):
+def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02):
     """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
 
     Each feature's accepted readings are intersected and tested (:func:`closure`); the reading
@@ -485,18 +497,25 @@ def screen(geom, features, robust, pass_no, min_photos=3):
     median statistic / its expectation when ``robust``, for a start attitude that may be wrong),
     and the feature is intersected again. The reference reading defines the feature and is never
     rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
+    The photographs' corrections are solved again once the readings rejected since their last
+    solution exceed ``resolve_fraction`` of all; until then only the features that lost a reading
+    are intersected again (a few blunders barely move a photograph's correction, which rests on
+    all of its readings).
     """
+    geom_c, res = _closure(geom, features, min_photos)
+    n_all = sum(len(ps) for _, ps, *_ in res)
+    since = 0
     # one reading per feature per round, until none is rejected: a feature carried to the wrong
     # crater on many photographs (a look-alike pair) loses them one by one — a fixed number of
     # rounds would leave the rest accepted (IP-9.2: features on up to 14 photographs)
+    latest = {id(item[0]): item for item in res}
     for _ in range(max((len(f.readings) for f in features), default=0)):
-        res = closure(geom, features, min_photos)
-        stats = [t for _, _, ts, _, _ in res for t in ts]
+        stats = [t for _, _, ts, _, _ in latest.values() for t in ts]
         if not stats:
             return
         scale = max(1.0, float(np.median(stats)) / 1.386) if robust else 1.0
-        changed = False
-        for f, pids, *_ in res:
+        changed = []
+        for f, pids, *_ in latest.values():
             cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"
                     and p != f.ref_photo and np.isfinite(f.readings[p].test)]
             if not cand:
@@ -508,9 +527,19 @@ def screen(geom, features, robust, pass_no, min_photos=3):
                 r.reason = (f"forward intersection: residual statistic {t:.1f} > {CHI2_2_999 * scale:.1f} "
                             f"(χ²₂ 0.1 %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
                             f"{len(pids)} photographs")
-                changed = True
+                changed.append(f)
         if not changed:
             return
+        since += len(changed)
+        if since > resolve_fraction * n_all:
+            geom_c, res = _closure(geom, features, min_photos)
+            latest = {id(item[0]): item for item in res}
+            since = 0
+        else:
+            for f in changed:
+                latest.pop(id(f), None)
+            res = _test(geom_c, [f for f in changed if len(f.accepted()) >= min_photos])
+            latest.update({id(item[0]): item for item in res})
 
 
 def matching_noise(me, features, min_photos=3, bins=6, rounds=2):

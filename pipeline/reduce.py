@@ -165,7 +165,7 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
                      geom.sequence, geom.focal_mm, geom.time_s)
         P = time_constraint_basis(geom)[1] if tc else None
         radii = feature_coordinates(obs, g, res.angles_rad, site.datum_position_km, M, res.covariance,
-                                    sigma_t, P)
+                                    sigma_t, P, sensitivity=(res.sensitivity_readings, res.sensitivity_times))
         resid = reprojection_residuals(obs, g, res.angles_rad, intersect(obs, g, res.angles_rad))
         _check_solution(res, site_dir, options)
         far = _outside_the_moon(radii, obs, st, site_dir, options.max_off_surface_fraction)
@@ -303,6 +303,7 @@ def summarise(red, time_correction, max_distortion_mm):
         "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
         "sigma_site_mean_m": r.sigma_site_mean_m,
         "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
+        "median_sigma_independent_m": float(np.median(r.sigma_independent_m)),
         "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0)),
         "time_correction": bool(time_correction),
         "time_shift_added_s": red.time_shift_s,

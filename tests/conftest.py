@@ -1,4 +1,5 @@
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,25 @@ class SiteCache:
     def truth(self, site, seed=1, exact=True, pointing_m=4.0):
         return json.loads((self.site_dir(site, seed, exact, pointing_m) / "truth.json").read_text())
 
+    def scans(self, site, photos, dest, scale=0.25, exact=True):
+        """A new site directory ``dest`` with scans of ``photos`` only, at ``scale``.
+
+        Each photograph is rendered once per session (the renderer is deterministic per
+        photograph: its seed does not depend on which others are rendered) and copied from
+        there, so the tests that damage scans work on their own copies."""
+        from pipeline.render import RenderOptions, render_site
+        src = self.root / f"{site}-scans-{scale:g}-{'exact' if exact else 'trunc'}"
+        if not src.exists():
+            shutil.copytree(self.site_dir(site, exact=exact), src)
+        todo = [p for p in photos if not (src / "scans" / p / "scan_truth.json").exists()]
+        if todo:
+            render_site(src, RenderOptions(scale=scale, progress=False), photos=todo)
+        dest = Path(dest)
+        shutil.copytree(src, dest, ignore=lambda d, names: [n for n in names if n == "scans"] if Path(d) == src else [])
+        for p in photos:
+            shutil.copytree(src / "scans" / p, dest / "scans" / p)
+        return dest
+
 
 @pytest.fixture(scope="session")
 def sites(tmp_path_factory):
@@ -46,7 +66,6 @@ def truth_radii(red, truth):
 @pytest.fixture
 def site(sites, tmp_path):
     """A copy of simulated site IP-1 (exact times) to damage."""
-    import shutil
     d = tmp_path / "site"
     shutil.copytree(sites.site_dir("IP-1", exact=True), d)
     return d

@@ -66,9 +66,7 @@ def test_halfplane_coverage_is_symmetric_about_the_edge():
 
 @pytest.fixture(scope="module")
 def rendered(sites, tmp_path_factory, film):
-    d = tmp_path_factory.mktemp("scan") / "IP-5"
-    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
-    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A10"])
+    d = sites.scans("IP-5", ["A10"], tmp_path_factory.mktemp("scan") / "IP-5", SCALE)
     return d / "scans" / "A10"
 
 
@@ -246,9 +244,7 @@ def test_measurements_from_scans(sites, tmp_path):
     truth as the pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
     import csv
     from pipeline.fromscans import readings_from_truth
-    d = tmp_path / "IP-5"
-    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
-    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A09", "A10", "A11"])
+    d = sites.scans("IP-5", ["A09", "A10", "A11"], tmp_path / "IP-5", SCALE)
     out, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False)
     assert sum("no scans" in p["problem"] for p in problems) == 17
     rows = list(csv.DictReader((out / "measurements.csv").open()))
@@ -287,6 +283,7 @@ def high_resolution(rendered):
     return hr, reduce_photo(d, hr, SCALE, progress=False), json.loads((d / "scan_truth.json").read_text())
 
 
+@pytest.mark.slow       # 87 framelets rendered and reduced (30 s): make test-slow
 def test_high_resolution_format(high_resolution):
     """87 framelets in 3 subframes, 286 sawteeth; measured at this ¼ scale on A10: 86 of 87 framelets
     (one has a format edge inside a long shadow: reported), numbers 169/172 with none wrong, sawteeth

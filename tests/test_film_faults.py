@@ -25,7 +25,7 @@ from framelets.film import FilmFormat
 from framelets.output import write_photo_reduction
 from framelets.photo import MAX_CORNER_SIGMA_UM, UnusableFramelet, reduce_photo
 from framelets.render import RenderOptions
-from pipeline.render import render_photo, render_site
+from pipeline.render import render_photo
 from pipeline.camera import load_camera
 from pipeline.errors import InputError
 from pipeline.frames import moon_stabilized_matrix
@@ -51,9 +51,7 @@ class _OneFramelet(FilmFormat):
 @pytest.fixture(scope="module")
 def site(sites, tmp_path_factory, film):
     """IP-5 with A10 rendered, and framelet 10 of A12 (another edge-data place, other ground)."""
-    d = tmp_path_factory.mktemp("faults") / "IP-5"
-    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
-    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=["A10"])
+    d = sites.scans("IP-5", ["A10"], tmp_path_factory.mktemp("faults") / "IP-5", SCALE)
     s = read_site(d)
     truth = json.loads((d / "truth.json").read_text())
     one = _OneFramelet(**{f.name: getattr(film, f.name) for f in dataclasses.fields(film)})

@@ -31,9 +31,7 @@ PHOTOS = ["A09", "A10", "A11", "A12"]
 def measured(sites, tmp_path_factory):
     from pipeline.measure import MeasureOptions, measure_site
     root = tmp_path_factory.mktemp("measure")
-    d = root / "IP-5"
-    shutil.copytree(sites.site_dir("IP-5", exact=True), d)
-    render_site(d, RenderOptions(scale=SCALE, progress=False), photos=PHOTOS)
+    d = sites.scans("IP-5", PHOTOS, root / "IP-5", SCALE)
     for f in (d / "scans" / "A10").glob("framelet_*.png"):          # another camera's size
         img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
         (d / "scans" / "A13").mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,8 @@ def test_exact_times(sites, site):
     n = err_m.size
     chi2 = np.mean((err_m / red.radii.sigma_mean_m) ** 2)
     assert abs(chi2 - 1.0) <= 3 * np.sqrt(2.0 / n), chi2
+    full = red.radii.chi2(err_m) / n                           # with the correlations between features
+    assert abs(full - 1.0) <= 3 * np.sqrt(2.0 / n), full
     assert np.mean(red.radii.sigma_mean_m < 45.0) > 0.5        # "most", as Jones found
     assert len(red.screened) == 0                              # clean data: nothing rejected
 
@@ -57,6 +59,12 @@ def test_truncated_times_with_time_correction(sites, site):
     rt = truth_radii(red, truth)
     mean_err = (red.radii.radius_km.mean() - rt.mean()) * 1e3
     assert abs(mean_err) <= 3 * red.radii.sigma_site_mean_m, (mean_err, red.radii.sigma_site_mean_m)
+    # per feature: most of sigma_mean_m is common to the site (the times the correction cannot
+    # see, the attitude), realised once — Σ(err/σ)²/n ranges 0.12–1.33 over the sites; against
+    # the full covariance the errors follow the model (measured 0.80–1.16)
+    err_m = (red.radii.radius_km - rt) * 1e3
+    full = red.radii.chi2(err_m) / err_m.size
+    assert abs(full - 1.0) <= 3 * np.sqrt(2.0 / err_m.size), full
     # the exposure times themselves come closer to the truth
     t_true = np.array([truth["photos"][p]["time_true_s"] for p in red.photo_ids])
     before = red.geometry.time_s - t_true
@@ -66,6 +74,7 @@ def test_truncated_times_with_time_correction(sites, site):
     assert np.std(resid) < 0.35 * np.std(before)
 
 
+@pytest.mark.slow       # 12 more reductions (each site without the correction): make test-slow
 def test_time_correction_improves_every_site(sites):
     tot_tc, tot_no = 0.0, 0.0
     for site in SITES:
@@ -97,3 +106,15 @@ def test_roll_not_solved_on_single_sequences(sites):
     from pipeline.reduce import attitude_document
     doc = attitude_document(red)
     assert doc["sequences"]["A"]["roll_rad"] is None and doc["sequences"]["A"]["sigma_roll_rad"] is None
+
+
+def test_radius_covariance_in_low_rank_form_is_the_dense_one(sites):
+    """FeatureRadii keeps its covariance as D + U Q Uᵀ: its marginal σ, site σ and χ² (Woodbury)
+    against the dense matrix built from the same parts."""
+    r = sites.reduction("IP-5", exact=False).radii
+    S = np.diag(r.sigma_independent_m ** 2) + r.common_m @ r.common_q @ r.common_m.T
+    np.testing.assert_allclose(np.sqrt(np.diag(S)), r.sigma_mean_m, rtol=1e-9)
+    np.testing.assert_allclose(np.sqrt(S.mean()), r.sigma_site_mean_m, rtol=1e-9)
+    assert np.all(np.linalg.eigvalsh(S) > 0)
+    e = np.random.default_rng(3).normal(0, 20, r.sigma_mean_m.size)
+    assert r.chi2(e) == pytest.approx(float(e @ np.linalg.solve(S, e)), rel=1e-8)
