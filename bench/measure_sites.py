@@ -47,19 +47,38 @@ def hide_truth(site_dir, vault):
     return moved
 
 
-def one_site(site, work, scale, exact, seed):
+def _rendered(site_dir):
+    """True when every photograph of the site has its scans (and their truth) under scans/."""
+    if not (site_dir / "site.toml").exists():
+        return False
+    s = read_site(site_dir)
+    return all((site_dir / "scans" / p / "scan_truth.json").exists() for ps in s.sequences.values() for p in ps)
+
+
+def one_site(site, work, scale, exact, seed, keep_scans=False):
     d = work / f"{site}-{'exact' if exact else 'trunc'}"
+    t0 = time.perf_counter()
+    if keep_scans and _rendered(d / "site"):
+        # rendered before (e.g. a 25 µm site, an hour and more): measured again from the same scans
+        shutil.rmtree(d / "measured", ignore_errors=True)
+    else:
+        _simulate_and_render(site, work, d, scale, exact, seed)
+    return _measure(site, d, exact, time.perf_counter() - t0)
+
+
+def _simulate_and_render(site, work, d, scale, exact, seed):
     shutil.rmtree(d, ignore_errors=True)
     d.mkdir(parents=True)
     _run("simulate", site, "--out", d / "site", "--seed", seed, *(["--exact-times"] if exact else []))
-    t0 = time.perf_counter()
     other = work / f"{site}-trunc" / "site" / "scans"
     if exact and other.is_dir():
         # the scans do not depend on how the times were recorded (same truth, same film): reuse them
         shutil.copytree(other, d / "site" / "scans")
     else:
         _run("render", d / "site", "--scale", scale, "--seed", seed)
-    t_render = time.perf_counter() - t0
+
+
+def _measure(site, d, exact, t_render):
     moved = hide_truth(d / "site", d / "vault")
     try:
         t0 = time.perf_counter()
@@ -104,13 +123,15 @@ def main():
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--work", default="out/bench/measure-sites")
     ap.add_argument("--json")
+    ap.add_argument("--keep-scans", action="store_true",
+                    help="measure again a site already rendered under --work (its scans kept) instead of rendering it anew")
     a = ap.parse_args()
     work = Path(a.work).resolve()
     doc = {"scale": a.scale, "sites": [], "ellipse": {}}
     for exact in {"truncated": [False], "exact": [True], "both": [False, True]}[a.times]:
         xyz, txyz = [], []
         for site in tqdm(a.sites, desc=f"sites ({'exact' if exact else 'truncated'} times)", unit="site"):
-            d, x, t = one_site(site, work, a.scale, exact, a.seed)
+            d, x, t = one_site(site, work, a.scale, exact, a.seed, a.keep_scans)
             doc["sites"].append(d)
             xyz.append(x)
             txyz.append(t)

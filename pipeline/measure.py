@@ -42,6 +42,12 @@ reduction does), the start attitude, and a ground point on a sphere of the radiu
 intersected so far; each photograph's recent offsets from its predictions (median) re-centre the
 narrow searches, and a failed narrow search is tried once wide.
 
+Pixels: the scans are matched at a pyramid level (``MeasureOptions.level``): the coarsest whose
+blur stays ≥ 2.5 of its pixels — level 0 at ¼ scale (1.5 px), level 1 at 25 µm (6 px of the
+file, 3 at the level), where the blurred scan holds nothing its half-resolution copy does not
+and matching costs a quarter. Every position written (``matching.csv``, the readings) is in the
+file's pixels; level pixel x is file pixel 2^L·x (``cv2.pyrDown``'s sampling).
+
 Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), copies of
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
@@ -100,8 +106,9 @@ REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its def
 # A match's error the features' closure cannot see: a bias common to a feature's matches along the
 # parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
 # scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
-# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (MeasureOptions.px scales it with the
-# resolution, so it is the same on the ground).
+# 0.16 px of 13.9 µm; 0.2 px here, in pixels of the level matched on. At 25 µm (level 1, 6.9 µm)
+# on A01–A04 of IP-5 that gives χ²/n 0.68 of the readings against their truth; 0.2 px of the
+# file (2.8 µm) would give 0.24: the bias shrinks with the pixel.
 MATCH_FLOOR_PX = 0.2
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
@@ -130,6 +137,9 @@ class MeasureOptions:
     noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
+    floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX)
+    level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
+                                     # 1 at 25 µm: the blurred scan loses nothing at half its pixels)
 
     def px(self, scale, base, least=3.0):
         return max(least, base * scale / 0.25)
@@ -168,23 +178,32 @@ class Feature:
 
 
 class _Scans:
-    """Framelet images of the site, loaded on demand (float32, [0, 1]), the most recent kept."""
+    """Framelet images of the site at pyramid level ``level``, loaded on demand (float32, [0, 1]),
+    the most recent kept. Pixel x of level L is file pixel 2^L·x (``cv2.pyrDown``'s sampling);
+    ``blur_px`` is the total Gaussian σ wanted, in level pixels."""
 
-    def __init__(self, site_dir, reductions, blur_px=0.0, budget_bytes=4 << 30):
-        self.site_dir, self.red, self.blur_px = Path(site_dir), reductions, blur_px
+    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30):
+        self.site_dir, self.red, self.blur_px, self.level = Path(site_dir), reductions, blur_px, level
         # as many as fit in the budget: the carrying visits every photograph for each new one, so
         # a cache smaller than the site decodes each file many times (IP-7 at ¼ scale: all 390)
         rows, cols = next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1)
-        self.keep = max(30, int(budget_bytes // (4 * rows * cols)))
+        self.keep = max(30, int(budget_bytes * 4 ** level // (4 * rows * cols)))
         self.cache = OrderedDict()
+
+    def shape(self, file_shape):
+        """Shape of a level image of a file of ``file_shape`` (pyrDown rounds up)."""
+        r, c = file_shape
+        for _ in range(self.level):
+            r, c = (r + 1) // 2, (c + 1) // 2
+        return r, c
 
     def _read(self, pid, sol):
         import cv2
         return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
 
     def cached_uint8(self, pid, sol):
-        """Framelet ``sol`` of ``pid`` as uint8: from the cache if there, else read from its file."""
-        img = self.cache.get((pid, sol.index))
+        """Framelet ``sol`` of ``pid`` as uint8: from the cache if there (at level 0), else read from its file."""
+        img = self.cache.get((pid, sol.index)) if self.level == 0 else None
         return (img * 255).astype(np.uint8) if img is not None else self._read(pid, sol)
 
     def image(self, pid, index):
@@ -194,12 +213,32 @@ class _Scans:
             self.cache.move_to_end(key)
             return self.cache[key]
         img = self._read(pid, self.red[pid].framelet(index)).astype(np.float32) / 255.0
-        if self.blur_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), self.blur_px)
+        for _ in range(self.level):
+            img = cv2.pyrDown(img)
+        # pyrDown's kernel (1 4 6 4 1)/16 has σ = 1 px of the level it reads: Σ_l 4^-l in level-L px²
+        pyr2 = sum(4.0 ** -l for l in range(1, self.level + 1))
+        blur = np.sqrt(max(self.blur_px ** 2 - pyr2, 0.0))
+        if blur > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur)
         self.cache[key] = img
         if len(self.cache) > self.keep:
             self.cache.popitem(last=False)
         return img
+
+
+class _AtLevel:
+    """A framelet's pixel → photo map at pyramid level L: level pixel x is file pixel 2^L·x."""
+
+    def __init__(self, sol, lv, shape):
+        self.sol, self.lv, self.shape, self.index = sol, lv, shape, sol.index
+
+    def pixel_to_photo_affine(self):
+        P = self.sol.pixel_to_photo_affine().copy()
+        P[:, :2] *= self.lv
+        return P
+
+    def file_to_photo(self, uv):
+        return self.sol.file_to_photo(np.asarray(uv, float) * self.lv)
 
 
 def _start_attitude(site, given):
@@ -250,17 +289,28 @@ class _Measurer:
         from framelets import lsm
         self.lsm = lsm
         self.site, self.states, self.film, self.reds, self.scale, self.opt = site, states, film, reds, scale, opt
-        self.blur = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
-        self.smooth = opt.detect_smooth_px if opt.detect_smooth_px is not None else opt.px(scale, 4.0, 1.0)
-        self.scans = _Scans(site_dir, reds, self.blur)
-        self.h = int(round(opt.half_window_px or opt.px(scale, 12)))
-        self.px_mm = film.scan_pixel_mm / film.magnification / scale
+        # pixel sizes are those of the level matched on: scale / 2^level behaves as the scan's scale
+        blur_file = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
+        self.level = opt.level if opt.level is not None else max(0, int(np.floor(np.log2(max(blur_file, 1e-9) / 2.5))))
+        self.lv = 2 ** self.level
+        self.s = scale / self.lv
+        self.blur = blur_file / self.lv
+        self.smooth = (opt.detect_smooth_px / self.lv if opt.detect_smooth_px is not None
+                       else opt.px(self.s, 4.0, 1.0))
+        self.scans = _Scans(site_dir, reds, self.blur, self.level)
+        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, 12)))
+        self.px_mm = film.scan_pixel_mm / film.magnification / self.s          # of a level pixel
         self.time = dict(zip(states.photo_id, states.time_s))
         self.frs = film.framelets()
         self.noise = (1.0, 0.0)          # (k, σ²_floor mm²) of the matching, estimated in the second pass
         self.shifts = {}                 # photo id → offsets of its matches from their predictions (mm)
 
     # -- pixels ↔ photo mm
+    def at_level(self, pid, index):
+        """Framelet ``index`` of ``pid`` as seen at the matching level (:class:`_AtLevel`)."""
+        sol = self.reds[pid].framelet(index)
+        return _AtLevel(sol, self.lv, self.scans.shape(sol.shape))
+
     def search_boxes(self, pid, ab, search_px):
         """Search areas for a window about predicted photo point ``ab``: on each usable framelet
         near it, the square of ``search_px`` clamped along the sweep's normal to where the window
@@ -272,7 +322,7 @@ class _Measurer:
         for i in (k - 1, k, k + 1):
             if i not in red.usable:
                 continue
-            sol = red.framelet(i)
+            sol = self.at_level(pid, i)
             P = sol.pixel_to_photo_affine()
             uv = np.linalg.solve(P[:, :2], ab - P[:, 2])
             b0 = self.frs[i].b_start_mm
@@ -291,8 +341,9 @@ class _Measurer:
         return out
 
     def reading(self, pid, fr, uv, cov_px, reference=False):
-        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv``: the matching
-        part k·Σ_LSM + σ²_floor·I (:func:`matching_noise`), or Σ as given for a reference."""
+        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv`` (``cov_px``
+        in file px²): the matching part k·Σ_LSM + σ²_floor·I (:func:`matching_noise`), or Σ as
+        given for a reference."""
         red = self.reds[pid]
         sol = red.framelet(fr)
         L = sol.pixel_to_photo_affine()[:, :2]
@@ -309,13 +360,13 @@ class _Measurer:
         uv_all, ab_all, sc_all, fr_all = [], [], [], []
         for i in sorted(red.usable):
             img = self.scans.image(pid, i)
-            sol = red.framelet(i)
-            region = framelet_region(sol, self.film, img.shape, self.h, self.scale)
+            sol = self.at_level(pid, i)
+            region = framelet_region(sol, self.film, img.shape, self.h, self.s)
             mask = selection_mask(img, region, self.h)
             uv, eig, con = candidates(img, mask, self.h, max_n=60, blob_px=np.sqrt(max(self.smooth ** 2 - self.blur ** 2, 1.0)))
             if len(uv) == 0:
                 continue
-            uv_all.append(uv)
+            uv_all.append(uv * self.lv)                       # file pixels (an integer level pixel)
             ab_all.append(sol.file_to_photo(uv.astype(float)))
             sc_all.append(eig)
             fr_all.append(np.full(len(uv), i))
@@ -350,10 +401,12 @@ class _Measurer:
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
             searches.append((self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius))
-        k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv, searches, self.h,
-                                  min_ncc=self.opt.min_ncc)
+        # on the level's pixels (the affine between two scans is the same at every level)
+        k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
+                                  self.h, min_ncc=self.opt.min_ncc)
         fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
-        uv_k = boxes[k][1] if k >= 0 else boxes[0][1]
+        uv_k = (boxes[k][1] if k >= 0 else boxes[0][1]) * self.lv
+        m.uv_px, m.cov_px = m.uv_px * self.lv, m.cov_px * self.lv ** 2          # file pixels
         sol_k = self.reds[pid].framelet(fr_k)
         if not m.ok:
             return Reading(fr_k, uv_k, ab_k, np.eye(2), np.nan, "rejected", f"matching: {m.reason}",
@@ -364,10 +417,10 @@ class _Measurer:
         if min(b_m - b0, b0 + self.film.scan_length_mm - b_m) < (self.h + 1) * self.px_mm:
             return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
                            "matched window crosses a framelet seam", ncc=m.ncc, pass_no=pass_no)
-        if m.sigma_px > MAX_MATCH_SIGMA_PX:
+        if m.sigma_px > MAX_MATCH_SIGMA_PX * self.lv:
             return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
-                           f"matching: σ {m.sigma_px:.2f} px above {MAX_MATCH_SIGMA_PX:g} px (too little texture "
-                           "in the window)", ncc=m.ncc, pass_no=pass_no)
+                           f"matching: σ {m.sigma_px / self.lv:.2f} px above {MAX_MATCH_SIGMA_PX:g} px (too little "
+                           "texture in the window)", ncc=m.ncc, pass_no=pass_no)
         ab, C, s_match = self.reading(pid, fr_k, m.uv_px, m.cov_px)
         self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
@@ -427,7 +480,7 @@ class _Measurer:
         nil by definition (a floor of :data:`REFERENCE_SIGMA_PX`) and each match carries the
         relative error of both windows; plus the film reduction's part."""
         ref = f.readings[f.ref_photo]
-        s_px = REFERENCE_SIGMA_PX
+        s_px = REFERENCE_SIGMA_PX * self.lv                   # in file pixels
         ab, C, sm = self.reading(f.ref_photo, f.ref_framelet, f.ref_uv.astype(float), np.eye(2) * s_px ** 2,
                                  reference=True)
         ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
@@ -555,7 +608,8 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
     change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
     """
     from scipy.optimize import nnls
-    floor2_min = (me.opt.px(me.scale, MATCH_FLOOR_PX, 0.0) * me.px_mm) ** 2
+    floor_px = me.opt.floor_px if me.opt.floor_px is not None else MATCH_FLOOR_PX
+    floor2_min = (floor_px * me.px_mm) ** 2
     for _ in range(rounds):
         x, y, film = [], [], []
         for f, pids, _, v, red in closure(me.geom, features, min_photos):
@@ -626,8 +680,10 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     me = _Measurer(site_dir, site, states, film, reds, scale, opt)
     att0 = _start_attitude(site, opt.start_attitude)
     me.geom = SiteGeometry.of(site, states, att0)
-    s_first, s_later = opt.search_first_px or opt.px(scale, 40), opt.search_px or opt.px(scale, 10)
-    s_second = opt.search_second_px or opt.px(scale, 5)
+    # search radii in the matching level's pixels
+    s_first = opt.search_first_px / me.lv if opt.search_first_px else opt.px(me.s, 40)
+    s_later = opt.search_px / me.lv if opt.search_px else opt.px(me.s, 10)
+    s_second = opt.search_second_px / me.lv if opt.search_second_px else opt.px(me.s, 5)
     seqs = _photos_by_sequence(site, reds)
     features = []
     from tqdm import tqdm
@@ -763,7 +819,7 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
     status = [r.status for f in features for r in f.readings.values()]
     summary.update({"scale": me.scale, "n_photos_measured": len(me.reds), "n_features_selected": len(features),
                     "n_features": n_feat, "n_readings": len(rows),
-                    "n_rejected": status.count("rejected"), "half_window_px": me.h, "problems": len(problems)})
+                    "n_rejected": status.count("rejected"), "half_window_px": me.h, "level": me.level, "problems": len(problems)})
     write_json(out_dir / "measure.json", summary)
     film_stats = {pid: {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
                         "sigma0": red.sigma0, "usable_framelets": sorted(i + 1 for i in red.usable),
@@ -774,7 +830,7 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
     if opt.chips:
         write_chips(out_dir / "chips.png", me, features, opt.chips)
     write_composites(out_dir / "composites", me, features)
-    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm)
+    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm / me.lv)   # file pixels
 
 
 # ----------------------------------------------------------------------------------------- command

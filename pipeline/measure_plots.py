@@ -26,16 +26,17 @@ def write_chips(path, me, features, n):
             r = f.readings[p]
             if r.framelet < 0 or not np.all(np.isfinite(r.uv_px)):
                 continue
-            img = me.scans.image(p, r.framelet)
-            u, v = np.round(r.uv_px).astype(int)
+            img = me.scans.image(p, r.framelet)                 # at the matching level
+            uv = np.asarray(r.uv_px, float) / me.lv
+            u, v = np.round(uv).astype(int)
             crop = np.zeros((2 * h + 1, 2 * h + 1), np.float32)
             v0, u0 = max(0, v - h), max(0, u - h)
             c = img[v0:v + h + 1, u0:u + h + 1]
             crop[v0 - (v - h):v0 - (v - h) + c.shape[0], u0 - (u - h):u0 - (u - h) + c.shape[1]] = c
             chip = cv2.resize((crop * 255).astype(np.uint8), (side, side), interpolation=cv2.INTER_NEAREST)
             chip = cv2.cvtColor(chip, cv2.COLOR_GRAY2BGR)
-            cx = int((h + r.uv_px[0] - u + 0.5) * zoom)
-            cy = int((h + r.uv_px[1] - v + 0.5) * zoom)
+            cx = int((h + uv[0] - u + 0.5) * zoom)
+            cy = int((h + uv[1] - v + 0.5) * zoom)
             colour = (0, 255, 0) if r.status != "rejected" else (0, 0, 255)
             cv2.drawMarker(chip, (cx, cy), colour, cv2.MARKER_CROSS, 8, 1)
             if r.status == "rejected":
