@@ -10,6 +10,9 @@ least-squares matching (Gruen 1985): the reference window ``g1(p1 + x)`` is mode
 ``r0``, gain ``r1``) — solved by Gauss–Newton on the search scan's bicubic interpolating spline
 (``scipy.interpolate.RectBivariateSpline``, whose derivatives are analytic). The matched point is
 ``t``; its covariance is ``σ0² N⁻¹`` restricted to ``t``, with ``σ0²`` the residual variance.
+Optionally the window's pixels are weighted by a Gaussian about its centre (``weight_sigma_px``;
+the covariance is then the sandwich ``N⁻¹ JᵀW²J N⁻¹ σ0²``), which holds the match nearer to the
+centre where the relief in the window is not a plane.
 
 Nothing here knows the geometry: positions come in and go out as pixel arrays.
 
@@ -154,7 +157,8 @@ def lsm_model(params, offsets, spline):
     return r0 + r1 * g, J, y
 
 
-def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=1e-3, max_move_px=3.0):
+def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=1e-3, max_move_px=3.0,
+        weight_sigma_px=None):
     """Least-squares matching of the window of ``ref_image`` at integer pixel ``ref_px`` onto ``image``.
 
     Parameters
@@ -165,6 +169,10 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     affine : (2, 2) start of A (reference offsets → search offsets)
     half_px : half side of the window
     max_move_px : how far the solution may move from the start before it is refused
+    weight_sigma_px : None for a uniform window, else the σ of Gaussian weights about its centre:
+        relief inside the window that no plane (the affine model) follows moves the match of the
+        centre along the parallax; weights that fall off from the centre hold the match nearer
+        to the point itself. The covariance is then the sandwich N⁻¹ JᵀW²J N⁻¹ σ̂².
 
     Returns
     -------
@@ -192,6 +200,8 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         return Match(False, "window leaves the search scan")
     spline = _Spline(image, u0, v0, u1, v1)
     # start the radiometry from the windows' means and spreads
+    w = (np.ones(len(x)) if weight_sigma_px is None
+         else np.exp(-0.5 * (x ** 2).sum(1) / float(weight_sigma_px) ** 2))
     g2_0 = spline(np.asarray(start_px, float) + x @ A.T)[0]
     r1 = g1.std() / max(g2_0.std(), 1e-9)
     p = np.concatenate([np.asarray(start_px, float), A.ravel(), [g1.mean() - r1 * g2_0.mean(), r1]])
@@ -201,9 +211,10 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
             return Match(False, "window leaves the search scan", iterations=it)
         m, J, _ = lsm_model(p, x, spline)
         v = g1 - m
-        N = J.T @ J
+        JW = J * w[:, None]
+        N = JW.T @ J
         try:
-            dp = np.linalg.solve(N, J.T @ v)
+            dp = np.linalg.solve(N, JW.T @ v)
         except np.linalg.LinAlgError:
             return Match(False, "normal equations singular (no texture)", iterations=it)
         p = p + dp
@@ -219,12 +230,16 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     m, J, _ = lsm_model(p, x, spline)
     v = g1 - m
     n = len(v)
-    s0sq = float(v @ v) / (n - len(PARAMS))
-    N = J.T @ J
+    # the residual variance with the weights' effective number of observations
+    s0sq = float(w @ v ** 2) / w.sum() * n / (n - len(PARAMS))
+    JW = J * w[:, None]
+    N = JW.T @ J
     try:
         Q = np.linalg.inv(N)
     except np.linalg.LinAlgError:
         return Match(False, "normal equations singular (no texture)", iterations=it)
+    if weight_sigma_px is not None:
+        Q = Q @ (JW.T @ JW) @ Q
     ncc_final = float(np.corrcoef(g1, m)[0, 1]) if g1.std() > 0 else float("nan")
     k = correlation_factor(v.reshape(2 * half_px + 1, 2 * half_px + 1))
     return Match(True, "", p[:2].copy(), k * s0sq * Q[:2, :2], affine=p[2:6].reshape(2, 2).copy(),
@@ -255,7 +270,7 @@ def correlation_factor(resid, max_lag=3):
 
 
 def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, min_ncc=0.6,
-          max_ambiguity=0.9):
+          max_ambiguity=0.9, weight_sigma_px=None):
     """Find a reference window on ``image`` near ``predicted_px``: NCC search, then LSM.
 
     Refused (``ok`` False, with ``reason``): the search leaves the scan, the correlation peak is
@@ -263,10 +278,10 @@ def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, mi
     or the least-squares matching fails (see :func:`lsm`). ``search_px`` is a radius or (u, v) radii.
     """
     return match_any(ref_image, ref_px, [(image, predicted_px, affine, search_px)], half_px, min_ncc,
-                     max_ambiguity)[1]
+                     max_ambiguity, weight_sigma_px)[1]
 
 
-def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0.9):
+def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0.9, weight_sigma_px=None):
     """:func:`match` over several search areas (e.g. two framelets either side of a seam, each
     clamped to where the window lies whole): the best correlation peak wins, the second peak is
     the best of all the others. ``searches``: (image, predicted_px, affine, search_px) tuples.
@@ -291,15 +306,16 @@ def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0
     k, (uv, peak, _) = best
     image, _, affine, _ = searches[k]
     second = max(seconds) if seconds else -1.0
-    return k, _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity)
+    return k, _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity,
+                      weight_sigma_px)
 
 
-def _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity):
+def _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity, weight_sigma_px=None):
     if peak < min_ncc:
         return Match(False, f"correlation {peak:.2f} below {min_ncc:g}", ncc=peak, ncc_second=second)
     if second > max_ambiguity * peak:
         return Match(False, f"ambiguous: a second correlation peak {second:.2f} against {peak:.2f}",
                      ncc=peak, ncc_second=second)
-    m = lsm(ref_image, ref_px, image, uv, affine, half_px)
+    m = lsm(ref_image, ref_px, image, uv, affine, half_px, weight_sigma_px=weight_sigma_px)
     m.ncc, m.ncc_second = peak, second
     return m

@@ -137,6 +137,7 @@ class MeasureOptions:
     noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
+    weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
     floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX)
     level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
                                      # 1 at 25 µm: the blurred scan loses nothing at half its pixels)
@@ -403,7 +404,8 @@ class _Measurer:
             searches.append((self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius))
         # on the level's pixels (the affine between two scans is the same at every level)
         k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
-                                  self.h, min_ncc=self.opt.min_ncc)
+                                  self.h, min_ncc=self.opt.min_ncc,
+                                  weight_sigma_px=None if not self.opt.weight_sigma else self.opt.weight_sigma * self.h)
         fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
         uv_k = (boxes[k][1] if k >= 0 else boxes[0][1]) * self.lv
         m.uv_px, m.cov_px = m.uv_px * self.lv, m.cov_px * self.lv ** 2          # file pixels

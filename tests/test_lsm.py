@@ -66,8 +66,10 @@ def test_noise_free_recovers_shift_affine_and_radiometry(images):
     assert m.ncc > 0.8 and m.ncc_final > 0.999
 
 
-def test_sigma_from_covariance_agrees_with_scatter(images):
-    """150 noisy realisations: the bias is below the scatter's error, the scatter matches σ."""
+@pytest.mark.parametrize("weight_sigma_px", [None, 5.0])
+def test_sigma_from_covariance_agrees_with_scatter(images, weight_sigma_px):
+    """150 noisy realisations: the bias is below the scatter's error, the scatter matches σ — with
+    a uniform window, and with Gaussian weights (the sandwich covariance)."""
     img1, img2 = images
     rng = np.random.default_rng(7)
     noise = 0.05 * img1.std()
@@ -75,7 +77,7 @@ def test_sigma_from_covariance_agrees_with_scatter(images):
     for _ in range(150):
         g1 = img1 + rng.normal(0, noise, img1.shape)
         g2 = img2 + rng.normal(0, noise * 0.8, img2.shape)
-        m = match(g1, (40, 40), g2, T_TRUE + rng.uniform(-2, 2, 2), np.eye(2), 10, 5)
+        m = match(g1, (40, 40), g2, T_TRUE + rng.uniform(-2, 2, 2), np.eye(2), 10, 5, weight_sigma_px=weight_sigma_px)
         assert m.ok, m.reason
         err.append(m.uv_px - T_TRUE)
         sd.append(np.sqrt(np.diag(m.cov_px)))
