@@ -140,25 +140,36 @@ class _Spline:
         return self.s.ev(v, u), self.s.ev(v, u, dy=1), self.s.ev(v, u, dx=1)
 
 
-def lsm_model(params, offsets, spline):
+def lsm_model(params, offsets, spline, relief=None):
     """Model window and Jacobian of least-squares matching (Gruen 1985, eq. 4–8).
 
-    ``params`` = (t_u, t_v, a_uu, a_uv, a_vu, a_vv, r0, r1); the model at reference offsets x is
-    r0 + r1·g2(t + A x). Returns (model (n,), J (n, 8), positions (n, 2)).
+    ``params`` = (t_u, t_v, a_uu, a_uv, a_vu, a_vv, r0, r1[, q]); the model at reference offsets x
+    is r0 + r1·g2(t + A x [+ q φ(x) e]). With ``relief`` = (e (2,), s_px): a bump of relief at the
+    window's centre, φ(x) = exp(−|x|²/2s²), that moves the search scan's pixels along the
+    parallax direction e by q at the centre — the window's ground is a plane plus that bump.
+    Returns (model (n,), J (n, 8 or 9), positions (n, 2)).
     """
     t = params[:2]
     A = params[2:6].reshape(2, 2)
     r0, r1 = params[6], params[7]
     y = t + offsets @ A.T
+    if relief is not None:
+        e, phi = relief[0], _bump(offsets, relief[1])
+        y = y + params[8] * phi[:, None] * e
     g, gu, gv = spline(y)
     xu, xv = offsets[:, 0], offsets[:, 1]
-    J = np.stack([r1 * gu, r1 * gv, r1 * gu * xu, r1 * gu * xv, r1 * gv * xu, r1 * gv * xv,
-                  np.ones_like(g), g], 1)
-    return r0 + r1 * g, J, y
+    cols = [r1 * gu, r1 * gv, r1 * gu * xu, r1 * gu * xv, r1 * gv * xu, r1 * gv * xv, np.ones_like(g), g]
+    if relief is not None:
+        cols.append(r1 * (gu * e[0] + gv * e[1]) * phi)
+    return r0 + r1 * g, np.stack(cols, 1), y
+
+
+def _bump(offsets, s_px):
+    return np.exp(-0.5 * (offsets ** 2).sum(1) / float(s_px) ** 2)
 
 
 def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=1e-3, max_move_px=3.0,
-        weight_sigma_px=None):
+        weight_sigma_px=None, relief=None):
     """Least-squares matching of the window of ``ref_image`` at integer pixel ``ref_px`` onto ``image``.
 
     Parameters
@@ -173,6 +184,11 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         relief inside the window that no plane (the affine model) follows moves the match of the
         centre along the parallax; weights that fall off from the centre hold the match nearer
         to the point itself. The covariance is then the sandwich N⁻¹ JᵀW²J N⁻¹ σ̂².
+    relief : None, or (e, s_px): the parallax direction e (unit, search pixels: where a higher
+        ground point moves on the search scan) and the size s of a bump of relief at the
+        centre (:func:`lsm_model`). The matched point is then t + q e: the centre's own
+        conjugate, where the plane alone gives that of the window's mean plane (a small crater
+        is matched at its rim's height otherwise).
 
     Returns
     -------
@@ -205,11 +221,14 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     g2_0 = spline(np.asarray(start_px, float) + x @ A.T)[0]
     r1 = g1.std() / max(g2_0.std(), 1e-9)
     p = np.concatenate([np.asarray(start_px, float), A.ravel(), [g1.mean() - r1 * g2_0.mean(), r1]])
+    if relief is not None:
+        relief = (np.asarray(relief[0], float) / np.linalg.norm(relief[0]), float(relief[1]))
+        p = np.append(p, 0.0)
+    n_par = p.size
     for it in range(1, max_iter + 1):
-        y = p[:2] + x @ p[2:6].reshape(2, 2).T
+        m, J, y = lsm_model(p, x, spline, relief)
         if not spline.inside(y):
             return Match(False, "window leaves the search scan", iterations=it)
-        m, J, _ = lsm_model(p, x, spline)
         v = g1 - m
         JW = J * w[:, None]
         N = JW.T @ J
@@ -218,20 +237,21 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         except np.linalg.LinAlgError:
             return Match(False, "normal equations singular (no texture)", iterations=it)
         p = p + dp
-        if np.linalg.norm(p[:2] - start_px) > max_move_px:
+        # the point: t, plus the relief bump's move at the centre
+        pt, dpt = p[:2] + (p[8] * relief[0] if relief else 0.0), dp[:2] + (dp[8] * relief[0] if relief else 0.0)
+        if np.linalg.norm(pt - start_px) > max_move_px:
             return Match(False, f"moved more than {max_move_px:g} px from the correlation peak", iterations=it)
-        if np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < 1e-4:
+        if np.hypot(*dpt) < tol_px and np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < 1e-4:
             break
     else:
         return Match(False, f"did not converge in {max_iter} iterations", iterations=max_iter)
-    y = p[:2] + x @ p[2:6].reshape(2, 2).T
+    m, J, y = lsm_model(p, x, spline, relief)
     if not spline.inside(y):
         return Match(False, "window leaves the search scan", iterations=it)
-    m, J, _ = lsm_model(p, x, spline)
     v = g1 - m
     n = len(v)
     # the residual variance with the weights' effective number of observations
-    s0sq = float(w @ v ** 2) / w.sum() * n / (n - len(PARAMS))
+    s0sq = float(w @ v ** 2) / w.sum() * n / (n - n_par)
     JW = J * w[:, None]
     N = JW.T @ J
     try:
@@ -242,9 +262,14 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         Q = Q @ (JW.T @ JW) @ Q
     ncc_final = float(np.corrcoef(g1, m)[0, 1]) if g1.std() > 0 else float("nan")
     k = correlation_factor(v.reshape(2 * half_px + 1, 2 * half_px + 1))
-    return Match(True, "", p[:2].copy(), k * s0sq * Q[:2, :2], affine=p[2:6].reshape(2, 2).copy(),
+    # the point t (+ q e) and its covariance
+    Jp = np.zeros((2, n_par))
+    Jp[:, :2] = np.eye(2)
+    if relief is not None:
+        Jp[:, 8] = relief[0]
+    return Match(True, "", pt.copy(), k * s0sq * Jp @ Q @ Jp.T, affine=p[2:6].reshape(2, 2).copy(),
                  gain=float(p[7]), offset=float(p[6]), sigma0=float(np.sqrt(s0sq)), iterations=it,
-                 ncc_final=ncc_final, shift_px=float(np.linalg.norm(p[:2] - start_px)))
+                 ncc_final=ncc_final, shift_px=float(np.linalg.norm(pt - start_px)))
 
 
 def correlation_factor(resid, max_lag=3):
@@ -270,24 +295,25 @@ def correlation_factor(resid, max_lag=3):
 
 
 def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, min_ncc=0.6,
-          max_ambiguity=0.9, weight_sigma_px=None):
+          max_ambiguity=0.9, weight_sigma_px=None, relief=None):
     """Find a reference window on ``image`` near ``predicted_px``: NCC search, then LSM.
 
     Refused (``ok`` False, with ``reason``): the search leaves the scan, the correlation peak is
     below ``min_ncc``, a second peak reaches ``max_ambiguity`` of the first (a repeated pattern),
     or the least-squares matching fails (see :func:`lsm`). ``search_px`` is a radius or (u, v) radii.
     """
-    return match_any(ref_image, ref_px, [(image, predicted_px, affine, search_px)], half_px, min_ncc,
+    return match_any(ref_image, ref_px, [(image, predicted_px, affine, search_px, relief)], half_px, min_ncc,
                      max_ambiguity, weight_sigma_px)[1]
 
 
 def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0.9, weight_sigma_px=None):
     """:func:`match` over several search areas (e.g. two framelets either side of a seam, each
     clamped to where the window lies whole): the best correlation peak wins, the second peak is
-    the best of all the others. ``searches``: (image, predicted_px, affine, search_px) tuples.
-    Returns (index of the search area used or −1, Match)."""
+    the best of all the others. ``searches``: (image, predicted_px, affine, search_px[, relief])
+    tuples (``relief`` as in :func:`lsm`, in that area's pixels). Returns (index of the search
+    area used or −1, Match)."""
     best, seconds = None, []
-    for k, (image, predicted_px, affine, search_px) in enumerate(searches):
+    for k, (image, predicted_px, affine, search_px, *_) in enumerate(searches):
         tpl = predicted_template(ref_image, ref_px, affine, half_px)
         if not np.all(np.isfinite(tpl)):
             return -1, Match(False, "window leaves the reference scan")
@@ -304,18 +330,19 @@ def match_any(ref_image, ref_px, searches, half_px, min_ncc=0.6, max_ambiguity=0
     if best is None:
         return -1, Match(False, "search area leaves the scan")
     k, (uv, peak, _) = best
-    image, _, affine, _ = searches[k]
+    image, _, affine, _, *rest = searches[k]
     second = max(seconds) if seconds else -1.0
     return k, _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity,
-                      weight_sigma_px)
+                      weight_sigma_px, rest[0] if rest else None)
 
 
-def _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity, weight_sigma_px=None):
+def _refine(ref_image, ref_px, image, uv, peak, second, affine, half_px, min_ncc, max_ambiguity, weight_sigma_px=None,
+            relief=None):
     if peak < min_ncc:
         return Match(False, f"correlation {peak:.2f} below {min_ncc:g}", ncc=peak, ncc_second=second)
     if second > max_ambiguity * peak:
         return Match(False, f"ambiguous: a second correlation peak {second:.2f} against {peak:.2f}",
                      ncc=peak, ncc_second=second)
-    m = lsm(ref_image, ref_px, image, uv, affine, half_px, weight_sigma_px=weight_sigma_px)
+    m = lsm(ref_image, ref_px, image, uv, affine, half_px, weight_sigma_px=weight_sigma_px, relief=relief)
     m.ncc, m.ncc_second = peak, second
     return m

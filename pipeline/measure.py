@@ -137,6 +137,8 @@ class MeasureOptions:
     noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
+    relief: float = 0.0              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
+                                     # centre of the LSM window, matched along the parallax (framelets.lsm)
     weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
     floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX)
     level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
@@ -398,10 +400,21 @@ class _Measurer:
         ab_j = ref.file_to_photo(f.ref_uv.astype(float))
         Jjk = g.photo_to_photo_jacobian(f.ref_photo, pid, ab_j[0], ab_j[1], float(np.linalg.norm(X)))
         Lj = ref.pixel_to_photo_affine()[:, :2]
+        if self.opt.relief:
+            # the parallax of height: how a higher ground point moves on this photograph, less how
+            # its move on the reference maps here (photo mm per 10 m): along the base
+            up = X / np.linalg.norm(X)
+            Xu = (X + 0.01 * up)[None]
+            a1, b1, _ = g.project(pid, Xu)
+            aj, bj, _ = g.project(f.ref_photo, np.vstack([X[None], Xu]))
+            e_ab = np.array([a1[0] - a[0], b1[0] - b[0]]) - Jjk @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
         searches = []
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
-            searches.append((self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius))
+            search = (self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius)
+            if self.opt.relief:
+                search += ((np.linalg.solve(Lk, e_ab), self.smooth * self.opt.relief),)
+            searches.append(search)
         # on the level's pixels (the affine between two scans is the same at every level)
         k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
                                   self.h, min_ncc=self.opt.min_ncc,

@@ -120,3 +120,63 @@ def test_refusals(images):
     stripes = np.sin(2 * np.pi * u / 9.0)[None, :] * np.ones((SIZE, 1)) + 0.01 * np.sin(u)[:, None]
     m = match(stripes, (40, 40), stripes, (41, 40), np.eye(2), 10, 8)
     assert not m.ok
+
+
+E_RELIEF = np.array([0.3, 0.95]) / np.hypot(0.3, 0.95)
+S_RELIEF, Q_RELIEF = 3.0, 0.9
+
+
+def _bump_pair(seed):
+    """The search image of a window whose centre is a bump of relief: reference point p1 + x lies
+    at t + A x + q·exp(−|x|²/2s²)·e (a small crater moves, between two views, against its plain)."""
+    f = Texture(seed)
+    V, U = np.mgrid[0:SIZE, 0:SIZE]
+    y = np.stack([U.ravel(), V.ravel()], 1).astype(float)
+    Ainv = np.linalg.inv(A_TRUE)
+    x = (y - T_TRUE) @ Ainv.T
+    for _ in range(60):                      # the warp's inverse by fixed point (the bump is small)
+        phi = np.exp(-0.5 * (x ** 2).sum(1) / S_RELIEF ** 2)
+        x = (y - T_TRUE - Q_RELIEF * phi[:, None] * E_RELIEF) @ Ainv.T
+    P = np.stack([U.ravel(), V.ravel()], 1).astype(float)
+    return f(P).reshape(SIZE, SIZE), f(np.array([40.0, 40.0]) + x).reshape(SIZE, SIZE)
+
+
+def test_relief_jacobian_against_finite_differences(images):
+    img1, img2 = images
+    spline = _Spline(img2, 10, 10, 70, 70)
+    x = window_offsets(6)
+    relief = (E_RELIEF, S_RELIEF)
+    p = np.array([40.3, 39.6, 1.01, 0.02, -0.01, 0.98, 0.1, 0.9, 0.4])
+    _, J, _ = lsm_model(p, x, spline, relief)
+    for k in range(len(p)):
+        h = 1e-6 * max(1.0, abs(p[k]))
+        dp = np.zeros_like(p)
+        dp[k] = h
+        num = (lsm_model(p + dp, x, spline, relief)[0] - lsm_model(p - dp, x, spline, relief)[0]) / (2 * h)
+        np.testing.assert_allclose(J[:, k], num, rtol=1e-5, atol=1e-7 * np.abs(num).max())
+
+
+def test_relief_bump_matched_at_the_centre():
+    """A plane (the affine model) matches the bump's window at its mean plane: the centre's
+    conjugate t + q e is missed by a good part of q along e; with the bump in the model it is
+    found, and the scatter over noisy realisations agrees with the stated σ."""
+    img1, img2 = _bump_pair(11)
+    true = T_TRUE + Q_RELIEF * E_RELIEF
+    plain = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5)
+    bump = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5, relief=(E_RELIEF, S_RELIEF))
+    assert plain.ok and bump.ok, (plain.reason, bump.reason)
+    assert abs((plain.uv_px - true) @ E_RELIEF) > 0.25 * Q_RELIEF       # the plane's bias along e
+    np.testing.assert_allclose(bump.uv_px, true, atol=0.02)
+    rng = np.random.default_rng(4)
+    noise = 0.05 * img1.std()
+    err, sd = [], []
+    for _ in range(100):
+        m = match(img1 + rng.normal(0, noise, img1.shape), (40, 40), img2 + rng.normal(0, noise, img2.shape),
+                  T_TRUE + rng.uniform(-1, 1, 2), np.eye(2), 10, 5, relief=(E_RELIEF, S_RELIEF))
+        assert m.ok, m.reason
+        err.append(m.uv_px - true)
+        sd.append(np.sqrt(np.diag(m.cov_px)))
+    err, sd = np.array(err), np.array(sd)
+    assert np.all(np.abs(err.mean(0)) < 4 * err.std(0) / 10 + 0.01)
+    ratio = err.std(0) / sd.mean(0)
+    assert np.all((ratio > 0.8) & (ratio < 1.4)), ratio     # as the plain model's (≈ 10–15 % optimistic)
