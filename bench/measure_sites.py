@@ -30,6 +30,7 @@ from pipeline.figure import fit_surface  # noqa: E402
 from pipeline.io import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
 
 BIN = Path(sys.executable).parent
+MEASURE_ARGS = []       # more arguments of lunarshape measure (--measure-args)
 
 
 def _run(*args):
@@ -82,7 +83,7 @@ def _measure(site, d, exact, t_render):
     moved = hide_truth(d / "site", d / "vault")
     try:
         t0 = time.perf_counter()
-        _run("measure", d / "site", "--out", d / "measured")
+        _run("measure", d / "site", "--out", d / "measured", *MEASURE_ARGS)
         t_measure = time.perf_counter() - t0
     finally:
         for f, dest in moved:
@@ -125,7 +126,9 @@ def main():
     ap.add_argument("--json")
     ap.add_argument("--keep-scans", action="store_true",
                     help="measure again a site already rendered under --work (its scans kept) instead of rendering it anew")
+    ap.add_argument("--measure-args", default="", help='more arguments of lunarshape measure, e.g. "--relief 1.5"')
     a = ap.parse_args()
+    MEASURE_ARGS.extend(a.measure_args.split())
     work = Path(a.work).resolve()
     doc = {"scale": a.scale, "sites": [], "ellipse": {}}
     for exact in {"truncated": [False], "exact": [True], "both": [False, True]}[a.times]:

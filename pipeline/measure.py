@@ -78,6 +78,12 @@ Not yet right: area matching measures a window's mean plane, not its centre. The
 blobs are small craters whose centre lies below their window's mean (4.6 m on average on
 IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1 µm per
 photograph of separation on IP-5) and the features come out high (exact times: +4.7 to +7.4 m).
+``MeasureOptions.relief`` (``--relief``) adds a bump of relief at the window's centre to the
+matching's model (:func:`framelets.lsm.lsm`), moving along the parallax of height: with 1.5
+blob scales the along-track bias is gone (IP-5 at ¼ scale, exact times: −0.44 → +0.01 m mean,
+mean radius +6.0 → +2.6 m; at 25 µm on A01–A04 +2.3 → +0.3 m at three photographs'
+separation) for more noise along the base (pointing 1.90 → 2.12 m RMS at ¼ scale, 1.18 →
+1.22 m at 25 µm). Off by default until the rest of the bias is understood.
 
 References
 ----------
@@ -106,9 +112,10 @@ REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its def
 # A match's error the features' closure cannot see: a bias common to a feature's matches along the
 # parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
 # scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
-# 0.16 px of 13.9 µm; 0.2 px here, in pixels of the level matched on. At 25 µm (level 1, 6.9 µm)
-# on A01–A04 of IP-5 that gives χ²/n 0.68 of the readings against their truth; 0.2 px of the
-# file (2.8 µm) would give 0.24: the bias shrinks with the pixel.
+# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (MeasureOptions.px scales it with the
+# resolution, so it is the same on the film: 2.8 µm). At 25 µm, 0.2 px of the level matched on
+# (1.4 µm) gave χ²/n 0.68 on A01–A04 of IP-5 but 1.41 on the whole site (features on up to seven
+# photographs: the bias grows with the base), and a swing 5σ off: the floor stays on the film.
 MATCH_FLOOR_PX = 0.2
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
@@ -140,7 +147,7 @@ class MeasureOptions:
     relief: float = 0.0              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
                                      # centre of the LSM window, matched along the parallax (framelets.lsm)
     weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
-    floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX)
+    floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX at 0.25)
     level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
                                      # 1 at 25 µm: the blurred scan loses nothing at half its pixels)
 
@@ -623,7 +630,7 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
     change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
     """
     from scipy.optimize import nnls
-    floor_px = me.opt.floor_px if me.opt.floor_px is not None else MATCH_FLOOR_PX
+    floor_px = me.opt.floor_px if me.opt.floor_px is not None else me.opt.px(me.s, MATCH_FLOOR_PX, 0.0)
     floor2_min = (floor_px * me.px_mm) ** 2
     for _ in range(rounds):
         x, y, film = [], [], []
@@ -858,7 +865,7 @@ def _cmd_measure(a):
         if cam.name != site.camera.name:
             raise InputError(a.camera, f"camera {cam.name!r}, but the site {a.site_dir} was taken with "
                              f"{site.camera.name!r} (site.toml): its scans would be misread")
-    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass)
+    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass, relief=a.relief)
     with OutputSet(a.out, "measure", inputs=[a.site_dir]) as stage:
         _, problems, s = measure_site(a.site_dir, stage, a.scale, opt)
     print(f"{site.name}: {s['n_features']} features, {s['n_readings']} readings on {s['n_photos_measured']} "
@@ -886,6 +893,10 @@ def register(sub):
                                     "refused when it is not the site's")
     s.add_argument("--per-photo", type=int, default=MeasureOptions.per_photo,
                    help="new features selected per photograph (Jones: about 15)")
+    s.add_argument("--relief", type=float, default=0.0, metavar="SCALES",
+                   help="model a bump of relief at each window's centre, of this many blob scales (1.5 takes "
+                        "most of the area matching's height bias out: IP-5 at ¼ scale, exact times, +6.0 m → "
+                        "+2.6 m, for 12 %% more pointing noise); 0 (default): the affine plane alone")
     s.add_argument("--no-second-pass", action="store_true",
                    help="skip the second pass after a first attitude solution")
     s.set_defaults(func=_cmd_measure)
