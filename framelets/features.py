@@ -96,8 +96,8 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
 
     Point-like: extrema of the difference of Gaussians at ``blob_px`` (σ) and 1.6 × that (blobs
     such as small fresh craters, bright or dark), found on the half-resolution scan
-    (``cv2.pyrDown``) as local maxima (``skimage.feature.peak_local_max``) at least the window's
-    half side apart; finer detail
+    (``cv2.pyrDown``) as local maxima over a neighbourhood of about the window's half side
+    (``skimage.feature.peak_local_max``); finer detail
     than the ground's own is not a feature. Returns (uv_px (n, 2) integer pixels, cornerness (n,),
     contrast (n,)): cornerness the smaller eigenvalue of the structure tensor summed over the
     matching window (``cv2.cornerMinEigenVal`` with the window as block, so it scales as the
@@ -122,7 +122,9 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     floor = max(3.0 * float(np.median(dog[m_small])), 1e-12)
     # over the whole scan, then kept inside the mask: a slope at the mask's edge toward a blob
     # outside it is no maximum
-    vu = peak_local_max(dog, min_distance=k // 2, threshold_abs=floor, exclude_border=False)
+    # (a k × k footprint, no spacing pass: the greedy choice spaces the features itself)
+    vu = peak_local_max(dog, min_distance=1, footprint=np.ones((k, k), bool), threshold_abs=floor,
+                        exclude_border=False)
     vu = vu[m_small[vu[:, 0], vu[:, 1]]]
     if len(vu) == 0:
         return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
