@@ -147,21 +147,29 @@ def write_geotiff(dm, path):
             os.unlink(tmp)
 
 
-def site_chart(red, out_dir, reference_km=1735.0):
-    """Contour chart (PNG, SVG) and depth matrix (GeoTIFF) of a reduced site."""
+def chart_figure(red, reference_km=1735.0):
+    """The contour chart of a reduced site as a matplotlib figure; returns (figure, depth matrix)."""
+    import textwrap
     r = red.radii
     dm = depth_matrix(r.lat_deg, r.lon_deg, r.radius_km, r.sigma_mean_m, reference_km)
     fig, ax = plt.subplots(figsize=(9, 9 * dm.lat_deg.size / max(dm.lon_deg.size, 1) + 1.5))
     from .accuracy import accuracy_statement
     statement = accuracy_statement(float(np.median(r.sigma_mean_m)), CONTOUR_INTERVAL_M)
-    _, filled = draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison,
-                           f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, "
-                           f"contour interval {CONTOUR_INTERVAL_M:.0f} m\n{statement}")
+    # wrapped: the map-accuracy statement is wider than a narrow site's chart
+    title = textwrap.fill(f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, contour "
+                          f"interval {CONTOUR_INTERVAL_M:.0f} m", 90) + "\n" + textwrap.fill(statement, 90)
+    _, filled = draw_chart(ax, dm, r.lat_deg, r.lon_deg, red.site.comparison, title)
     from mpl_toolkits.axes_grid1 import make_axes_locatable
     cax = make_axes_locatable(ax).append_axes("right", size="2%", pad=0.1)    # as tall as the chart
     fig.colorbar(filled, cax=cax, label=f"elevation above {reference_km:.3f} km (m)")
     _scale_bar(ax, reference_km)
     fig.tight_layout()
+    return fig, dm
+
+
+def site_chart(red, out_dir, reference_km=1735.0):
+    """Contour chart (PNG, SVG) and depth matrix (GeoTIFF) of a reduced site."""
+    fig, dm = chart_figure(red, reference_km)
     out = Path(out_dir)
     save_figure(fig, out / "contour.png", dpi=150)
     save_figure(fig, out / "contour.svg")

@@ -73,6 +73,8 @@ def _cmd_run(a):
                      out / "from-scans" / "film_reduction.json")
         opts = _reduce_opts(a)
         red = reduce_site(inp, opts)
+        # the input as it will be found: inside the published set, not its staging directory
+        red.summary["provenance"]["site_dir"] = str((out / Path(inp).relative_to(stage)).resolve())
         write_outputs(red, stage, opts)
     _print_result(red, out)
 

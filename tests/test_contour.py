@@ -1,3 +1,5 @@
+import matplotlib
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
@@ -97,3 +99,27 @@ def test_view3d_renders_the_surface_and_features(tmp_path):
     b, g, r = (img[..., i].astype(int) for i in range(3))
     assert ((r > 150) & (g < 60) & (b < 60)).sum() > 100              # the red features
     assert (np.abs(r - g) + np.abs(g - b) > 60).mean() > 0.05           # a coloured surface, not a blank page
+
+
+@pytest.mark.parametrize("site", ["IP-5", "IP-9.2"])
+def test_every_text_of_the_chart_lies_inside_the_figure(sites, site):
+    """Titles, labels and the legend are drawn whole: none runs past the figure's edge (the
+    map-accuracy statement once did, on the long narrow IP-5 chart)."""
+    from contour.chart import chart_figure
+    fig, _ = chart_figure(sites.reduction(site, exact=True))
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    W, H = fig.bbox.width, fig.bbox.height
+    hidden = set()                    # tick labels beyond the axes' limits are not drawn
+    for ax in fig.axes:
+        for axis in (ax.xaxis, ax.yaxis):
+            lo, hi = sorted(axis.get_view_interval())
+            hidden |= {id(x) for tk in axis.get_major_ticks() if not lo <= tk.get_loc() <= hi
+                       for x in (tk.label1, tk.label2)}
+    texts = [t for t in fig.findobj(matplotlib.text.Text)
+             if t.get_visible() and t.get_text().strip() and id(t) not in hidden]
+    assert len(texts) > 10
+    for t in texts:
+        b = t.get_window_extent(r)
+        assert b.x0 >= -1 and b.x1 <= W + 1 and b.y0 >= -1 and b.y1 <= H + 1, (t.get_text()[:60], b)
+    plt.close(fig)

@@ -32,7 +32,7 @@ def register(subparsers):
                     "distortion.png, exterior.csv, points.csv and residuals.csv.")
     s.add_argument("meas_dir", nargs="?", help="directory of the block's files (omit with --simulate)")
     s.add_argument("--simulate", metavar="CONFIG", help="run the precision simulator on this CONFIG.toml")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
     s.add_argument("--free", nargs="+", default=["xp", "yp", "c", "k1", "k2", "p1", "p2"],
                    help="inner-cone parameters carried (default: all but k3)")
     s.add_argument("--datum", choices=["minimal", "inner", "none"], default="minimal",
