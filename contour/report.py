@@ -170,6 +170,7 @@ def site_report(red, out_dir, dm=None):
     t2 = _table_ii(red, dm)
     outputs = ["attitude.json", "features.csv", "screening.csv", "summary.json", "contour.png", "contour.svg",
                "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", ".lunarshape.json"]
+    outputs += [f for f in ("view3d.png",) if (out / f).exists()]      # none where no OpenGL rendered it
     links = " · ".join(f'<a href="{f}">{f}</a>' for f in outputs)
     scr = _table([(x["feature_id"], x["photo_id"], x["line"], x["reason"]) for x in red.screened[:200]],
                  ["feature", "photograph", "line", "reason"]) if red.screened else "<p>nothing screened</p>"

@@ -8,6 +8,7 @@ import codecs
 import csv
 import io
 import json
+import logging
 import math
 import os
 import re
@@ -276,6 +277,7 @@ class OutputSet:
         finally:
             self.stage = None
             self._release()
+        logging.getLogger("lunarshape.io").info("published %s (%d files)", self.out, len(files) + 1)
         return self.out
 
     def abort(self):

@@ -368,5 +368,5 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
         except Exception as e:       # no OpenGL here: the reduction stands, the report says what is missing
             log.warning("no 3-D view of %s (off-screen rendering failed: %s: %s)", red.site.name, type(e).__name__, e)
         report.site_report(red, out, dm)
-    log.info("wrote %s", out)
+    log.debug("wrote %s", out)           # the staging directory: the command logs where it is published
     return out
