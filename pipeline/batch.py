@@ -23,12 +23,13 @@ log = logging.getLogger("lunarshape.batch")
 def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=None):
     """Simulate and reduce one sample site into ``out_dir`` (default ``out_root/site``); returns its
     summary and features."""
-    from .reduce import ReduceOptions, reduce_site, write_outputs
+    from .reduce import ReduceOptions, published_input, reduce_site, write_outputs
     from .simulate import SimOptions, simulate
     out = Path(out_dir) if out_dir is not None else Path(out_root) / site
     # no progress bars inside the tasks: the batch shows one bar over the sites
     inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
     red = reduce_site(inp, ReduceOptions(progress=False))
+    published_input(red, out, Path(out_root) / site)
     write_outputs(red, out, ReduceOptions(charts=charts))
     return _site_result(site, red, out)
 
@@ -76,14 +77,16 @@ def film_photo(site_dir, photo, scale, seed=1):
         return photo, None
 
 
-def measure_reduce_site(site, site_dir, out, charts, *photos):
-    """Measure a site on its scans with its photographs' film reductions, reduce it, write its outputs."""
+def measure_reduce_site(site, site_dir, out, final, charts, *photos):
+    """Measure a site on its scans with its photographs' film reductions, reduce it, write its
+    outputs into ``out`` (to be published as ``final``)."""
     from .measure import MeasureOptions, measure_site
-    from .reduce import ReduceOptions, reduce_site, write_outputs
+    from .reduce import ReduceOptions, published_input, reduce_site, write_outputs
     reductions = {p: red for p, red in photos if red is not None}
     meas, _, _ = measure_site(site_dir, Path(out) / "from-scans", None, MeasureOptions(progress=False),
                               reductions=reductions)
     red = reduce_site(meas, ReduceOptions(progress=False))
+    published_input(red, out, final)
     write_outputs(red, out, ReduceOptions(charts=charts))
     return _site_result(site, red, out)
 
@@ -200,7 +203,8 @@ def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts
         photo_bar.refresh()
         for f in pf:
             f.add_done_callback(lambda _f: photo_bar.update())
-        site_futures[client.submit(measure_reduce_site, s, site_dir, outs[s], charts, *pf,
+        site_futures[client.submit(measure_reduce_site, s, site_dir, outs[s], str(Path(out_root).resolve() / s),
+                                   charts, *pf,
                                    key=f"measure-{s}-{seed}", pure=False)] = s
     for fut in as_completed(site_futures):
         s = site_futures[fut]

@@ -57,7 +57,7 @@ def _print_result(red, out):
 
 def _cmd_run(a):
     from .io import OutputSet, sample_recipe
-    from .reduce import reduce_site, write_outputs
+    from .reduce import published_input, reduce_site, write_outputs
     from .simulate import SimOptions, simulate
     sample_recipe(a.site)
     out = Path(a.out or Path("out") / a.site)
@@ -73,8 +73,7 @@ def _cmd_run(a):
                      out / "from-scans" / "film_reduction.json")
         opts = _reduce_opts(a)
         red = reduce_site(inp, opts)
-        # the input as it will be found: inside the published set, not its staging directory
-        red.summary["provenance"]["site_dir"] = str((out / Path(inp).relative_to(stage)).resolve())
+        published_input(red, stage, out)      # the input as found in the published set
         write_outputs(red, stage, opts)
     _print_result(red, out)
 

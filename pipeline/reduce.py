@@ -337,6 +337,17 @@ def attitude_document(red):
             "screened": len(red.screened)}
 
 
+def published_input(red, stage_dir, final_dir):
+    """Make the provenance's ``site_dir``, an input under the staging directory ``stage_dir``, name
+    where it will be found once the set is published as ``final_dir``."""
+    site_dir = Path(red.summary["provenance"]["site_dir"])
+    try:
+        rel = site_dir.relative_to(Path(stage_dir).resolve())
+    except ValueError:
+        return                            # an input outside the set (lunarshape reduce): as it is
+    red.summary["provenance"]["site_dir"] = str(Path(final_dir).resolve() / rel)
+
+
 def write_outputs(red, out_dir, options=ReduceOptions()):
     """Write attitude.json, features.csv, screening.csv, summary.json, plots, chart and report."""
     out = Path(out_dir)

@@ -80,6 +80,9 @@ def test_run_command(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "IP-1:" in out and "mean radius" in out
     assert (tmp_path / "IP-1" / "input" / "truth.json").exists()
+    # the provenance names the input where it is, not where the set was staged
+    prov = json.loads((tmp_path / "IP-1" / "summary.json").read_text())["provenance"]
+    assert prov["site_dir"] == str((tmp_path / "IP-1" / "input").resolve())
 
 
 def test_figure_command_rejects_bad_csv(tmp_path, capsys):

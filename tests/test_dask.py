@@ -68,6 +68,8 @@ def test_batch_on_an_existing_cluster(cluster, tmp_path):
     assert abs(doc["mean_radius_km"] - 1736.5) < 1.5
     for s in ("IP-1", "IP-8.1", "IP-7"):
         assert (out / s / "attitude.json").exists()
+        prov = json.loads((out / s / "summary.json").read_text())["provenance"]
+        assert prov["site_dir"] == str((out / s / "input").resolve())      # not the staging directory
     contract = SHARED / "checks" / "contract.py"
     if contract.exists():
         c = subprocess.run([sys.executable, str(contract), str(out)], capture_output=True, text=True)
