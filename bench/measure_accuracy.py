@@ -104,6 +104,23 @@ def reading_stats(rows, focal_mm):
     return out
 
 
+def separation_stats(rows, focal_mm):
+    """Matched readings' errors (m at lunar scale) by the number of photographs between the reading
+    and its feature's reference (photo ids ending in their number): RMS across (a) and along (b)
+    the track, and the mean along it — the relief inside a window shows as an along-track error
+    that grows with the base."""
+    ref = {r[0]: r[1] for r in rows if r[8]}
+    out = {}
+    for r in rows:
+        if r[8]:
+            continue
+        k = abs(int(r[1][1:]) - int(ref[r[0]][1:]))
+        out.setdefault(k, []).append(np.array([r[2] - r[5], r[3] - r[6]]) * r[7] / focal_mm * 1e3)
+    return {k: {"n": len(v), "rms_a_m": float(np.sqrt(np.mean(np.array(v)[:, 0] ** 2))),
+                "rms_b_m": float(np.sqrt(np.mean(np.array(v)[:, 1] ** 2))), "mean_b_m": float(np.mean(np.array(v)[:, 1]))}
+            for k, v in sorted(out.items())}
+
+
 def reduction_stats(measured_dir, X, truth):
     from pipeline.reduce import ReduceOptions, reduce_site
     red = reduce_site(measured_dir, ReduceOptions(charts=False, progress=False))

@@ -25,7 +25,8 @@ from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure_accuracy import blunder_stats, lookalike_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
+from measure_accuracy import (blunder_stats, lookalike_stats, reading_stats, reduction_stats,  # noqa: E402
+                              separation_stats, true_readings)
 from pipeline.figure import fit_surface  # noqa: E402
 from pipeline.io import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
 
@@ -94,6 +95,7 @@ def _measure(site, d, exact, t_render):
     red, rstats = reduction_stats(d / "measured", X, truth)
     doc = {"site": site, "exact_times": exact, "n_features": len(X), "n_features_jones_table_I": jones,
            "n_readings": len(rows), "readings": reading_stats(rows, s.camera.focal_mm)["matched"],
+           "readings_by_separation": separation_stats(rows, s.camera.focal_mm),
            "reduction": rstats, "blunders": blunder_stats(d / "site", d / "measured", red, X, truth),
            "lookalikes": lookalike_stats(d / "site", d / "measured", red, X, truth),
            "render_s": t_render, "measure_s": t_measure,
