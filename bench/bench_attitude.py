@@ -38,7 +38,8 @@ def child(scale, repeats, with_baseline):
         t0 = time.perf_counter()
         res = solve_attitude(obs, geom, n_seq, solve_roll=True)
         t1 = time.perf_counter()
-        feature_coordinates(obs, geom, res.angles_rad, red.site.datum_position_km, red.M, res.covariance)
+        feature_coordinates(obs, geom, res.angles_rad, red.site.datum_position_km, red.M,
+                            (res.sensitivity_readings, res.sensitivity_times))
         t2 = time.perf_counter()
         times_fit.append(t1 - t0)
         times_radii.append(t2 - t1)

@@ -31,7 +31,6 @@ from pipeline.figure import fit_surface  # noqa: E402
 from pipeline.io import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
 
 BIN = Path(sys.executable).parent
-MEASURE_ARGS = []       # more arguments of lunarshape measure (--measure-args)
 
 
 def _run(*args):
@@ -57,7 +56,7 @@ def _rendered(site_dir):
     return all((site_dir / "scans" / p / "scan_truth.json").exists() for ps in s.sequences.values() for p in ps)
 
 
-def one_site(site, work, scale, exact, seed, keep_scans=False):
+def one_site(site, work, scale, exact, seed, keep_scans=False, measure_args=()):
     d = work / f"{site}-{'exact' if exact else 'trunc'}"
     t0 = time.perf_counter()
     if keep_scans and _rendered(d / "site"):
@@ -65,7 +64,7 @@ def one_site(site, work, scale, exact, seed, keep_scans=False):
         shutil.rmtree(d / "measured", ignore_errors=True)
     else:
         _simulate_and_render(site, work, d, scale, exact, seed)
-    return _measure(site, d, exact, time.perf_counter() - t0)
+    return _measure(site, d, exact, time.perf_counter() - t0, measure_args)
 
 
 def _simulate_and_render(site, work, d, scale, exact, seed):
@@ -80,11 +79,11 @@ def _simulate_and_render(site, work, d, scale, exact, seed):
         _run("render", d / "site", "--scale", scale, "--seed", seed)
 
 
-def _measure(site, d, exact, t_render):
+def _measure(site, d, exact, t_render, measure_args=()):
     moved = hide_truth(d / "site", d / "vault")
     try:
         t0 = time.perf_counter()
-        _run("measure", d / "site", "--out", d / "measured", *MEASURE_ARGS)
+        _run("measure", d / "site", "--out", d / "measured", *measure_args)
         t_measure = time.perf_counter() - t0
     finally:
         for f, dest in moved:
@@ -130,13 +129,12 @@ def main():
                     help="measure again a site already rendered under --work (its scans kept) instead of rendering it anew")
     ap.add_argument("--measure-args", default="", help='more arguments of lunarshape measure, e.g. "--relief 1.5"')
     a = ap.parse_args()
-    MEASURE_ARGS.extend(a.measure_args.split())
     work = Path(a.work).resolve()
     doc = {"scale": a.scale, "sites": [], "ellipse": {}}
     for exact in {"truncated": [False], "exact": [True], "both": [False, True]}[a.times]:
         xyz, txyz = [], []
         for site in tqdm(a.sites, desc=f"sites ({'exact' if exact else 'truncated'} times)", unit="site"):
-            d, x, t = one_site(site, work, a.scale, exact, a.seed, a.keep_scans)
+            d, x, t = one_site(site, work, a.scale, exact, a.seed, a.keep_scans, a.measure_args.split())
             doc["sites"].append(d)
             xyz.append(x)
             txyz.append(t)

@@ -72,8 +72,7 @@ def partner_photos(obs, geom):
     return partner
 
 
-def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_time_s=0.0,
-                        time_projector=None, sensitivity=None):
+def feature_coordinates(obs, geom, angles, r0_km, M, sensitivity, sigma_time_s=0.0):
     """Mean selenographic coordinates of every feature with σ of the mean radius.
 
     Parameters
@@ -81,18 +80,15 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
     obs, geom : attitude.Observations, attitude.Geometry (stations at the corrected times)
     angles : ndarray (n_seq, 3)
     r0_km, M : datum position and selenographic → moon-stabilized rotation
-    attitude_cov : ndarray (3·n_seq, 3·n_seq), optional
-    sigma_time_s : float
-        σ of the exposure times; with ``time_projector`` (the held part after a time correction)
-        only that part is propagated.
-    sensitivity : (ndarray, ndarray), optional
+    sensitivity : (ndarray, ndarray)
         The attitude solution's ∂(angles, dt)/∂readings and ∂(angles, dt)/∂(time errors)
         (:attr:`~pipeline.attitude.AttitudeResult.sensitivity_readings`, ``sensitivity_times``).
-        Given, the propagation is exact to first order: each radius error is
-        (∂r/∂readings + ∂r/∂(angles, dt) · ∂(angles, dt)/∂readings) ε + (∂r/∂t + ∂r/∂(angles,
-        dt) · ∂(angles, dt)/∂t) τ, so the share of a feature's own readings in the attitude and
-        in the time corrections, and the time errors the correction takes out, are kept;
-        ``attitude_cov`` and ``time_projector`` are then not used.
+        The propagation is exact to first order: each radius error is (∂r/∂readings +
+        ∂r/∂(angles, dt) · ∂(angles, dt)/∂readings) ε + (∂r/∂t + ∂r/∂(angles, dt) ·
+        ∂(angles, dt)/∂t) τ, so the share of a feature's own readings in the attitude and in
+        the time corrections, and the time errors the correction takes out, are kept.
+    sigma_time_s : float
+        σ of the exposure times (τ).
 
     Notes
     -----
@@ -157,29 +153,19 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
     np.add.at(gt, (fidx, pj), np.einsum("ni,ni->n", g_pos_j, vel[pj]))
     np.add.at(gt, (fidx, pn), np.einsum("ni,ni->n", g_pos_n, vel[pn]))
 
-    if sensitivity is not None:
-        sens_r, sens_t = sensitivity
-        B = np.hstack([gf, gt])                                           # ∂r̄/∂(angles, dt)
-        # cross term of a feature's own readings with the solution they are part of: A S Srᵀ
-        w = (s2[:, None] * g_ab).ravel()                                  # (a, b) interleaved
-        Mx = np.add.reduceat((sens_r * w).T, 2 * starts, axis=0)          # (n_feat, n_par)
-        C = (sens_r * np.repeat(s2, 2)) @ sens_r.T                        # the solution's, from readings
-        L_t = sigma_time_s * (B @ sens_t + gt)                            # the time errors, after correction
-        U = np.hstack([B, Mx, L_t])
-        k1, k3 = B.shape[1], L_t.shape[1]
-        Q = np.zeros((2 * k1 + k3, 2 * k1 + k3))
-        Q[:k1, :k1] = C
-        Q[:k1, k1:2 * k1] = Q[k1:2 * k1, :k1] = np.eye(k1)
-        Q[2 * k1:, 2 * k1:] = np.eye(k3)
-    else:
-        common = [np.zeros((nf, 0))]
-        if attitude_cov is not None and np.any(attitude_cov):
-            common.append(gf @ _factor(attitude_cov))
-        if sigma_time_s > 0:
-            St = np.eye(n_ph) if time_projector is None else time_projector
-            common.append(sigma_time_s * gt @ _factor(St))
-        U = np.hstack(common)
-        Q = np.eye(U.shape[1])
+    sens_r, sens_t = sensitivity
+    B = np.hstack([gf, gt])                                               # ∂r̄/∂(angles, dt)
+    # cross term of a feature's own readings with the solution they are part of: A S Srᵀ
+    w = (s2[:, None] * g_ab).ravel()                                      # (a, b) interleaved
+    Mx = np.add.reduceat((sens_r * w).T, 2 * starts, axis=0)              # (n_feat, n_par)
+    C = (sens_r * np.repeat(s2, 2)) @ sens_r.T                            # the solution's, from readings
+    L_t = sigma_time_s * (B @ sens_t + gt)                                # the time errors, after correction
+    U = np.hstack([B, Mx, L_t])
+    k1, k3 = B.shape[1], L_t.shape[1]
+    Q = np.zeros((2 * k1 + k3, 2 * k1 + k3))
+    Q[:k1, :k1] = C
+    Q[:k1, k1:2 * k1] = Q[k1:2 * k1, :k1] = np.eye(k1)
+    Q[2 * k1:, 2 * k1:] = np.eye(k3)
     var = d_var + np.einsum("fi,ij,fj->f", U, Q, U)
     # the site mean radius: average of the feature means, with the correlated parts kept together
     ub = U.mean(0)
@@ -187,9 +173,3 @@ def feature_coordinates(obs, geom, angles, r0_km, M, attitude_cov=None, sigma_ti
     return FeatureRadii(obs.feature[starts], counts, mean, lat, lon, rad, np.sqrt(var) * 1e3, sample, xyz,
                         np.sqrt(var_site) * 1e3, np.sqrt(d_var) * 1e3, U * 1e3, Q)
 
-
-def _factor(C, rel_tol=1e-12):
-    """F with F Fᵀ = C for a symmetric positive semi-definite C (its eigenvectors of non-zero weight)."""
-    w, V = np.linalg.eigh(C)
-    keep = w > rel_tol * max(w.max(), 0.0)
-    return V[:, keep] * np.sqrt(w[keep])

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .attitude import Geometry, Observations, solve_attitude, time_constraint_basis, ANGLES
+from .attitude import Geometry, Observations, solve_attitude, ANGLES
 from .errors import InputError, SolutionError
 from .filmcov import read_film_covariance
 from .frames import moon_stabilized_matrix
@@ -163,9 +163,8 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
                              progress=f"{site.name} attitude, pass {pass_no + 1}" if options.progress else False)
         g = Geometry(geom.position_km + geom.velocity_km_s * res.dt_s[:, None], geom.velocity_km_s,
                      geom.sequence, geom.focal_mm, geom.time_s)
-        P = time_constraint_basis(geom)[1] if tc else None
-        radii = feature_coordinates(obs, g, res.angles_rad, site.datum_position_km, M, res.covariance,
-                                    sigma_t, P, sensitivity=(res.sensitivity_readings, res.sensitivity_times))
+        radii = feature_coordinates(obs, g, res.angles_rad, site.datum_position_km, M,
+                                    (res.sensitivity_readings, res.sensitivity_times), sigma_t)
         resid = reprojection_residuals(obs, g, res.angles_rad, intersect(obs, g, res.angles_rad))
         _check_solution(res, site_dir, options)
         far = _outside_the_moon(radii, obs, st, site_dir, options.max_off_surface_fraction)

@@ -42,17 +42,21 @@ def images():
     return pair(3, A_TRUE, T_TRUE, gain=0.8, offset=0.3)
 
 
-def test_jacobian_against_finite_differences(images):
+@pytest.mark.parametrize("relief", [None, "bump"])
+def test_jacobian_against_finite_differences(images, relief):
+    """Analytic partials of the model, the plain affine one and with the relief bump's q."""
     img1, img2 = images
     spline = _Spline(img2, 10, 10, 70, 70)
     x = window_offsets(6)
     p = np.array([40.3, 39.6, 1.01, 0.02, -0.01, 0.98, 0.1, 0.9])
-    _, J, _ = lsm_model(p, x, spline)
+    if relief:
+        relief, p = (E_RELIEF, S_RELIEF), np.append(p, 0.4)
+    _, J, _ = lsm_model(p, x, spline, relief)
     for k in range(len(p)):
         h = 1e-6 * max(1.0, abs(p[k]))
         dp = np.zeros_like(p)
         dp[k] = h
-        num = (lsm_model(p + dp, x, spline)[0] - lsm_model(p - dp, x, spline)[0]) / (2 * h)
+        num = (lsm_model(p + dp, x, spline, relief)[0] - lsm_model(p - dp, x, spline, relief)[0]) / (2 * h)
         np.testing.assert_allclose(J[:, k], num, rtol=1e-5, atol=1e-7 * np.abs(num).max())
 
 
@@ -141,21 +145,6 @@ def _bump_pair(seed):
     return f(P).reshape(SIZE, SIZE), f(np.array([40.0, 40.0]) + x).reshape(SIZE, SIZE)
 
 
-def test_relief_jacobian_against_finite_differences(images):
-    img1, img2 = images
-    spline = _Spline(img2, 10, 10, 70, 70)
-    x = window_offsets(6)
-    relief = (E_RELIEF, S_RELIEF)
-    p = np.array([40.3, 39.6, 1.01, 0.02, -0.01, 0.98, 0.1, 0.9, 0.4])
-    _, J, _ = lsm_model(p, x, spline, relief)
-    for k in range(len(p)):
-        h = 1e-6 * max(1.0, abs(p[k]))
-        dp = np.zeros_like(p)
-        dp[k] = h
-        num = (lsm_model(p + dp, x, spline, relief)[0] - lsm_model(p - dp, x, spline, relief)[0]) / (2 * h)
-        np.testing.assert_allclose(J[:, k], num, rtol=1e-5, atol=1e-7 * np.abs(num).max())
-
-
 def test_relief_bump_matched_at_the_centre():
     """A plane (the affine model) matches the bump's window at its mean plane: the centre's
     conjugate t + q e is missed by a good part of q along e; with the bump in the model it is
@@ -179,4 +168,5 @@ def test_relief_bump_matched_at_the_centre():
     err, sd = np.array(err), np.array(sd)
     assert np.all(np.abs(err.mean(0)) < 4 * err.std(0) / 10 + 0.01)
     ratio = err.std(0) / sd.mean(0)
-    assert np.all((ratio > 0.8) & (ratio < 1.4)), ratio     # as the plain model's (≈ 10–15 % optimistic)
+    # a ratio from 100 draws is good to ≈ 7 %: the plain model's ≈ 1.1 (its σ 10–15 % optimistic) ± 4 of them
+    assert np.all((ratio > 0.8) & (ratio < 1.4)), ratio
