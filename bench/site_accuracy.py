@@ -46,6 +46,8 @@ def evaluate(red, truth):
             "mean_error_m": float((red.radii.radius_km.mean() - rt.mean()) * 1e3),
             "sigma_site_mean_m": red.radii.sigma_site_mean_m, "rms_m": float(np.sqrt(np.mean(err ** 2))),
             "chi2_per_n": float(np.mean((err / red.radii.sigma_mean_m) ** 2)),
+            # against the full covariance: the part of σ common to the site realised once per site
+            "chi2_full_per_n": red.radii.chi2(err) / err.size,
             "fraction_sigma_below_45m": float(np.mean(red.radii.sigma_mean_m < 45)),
             "screened": len(red.screened)}
 
@@ -65,7 +67,7 @@ def main():
                 rows.append(r)
                 ang = "  ".join(f"{k} {v['error_rad']:+.1e} (z {v['z']:+.1f})" for k, v in r["angles"].items())
                 print(f"{site:7s} it {r['iterations']}  mean {r['mean_error_m']:+7.1f} m (σ {r['sigma_site_mean_m']:5.1f})"
-                      f"  rms {r['rms_m']:6.1f} m  χ²/n {r['chi2_per_n']:.2f}  σ<45 m {100 * r['fraction_sigma_below_45m']:.0f} %"
+                      f"  rms {r['rms_m']:6.1f} m  χ²/n {r['chi2_per_n']:.2f} (full {r['chi2_full_per_n']:.2f})  σ<45 m {100 * r['fraction_sigma_below_45m']:.0f} %"
                       f"  screened {r['screened']}  | {ang}", flush=True)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
