@@ -441,10 +441,14 @@ def _complete(o):
 def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     o = tmp_path / "o"
     cmd = [sys.executable, "-m", "pipeline.cli", "-q", "reduce", str(site), "--out", str(o), "--no-charts"]
+    t0 = time.perf_counter()
     subprocess.run(cmd, check=True, capture_output=True)
+    whole_s = time.perf_counter() - t0
     first = _complete(o)
     seen = set()
-    for delay in (0.3, 0.8, 1.3, 2.5):         # during the imports, the reduction, the writing, after
+    # before Python starts, then during the imports, the reduction, the writing, and after: fractions of
+    # this machine's own run, since a fixed delay falls after the publication on a fast machine
+    for delay in (0.0, 0.3 * whole_s, 0.6 * whole_s, 0.85 * whole_s, 2.0 * whole_s):
         # a shell's background job inherits SIGINT ignored; the child is given Python's usual Ctrl-C
         p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                              preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
