@@ -91,6 +91,26 @@ def measure_reduce_site(site, site_dir, out, final, charts, *photos):
     return _site_result(site, red, out)
 
 
+def check_scheduler(scheduler, timeout_s=10.0):
+    """Refuse at once an address nothing listens on (Dask's client retries a refused port until its
+    timeout); an address that answers is left to the client's own handshake."""
+    import socket
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from .errors import InputError
+    try:
+        scheme, loc = parse_address(scheduler)
+        if scheme not in ("tcp", "tls"):
+            return
+        host, port = parse_host_port(loc)
+    except (ValueError, TypeError) as e:
+        raise InputError(scheduler, f"not a scheduler address ({e}); expected e.g. tcp://host:8786") from None
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as e:
+        raise InputError(scheduler, f"no Dask scheduler listens there ({e.strerror or type(e).__name__}); expected "
+                         f"the address of a running scheduler, e.g. tcp://host:8786") from None
+
+
 def _connect(scheduler, n_workers, timeout_s):
     """A Dask client: to ``scheduler`` (checked within ``timeout_s``) or to a new local cluster.
 
@@ -110,11 +130,15 @@ def _connect(scheduler, n_workers, timeout_s):
             logging.getLogger(name).setLevel(logging.WARNING)
     from .errors import InputError
     if scheduler:
+        check_scheduler(scheduler, timeout_s)
         try:
             client = Client(scheduler, timeout=f"{timeout_s:g}s")
         except (OSError, TimeoutError, ValueError) as e:
             raise InputError(scheduler, f"no Dask scheduler answered within {timeout_s:g} s ({type(e).__name__}: "
                              f"{e}); expected the address of a running scheduler, e.g. tcp://host:8786") from None
+        except Exception as e:      # something listens but does not speak Dask (its bytes read as a length)
+            raise InputError(scheduler, f"the service there is not a Dask scheduler ({type(e).__name__}: "
+                             f"{str(e)[:120]}); expected the address of a running scheduler") from None
         log.info("connected to the Dask scheduler at %s (%d workers)", scheduler,
                  len(client.scheduler_info()["workers"]))
         return client, None

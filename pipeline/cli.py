@@ -79,7 +79,7 @@ def _cmd_run(a):
 
 
 def _cmd_batch(a):
-    from .batch import run_batch, stack, write_all_features
+    from .batch import check_scheduler, run_batch, stack, write_all_features
     from .figure import figure_document
     from .figure_plot import figure_plot
     from .io import OutputSet, sample_recipe, write_csv, write_json
@@ -87,6 +87,8 @@ def _cmd_batch(a):
         sample_recipe(s)
     if len(set(a.sites)) != len(a.sites):
         raise InputError(a.sites[0], "a site is named twice; expected each site once")
+    if a.scheduler:
+        check_scheduler(a.scheduler)        # before any output directory is made
     out = Path(a.out)
     # each site's directory is published whole, all of them after everything is computed; a site
     # that failed is reported (batch_failures.csv) and the others published

@@ -512,18 +512,27 @@ def find_camera(site_dir, name):
                      f"or in samples/cameras/", toml_line(Path(site_dir) / "site.toml", "camera"))
 
 
-def resolve_camera(arg):
-    """A camera named on the command line: a camera file's path, or a name in ``samples/cameras``."""
+def resolve_sample(arg, kind):
+    """A file named on the command line: its path, or a name in the samples' ``kind`` folder.
+
+    ``kind`` is ``"cameras"`` or ``"calibrate"``; a name works after ``pip install`` as in the
+    checkout, since the samples are package data."""
     p = Path(arg)
     if p.suffix == ".toml" or p.exists():
-        return p if p.is_file() else _no_camera(arg)
-    q = SAMPLES / "cameras" / f"{arg}.toml"
-    return q if q.is_file() else _no_camera(arg)
+        if p.is_file():
+            return p
+    else:
+        q = SAMPLES / kind / f"{arg}.toml"
+        if q.is_file():
+            return q
+    names = sorted(q.stem for q in (SAMPLES / kind).glob("*.toml"))
+    raise InputError(arg, f"no file of that path, and no sample of that name; expected a .toml file or one "
+                     f"of {names}")
 
 
-def _no_camera(arg):
-    names = sorted(p.stem for p in (SAMPLES / "cameras").glob("*.toml"))
-    raise InputError(arg, f"no camera file of that path or name; expected a camera .toml file or one of {names}")
+def resolve_camera(arg):
+    """A camera named on the command line: a camera file's path, or a name in ``samples/cameras``."""
+    return resolve_sample(arg, "cameras")
 
 
 def check_state(path, where, position_km, velocity_km_s, line=None):

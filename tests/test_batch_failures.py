@@ -55,3 +55,52 @@ def test_a_failing_site_fails_alone(threads_cluster, tmp_path, monkeypatch, caps
     cli.main(["-q", "batch", "IP-1", "--scheduler", threads_cluster, "--out", str(out), "--exact-times",
               "--no-charts"])
     assert not (out / "batch_failures.csv").exists()
+
+
+def _free_port():
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.parametrize("address, says", [
+    ("tcp://127.0.0.1:{port}", "no Dask scheduler listens there"),      # refused: at once, not after a timeout
+    ("nonsense::", "not a scheduler address"),
+])
+def test_unusable_scheduler_address_is_named(tmp_path, capsys, address, says):
+    address = address.format(port=_free_port())
+    with pytest.raises(SystemExit) as e:
+        cli.main(["-q", "batch", "IP-1", "--scheduler", address, "--out", str(tmp_path / "b")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert address in err and says in err and "Traceback" not in err
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_service_that_is_not_dask_is_named(tmp_path, capsys):
+    """A port that answers with other bytes (here an HTTP-like reply read by Dask as a frame length)."""
+    import socket
+    import threading
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+
+    def serve():
+        while True:
+            try:
+                c, _ = srv.accept()
+            except OSError:
+                return
+            c.sendall(b"HTTP/1.0 400 Bad Request\r\n\r\n" * 4)
+            c.close()
+
+    threading.Thread(target=serve, daemon=True).start()
+    address = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    try:
+        with pytest.raises(InputError) as e:
+            batch.run_batch(["IP-1"], tmp_path / "b", scheduler=address, timeout_s=5.0, progress=False)
+    finally:
+        srv.close()
+    assert address in str(e.value)
+    assert not (tmp_path / "b").exists()

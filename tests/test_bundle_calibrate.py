@@ -106,13 +106,17 @@ def test_kenefick_80mm_design_recovers_principal_point():
 
 def test_calibrate_simulate_cli(tmp_path, capsys):
     out = tmp_path / "a14"
-    r = _run("calibrate", "--simulate", SAMPLES / "apollo14-hasselblad-500mm.toml", "--out", out, capsys=capsys)
+    # a sample design by name: works after pip install, where samples/ is package data
+    r = _run("calibrate", "--simulate", "apollo14-hasselblad-500mm", "--out", out, capsys=capsys)
     assert r.returncode == 0, r.stderr
     doc = json.loads((out / "precision.json").read_text())
     assert set(doc["sigma_um"]) == {"xp", "yp", "c_balanced", "delta_balanced_corner", "P_corner"}
     assert doc["sigma_um"]["xp"] is None and "xp" in doc["weak"]
     assert doc["montecarlo"]["trials"] == 0
     assert (out / "precision_profile.csv").exists()
+    r = _run("calibrate", "--simulate", "apollo-99", "--out", tmp_path / "x", capsys=capsys)
+    assert r.returncode == 2 and "apollo-99" in r.stderr and "kenefick-hasselblad-80mm" in r.stderr
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.parametrize("edit, key", [

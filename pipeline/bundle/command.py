@@ -31,7 +31,9 @@ def register(subparsers):
                     "calibration.json (σ₀, constants, balanced distortion, c′, P(r), φ₀ with σ), distortion.csv, "
                     "distortion.png, exterior.csv, points.csv and residuals.csv.")
     s.add_argument("meas_dir", nargs="?", help="directory of the block's files (omit with --simulate)")
-    s.add_argument("--simulate", metavar="CONFIG", help="run the precision simulator on this CONFIG.toml")
+    s.add_argument("--simulate", metavar="CONFIG",
+                   help="run the precision simulator on this CONFIG.toml, or on a sample design by name "
+                        "(e.g. kenefick-hasselblad-80mm; the names are listed when one is not found)")
     s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
     s.add_argument("--free", nargs="+", default=["xp", "yp", "c", "k1", "k2", "p1", "p2"],
                    help="inner-cone parameters carried (default: all but k3)")
@@ -55,12 +57,13 @@ def _cmd_calibrate(a):
 
 
 def _simulate(a):
-    from ..io import OutputSet, write_csv, write_json
+    from ..io import OutputSet, resolve_sample, write_csv, write_json
     from .calibration import DEFINITIONS
     from .config import read_design
     from .report import finite
     from .collinearity import INNER
     from .simulator import KEYS, monte_carlo, precision
+    a.simulate = str(resolve_sample(a.simulate, "calibrate"))
     d = read_design(a.simulate)
     if d.passes * d.exposures_per_pass < 2:
         raise InputError(a.simulate, "the design has one photograph; expected at least two (passes × exposures_per_pass)")
