@@ -5,6 +5,11 @@ With N = 200 trials the sample standard deviation of a normal variable has a rel
 1/√(2N) = 5 %, so each ratio scatter/σ is tested within 3 × 5 % = 15 %; the 1000-trial run of
 ``samples/calibrate/montecarlo-convergent-50mm.toml`` (precision.json's ``montecarlo`` block) is
 the one that shows every ratio within 10 %.
+
+The mean error of N estimates has the σ of one over √N; an unbiased estimator keeps every mean
+error within a few of those. Kenefick's eq. 1 with the distortion evaluated at the measured
+coordinates is not unbiased (its noise is G·ε, so small G is favoured): the test shows the bias in
+k₁ under that form and its absence under the forward model.
 """
 import numpy as np
 import pytest
@@ -46,3 +51,17 @@ def test_injected_calibration_recovered_within_3_sigma(run):
     assert within.mean() > 0.99                               # 99.73 % expected
     m2 = np.einsum("ti,ij,tj->t", err, np.linalg.inv(Q), err)
     assert np.mean(m2) == pytest.approx(free.size, abs=4 * np.sqrt(2 * free.size / N))   # E χ²_k = k
+
+
+def test_forward_model_unbiased_kenefick_form_biased(run):
+    d, sig, res, mc = run
+    sd = np.sqrt(np.diag(res.inner_cofactor))
+    z = {n: mc["inner_mean_error"][n] / (sd[i] / np.sqrt(N)) for i, n in enumerate(INNER) if sd[i] > 0}
+    # 7 parameters: all within 3.5 σ of the mean (two-sided 5e-4 each)
+    assert all(abs(v) < 3.5 for v in z.values()), z
+    c_prime = mc["bias_um"]["c_balanced"] / (sig["c_balanced"] / np.sqrt(N))
+    assert abs(c_prime) < 3.5
+    lit = monte_carlo(d, N, 5, build_block(d, np.random.default_rng(4)), model="kenefick")
+    zk = lit["inner_mean_error"]["k1"] / (sd[INNER.index("k1")] / np.sqrt(N))
+    # 1000 trials of the sample design: k1 at −12.6 σ of the mean, so about −5.6 at 200; > 3 required
+    assert zk < -3.0, zk

@@ -10,8 +10,22 @@ K = k₁r² + k₂r⁴ + k₃r⁶ and U = T_i (X_j − X^c_i) (:mod:`.rotation`)
 :meth:`pipeline.camera.Distortion.correction`) equals the central projection −c·U_x/U_z onto the
 positive. (The seed's OCR prints the projection without its sign; with the camera's z axis pointing
 away from the object, U_z < 0 in front of the camera, and −c·U/U_z puts a point at +X of a vertical
-photograph at +x on the positive.) The distortion is evaluated at the *measured* coordinates, as in
-Kenefick's linearisation "evaluated with measured quantities" (eq. 2); F is the residual v of eq. 2.
+photograph at +x on the positive.)
+
+Two ways to turn eq. 1 into residuals (``model``):
+
+``"forward"`` (default)
+    the reading is *predicted*: x̄ₚ solves x̄ₚ + Δ(x̄ₚ) = −c·U/U_z (the inverse of the correction, by
+    Newton's method; :func:`ideal_to_measured`), and F = (x − x_p) − x̄ₚ is the residual of the
+    measured coordinate itself, in mm on the positive. Its Jacobian is G⁻¹ times that of eq. 1,
+    G = ∂(x̄ + Δ)/∂x̄ at x̄ₚ (implicit differentiation: G dx̄ₚ = −∂F₁/∂θ).
+``"kenefick"``
+    eq. 1 as printed, the distortion evaluated at the *measured* coordinates, as in Kenefick's
+    linearisation "evaluated with measured quantities" (eq. 2); F is the residual v of eq. 2. Its
+    noise is G·ε, not ε: least squares then favours parameters that make G small where the
+    readings are, which biases k₁, k₂ and the calibrated focal length c′ (measured by the Monte
+    Carlo, ``tests/test_bundle_montecarlo.py``: c′ +17.5 µm, 11.7 σ of the mean of 1000 trials of
+    ``samples/calibrate/montecarlo-convergent-50mm.toml``). Kept to reproduce the paper.
 
 The inner cone is ordered x_p, y_p, c, k₁, k₂, k₃, p₁, p₂ (:data:`INNER`); an exposure φ, ω, κ,
 X^c, Y^c, Z^c (:data:`EXTERIOR`); a point X, Y, Z. Image units mm, object units km, angles rad.
@@ -30,6 +44,11 @@ INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
 INNER_UNITS = ("mm", "mm", "mm", "mm^-2", "mm^-4", "mm^-6", "mm^-1", "mm^-1")
 EXTERIOR = ("phi", "omega", "kappa", "X", "Y", "Z")
 POINT = ("X", "Y", "Z")
+#: What each ``model`` means, as the reports state it.
+MODELS = {"forward": "forward: each reading predicted by inverting eq. 1's correction at the ideal projection "
+                     "(Newton), residual = measured - predicted (mm)",
+          "kenefick": "kenefick: eq. 1 as printed, distortion evaluated at the measured coordinates "
+                      "(biases k1, k2 and c' by the noise)"}
 
 
 def _distortion(inner, x_mm, y_mm):
@@ -47,6 +66,31 @@ def _distortion(inner, x_mm, y_mm):
     return xb, yb, r2, dx, dy, gxx, gxy, gyy
 
 
+def ideal_to_measured(inner, ideal_mm, iterations=12, tol_mm=1e-12):
+    """x̄ (about the principal point, mm) whose corrected coordinate x̄ + Δ(x̄) is ``ideal_mm``.
+
+    Newton's method on the 2×2 system, started from x̄ = ideal − Δ(ideal); quadratic convergence, to
+    below 1e-12 mm in two or three steps for corrections under 1 mm. Returns x̄ and a bool per
+    reading, false where it did not converge (far outside any format, where the polynomial turns).
+    """
+    xp, yp = inner[0], inner[1]
+    d = _distortion(inner, ideal_mm[:, 0] + xp, ideal_mm[:, 1] + yp)
+    xb, yb = ideal_mm[:, 0] - d[3], ideal_mm[:, 1] - d[4]
+    for _ in range(iterations):
+        _, _, _, dx, dy, gxx, gxy, gyy = _distortion(inner, xb + xp, yb + yp)
+        hx, hy = xb + dx - ideal_mm[:, 0], yb + dy - ideal_mm[:, 1]
+        det = gxx * gyy - gxy * gxy
+        xb = xb - (gyy * hx - gxy * hy) / det
+        yb = yb - (gxx * hy - gxy * hx) / det
+        with np.errstate(invalid="ignore"):
+            if not np.nanmax(np.abs(np.r_[hx, hy]), initial=0.0) > tol_mm:
+                break
+    _, _, _, dx, dy, *_ = _distortion(inner, xb + xp, yb + yp)
+    with np.errstate(invalid="ignore"):
+        ok = np.hypot(xb + dx - ideal_mm[:, 0], yb + dy - ideal_mm[:, 1]) < 1e-9
+    return np.stack([xb, yb], -1), ok
+
+
 def _photo_frames(exterior):
     """T of every photograph and the axes a_φ = R₃e_y, a_ω = −R₃R₂e_x (∂U/∂φ = a_φ × U, ∂U/∂ω = a_ω × U;
     ∂U/∂κ = −e_z × U), from T = R₃(κ) R₂(φ) R₁(ω) (:mod:`.rotation`)."""
@@ -59,12 +103,12 @@ def _photo_frames(exterior):
     return T, np.stack([a_phi, a_omega], 1)
 
 
-def residuals(inner, exterior, points, photo, point, xy_mm):
+def residuals(inner, exterior, points, photo, point, xy_mm, model="forward"):
     """F of the observation equations (mm), shape (n_obs, 2); see the module docstring."""
-    return evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=False)[0]
+    return evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=False, model=model)[0]
 
 
-def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
+def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):
     """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
 
     Parameters
@@ -79,6 +123,11 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
         Photograph and point of each reading.
     xy_mm : ndarray, shape (n_obs, 2)
         The readings (x, y) on the positive, mm.
+    model : "forward" | "kenefick"
+        The reading predicted and compared (default), or eq. 1 at the measured coordinates; see the
+        module docstring. A reading whose prediction does not converge (far outside the format)
+        falls back to eq. 1 at its measured coordinates, scaled by G⁻¹ — the same residual to first
+        order.
 
     Returns
     -------
@@ -98,8 +147,19 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
     U = np.einsum("nij,nj->ni", T, d)
     iz = 1.0 / U[:, 2]
     qx, qy = U[:, 0] * iz, U[:, 1] * iz
-    xb, yb, r2, dx, dy, gxx, gxy, gyy = _distortion(inner, xy_mm[:, 0], xy_mm[:, 1])
-    F = np.stack([xb + dx + c * qx, yb + dy + c * qy], -1)
+    if model == "kenefick":
+        at = xy_mm
+    elif model == "forward":
+        pred, ok = ideal_to_measured(inner, -c * np.stack([qx, qy], -1))
+        at = np.where(ok[:, None], pred + inner[:2], xy_mm)
+    else:
+        raise ValueError(f"model {model!r}; expected 'forward' or 'kenefick'")
+    xb, yb, r2, dx, dy, gxx, gxy, gyy = _distortion(inner, at[:, 0], at[:, 1])
+    F = np.stack([xb + dx + c * qx, yb + dy + c * qy], -1)      # eq. 1 at `at`: 0 where predicted
+    if model == "forward":
+        det = gxx * gyy - gxy * gxy
+        Ginv = np.stack([np.stack([gyy, -gxy], -1), np.stack([-gxy, gxx], -1)], -2) / det[:, None, None]
+        F = np.where(ok[:, None], xy_mm - at, np.einsum("nab,nb->na", Ginv, F))
     if not jacobians:
         return F, None, None, None, U[:, 2]
     n = F.shape[0]
@@ -124,4 +184,6 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True):
         Je[:, 0, k] = ci * (dU[:, 0] - qx * dU[:, 2])
         Je[:, 1, k] = ci * (dU[:, 1] - qy * dU[:, 2])
     Je[:, :, 3:] = -Jp
+    if model == "forward":               # ∂F/∂θ = G⁻¹ ∂F₁/∂θ (module docstring)
+        Ji, Je, Jp = (np.einsum("nab,nbk->nak", Ginv, J) for J in (Ji, Je, Jp))
     return F, Ji, Je, Jp, U[:, 2]

@@ -43,6 +43,10 @@ def register(subparsers):
                    help="radius where δ′ is zero (default 0.77 of the half-diagonal: 30 mm on 55 × 55 mm)")
     s.add_argument("--robust", choices=["huber", "cauchy"], help="robust weights, then reject > 4σ₀ readings")
     s.add_argument("--trials", type=int, help="Monte Carlo trials (overrides the CONFIG's [montecarlo] trials)")
+    s.add_argument("--model", choices=["forward", "kenefick"], default="forward",
+                   help="observation equations: each reading predicted through the inverse of the distortion "
+                        "(forward, default: unbiased), or Kenefick's eq. 1 with the distortion at the measured "
+                        "coordinates (biases k1, k2 and c′; kept to reproduce the paper)")
     s.set_defaults(func=_cmd_calibrate)
 
 
@@ -79,8 +83,8 @@ def _simulate(a):
                "diagnostics": res.diagnostics, "definitions": DEFINITIONS,
                "montecarlo": {"trials": 0, "scatter_um": None}}
         if trials:
-            mc = monte_carlo(d, trials, d.seed + 1, block)
-            doc["montecarlo"] = {"trials": trials, "scatter_um": {k: mc["scatter_um"][k] for k in KEYS},
+            mc = monte_carlo(d, trials, d.seed + 1, block, model=a.model)
+            doc["montecarlo"] = {"trials": trials, "model": a.model, "scatter_um": {k: mc["scatter_um"][k] for k in KEYS},
                                  "bias_um": mc["bias_um"],
                                  "scatter_over_sigma": {k: (mc["scatter_um"][k] / raw[k] if raw[k] else None)
                                                         for k in KEYS},
@@ -134,7 +138,7 @@ def _from_readings(a):
         r0 = a.balance_radius_mm if a.balance_radius_mm is not None else round(0.77 * corner, 1)
         if not 0 < r0 <= corner:
             raise InputError("--balance-radius-mm", f"= {r0}: expected a radius in (0, {corner:.1f}] mm (the corner)")
-        res = adjust(block, Options(datum=a.datum, robust=a.robust))
+        res = adjust(block, Options(datum=a.datum, robust=a.robust, model=a.model))
         if not res.converged:
             raise SolutionError(meas, "the adjustment did not converge: " + "; ".join(res.diagnostics))
         doc = write_calibration(out.stage, res, camera, r0)

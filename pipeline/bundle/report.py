@@ -13,7 +13,7 @@ import numpy as np
 
 from ..io import save_figure, write_csv, write_json, write_toml
 from .calibration import report as calibration_report
-from .collinearity import EXTERIOR, INNER
+from .collinearity import EXTERIOR, INNER, MODELS
 
 
 def table_radii(corner_mm, step_mm=5.0):
@@ -42,6 +42,7 @@ def calibration_document(res, r0_mm, corner_mm):
         "diagnostics": res.diagnostics,
         "inner_covariance": res.inner_covariance.tolist(),
         "inner_order": list(INNER),
+        "observation_equations": MODELS[res.model],
     })
     return finite(rep)
 

@@ -161,13 +161,14 @@ def precision(d, block=None):
     return sig, res, block
 
 
-def monte_carlo(d, trials, seed, block=None):
+def monte_carlo(d, trials, seed, block=None, model="forward"):
     """Adjust the design's block ``trials`` times with fresh N(0, σ²) reading noise.
 
     The adjustment starts from the truth perturbed (exposures by 1 mrad and 100 m, points by 100 m,
     c by 0.5 %) and runs to convergence; returns the scatter (µm) of the quantities of
     :func:`precision`, the per-parameter scatter and mean error of the inner cone, and the trials'
-    estimates.
+    estimates. ``model`` is the observation equations' form (:class:`~.solver.Options`); with
+    ``"kenefick"`` the bias of eq. 1 at measured coordinates shows in ``bias_um``.
     """
     rng = np.random.default_rng(seed)
     if block is None:
@@ -184,7 +185,7 @@ def monte_carlo(d, trials, seed, block=None):
         start.exterior[:, 3:] += rng.normal(0, 0.1, start.exterior[:, 3:].shape)
         start.points += rng.normal(0, 0.1, start.points.shape)
         start.inner[2] *= 1.0 + 0.005 * rng.standard_normal()
-        res = adjust(start, Options(datum=d.datum))
+        res = adjust(start, Options(datum=d.datum, model=model))
         est[t] = res.block.inner
         v = design_values_mm(res.block.inner, d.balance_radius_mm, d.corner_mm)
         for k in vals:

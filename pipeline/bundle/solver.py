@@ -52,6 +52,9 @@ class Options:
         Huber / Cauchy constant in units of the normalised 2-D residual.
     reject_k : float
         Rejection threshold of the normalised 2-D residual (after a robust solution).
+    model : "forward" | "kenefick"
+        The readings predicted through the inverse of the distortion (default, unbiased), or eq. 1
+        at the measured coordinates as Kenefick prints it (:mod:`.collinearity`).
     """
 
     datum: str = "minimal"
@@ -65,6 +68,7 @@ class Options:
     dense_max: int = DENSE_MAX
     covariance_photos: tuple = ()
     covariance_points: tuple = ()
+    model: str = "forward"
 
 
 @dataclass
@@ -92,6 +96,7 @@ class Result:
     diagnostics: list = field(default_factory=list)
     mean_error_um: float = None
     original: Block = None               # the block as given: residuals_mm and used follow its readings
+    model: str = "forward"               # the observation equations' form (Options.model)
 
     @property
     def inner_sigma(self):
@@ -139,13 +144,13 @@ class _Problem:
 
     def cost(self, inner, ext, pts):
         b = self.b
-        F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False)
+        F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False, model=self.o.model)
         w = self.weight / b.sigma_mm ** 2
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0], F
 
     def reduced(self, inner, ext, pts, lam):
         b = self.b
-        F, Ji, Je, Jp, uz = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm)
+        F, Ji, Je, Jp, uz = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, model=self.o.model)
         s = np.sqrt(self.weight) / b.sigma_mm
         Fw = F * s[:, None]
         Ji = Ji * s[:, None, None] * self.fi
@@ -388,6 +393,7 @@ def _adjust(block, opts=None):
     res = Result(b, converged, sigma0, int(pb.redundancy), history, resid, used, rejected, Q,
                  sigma0 ** 2 * Q, ext_cov, pt_cov, fac, red, notes, mean_error_um)
     res.original = original
+    res.model = opts.model
     res.diagnostics += diagnose_weak(res, pb)
     return res
 
