@@ -1,7 +1,7 @@
 """Our self-calibrating bundle adjustment against pycolmap's (Ceres) on the same synthetic block.
 
     python bench/bench_bundle.py --photos 1000 --points 100000 --json out/bench/bundle.json
-    python bench/bench_bundle.py --scaling 100 1000 10000 --json out/bench/bundle_scaling.json
+    python bench/bench_bundle.py --scaling 100 1000 10000 --points-per-photo 30 --json out/bench/bundle_scaling.json
 
 The block: an aerial-type block of ``photos`` near-vertical frames (80 mm lens, 55 × 55 mm format,
 5 µm pixels) in strips at 50 km over terrain of 2 km relief, 75 % forward and 65 % side overlap
@@ -221,13 +221,16 @@ def main(argv=None):
     ap.add_argument("--json", help="write the result here")
     ap.add_argument("--only", choices=["ours", "pycolmap"], help="run one solver")
     ap.add_argument("--scaling", type=int, nargs="+", help="our solver alone at these numbers of photographs "
-                    "(100 points per photograph)")
+                    "(--points-per-photo points per photograph)")
+    ap.add_argument("--points-per-photo", type=int, default=100,
+                    help="points per photograph of --scaling (each read on about 11 photographs)")
     ap.add_argument("--child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
         return _child(*a.child)
     if a.scaling:
-        doc = {"scaling": [bench(n, 100 * n, ("ours",)) for n in a.scaling]}
+        doc = {"points_per_photo": a.points_per_photo,
+               "scaling": [bench(n, a.points_per_photo * n, ("ours",)) for n in a.scaling]}
     else:
         doc = bench(a.photos, a.points, (a.only,) if a.only else ("ours", "pycolmap"))
     text = json.dumps(doc, indent=2)
