@@ -24,8 +24,7 @@ CONFIGS = (("exact", True, None), ("truncated, no time correction", False, False
 
 
 def measure(site, seed, exact, tc, root):
-    d = simulate(site, Path(root) / f"{site}-{int(exact)}", SimOptions(seed=seed, truncate_times=not exact,
-                                                                       progress=False))
+    d = simulate(site, Path(root) / f"{site}-{int(exact)}", SimOptions(seed=seed, truncate_times=not exact))
     truth = json.loads((d / "truth.json").read_text())
     red = reduce_site(d, ReduceOptions(time_correction=tc, charts=False, progress=False))
     return {"site": site, **evaluate(red, truth)}

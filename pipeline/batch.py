@@ -27,7 +27,7 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
     from .simulate import SimOptions, simulate
     out = Path(out_dir) if out_dir is not None else Path(out_root) / site
     # no progress bars inside the tasks: the batch shows one bar over the sites
-    inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
+    inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times))
     red = reduce_site(inp, ReduceOptions(progress=False))
     published_input(red, out, Path(out_root) / site)
     write_outputs(red, out, ReduceOptions(charts=charts))
@@ -53,7 +53,7 @@ def simulate_site(site, out, seed=1, exact_times=False):
     """Simulate a sample site into ``out/input``; returns the input directory and its photo ids."""
     from .io import read_site
     from .simulate import SimOptions, simulate
-    inp = simulate(site, Path(out) / "input", SimOptions(seed=seed, truncate_times=not exact_times, progress=False))
+    inp = simulate(site, Path(out) / "input", SimOptions(seed=seed, truncate_times=not exact_times))
     s = read_site(inp)
     return str(inp), [p for ps in s.sequences.values() for p in ps]
 

@@ -14,11 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from . import camera as cam
 from .frames import latlon_radius, moon_stabilized_matrix
-from .io import (SAMPLES, quiet, find_camera, sample_recipe, write_csv, write_json, write_toml,
+from .io import (SAMPLES, find_camera, sample_recipe, write_csv, write_json, write_toml,
                  MEASUREMENT_COLUMNS, STATE_COLUMNS)
 from .orbit import propagate
 from .terrain import CraterField, intersect_rays, ldem4_radius_km
@@ -35,7 +34,6 @@ class SimOptions:
     pointing_m: float = POINTING_M
     feature_scale: float = 1.0       # multiply the feature count (benchmarks)
     crater_density: float = 0.01     # N(D > 1 km) per km²
-    progress: bool = True
 
 
 def _rotz(deg):
@@ -127,7 +125,7 @@ def simulate(site, out_dir, options=SimOptions()):
 
     # carry every feature to every photograph it falls on
     rows = []
-    for p in tqdm(photos, desc=f"simulate {site}", unit="photo", leave=False, disable=not options.progress or quiet()):
+    for p in photos:                  # a few ms a photograph: no progress bar (one drawn at 0/n stayed in logs)
         rho_ms = (f_xyz - p["state"][:3]) @ M.T
         a, b = cam.project(rho_ms, p["rot"], camera.focal_mm)
         rng_km = np.linalg.norm(rho_ms, axis=1)
