@@ -99,3 +99,68 @@ def inclination_deg(state):
     st = np.asarray(state, float)
     h = np.cross(st[:3], st[3:] + np.cross(_OMEGA, st[:3]))
     return float(np.degrees(np.arccos(h[2] / np.linalg.norm(h))))
+
+
+def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
+    """Body-fixed states at several time steps from one body-fixed state, with their partials.
+
+    The orbit model is :func:`propagate_each`'s; the partials come from its variational equations
+    integrated with it (d Φ/dt = A Φ, A = [[0, I], [G, 0]], G = −μ/r³ (I − 3 r̂r̂ᵀ), in the inertial
+    frame coinciding with the body-fixed one at the epoch) and the chain rule through the two frame
+    turns: the epoch's v_in = v_bf + ω × r, and r_bf(t) = R_z(−ωt) r_in(t).
+
+    Parameters
+    ----------
+    state : array_like, shape (6,)
+        Body-fixed position (km) and velocity (km/s) at the epoch.
+    dt_s : array_like, shape (n,)
+        Time steps from the epoch (s), of any sign.
+
+    Returns
+    -------
+    states : ndarray, shape (n, 6)
+        Body-fixed position (km) and velocity (km/s) at each step.
+    partials : ndarray, shape (n, 6, 6)
+        ∂(states)/∂(state at the epoch), body-fixed on both sides.
+
+    Notes
+    -----
+    Accuracy as :func:`propagate_each` (DOP853, rtol 1e-12); the partials agree with central
+    differences to 1e-7 relative (tested). Light 1972b eq. 5c chains these into the exposure
+    stations' partials (:mod:`pipeline.bundle.orbitbound`).
+    """
+    st = np.asarray(state, float).reshape(6)
+    dt = np.atleast_1d(np.asarray(dt_s, float))
+    n = dt.size
+    W = np.array([[0.0, -OMEGA_RAD_S, 0.0], [OMEGA_RAD_S, 0.0, 0.0], [0.0, 0.0, 0.0]])     # [ω×]
+    y0 = np.hstack([st[:3], st[3:] + W @ st[:3]])
+    E = np.eye(6)
+    E[3:, :3] = W                                                   # ∂(r, v)_in/∂(r, v)_bf at the epoch
+
+    def rhs(_s, y):
+        y = y.reshape(n, 42)
+        r = y[:, :3]
+        rn = np.linalg.norm(r, axis=1)
+        acc = -gm * r / rn[:, None] ** 3
+        u = r / rn[:, None]
+        G = -gm / rn[:, None, None] ** 3 * (np.eye(3) - 3.0 * u[:, :, None] * u[:, None, :])
+        P = y[:, 6:].reshape(n, 6, 6)
+        dP = np.concatenate([P[:, 3:], np.einsum("nij,njk->nik", G, P[:, :3])], 1)
+        return (np.hstack([y[:, 3:6], acc, dP.reshape(n, 36)]) * dt[:, None]).ravel()
+
+    y = np.hstack([np.repeat(y0[None], n, 0), np.repeat(np.eye(6).reshape(1, 36), n, 0)])
+    if np.any(dt != 0.0):
+        sol = solve_ivp(rhs, (0.0, 1.0), y.ravel(), method="DOP853", rtol=1e-12, atol=1e-12)
+        if not sol.success:
+            raise RuntimeError(f"orbit propagation failed: {sol.message}")
+        y = sol.y[:, -1].reshape(n, 42)
+    rot = _rot_z(-OMEGA_RAD_S * dt)
+    r_bf = np.einsum("nij,nj->ni", rot, y[:, :3])
+    v_bf = np.einsum("nij,nj->ni", rot, y[:, 3:6]) - np.cross(_OMEGA, r_bf)
+    # out: (r, v)_bf = [[R, 0], [−[ω×]R, R]] (r, v)_in
+    out = np.zeros((n, 6, 6))
+    out[:, :3, :3] = rot
+    out[:, 3:, 3:] = rot
+    out[:, 3:, :3] = -np.einsum("ij,njk->nik", W, rot)
+    partials = np.einsum("nij,njk,kl->nil", out, y[:, 6:].reshape(n, 6, 6), E)
+    return np.hstack([r_bf, v_bf]), partials

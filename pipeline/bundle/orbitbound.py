@@ -1,0 +1,83 @@
+"""Exposure stations bound to one orbit (Light 1972b eq. 5c) and station covariances in orbit terms.
+
+The stations of a pass are not free: they are the positions at the exposure times of one
+spacecraft on one two-body orbit (:mod:`pipeline.orbit`: body-fixed selenographic frame, the Moon
+rotating under an inertial orbit). The pass is described by its state s = (r, v) at an epoch t₀
+and, optionally, a clock bias β (s) and rate ρ (s/s): the exposure recorded at tᵢ happened at
+
+    τᵢ = tᵢ + β + ρ (tᵢ − t₀),       X^c_i = r(τᵢ; s).
+
+The partials (the chain rule of Light 1972b eq. 5c) are
+
+    ∂X^c_i/∂s = Φ_r(τᵢ − t₀)                  (first three rows of the state transition matrix),
+    ∂X^c_i/∂β = v(τᵢ),   ∂X^c_i/∂ρ = v(τᵢ) (tᵢ − t₀).
+
+A-priori station precision is usually stated in orbit terms — in-track (along v), cross-track
+(along h = r × v) and radial (along r) — and turned into the body-fixed frame by the rotation
+whose rows are those unit vectors (the transformation Kenefick 1971 credits to Gyer):
+C_xyz = Rᵀ C_icr R, R = [î; ĉ; r̂]. Units: km, km/s, s.
+
+References
+----------
+Light, D. L. (1972b), Altimeter observations as orbital constraints for lunar mapping, eq. 5c.
+Kenefick, Gyer & Harp (1971), NASA CR-115176, §2 (a-priori covariances of the exposure stations).
+"""
+import numpy as np
+
+from ..orbit import propagate_with_partials
+
+#: parameters of a pass, in order
+PASS = ("x", "y", "z", "vx", "vy", "vz", "time_bias", "time_rate")
+
+
+def stations(state_km, epoch_s, times_s, time_bias_s=0.0, time_rate=0.0):
+    """Stations of one pass and their partials with respect to :data:`PASS`.
+
+    Parameters
+    ----------
+    state_km : array_like, shape (6,)
+        Body-fixed position (km) and velocity (km/s) of the spacecraft at ``epoch_s``.
+    epoch_s : float
+    times_s : array_like, shape (n,)
+        Recorded exposure times (s).
+    time_bias_s, time_rate : float
+        Clock bias β and rate ρ (see the module docstring).
+
+    Returns
+    -------
+    stations_km : ndarray, shape (n, 3)
+    partials : ndarray, shape (n, 3, 8)
+        ∂X^c/∂(state, β, ρ).
+    velocities_km_s : ndarray, shape (n, 3)
+    """
+    t = np.atleast_1d(np.asarray(times_s, float))
+    since = t - float(epoch_s)
+    tau = since + time_bias_s + time_rate * since
+    S, P = propagate_with_partials(state_km, tau)
+    J = np.empty((t.size, 3, 8))
+    J[:, :, :6] = P[:, :3, :]
+    J[:, :, 6] = S[:, 3:]
+    J[:, :, 7] = S[:, 3:] * since[:, None]
+    return S[:, :3], J, S[:, 3:]
+
+
+def orbit_axes(position_km, velocity_km_s):
+    """Rows: the in-track, cross-track and radial unit vectors (body-fixed) of a state, shape (…, 3, 3).
+
+    Radial r̂ = r/|r|; cross-track ĉ = (r × v)/|r × v|; in-track î = ĉ × r̂ (along v for a circular
+    orbit, and always in the orbit plane, normal to r̂)."""
+    r = np.asarray(position_km, float)
+    v = np.asarray(velocity_km_s, float)
+    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    h = np.cross(r, v)
+    ch = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    ih = np.cross(ch, rh)
+    return np.stack([ih, ch, rh], -2)
+
+
+def covariance_from_orbit_terms(cov_icr, position_km, velocity_km_s):
+    """A station covariance given in in-track / cross-track / radial terms, in the body-fixed frame.
+
+    ``cov_icr`` (…, 3, 3) in km²; returns Rᵀ C R with R from :func:`orbit_axes`."""
+    R = orbit_axes(position_km, velocity_km_s)
+    return np.einsum("...ji,...jk,...kl->...il", R, np.asarray(cov_icr, float), R)
