@@ -719,10 +719,9 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             if j == 0 or j == len(ps) - 1:
                 continue                 # Jones: no new features on the first and last photograph
             taken = []
-            for f in features:
-                a, b, ahead = me.geom.project(pid, f.X_km[None])
-                if ahead[0]:
-                    taken.append((a[0], b[0]))
+            if features:                 # where the features so far fall here (all at once)
+                a, b, ahead = me.geom.project(pid, np.array([f.X_km for f in features]))
+                taken = list(zip(a[ahead], b[ahead]))
             # the terrain radius guessed for a new feature's first prediction: the median of the
             # features intersected so far (nearest first), since a 1 km error in it moves the
             # prediction by its parallax, about 100 m per 6 km of base at 50 km height

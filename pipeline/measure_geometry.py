@@ -87,15 +87,10 @@ class SiteGeometry:
 
     def photo_to_photo_jacobian(self, pj, pk, a_mm, b_mm, radius_km, step_mm=0.2):
         """∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere → photograph k (2 × 2)."""
-        out = np.zeros((2, 2))
-        for c in range(2):
-            d = np.zeros(2)
-            d[c] = step_mm
-            X = self.on_sphere(pj, np.array([a_mm + d[0], a_mm - d[0]]), np.array([b_mm + d[1], b_mm - d[1]]),
-                               radius_km)
-            a, b, _ = self.project(pk, X)
-            out[:, c] = [(a[0] - a[1]) / (2 * step_mm), (b[0] - b[1]) / (2 * step_mm)]
-        return out
+        h = step_mm
+        X = self.on_sphere(pj, a_mm + np.array([h, -h, 0.0, 0.0]), b_mm + np.array([0.0, 0.0, h, -h]), radius_km)
+        a, b, _ = self.project(pk, X)              # central differences in a, then in b
+        return np.array([[a[0] - a[1], a[2] - a[3]], [b[0] - b[1], b[2] - b[3]]]) / (2 * h)
 
 
 def _exp_so3(w):

@@ -95,3 +95,115 @@ def test_covariance_from_orbit_terms():
     Cs = covariance_from_orbit_terms(np.broadcast_to(np.diag([1.0, 2.0, 3.0]), (4, 3, 3)),
                                      np.tile(r, (4, 1)), np.tile(v, (4, 1)))
     assert Cs.shape == (4, 3, 3)
+
+
+# ------------------------------------------------------------------ stations bound in the adjustment
+def _strip(rng, n_photos=10, dt_s=20.0, per_photo=40, sigma_um=5.0, jitter_km=0.0023):
+    """A Lunar Orbiter-like strip: one pass at 100 km, nadir-looking 80 mm frames on 55 mm, points on
+    ±1 km of relief read on every frame they fall on; stations on the orbit with timing jitter.
+    The pass crosses the pole (+z), where a nadir camera has φ ≈ 0: at the equator it would look
+    along ±x, φ = ±90°, where Kenefick's φ, ω, κ lose a degree of freedom (gimbal lock)."""
+    from pipeline.bundle.block import Block
+    from pipeline.bundle.rotation import angles_of, looking_at, orientation
+    from pipeline.bundle.simulator import project
+    r0 = 1837.4
+    vc = np.sqrt(GM_KM3_S2 / r0)
+    state = np.array([0, 0, r0, vc * np.cos(0.35), vc * np.sin(0.35), 0])
+    times = np.arange(n_photos) * dt_s
+    X, _, V = stations(state, 0.0, times)
+    Xj = X + rng.normal(0, jitter_km, X.shape)
+    T = looking_at(Xj, X * (1737.4 / np.linalg.norm(X, axis=1))[:, None], 0.3)
+    ext = np.c_[angles_of(T), Xj]
+    c = 80.0
+    j = np.repeat(np.arange(n_photos), per_photo)
+    xy = rng.uniform(-26, 26, (j.size, 2))
+    Tj = orientation(ext[j, 0], ext[j, 1], ext[j, 2])
+    ray = np.einsum("nji,nj->ni", Tj, np.c_[xy, np.full(j.size, -c)])
+    ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+    rad = 1737.4 + rng.uniform(-0.5, 0.5, j.size)
+    o = Xj[j]
+    od = np.einsum("ni,ni->n", o, ray)
+    t = -od - np.sqrt(od ** 2 - (np.einsum("ni,ni->n", o, o) - rad ** 2))
+    pts = o + t[:, None] * ray
+    inner = np.array([0, 0, c, 0, 0, 0, 0, 0.0])
+    photo = np.tile(np.arange(n_photos), pts.shape[0])
+    point = np.repeat(np.arange(pts.shape[0]), n_photos)
+    xy_all, uz = project(inner, ext, pts, photo, point)
+    with np.errstate(invalid="ignore"):
+        vis = (uz < 0) & (np.abs(xy_all) <= 27.5).all(1)
+    photo, point, xy_all = photo[vis], point[vis], xy_all[vis]
+    keep = np.bincount(point, minlength=pts.shape[0]) >= 2
+    sel = keep[point]
+    old = np.flatnonzero(keep)
+    renum = -np.ones(pts.shape[0], int)
+    renum[old] = np.arange(old.size)
+    sig = sigma_um * 1e-3
+    b = Block(photo[sel], renum[point[sel]], xy_all[sel] + rng.normal(0, sig, (sel.sum(), 2)), sig, inner, ext,
+              pts[old], inner_free=np.zeros(8, bool))
+    return b, state, times, ext
+
+
+def test_orbit_bound_stations_recover_the_orbit():
+    """Readings and stations bound to the orbit: the pass's state is recovered within its stated σ
+    (χ² of the 6-vector against its covariance, over trials), and σ₀ ≈ 1."""
+    from pipeline.bundle.block import Prior
+    from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.solver import Options, adjust
+    rng = np.random.default_rng(11)
+    m2, s0 = [], []
+    for trial in range(12):
+        b, state, times, ext_true = _strip(rng)
+        # a loose prior on the state (1 km, 1 m/s: tracking), which holds the rotation about the
+        # Moon's axis that an orbit alone leaves free; the start 200 m and 0.2 m/s off
+        prior_cov = np.diag([1.0] * 3 + [1e-6] * 3 + [1.0, 1.0])
+        # the prior is an observation: its value is drawn about the truth with its own covariance
+        observed = np.r_[state, 0, 0] + rng.multivariate_normal(np.zeros(8), prior_cov) * np.r_[np.ones(6), 0, 0]
+        q0 = np.r_[state + np.r_[rng.normal(0, 0.2, 3), rng.normal(0, 2e-4, 3)], 0, 0]
+        ps = Pass(np.arange(b.n_photos), times, 0.0, q0, prior=Prior.from_covariance(observed, prior_cov),
+                  station_cov_km2=np.eye(3) * 0.0023 ** 2)
+        b.passes = [ps]
+        b.exterior[:, :3] += rng.normal(0, 1e-3, (b.n_photos, 3))
+        b.exterior[:, 3:] = ps.stations()[0]
+        b.points += rng.normal(0, 0.1, b.points.shape)
+        res = adjust(b, Options(datum="none"))
+        assert res.converged
+        err = res.block.passes[0].value[:6] - state
+        C = res.pass_covariance[0][:6, :6]
+        m2.append(err @ np.linalg.solve(C, err))
+        s0.append(res.sigma0)
+    # E χ²₆ = 6 with σ √12/√12 per trial: the mean of 12 is 6 ± 2.1 (3σ: 6 ± 3)
+    assert np.mean(m2) == pytest.approx(6.0, abs=3.0), m2
+    assert np.mean(s0) == pytest.approx(1.0, abs=0.05)
+
+
+def test_orbit_terms_gradient_against_finite_differences():
+    """The passes' right-hand side is −½ ∂cost/∂(q, stations): the normal equations' pieces are
+    the cost's own derivatives."""
+    from pipeline.bundle.block import Prior
+    from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.solver import Options, _Problem
+    rng = np.random.default_rng(2)
+    b, state, times, _ = _strip(rng, n_photos=6)
+    q = np.r_[state + np.r_[0.05, -0.03, 0.02, 1e-5, -2e-5, 1e-5], 0.01, 1e-5]
+    b.passes = [Pass(np.arange(b.n_photos), times, 0.0, q, free=np.ones(8, bool),
+                     prior=Prior.from_covariance(np.r_[state, 0, 0], np.diag([1, 1, 1, 1e-6, 1e-6, 1e-6, 1e-2, 1e-8])))]
+    pb = _Problem(b, Options(datum="none"))
+    inner, ext, pts = b.inner, b.exterior, b.points
+    red, _ = pb.reduced(inner, ext, pts, 0.0, q[None])
+    nc = 8 + 6 * b.n_photos
+    steps = np.r_[[1e-4] * 3, [1e-7] * 3, 1e-4, 1e-8]
+    for k in range(8):
+        e = np.zeros(8)
+        e[k] = steps[k]
+        g = (pb.cost(inner, ext, pts, (q + e)[None])[0] - pb.cost(inner, ext, pts, (q - e)[None])[0]) / (2 * steps[k])
+        assert red.rhs[nc + k] == pytest.approx(-0.5 * g, rel=1e-5, abs=1e-6 * abs(red.rhs[nc:]).max())
+    # a station coordinate: the readings' and the orbit's parts together
+    for j, a in ((0, 3), (3, 4), (5, 5)):
+        e = np.zeros_like(ext)
+        e[j, a] = 1e-6
+        g = (pb.cost(inner, ext + e, pts, q[None])[0] - pb.cost(inner, ext - e, pts, q[None])[0]) / 2e-6
+        # the readings' part of the rhs holds the points' elimination; compare the orbit part alone
+        oc = (pb.orbit_terms(ext + e, q[None])[0] - pb.orbit_terms(ext - e, q[None])[0]) / 2e-6
+        W, d = pb.Wst[0], ext[:, 3:] - b.passes[0].stations(q)[0]
+        assert -(W[j] @ d[j])[a - 3] == pytest.approx(-0.5 * oc, rel=1e-6)
+        assert np.isfinite(g)

@@ -54,6 +54,9 @@ class Block:
         Which inner-cone parameters are carried; the others are fixed at their values.
     exterior_fixed, point_fixed : ndarray of bool (n_photos, 6), (n_points, 3)
     inner_prior, exterior_prior, point_prior : Prior or None
+    passes : list of :class:`~.orbitbound.Pass`
+        Exposures whose stations are bound to an orbit (Light 1972b); each pass adds its state,
+        clock bias and rate as a parameter group and every station's position as an observation.
     photo_ids, point_ids : list of str
     line : ndarray of int (n_obs,) or None
         Source line of each reading (for the report of rejected readings).
@@ -76,6 +79,7 @@ class Block:
     point_ids: list = None
     line: np.ndarray = None
     notes: list = field(default_factory=list)
+    passes: list = field(default_factory=list)
 
     def __post_init__(self):
         self.photo = np.asarray(self.photo, np.int64)
@@ -115,6 +119,8 @@ class Block:
             if k not in changes:
                 setattr(b, k, getattr(self, k).copy())
         b.notes = list(self.notes)
+        if "passes" not in changes:
+            b.passes = [replace(p, value=p.value.copy()) for p in self.passes]
         return b
 
     def free_inner_names(self):

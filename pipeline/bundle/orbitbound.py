@@ -22,6 +22,8 @@ References
 Light, D. L. (1972b), Altimeter observations as orbital constraints for lunar mapping, eq. 5c.
 Kenefick, Gyer & Harp (1971), NASA CR-115176, §2 (a-priori covariances of the exposure stations).
 """
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..orbit import propagate_with_partials
@@ -81,3 +83,54 @@ def covariance_from_orbit_terms(cov_icr, position_km, velocity_km_s):
     ``cov_icr`` (…, 3, 3) in km²; returns Rᵀ C R with R from :func:`orbit_axes`."""
     R = orbit_axes(position_km, velocity_km_s)
     return np.einsum("...ji,...jk,...kl->...il", R, np.asarray(cov_icr, float), R)
+
+
+@dataclass
+class Pass:
+    """The exposures of one pass bound to one orbit, as a parameter group of the bundle.
+
+    Attributes
+    ----------
+    photos : ndarray of int (n,)
+        The block's exposures on this pass.
+    times_s : ndarray (n,)
+        Their recorded times (s).
+    epoch_s : float
+        Epoch of the state.
+    value : ndarray (8,)
+        Start values of :data:`PASS`: the body-fixed state at the epoch, clock bias, clock rate.
+    free : ndarray of bool (8,)
+        Which of them are adjusted (default: the state; bias and rate fixed).
+    prior : :class:`~.block.Prior` or None
+        A-priori observation of the eight (value (8,), weight 8 × 8; zero rows: not observed).
+    station_cov_km2 : ndarray (3, 3) or (n, 3, 3)
+        How far each station may lie off the orbit (body-fixed, km²): the timing's jitter along the
+        track (Light 1972: ±2.3 m of relative station distance), and what two-body motion leaves
+        out. :func:`covariance_from_orbit_terms` turns in-track / cross-track / radial σ into it.
+    name : str
+    """
+
+    photos: np.ndarray
+    times_s: np.ndarray
+    epoch_s: float
+    value: np.ndarray
+    free: np.ndarray = None
+    prior: object = None
+    station_cov_km2: np.ndarray = None
+    name: str = ""
+
+    def __post_init__(self):
+        self.photos = np.asarray(self.photos, np.int64)
+        self.times_s = np.asarray(self.times_s, float)
+        self.value = np.asarray(self.value, float).reshape(8).copy()
+        self.free = (np.r_[np.ones(6, bool), False, False] if self.free is None
+                     else np.asarray(self.free, bool).reshape(8))
+        if self.station_cov_km2 is None:
+            self.station_cov_km2 = np.eye(3) * 0.0023 ** 2
+        self.station_cov_km2 = np.broadcast_to(np.asarray(self.station_cov_km2, float),
+                                               (self.photos.size, 3, 3)).copy()
+
+    def stations(self, value=None):
+        """Stations (n, 3), partials (n, 3, 8) and velocities at ``value`` (default: the current one)."""
+        q = self.value if value is None else value
+        return stations(q[:6], self.epoch_s, self.times_s, q[6], q[7])

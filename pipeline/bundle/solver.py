@@ -97,6 +97,7 @@ class Result:
     mean_error_um: float = None
     original: Block = None               # the block as given: residuals_mm and used follow its readings
     model: str = "forward"               # the observation equations' form (Options.model)
+    pass_covariance: list = field(default_factory=list)   # σ₀² Q of each pass's 8 parameters (PASS order)
 
     @property
     def inner_sigma(self):
@@ -121,13 +122,38 @@ class _Problem:
                    else block.exterior_prior.weight * self.fe[:, :, None] * self.fe[:, None, :])
         self.Pp = (np.zeros((n, 3, 3)) if block.point_prior is None
                    else block.point_prior.weight * self.fp[:, :, None] * self.fp[:, None, :])
+        # passes (Light 1972b): stations bound to an orbit; the constraint's weights and priors
+        self.passes = list(block.passes)
+        self.fq = np.array([ps.free for ps in self.passes], float).reshape(-1, 8)
+        self.Wst = [np.linalg.inv(ps.station_cov_km2) for ps in self.passes]
+        self.Pq = np.array([np.zeros((8, 8)) if ps.prior is None else
+                            np.asarray(ps.prior.weight, float) * np.outer(f, f)
+                            for ps, f in zip(self.passes, self.fq)]).reshape(-1, 8, 8)
 
     def n_unknowns(self):
-        return int(self.fi.sum() + self.fe.sum() + self.fp.sum())
+        return int(self.fi.sum() + self.fe.sum() + self.fp.sum() + self.fq.sum())
 
     def n_prior_obs(self):
+        """A-priori observations of parameters, and the three of every orbit-bound station."""
         return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
-                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)))
+                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + np.count_nonzero(np.einsum("kii->ki", self.Pq))
+                   + 3 * sum(ps.photos.size for ps in self.passes))
+
+    def orbit_terms(self, ext, q, jacobians=False):
+        """Cost of the passes' station constraints and priors; with ``jacobians`` the normal-equation
+        pieces: per pass its photographs, W, the whitened misfit d = X^c − X(q) and B = ∂X/∂q."""
+        cost, pieces = 0.0, []
+        for k, ps in enumerate(self.passes):
+            X, B, _ = ps.stations(q[k])
+            d = ext[ps.photos, 3:] - X
+            W = self.Wst[k]
+            cost += float(np.einsum("na,nab,nb->", d, W, d))
+            if ps.prior is not None:
+                dq = q[k] - ps.prior.value
+                cost += float(dq @ self.Pq[k] @ dq)
+            if jacobians:
+                pieces.append((ps.photos, W, d, B * self.fq[k]))
+        return cost, pieces
 
     def prior_terms(self, inner, ext, pts):
         b = self.b
@@ -142,13 +168,74 @@ class _Problem:
         cost = float(-di @ gi - np.sum(de * ge) - np.sum(dp * gp))
         return cost, gi, ge, gp
 
-    def cost(self, inner, ext, pts):
+    def cost(self, inner, ext, pts, q=None):
         b = self.b
         F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False, model=self.o.model)
         w = self.weight / b.sigma_mm ** 2
-        return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0], F
+        orbit = self.orbit_terms(ext, q)[0] if self.passes else 0.0
+        return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
-    def reduced(self, inner, ext, pts, lam):
+    def reduced(self, inner, ext, pts, lam, q=None):
+        """The reduced camera system (:func:`~.normal.reduce_normals`), with the passes' parameters
+        appended after the exposures when the block has passes (:meth:`_with_passes`)."""
+        red, uz = self._reduced(inner, ext, pts, lam)
+        if self.passes:
+            red = self._with_passes(red, ext, q, lam)
+        return red, uz
+
+    def _with_passes(self, red, ext, q, lam):
+        """Append the passes to the reduced system: the station constraints X^c_i − X_i(q) = 0 ± Σ_i
+        add W_i = Σ_i⁻¹ to each station's diagonal block, −W_i B_i between station and pass, and
+        Σ B_iᵀ W_i B_i (+ the pass's prior) to the pass's block. Points do not see q, so the
+        elimination of the points is unchanged. Fixed parameters: zero columns, unit diagonal."""
+        import scipy.sparse as sp
+        m = self.b.n_photos
+        nc, k = 8 + 6 * m, len(self.passes)
+        _, pieces = self.orbit_terms(ext, q, jacobians=True)
+        rows, cols, vals = [], [], []
+        rhs_e = np.zeros((m, 6))
+        Nqq = np.zeros((k, 8, 8))
+        rq = np.zeros((k, 8))
+        Cs = []
+        for j, (photos, W, d, B) in enumerate(pieces):
+            fpos = self.fe[photos, 3:]                                  # fixed station coordinates stay out
+            Wm = W * fpos[:, :, None] * fpos[:, None, :]
+            r = 8 + 6 * photos[:, None] + 3 + np.arange(3)              # (n, 3) station rows
+            rows.append(np.repeat(r, 3, 1).ravel())
+            cols.append(np.tile(r, (1, 3)).ravel())
+            vals.append(Wm.reshape(len(photos), 9).ravel())
+            rhs_e[photos, 3:] -= np.einsum("nab,nb->na", W, d) * fpos
+            WB = -np.einsum("nab,nbc->nac", W, B) * fpos[:, :, None]     # (n, 3, 8)
+            Cs.append((np.repeat(r.ravel(), 8), np.tile(nc + 8 * j + np.arange(8), r.size), WB.reshape(-1)))
+            Nqq[j] = np.einsum("nab,nac,ncd->bd", B, W, B) + self.Pq[j]
+            rq[j] = np.einsum("nab,nac,nc->b", B, W, d)
+            if self.passes[j].prior is not None:
+                rq[j] -= self.Pq[j] @ (q[j] - self.passes[j].prior.value)
+        rq *= self.fq
+        idx = np.arange(8)
+        Nqq[:, idx, idx] = Nqq[:, idx, idx] * (1.0 + lam) + (1.0 - self.fq)
+        n = nc + 8 * k
+        addE = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+        cr = np.concatenate([c[0] for c in Cs])
+        cc = np.concatenate([c[1] for c in Cs])
+        cv = np.concatenate([c[2] for c in Cs])
+        C = sp.coo_matrix((np.r_[cv, cv], (np.r_[cr, cc], np.r_[cc, cr])), shape=(n, n))
+        qr = (nc + 8 * np.arange(k)[:, None, None] + idx[None, :, None]) * np.ones((1, 1, 8), int)
+        qc = np.transpose(qr, (0, 2, 1))
+        Nq = sp.coo_matrix((Nqq.ravel(), (qr.ravel(), qc.ravel())), shape=(n, n))
+        extra = (addE + C + Nq).tocsc()
+        if isinstance(red.S, np.ndarray):
+            S = np.zeros((n, n))
+            S[:nc, :nc] = red.S
+            S += extra.toarray()
+        else:
+            S = (sp.bmat([[red.S, None], [None, sp.csc_matrix((8 * k, 8 * k))]], format="csc") + extra).tocsc()
+        red.S = S
+        red.rhs = np.r_[red.rhs[:8], red.rhs[8:] + rhs_e.ravel(), rq.ravel()]
+        red.diag_full = np.r_[red.diag_full, np.einsum("kii->ki", Nqq).ravel()]
+        return red
+
+    def _reduced(self, inner, ext, pts, lam):
         b = self.b
         F, Ji, Je, Jp, uz = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, model=self.o.model)
         s = np.sqrt(self.weight) / b.sigma_mm
@@ -164,8 +251,10 @@ class _Problem:
 
 
 def _param_names(block):
+    from .orbitbound import PASS
     names = [f"inner {n}" for n in INNER]
     names += [f"photo {p} {e}" for p in block.photo_ids for e in EXTERIOR]
+    names += [f"pass {ps.name or k} {n}" for k, ps in enumerate(block.passes) for n in PASS]
     return names
 
 
@@ -219,6 +308,10 @@ def check_block(block):
 def _apply_datum(block, opts):
     """Fix the minimal-constraint parameters (for ``minimal`` and ``inner``); notes what was fixed."""
     notes = []
+    if block.passes and opts.datum != "none":
+        raise SolutionError("datum", f"datum {opts.datum!r} with orbit-bound passes: the orbit fixes the origin "
+                            "and scale, so minimal or inner constraints would over-constrain the block; expected "
+                            "datum 'none' with an a-priori state of each pass (or ground control)")
     if opts.datum in ("minimal", "inner"):
         j, far, axis = minimal_constraints(block.exterior, opts.datum_photo)
         block.exterior_fixed[j] = True
@@ -229,7 +322,8 @@ def _apply_datum(block, opts):
     elif opts.datum == "none":
         has = (block.exterior_prior is not None and np.any(block.exterior_prior.weight)) or \
               (block.point_prior is not None and np.any(block.point_prior.weight)) or \
-              block.point_fixed.any() or block.exterior_fixed.any()
+              block.point_fixed.any() or block.exterior_fixed.any() or \
+              any(ps.prior is not None for ps in block.passes)
         if not has:
             raise SolutionError("datum", "the datum is undefined: no exposure or point is fixed or observed a "
                                 "priori, so the block can move by a translation, rotation and scale (7 "
@@ -253,41 +347,43 @@ def _robust_weights(Fw_norm, kind, k):
 
 def _iterate(pb, x, opts, history):
     """LM iterations at fixed reading weights; returns (x, converged)."""
-    inner, ext, pts = x
-    cost, _ = pb.cost(inner, ext, pts)
+    inner, ext, pts, q = x
+    cost, _ = pb.cost(inner, ext, pts, q)
     red_n = max(pb.redundancy, 1)
     sigma0 = np.sqrt(cost / red_n)
     lam = opts.lam0
+    nc = 8 + 6 * ext.shape[0]
     if opts.max_iterations == 0:
-        return (inner, ext, pts), True, ""
+        return (inner, ext, pts, q), True, ""
     for it in range(opts.max_iterations):
         accepted = False
         for _ in range(12):
-            red, _ = pb.reduced(inner, ext, pts, lam)
+            red, _ = pb.reduced(inner, ext, pts, lam, q)
             try:
                 fac = Factor(red.S)
             except Singular:
                 lam *= 10
                 continue
             dc = fac.solve(red.rhs)
-            dp = red.back_substitute(dc)
-            ni, ne, npt = inner + dc[:8], ext + dc[8:].reshape(-1, 6), pts + dp
-            new_cost, _ = pb.cost(ni, ne, npt)
+            dp = red.back_substitute(dc[:nc])
+            ni, ne, npt = inner + dc[:8], ext + dc[8:nc].reshape(-1, 6), pts + dp
+            nq = q + dc[nc:].reshape(-1, 8)
+            new_cost, _ = pb.cost(ni, ne, npt, nq)
             if np.isfinite(new_cost) and new_cost <= cost:
                 accepted = True
                 break
             lam *= 10
         if not accepted:
-            return (inner, ext, pts), False, "the sum of squares would not decrease (damping exhausted)"
-        inner, ext, pts = ni, ne, npt
+            return (inner, ext, pts, q), False, "the sum of squares would not decrease (damping exhausted)"
+        inner, ext, pts, q = ni, ne, npt, nq
         new_sigma0 = np.sqrt(new_cost / red_n)
         history.append({"iteration": len(history) + 1, "sigma0": float(new_sigma0), "lambda": float(lam)})
         change = abs(sigma0 - new_sigma0) / max(sigma0, 1e-300)
         cost, sigma0 = new_cost, new_sigma0
         lam = max(lam / 10, 1e-12)
         if change < opts.tol_sigma0:
-            return (inner, ext, pts), True, ""
-    return (inner, ext, pts), False, f"σ₀ still changing after {opts.max_iterations} iterations"
+            return (inner, ext, pts, q), True, ""
+    return (inner, ext, pts, q), False, f"σ₀ still changing after {opts.max_iterations} iterations"
 
 
 def adjust(block, opts=None):
@@ -319,7 +415,8 @@ def _adjust(block, opts=None):
         raise SolutionError("block", f"{2 * block.n_obs} observations for {pb.n_unknowns()} unknowns: "
                             "no redundancy; expected more points or photographs")
     approx_points = block.points.copy()
-    x = (block.inner.copy(), block.exterior.copy(), block.points.copy())
+    x = (block.inner.copy(), block.exterior.copy(), block.points.copy(),
+         np.array([ps.value for ps in block.passes], float).reshape(-1, 8))
     history = []
     x, converged, why = _iterate(pb, x, opts, history)
     rejected = []
@@ -357,10 +454,10 @@ def _adjust(block, opts=None):
         x, converged, why = _iterate(pb, x, opts, history)
     if not converged:
         notes.append(f"not converged: {why}")
-    inner, ext, pts = x
-    cost, F = pb.cost(inner, ext, pts)
+    inner, ext, pts, q = x
+    cost, F = pb.cost(inner, ext, pts, q)
     sigma0 = float(np.sqrt(cost / pb.redundancy))
-    red, uz = pb.reduced(inner, ext, pts, 0.0)
+    red, uz = pb.reduced(inner, ext, pts, 0.0, q)
     behind = np.flatnonzero((uz > 0) & (pb.weight > 0))
     if behind.size:
         notes.append(f"{behind.size} reading(s) of points behind their camera after the adjustment; check the "
@@ -374,6 +471,11 @@ def _adjust(block, opts=None):
     if free_i.size:
         Q[np.ix_(free_i, free_i)] = fac.inverse_diagonal_block(free_i)
     b = block.copy(inner=inner, exterior=ext, points=pts)
+    pass_cov = []
+    for k, ps in enumerate(b.passes):
+        ps.value = q[k].copy()
+        idx = 8 + 6 * b.n_photos + 8 * k + np.arange(8)
+        pass_cov.append(sigma0 ** 2 * fac.inverse_diagonal_block(idx) * np.outer(pb.fq[k], pb.fq[k]))
     ext_cov, pt_cov = {}, {}
     for j in opts.covariance_photos:
         idx = 8 + 6 * int(j) + np.arange(6)
@@ -394,6 +496,7 @@ def _adjust(block, opts=None):
                  sigma0 ** 2 * Q, ext_cov, pt_cov, fac, red, notes, mean_error_um)
     res.original = original
     res.model = opts.model
+    res.pass_covariance = pass_cov
     res.diagnostics += diagnose_weak(res, pb)
     return res
 
