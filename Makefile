@@ -103,8 +103,8 @@ clean:
 
 ## make bench-bundle: our self-calibrating bundle adjustment against pycolmap's (Ceres) on one synthetic
 ## block of 1000 photographs and 100 000 points (same data, model, start and stopping rule), and our
-## scaling from 100 to 10 000 photographs; written to out/bench/bundle*.json
+## scaling from 100 to 10 000 photographs (30 points each, ≈ 6 GB at 10 000); written to out/bench/bundle*.json
 bench-bundle: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[bench]'
 	$(BIN)/python bench/bench_bundle.py --photos 1000 --points 100000 --json $(OUT)/bench/bundle.json
-	$(BIN)/python bench/bench_bundle.py --scaling 100 1000 10000 --json $(OUT)/bench/bundle_scaling.json
+	$(BIN)/python bench/bench_bundle.py --scaling 100 300 1000 3000 10000 --points-per-photo 30 --json $(OUT)/bench/bundle_scaling.json

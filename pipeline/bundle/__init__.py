@@ -7,6 +7,9 @@ Modules, in the order of the computation:
   their analytic Jacobians for the three parameter blocks (inner cone, exposures, points).
 - :mod:`.block` — a block: observations, parameters, which of them are fixed, free or observed a
   priori with their full covariance (Kenefick 1971 eqs. 3–8).
+- :mod:`.orbitbound` — exposure stations bound to one orbit per pass (Light 1972b eq. 5c): the
+  pass's state, clock bias and rate as a parameter group (:class:`~.orbitbound.Pass`), station
+  covariances from in-track / cross-track / radial terms.
 - :mod:`.normal` — the normal equations reduced by eliminating the points (Kenefick 1971 §2.2).
 - :mod:`.cholesky` — the reduced system factored by Cholesky, dense or sparse (CHOLMOD).
 - :mod:`.solver` — Levenberg–Marquardt iterations, convergence on σ₀, robust weights, covariances.
@@ -18,7 +21,8 @@ Modules, in the order of the computation:
 - :mod:`.command` — ``lunarshape calibrate``.
 
 Frames and units. Object space is a right-handed Cartesian frame in km (the simulator's is local
-level: X along the track, Y across it, Z up). Image space: (x, y) in mm on the positive, about the
+level: X along the track, Y across it, Z up; with orbit-bound passes it is the Moon's body-fixed
+selenographic frame of :mod:`pipeline.orbit`). Image space: (x, y) in mm on the positive, about the
 indicated principal point, as in ``measurements.csv`` (x = a, y = b). The camera frame's z axis
 points from the image through the lens backwards, away from the object, so an object in front of
 the camera has U_z < 0. Angles in radians.
