@@ -207,3 +207,89 @@ def test_orbit_terms_gradient_against_finite_differences():
         W, d = pb.Wst[0], ext[:, 3:] - b.passes[0].stations(q)[0]
         assert -(W[j] @ d[j])[a - 3] == pytest.approx(-0.5 * oc, rel=1e-6)
         assert np.isfinite(g)
+
+
+def test_range_rows_against_finite_differences():
+    from pipeline.bundle.orbitbound import Ranges, range_rows
+    rng = np.random.default_rng(4)
+    ext = np.c_[rng.normal(0, 0.1, (3, 3)), rng.normal(0, 1, (3, 2)), 1837 + rng.normal(0, 1, 3)]
+    pts = np.c_[rng.normal(0, 5, (4, 2)), 1737 + rng.normal(0, 1, 4)]
+    r = Ranges([0, 1, 2, 2], [0, 1, 2, 3], [100.0, 99.0, 101.0, 100.5], [0.002, 0.002, 0.003, 0.002])
+    F, Je, Jp = range_rows(r, ext, pts)
+    assert np.all(F[:, 1] == 0) and np.all(Je[:, 1] == 0) and np.all(Jp[:, 1] == 0)
+    for a in range(3):
+        e = np.zeros_like(pts)
+        e[:, a] = 1e-6
+        fd = (range_rows(r, ext, pts + e)[0] - range_rows(r, ext, pts - e)[0]) / 2e-6
+        np.testing.assert_allclose(Jp[:, :, a], fd, rtol=1e-6, atol=1e-3)
+        e = np.zeros_like(ext)
+        e[:, 3 + a] = 1e-6
+        fd = (range_rows(r, ext + e, pts)[0] - range_rows(r, ext - e, pts)[0]) / 2e-6
+        np.testing.assert_allclose(Je[:, :, 3 + a], fd, rtol=1e-6, atol=1e-3)
+    # sign: a point farther than its stated distance has a positive residual
+    assert F[0, 0] == pytest.approx((np.linalg.norm(pts[0] - ext[0, 3:]) - 100.0) / 0.002)
+
+
+def _with_altimeter(b, ext_true, rng, sigma_km=0.002):
+    """The strip with each photograph's altimeter terminus (the ground point on its camera axis) read
+    at the principal point, transferred to every other photograph it is on (without that it is a
+    point of its own and the distance fixes nothing else), and its distance observed."""
+    from pipeline.bundle.orbitbound import Ranges
+    from pipeline.bundle.rotation import orientation
+    from pipeline.bundle.simulator import project
+    T = orientation(ext_true[:, 0], ext_true[:, 1], ext_true[:, 2])
+    axis = -T[:, 2, :]                                  # −z of the camera, object frame
+    o = ext_true[:, 3:]
+    rad = 1737.4 + rng.uniform(-0.5, 0.5, len(o))
+    od = np.einsum("ni,ni->n", o, axis)
+    t = -od - np.sqrt(od ** 2 - (np.einsum("ni,ni->n", o, o) - rad ** 2))
+    n0, photos, sig = b.n_points, np.arange(b.n_photos), b.sigma_mm[0]
+    term = o + t[:, None] * axis
+    m = len(o)
+    ph, pt = np.tile(photos, m), np.repeat(np.arange(m), m)
+    xy, uz = project(b.inner, ext_true, term, ph, pt)
+    with np.errstate(invalid="ignore"):
+        on = (uz < 0) & (np.abs(xy) <= 27.5).all(1)
+    ph, pt, xy = ph[on], pt[on], xy[on]
+    out = b.copy(points=np.r_[b.points, term], point_fixed=np.r_[b.point_fixed, np.zeros((m, 3), bool)],
+                 photo=np.r_[b.photo, ph], point=np.r_[b.point, n0 + pt],
+                 xy_mm=np.r_[b.xy_mm, xy + rng.normal(0, sig, xy.shape)], sigma_mm=np.r_[b.sigma_mm, np.full(len(ph), sig)],
+                 point_ids=[str(i) for i in range(n0 + m)])
+    out.ranges = Ranges(photos, n0 + photos, t + rng.normal(0, sigma_km, len(o)), sigma_km)
+    return out
+
+
+def test_altimeter_distances_fix_the_scale():
+    """Light 1972b: a short arc of photographs on one orbit leaves the block's scale to the a-priori
+    speed (10 m/s of 1.6 km/s here); altimeter distances (±2 m) fix it, so the pass's speed is
+    determined by the data — and its error is consistent with its stated σ over trials. The
+    absolute position stays the prior's: no short arc determines it (the orbit's a and e are free)."""
+    from pipeline.bundle.block import Prior
+    from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.solver import Options, adjust
+    rng = np.random.default_rng(21)
+    prior_cov = np.diag([1.0] * 3 + [1e-4] * 3 + [1.0, 1.0])
+    z, s_with, s_without = [], [], []
+    for trial in range(10):
+        b0, state, times, ext_true = _strip(rng)
+        observed = np.r_[state, 0, 0] + rng.multivariate_normal(np.zeros(8), prior_cov) * np.r_[np.ones(6), 0, 0]
+        q0 = np.r_[state + np.r_[rng.normal(0, 0.2, 3), rng.normal(0, 2e-3, 3)], 0, 0]
+        vhat = state[3:] / np.linalg.norm(state[3:])
+        for alt in (True, False):
+            b = _with_altimeter(b0, ext_true, rng) if alt else b0.copy()
+            ps = Pass(np.arange(b.n_photos), times, 0.0, q0, prior=Prior.from_covariance(observed, prior_cov))
+            b.passes = [ps]
+            b.exterior[:, 3:] = ps.stations()[0]
+            b.points += rng.normal(0, 0.1, b.points.shape)
+            res = adjust(b, Options(datum="none"))
+            assert res.converged
+            s_v = np.sqrt(vhat @ res.pass_covariance[0][3:6, 3:6] @ vhat)
+            if alt:
+                z.append((res.block.passes[0].value[3:6] - state[3:]) @ vhat / s_v)
+                s_with.append(s_v)
+            else:
+                s_without.append(s_v)
+    ratio = np.median(np.array(s_with) / np.array(s_without))
+    assert ratio < 0.1, (s_with, s_without)               # measured: about 0.05
+    # 10 trials: the RMS of z is 1 ± 0.22 (1σ)
+    assert np.sqrt(np.mean(np.square(z))) == pytest.approx(1.0, abs=0.6), z

@@ -57,6 +57,8 @@ class Block:
     passes : list of :class:`~.orbitbound.Pass`
         Exposures whose stations are bound to an orbit (Light 1972b); each pass adds its state,
         clock bias and rate as a parameter group and every station's position as an observation.
+    ranges : :class:`~.orbitbound.Ranges` or None
+        Laser-altimeter distances from stations to points.
     photo_ids, point_ids : list of str
     line : ndarray of int (n_obs,) or None
         Source line of each reading (for the report of rejected readings).
@@ -80,6 +82,7 @@ class Block:
     line: np.ndarray = None
     notes: list = field(default_factory=list)
     passes: list = field(default_factory=list)
+    ranges: object = None
 
     def __post_init__(self):
         self.photo = np.asarray(self.photo, np.int64)

@@ -134,3 +134,52 @@ class Pass:
         """Stations (n, 3), partials (n, 3, 8) and velocities at ``value`` (default: the current one)."""
         q = self.value if value is None else value
         return stations(q[:6], self.epoch_s, self.times_s, q[6], q[7])
+
+
+@dataclass
+class Ranges:
+    """Laser-altimeter distances from exposure stations to ground points (Light 1972b eqs. 1–3).
+
+    The altimeter fires along the terrain camera's axis, so its terminus is the ground point imaged
+    at the principal point: give that point a reading (x_p, y_p) on the photograph (σ the
+    boresight's) and its distance here. Each distance is the observation
+
+        D_k = |X_j − X^c_i| ± σ_k,
+
+    entered in the adjustment as a one-row reading of point j on photograph i (:func:`range_rows`),
+    so the points' elimination carries it unchanged.
+
+    Attributes
+    ----------
+    photo, point : ndarray of int (n,)
+    distance_km, sigma_km : ndarray (n,)
+    """
+
+    photo: np.ndarray
+    point: np.ndarray
+    distance_km: np.ndarray
+    sigma_km: np.ndarray
+
+    def __post_init__(self):
+        self.photo = np.asarray(self.photo, np.int64)
+        self.point = np.asarray(self.point, np.int64)
+        self.distance_km = np.asarray(self.distance_km, float).reshape(self.photo.shape)
+        self.sigma_km = np.broadcast_to(np.asarray(self.sigma_km, float), self.photo.shape).copy()
+
+
+def range_rows(ranges, exterior, points):
+    """Whitened residuals and Jacobians of the distances, shaped as readings (two rows, the second 0).
+
+    Returns F (n, 2), J_exterior (n, 2, 6), J_point (n, 2, 3): F = (|X_j − X^c_i| − D)/σ,
+    ∂F/∂X_j = uᵀ/σ and ∂F/∂X^c_i = −uᵀ/σ, u the unit vector from the station to the point."""
+    d = points[ranges.point] - exterior[ranges.photo, 3:]
+    dist = np.linalg.norm(d, axis=1)
+    u = d / dist[:, None]
+    n = ranges.photo.size
+    F = np.zeros((n, 2))
+    F[:, 0] = (dist - ranges.distance_km) / ranges.sigma_km
+    Je = np.zeros((n, 2, 6))
+    Jp = np.zeros((n, 2, 3))
+    Jp[:, 0] = u / ranges.sigma_km[:, None]
+    Je[:, 0, 3:] = -Jp[:, 0]
+    return F, Je, Jp

@@ -35,6 +35,7 @@ from .cholesky import DENSE_MAX, Factor, Singular
 from .collinearity import EXTERIOR, INNER, evaluate
 from .datum import minimal_constraints, null_space, to_inner_datum
 from .normal import Structure, reduce_normals, segment_sum
+from .orbitbound import range_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
 
@@ -114,7 +115,13 @@ class _Problem:
         self.fi = block.inner_free.astype(float)
         self.fe = (~block.exterior_fixed).astype(float)
         self.fp = (~block.point_fixed).astype(float)
-        self.structure = Structure.of(block.photo, block.point, m, n)
+        self.ranges = block.ranges
+        if self.ranges is not None:           # altimeter distances: one-row readings after the image ones
+            self.photo_all = np.r_[block.photo, self.ranges.photo]
+            self.point_all = np.r_[block.point, self.ranges.point]
+        else:
+            self.photo_all, self.point_all = block.photo, block.point
+        self.structure = Structure.of(self.photo_all, self.point_all, m, n)
         self.dense = 8 + 6 * m <= opts.dense_max
         self.weight = np.ones(block.n_obs)
         self.Pi = np.zeros((8, 8)) if block.inner_prior is None else block.inner_prior.weight * np.outer(self.fi, self.fi)
@@ -137,7 +144,8 @@ class _Problem:
         """A-priori observations of parameters, and the three of every orbit-bound station."""
         return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
                    + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + np.count_nonzero(np.einsum("kii->ki", self.Pq))
-                   + 3 * sum(ps.photos.size for ps in self.passes))
+                   + 3 * sum(ps.photos.size for ps in self.passes)
+                   + (0 if self.ranges is None else self.ranges.photo.size))
 
     def orbit_terms(self, ext, q, jacobians=False):
         """Cost of the passes' station constraints and priors; with ``jacobians`` the normal-equation
@@ -173,6 +181,8 @@ class _Problem:
         F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False, model=self.o.model)
         w = self.weight / b.sigma_mm ** 2
         orbit = self.orbit_terms(ext, q)[0] if self.passes else 0.0
+        if self.ranges is not None:
+            orbit += float(np.sum(range_rows(self.ranges, ext, pts)[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
     def reduced(self, inner, ext, pts, lam, q=None):
@@ -247,7 +257,14 @@ class _Problem:
         pri = {"C0": self.Pi + np.diag(1.0 - self.fi), "g0": gi,
                "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
                "V0": self.Pp + np.einsum("ja,ab->jab", 1.0 - self.fp, np.eye(3)), "gp": gp}
-        return reduce_normals(Fw, Ji, Je, Jp, b.photo, b.point, self.structure, pri, lam, self.dense), uz
+        if self.ranges is not None:
+            Fr, Jer, Jpr = range_rows(self.ranges, ext, pts)
+            Fw = np.r_[Fw, Fr]
+            Ji = np.r_[Ji, np.zeros((Fr.shape[0], 2, 8))]
+            Je = np.r_[Je, Jer * self.fe[self.ranges.photo][:, None, :]]
+            Jp = np.r_[Jp, Jpr * self.fp[self.ranges.point][:, None, :]]
+        return reduce_normals(Fw, Ji, Je, Jp, self.photo_all, self.point_all, self.structure, pri, lam,
+                              self.dense), uz
 
 
 def _param_names(block):
@@ -273,6 +290,8 @@ def check_block(block):
     n_photos_of = np.bincount(pairs // block.n_photos, minlength=n)
     observed = (np.zeros(n, bool) if block.point_prior is None
                 else np.einsum("jii->j", np.abs(block.point_prior.weight)) > 0) | block.point_fixed.all(1)
+    if block.ranges is not None:          # one ray and an altimeter distance fix a point
+        observed = observed | np.isin(np.arange(n), block.ranges.point)
     lonely = (n_photos_of < 2) & ~observed
     names = [block.point_ids[i] for i in np.flatnonzero(lonely & (n_photos_of > 0))]
     if names:
