@@ -111,6 +111,29 @@ def residuals(inner, exterior, points, photo, point, xy_mm, model="forward"):
 def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):
     """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
 
+    The work is done in blocks of readings (:mod:`.chunks`); see :func:`_evaluate` for the
+    parameters and what is returned.
+    """
+    from .chunks import CHUNK, for_blocks
+    n = np.asarray(photo).size
+    if n <= CHUNK:
+        return _evaluate(inner, exterior, points, photo, point, xy_mm, jacobians, model)
+    F, uz = np.empty((n, 2)), np.empty(n)
+    Ji, Je, Jp = (np.empty((n, 2, k)) for k in (8, 6, 3)) if jacobians else (None, None, None)
+
+    def run(a, b):
+        r = _evaluate(inner, exterior, points, photo[a:b], point[a:b], xy_mm[a:b], jacobians, model)
+        F[a:b], uz[a:b] = r[0], r[4]
+        if jacobians:
+            Ji[a:b], Je[a:b], Jp[a:b] = r[1], r[2], r[3]
+
+    for_blocks(run, n)
+    return F, Ji, Je, Jp, uz
+
+
+def _evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):
+    """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
+
     Parameters
     ----------
     inner : array_like, shape (8,)

@@ -91,14 +91,34 @@ def group_sum(G, values):
     return np.asarray(G @ flat).reshape((G.shape[0],) + values.shape[1:])
 
 
+def _blockwise(kernel, A, B, shape):
+    """``kernel(A[a:b], B[a:b])`` into one array of ``shape``, block by block (:mod:`.chunks`)."""
+    from .chunks import for_blocks
+    out = np.empty(shape)
+
+    def run(a, b):
+        out[a:b] = kernel(A[a:b], B[a:b])
+
+    for_blocks(run, shape[0])
+    return out
+
+
+def _atb(A, B):
+    return A[:, 0, :, None] * B[:, 0, None, :] + A[:, 1, :, None] * B[:, 1, None, :]
+
+
+def _ab3(A, B):
+    return A[:, :, 0, None] * B[:, None, 0, :] + A[:, :, 1, None] * B[:, None, 1, :] + A[:, :, 2, None] * B[:, None, 2, :]
+
+
 def atb(A, B):
     """Per-reading AᵀB for A (n, 2, p), B (n, 2, q) → (n, p, q), by broadcasting (no small matmuls)."""
-    return A[:, 0, :, None] * B[:, 0, None, :] + A[:, 1, :, None] * B[:, 1, None, :]
+    return _blockwise(_atb, A, B, (A.shape[0], A.shape[2], B.shape[2]))
 
 
 def ab3(A, B):
     """Per-item A B for A (n, p, 3), B (n, 3, q) → (n, p, q), by broadcasting."""
-    return A[:, :, 0, None] * B[:, None, 0, :] + A[:, :, 1, None] * B[:, None, 1, :] + A[:, :, 2, None] * B[:, None, 2, :]
+    return _blockwise(_ab3, A, B, (A.shape[0], A.shape[1], B.shape[2]))
 
 
 def abt3(A, B):
@@ -149,6 +169,21 @@ class Reduced:
             B = B @ self.Vinv[p]
             out.append(self.Vinv[p] + B.T @ solve(B))
         return np.array(out)
+
+
+def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):
+    """Σ over shared points of N_ep V⁻¹ N_peᵀ: the BSR product Y Wᵀ by bands of photographs (rows of
+    Y are contiguous in the photograph-sorted readings), run on the pool and stacked (CSR)."""
+    from .chunks import _pool
+    cuts = np.linspace(0, m, min(bands, m) + 1).astype(int)
+
+    def band(a, b):
+        lo, hi = indptr[a], indptr[b]
+        Y = sp.bsr_matrix((Ye_sorted[lo:hi], point_sorted[lo:hi], indptr[a:b + 1] - lo), shape=(6 * (b - a), 3 * n))
+        return (Y @ WbT).tocsr()
+
+    parts = [_pool().submit(band, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    return sp.vstack([f.result() for f in parts], format="csr")
 
 
 def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True):
@@ -206,7 +241,11 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
     S_ei = H.reshape(6 * m, 8) - Wb @ Zi.transpose(0, 2, 1).reshape(3 * n, 8)   # (6m, 8)
     r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
     r_e = ge - (Yb @ gp.ravel()).reshape(m, 6)
-    S_ee = (Yb @ Wb.T).tocsr()                                               # pairs of photographs sharing points
+    # pairs of photographs sharing points: Wbᵀ built by points (no BSR transpose), the product split
+    # into bands of photographs run on the pool
+    qo = structure.order_point
+    WbT = sp.bsr_matrix((We[qo].transpose(0, 2, 1), photo[qo], structure.indptr_point), shape=(3 * n, 6 * m))
+    S_ee = _banded_product(Ye[o], point[o], structure.indptr, WbT, m, n)
     S_ee = sp.bsr_matrix((U, np.arange(m), np.arange(m + 1)), shape=(6 * m, 6 * m)).tocsr() - S_ee
     S_ie_full = np.ascontiguousarray(S_ei.T)
     rhs = np.r_[r_i, r_e.ravel()]
