@@ -105,10 +105,31 @@ def check_scheduler(scheduler, timeout_s=10.0):
     except (ValueError, TypeError) as e:
         raise InputError(scheduler, f"not a scheduler address ({e}); expected e.g. tcp://host:8786") from None
     try:
-        socket.create_connection((host, port), timeout=timeout_s).close()
+        conn = socket.create_connection((host, port), timeout=timeout_s)
     except OSError as e:
         raise InputError(scheduler, f"no Dask scheduler listens there ({e.strerror or type(e).__name__}); expected "
                          f"the address of a running scheduler, e.g. tcp://host:8786") from None
+    if scheme != "tcp":
+        conn.close()
+        return
+    # a Dask server speaks first: its handshake's frame length (8 bytes, little-endian) at once. A
+    # service that waits for a request (HTTP) sends nothing, and Dask's client would wait forever.
+    try:
+        conn.settimeout(min(timeout_s, 5.0))
+        head = b""
+        while len(head) < 8:
+            chunk = conn.recv(8 - len(head))
+            if not chunk:
+                break
+            head += chunk
+    except OSError:
+        head = None
+    finally:
+        conn.close()
+    if head is None or len(head) < 8 or not 0 < int.from_bytes(head, "little") < 1 << 26:
+        raise InputError(scheduler, "something listens there but it is not a Dask scheduler (no Dask handshake "
+                         f"within {min(timeout_s, 5.0):g} s); expected the address of a running scheduler, "
+                         "e.g. tcp://host:8786")
 
 
 def _connect(scheduler, n_workers, timeout_s):

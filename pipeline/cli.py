@@ -4,6 +4,7 @@ import logging
 import sys
 from pathlib import Path
 
+from .argtypes import bounded, positive_float, positive_int, scan_scale
 from .errors import InputError
 
 log = logging.getLogger("lunarshape")
@@ -276,10 +277,10 @@ def build_parser():
         sp.add_argument("--time-correction", choices=("auto", "on", "off"), default="auto",
                         help="Jones' step 6, a time correction per photograph (auto: on when the site "
                              "declares truncated exposure times)")
-        sp.add_argument("--reference-km", type=float, default=1735.0,
+        sp.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=1735.0,
                         help="reference sphere of the contour chart (default Jones' 1735.000 km)")
         sp.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
-        sp.add_argument("--orbit-tolerance-km", type=float, default=1.0,
+        sp.add_argument("--orbit-tolerance-km", type=positive_float, default=1.0,
                         help="how far a state may lie from the two-body orbit through the other states of "
                              "its sequence before it is refused as a wrong row (default 1 km)")
 
@@ -288,9 +289,10 @@ def build_parser():
                                    "measurement level: states, readings, truth.json.")
     s.add_argument("site", help=f"a sample site: {sites}")
     s.add_argument("--out", required=True, help="site directory to write (replaced whole)")
-    s.add_argument("--seed", type=int, default=1, help="seed of the pointing noise and of the features picked")
+    s.add_argument("--seed", type=int, default=1, help="seed of the pointing noise and of the features picked (default 1)")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times to 0.1 s")
-    s.add_argument("--feature-scale", type=float, default=1.0, help="multiply the number of features")
+    s.add_argument("--feature-scale", type=bounded(float, 0.0, 20.0, low_open=True), default=1.0,
+                   help="multiply the number of features (default 1)")
     s.set_defaults(func=_cmd_simulate)
 
     s = sub.add_parser("reduce", help="reduce a site directory: attitude, radii, chart, report",
@@ -306,12 +308,14 @@ def build_parser():
                        description=f"Simulate a sample site ({sites}) into OUT/input and reduce it into OUT.")
     s.add_argument("site", help=f"a sample site: {sites}")
     s.add_argument("--out", help="output directory (default out/SITE; replaced whole)")
-    s.add_argument("--seed", type=int, default=1, help="seed of the simulation (and of the rendering)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the simulation and of the rendering (default 1)")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
     s.add_argument("--from-scans", action="store_true",
                    help="render the framelet scans, reduce their film and measure the features on them "
                         "(lunarshape measure: nothing of the truth is read after rendering)")
-    s.add_argument("--scale", type=float, default=1.0, help="scan resolution for --from-scans (1: 25 µm)")
+    s.add_argument("--scale", type=scan_scale, default=0.25,
+                   help="scan resolution for --from-scans, relative to 25 µm per pixel (default 0.25: 100 µm, "
+                        "about 5 min a site; 1: 25 µm, about an hour)")
     reduce_args(s)
     s.set_defaults(func=_cmd_run)
 
@@ -323,8 +327,8 @@ def build_parser():
                                                 "OUT/features.csv, figure.json, figure.png over all")
     s.add_argument("--scheduler", help="address of an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 "
                                        "(default: a local cluster)")
-    s.add_argument("--workers", type=int, default=2, help="workers of the local cluster")
-    s.add_argument("--seed", type=int, default=1, help="seed of every site's simulation")
+    s.add_argument("--workers", type=positive_int, default=2, help="workers of the local cluster (default 2)")
+    s.add_argument("--seed", type=int, default=1, help="seed of every site's simulation (default 1)")
     s.add_argument("--exact-times", action="store_true", help="do not truncate exposure times")
     s.add_argument("--no-charts", action="store_true", help="skip each site's charts, plots and report")
     s.add_argument("--from-scans", action="store_true",
@@ -332,7 +336,7 @@ def build_parser():
                         "truth is read after rendering); one Dask task per photograph renders and reduces its "
                         "film, one per site measures and reduces. On an existing cluster OUT must be on a "
                         "filesystem all workers see")
-    s.add_argument("--scale", type=float, default=0.25,
+    s.add_argument("--scale", type=scan_scale, default=0.25,
                    help="scan resolution for --from-scans (1: 25 µm per pixel; default 0.25)")
     s.set_defaults(func=_cmd_batch)
 
@@ -351,9 +355,9 @@ def build_parser():
                                    "scan_truth.json.")
     s.add_argument("site_dir", help="a simulated site directory (lunarshape simulate; it holds truth.json)")
     s.add_argument("--photos", nargs="+", help="only these photographs")
-    s.add_argument("--scale", type=float, default=1.0,
-                   help="resolution relative to 25 µm per pixel at 35 mm scale (0.25 for small fixtures)")
-    s.add_argument("--seed", type=int, default=1, help="seed of the film degradations")
+    s.add_argument("--scale", type=scan_scale, default=1.0,
+                   help="resolution relative to 25 µm per pixel at 35 mm scale (default 1; 0.25 for quick runs)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the film degradations (default 1)")
     s.add_argument("--heavy", action="store_true", help="the documented worse degradation setting")
     s.add_argument("--camera", help="render as taken by another camera of the spacecraft at the same exposures "
                                     "(a camera file, or a name in samples/cameras, e.g. lo-high-610mm); "
@@ -366,7 +370,7 @@ def build_parser():
                                    "write transforms.json, marks.csv (with residuals), problems and a composite.")
     s.add_argument("photo_dir", help="directory of one photograph's framelet_NN.png scans")
     s.add_argument("--out", required=True, help="output directory (replaced whole)")
-    s.add_argument("--scale", type=float, default=None,
+    s.add_argument("--scale", type=scan_scale, default=None,
                    help="scan resolution relative to 25 µm per pixel (default: read from the scans' size; a "
                         "stated one must agree with it)")
     s.add_argument("--camera", help="camera file or name in samples/cameras (default lo-moderate-80mm; "
@@ -389,7 +393,7 @@ def build_parser():
                        description="Simulate and reduce every sample site and compare each site's mean radius "
                                    "and the all-site figure with the accepted results in samples/regression.json "
                                    "(a change larger than the result's σ fails, exit 1).")
-    s.add_argument("--out", default="out/regression", help="where the sites are reduced (replaced whole)")
+    s.add_argument("--out", default="out/regression", help="where the sites are reduced (replaced whole; default out/regression)")
     s.add_argument("--seed", type=int, default=1, help="seed of the simulations (the accepted results use 1)")
     s.add_argument("--accept", action="store_true", help="record the current results as accepted")
     s.set_defaults(func=_cmd_regression)

@@ -100,6 +100,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .argtypes import nonneg_float, positive_int, scan_scale
 from .errors import InputError
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
@@ -885,14 +886,14 @@ def register(sub):
                                    "matching.csv, chips.png. Reads no truth file.")
     s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
     s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
-    s.add_argument("--scale", type=float, default=None,
+    s.add_argument("--scale", type=scan_scale, default=None,
                    help="scan resolution relative to 25 µm per pixel (default: read from the scans' image size; "
                         "a stated value that contradicts them is refused)")
     s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
                                     "refused when it is not the site's")
-    s.add_argument("--per-photo", type=int, default=MeasureOptions.per_photo,
+    s.add_argument("--per-photo", type=positive_int, default=MeasureOptions.per_photo,
                    help="new features selected per photograph (Jones: about 15)")
-    s.add_argument("--relief", type=float, default=0.0, metavar="SCALES",
+    s.add_argument("--relief", type=nonneg_float, default=0.0, metavar="SCALES",
                    help="model a bump of relief at each window's centre, of this many blob scales (1.5 takes "
                         "most of the area matching's height bias out: IP-5 at ¼ scale, exact times, +6.0 m → "
                         "+2.6 m, for 12 %% more pointing noise); 0 (default): the affine plane alone")

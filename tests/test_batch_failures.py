@@ -104,3 +104,22 @@ def test_a_service_that_is_not_dask_is_named(tmp_path, capsys):
         srv.close()
     assert address in str(e.value)
     assert not (tmp_path / "b").exists()
+
+
+def test_a_silent_service_is_named_not_waited_on(tmp_path, capsys):
+    """A port that accepts and says nothing (an HTTP server waits for a request): Dask's client would
+    wait forever; the address is refused after the probe's timeout, before any output is made."""
+    import socket
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen()
+    address = f"tcp://127.0.0.1:{srv.getsockname()[1]}"
+    try:
+        with pytest.raises(SystemExit) as e:
+            cli.main(["-q", "batch", "IP-1", "--scheduler", address, "--out", str(tmp_path / "b")])
+    finally:
+        srv.close()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert address in err and "not a Dask scheduler" in err
+    assert not (tmp_path / "b").exists()

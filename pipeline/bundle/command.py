@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..argtypes import nonneg_int, positive_float
 from ..errors import InputError
 
 log = logging.getLogger("lunarshape.calibrate")
@@ -39,10 +40,10 @@ def register(subparsers):
                    help="inner-cone parameters carried (default: all but k3)")
     s.add_argument("--datum", choices=["minimal", "inner", "none"], default="minimal",
                    help="minimal constraints, inner constraints, or none (a-priori observations fix it)")
-    s.add_argument("--balance-radius-mm", type=float, default=None,
+    s.add_argument("--balance-radius-mm", type=positive_float, default=None,
                    help="radius where δ′ is zero (default 0.77 of the half-diagonal: 30 mm on 55 × 55 mm)")
     s.add_argument("--robust", choices=["huber", "cauchy"], help="robust weights, then reject > 4σ₀ readings")
-    s.add_argument("--trials", type=int, help="Monte Carlo trials (overrides the CONFIG's [montecarlo] trials)")
+    s.add_argument("--trials", type=nonneg_int, help="Monte Carlo trials (overrides the CONFIG's [montecarlo] trials)")
     s.add_argument("--model", choices=["forward", "kenefick"], default="forward",
                    help="observation equations: each reading predicted through the inverse of the distortion "
                         "(forward, default: unbiased), or Kenefick's eq. 1 with the distortion at the measured "

@@ -1,0 +1,35 @@
+"""Types of the command line's numeric options: a bad value is argparse's usage error (exit 2) that
+says what was expected, before any work — never a traceback from deep inside a computation."""
+import argparse
+import math
+
+
+def _number(text, kind):
+    try:
+        v = kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a{'n integer' if kind is int else ' number'}, got {text!r}") from None
+    if kind is float and not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def bounded(kind, low=None, high=None, low_open=False):
+    """An argparse type: ``kind`` (int or float) within [low, high] (or (low, high] with ``low_open``)."""
+    def parse(text):
+        v = _number(text, kind)
+        if low is not None and (v <= low if low_open else v < low) or high is not None and v > high:
+            lo = "" if low is None else f"{'>' if low_open else '≥'} {low:g}"
+            hi = "" if high is None else f"≤ {high:g}"
+            raise argparse.ArgumentTypeError(f"expected a number {' and '.join(x for x in (lo, hi) if x)}, got {text}")
+        return v
+    parse.__name__ = f"{kind.__name__}_in_range"
+    return parse
+
+
+positive_float = bounded(float, 0.0, low_open=True)
+nonneg_float = bounded(float, 0.0)
+positive_int = bounded(int, 1)
+nonneg_int = bounded(int, 0)
+#: scan resolution relative to 25 µm per pixel: 4 is 6.25 µm, finer than any film grain recorded
+scan_scale = bounded(float, 0.0, 4.0, low_open=True)
