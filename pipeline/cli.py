@@ -194,7 +194,7 @@ def _cmd_figure(a):
             f"{ax} {f[ax + '_km']:.3f} ± {f['sigma'][ax + '_km']:.3f}" if f["sigma"].get(ax + "_km") is not None
             else f"{ax} undetermined" for ax in "abc") + f" km  rms {f['rms_m']:.0f} m"
             + (f"  (not determined by the data: {', '.join(f['undetermined'])})" if f["undetermined"] else ""))
-    print(f"  {out / 'figure.json'}")
+    print(f"  {out / 'figure.json'}\n  {out / 'figure.png'}")
 
 
 def _cmd_render(a):
@@ -417,6 +417,8 @@ def main(argv=None):
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("distributed").setLevel(logging.WARNING)
     logging.getLogger("matplotlib").setLevel(logging.WARNING)
+    for noisy in ("rasterio", "PIL", "fiona", "numba", "asyncio"):     # their DEBUG is not our steps
+        logging.getLogger(noisy).setLevel(logging.INFO if verbose else logging.WARNING)
     try:
         previous = signal.signal(signal.SIGTERM, _terminate)   # SIGTERM cleans up as Ctrl-C does
     except ValueError:                                          # not the main thread (tests, embedding)

@@ -504,8 +504,19 @@ def find_camera(site_dir, name):
     if "/" in name or "\\" in name or name.startswith("."):
         raise InputError(Path(site_dir) / "site.toml", f"camera = {name!r}: expected the name of a camera "
                          "file (no path)", toml_line(Path(site_dir) / "site.toml", "camera"))
-    for p in (Path(site_dir) / "camera.toml", Path(site_dir) / f"{name}.toml",
-              SAMPLES / "cameras" / f"{name}.toml"):
+    own = Path(site_dir) / "camera.toml"
+    if own.is_file():
+        # the site's own camera file must be the camera site.toml names, not silently another
+        try:
+            own_name = read_toml(own).get("name")
+        except InputError:
+            return own                    # its own errors are reported where it is read
+        if isinstance(own_name, str) and own_name != name:
+            raise InputError(Path(site_dir) / "site.toml", f"camera = {name!r}, but the site's camera.toml is "
+                             f"{own_name!r}; expected the two to name the same camera",
+                             toml_line(Path(site_dir) / "site.toml", "camera"))
+        return own
+    for p in (Path(site_dir) / f"{name}.toml", SAMPLES / "cameras" / f"{name}.toml"):
         if p.is_file():
             return p
     raise InputError(Path(site_dir) / "site.toml", f"camera '{name}' not found in the site directory "
@@ -741,7 +752,7 @@ def sample_recipe(site):
     path = SAMPLES / "sites" / f"{site}.toml"
     if not path.exists():
         names = sorted(p.stem for p in (SAMPLES / "sites").glob("*.toml"))
-        raise InputError(path, f"no sample site {site!r}; expected one of {names}")
+        raise InputError(site, f"no sample site of that name; expected one of {names}")
     return read_toml(path)
 
 

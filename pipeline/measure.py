@@ -699,7 +699,9 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
         log.info("scan resolution read from the scans: scale %g", scale)
     if len(reds) < 2:
         raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least two are "
-                         "needed (see the problems: " + "; ".join(p["problem"] for p in problems[:3]) + ")")
+                         f"needed ({len(problems)} problem(s): "
+                         + "; ".join(f"{p.get('photo', '?')}: {p['problem']}" for p in problems[:3])
+                         + ("; …" if len(problems) > 3 else "") + ")")
     me = _Measurer(site_dir, site, states, film, reds, scale, opt)
     att0 = _start_attitude(site, opt.start_attitude)
     me.geom = SiteGeometry.of(site, states, att0)
@@ -757,9 +759,10 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.set_reference_sigma(f)
             # the error model and the screening, alternately: readings the second pass still
             # holds wrong inflate the model's variances, which let them through the screening
-            for _ in range(opt.noise_rounds):
+            for rnd in range(opt.noise_rounds):
                 k, floor_px = matching_noise(me, features, opt.min_photos)
-                log.info("matching error model from the closure: σ² = %.2f·σ²_LSM + (%.3f px)²", k, floor_px)
+                log.info("matching error model from the closure (round %d of %d, then screened again): "
+                         "σ² = %.2f·σ²_LSM + (%.3f px)²", rnd + 1, opt.noise_rounds, k, floor_px)
                 screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
             summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
     for f in features:

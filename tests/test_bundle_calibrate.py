@@ -114,6 +114,10 @@ def test_calibrate_simulate_cli(tmp_path, capsys):
     assert doc["sigma_um"]["xp"] is None and "xp" in doc["weak"]
     assert doc["montecarlo"]["trials"] == 0
     assert (out / "precision_profile.csv").exists()
+    # the design's block as files, which calibrate reads: a newcomer's first calibration
+    r = _run("calibrate", str(out / "block"), "--out", tmp_path / "cal", capsys=capsys)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "cal" / "calibration.json").read_text())["n_readings"] > 100
     r = _run("calibrate", "--simulate", "apollo-99", "--out", tmp_path / "x", capsys=capsys)
     assert r.returncode == 2 and "apollo-99" in r.stderr and "kenefick-hasselblad-80mm" in r.stderr
     assert not (tmp_path / "x").exists()

@@ -97,4 +97,5 @@ def test_figure_command_rejects_bad_csv(tmp_path, capsys):
 def test_unknown_sample_site(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["simulate", "IP-4", "--out", str(tmp_path / "x")])
-    assert e.value.code == 2 and "no sample site 'IP-4'" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "IP-4: no sample site" in err and "site-packages" not in err

@@ -85,6 +85,13 @@ def test_non_utf8_camera_file(site, out, capsys):
     reduce_fails(site, out, capsys, "camera.toml:", "not UTF-8")
 
 
+def test_site_camera_and_camera_file_must_agree(site, out, capsys):
+    # site.toml names one camera, the site's camera.toml is another: refused, not silently used
+    p = site / "site.toml"
+    p.write_text(p.read_text().replace('camera = "lo-moderate-80mm"', 'camera = "lo-high-610mm"'))
+    reduce_fails(site, out, capsys, "site.toml:", "camera.toml is 'lo-moderate-80mm'")
+
+
 def test_utf8_bom_is_accepted(site, tmp_path, capsys):
     for f in ("measurements.csv", "states.csv", "site.toml"):
         p = site / f
@@ -488,7 +495,7 @@ def test_film_format_keys(tmp_path, capsys, edit, needle):
 def test_camera_by_name_or_path(tmp_path, capsys):
     code, err = run(["framelets", str(tmp_path / "nothing"), "--out", str(tmp_path / "o"), "--camera", "lo-hig"],
                     capsys)
-    assert code == 2 and "expected a camera .toml file or one of ['lo-high-610mm', 'lo-moderate-80mm']" in err
+    assert code == 2 and "expected a .toml file or one of ['lo-high-610mm', 'lo-moderate-80mm']" in err
 
 
 def test_render_needs_a_simulated_site(site, capsys):

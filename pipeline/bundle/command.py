@@ -100,6 +100,9 @@ def _simulate(a):
                                      n: (mc["inner_mean_error"][n] / (s / np.sqrt(trials)) if s > 0 else None)
                                      for n, s in zip(INNER, np.sqrt(np.diag(res.inner_cofactor)))}}
         write_json(stage / "precision.json", finite(doc))
+        # the design's block with noisy readings, as files: `lunarshape calibrate OUT/block` calibrates it
+        from .readings import write_block
+        write_block(block, stage / "block", Path(a.simulate).stem, d.format_mm, np.random.default_rng(d.seed + 2))
         r = np.linspace(0, d.corner_mm, 9)
         from .calibration import balanced, decentering
         _, _, _, g = balanced(block.inner, d.balance_radius_mm, r)
@@ -112,7 +115,8 @@ def _simulate(a):
         f"σ {k} {'weak' if v is None else f'{v:.2f} µm'}" for k, v in sig.items()))
     if res.weak:
         print(f"  weak: {', '.join(res.weak)}")
-    print(f"  {Path(a.out) / 'precision.json'}")
+    print(f"  {Path(a.out) / 'precision.json'}\n  {Path(a.out) / 'block'}/ (its block as files: "
+          f"lunarshape calibrate {Path(a.out) / 'block'} --out CAL)")
 
 
 def _raw_sigmas(res, d):

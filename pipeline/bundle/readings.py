@@ -131,3 +131,36 @@ def read_block(meas_dir, free):
     if note:
         block.notes.append(note)
     return block, camera
+
+
+def write_block(block, out_dir, camera_name, format_mm, rng, start_sigma=(2e-3, 0.3)):
+    """Write a simulated block as MEASUREMENTS_DIR files that :func:`read_block` reads.
+
+    ``camera.toml`` states the nominal camera (its focal length, no distortion: the a-priori inner
+    cone a calibration starts from), ``photos.csv`` the exposures perturbed by ``start_sigma``
+    (rad, km) as approximations, ``measurements.csv`` the block's readings with N(0, σ²) noise (a
+    reading the noise carries off the format is left out, as a comparator could not read it).
+    The true values stay in ``truth.json`` beside them, for a comparison after calibrating.
+    """
+    from ..io import write_csv, write_json, write_toml
+    from .collinearity import INNER
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    inner = block.inner
+    write_toml(out_dir / "camera.toml", {
+        "name": camera_name, "focal_mm": float(round(inner[2], 3)), "principal_point_mm": [0.0, 0.0],
+        "format_mm": [float(format_mm[0]), float(format_mm[1])],
+        "distortion": {"model": "brown", "k1": 0.0, "k2": 0.0, "k3": 0.0, "p1": 0.0, "p2": 0.0}},
+        header="# a-priori camera of a simulated block (lunarshape calibrate --simulate): nominal focal "
+               "length, no distortion\n")
+    ext = block.exterior.copy()
+    ext[:, :3] += rng.normal(0, start_sigma[0], ext[:, :3].shape)
+    ext[:, 3:] += rng.normal(0, start_sigma[1], ext[:, 3:].shape)
+    write_csv(out_dir / "photos.csv", PHOTO_COLUMNS, ([p, *map(float, e)] for p, e in zip(block.photo_ids, ext)))
+    xy = block.xy_mm + rng.normal(0, 1, block.xy_mm.shape) * block.sigma_mm[:, None]
+    on = (np.abs(xy) <= np.asarray(format_mm, float) / 2).all(1)
+    write_csv(out_dir / "measurements.csv", ["feature_id", "photo_id", "a_mm", "b_mm", "sigma_mm"],
+              ([block.point_ids[i], block.photo_ids[j], float(x), float(y), float(s)]
+               for i, j, (x, y), s in zip(block.point[on], block.photo[on], xy[on], block.sigma_mm[on])))
+    write_json(out_dir / "truth.json", {"inner": dict(zip(INNER, map(float, inner))),
+                                        "exterior": {p: list(map(float, e)) for p, e in zip(block.photo_ids, block.exterior)}})
