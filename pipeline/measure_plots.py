@@ -10,8 +10,9 @@ COLOURS = {"accepted": (60, 220, 60), "rejected": (40, 40, 255), "reference": (2
 
 
 def write_chips(path, me, features, n):
-    """A sheet of chips for a person to look at: per row a feature, its reference window, then its
-    matched windows on the other photographs (cross at the reading; red frame when rejected)."""
+    """A sheet of chips for a person to look at: per row a feature (its id at the left), its
+    reference window, then its matched windows on the other photographs, each labelled with its
+    photograph (cross at the reading; red frame when rejected, "ref" on the reference)."""
     good = [f for f in features if len(f.accepted()) >= 3]
     if not good:
         return
@@ -19,7 +20,9 @@ def write_chips(path, me, features, n):
     h, zoom = me.h * 2, 3
     side = (2 * h + 1) * zoom
     ncol = 1 + max(len(f.readings) for f in pick)
-    sheet = np.full((len(pick) * (side + 4), ncol * (side + 4), 3), 40, np.uint8)
+    left = 110                                                    # the feature ids
+    sheet = np.full((len(pick) * (side + 4), left + ncol * (side + 4), 3), 40, np.uint8)
+    font = cv2.FONT_HERSHEY_SIMPLEX
     for i, f in enumerate(pick):
         order = [f.ref_photo] + sorted(p for p in f.readings if p != f.ref_photo)
         for j, p in enumerate(order):
@@ -41,8 +44,12 @@ def write_chips(path, me, features, n):
             cv2.drawMarker(chip, (cx, cy), colour, cv2.MARKER_CROSS, 8, 1)
             if r.status == "rejected":
                 cv2.rectangle(chip, (0, 0), (side - 1, side - 1), colour, 2)
-            y0, x0 = i * (side + 4) + 2, j * (side + 4) + 2
+            label = f"{p} ref" if j == 0 else p
+            cv2.putText(chip, label, (3, 12), font, 0.38, (0, 0, 0), 3, cv2.LINE_AA)     # dark halo, then text
+            cv2.putText(chip, label, (3, 12), font, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+            y0, x0 = i * (side + 4) + 2, left + j * (side + 4) + 2
             sheet[y0:y0 + side, x0:x0 + side] = chip
+        cv2.putText(sheet, f.fid, (4, i * (side + 4) + side // 2 + 4), font, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
     ok, buf = cv2.imencode(".png", sheet)
     atomic_write(path, buf.tobytes())
 
@@ -104,14 +111,16 @@ def write_residual_plot(path, features, px_mm):
     ax1.set_aspect("equal")
     ax1.set_xlabel("a (mm)")
     ax1.set_ylabel("b (mm)")
-    ax1.set_title(f"closure residuals of {len(v)} accepted readings (arrows: 1 µm → 1 mm)")
+    ax1.set_title(f"closure residuals, {len(v)} accepted readings\n(arrows: 1 µm on the film drawn as 1 mm)",
+                  fontsize=10)
     hi = max(16.0, float(np.percentile(T, 99.5)))
     ax2.hist(T, bins=np.linspace(0, hi, 50), density=True, color="0.6", label="readings")
     x = np.linspace(0, hi, 200)
     ax2.plot(x, 0.5 * np.exp(-x / 2), "r", label="χ²₂")
     ax2.set_xlabel("2-D test statistic vᵀQ_vv⁻¹v")
     ax2.set_title(f"RMS residual {np.sqrt(np.mean(v ** 2)):.2f} µm per coordinate "
-                  f"({np.sqrt(np.mean(v ** 2)) / (px_mm * 1e3):.2f} px)")
+                  f"({np.sqrt(np.mean(v ** 2)) / (px_mm * 1e3):.2f} px)\nmean statistic {np.mean(T):.2f} "
+                  "(χ²₂: 2; below 2, the stated σ is on the safe side)", fontsize=10)
     ax2.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=90)

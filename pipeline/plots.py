@@ -44,7 +44,7 @@ def sigma_histogram(red, path):
     top = np.nanmax(np.r_[s, sm])
     width = 10.0 if top > 100 else 2.0     # Jones' (σ ± 5) m bins when the spread is that wide
     edges = np.arange(-width / 2, max(50.0, top + width), width)
-    fig, ax = plt.subplots(figsize=(8, 5))
+    fig, ax = plt.subplots(figsize=(8, 6))
     ax.hist(s, edges, weights=np.full(s.size, 100.0 / s.size), alpha=0.7,
             label="propagated from the error model (features.csv sigma_mean_m)")
     good = np.isfinite(sm)
@@ -57,7 +57,8 @@ def sigma_histogram(red, path):
     ax.set(xlabel=f"σ of a feature's mean radius (m), bins of {width:g} m", ylabel="percent of features",
            title=f"{red.site.name}: σ of the mean radius of {s.size} features (Jones 1969 Fig. 9)")
     ax.title.set_fontsize(10)
-    ax.legend(fontsize=7, loc="center right")
+    # below the axes: inside it would cover bars wherever they fall
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False)
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
