@@ -49,12 +49,13 @@ def site_view_3d(dm, lat_deg, lon_deg, radius_km, path, title="", exaggeration=1
                scalar_bar_args={"title": f"elevation above {dm.reference_km:.3f} km (m)", "color": "black",
                                 "fmt": "%.0f"})
     p.add_points(np.stack([fx, fy, fz], 1), color="red", point_size=7, render_points_as_spheres=True)
-    p.add_text(f"{title}\nvertical exaggeration ×{exaggeration:g}; x east, y north (km)", font_size=10,
-               color="black")
+    # VTK's cube axes leave out the east axis seen from the south at this angle: its extent is in the title
+    p.add_text(f"{title}\nvertical exaggeration ×{exaggeration:g}; x east {np.nanmin(x):.0f} to {np.nanmax(x):.0f} km, "
+               f"y north (km)", font_size=10, color="black")
     p.show_bounds(xtitle="east (km)", ytitle="north (km)", ztitle=f"up (km ×{exaggeration:g})", color="black")
     p.camera_position = "xy"
     p.camera.elevation = -50      # from the south, 40° above the horizon
-    p.camera.zoom(1.3)
+    p.camera.zoom(1.15)           # room for the tick labels at the ends
     p.screenshot(str(path))
     p.close()
     return path
