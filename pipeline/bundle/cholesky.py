@@ -24,7 +24,7 @@ import logging
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,16 @@ except ImportError:          # pragma: no cover - exercised only where scikit-sp
 
 #: the reduced system is factored densely up to this order, sparsely (CHOLMOD) beyond
 DENSE_MAX = 400
+_CONTROLLER = None
+
+
+def one_blas_thread():
+    """A context in which BLAS runs on one thread. The controller is made once: finding the loaded
+    BLAS libraries costs about 2 ms, more than a small block's whole factorisation."""
+    global _CONTROLLER
+    if _CONTROLLER is None:
+        _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 class Singular(Exception):
@@ -82,7 +92,7 @@ class Factor:
             A = S.toarray() if self.sparse else S
             A = A * self.scale[:, None] * self.scale[None, :]
             try:
-                with threadpool_limits(1, user_api="blas"):
+                with one_blas_thread():
                     L = np.linalg.cholesky(A)
             except np.linalg.LinAlgError:
                 col = _first_bad_pivot(A)
@@ -101,7 +111,7 @@ class Factor:
         s = self.scale if B.ndim == 1 else self.scale[:, None]
         Bs = B * s
         if self._dense is not None:
-            with threadpool_limits(1, user_api="blas"):
+            with one_blas_thread():
                 X = sla.cho_solve((self._dense, True), Bs)
         else:
             X = self._f(Bs)

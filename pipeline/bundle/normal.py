@@ -175,13 +175,17 @@ def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):
     """Σ over shared points of N_ep V⁻¹ N_peᵀ: the BSR product Y Wᵀ by bands of photographs (rows of
     Y are contiguous in the photograph-sorted readings), run on the pool and stacked (CSR)."""
     from .chunks import _pool
-    cuts = np.linspace(0, m, min(bands, m) + 1).astype(int)
+    if m < 100 * bands:                  # small blocks: one product, no thread hand-offs
+        bands = 1
+    cuts = np.linspace(0, m, bands + 1).astype(int)
 
     def band(a, b):
         lo, hi = indptr[a], indptr[b]
         Y = sp.bsr_matrix((Ye_sorted[lo:hi], point_sorted[lo:hi], indptr[a:b + 1] - lo), shape=(6 * (b - a), 3 * n))
         return (Y @ WbT).tocsr()
 
+    if bands == 1:
+        return band(0, m)
     parts = [_pool().submit(band, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
     return sp.vstack([f.result() for f in parts], format="csr")
 

@@ -176,19 +176,27 @@ class _Problem:
         cost = float(-di @ gi - np.sum(de * ge) - np.sum(dp * gp))
         return cost, gi, ge, gp
 
-    def cost(self, inner, ext, pts, q=None):
+    def linearise(self, inner, ext, pts):
+        """Residuals and Jacobians of the readings at a point (:func:`~.collinearity.evaluate`)."""
         b = self.b
-        F, *_ = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False, model=self.o.model)
+        return evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, model=self.o.model)
+
+    def cost(self, inner, ext, pts, q=None, lin=None):
+        """The weighted sum of squares; with ``lin`` (:meth:`linearise` at the same point) its F is used."""
+        b = self.b
+        F = lin[0] if lin is not None else evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False,
+                                                    model=self.o.model)[0]
         w = self.weight / b.sigma_mm ** 2
         orbit = self.orbit_terms(ext, q)[0] if self.passes else 0.0
         if self.ranges is not None:
             orbit += float(np.sum(range_rows(self.ranges, ext, pts)[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
-    def reduced(self, inner, ext, pts, lam, q=None):
+    def reduced(self, inner, ext, pts, lam, q=None, lin=None):
         """The reduced camera system (:func:`~.normal.reduce_normals`), with the passes' parameters
-        appended after the exposures when the block has passes (:meth:`_with_passes`)."""
-        red, uz = self._reduced(inner, ext, pts, lam)
+        appended after the exposures when the block has passes (:meth:`_with_passes`); ``lin`` is
+        :meth:`linearise` at the same point, when already computed."""
+        red, uz = self._reduced(inner, ext, pts, lam, lin)
         if self.passes:
             red = self._with_passes(red, ext, q, lam)
         return red, uz
@@ -245,14 +253,15 @@ class _Problem:
         red.diag_full = np.r_[red.diag_full, np.einsum("kii->ki", Nqq).ravel()]
         return red
 
-    def _reduced(self, inner, ext, pts, lam):
+    def _reduced(self, inner, ext, pts, lam, lin=None):
         b = self.b
-        F, Ji, Je, Jp, uz = evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, model=self.o.model)
+        F, Ji, Je, Jp, uz = lin if lin is not None else self.linearise(inner, ext, pts)
         s = np.sqrt(self.weight) / b.sigma_mm
         Fw = F * s[:, None]
-        Ji = Ji * s[:, None, None] * self.fi
-        Je = Je * s[:, None, None] * self.fe[b.photo][:, None, :]
-        Jp = Jp * s[:, None, None] * self.fp[b.point][:, None, :]
+        # whitened, fixed columns zeroed: new arrays (``lin`` is kept for a retried step), one pass each
+        Ji = Ji * (s[:, None, None] * self.fi)
+        Je = Je * (s[:, None, None] * self.fe[b.photo][:, None, :])
+        Jp = Jp * (s[:, None, None] * self.fp[b.point][:, None, :])
         _, gi, ge, gp = self.prior_terms(inner, ext, pts)
         pri = {"C0": self.Pi + np.diag(1.0 - self.fi), "g0": gi,
                "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
@@ -367,17 +376,20 @@ def _robust_weights(Fw_norm, kind, k):
 def _iterate(pb, x, opts, history):
     """LM iterations at fixed reading weights; returns (x, converged)."""
     inner, ext, pts, q = x
-    cost, _ = pb.cost(inner, ext, pts, q)
+    if opts.max_iterations == 0:
+        return (inner, ext, pts, q), True, ""
+    # each trial point is linearised once: its F gives the cost, and if the step is taken its
+    # Jacobians give the next normal equations (no separate cost evaluation)
+    lin = pb.linearise(inner, ext, pts)
+    cost, _ = pb.cost(inner, ext, pts, q, lin)
     red_n = max(pb.redundancy, 1)
     sigma0 = np.sqrt(cost / red_n)
     lam = opts.lam0
     nc = 8 + 6 * ext.shape[0]
-    if opts.max_iterations == 0:
-        return (inner, ext, pts, q), True, ""
     for it in range(opts.max_iterations):
         accepted = False
         for _ in range(12):
-            red, _ = pb.reduced(inner, ext, pts, lam, q)
+            red, _ = pb.reduced(inner, ext, pts, lam, q, lin)
             try:
                 fac = Factor(red.S)
             except Singular:
@@ -387,7 +399,8 @@ def _iterate(pb, x, opts, history):
             dp = red.back_substitute(dc[:nc])
             ni, ne, npt = inner + dc[:8], ext + dc[8:nc].reshape(-1, 6), pts + dp
             nq = q + dc[nc:].reshape(-1, 8)
-            new_cost, _ = pb.cost(ni, ne, npt, nq)
+            new_lin = pb.linearise(ni, ne, npt)
+            new_cost, _ = pb.cost(ni, ne, npt, nq, new_lin)
             if np.isfinite(new_cost) and new_cost <= cost:
                 accepted = True
                 break
@@ -395,6 +408,7 @@ def _iterate(pb, x, opts, history):
         if not accepted:
             return (inner, ext, pts, q), False, "the sum of squares would not decrease (damping exhausted)"
         inner, ext, pts, q = ni, ne, npt, nq
+        lin = new_lin
         new_sigma0 = np.sqrt(new_cost / red_n)
         history.append({"iteration": len(history) + 1, "sigma0": float(new_sigma0), "lambda": float(lam)})
         change = abs(sigma0 - new_sigma0) / max(sigma0, 1e-300)
@@ -415,8 +429,8 @@ def adjust(block, opts=None):
     ----------
     Kenefick, Gyer & Harp (1971), NASA CR-115176, eqs. 6–8 and §2.2.
     """
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1, user_api="blas"):
+    from .cholesky import one_blas_thread
+    with one_blas_thread():
         return _adjust(block, opts)
 
 
