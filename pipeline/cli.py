@@ -240,8 +240,12 @@ def _cmd_framelets(a):
 
 
 def _cmd_regression(a):
-    from .io import OutputSet
+    from .io import SAMPLES, OutputSet
     from .regression import run_regression
+    if a.accept and "site-packages" in SAMPLES.parts:
+        raise InputError(SAMPLES / "regression.json", "--accept records the accepted results in a source "
+                         "checkout's samples/regression.json; this is an installed copy's package data. "
+                         "Expected a checkout (pip install -e .) to accept new results")
     with OutputSet(a.out, "regression") as stage:
         lines, failures = run_regression(stage, accept=a.accept, seed=a.seed)
     for ln in lines:

@@ -104,8 +104,8 @@ def reduce_site(site_dir, options=ReduceOptions()):
 def _reduce(site_dir, site, states, meas, duplicates, options):
     film_cov = read_film_covariance(site_dir)
     if film_cov is not None:
-        log.info("film reduction's covariance read from %s: readings correlated within each photograph",
-                 Path(site_dir) / "film_covariance.npz")
+        log.info("film reduction's covariance read from the site's film_covariance.npz (%d photographs): "
+                 "readings correlated within each photograph", len(film_cov.cov))
     screened = [dict(d, reason="duplicated reading: " + d["reason"]) for d in duplicates]
     seq_names = list(site.sequences)
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
