@@ -293,3 +293,31 @@ def test_altimeter_distances_fix_the_scale():
     assert ratio < 0.1, (s_with, s_without)               # measured: about 0.05
     # 10 trials: the RMS of z is 1 ± 0.22 (1σ)
     assert np.sqrt(np.mean(np.square(z))) == pytest.approx(1.0, abs=0.6), z
+
+
+@pytest.mark.parametrize("xyz, lat, lon", [
+    ((1737.4, 0, 0), 0.0, 0.0), ((0, 1737.4, 0), 0.0, 90.0), ((0, -1737.4, 0), 0.0, -90.0),
+    ((-1737.4, 0, 0), 0.0, 180.0),                 # the antimeridian is +180, not −180
+    ((-1737.4, -1e-9, 0), 0.0, -180.0),            # just west of it: −180 (to 1e-9 km)
+    ((0, 0, 1737.4), 90.0, 0.0), ((0, 0, -1737.4), -90.0, 0.0),
+])
+def test_geodetic_signs_and_wraps(xyz, lat, lon):
+    from pipeline.bundle.orbitbound import geodetic
+    la, lo, h = geodetic(np.array([xyz]))
+    assert la[0] == pytest.approx(lat, abs=1e-9) and lo[0] == pytest.approx(lon, abs=1e-6) and abs(h[0]) < 1e-6
+
+
+def test_terminus_below_a_nadir_camera():
+    """Light 1972b eq. 6: a nadir camera 100 km up, the beam's 100 km distance ends on the sphere
+    (h = 0 m), beneath the station; a shorter distance leaves the terminus that much higher."""
+    from pipeline.bundle.orbitbound import geodetic, terminus_km
+    from pipeline.bundle.rotation import looking_at
+    lat, lon = np.radians(12.0), np.radians(-35.0)
+    u = np.array([np.cos(lat) * np.cos(lon), np.cos(lat) * np.sin(lon), np.sin(lat)])
+    X = (1737.4 + 100.0) * u[None]
+    T = looking_at(X, 1737.4 * u[None], 0.4)
+    P = terminus_km(X, T, np.array([100.0]))
+    la, lo, h = geodetic(P)
+    assert la[0] == pytest.approx(12.0, abs=1e-9) and lo[0] == pytest.approx(-35.0, abs=1e-9)
+    assert abs(h[0]) < 1e-6
+    assert geodetic(terminus_km(X, T, np.array([99.998])))[2][0] == pytest.approx(2.0, abs=1e-6)

@@ -183,3 +183,28 @@ def range_rows(ranges, exterior, points):
     Jp[:, 0] = u / ranges.sigma_km[:, None]
     Je[:, 0, 3:] = -Jp[:, 0]
     return F, Je, Jp
+
+
+def terminus_km(stations_km, rotations, distance_km, axis_camera=(0.0, 0.0, -1.0)):
+    """Where the altimeter's beam meets the ground (Light 1972b eq. 6): X^c + D·u, body-fixed km.
+
+    ``rotations`` (n, 3, 3) are the terrain cameras' T (object → camera, :mod:`.rotation`); the beam
+    leaves along ``axis_camera`` in the camera frame (−z: the optical axis towards the object, or a
+    calibrated boresight), so u = Tᵀ·axis."""
+    u = np.einsum("nji,j->ni", np.asarray(rotations, float), np.asarray(axis_camera, float))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return np.asarray(stations_km, float) + np.asarray(distance_km, float)[:, None] * u
+
+
+def geodetic(xyz_km):
+    """Latitude, longitude (degrees, east positive, in (−180, 180]) and height (m) on the IAU 2015
+    lunar sphere of body-fixed points (km), through PROJ (IAU_2015:30100's ellipsoid: the inverse of
+    Light's F₃ on a sphere). Accurate to the millimetre (PROJ's geocentric conversion)."""
+    from pyproj import CRS, Transformer
+    sphere = CRS("IAU_2015:30100").ellipsoid
+    a, b = sphere.semi_major_metre, sphere.semi_minor_metre
+    t = Transformer.from_crs(CRS.from_proj4(f"+proj=geocent +a={a} +b={b} +units=m +type=crs"),
+                             CRS.from_proj4(f"+proj=longlat +a={a} +b={b} +type=crs"), always_xy=True)
+    p = np.asarray(xyz_km, float) * 1e3
+    lon, lat, h = t.transform(p[..., 0], p[..., 1], p[..., 2])
+    return np.asarray(lat), np.asarray(lon), np.asarray(h)
