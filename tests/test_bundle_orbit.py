@@ -176,37 +176,87 @@ def test_orbit_bound_stations_recover_the_orbit():
     assert np.mean(s0) == pytest.approx(1.0, abs=0.05)
 
 
-def test_orbit_terms_gradient_against_finite_differences():
-    """The passes' right-hand side is −½ ∂cost/∂(q, stations): the normal equations' pieces are
-    the cost's own derivatives."""
+def test_group_terms_against_finite_differences():
+    """The groups' right-hand side is −½ ∂cost/∂(q, exterior): the normal equations' pieces are the
+    cost's own derivatives — a pass (all eight parameters free) and a stellar calibration together."""
     from pipeline.bundle.block import Prior
     from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.rotation import orientation
     from pipeline.bundle.solver import Options, _Problem
+    from pipeline.bundle.stellar import StellarAttitudes
     rng = np.random.default_rng(2)
     b, state, times, _ = _strip(rng, n_photos=6)
     q = np.r_[state + np.r_[0.05, -0.03, 0.02, 1e-5, -2e-5, 1e-5], 0.01, 1e-5]
     b.passes = [Pass(np.arange(b.n_photos), times, 0.0, q, free=np.ones(8, bool),
                      prior=Prior.from_covariance(np.r_[state, 0, 0], np.diag([1, 1, 1, 1e-6, 1e-6, 1e-6, 1e-2, 1e-8])))]
+    cal = np.array([0.01, -0.02, 1.5])
+    T = orientation(b.exterior[:, 0], b.exterior[:, 1], b.exterior[:, 2])
+    S = np.einsum("ba,nbc->nac", orientation(*cal), T) @ orientation(1e-4, -2e-4, 3e-4)   # Cᵀ T, a little off
+    b.stellar = StellarAttitudes(np.arange(b.n_photos), S, 1e-4, cal + [2e-4, -1e-4, 3e-4])
     pb = _Problem(b, Options(datum="none"))
     inner, ext, pts = b.inner, b.exterior, b.points
-    red, _ = pb.reduced(inner, ext, pts, 0.0, q[None])
+    qq = pb.group_values()
+    red, _ = pb.reduced(inner, ext, pts, 0.0, qq)
     nc = 8 + 6 * b.n_photos
-    steps = np.r_[[1e-4] * 3, [1e-7] * 3, 1e-4, 1e-8]
-    for k in range(8):
-        e = np.zeros(8)
+    steps = np.r_[[1e-4] * 3, [1e-7] * 3, 1e-4, 1e-8, [1e-7] * 3]
+    for k in range(qq.size):
+        e = np.zeros(qq.size)
         e[k] = steps[k]
-        g = (pb.cost(inner, ext, pts, (q + e)[None])[0] - pb.cost(inner, ext, pts, (q - e)[None])[0]) / (2 * steps[k])
-        assert red.rhs[nc + k] == pytest.approx(-0.5 * g, rel=1e-5, abs=1e-6 * abs(red.rhs[nc:]).max())
-    # a station coordinate: the readings' and the orbit's parts together
-    for j, a in ((0, 3), (3, 4), (5, 5)):
+        g = (pb.cost(inner, ext, pts, qq + e)[0] - pb.cost(inner, ext, pts, qq - e)[0]) / (2 * steps[k])
+        assert red.rhs[nc + k] == pytest.approx(-0.5 * g, rel=1e-5, abs=1e-6 * abs(red.rhs[nc:]).max()), k
+    # an exposure's angles and station: the groups' part of its right-hand side (with and without them)
+    bare = _Problem(b.copy(passes=[], stellar=None), Options(datum="none")).reduced(inner, ext, pts, 0.0)[0]
+    for j, a in ((0, 0), (2, 1), (3, 2), (0, 3), (3, 4), (5, 5)):
+        h = 1e-7 if a < 3 else 1e-6
         e = np.zeros_like(ext)
-        e[j, a] = 1e-6
-        g = (pb.cost(inner, ext + e, pts, q[None])[0] - pb.cost(inner, ext - e, pts, q[None])[0]) / 2e-6
-        # the readings' part of the rhs holds the points' elimination; compare the orbit part alone
-        oc = (pb.orbit_terms(ext + e, q[None])[0] - pb.orbit_terms(ext - e, q[None])[0]) / 2e-6
-        W, d = pb.Wst[0], ext[:, 3:] - b.passes[0].stations(q)[0]
-        assert -(W[j] @ d[j])[a - 3] == pytest.approx(-0.5 * oc, rel=1e-6)
-        assert np.isfinite(g)
+        e[j, a] = h
+        g = (pb.group_cost(ext + e, qq) - pb.group_cost(ext - e, qq)) / (2 * h)
+        got = red.rhs[8 + 6 * j + a] - bare.rhs[8 + 6 * j + a]
+        assert got == pytest.approx(-0.5 * g, rel=1e-5, abs=1e-8 * abs(g) + 1e-9), (j, a)
+
+
+def test_stellar_calibration_recovered():
+    """Stellar attitudes (±20″) of every exposure of the strip, taken through a camera mounted at an
+    unknown calibration: the adjustment recovers the calibration within its stated σ (χ²₃ over
+    trials). A common rotation of every T_i is absorbed by C, so C is only as well known as the
+    block's own orientation: a strip of stations on one line leaves its roll about that line to
+    control: four control points (±1 m, two on each side of the track) shrink σ_C severalfold
+    against the same strip without them (measured: 4·10⁻⁴ against 2·10⁻³ rad), both honest."""
+    from pipeline.bundle.block import Prior
+    from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.rotation import orientation
+    from pipeline.bundle.solver import Options, adjust
+    from pipeline.bundle.stellar import StellarAttitudes
+    rng = np.random.default_rng(31)
+    sig = np.radians(20 / 3600)
+    m2, s_c = [], []
+    for trial in range(10):
+        b, state, times, ext_true = _strip(rng)
+        cal = np.array([0.3, -1.2, 2.0]) + rng.normal(0, 0.01, 3)          # a side-looking mount
+        T = orientation(ext_true[:, 0], ext_true[:, 1], ext_true[:, 2])
+        noise = orientation(*rng.normal(0, sig, (3, b.n_photos)))
+        S = np.einsum("ba,nbc->nac", orientation(*cal), np.einsum("nab,nbc->nac", noise, T))   # Cᵀ·(noisy T)
+        b.stellar = StellarAttitudes(np.arange(b.n_photos), S, sig, cal + rng.normal(0, 0.003, 3))
+        prior_cov = np.diag([1.0] * 3 + [1e-6] * 3 + [1.0, 1.0])
+        observed = np.r_[state, 0, 0] + rng.multivariate_normal(np.zeros(8), prior_cov) * np.r_[np.ones(6), 0, 0]
+        b.passes = [Pass(np.arange(b.n_photos), times, 0.0, observed, prior=Prior.from_covariance(observed, prior_cov))]
+        across = b.points @ orbit_axes(state[:3], state[3:])[1]          # cross-track coordinate
+        far = np.r_[np.argsort(across)[:2], np.argsort(across)[-2:]]       # two on each side
+        w = np.zeros((b.n_points, 3, 3))
+        w[far] = np.eye(3) / 0.001 ** 2
+        b.point_prior = Prior(b.points.copy(), w)              # the true points: control known to ±1 m
+        b.exterior[:, :3] += rng.normal(0, 1e-3, (b.n_photos, 3))
+        b.points += rng.normal(0, 0.01, b.points.shape)
+        res = adjust(b, Options(datum="none"))
+        assert res.converged
+        err = res.block.stellar.calibration - cal
+        C = res.calibration_covariance
+        m2.append(err @ np.linalg.solve(C, err))
+        free = adjust(b.copy(point_prior=None), Options(datum="none"))       # the same without control
+        s_c.append(np.sqrt(np.trace(C) / np.trace(free.calibration_covariance)))
+    # E χ²₃ = 3; the mean of 10 is 3 ± 0.77 (1σ)
+    assert np.mean(m2) == pytest.approx(3.0, abs=2.3), m2
+    assert np.median(s_c) < 0.5, s_c                          # control fixes what C and the block share
 
 
 def test_range_rows_against_finite_differences():

@@ -59,6 +59,8 @@ class Block:
         clock bias and rate as a parameter group and every station's position as an observation.
     ranges : :class:`~.orbitbound.Ranges` or None
         Laser-altimeter distances from stations to points.
+    stellar : :class:`~.stellar.StellarAttitudes` or None
+        Exposures' attitudes observed through a stellar camera, and the two cameras' calibration.
     photo_ids, point_ids : list of str
     line : ndarray of int (n_obs,) or None
         Source line of each reading (for the report of rejected readings).
@@ -83,6 +85,7 @@ class Block:
     notes: list = field(default_factory=list)
     passes: list = field(default_factory=list)
     ranges: object = None
+    stellar: object = None
 
     def __post_init__(self):
         self.photo = np.asarray(self.photo, np.int64)
@@ -124,6 +127,8 @@ class Block:
         b.notes = list(self.notes)
         if "passes" not in changes:
             b.passes = [replace(p, value=p.value.copy()) for p in self.passes]
+        if "stellar" not in changes and self.stellar is not None:
+            b.stellar = replace(self.stellar, calibration=self.stellar.calibration.copy())
         return b
 
     def free_inner_names(self):

@@ -99,6 +99,7 @@ class Result:
     original: Block = None               # the block as given: residuals_mm and used follow its readings
     model: str = "forward"               # the observation equations' form (Options.model)
     pass_covariance: list = field(default_factory=list)   # σ₀² Q of each pass's 8 parameters (PASS order)
+    calibration_covariance: np.ndarray = None             # σ₀² Q of the stellar camera's calibration angles
 
     @property
     def inner_sigma(self):
@@ -129,13 +130,27 @@ class _Problem:
                    else block.exterior_prior.weight * self.fe[:, :, None] * self.fe[:, None, :])
         self.Pp = (np.zeros((n, 3, 3)) if block.point_prior is None
                    else block.point_prior.weight * self.fp[:, :, None] * self.fp[:, None, :])
-        # passes (Light 1972b): stations bound to an orbit; the constraint's weights and priors
+        # parameter groups after the exposures (Light 1972b): each pass's orbit (8), then the
+        # stellar camera's calibration (3); q is their values end to end
         self.passes = list(block.passes)
-        self.fq = np.array([ps.free for ps in self.passes], float).reshape(-1, 8)
-        self.Wst = [np.linalg.inv(ps.station_cov_km2) for ps in self.passes]
-        self.Pq = np.array([np.zeros((8, 8)) if ps.prior is None else
-                            np.asarray(ps.prior.weight, float) * np.outer(f, f)
-                            for ps, f in zip(self.passes, self.fq)]).reshape(-1, 8, 8)
+        self.stellar = block.stellar
+        groups = [(ps.free, ps.prior) for ps in self.passes]
+        if self.stellar is not None:
+            groups.append((self.stellar.free, self.stellar.prior))
+        self.group_sizes = [len(f) for f, _ in groups]
+        self.group_offsets = np.r_[0, np.cumsum(self.group_sizes)].astype(int)
+        self.fq = np.concatenate([np.asarray(f, float) for f, _ in groups]) if groups else np.zeros(0)
+        self.Pq = [np.zeros((len(f), len(f))) if pr is None else np.asarray(pr.weight, float) * np.outer(f, f)
+                   for f, pr in groups]
+        self.q0 = [None if pr is None else np.asarray(pr.value, float) for _, pr in groups]
+        # whitening of the station constraints: L with LᵀL = Σ⁻¹
+        self.Lst = [np.transpose(np.linalg.cholesky(np.linalg.inv(ps.station_cov_km2)), (0, 2, 1))
+                    for ps in self.passes]
+
+    def group_values(self):
+        """The groups' current values, end to end (:attr:`group_offsets`)."""
+        vals = [ps.value for ps in self.passes] + ([self.stellar.calibration] if self.stellar is not None else [])
+        return np.concatenate(vals) if vals else np.zeros(0)
 
     def n_unknowns(self):
         return int(self.fi.sum() + self.fe.sum() + self.fp.sum() + self.fq.sum())
@@ -143,25 +158,40 @@ class _Problem:
     def n_prior_obs(self):
         """A-priori observations of parameters, and the three of every orbit-bound station."""
         return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
-                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + np.count_nonzero(np.einsum("kii->ki", self.Pq))
+                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(np.count_nonzero(np.diag(P)) for P in self.Pq)
                    + 3 * sum(ps.photos.size for ps in self.passes)
+                   + (0 if self.stellar is None else 3 * self.stellar.photos.size)
                    + (0 if self.ranges is None else self.ranges.photo.size))
 
-    def orbit_terms(self, ext, q, jacobians=False):
-        """Cost of the passes' station constraints and priors; with ``jacobians`` the normal-equation
-        pieces: per pass its photographs, W, the whitened misfit d = X^c − X(q) and B = ∂X/∂q."""
-        cost, pieces = 0.0, []
+    def group_pieces(self, ext, q):
+        """The groups' whitened observations: per group (photos, F (n, r), J_exposure (n, r, 6),
+        J_group (n, r, g)). A pass: its stations, F = L(X^c − X(q)), LᵀL = Σ⁻¹; the stellar camera:
+        the observed attitudes (:func:`~.stellar.stellar_rows`)."""
+        pieces = []
         for k, ps in enumerate(self.passes):
-            X, B, _ = ps.stations(q[k])
-            d = ext[ps.photos, 3:] - X
-            W = self.Wst[k]
-            cost += float(np.einsum("na,nab,nb->", d, W, d))
-            if ps.prior is not None:
-                dq = q[k] - ps.prior.value
-                cost += float(dq @ self.Pq[k] @ dq)
-            if jacobians:
-                pieces.append((ps.photos, W, d, B * self.fq[k]))
-        return cost, pieces
+            qk = q[self.group_offsets[k]:self.group_offsets[k + 1]]
+            X, B, _ = ps.stations(qk)
+            L = self.Lst[k]
+            F = np.einsum("nab,nb->na", L, ext[ps.photos, 3:] - X)
+            Je = np.zeros((ps.photos.size, 3, 6))
+            Je[:, :, 3:] = L
+            pieces.append((ps.photos, F, Je, -np.einsum("nab,nbc->nac", L, B)))
+        if self.stellar is not None:
+            from .stellar import stellar_rows
+            k = len(self.passes)
+            F, Ja, Jc = stellar_rows(self.stellar, ext, q[self.group_offsets[k]:self.group_offsets[k + 1]])
+            Je = np.zeros((F.shape[0], 3, 6))
+            Je[:, :, :3] = Ja
+            pieces.append((self.stellar.photos, F, Je, Jc))
+        return pieces
+
+    def group_cost(self, ext, q):
+        cost = sum(float(np.sum(F * F)) for _, F, _, _ in self.group_pieces(ext, q))
+        for k, P in enumerate(self.Pq):
+            if self.q0[k] is not None:
+                d = q[self.group_offsets[k]:self.group_offsets[k + 1]] - self.q0[k]
+                cost += float(d @ P @ d)
+        return cost
 
     def prior_terms(self, inner, ext, pts):
         b = self.b
@@ -187,70 +217,71 @@ class _Problem:
         F = lin[0] if lin is not None else evaluate(inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False,
                                                     model=self.o.model)[0]
         w = self.weight / b.sigma_mm ** 2
-        orbit = self.orbit_terms(ext, q)[0] if self.passes else 0.0
+        orbit = self.group_cost(ext, q) if self.group_sizes else 0.0
         if self.ranges is not None:
             orbit += float(np.sum(range_rows(self.ranges, ext, pts)[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
     def reduced(self, inner, ext, pts, lam, q=None, lin=None):
-        """The reduced camera system (:func:`~.normal.reduce_normals`), with the passes' parameters
-        appended after the exposures when the block has passes (:meth:`_with_passes`); ``lin`` is
+        """The reduced camera system (:func:`~.normal.reduce_normals`), with the parameter groups
+        (passes, stellar calibration) appended after the exposures (:meth:`_with_groups`); ``lin`` is
         :meth:`linearise` at the same point, when already computed."""
         red, uz = self._reduced(inner, ext, pts, lam, lin)
-        if self.passes:
-            red = self._with_passes(red, ext, q, lam)
+        if self.group_sizes:
+            red = self._with_groups(red, ext, q, lam)
         return red, uz
 
-    def _with_passes(self, red, ext, q, lam):
-        """Append the passes to the reduced system: the station constraints X^c_i − X_i(q) = 0 ± Σ_i
-        add W_i = Σ_i⁻¹ to each station's diagonal block, −W_i B_i between station and pass, and
-        Σ B_iᵀ W_i B_i (+ the pass's prior) to the pass's block. Points do not see q, so the
+    def _with_groups(self, red, ext, q, lam):
+        """Append the groups to the reduced system. A group's observations (:meth:`group_pieces`)
+        add J_eᵀJ_e to their exposures' diagonal blocks, J_eᵀJ_g between exposure and group, and
+        Σ J_gᵀJ_g (+ the group's prior) to the group's block; points do not see the groups, so the
         elimination of the points is unchanged. Fixed parameters: zero columns, unit diagonal."""
         import scipy.sparse as sp
         m = self.b.n_photos
-        nc, k = 8 + 6 * m, len(self.passes)
-        _, pieces = self.orbit_terms(ext, q, jacobians=True)
-        rows, cols, vals = [], [], []
+        nc, ng = 8 + 6 * m, int(self.group_offsets[-1])
+        n = nc + ng
         rhs_e = np.zeros((m, 6))
-        Nqq = np.zeros((k, 8, 8))
-        rq = np.zeros((k, 8))
-        Cs = []
-        for j, (photos, W, d, B) in enumerate(pieces):
-            fpos = self.fe[photos, 3:]                                  # fixed station coordinates stay out
-            Wm = W * fpos[:, :, None] * fpos[:, None, :]
-            r = 8 + 6 * photos[:, None] + 3 + np.arange(3)              # (n, 3) station rows
-            rows.append(np.repeat(r, 3, 1).ravel())
-            cols.append(np.tile(r, (1, 3)).ravel())
-            vals.append(Wm.reshape(len(photos), 9).ravel())
-            rhs_e[photos, 3:] -= np.einsum("nab,nb->na", W, d) * fpos
-            WB = -np.einsum("nab,nbc->nac", W, B) * fpos[:, :, None]     # (n, 3, 8)
-            Cs.append((np.repeat(r.ravel(), 8), np.tile(nc + 8 * j + np.arange(8), r.size), WB.reshape(-1)))
-            Nqq[j] = np.einsum("nab,nac,ncd->bd", B, W, B) + self.Pq[j]
-            rq[j] = np.einsum("nab,nac,nc->b", B, W, d)
-            if self.passes[j].prior is not None:
-                rq[j] -= self.Pq[j] @ (q[j] - self.passes[j].prior.value)
-        rq *= self.fq
-        idx = np.arange(8)
-        Nqq[:, idx, idx] = Nqq[:, idx, idx] * (1.0 + lam) + (1.0 - self.fq)
-        n = nc + 8 * k
-        addE = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
-        cr = np.concatenate([c[0] for c in Cs])
-        cc = np.concatenate([c[1] for c in Cs])
-        cv = np.concatenate([c[2] for c in Cs])
-        C = sp.coo_matrix((np.r_[cv, cv], (np.r_[cr, cc], np.r_[cc, cr])), shape=(n, n))
-        qr = (nc + 8 * np.arange(k)[:, None, None] + idx[None, :, None]) * np.ones((1, 1, 8), int)
-        qc = np.transpose(qr, (0, 2, 1))
-        Nq = sp.coo_matrix((Nqq.ravel(), (qr.ravel(), qc.ravel())), shape=(n, n))
-        extra = (addE + C + Nq).tocsc()
+        rq = np.zeros(ng)
+        rows, cols, vals = [], [], []
+        a6 = np.arange(6)
+        for k, (photos, F, Je, Jg) in enumerate(self.group_pieces(ext, q)):
+            o, g = self.group_offsets[k], self.group_sizes[k]
+            Je = Je * self.fe[photos][:, None, :]
+            Jg = Jg * self.fq[o:o + g]
+            er = 8 + 6 * photos[:, None] + a6                                   # (n, 6) exposure rows
+            gc = nc + o + np.arange(g)
+            UU = np.einsum("nra,nrb->nab", Je, Je)
+            rows.append(np.repeat(er, 6, 1).ravel())
+            cols.append(np.tile(er, (1, 6)).ravel())
+            vals.append(UU.ravel())
+            np.add.at(rhs_e, photos, -np.einsum("nra,nr->na", Je, F))
+            EG = np.einsum("nra,nrb->nab", Je, Jg)                              # (n, 6, g)
+            r2 = np.repeat(er, g, 1).ravel()
+            c2 = np.tile(gc, er.size)
+            rows += [r2, c2]
+            cols += [c2, r2]
+            vals += [EG.ravel(), EG.ravel()]
+            N = np.einsum("nra,nrb->ab", Jg, Jg) + self.Pq[k]
+            r = -np.einsum("nra,nr->a", Jg, F)
+            if self.q0[k] is not None:
+                r -= self.Pq[k] @ (q[o:o + g] - self.q0[k])
+            rq[o:o + g] = r * self.fq[o:o + g]
+            f = self.fq[o:o + g]
+            N[np.arange(g), np.arange(g)] = N.diagonal() * (1.0 + lam) + (1.0 - f)
+            rows.append(np.repeat(gc, g))
+            cols.append(np.tile(gc, g))
+            vals.append(N.ravel())
+        extra = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                              shape=(n, n)).tocsc()
         if isinstance(red.S, np.ndarray):
             S = np.zeros((n, n))
             S[:nc, :nc] = red.S
             S += extra.toarray()
         else:
-            S = (sp.bmat([[red.S, None], [None, sp.csc_matrix((8 * k, 8 * k))]], format="csc") + extra).tocsc()
+            S = (sp.bmat([[red.S, None], [None, sp.csc_matrix((ng, ng))]], format="csc") + extra).tocsc()
         red.S = S
-        red.rhs = np.r_[red.rhs[:8], red.rhs[8:] + rhs_e.ravel(), rq.ravel()]
-        red.diag_full = np.r_[red.diag_full, np.einsum("kii->ki", Nqq).ravel()]
+        red.rhs = np.r_[red.rhs[:8], red.rhs[8:] + rhs_e.ravel(), rq]
+        red.diag_full = np.r_[red.diag_full, S.diagonal()[nc:]]
         return red
 
     def _reduced(self, inner, ext, pts, lam, lin=None):
@@ -398,7 +429,7 @@ def _iterate(pb, x, opts, history):
             dc = fac.solve(red.rhs)
             dp = red.back_substitute(dc[:nc])
             ni, ne, npt = inner + dc[:8], ext + dc[8:nc].reshape(-1, 6), pts + dp
-            nq = q + dc[nc:].reshape(-1, 8)
+            nq = q + dc[nc:]
             new_lin = pb.linearise(ni, ne, npt)
             new_cost, _ = pb.cost(ni, ne, npt, nq, new_lin)
             if np.isfinite(new_cost) and new_cost <= cost:
@@ -448,8 +479,7 @@ def _adjust(block, opts=None):
         raise SolutionError("block", f"{2 * block.n_obs} observations for {pb.n_unknowns()} unknowns: "
                             "no redundancy; expected more points or photographs")
     approx_points = block.points.copy()
-    x = (block.inner.copy(), block.exterior.copy(), block.points.copy(),
-         np.array([ps.value for ps in block.passes], float).reshape(-1, 8))
+    x = (block.inner.copy(), block.exterior.copy(), block.points.copy(), pb.group_values())
     history = []
     x, converged, why = _iterate(pb, x, opts, history)
     rejected = []
@@ -504,11 +534,16 @@ def _adjust(block, opts=None):
     if free_i.size:
         Q[np.ix_(free_i, free_i)] = fac.inverse_diagonal_block(free_i)
     b = block.copy(inner=inner, exterior=ext, points=pts)
-    pass_cov = []
+    group_cov = []
+    for k, (o, g) in enumerate(zip(pb.group_offsets[:-1], pb.group_sizes)):
+        idx = 8 + 6 * b.n_photos + o + np.arange(g)
+        f = pb.fq[o:o + g]
+        group_cov.append(sigma0 ** 2 * fac.inverse_diagonal_block(idx) * np.outer(f, f))
     for k, ps in enumerate(b.passes):
-        ps.value = q[k].copy()
-        idx = 8 + 6 * b.n_photos + 8 * k + np.arange(8)
-        pass_cov.append(sigma0 ** 2 * fac.inverse_diagonal_block(idx) * np.outer(pb.fq[k], pb.fq[k]))
+        ps.value = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
+    pass_cov = group_cov[:len(b.passes)]
+    if b.stellar is not None:
+        b.stellar.calibration = q[pb.group_offsets[-2]:].copy()
     ext_cov, pt_cov = {}, {}
     for j in opts.covariance_photos:
         idx = 8 + 6 * int(j) + np.arange(6)
@@ -530,6 +565,7 @@ def _adjust(block, opts=None):
     res.original = original
     res.model = opts.model
     res.pass_covariance = pass_cov
+    res.calibration_covariance = group_cov[-1] if b.stellar is not None else None
     res.diagnostics += diagnose_weak(res, pb)
     return res
 
