@@ -93,3 +93,42 @@ def read_design(path):
         seed=_int(mc, "seed", path, "montecarlo.", 0, 2 ** 31, default=1),
         inner_truth=tuple(truth),
     )
+
+
+def read_strip(path):
+    """A :class:`~.apollo.Strip` from an ``adjust --simulate`` CONFIG; :class:`InputError` on any bad key."""
+    from .apollo import Strip
+    path = Path(path)
+    d = read_toml(path)
+    cam = toml_get(d, "camera", path, "table")
+    orb = toml_get(d, "orbit", path, "table")
+    pts = toml_get(d, "points", path, "table")
+    alt = toml_get(d, "altimeter", path, "table")
+    st = toml_get(d, "stellar", path, "table")
+    sim = toml_get(d, "simulation", path, "table", default={})
+
+    def num(t, key, where, lo, hi, unit=""):
+        return toml_get(t, key, path, "number", where, lo=lo, hi=hi, unit=unit)
+
+    cal = toml_get(st, "calibration_deg", path, 3, "stellar.")
+    if abs(abs(cal[0]) - 90.0) < 5.0:
+        raise InputError(path, f"key 'stellar.calibration_deg' = {cal}: φ within 5° of ±90° (gimbal lock of "
+                         "φ, ω, κ); expected |φ| away from 90°", toml_line(path, "calibration_deg"))
+    return Strip(
+        focal_mm=num(cam, "focal_mm", "camera.", 1.0, 5000.0, "mm"),
+        format_mm=num(cam, "format_mm", "camera.", 1.0, 1000.0, "mm"),
+        sigma_image_um=num(cam, "sigma_image_um", "camera.", 1e-3, 1000.0, "µm"),
+        altitude_km=num(orb, "altitude_km", "orbit.", 5.0, 5000.0, "km"),
+        inclination_deg=num(orb, "inclination_deg", "orbit.", 0.0, 180.0, "°"),
+        centre_lon_deg=num(orb, "centre_lon_deg", "orbit.", -360.0, 360.0, "°"),
+        frames=_int(orb, "frames", path, "orbit.", 3, 5000),
+        interval_s=num(orb, "interval_s", "orbit.", 0.1, 3600.0, "s"),
+        timing_in_track_m=num(orb, "timing_in_track_m", "orbit.", 1e-3, 1e4, "m"),
+        tracking_position_m=num(orb, "tracking_position_m", "orbit.", 1e-3, 1e6, "m"),
+        tracking_velocity_m_s=num(orb, "tracking_velocity_m_s", "orbit.", 1e-6, 1e3, "m/s"),
+        points_per_frame=_int(pts, "per_frame", path, "points.", 3, 10000),
+        altimeter_sigma_m=num(alt, "sigma_m", "altimeter.", 1e-3, 1e4, "m"),
+        stellar_sigma_arcsec=num(st, "sigma_arcsec", "stellar.", 1e-3, 3600.0, "″"),
+        calibration_deg=tuple(cal),
+        seed=_int(sim, "seed", path, "simulation.", 0, 2 ** 31, default=1),
+    )
