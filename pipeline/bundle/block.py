@@ -59,8 +59,9 @@ class Block:
         clock bias and rate as a parameter group and every station's position as an observation.
     ranges : :class:`~.orbitbound.Ranges` or None
         Laser-altimeter distances from stations to points.
-    stellar : :class:`~.stellar.StellarAttitudes` or None
-        Exposures' attitudes observed through a stellar camera, and the two cameras' calibration.
+    stellar : :class:`~.stellar.StellarAttitudes`, a list of them, or None
+        Exposures' attitudes observed through a stellar camera, and the two cameras' calibration (a
+        list: several such groups, e.g. one attitude per sequence, each photograph's held to it).
     photo_ids, point_ids : list of str
     line : ndarray of int (n_obs,) or None
         Source line of each reading (for the report of rejected readings).
@@ -128,7 +129,9 @@ class Block:
         if "passes" not in changes:
             b.passes = [replace(p, value=p.value.copy()) for p in self.passes]
         if "stellar" not in changes and self.stellar is not None:
-            b.stellar = replace(self.stellar, calibration=self.stellar.calibration.copy())
+            one = lambda x: replace(x, calibration=x.calibration.copy())       # noqa: E731
+            b.stellar = ([one(x) for x in self.stellar] if isinstance(self.stellar, (list, tuple))
+                         else one(self.stellar))
         return b
 
     def free_inner_names(self):

@@ -155,6 +155,17 @@ class Reduced:
                          + self.We[:, 4] * dp[:, 4, None] + self.We[:, 5] * dp[:, 5, None], self.Vinv.shape[0])
         return matvec3(self.Vinv, t)
 
+    def functional_variance(self, solve, h_points, n_photos):
+        """Cofactor hᵀ N⁻¹ h of a linear function hᵀδp of the points alone (``h_points`` (n_points, 3)):
+        h_pᵀV⁻¹h_p + tᵀS⁻¹t with t = N_cp V⁻¹ h_p — e.g. the mean radius of the points, without any
+        point's full covariance."""
+        v = matvec3(self.Vinv, h_points)
+        t = np.zeros(self.rhs.size)
+        t[:8] = np.einsum("pka,pa->k", self.Wi, v)
+        te = segment_sum(self.photo, np.einsum("nka,na->nk", self.We, v[self.point]), n_photos)
+        t[8:8 + 6 * n_photos] = te.ravel()            # any groups after the exposures: no coupling
+        return float(np.sum(h_points * v) + t @ solve(t))
+
     def point_covariance(self, solve, points):
         """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ (3 right-hand sides each)."""
         out = []

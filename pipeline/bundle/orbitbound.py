@@ -108,6 +108,10 @@ class Pass:
         track (Light 1972: ±2.3 m of relative station distance), and what two-body motion leaves
         out. :func:`covariance_from_orbit_terms` turns in-track / cross-track / radial σ into it.
     name : str
+    frame : ndarray (3, 3) or None
+        Rows: the object frame's axes in the body-fixed one, when the block is adjusted in a rotated
+        frame (a site's local level frame, about the Moon's centre: radii are unchanged); the
+        stations, their partials and velocities are turned into it. ``station_cov_km2`` is in it.
     """
 
     photos: np.ndarray
@@ -118,6 +122,7 @@ class Pass:
     prior: object = None
     station_cov_km2: np.ndarray = None
     name: str = ""
+    frame: np.ndarray = None
 
     def __post_init__(self):
         self.photos = np.asarray(self.photos, np.int64)
@@ -133,7 +138,11 @@ class Pass:
     def stations(self, value=None):
         """Stations (n, 3), partials (n, 3, 8) and velocities at ``value`` (default: the current one)."""
         q = self.value if value is None else value
-        return stations(q[:6], self.epoch_s, self.times_s, q[6], q[7])
+        X, J, V = stations(q[:6], self.epoch_s, self.times_s, q[6], q[7])
+        if self.frame is None:
+            return X, J, V
+        R = np.asarray(self.frame, float)
+        return X @ R.T, np.einsum("ab,nbc->nac", R, J), V @ R.T
 
 
 @dataclass

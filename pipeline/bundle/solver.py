@@ -133,10 +133,9 @@ class _Problem:
         # parameter groups after the exposures (Light 1972b): each pass's orbit (8), then the
         # stellar camera's calibration (3); q is their values end to end
         self.passes = list(block.passes)
-        self.stellar = block.stellar
-        groups = [(ps.free, ps.prior) for ps in self.passes]
-        if self.stellar is not None:
-            groups.append((self.stellar.free, self.stellar.prior))
+        st = block.stellar
+        self.stellars = [] if st is None else list(st) if isinstance(st, (list, tuple)) else [st]
+        groups = [(ps.free, ps.prior) for ps in self.passes] + [(x.free, x.prior) for x in self.stellars]
         self.group_sizes = [len(f) for f, _ in groups]
         self.group_offsets = np.r_[0, np.cumsum(self.group_sizes)].astype(int)
         self.fq = np.concatenate([np.asarray(f, float) for f, _ in groups]) if groups else np.zeros(0)
@@ -149,7 +148,7 @@ class _Problem:
 
     def group_values(self):
         """The groups' current values, end to end (:attr:`group_offsets`)."""
-        vals = [ps.value for ps in self.passes] + ([self.stellar.calibration] if self.stellar is not None else [])
+        vals = [ps.value for ps in self.passes] + [x.calibration for x in self.stellars]
         return np.concatenate(vals) if vals else np.zeros(0)
 
     def n_unknowns(self):
@@ -160,7 +159,7 @@ class _Problem:
         return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
                    + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(np.count_nonzero(np.diag(P)) for P in self.Pq)
                    + 3 * sum(ps.photos.size for ps in self.passes)
-                   + (0 if self.stellar is None else 3 * self.stellar.photos.size)
+                   + sum(3 * x.photos.size for x in self.stellars)
                    + (0 if self.ranges is None else self.ranges.photo.size))
 
     def group_pieces(self, ext, q):
@@ -176,13 +175,13 @@ class _Problem:
             Je = np.zeros((ps.photos.size, 3, 6))
             Je[:, :, 3:] = L
             pieces.append((ps.photos, F, Je, -np.einsum("nab,nbc->nac", L, B)))
-        if self.stellar is not None:
-            from .stellar import stellar_rows
-            k = len(self.passes)
-            F, Ja, Jc = stellar_rows(self.stellar, ext, q[self.group_offsets[k]:self.group_offsets[k + 1]])
+        from .stellar import stellar_rows
+        for i, x in enumerate(self.stellars):
+            k = len(self.passes) + i
+            F, Ja, Jc = stellar_rows(x, ext, q[self.group_offsets[k]:self.group_offsets[k + 1]])
             Je = np.zeros((F.shape[0], 3, 6))
             Je[:, :, :3] = Ja
-            pieces.append((self.stellar.photos, F, Je, Jc))
+            pieces.append((x.photos, F, Je, Jc))
         return pieces
 
     def group_cost(self, ext, q):
@@ -542,8 +541,10 @@ def _adjust(block, opts=None):
     for k, ps in enumerate(b.passes):
         ps.value = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
     pass_cov = group_cov[:len(b.passes)]
-    if b.stellar is not None:
-        b.stellar.calibration = q[pb.group_offsets[-2]:].copy()
+    stellars = [] if b.stellar is None else list(b.stellar) if isinstance(b.stellar, (list, tuple)) else [b.stellar]
+    for i, x in enumerate(stellars):
+        k = len(b.passes) + i
+        x.calibration = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
     ext_cov, pt_cov = {}, {}
     for j in opts.covariance_photos:
         idx = 8 + 6 * int(j) + np.arange(6)
@@ -565,7 +566,9 @@ def _adjust(block, opts=None):
     res.original = original
     res.model = opts.model
     res.pass_covariance = pass_cov
-    res.calibration_covariance = group_cov[-1] if b.stellar is not None else None
+    cal_cov = group_cov[len(b.passes):]
+    res.calibration_covariance = (None if b.stellar is None else cal_cov if isinstance(b.stellar, (list, tuple))
+                                  else cal_cov[0])
     res.diagnostics += diagnose_weak(res, pb)
     return res
 
