@@ -371,3 +371,19 @@ def test_terminus_below_a_nadir_camera():
     assert la[0] == pytest.approx(12.0, abs=1e-9) and lo[0] == pytest.approx(-35.0, abs=1e-9)
     assert abs(h[0]) < 1e-6
     assert geodetic(terminus_km(X, T, np.array([99.998])))[2][0] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_pass_in_a_rotated_frame():
+    """A pass adjusted in a site's local frame: its stations, partials and velocities are the
+    body-fixed ones turned by the frame's rows; radii (norms) unchanged."""
+    from pipeline.bundle.orbitbound import Pass
+    from pipeline.bundle.rotation import orientation
+    R = orientation(0.3, -0.7, 1.9)
+    times = DT + 1000.0
+    a = Pass(np.arange(DT.size), times, 1000.0, np.r_[STATE, 0.01, 1e-5])
+    b = Pass(np.arange(DT.size), times, 1000.0, np.r_[STATE, 0.01, 1e-5], frame=R)
+    (Xa, Ja, Va), (Xb, Jb, Vb) = a.stations(), b.stations()
+    np.testing.assert_allclose(Xb, Xa @ R.T, atol=1e-12)
+    np.testing.assert_allclose(Jb, np.einsum("ab,nbc->nac", R, Ja), atol=1e-12)
+    np.testing.assert_allclose(Vb, Va @ R.T, atol=1e-15)
+    np.testing.assert_allclose(np.linalg.norm(Xb, axis=1), np.linalg.norm(Xa, axis=1), rtol=1e-15)

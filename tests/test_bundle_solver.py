@@ -159,3 +159,39 @@ def test_robust_rejects_blunders_and_reports_them(block):
     assert abs(res.sigma0 - 1.0) < 0.1
     plain = adjust(b)
     assert plain.sigma0 > 3                                      # without it the blunders dominate
+
+
+def test_functional_variance_against_the_dense_inverse():
+    """hᵀN⁻¹h of a function of the points (the mean radius's gradient here) through the Schur
+    complement equals the dense normal matrix's, built from the Jacobians column by column."""
+    from pipeline.bundle.collinearity import evaluate
+    from pipeline.bundle.simulator import Design, build_block
+    from pipeline.bundle.solver import Options, _Problem, _apply_datum
+    from pipeline.bundle.cholesky import Factor
+    d = Design(focal_mm=50.0, format_mm=(55.0, 55.0), balance_radius_mm=30.0, count=15, relief_km=2.0,
+               sigma_image_um=15.0, free=("xp", "yp", "c", "k1"))
+    b = build_block(d, np.random.default_rng(7))
+    _apply_datum(b, Options())
+    pb = _Problem(b, Options())
+    red, _ = pb.reduced(b.inner, b.exterior, b.points, 0.0)
+    m, n = b.n_photos, b.n_points
+    F, Ji, Je, Jp, _ = evaluate(b.inner, b.exterior, b.points, b.photo, b.point, b.xy_mm)
+    s = 1.0 / b.sigma_mm
+    k = 8 + 6 * m + 3 * n
+    J = np.zeros((2 * b.n_obs, k))
+    rows = np.arange(b.n_obs)
+    for r in range(2):
+        J[2 * rows + r, :8] = Ji[:, r] * pb.fi * s[:, None]
+        for a in range(6):
+            J[2 * rows + r, 8 + 6 * b.photo + a] = Je[:, r, a] * pb.fe[b.photo, a] * s
+        for a in range(3):
+            J[2 * rows + r, 8 + 6 * m + 3 * b.point + a] = Jp[:, r, a] * pb.fp[b.point, a] * s
+    free = np.r_[pb.fi, pb.fe.ravel(), pb.fp.ravel()]
+    N = J.T @ J + np.diag(1.0 - free)
+    h = np.zeros((n, 3))
+    r = np.linalg.norm(b.points, axis=1)
+    h[:] = b.points / r[:, None] / n
+    dense = np.r_[np.zeros(8 + 6 * m), h.ravel()]
+    expected = dense @ np.linalg.solve(N, dense)
+    got = red.functional_variance(Factor(red.S).solve, h, m)
+    assert got == pytest.approx(expected, rel=1e-8)
