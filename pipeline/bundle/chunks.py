@@ -14,7 +14,7 @@ CHUNK = 1 << 15
 _POOL = None
 
 
-def _pool():
+def pool():
     global _POOL
     if _POOL is None:
         _POOL = ThreadPoolExecutor(max(1, min(os.cpu_count() or 1, 8)), thread_name_prefix="bundle")
@@ -29,5 +29,5 @@ def for_blocks(fn, n, chunk=CHUNK):
         for a, b in spans:
             fn(a, b)
         return
-    for f in [_pool().submit(fn, a, b) for a, b in spans]:
+    for f in [pool().submit(fn, a, b) for a, b in spans]:
         f.result()                        # re-raises a block's exception here

@@ -185,7 +185,7 @@ class Reduced:
 def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):
     """Σ over shared points of N_ep V⁻¹ N_peᵀ: the BSR product Y Wᵀ by bands of photographs (rows of
     Y are contiguous in the photograph-sorted readings), run on the pool and stacked (CSR)."""
-    from .chunks import _pool
+    from .chunks import pool
     if m < 100 * bands:                  # small blocks: one product, no thread hand-offs
         bands = 1
     cuts = np.linspace(0, m, bands + 1).astype(int)
@@ -197,7 +197,7 @@ def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):
 
     if bands == 1:
         return band(0, m)
-    parts = [_pool().submit(band, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
+    parts = [pool().submit(band, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
     return sp.vstack([f.result() for f in parts], format="csr")
 
 

@@ -16,6 +16,11 @@ by ψ(e)/e of its normalised residual e = |v|/(σ·ŝ), ŝ the robust scale of t
 ``reject_k`` is rejected (weight 0, reported with its photograph, point and line) and the block
 re-adjusted by ordinary least squares, so the covariance is that of the kept readings.
 
+Parameter groups beyond the exposures and points — orbit-bound passes (:mod:`.orbitbound`) and
+stellar-camera calibrations (:mod:`.stellar`) — are appended to the reduced system after the
+exposures (:meth:`_Problem._with_groups`); their observations tie them to the exposures only, so
+the points' elimination is unchanged. Altimeter distances enter as one-row readings.
+
 Posterior covariance Σ = σ₀² S⁻¹ of the inner cone (and of chosen exposures) from solving S X = E
 with unit vectors E — never the whole inverse — and of chosen points by
 Q_pp = V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹.
