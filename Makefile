@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: adjust-sites test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -97,6 +97,11 @@ film-site: $(STAMP)
 ## make accuracy: every sample site against its truth (exact and truncated times), out/accuracy/
 accuracy: $(STAMP)
 	$(BIN)/python bench/site_accuracy.py --out $(OUT)/accuracy --seed $(SEED)
+
+## make adjust-sites: every sample site reduced both ways, Jones' reduction and the bundle adjustment
+## with Light's orbit constraint (attitude per sequence or per photograph), three seeds (≈ 1.5 min)
+adjust-sites: $(STAMP)
+	$(BIN)/python bench/adjust_sites.py --seeds 1 2 3 --json $(OUT)/bench/adjust_sites.json
 
 clean:
 	rm -rf $(OUT)

@@ -142,6 +142,7 @@ def main(argv=None):
                                  f"{'' if b['converged'] else ' NOT CONVERGED'}")
                     print(line, flush=True)
     if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(rows, indent=1))
 
 
