@@ -53,19 +53,11 @@ class Strip:
     seed: int = 1
 
 
-def _ground(origin_km, u, iterations=6):
-    """Where rays meet the LDEM_4 surface (km): the ray-sphere point, the sphere's radius from the
-    terrain there, iterated (the terrain's slopes are small against the 111 km range)."""
-    from ..terrain import ldem4_radius_km
-    rad = np.full(origin_km.shape[0], 1737.4)
-    for _ in range(iterations):
-        od = np.einsum("ni,ni->n", origin_km, u)
-        t = -od - np.sqrt(od ** 2 - (np.einsum("ni,ni->n", origin_km, origin_km) - rad ** 2))
-        P = origin_km + t[:, None] * u
-        lat = np.degrees(np.arcsin(P[:, 2] / np.linalg.norm(P, axis=1)))
-        lon = np.degrees(np.arctan2(P[:, 1], P[:, 0])) % 360.0
-        rad = ldem4_radius_km(lat, lon)
-    return P, t
+def _ground(origin_km, u):
+    """Where rays (unit ``u``) meet the LDEM_4 surface, and their lengths (km)."""
+    from ..terrain import intersect_rays
+    P, _ = intersect_rays(origin_km, u)
+    return P, np.linalg.norm(P - origin_km, axis=1)
 
 
 def build(d, rng):

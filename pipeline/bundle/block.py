@@ -134,6 +134,11 @@ class Block:
                          else one(self.stellar))
         return b
 
+    def stellar_groups(self):
+        """:attr:`stellar` as a list (it may be given as one group, a list, or None)."""
+        st = self.stellar
+        return [] if st is None else list(st) if isinstance(st, (list, tuple)) else [st]
+
     def free_inner_names(self):
         return [n for n, f in zip(INNER, self.inner_free) if f]
 

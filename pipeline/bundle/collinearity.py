@@ -23,9 +23,11 @@ Two ways to turn eq. 1 into residuals (``model``):
     eq. 1 as printed, the distortion evaluated at the *measured* coordinates, as in Kenefick's
     linearisation "evaluated with measured quantities" (eq. 2); F is the residual v of eq. 2. Its
     noise is G·ε, not ε: least squares then favours parameters that make G small where the
-    readings are, which biases k₁, k₂ and the calibrated focal length c′ (measured by the Monte
-    Carlo, ``tests/test_bundle_montecarlo.py``: c′ +17.5 µm, 11.7 σ of the mean of 1000 trials of
-    ``samples/calibrate/montecarlo-convergent-50mm.toml``). Kept to reproduce the paper.
+    readings are, which biases k₁, k₂ and the calibrated focal length c′ (1000 Monte Carlo trials of
+    ``samples/calibrate/montecarlo-convergent-50mm.toml``, ``lunarshape calibrate --simulate
+    montecarlo-convergent-50mm --model kenefick``: c′ +15.7 µm, 10.2 σ of the mean; k₁ −12.6 σ;
+    the forward model −0.3 and +0.4; ``tests/test_bundle_montecarlo.py``). Kept to reproduce the
+    paper.
 
 The inner cone is ordered x_p, y_p, c, k₁, k₂, k₃, p₁, p₂ (:data:`INNER`); an exposure φ, ω, κ,
 X^c, Y^c, Z^c (:data:`EXTERIOR`); a point X, Y, Z. Image units mm, object units km, angles rad.
@@ -85,9 +87,9 @@ def ideal_to_measured(inner, ideal_mm, iterations=12, tol_mm=1e-12):
         with np.errstate(invalid="ignore"):
             if not np.nanmax(np.abs(np.r_[hx, hy]), initial=0.0) > tol_mm:
                 break
-    _, _, _, dx, dy, *_ = _distortion(inner, xb + xp, yb + yp)
+    # converged where the last residual was below 1e-9 mm: the step after it is quadratically smaller
     with np.errstate(invalid="ignore"):
-        ok = np.hypot(xb + dx - ideal_mm[:, 0], yb + dy - ideal_mm[:, 1]) < 1e-9
+        ok = np.hypot(hx, hy) < 1e-9
     return np.stack([xb, yb], -1), ok
 
 

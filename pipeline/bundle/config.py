@@ -43,16 +43,18 @@ def _int(d, key, path, where, lo, hi, default=None):
     return int(v)
 
 
+def _tables(path, required, optional):
+    """The CONFIG's tables: each of ``required`` must be there; ``optional`` maps a name to its default."""
+    d = read_toml(path)
+    return ([toml_get(d, k, path, "table") for k in required]
+            + [toml_get(d, k, path, "table", default=v) for k, v in optional.items()])
+
+
 def read_design(path):
     """A :class:`~.simulator.Design` from a CONFIG file; :class:`InputError` on any bad key."""
     path = Path(path)
-    d = read_toml(path)
-    cam = toml_get(d, "camera", path, "table")
-    orb = toml_get(d, "orbit", path, "table")
-    pts = toml_get(d, "points", path, "table")
-    err = toml_get(d, "errors", path, "table")
-    dat = toml_get(d, "datum", path, "table", default={"kind": "minimal"})
-    mc = toml_get(d, "montecarlo", path, "table", default={})
+    cam, orb, pts, err, dat, mc, tr = _tables(path, ("camera", "orbit", "points", "errors"),
+                                              {"datum": {"kind": "minimal"}, "montecarlo": {}, "truth": {}})
     focal = toml_get(cam, "focal_mm", path, "number", "camera.", lo=1.0, hi=5000.0, unit="mm")
     fmt = toml_get(cam, "format_mm", path, 2, "camera.")
     if not all(1.0 <= x <= 1000.0 for x in fmt):
@@ -68,7 +70,6 @@ def read_design(path):
     kind = toml_get(dat, "kind", path, "str", "datum.")
     if kind not in ("minimal", "inner"):
         raise InputError(path, f"key 'datum.kind' = {kind!r}: expected 'minimal' or 'inner'", toml_line(path, "kind"))
-    tr = toml_get(d, "truth", path, "table", default={})
     truth = [toml_get(tr, "xp_mm", path, "number", "truth.", default=0.0, lo=-fmt[0] / 2, hi=fmt[0] / 2, unit="mm"),
              toml_get(tr, "yp_mm", path, "number", "truth.", default=0.0, lo=-fmt[1] / 2, hi=fmt[1] / 2, unit="mm"),
              focal] + [toml_get(tr, k, path, "number", "truth.", default=0.0) for k in ("k1", "k2", "k3", "p1", "p2")]
@@ -99,13 +100,8 @@ def read_strip(path):
     """A :class:`~.apollo.Strip` from an ``adjust --simulate`` CONFIG; :class:`InputError` on any bad key."""
     from .apollo import Strip
     path = Path(path)
-    d = read_toml(path)
-    cam = toml_get(d, "camera", path, "table")
-    orb = toml_get(d, "orbit", path, "table")
-    pts = toml_get(d, "points", path, "table")
-    alt = toml_get(d, "altimeter", path, "table")
-    st = toml_get(d, "stellar", path, "table")
-    sim = toml_get(d, "simulation", path, "table", default={})
+    cam, orb, pts, alt, st, sim = _tables(path, ("camera", "orbit", "points", "altimeter", "stellar"),
+                                          {"simulation": {}})
 
     def num(t, key, where, lo, hi, unit=""):
         return toml_get(t, key, path, "number", where, lo=lo, hi=hi, unit=unit)

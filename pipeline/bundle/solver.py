@@ -41,6 +41,7 @@ from .collinearity import EXTERIOR, INNER, evaluate
 from .datum import minimal_constraints, null_space, to_inner_datum
 from .normal import Structure, reduce_normals, segment_sum
 from .orbitbound import range_rows
+from .stellar import stellar_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
 
@@ -138,8 +139,7 @@ class _Problem:
         # parameter groups after the exposures (Light 1972b): each pass's orbit (8), then the
         # stellar camera's calibration (3); q is their values end to end
         self.passes = list(block.passes)
-        st = block.stellar
-        self.stellars = [] if st is None else list(st) if isinstance(st, (list, tuple)) else [st]
+        self.stellars = block.stellar_groups()
         groups = [(ps.free, ps.prior) for ps in self.passes] + [(x.free, x.prior) for x in self.stellars]
         self.group_sizes = [len(f) for f, _ in groups]
         self.group_offsets = np.r_[0, np.cumsum(self.group_sizes)].astype(int)
@@ -160,7 +160,8 @@ class _Problem:
         return int(self.fi.sum() + self.fe.sum() + self.fp.sum() + self.fq.sum())
 
     def n_prior_obs(self):
-        """A-priori observations of parameters, and the three of every orbit-bound station."""
+        """Observations besides the readings: a-priori ones of parameters, three per orbit-bound
+        station and per stellar attitude, one per altimeter distance."""
         return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
                    + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(np.count_nonzero(np.diag(P)) for P in self.Pq)
                    + 3 * sum(ps.photos.size for ps in self.passes)
@@ -180,7 +181,6 @@ class _Problem:
             Je = np.zeros((ps.photos.size, 3, 6))
             Je[:, :, 3:] = L
             pieces.append((ps.photos, F, Je, -np.einsum("nab,nbc->nac", L, B)))
-        from .stellar import stellar_rows
         for i, x in enumerate(self.stellars):
             k = len(self.passes) + i
             F, Ja, Jc = stellar_rows(x, ext, q[self.group_offsets[k]:self.group_offsets[k + 1]])
@@ -250,8 +250,9 @@ class _Problem:
         a6 = np.arange(6)
         for k, (photos, F, Je, Jg) in enumerate(self.group_pieces(ext, q)):
             o, g = self.group_offsets[k], self.group_sizes[k]
+            f = self.fq[o:o + g]
             Je = Je * self.fe[photos][:, None, :]
-            Jg = Jg * self.fq[o:o + g]
+            Jg = Jg * f
             er = 8 + 6 * photos[:, None] + a6                                   # (n, 6) exposure rows
             gc = nc + o + np.arange(g)
             UU = np.einsum("nra,nrb->nab", Je, Je)
@@ -269,8 +270,7 @@ class _Problem:
             r = -np.einsum("nra,nr->a", Jg, F)
             if self.q0[k] is not None:
                 r -= self.Pq[k] @ (q[o:o + g] - self.q0[k])
-            rq[o:o + g] = r * self.fq[o:o + g]
-            f = self.fq[o:o + g]
+            rq[o:o + g] = r * f
             N[np.arange(g), np.arange(g)] = N.diagonal() * (1.0 + lam) + (1.0 - f)
             rows.append(np.repeat(gc, g))
             cols.append(np.tile(gc, g))
@@ -522,9 +522,10 @@ def _adjust(block, opts=None):
     if not converged:
         notes.append(f"not converged: {why}")
     inner, ext, pts, q = x
-    cost, F = pb.cost(inner, ext, pts, q)
+    lin = pb.linearise(inner, ext, pts)                 # one evaluation for σ₀ and the covariances
+    cost, F = pb.cost(inner, ext, pts, q, lin)
     sigma0 = float(np.sqrt(cost / pb.redundancy))
-    red, uz = pb.reduced(inner, ext, pts, 0.0, q)
+    red, uz = pb.reduced(inner, ext, pts, 0.0, q, lin)
     behind = np.flatnonzero((uz > 0) & (pb.weight > 0))
     if behind.size:
         notes.append(f"{behind.size} reading(s) of points behind their camera after the adjustment; check the "
@@ -546,8 +547,7 @@ def _adjust(block, opts=None):
     for k, ps in enumerate(b.passes):
         ps.value = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
     pass_cov = group_cov[:len(b.passes)]
-    stellars = [] if b.stellar is None else list(b.stellar) if isinstance(b.stellar, (list, tuple)) else [b.stellar]
-    for i, x in enumerate(stellars):
+    for i, x in enumerate(b.stellar_groups()):
         k = len(b.passes) + i
         x.calibration = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
     ext_cov, pt_cov = {}, {}
