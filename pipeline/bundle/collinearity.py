@@ -25,9 +25,9 @@ Two ways to turn eq. 1 into residuals (``model``):
     noise is G·ε, not ε: least squares then favours parameters that make G small where the
     readings are, which biases k₁, k₂ and the calibrated focal length c′ (1000 Monte Carlo trials of
     ``samples/calibrate/montecarlo-convergent-50mm.toml``, ``lunarshape calibrate --simulate
-    montecarlo-convergent-50mm --model kenefick``: c′ +15.7 µm, 10.2 σ of the mean; k₁ −12.6 σ;
-    the forward model −0.3 and +0.4; ``tests/test_bundle_montecarlo.py``). Kept to reproduce the
-    paper.
+    montecarlo-convergent-50mm --model kenefick``: c′ +17.5 µm, 11.7 σ of the mean; k₁ −14.1 σ;
+    the forward model's +0.95 and −0.92; ``tests/test_bundle_montecarlo.py``). Kept to reproduce
+    the paper.
 
 The inner cone is ordered x_p, y_p, c, k₁, k₂, k₃, p₁, p₂ (:data:`INNER`); an exposure φ, ω, κ,
 X^c, Y^c, Z^c (:data:`EXTERIOR`); a point X, Y, Z. Image units mm, object units km, angles rad.
