@@ -62,6 +62,33 @@ def rotation_derivatives(theta, tau, phi):
     return R, dR
 
 
+def jones_angles(R):
+    """Swing, tilt, roll (θ, τ, φ) rad of camera → moon-stabilized rotations R (..., 3, 3): the
+    inverse of :func:`rotation`.
+
+    From R = R_τ R_φ R_θ: R₀₂ = −sin φ, (R₀₀, R₀₁) = cos φ (cos θ, sin θ), (R₂₂, R₁₂) = cos φ (cos τ,
+    sin τ). So θ = atan2(R₀₁, R₀₀) and τ = atan2(R₁₂, R₂₂) in (−π, π], φ = −asin R₀₂ in [−π/2, π/2];
+    exact to rounding for |φ| < π/2 (at φ = ±π/2, θ and τ are not separable and θ takes it all).
+    """
+    R = np.asarray(R, float)
+    phi = -np.arcsin(np.clip(R[..., 0, 2], -1.0, 1.0))
+    theta = np.arctan2(R[..., 0, 1], R[..., 0, 0])
+    tau = np.arctan2(R[..., 1, 2], R[..., 2, 2])
+    return np.stack([theta, tau, phi], -1)
+
+
+def jones_angles_jacobian(R, dR):
+    """∂(θ, τ, φ)/∂q of :func:`jones_angles`, given R (..., 3, 3) and its partials dR (..., 3, 3, k)
+    with respect to k parameters q; returns (..., 3, k)."""
+    R, dR = np.asarray(R, float), np.asarray(dR, float)
+    a, b = R[..., 0, 0, None], R[..., 0, 1, None]
+    c, d = R[..., 2, 2, None], R[..., 1, 2, None]
+    dtheta = (a * dR[..., 0, 1, :] - b * dR[..., 0, 0, :]) / (a * a + b * b)
+    dtau = (c * dR[..., 1, 2, :] - d * dR[..., 2, 2, :]) / (c * c + d * d)
+    dphi = -dR[..., 0, 2, :] / np.sqrt(1.0 - R[..., 0, 2, None] ** 2)
+    return np.stack([dtheta, dtau, dphi], -2)
+
+
 def image_vector(a_mm, b_mm, focal_mm):
     """The camera-frame vector (a, b, f), f = −focal_mm, of photo points (a, b) — the one place the
     sign convention of the camera frame is written (Jones 1969, "Transformation equations").

@@ -382,9 +382,9 @@ def build_parser():
     s.set_defaults(func=_cmd_framelets)
 
     # commands that register themselves: the measuring on scans (measure), the self-calibrating
-    # bundle adjustment (calibrate, …)
+    # bundle adjustment (calibrate) and Light's constraints (adjust)
     import importlib
-    for mod in ("pipeline.measure", "pipeline.bundle.command"):
+    for mod in ("pipeline.measure", "pipeline.bundle.command", "pipeline.adjust_site"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as e:

@@ -106,3 +106,39 @@ def residuals(red, path, bins=(5, 6)):
     fig.tight_layout()
     save_figure(fig, path, dpi=120)
     plt.close(fig)
+
+
+def sigma0_history(red, path):
+    """σ₀ of the bundle adjustment against iteration (the bundle's counterpart of Jones' Fig. 8)."""
+    h = red.history
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot([x["iteration"] for x in h], [x["sigma0"] for x in h], marker="o")
+    ax.axhline(1.0, color="k", ls="--", lw=1, label="σ₀ = 1: residuals as the readings' stated σ")
+    ax.set(xlabel="iteration", ylabel="σ₀ (a-posteriori unit weight)",
+           title=f"{red.site.name}: bundle adjustment, σ₀ per Levenberg–Marquardt step")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)
+
+
+def radius_differences(bundle, jones, path):
+    """Per feature, the bundle's radius minus Jones' — on the site (left) and against Jones' σ (right)."""
+    jb = {f: i for i, f in enumerate(jones.feature_ids[jones.radii.feature])}
+    k = np.array([jb[f] for f in bundle.feature_ids])
+    d = (bundle.radii.radius_km - jones.radii.radius_km[k]) * 1e3
+    s = jones.radii.sigma_mean_m[k]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5))
+    lim = float(np.percentile(np.abs(d), 98)) or 1.0
+    sc = axes[0].scatter(bundle.radii.lon_deg, bundle.radii.lat_deg, c=d, cmap="RdBu_r", vmin=-lim, vmax=lim, s=14)
+    fig.colorbar(sc, ax=axes[0], label="bundle − Jones radius (m)")
+    axes[0].set(xlabel="longitude (°E)", ylabel="latitude (°)", aspect="equal",
+                title=f"{bundle.site.name}: bundle − Jones per feature (mean {d.mean():+.1f} m)")
+    axes[1].scatter(s, d, s=10, color="0.3")
+    axes[1].axhline(0, color="k", lw=0.5)
+    axes[1].set(xlabel="Jones' σ of the feature's mean radius (m)", ylabel="bundle − Jones radius (m)",
+                title=f"{d.size} features: RMS difference {np.sqrt(np.mean(d ** 2)):.1f} m")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=120)
+    plt.close(fig)

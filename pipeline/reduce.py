@@ -351,8 +351,21 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
     """Write attitude.json, features.csv, screening.csv, summary.json, plots, chart and report."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    r = red.radii
     write_json(out / "attitude.json", attitude_document(red))
+    write_tables(red, out)
+    if options.charts:
+        from . import plots
+        from contour import report
+        plots.convergence(red, out / "convergence.png")
+        dm = write_pictures(red, out, options.reference_km)
+        report.site_report(red, out, dm)
+    log.debug("wrote %s", out)           # the staging directory: the command logs where it is published
+    return out
+
+
+def write_tables(red, out):
+    """features.csv, screening.csv and summary.json of a reduction (Jones' or the bundle's)."""
+    r = red.radii
     # after SPEC's columns: Jones' sample σ, and the site, which with feature_id names a feature
     # uniquely across sites (every site numbers its features F0001, …)
     rows = [(red.feature_ids[i], int(r.n_photos[i]), float(r.lat_deg[i]), float(r.lon_deg[i]),
@@ -363,20 +376,21 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
     write_csv(out / "screening.csv", ["feature_id", "photo_id", "line", "reason"],
               [(s["feature_id"], s["photo_id"], s["line"], s["reason"]) for s in red.screened])
     write_json(out / "summary.json", red.summary)
-    if options.charts:
-        from . import plots
-        from contour import chart, report
-        plots.convergence(red, out / "convergence.png")
-        plots.sigma_histogram(red, out / "sigma_mean.png")
-        plots.residuals(red, out / "residuals.png")
-        dm = chart.site_chart(red, out, reference_km=options.reference_km)
-        try:
-            from contour.view3d import site_view_3d
-            r = red.radii
-            site_view_3d(dm, r.lat_deg, r.lon_deg, r.radius_km, out / "view3d.png",
-                         title=f"Site {red.site.name}: {r.radius_km.size} features and the interpolated surface")
-        except Exception as e:       # no OpenGL here: the reduction stands, the report says what is missing
-            log.warning("no 3-D view of %s (off-screen rendering failed: %s: %s)", red.site.name, type(e).__name__, e)
-        report.site_report(red, out, dm)
-    log.debug("wrote %s", out)           # the staging directory: the command logs where it is published
-    return out
+
+
+def write_pictures(red, out, reference_km):
+    """σ histogram, residuals, the contour chart (PNG, SVG, GeoTIFF) and the 3-D view; returns the
+    depth matrix."""
+    from . import plots
+    from contour import chart
+    plots.sigma_histogram(red, out / "sigma_mean.png")
+    plots.residuals(red, out / "residuals.png")
+    dm = chart.site_chart(red, out, reference_km=reference_km)
+    try:
+        from contour.view3d import site_view_3d
+        r = red.radii
+        site_view_3d(dm, r.lat_deg, r.lon_deg, r.radius_km, out / "view3d.png",
+                     title=f"Site {red.site.name}: {r.radius_km.size} features and the interpolated surface")
+    except Exception as e:       # no OpenGL here: the reduction stands, the report says what is missing
+        log.warning("no 3-D view of %s (off-screen rendering failed: %s: %s)", red.site.name, type(e).__name__, e)
+    return dm

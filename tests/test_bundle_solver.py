@@ -193,5 +193,15 @@ def test_functional_variance_against_the_dense_inverse():
     h[:] = b.points / r[:, None] / n
     dense = np.r_[np.zeros(8 + 6 * m), h.ravel()]
     expected = dense @ np.linalg.solve(N, dense)
-    got = red.functional_variance(Factor(red.S).solve, h, m)
+    solve = Factor(red.S).solve
+    got = red.functional_variance(solve, h, m)
     assert got == pytest.approx(expected, rel=1e-8)
+    # one function per point (its radial direction): diag(own) + Tᵀ S⁻¹ T is the dense inverse's
+    # block of the radii, off-diagonal (the common part) included
+    u = b.points / r[:, None]
+    own, T = red.point_functionals(u)
+    H = np.zeros((8 + 6 * m + 3 * n, n))
+    H[8 + 6 * m + 3 * np.arange(n)[:, None] + np.arange(3), np.arange(n)[:, None]] = u
+    dense_cov = H.T @ np.linalg.solve(N, H)
+    assert np.allclose(np.diag(own) + T.T @ solve(T), dense_cov, rtol=1e-8, atol=1e-12 * np.abs(dense_cov).max())
+    assert np.allclose(own, np.einsum("pa,pab,pb->p", u, red.Vinv, u))

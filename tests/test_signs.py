@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.camera import project, rotation
+from pipeline.camera import jones_angles, jones_angles_jacobian, project, rotation, rotation_derivatives
 from pipeline.frames import (latlon_radius, moon_stabilized_matrix, wrap_lon_deg, xyz_from_latlon)
 
 F = 80.0
@@ -120,3 +120,55 @@ def test_image_vector_is_a_b_minus_focal(a, b):
     pa, pb = project(image_vector(a, b, 80.0) * 7.0, np.eye(3), 80.0)
     assert np.allclose([pa, pb], [a, b], atol=1e-12)
     assert image_vector(np.zeros((4, 2)), 1.0, 610.0).shape == (4, 2, 3)
+
+
+# jones_angles: the inverse of rotation(θ, τ, φ), every sign and wrap-around case one by one
+@pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (-0.0, -0.0, -0.0), (0.02, -0.01, 0.003),
+                                    (-0.02, 0.01, -0.003), (math.pi - 1e-9, 0.1, 0.2), (-math.pi + 1e-9, -0.1, 0.2),
+                                    (1.0, math.pi - 1e-9, -0.5), (0.3, -math.pi + 1e-9, 0.5),
+                                    (0.1, 0.2, math.pi / 2 - 1e-6), (0.1, 0.2, -math.pi / 2 + 1e-6)])
+def test_jones_angles_round_trip(angles):
+    got = jones_angles(rotation(*angles))
+    assert np.allclose(got, angles, atol=1e-9 if abs(angles[2]) < 1.5 else 2e-6)
+
+
+def test_jones_angles_signs_of_zero_and_pi():
+    # zero is returned as +0 or −0 consistently with the matrix, never as ±π
+    assert np.all(jones_angles(np.eye(3)) == 0.0)
+    # θ = π is returned as +π (atan2's branch), not −π
+    assert jones_angles(rotation(math.pi, 0.0, 0.0))[0] == pytest.approx(math.pi, abs=1e-15)
+    # each angle alone: its own sign survives, the other two stay at 0
+    for k in range(3):
+        for s in (+1, -1):
+            a = np.zeros(3)
+            a[k] = s * 0.01
+            got = jones_angles(rotation(*a))
+            assert np.sign(got[k]) == s and np.allclose(np.delete(got, k), 0.0, atol=1e-15)
+
+
+def test_jones_angles_gimbal_lock_keeps_the_matrix():
+    # at φ = ±π/2 θ and τ are not separable: the angles returned still give the same matrix
+    R = rotation(0.3, 0.2, math.pi / 2)
+    assert np.allclose(rotation(*jones_angles(R)), R, atol=1e-12)
+
+
+def test_jones_angles_nan_propagates():
+    assert np.all(np.isnan(jones_angles(np.full((3, 3), np.nan))))
+
+
+def test_jones_angles_jacobian_against_finite_differences():
+    rng = np.random.default_rng(3)
+    for a in rng.uniform(-0.4, 0.4, (5, 3)):
+        R, dR = rotation_derivatives(*a)
+        J = jones_angles_jacobian(R, dR)          # through R = R(θ, τ, φ): the identity
+        assert np.allclose(J, np.eye(3), atol=1e-12)
+        # a general parametrisation: R = R(a) · exp(q), q a small rotation vector
+        h = 1e-6
+        def f(q):
+            K = np.array([[0, -q[2], q[1]], [q[2], 0, -q[0]], [-q[1], q[0], 0]])
+            return jones_angles(R @ (np.eye(3) + K + K @ K / 2))
+        Jfd = np.stack([(f(h * e) - f(-h * e)) / (2 * h) for e in np.eye(3)], -1)
+        gens = [np.array([[0, 0, 0], [0, 0, -1], [0, 1, 0]]), np.array([[0, 0, 1], [0, 0, 0], [-1, 0, 0]]),
+                np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
+        Ja = jones_angles_jacobian(R, np.stack([R @ g for g in gens], -1))
+        assert np.allclose(Ja, Jfd, atol=1e-8)

@@ -10,7 +10,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = {"pipeline.io", "pipeline.errors"}
-FACE = {"cli", "batch", "reduce", "fromscans", "measure", "measure_plots", "render", "regression", "sitecheck_cli"}
+FACE = {"cli", "batch", "reduce", "fromscans", "measure", "measure_plots", "render", "regression", "sitecheck_cli", "adjust_site"}
 
 
 def _imports(path):

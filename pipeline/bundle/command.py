@@ -50,30 +50,18 @@ def register(subparsers):
                         "coordinates (biases k1, k2 and c′; kept to reproduce the paper)")
     s.set_defaults(func=_cmd_calibrate)
 
-    s = subparsers.add_parser(
-        "adjust", help="Light's constraints on a simulated Apollo 15-like strip (orbit, altimeter, stellar camera)",
-        description="With --simulate CONFIG.toml (or a sample name, e.g. apollo15-strip): simulate a mapping "
-                    "strip — terrain camera, laser altimeter, stellar camera, stations bound to one tracked "
-                    "orbit, ground points on LOLA LDEM_4 — and adjust its readings four ways: the photographs "
-                    "with the orbit alone, with the altimeter, with the stellar camera, and with both. Writes "
-                    "adjust.json: per case σ₀, the σ and the true error of the orbit's radial and in-track "
-                    "position, of the points' radii (and their relief, the common shift removed), and of the "
-                    "stellar calibration. (Adjusting a Lunar Orbiter site directory this way is not built yet.)")
-    s.add_argument("--simulate", metavar="CONFIG", required=True,
-                   help="a strip CONFIG.toml or a sample name (samples/adjust/, e.g. apollo15-strip)")
-    s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
-    s.set_defaults(func=_cmd_adjust)
 
-
-def _cmd_adjust(a):
+def simulate_strip(config, out):
+    """``lunarshape adjust --simulate CONFIG --out DIR`` (registered by :mod:`pipeline.adjust_site`):
+    the simulated Apollo strip adjusted four ways, into ``DIR/adjust.json``."""
     from ..io import OutputSet, resolve_sample, write_json
     from .apollo import study
     from .config import read_strip
-    cfg = resolve_sample(a.simulate, "adjust")
+    cfg = resolve_sample(config, "adjust")
     d = read_strip(cfg)
     log.info("simulating %s: %d frames at %.1f km, %d points a frame", cfg.name, d.frames, d.altitude_km,
              d.points_per_frame)
-    with OutputSet(a.out, "adjust", inputs=[cfg]) as stage:
+    with OutputSet(out, "adjust", inputs=[cfg]) as stage:
         doc = study(d)
         doc["config"] = str(cfg)
         write_json(stage / "adjust.json", doc)
@@ -85,7 +73,7 @@ def _cmd_adjust(a):
             print(f"  {case:26s} {r['sigma0']:5.2f} {r['orbit_radial_sigma_m']:12.1f} / {r['orbit_radial_error_m']:+8.1f}"
                   f"   {r['point_radius_sigma_m_median']:12.1f} / {r['point_radius_error_mean_m']:+8.1f}"
                   f"   {r['point_radius_error_rms_about_mean_m']:12.1f}")
-    print(f"  {Path(a.out) / 'adjust.json'}")
+    print(f"  {Path(out) / 'adjust.json'}")
 
 
 def _cmd_calibrate(a):

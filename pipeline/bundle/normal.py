@@ -166,6 +166,21 @@ class Reduced:
         t[8:8 + 6 * n_photos] = te.ravel()            # any groups after the exposures: no coupling
         return float(np.sum(h_points * v) + t @ solve(t))
 
+    def point_functionals(self, h_points):
+        """One linear function per point, hₚᵀδp (``h_points`` (n_points, 3), e.g. each point's radial
+        direction): the cofactor of its own part hₚᵀV⁻¹hₚ (n_points,) and the coupling
+        T = N_cp V⁻¹ h (order of the reduced system × n_points), so that the functions' cofactor
+        matrix is diag(own) + Tᵀ S⁻¹ T (Kenefick 1971 §2.2: Q_pp = V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹).
+        Dense T: for blocks of a site's size, not for thousands of photographs."""
+        v = matvec3(self.Vinv, h_points)
+        n_pts = v.shape[0]
+        T = np.zeros((self.rhs.size, n_pts))
+        T[:8] = np.einsum("pka,pa->kp", self.Wi, v)
+        te = np.einsum("nka,na->nk", self.We, v[self.point])                 # per reading (n_obs, 6)
+        rows = 8 + 6 * self.photo[:, None] + np.arange(6)
+        np.add.at(T, (rows, np.broadcast_to(self.point[:, None], rows.shape)), te)
+        return np.sum(h_points * v, axis=1), T
+
     def point_covariance(self, solve, points):
         """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ (3 right-hand sides each)."""
         out = []

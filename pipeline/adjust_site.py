@@ -1,0 +1,296 @@
+"""``lunarshape adjust``: a Lunar Orbiter site by the bundle adjustment with its stations bound to
+the orbit (Light 1972b), beside Jones' reduction of the same readings; and the simulated Apollo
+15-like strip (``--simulate``).
+
+    lunarshape adjust SITE_DIR --out DIR [--attitude sequence|photograph] [--robust huber]
+    lunarshape adjust --simulate apollo15-strip --out DIR
+
+For a site: Jones' reduction runs first (its screening and its attitude and radii are the
+bundle's start), then the block of :mod:`pipeline.bundle.siteblock` is adjusted. ``DIR`` holds the
+bundle's set — ``features.csv``, ``summary.json`` (the keys ``reduce`` writes), ``attitude.json``
+(the contract's form, with ``--attitude sequence``), ``adjustment.json`` (every photograph's
+orientation and station, the passes' clock biases, σ₀, the iterations, rejected readings),
+``screening.csv``, the contour chart (PNG, SVG, GeoTIFF), plots and ``report.html`` comparing both
+reductions side by side — and ``DIR/jones/``, Jones' complete set of the same readings.
+
+References
+----------
+Jones 1969 (the reduction and its Table I states); Light 1972b eq. 5c (stations on the orbit);
+Kenefick, Gyer & Harp 1971 §2.2 (the bundle's reduced normal equations).
+"""
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .attitude import ANGLES, Observations
+from .errors import InputError, SolutionError
+from .io import write_json
+from .radii import FeatureRadii
+from .reduce import ReduceOptions, reduce_site, write_outputs, write_pictures, write_tables
+
+log = logging.getLogger("lunarshape.adjust")
+
+
+@dataclass
+class AdjustOptions:
+    per: str = "sequence"           # one attitude per sequence (as Jones) or per photograph
+    robust: str = None              # None | "huber" | "cauchy" (then rejection at 4σ₀)
+    reference_km: float = 1735.0
+    charts: bool = True
+    progress: bool = True
+    orbit_tolerance_km: float = 1.0
+
+
+@dataclass
+class BundleReduction:
+    """The bundle's result of a site in the shape the charts, plots and tables read."""
+
+    site: object
+    feature_ids: np.ndarray
+    radii: FeatureRadii
+    observations: Observations      # the readings used, distortion removed
+    residual_mm: np.ndarray         # (n, 2) measured − predicted
+    photo_ids: list
+    sequences: list
+    screened: list
+    history: list
+    document: dict = field(default_factory=dict)     # adjustment.json
+    summary: dict = field(default_factory=dict)
+
+
+def adjust_site_dir(site_dir, options=AdjustOptions()):
+    """Jones' reduction and the bundle adjustment of one site directory; returns (bundle, jones).
+
+    Raises :class:`InputError` for bad input and :class:`SolutionError` when either solution fails.
+    """
+    jones = reduce_site(site_dir, ReduceOptions(charts=options.charts, progress=options.progress,
+                                                reference_km=options.reference_km,
+                                                orbit_tolerance_km=options.orbit_tolerance_km))
+    return bundle_of(jones, site_dir, options), jones
+
+
+def bundle_of(jones, site_dir, options=AdjustOptions()):
+    """The bundle adjustment of a site started from, and on the readings of, Jones' reduction."""
+    from .bundle.siteblock import adjust_site, site_block, site_results
+    obs, rad = jones.observations, jones.radii
+    row_of = -np.ones(int(obs.feature.max()) + 1, int)
+    row_of[rad.feature] = np.arange(rad.feature.size)
+    keep = row_of[obs.feature] >= 0
+    fids = jones.feature_ids[rad.feature]
+    sb = site_block(jones.site, _states(site_dir, jones.site), jones.M, obs.photo[keep], row_of[obs.feature[keep]],
+                    obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep], jones.attitude.angles_rad, rad.xyz_km,
+                    jones.photo_ids, fids, per=options.per)
+    log.info("%s: bundle of %d photographs, %d features, %d readings; %d passes bound to the Table I states; "
+             "attitude per %s", jones.site.name, sb.block.n_photos, sb.block.n_points, sb.block.n_obs,
+             len(sb.block.passes), options.per)
+    res = adjust_site(sb, robust=options.robust)
+    if not res.converged:
+        raise SolutionError(site_dir, f"the bundle adjustment did not converge ({'; '.join(res.diagnostics[-1:])})")
+    sr = site_results(sb, res)
+    n = sr.radius_km.size
+    radii = FeatureRadii(np.arange(n), sr.n_photos, sr.xyz_km, sr.lat_deg, sr.lon_deg, sr.radius_km,
+                         sr.sigma_radius_m, np.full(n, np.nan), None, sr.sigma_site_mean_m, sr.sigma_own_m,
+                         sr.common_m, sr.common_q)
+    b = res.original
+    used = res.used
+    line_of = _lines(jones)
+    screened = list(jones.screened)
+    for r in res.rejected:
+        screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": line_of.get(
+            (r["point_id"], r["photo_id"]), ""), "reason": f"rejected by the bundle's robust adjustment: normalised "
+                                                          f"residual {r['normalised_residual']:.1f} σ₀"})
+    ob = Observations(b.point[used], b.photo[used], b.xy_mm[used, 0], b.xy_mm[used, 1], b.sigma_mm[used])
+    red = BundleReduction(jones.site, fids, radii, ob, res.residuals_mm[used], list(jones.photo_ids),
+                          list(jones.site.sequences), screened, res.history)
+    red.document = _document(red, sb, res, sr)
+    red.summary = _summary(red, jones, sb, res, sr)
+    log.info("%s: bundle σ₀ %.3f in %d iterations; mean radius %.4f km ± %.1f m (Jones %.4f km ± %.1f m)",
+             jones.site.name, res.sigma0, len(res.history), red.summary["mean_radius_km"],
+             red.summary["sigma_site_mean_m"], jones.summary["mean_radius_km"], jones.summary["sigma_site_mean_m"])
+    return red
+
+
+def _states(site_dir, site):
+    from .io import read_states
+    return read_states(Path(site_dir) / "states.csv", site)
+
+
+def _lines(jones):
+    """(feature id, photo id) → line of measurements.csv, for naming a rejected reading."""
+    import csv
+    p = Path(jones.site.directory) / "measurements.csv"
+    out = {}
+    with open(p, newline="", encoding="utf-8") as fh:
+        for i, row in enumerate(csv.DictReader(fh), start=2):
+            out[(row.get("feature_id"), row.get("photo_id"))] = i
+    return out
+
+
+def _ground_rms_m(red, res):
+    """RMS of the readings' residuals at the ground (per coordinate): mm × range / focal."""
+    b = res.block
+    o = res.original
+    used = res.used
+    d = np.linalg.norm(b.points[o.point[used]] - b.exterior[o.photo[used], 3:], axis=1)
+    g = res.residuals_mm[used] / b.inner[2] * d[:, None] * 1e3
+    return float(np.sqrt(np.mean(g ** 2)))
+
+
+def _summary(red, jones, sb, res, sr):
+    r = red.radii
+    n = r.radius_km.size
+    bias = {s: float(v) for s, v in zip(sb.sequences, sr.time_bias_s)}
+    seq_of = {p: s for s, ps in red.site.sequences.items() for p in ps}
+    return {
+        "site": red.site.name,
+        "method": "bundle",
+        "attitude_per": sb.per,
+        "n_features": int(n),
+        "n_readings": int(res.used.sum()),
+        # the collinearity equations, two per reading (reduce: Jones' condition equations)
+        "n_condition_equations": int(2 * res.used.sum()),
+        "iterations": len(res.history),
+        "converged": bool(res.converged),
+        "weighted_rms_m": _ground_rms_m(red, res),
+        "mean_radius_km": float(r.radius_km.mean()),
+        "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
+        "sigma_site_mean_m": r.sigma_site_mean_m,
+        "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
+        "median_sigma_independent_m": float(np.median(r.sigma_independent_m)),
+        "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0)),
+        # the clock bias of each pass (Jones' step 6 as a common correction of the sequence)
+        "time_correction": True,
+        "time_shift_added_s": jones.time_shift_s,
+        "time_corrections_s": {p: bias[seq_of[p]] for p in red.photo_ids},
+        "max_distortion_correction_um": jones.summary["max_distortion_correction_um"],
+        "n_screened": len(red.screened),
+        "chi2_per_dof": float(res.sigma0 ** 2),
+        "sigma0": float(res.sigma0),
+        "redundancy": int(res.redundancy),
+        "jones_mean_radius_km": jones.summary["mean_radius_km"],
+        "jones_sigma_site_mean_m": jones.summary["sigma_site_mean_m"],
+        "provenance": jones.summary["provenance"],
+    }
+
+
+def _document(red, sb, res, sr):
+    """adjustment.json: the bundle's orientation, stations, passes, iterations and rejections."""
+    b = res.block
+    photos = {}
+    for j, p in enumerate(red.photo_ids):
+        cov = res.exterior_covariance.get(j)
+        sig = np.sqrt(np.diag(cov)) if cov is not None else np.full(6, np.nan)
+        st_sel = b.exterior[j, 3:] @ sb.frame
+        photos[p] = {"phi_omega_kappa_local_rad": b.exterior[j, :3].tolist(),
+                     "sigma_phi_omega_kappa_rad": sig[:3].tolist(),
+                     "station_selenographic_km": st_sel.tolist(),
+                     "sigma_station_local_m": (sig[3:] * 1e3).tolist()}
+        if sb.per == "photograph":
+            photos[p].update({f"{a}_rad": float(sr.angles_rad[j, k]) for k, a in enumerate(ANGLES)})
+            photos[p].update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[j, k]) for k, a in enumerate(ANGLES)})
+    passes = [{"sequence": ps.name, "photos": [red.photo_ids[k] for k in ps.photos],
+               "time_bias_s": float(sr.time_bias_s[i]), "sigma_time_bias_s": float(sr.sigma_time_bias_s[i]),
+               "state_km_km_s": ps.value[:6].tolist()}
+              for i, ps in zip([sb.sequences.index(ps.name) for ps in b.passes], b.passes)]
+    doc = {"site": red.site.name, "method": "bundle adjustment, stations bound to each sequence's orbit "
+           "(Light 1972b eq. 5c), points free", "attitude_per": sb.per,
+           "frame": {"name": "local level (east, north, up) about the Moon's centre",
+                     "rows_selenographic": sb.frame.tolist()},
+           "sigma0": float(res.sigma0), "redundancy": int(res.redundancy), "converged": bool(res.converged),
+           "iterations": res.history, "passes": passes, "photographs": photos,
+           "rejected": res.rejected, "notes": list(res.diagnostics),
+           "time_sigma_s": sb.time_sigma_s}
+    if sb.per == "sequence":
+        doc["sequences"] = _sequences(red, sr)
+    return doc
+
+
+def _sequences(red, sr):
+    """Swing, tilt, roll of each sequence in the contract's form of attitude.json."""
+    seqs = {}
+    for i, name in enumerate(red.sequences):
+        d = {f"{a}_rad": float(sr.angles_rad[i, k]) for k, a in enumerate(ANGLES)}
+        d.update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[i, k]) for k, a in enumerate(ANGLES)})
+        d["iterations"] = [{"iteration": h["iteration"], "sigma0": h["sigma0"]} for h in red.history]
+        d["photos"] = red.site.sequences[name]
+        seqs[name] = d
+    return seqs
+
+
+def write_adjustment(red, jones, out_dir, options=AdjustOptions()):
+    """The bundle's set in ``out_dir`` and Jones' in ``out_dir/jones`` (see the module docstring)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_outputs(jones, out / "jones", ReduceOptions(charts=options.charts, reference_km=options.reference_km))
+    write_tables(red, out)
+    write_json(out / "adjustment.json", red.document)
+    if "sequences" in red.document:
+        d = red.document
+        write_json(out / "attitude.json", {"site": red.site.name, "method": "bundle", "sequences": d["sequences"],
+                                           "converged": d["converged"], "sigma0": d["sigma0"]})
+    if options.charts:
+        from . import plots
+        from contour import compare
+        plots.sigma0_history(red, out / "convergence.png")
+        dm = write_pictures(red, out, options.reference_km)
+        plots.radius_differences(red, jones, out / "bundle_minus_jones.png")
+        compare.adjust_report(red, jones, out, dm)
+    return out
+
+
+def register(subparsers):
+    from .argtypes import bounded
+    s = subparsers.add_parser(
+        "adjust", help="bundle adjustment with Light's constraints: a site directory, or a simulated Apollo strip",
+        description="With SITE_DIR: reduce the site by Jones' method and by the bundle adjustment with each "
+                    "sequence's stations bound to its orbit through the Table I state (Light 1972b), the "
+                    "clock bias of each pass adjusted, the attitude per sequence (as Jones) or per photograph, "
+                    "the points free; write the bundle's features.csv, summary.json, attitude.json, "
+                    "adjustment.json, chart and report.html beside Jones' complete set in OUT/jones/. "
+                    "With --simulate CONFIG.toml (or a sample name, e.g. apollo15-strip): simulate a mapping "
+                    "strip — terrain camera, laser altimeter, stellar camera, stations bound to one tracked "
+                    "orbit, ground points on LOLA LDEM_4 — and adjust it four ways (the orbit alone, + the "
+                    "altimeter, + the stellar camera, + both); writes adjust.json.")
+    s.add_argument("site_dir", nargs="?", help="a site directory (site.toml, states.csv, measurements.csv, "
+                                               "camera file); omit with --simulate")
+    s.add_argument("--simulate", metavar="CONFIG",
+                   help="a strip CONFIG.toml or a sample name (samples/adjust/, e.g. apollo15-strip)")
+    s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
+    s.add_argument("--attitude", choices=("sequence", "photograph"), default="sequence",
+                   help="one attitude per sequence, as Jones (default), or one per photograph (weak on a "
+                        "single strip: only the points tie the photographs' rotations)")
+    s.add_argument("--robust", choices=("huber", "cauchy"),
+                   help="robust weights, then readings beyond 4σ₀ rejected and reported (default: none — "
+                        "Jones' screening has already run on the same readings)")
+    s.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=1735.0,
+                   help="reference sphere of the contour charts (default Jones' 1735.000 km)")
+    s.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
+    s.set_defaults(func=_cmd_adjust)
+
+
+def _cmd_adjust(a):
+    from .io import OutputSet
+    if a.simulate and a.site_dir:
+        raise InputError(a.site_dir, "give either SITE_DIR or --simulate CONFIG, not both")
+    if a.simulate:
+        from .bundle.command import simulate_strip
+        return simulate_strip(a.simulate, a.out)
+    if not a.site_dir:
+        raise InputError("adjust", "expected SITE_DIR or --simulate CONFIG.toml")
+    if not Path(a.site_dir).is_dir():
+        raise InputError(a.site_dir, "not a directory; expected a site directory (site.toml, states.csv, "
+                         "measurements.csv)")
+    opts = AdjustOptions(per=a.attitude, robust=a.robust, reference_km=a.reference_km, charts=not a.no_charts,
+                         progress=not getattr(a, "quiet", False))
+    with OutputSet(a.out, "adjust", inputs=[a.site_dir]) as stage:
+        red, jones = adjust_site_dir(a.site_dir, opts)
+        write_adjustment(red, jones, stage, opts)
+    s, j = red.summary, jones.summary
+    print(f"{s['site']}: {s['n_features']} features, {s['n_readings']} readings; bundle (attitude per "
+          f"{opts.per}, σ₀ {s['sigma0']:.3f}, {s['iterations']} iterations): mean radius {s['mean_radius_km']:.4f} km "
+          f"± {s['sigma_site_mean_m']:.1f} m; Jones: {j['mean_radius_km']:.4f} km ± {j['sigma_site_mean_m']:.1f} m")
+    for p in ("features.csv", "adjustment.json", "report.html", "jones/report.html"):
+        if (Path(a.out) / p).exists():
+            print(f"  {Path(a.out) / p}")

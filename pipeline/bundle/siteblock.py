@@ -1,0 +1,229 @@
+"""A Lunar Orbiter site as a bundle block: stations bound to each sequence's orbit, attitude per
+sequence (as Jones) or per photograph, points free — and the block's results in Jones' terms.
+
+The block (:func:`site_block`) is built from the site's files and a start (an attitude per
+sequence and a ground point per feature, e.g. Jones' reduction of the same readings):
+
+* **Frame.** The site's local level frame (:func:`local_frame`: rows east, north, up at the
+  features' centroid, about the Moon's centre), so radii are unchanged and φ, ω, κ of a
+  near-vertical camera are far from their gimbal lock (φ = ±90°, which a nadir camera near 0°
+  longitude reaches in the Moon-centred frame).
+* **Readings.** (a, b) mm with the lens distortion already removed (the inner cone is the
+  camera's focal length, fixed): the readings Jones' reduction corrected.
+  The camera frame is the bundle's (Kenefick 1971 eq. 1, x = −c·U/W); Jones' image vector
+  (a, b, −f) is the same frame, so the orientation of a photograph is T = Rᵀ M L ᵀ
+  (local → selenographic → moon-stabilized → camera; R of Jones 1969 eq. 9, M the
+  moon-stabilized matrix, L the local frame).
+* **Stations.** Each sequence is one pass (:class:`~.orbitbound.Pass`): its state at the first
+  exposure given (Table I, as Jones takes it), a clock bias β adjusted and observed a priori to
+  Δ/√12 (the common part of the truncation error, Jones' step 6), and each station within its own
+  time error of the orbit (in track v·σ_t with σ_t = Δ/√12, or 5 ms for exact times — a clock's
+  own resolution; 1 m across and radially) — Light 1972b eq. 5c.
+* **Attitude.** ``per="sequence"``: one attitude per sequence as a parameter group (a
+  :class:`~.stellar.StellarAttitudes` whose "stellar" rotations are the identity), every
+  photograph of the sequence held to it within 1e-6 rad; ``per="photograph"``: every photograph's
+  φ, ω, κ free, started from its sequence's.
+
+Results (:func:`site_results`) come back in Jones' terms: selenographic coordinates, latitude,
+longitude and radius of each feature with its σ (the radial cofactor uᵀQ_pp u of the points'
+posterior covariance, split into the part of its own readings uᵀV⁻¹u and the part common to the
+site through the cameras), σ of the mean radius (σ₀² hᵀN⁻¹h), and swing, tilt, roll of each
+sequence or photograph (:func:`pipeline.camera.jones_angles`) with σ propagated from the
+orientation's covariance.
+
+References
+----------
+Jones 1969, "Theory" (eq. 9: swing, tilt, roll; step 6: the time correction).
+Light 1972b, eq. 5c (stations bound to the orbit).
+Kenefick, Gyer & Harp 1971, §2.2 (points eliminated; their posterior covariance).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..camera import jones_angles, jones_angles_jacobian, rotation
+from ..frames import latlon_radius
+from ..orbit import at_exposure
+from .block import Block, Prior
+from .orbitbound import PASS, Pass, covariance_from_orbit_terms
+from .rotation import angles_of, orientation_derivatives
+from .solver import Options, adjust
+from .stellar import StellarAttitudes
+
+#: how closely each photograph is held to its sequence's attitude with ``per="sequence"`` (rad)
+SEQUENCE_TIE_RAD = 1e-6
+#: a-priori σ of a station off its orbit across the track and radially (km)
+STATION_CROSS_KM = 1e-3
+#: σ of an exposure time recorded exactly: a clock's own resolution (s)
+EXACT_TIME_SIGMA_S = 0.005
+ATTITUDE_MODES = ("sequence", "photograph")
+
+
+def local_frame(centre_km):
+    """Rows: east, north, up (unit vectors, selenographic) at ``centre_km``; a point's local
+    coordinates are ``X_sel @ L.T``. Undefined at the poles (east is then any direction)."""
+    c = np.asarray(centre_km, float)
+    z = c / np.linalg.norm(c)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    n = np.linalg.norm(x)
+    if n < 1e-9:
+        raise ValueError("a site at a pole has no east: its local level frame is undefined")
+    x /= n
+    return np.stack([x, np.cross(z, x), z])
+
+
+@dataclass
+class SiteBlock:
+    """A site's block and what turns its results back into Jones' terms."""
+
+    block: Block
+    frame: np.ndarray          # L: rows east, north, up (selenographic)
+    M: np.ndarray              # selenographic → moon-stabilized
+    per: str
+    sequences: list            # sequence names, in the site's order
+    sequence_photos: list      # per sequence: the block's photograph indices
+    time_sigma_s: float
+
+
+def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
+               photo_ids, feature_ids, per="sequence"):
+    """The bundle block of a Lunar Orbiter site (see the module docstring).
+
+    Parameters
+    ----------
+    site, states : the site (:func:`pipeline.io.read_site`) and its states (``read_states``).
+    M : ndarray (3, 3)
+        Selenographic → moon-stabilized (:func:`pipeline.frames.moon_stabilized_matrix`).
+    photo, feature : ndarray of int (n,)
+        Each reading's photograph (an index into ``photo_ids``, which follow ``states.photo_id``)
+        and feature (an index into ``points_km``).
+    a_mm, b_mm, sigma_mm : ndarray (n,)
+        Readings with the lens distortion removed, and their σ per coordinate (mm).
+    attitude_rad : ndarray (n_sequences, 3)
+        Start swing, tilt, roll of each sequence (Jones 1969 eq. 9), in ``site.sequences`` order.
+    points_km : ndarray (n_features, 3)
+        Start ground points, selenographic (km).
+    per : "sequence" | "photograph"
+    """
+    if per not in ATTITUDE_MODES:
+        raise ValueError(f"per = {per!r}; expected one of {ATTITUDE_MODES}")
+    pids = list(photo_ids)
+    names = list(site.sequences)
+    L = local_frame(np.mean(points_km, axis=0))
+    st, t, _ = at_exposure(states.state, states.time_s, site.time_truncation_s)
+    index = {p: i for i, p in enumerate(states.photo_id)}
+    seq_of = {p: s for s, ps in site.sequences.items() for p in ps}
+    R = rotation(*np.asarray(attitude_rad, float)[[names.index(seq_of[p]) for p in pids]].T)  # camera → ms
+    T = np.einsum("nba,bc,dc->nad", R, M, L)                                            # local → camera
+    stations = np.array([st[index[p], :3] for p in pids]) @ L.T
+    b = Block(photo, feature, np.c_[a_mm, b_mm], sigma_mm, [0, 0, site.camera.focal_mm, 0, 0, 0, 0, 0],
+              np.c_[angles_of(T), stations], np.asarray(points_km, float) @ L.T, inner_free=np.zeros(8, bool),
+              photo_ids=pids, point_ids=[str(f) for f in feature_ids])
+    sig_t = max(float(site.time_truncation_s or 0.0) / np.sqrt(12.0), EXACT_TIME_SIGMA_S)
+    seq_photos = []
+    for name in names:
+        ps = [p for p in site.sequences[name] if p in index and p in pids]
+        k = [pids.index(p) for p in ps]
+        seq_photos.append(np.array(k, np.int64))
+        if not ps:
+            continue
+        i0 = index[ps[0]]
+        speed = float(np.linalg.norm(st[i0, 3:]))
+        cov = covariance_from_orbit_terms(np.diag([(speed * sig_t) ** 2, STATION_CROSS_KM ** 2,
+                                                   STATION_CROSS_KM ** 2]), st[i0, :3] @ L.T, st[i0, 3:] @ L.T)
+        value = np.r_[st[i0], 0.0, 0.0]
+        # the Table I state as Jones takes it (given); the clock's bias free, observed to σ_t
+        prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2, 1.0]))
+        b.passes.append(Pass(k, [t[index[p]] for p in ps], t[i0], value,
+                             free=np.r_[np.zeros(6, bool), True, False], prior=prior, station_cov_km2=cov,
+                             frame=L, name=name))
+    if per == "sequence":
+        b.stellar = [StellarAttitudes(k, np.repeat(np.eye(3)[None], k.size, 0), SEQUENCE_TIE_RAD, b.exterior[k[0], :3])
+                     for k in seq_photos if k.size]
+    return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t)
+
+
+def adjust_site(sb, robust=None):
+    """Adjust a :class:`SiteBlock` (the passes' a-priori observations fix the datum); every
+    photograph's covariance is kept (for its attitude's σ with ``per="photograph"``)."""
+    return adjust(sb.block, Options(datum="none", robust=robust,
+                                    covariance_photos=tuple(range(sb.block.n_photos))))
+
+
+@dataclass
+class SiteResults:
+    """A site's adjustment in Jones' terms (selenographic, km and m, rad)."""
+
+    xyz_km: np.ndarray             # (n, 3) selenographic
+    lat_deg: np.ndarray
+    lon_deg: np.ndarray
+    radius_km: np.ndarray
+    sigma_radius_m: np.ndarray     # marginal σ of each radius
+    sigma_own_m: np.ndarray        # from the feature's own readings (the cameras held)
+    common_m: np.ndarray           # (n, k) U and Q (k, k): the part of the radii's covariance
+    common_q: np.ndarray           # common to the site is U Q Uᵀ (m²)
+    sigma_site_mean_m: float
+    n_photos: np.ndarray           # photographs each feature's used readings are on
+    angles_rad: np.ndarray         # (n_sequences or n_photos, 3) swing, tilt, roll
+    sigma_angles_rad: np.ndarray   # same shape
+    angles_cov_rad2: np.ndarray    # (k, 3, 3)
+    time_bias_s: np.ndarray        # (n_sequences,) the clock bias of each pass (nan where none)
+    sigma_time_bias_s: np.ndarray
+
+
+def _jones_of(T, dT, sb):
+    """Swing, tilt, roll of orientations T (local → camera) and their Jacobian w.r.t. T's (φ, ω, κ)."""
+    A = sb.M @ sb.frame.T                                 # local → moon-stabilized
+    R = np.einsum("ab,nbc->nac", A, np.swapaxes(T, -1, -2))
+    dR = np.einsum("ab,nbck->nack", A, np.swapaxes(dT, 1, 2))
+    return jones_angles(R), jones_angles_jacobian(R, dR)
+
+
+def site_results(sb, res):
+    """:class:`SiteResults` of an adjusted :class:`SiteBlock` (``res`` from :func:`adjust_site`)."""
+    b = res.block
+    P = b.points
+    r = np.linalg.norm(P, axis=1)
+    u = P / r[:, None]
+    s0 = float(res.sigma0)
+    own, Tc = res.reduced.point_functionals(u)
+    Q = res.factor.solve(np.eye(Tc.shape[0]))
+    common = s0 * 1e3 * Tc.T                               # (n, k) m
+    var_common = np.einsum("nk,kl,nl->n", common, Q, common)
+    sig_own = s0 * 1e3 * np.sqrt(own)
+    h = u / r.size
+    var_mean = res.reduced.functional_variance(res.factor.solve, h, b.n_photos)
+    xyz = P @ sb.frame
+    lat, lon, rad = latlon_radius(xyz)
+    o = res.original                                       # res.used follows the block as given
+    pairs = np.unique(o.point[res.used] * o.n_photos + o.photo[res.used])
+    n_ph = np.bincount(pairs // o.n_photos, minlength=o.n_points)
+    if sb.per == "sequence":
+        groups = b.stellar_groups()
+        cal = np.array([g.calibration for g in groups])
+        cov = np.array(res.calibration_covariance)
+        keys = [i for i, k in enumerate(sb.sequence_photos) if k.size]
+    else:
+        cal = b.exterior[:, :3]
+        cov = np.array([res.exterior_covariance[j][:3, :3] for j in range(b.n_photos)])
+        keys = list(range(b.n_photos))
+    T, dT = orientation_derivatives(cal[:, 0], cal[:, 1], cal[:, 2])
+    ang, J = _jones_of(T, dT, sb)
+    acov = np.einsum("nij,njk,nlk->nil", J, cov, J)
+    n_rows = len(sb.sequences) if sb.per == "sequence" else b.n_photos
+    angles = np.full((n_rows, 3), np.nan)
+    sig = np.full((n_rows, 3), np.nan)
+    full = np.full((n_rows, 3, 3), np.nan)
+    angles[keys], full[keys] = ang, acov
+    sig[keys] = np.sqrt(np.diagonal(acov, axis1=1, axis2=2))
+    bias = np.full(len(sb.sequences), np.nan)
+    sbias = np.full(len(sb.sequences), np.nan)
+    names = [ps.name for ps in b.passes]
+    k_bias = PASS.index("time_bias")
+    for i, name in enumerate(sb.sequences):
+        if name in names:
+            j = names.index(name)
+            bias[i] = b.passes[j].value[k_bias]
+            sbias[i] = np.sqrt(res.pass_covariance[j][k_bias, k_bias])
+    return SiteResults(xyz, lat, lon, rad, np.sqrt(sig_own ** 2 + var_common), sig_own, common, Q,
+                       float(s0 * np.sqrt(var_mean) * 1e3), n_ph, angles, sig, full, bias, sbias)

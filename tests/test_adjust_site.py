@@ -1,0 +1,116 @@
+"""``lunarshape adjust SITE_DIR``: a Lunar Orbiter site by the bundle with its stations bound to the
+orbit, beside Jones' reduction — outputs, contract, accuracy against the truth, bad input."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pipeline import cli
+from pipeline.adjust_site import AdjustOptions, bundle_of
+from pipeline.attitude import ANGLES
+
+from conftest import SHARED
+
+CONTRACT = SHARED / "checks" / "contract.py"
+
+
+@pytest.fixture(scope="module")
+def adjusted(sites, tmp_path_factory):
+    """IP-9.2 (two side-lapping sequences) with truncated times, through the command line."""
+    d = sites.site_dir("IP-9.2", exact=False)
+    out = tmp_path_factory.mktemp("adjust") / "out"
+    cli.main(["-q", "adjust", str(d), "--out", str(out)])
+    return d, out
+
+
+def test_adjust_writes_both_sets(adjusted):
+    d, out = adjusted
+    for f in ("features.csv", "summary.json", "attitude.json", "adjustment.json", "screening.csv", "contour.png",
+              "contour.svg", "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png",
+              "bundle_minus_jones.png", "report.html", "jones/attitude.json", "jones/features.csv",
+              "jones/summary.json", "jones/report.html"):
+        assert (out / f).is_file(), f
+    if CONTRACT.exists():
+        p = subprocess.run([sys.executable, str(CONTRACT), str(out), str(out / "jones")], capture_output=True, text=True)
+        assert p.returncode == 0, p.stdout + p.stderr
+    # the same summary keys as reduce (plus the bundle's own)
+    s = json.loads((out / "summary.json").read_text())
+    j = json.loads((out / "jones" / "summary.json").read_text())
+    assert set(j) <= set(s)
+    assert s["method"] == "bundle" and s["converged"] and abs(s["sigma0"] - 1) < 0.1
+    # every link of the report names a file of the set
+    import re
+    html = (out / "report.html").read_text()
+    for link in re.findall(r'(?:href|src)="([^"#:]+)"', html):
+        assert (out / link).is_file(), link
+
+
+def test_adjust_is_within_its_sigma_of_the_truth(adjusted):
+    d, out = adjusted
+    truth = json.loads((d / "truth.json").read_text())
+    s = json.loads((out / "summary.json").read_text())
+    import csv
+    with open(out / "features.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    true_r = np.array([truth["features"][r["feature_id"]]["radius_km"] for r in rows])
+    err_m = (np.array([float(r["radius_km"]) for r in rows]).mean() - true_r.mean()) * 1e3
+    assert abs(err_m) < 3 * s["sigma_site_mean_m"], (err_m, s["sigma_site_mean_m"])
+    att = json.loads((out / "attitude.json").read_text())["sequences"]
+    for name, a in att.items():
+        for ang in ("swing", "tilt"):
+            z = (a[f"{ang}_rad"] - truth["attitude"][name][f"{ang}_rad"]) / a[f"sigma_{ang}_rad"]
+            assert abs(z) < 3.5, (name, ang, z)
+
+
+@pytest.mark.parametrize("site,exact", [("IP-5", True), ("IP-2", False)])
+@pytest.mark.parametrize("per", ["sequence", "photograph"])
+def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
+    """The radius errors against the truth, tested with the full covariance (own readings + the part
+    common to the site through the cameras): χ²/n within 4 of its σ √(2/n) of 1, the site mean
+    within 3.5 σ_site, both attitude modes."""
+    d = sites.site_dir(site, exact=exact)
+    jones = sites.reduction(site, exact=exact)
+    red = bundle_of(jones, d, AdjustOptions(per=per, charts=False, progress=False))
+    truth = sites.truth(site, exact=exact)
+    true_r = np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
+    err = (red.radii.radius_km - true_r) * 1e3
+    n = err.size
+    assert abs(red.radii.chi2(err) / n - 1) < 4 * np.sqrt(2 / n)
+    assert abs(err.mean()) < 3.5 * red.radii.sigma_site_mean_m
+    assert np.all(red.radii.sigma_mean_m >= red.radii.sigma_independent_m)
+    if per == "sequence":
+        for i, name in enumerate(red.sequences):
+            for k, ang in enumerate(ANGLES[:2]):
+                seq = red.document["sequences"][name]
+                z = (seq[f"{ang}_rad"] - truth["attitude"][name][f"{ang}_rad"]) / seq[f"sigma_{ang}_rad"]
+                assert abs(z) < 3.5, (name, ang, z)
+
+
+def _run(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["-q", *map(str, args)])
+    return e.value.code, capsys.readouterr().err
+
+
+def test_adjust_bad_input(sites, tmp_path, capsys):
+    code, err = _run(["adjust", tmp_path / "nowhere", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "nowhere" in err and "site directory" in err
+    code, err = _run(["adjust", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "SITE_DIR" in err
+    code, err = _run(["adjust", sites.site_dir("IP-5"), "--simulate", "apollo15-strip", "--out", tmp_path / "o"],
+                     capsys)
+    assert code == 2 and "not both" in err
+    # a measurement line that is not a number: the file and line named, nothing written
+    import shutil
+    bad = tmp_path / "bad"
+    shutil.copytree(sites.site_dir("IP-5"), bad)
+    lines = (bad / "measurements.csv").read_text().splitlines()
+    cols = lines[5].split(",")
+    cols[2] = "twelve"
+    lines[5] = ",".join(cols)
+    (bad / "measurements.csv").write_text("\n".join(lines) + "\n")
+    code, err = _run(["adjust", bad, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "measurements.csv" in err and "6" in err
+    assert not (tmp_path / "o").exists()
