@@ -31,12 +31,14 @@ def study(tmp_path_factory):
 
 def test_every_case_is_honest(study):
     cases = [k for k, v in study.items() if isinstance(v, dict)]
-    assert cases == ["orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar"]
+    assert cases == ["photographs", "orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar"]
     for c in cases:
         r = study[c]
         assert r["converged"]
         # σ₀ from ~2·6000 readings: ±0.01 (1σ)
         assert r["sigma0"] == pytest.approx(1.0, abs=0.05), c
+        if c == "photographs":
+            continue             # the stations weighted as independent: its σ are not claimed honest
         assert abs(r["orbit_radial_error_m"]) < 3.5 * r["orbit_radial_sigma_m"], c
         assert abs(r["orbit_in_track_error_m"]) < 3.5 * r["orbit_in_track_sigma_m"], c
         assert abs(r["point_radius_error_mean_m"]) < 3.5 * r["point_radius_sigma_m_median"], c

@@ -60,8 +60,13 @@ def _ground(origin_km, u):
     return P, np.linalg.norm(P - origin_km, axis=1)
 
 
-def build(d, rng):
-    """The strip's true geometry and its observations: (block with true values, truth dict)."""
+def build(d, rng, noise=None):
+    """The strip's true geometry and its observations: (block with true values, truth dict).
+
+    ``rng`` draws the geometry (where the points are), ``noise`` (default ``rng``) the errors: the
+    stations off the orbit, the readings, the altimeter, the stellar attitudes, the tracking — so a
+    Monte Carlo can keep one geometry and draw new errors."""
+    noise = rng if noise is None else noise
     r0 = 1737.4 + d.altitude_km
     lam, inc = np.radians(d.centre_lon_deg), np.radians(d.inclination_deg)
     east = np.array([-np.sin(lam), np.cos(lam), 0.0])
@@ -71,7 +76,7 @@ def build(d, rng):
     state = np.r_[X0, v_in - np.cross([0, 0, OMEGA_RAD_S], X0)]          # body-fixed at the epoch
     times = (np.arange(d.frames) - (d.frames - 1) / 2) * d.interval_s
     X, _, V = stations(state, 0.0, times)
-    Xc = X + rng.normal(0, d.timing_in_track_m * 1e-3, d.frames)[:, None] * V / np.linalg.norm(V, axis=1, keepdims=True)
+    Xc = X + noise.normal(0, d.timing_in_track_m * 1e-3, d.frames)[:, None] * V / np.linalg.norm(V, axis=1, keepdims=True)
     heading = np.arctan2(V @ np.array([0, 0, 1.0]), V @ east)
     T = looking_at(Xc, Xc * (1737.4 / np.linalg.norm(Xc, axis=1))[:, None], heading)
     ext = np.c_[angles_of(T), Xc]
@@ -95,15 +100,15 @@ def build(d, rng):
     point, photo, obs = point[ok], photo[ok], obs[ok]
     sig = d.sigma_image_um * 1e-3
     n_pts = pts.shape[0]
-    b = Block(photo, point, obs + rng.normal(0, sig, obs.shape), sig, inner, ext, allp,
+    b = Block(photo, point, obs + noise.normal(0, sig, obs.shape), sig, inner, ext, allp,
               inner_free=np.zeros(8, bool),
               photo_ids=[f"F{k + 1:03d}" for k in range(d.frames)],
               point_ids=[f"Q{k + 1}" for k in range(n_pts)] + [f"T{k + 1:03d}" for k in range(d.frames)])
     ranges = Ranges(np.arange(d.frames), n_pts + np.arange(d.frames),
-                    dist + rng.normal(0, d.altimeter_sigma_m * 1e-3, d.frames), d.altimeter_sigma_m * 1e-3)
+                    dist + noise.normal(0, d.altimeter_sigma_m * 1e-3, d.frames), d.altimeter_sigma_m * 1e-3)
     s_st = np.radians(d.stellar_sigma_arcsec / 3600.0)
     cal = np.radians(np.asarray(d.calibration_deg, float))
-    noisy = np.einsum("nab,nbc->nac", orientation(*rng.normal(0, s_st, (3, d.frames))), T)
+    noisy = np.einsum("nab,nbc->nac", orientation(*noise.normal(0, s_st, (3, d.frames))), T)
     S = np.einsum("ba,nbc->nac", orientation(*cal), noisy)               # Cᵀ · (T observed)
     stellar = StellarAttitudes(np.arange(d.frames), S, s_st, cal)
     R = orbit_axes(state[:3], state[3:])                                   # in-track, cross, radial
@@ -112,8 +117,8 @@ def build(d, rng):
     prior_cov = np.zeros((8, 8))
     prior_cov[:3, :3], prior_cov[3:6, 3:6] = cov_pos, cov_vel
     prior_cov[6, 6] = prior_cov[7, 7] = 1.0
-    tracked = np.r_[state + np.r_[rng.normal(0, d.tracking_position_m * 1e-3, 3),
-                                  rng.normal(0, d.tracking_velocity_m_s * 1e-3, 3)], 0.0, 0.0]
+    tracked = np.r_[state + np.r_[noise.normal(0, d.tracking_position_m * 1e-3, 3),
+                                  noise.normal(0, d.tracking_velocity_m_s * 1e-3, 3)], 0.0, 0.0]
     station_cov = np.einsum("ji,jk,kl->il", R, np.diag([(d.timing_in_track_m * 1e-3) ** 2, 1e-8, 1e-8]), R)
     pas = Pass(np.arange(d.frames), times, 0.0, tracked, prior=Prior.from_covariance(tracked, prior_cov),
                station_cov_km2=station_cov, name="strip")
@@ -131,44 +136,141 @@ def _start(b, rng):
     return s
 
 
-def study(d, cases=("orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar")):
-    """Adjust the strip with each set of constraints; returns a dict per case (see the module docstring)."""
+#: the cases of :func:`study`, each adding a constraint to the one before (the altimeter alone too)
+CASES = ("photographs", "orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar")
+
+
+def _case(start, pas, ranges, stellar, d, case):
+    """The start block with the constraints of ``case``. "photographs": the classical strip without
+    the orbit — each station observed on its own where the tracked ephemeris puts it, weighted by the
+    tracking's position σ (the stations' errors are the tracked orbit's, common to all of them, and
+    this weighting does not know it); otherwise the stations bound to the tracked orbit with its
+    covariance, plus the altimeter and / or the stellar camera (its calibration started 0.3° off)."""
+    s = start.copy()
+    if case == "photographs":
+        sig = d.tracking_position_m * 1e-3
+        X, _, _ = pas.stations()
+        w = np.zeros((s.n_photos, 6, 6))
+        w[:, 3:, 3:] = np.eye(3) / sig ** 2
+        s.exterior_prior = Prior(np.c_[np.zeros((s.n_photos, 3)), X], w)
+        return s
+    s.passes = [replace(pas, value=pas.value.copy())]
+    if "altimeter" in case:
+        s.ranges = ranges
+    if "stellar" in case:
+        s.stellar = replace(stellar, calibration=stellar.calibration + np.radians(0.3))
+    return s
+
+
+def _errors(res, truth, sample):
+    """Errors and σ of the stations (in-track, cross-track, radial) and of sampled points (east,
+    north, up at each point), all in km."""
+    R = orbit_axes(truth["state"][:3], truth["state"][3:])
+    b = res.block
+    e_st = (b.exterior[:, 3:] - truth["exterior"][:, 3:]) @ R.T
+    s_st = np.sqrt(np.array([np.diag(R @ res.exterior_covariance[j][3:, 3:] @ R.T) for j in range(b.n_photos)]))
+    e_pt, s_pt = [], []
+    for p in sample:
+        u = truth["points"][p] / np.linalg.norm(truth["points"][p])
+        east = np.cross([0.0, 0.0, 1.0], u)
+        east /= np.linalg.norm(east)
+        A = np.stack([east, np.cross(u, east), u])
+        e_pt.append(A @ (b.points[p] - truth["points"][p]))
+        s_pt.append(np.sqrt(np.diag(A @ res.point_covariance[p] @ A.T)))
+    return e_st, s_st, np.array(e_pt), np.array(s_pt)
+
+
+def _adjust_case(s, n_photos, sample):
     from .solver import Options, adjust
+    return adjust(s, Options(datum="none", covariance_photos=tuple(range(n_photos)), covariance_points=tuple(sample)))
+
+
+def study(d, cases=CASES):
+    """Adjust the strip with each set of constraints; returns a dict per case (see the module docstring)."""
     rng = np.random.default_rng(d.seed)
     b, ranges, stellar, pas, truth = build(d, rng)
     start = _start(b, rng)
     R = orbit_axes(truth["state"][:3], truth["state"][3:])
-    out = {"readings": int(b.n_obs), "frames": int(b.n_photos), "points": int(truth["n_points"])}
+    n = truth["n_points"]
+    sample = tuple(range(0, n, max(1, n // 40)))
+    out = {"readings": int(b.n_obs), "frames": int(b.n_photos), "points": int(n)}
     for case in cases:
-        s = start.copy()
-        s.passes = [replace(pas, value=pas.value.copy())]
-        if "altimeter" in case:
-            s.ranges = ranges
-        if "stellar" in case:
-            # the calibration starts 0.3° off: it is solved, not given
-            s.stellar = replace(stellar, calibration=stellar.calibration + np.radians(0.3))
-        res = adjust(s, Options(datum="none", covariance_points=tuple(range(0, truth["n_points"], max(1, truth["n_points"] // 40)))))
-        est = res.block.passes[0].value
-        C = res.pass_covariance[0][:3, :3]
-        err = est[:3] - truth["state"][:3]
-        rad = R[2]
-        pts = res.block.points[:truth["n_points"]]
-        r_err = np.linalg.norm(pts, axis=1) - np.linalg.norm(truth["points"][:truth["n_points"]], axis=1)
-        s_r = [np.sqrt(max(u @ Q @ u, 0.0)) for p, Q in res.point_covariance.items()
-               for u in [res.block.points[p] / np.linalg.norm(res.block.points[p])]]
+        res = _adjust_case(_case(start, pas, ranges, stellar, d, case), b.n_photos, sample)
+        e_st, s_st, e_pt, s_pt = _errors(res, truth, sample)
+        pts = res.block.points[:n]
+        dp = pts - truth["points"][:n]
+        up = truth["points"][:n] / np.linalg.norm(truth["points"][:n], axis=1, keepdims=True)
+        r_err = np.sum(dp * up, axis=1)
+        plan = dp - r_err[:, None] * up
         row = {"converged": bool(res.converged), "sigma0": float(res.sigma0), "iterations": len(res.history),
-               "orbit_radial_sigma_m": float(np.sqrt(rad @ C @ rad) * 1e3),
-               "orbit_radial_error_m": float(err @ rad * 1e3),
-               "orbit_in_track_sigma_m": float(np.sqrt(R[0] @ C @ R[0]) * 1e3),
-               "orbit_in_track_error_m": float(err @ R[0] * 1e3),
-               "point_radius_sigma_m_median": float(np.median(s_r) * 1e3),
+               "point_planimetric_error_rms_m": float(np.sqrt(np.mean(np.sum(plan ** 2, axis=1))) * 1e3),
+               "point_planimetric_sigma_m_median": float(np.median(np.hypot(s_pt[:, 0], s_pt[:, 1])) * 1e3),
+               "point_radius_sigma_m_median": float(np.median(s_pt[:, 2]) * 1e3),
                "point_radius_error_rms_m": float(np.sqrt(np.mean(r_err ** 2)) * 1e3),
                "point_radius_error_mean_m": float(np.mean(r_err) * 1e3),
                # what the strip measures of its own relief, the common shift (the orbit's) taken out
-               "point_radius_error_rms_about_mean_m": float(np.std(r_err) * 1e3)}
+               "point_radius_error_rms_about_mean_m": float(np.std(r_err) * 1e3),
+               "station_radial_error_rms_m": float(np.sqrt(np.mean(e_st[:, 2] ** 2)) * 1e3),
+               "station_radial_sigma_m_median": float(np.median(s_st[:, 2]) * 1e3)}
+        if res.block.passes:
+            est = res.block.passes[0].value
+            C = res.pass_covariance[0][:3, :3]
+            err = est[:3] - truth["state"][:3]
+            row.update({"orbit_radial_sigma_m": float(np.sqrt(R[2] @ C @ R[2]) * 1e3),
+                        "orbit_radial_error_m": float(err @ R[2] * 1e3),
+                        "orbit_in_track_sigma_m": float(np.sqrt(R[0] @ C @ R[0]) * 1e3),
+                        "orbit_in_track_error_m": float(err @ R[0] * 1e3)})
         if res.calibration_covariance is not None:
             ce = res.block.stellar.calibration - truth["calibration"]
             row["calibration_error_arcsec"] = (np.degrees(ce) * 3600).tolist()
             row["calibration_sigma_arcsec"] = (np.degrees(np.sqrt(np.diag(res.calibration_covariance))) * 3600).tolist()
         out[case] = row
+    return out
+
+
+def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=False):
+    """The strip's geometry kept, its errors drawn ``trials`` times and adjusted with ``case``:
+    the scatter of every station's and sampled point's errors over the trials against the σ the
+    adjustment states (the RMS of its σ over the trials), per component.
+
+    Returns a dict: per component ("station_in_track", "station_cross_track", "station_radial",
+    "point_east", "point_north", "point_up") the median, smallest and largest ratio
+    scatter / σ over the parameters, and the pooled ratio √(mean of (error/σ)²) over parameters and
+    trials; with ``trials`` trials a ratio's own sampling error is about 1/√(2·trials).
+    """
+    geometry = np.random.default_rng(d.seed)
+    n = None
+    E = {k: [] for k in ("station", "point")}
+    S = {k: [] for k in ("station", "point")}
+    sigma0 = []
+    it = range(trials)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc=f"strip Monte Carlo ({case})", unit="trial")
+    for t in it:
+        noise = np.random.default_rng([d.seed, t])
+        b, ranges, stellar, pas, truth = build(d, np.random.default_rng(d.seed), noise)
+        n = truth["n_points"]
+        sample = tuple(range(0, n, max(1, n // n_sample)))
+        res = _adjust_case(_case(_start(b, noise), pas, ranges, stellar, d, case), b.n_photos, sample)
+        e_st, s_st, e_pt, s_pt = _errors(res, truth, sample)
+        E["station"].append(e_st)
+        S["station"].append(s_st)
+        E["point"].append(e_pt)
+        S["point"].append(s_pt)
+        sigma0.append(res.sigma0)
+    del geometry
+    out = {"trials": trials, "case": case, "frames": d.frames, "sigma0_mean": float(np.mean(sigma0))}
+    names = {"station": ("in_track", "cross_track", "radial"), "point": ("east", "north", "up")}
+    for k in ("station", "point"):
+        e, s = np.array(E[k]), np.array(S[k])                  # (trials, n, 3)
+        scatter = np.sqrt(np.mean(e ** 2, axis=0))              # about the truth: the mean error counts
+        pred = np.sqrt(np.mean(s ** 2, axis=0))
+        ratio = scatter / pred
+        for c, name in enumerate(names[k]):
+            out[f"{k}_{name}"] = {"median_ratio": float(np.median(ratio[:, c])), "min_ratio": float(ratio[:, c].min()),
+                                  "max_ratio": float(ratio[:, c].max()),
+                                  "pooled_ratio": float(np.sqrt(np.mean((e[..., c] / s[..., c]) ** 2))),
+                                  "rms_error_m": float(np.sqrt(np.mean(e[..., c] ** 2)) * 1e3),
+                                  "median_sigma_m": float(np.median(pred[:, c]) * 1e3)}
     return out

@@ -66,13 +66,14 @@ def simulate_strip(config, out):
         doc["config"] = str(cfg)
         write_json(stage / "adjust.json", doc)
     print(f"{cfg.stem}: {doc['frames']} frames, {doc['points']} points, {doc['readings']} readings")
-    print(f"  {'constraints':26s} {'σ₀':>5s} {'orbit radial σ / err (m)':>25s} {'point radius σ / err (m)':>25s} "
-          f"{'relief err (m)':>14s}")
+    print(f"  {'constraints':24s} {'σ₀':>5s} {'station radial σ / RMS err':>27s} {'point height σ / RMS err':>25s} "
+          f"{'planimetric σ / RMS err':>24s} (m)")
     for case, r in doc.items():
         if isinstance(r, dict):
-            print(f"  {case:26s} {r['sigma0']:5.2f} {r['orbit_radial_sigma_m']:12.1f} / {r['orbit_radial_error_m']:+8.1f}"
-                  f"   {r['point_radius_sigma_m_median']:12.1f} / {r['point_radius_error_mean_m']:+8.1f}"
-                  f"   {r['point_radius_error_rms_about_mean_m']:12.1f}")
+            print(f"  {case:24s} {r['sigma0']:5.2f} {r['station_radial_sigma_m_median']:14.1f} / "
+                  f"{r['station_radial_error_rms_m']:8.1f}   {r['point_radius_sigma_m_median']:12.1f} / "
+                  f"{r['point_radius_error_rms_m']:8.1f}   {r['point_planimetric_sigma_m_median']:12.1f} / "
+                  f"{r['point_planimetric_error_rms_m']:8.1f}")
     print(f"  {Path(out) / 'adjust.json'}")
 
 
