@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: adjust-sites test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -64,12 +64,14 @@ regression-accept: $(STAMP)
 	$(BIN)/lunarshape regression --out $(OUT)/regression --accept
 
 ## make bench: timings (medians) of the attitude fit and radii, and of the film reduction of one
-## full-resolution photograph against decoding its files; written to out/bench/
+## full-resolution photograph against decoding its files; the Apollo strip's adjustment (every
+## constraint) at 100, 300 and 1000 frames, time and peak memory; written to out/bench/
 bench: $(STAMP)
 	$(BIN)/python bench/bench_attitude.py --out $(OUT)/bench
 	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/film-site --seed $(SEED)
 	$(BIN)/lunarshape -q render $(OUT)/bench/film-site --photos A10 --scale 1.0 --seed $(SEED)
 	$(BIN)/python bench/bench_film.py $(OUT)/bench/film-site/scans/A10 --scale 1.0 --out $(OUT)/bench
+	$(BIN)/python bench/strip.py scaling --frames 100 300 1000 --json $(OUT)/bench/strip_scaling.json
 
 ## make bench-scans: image to contour at ¼ scale — measuring time per photograph against its film
 ## reduction (IP-5), and the batch of three sites from scans on two local Dask workers against one
@@ -102,6 +104,11 @@ accuracy: $(STAMP)
 ## with Light's orbit constraint (attitude per sequence or per photograph), three seeds (≈ 1.5 min)
 adjust-sites: $(STAMP)
 	$(BIN)/python bench/adjust_sites.py --seeds 1 2 3 --json $(OUT)/bench/adjust_sites.json
+
+## make bench-strip: the simulated Apollo 15 strip (60 frames), 100 draws of its errors adjusted with
+## each set of Light's constraints: RMS errors, stated σ, their ratio and each constraint's gain (≈ 3 min)
+bench-strip: $(STAMP)
+	$(BIN)/python bench/strip.py montecarlo --trials 100 --frames 60 --json $(OUT)/bench/strip_montecarlo.json
 
 clean:
 	rm -rf $(OUT)

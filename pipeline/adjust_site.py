@@ -249,12 +249,18 @@ def register(subparsers):
                     "clock bias of each pass adjusted, the attitude per sequence (as Jones) or per photograph, "
                     "the points free; write the bundle's features.csv, summary.json, attitude.json, "
                     "adjustment.json, chart and report.html beside Jones' complete set in OUT/jones/. "
+                    "With BLOCK_DIR (camera.toml, photos.csv with pass and time_s columns, measurements.csv, "
+                    "orbit.toml, optionally points.csv, ranges.csv, stellar.csv; documented in "
+                    "pipeline/bundle/lightfiles.py): a mapping block with Light's constraints; writes "
+                    "exterior.csv, points.csv (with latitude, longitude, height), passes.json, termini.csv "
+                    "(the altimeter's ground points through PROJ), residuals.csv and adjust.json. "
                     "With --simulate CONFIG.toml (or a sample name, e.g. apollo15-strip): simulate a mapping "
                     "strip — terrain camera, laser altimeter, stellar camera, stations bound to one tracked "
-                    "orbit, ground points on LOLA LDEM_4 — and adjust it four ways (the orbit alone, + the "
-                    "altimeter, + the stellar camera, + both); writes adjust.json.")
+                    "orbit, ground points on LOLA LDEM_4 — and adjust it five ways (the stations from the "
+                    "tracked ephemeris alone, bound to the orbit, + the altimeter, + the stellar camera, + "
+                    "both); writes adjust.json and the strip as a BLOCK_DIR in OUT/block/.")
     s.add_argument("site_dir", nargs="?", help="a site directory (site.toml, states.csv, measurements.csv, "
-                                               "camera file); omit with --simulate")
+                                               "camera file) or a BLOCK_DIR; omit with --simulate")
     s.add_argument("--simulate", metavar="CONFIG",
                    help="a strip CONFIG.toml or a sample name (samples/adjust/, e.g. apollo15-strip)")
     s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
@@ -281,7 +287,11 @@ def _cmd_adjust(a):
         raise InputError("adjust", "expected SITE_DIR or --simulate CONFIG.toml")
     if not Path(a.site_dir).is_dir():
         raise InputError(a.site_dir, "not a directory; expected a site directory (site.toml, states.csv, "
-                         "measurements.csv)")
+                         "measurements.csv) or a mapping block (camera.toml, photos.csv, measurements.csv, "
+                         "orbit.toml, …)")
+    if not (Path(a.site_dir) / "site.toml").exists() and (Path(a.site_dir) / "photos.csv").exists():
+        from .bundle.command import adjust_block
+        return adjust_block(a.site_dir, a.out, a.robust)
     opts = AdjustOptions(per=a.attitude, robust=a.robust, reference_km=a.reference_km, charts=not a.no_charts,
                          progress=not getattr(a, "quiet", False))
     with OutputSet(a.out, "adjust", inputs=[a.site_dir]) as stage:

@@ -65,3 +65,89 @@ def test_bad_config_is_named_and_nothing_written(tmp_path, capsys, edit, key):
     code, out = _run(["adjust", "--simulate", cfg, "--out", tmp_path / "o"], capsys)
     assert code == 2 and str(cfg) in out.err and key in out.err and "Traceback" not in out.err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(scope="module")
+def strip_block(tmp_path_factory):
+    """The 40-frame strip as BLOCK_DIR files (written by adjust --simulate) and its study."""
+    root = tmp_path_factory.mktemp("strip-block")
+    cfg = root / "strip.toml"
+    cfg.write_text(SAMPLE.read_text().replace("frames = 60", "frames = 40"))
+    cli.main(["-q", "adjust", "--simulate", str(cfg), "--out", str(root / "sim")])
+    return root / "sim" / "block", json.loads((root / "sim" / "adjust.json").read_text())
+
+
+def test_the_strip_from_files_is_the_strip(strip_block, tmp_path, capsys):
+    """Read back from files (orbit.toml, ranges.csv, stellar.csv, the pass columns of photos.csv), the
+    strip adjusts to what the simulation's own block gave with every constraint."""
+    block, study = strip_block
+    code, _ = _run(["adjust", block, "--out", tmp_path / "o"], capsys)
+    assert code == 0
+    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
+    want = study["orbit+altimeter+stellar"]
+    assert doc["sigma0"] == pytest.approx(want["sigma0"], rel=1e-6)
+    import numpy as np
+    from pipeline.bundle.orbitbound import orbit_axes
+    p = json.loads((tmp_path / "o" / "passes.json").read_text())["passes"][0]
+    est = np.array([p["x"], p["y"], p["z"]])
+    truth = json.loads((block / "truth.json").read_text())["exterior"]
+    # the station of the epoch (the middle of 40 frames lies between two; compare the orbit's radial
+    # error through the study's value instead): the same estimate within a millimetre
+    from pipeline.bundle.config import read_strip
+    from pipeline.bundle.apollo import simulated
+    d = read_strip(block.parent.parent / "strip.toml")
+    state = simulated(d)[4]["state"]
+    R = orbit_axes(state[:3], state[3:])
+    assert (est - state[:3]) @ R[2] * 1e3 == pytest.approx(want["orbit_radial_error_m"], abs=1e-3)
+    assert len(truth) == 40
+    for f in ("exterior.csv", "points.csv", "termini.csv", "residuals.csv"):
+        assert (tmp_path / "o" / f).is_file()
+
+
+def _edit(block, tmp_path, name, fn):
+    import shutil
+    d = tmp_path / "blk"
+    shutil.copytree(block, d)
+    lines = (d / name).read_text().splitlines()
+    fn(lines)
+    (d / name).write_text("\n".join(lines) + "\n")
+    return d
+
+
+def _swap_times(lines):
+    a, b = lines[3].split(","), lines[4].split(",")
+    a[-1], b[-1] = b[-1], a[-1]
+    lines[3], lines[4] = ",".join(a), ",".join(b)
+
+
+def _skew_stellar(lines):
+    c = lines[2].split(",")
+    c[1] = repr(float(c[1]) * 1.01)
+    lines[2] = ",".join(c)
+
+
+def _far_range(lines):
+    c = lines[5].split(",")
+    c[2] = "300.0"
+    lines[5] = ",".join(c)
+
+
+def _unknown_pass(lines):
+    c = lines[6].split(",")
+    c[-2] = "other"
+    lines[6] = ",".join(c)
+
+
+@pytest.mark.parametrize("name, fn, line, words", [
+    ("photos.csv", _swap_times, 5, "not after the previous exposure"),
+    ("stellar.csv", _skew_stellar, 3, "not a rotation matrix"),
+    ("ranges.csv", _far_range, 6, "misses the terrain"),
+    ("photos.csv", _unknown_pass, 7, "not in orbit.toml"),
+])
+def test_bad_block_files_are_named_and_nothing_written(strip_block, tmp_path, capsys, name, fn, line, words):
+    d = _edit(strip_block[0], tmp_path, name, fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2, out.err
+    assert f"{d / name}:{line}:" in out.err and words in out.err, out.err
+    assert "Traceback" not in out.err
+    assert not (tmp_path / "o").exists()

@@ -136,6 +136,8 @@ def _start(b, rng):
     return s
 
 
+#: how far the stellar calibration starts from the truth (deg): it is solved, not given
+CALIBRATION_START_OFF_DEG = 0.3
 #: the cases of :func:`study`, each adding a constraint to the one before (the altimeter alone too)
 CASES = ("photographs", "orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar")
 
@@ -158,7 +160,7 @@ def _case(start, pas, ranges, stellar, d, case):
     if "altimeter" in case:
         s.ranges = ranges
     if "stellar" in case:
-        s.stellar = replace(stellar, calibration=stellar.calibration + np.radians(0.3))
+        s.stellar = replace(stellar, calibration=stellar.calibration + np.radians(CALIBRATION_START_OFF_DEG))
     return s
 
 
@@ -185,11 +187,16 @@ def _adjust_case(s, n_photos, sample):
     return adjust(s, Options(datum="none", covariance_photos=tuple(range(n_photos)), covariance_points=tuple(sample)))
 
 
-def study(d, cases=CASES):
-    """Adjust the strip with each set of constraints; returns a dict per case (see the module docstring)."""
+def simulated(d):
+    """The strip of ``d`` as :func:`study` adjusts it: (block, ranges, stellar, pass, truth, start block)."""
     rng = np.random.default_rng(d.seed)
     b, ranges, stellar, pas, truth = build(d, rng)
-    start = _start(b, rng)
+    return b, ranges, stellar, pas, truth, _start(b, rng)
+
+
+def study(d, cases=CASES):
+    """Adjust the strip with each set of constraints; returns a dict per case (see the module docstring)."""
+    b, ranges, stellar, pas, truth, start = simulated(d)
     R = orbit_axes(truth["state"][:3], truth["state"][3:])
     n = truth["n_points"]
     sample = tuple(range(0, n, max(1, n // 40)))
@@ -238,8 +245,6 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
     scatter / σ over the parameters, and the pooled ratio √(mean of (error/σ)²) over parameters and
     trials; with ``trials`` trials a ratio's own sampling error is about 1/√(2·trials).
     """
-    geometry = np.random.default_rng(d.seed)
-    n = None
     E = {k: [] for k in ("station", "point")}
     S = {k: [] for k in ("station", "point")}
     sigma0 = []
@@ -249,6 +254,7 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
         it = tqdm(it, desc=f"strip Monte Carlo ({case})", unit="trial")
     for t in it:
         noise = np.random.default_rng([d.seed, t])
+        # the same seed draws the same geometry every trial; the errors come from the trial's own stream
         b, ranges, stellar, pas, truth = build(d, np.random.default_rng(d.seed), noise)
         n = truth["n_points"]
         sample = tuple(range(0, n, max(1, n // n_sample)))
@@ -259,7 +265,6 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
         E["point"].append(e_pt)
         S["point"].append(s_pt)
         sigma0.append(res.sigma0)
-    del geometry
     out = {"trials": trials, "case": case, "frames": d.frames, "sigma0_mean": float(np.mean(sigma0))}
     names = {"station": ("in_track", "cross_track", "radial"), "point": ("east", "north", "up")}
     for k in ("station", "point"):

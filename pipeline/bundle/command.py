@@ -65,6 +65,7 @@ def simulate_strip(config, out):
         doc = study(d)
         doc["config"] = str(cfg)
         write_json(stage / "adjust.json", doc)
+        write_strip_block(d, stage / "block")
     print(f"{cfg.stem}: {doc['frames']} frames, {doc['points']} points, {doc['readings']} readings")
     print(f"  {'constraints':24s} {'σ₀':>5s} {'station radial σ / RMS err':>27s} {'point height σ / RMS err':>25s} "
           f"{'planimetric σ / RMS err':>24s} (m)")
@@ -74,7 +75,95 @@ def simulate_strip(config, out):
                   f"{r['station_radial_error_rms_m']:8.1f}   {r['point_radius_sigma_m_median']:12.1f} / "
                   f"{r['point_radius_error_rms_m']:8.1f}   {r['point_planimetric_sigma_m_median']:12.1f} / "
                   f"{r['point_planimetric_error_rms_m']:8.1f}")
-    print(f"  {Path(out) / 'adjust.json'}")
+    print(f"  {Path(out) / 'adjust.json'}\n  {Path(out) / 'block'}/ (the strip as files: lunarshape adjust "
+          f"{Path(out) / 'block'} --out DIR)")
+
+
+def write_strip_block(d, out_dir):
+    """The simulated strip's readings and constraints as BLOCK_DIR files (:mod:`.lightfiles`)."""
+    from .apollo import CALIBRATION_START_OFF_DEG, simulated
+    from .lightfiles import write_mapping_block
+    b, ranges, stellar, pas, truth, start = simulated(d)
+    write_mapping_block(out_dir, "apollo-metric-76mm", d.format_mm, b, truth["exterior"], start.exterior, pas, ranges,
+                        stellar, (d.timing_in_track_m, 0.1, 0.1),
+                        (d.tracking_position_m * 1e-3, d.tracking_velocity_m_s * 1e-3),
+                        stellar.calibration + np.radians(CALIBRATION_START_OFF_DEG))
+
+
+def adjust_block(block_dir, out, robust=None):
+    """``lunarshape adjust BLOCK_DIR --out DIR``: a mapping block with Light's constraints from files
+    (:mod:`.lightfiles`) adjusted; writes exterior.csv, points.csv, passes.json, termini.csv,
+    residuals.csv and adjust.json."""
+    from ..errors import SolutionError
+    from ..io import OutputSet, write_csv, write_json
+    from .lightfiles import read_mapping_block
+    from .orbitbound import PASS, geodetic, terminus_km
+    from .rotation import orientation
+    from .solver import Options, adjust
+    block_dir = Path(block_dir)
+    with OutputSet(out, "adjust", inputs=[block_dir]) as stage:
+        block, camera = read_mapping_block(block_dir)
+        datum = "none" if (block.passes or block.exterior_prior is not None or block.point_prior is not None) \
+            else "minimal"
+        log.info("%s: %d photographs, %d points, %d readings; %d pass(es), %d altimeter distances, %d stellar "
+                 "attitudes; datum %s", block_dir, block.n_photos, block.n_points, block.n_obs, len(block.passes),
+                 0 if block.ranges is None else block.ranges.photo.size,
+                 sum(g.photos.size for g in block.stellar_groups()), datum)
+        res = adjust(block, Options(datum=datum, robust=robust, covariance_photos=tuple(range(block.n_photos)),
+                                    covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
+        if not res.converged:
+            raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics))
+        b = res.block
+        sig_e = np.sqrt(np.array([np.diag(res.exterior_covariance[j]) for j in range(b.n_photos)]))
+        write_csv(stage / "exterior.csv", ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km",
+                                           "sigma_phi_rad", "sigma_omega_rad", "sigma_kappa_rad", "sigma_x_m",
+                                           "sigma_y_m", "sigma_z_m"],
+                  ([p, *map(float, e), *map(float, s[:3]), *map(float, s[3:] * 1e3)]
+                   for p, e, s in zip(b.photo_ids, b.exterior, sig_e)))
+        # the points the adjustment determined (those dropped are named in the notes)
+        kept = np.flatnonzero(~b.point_fixed.all(1))
+        lat, lon, h = geodetic(b.points[kept])
+        sig_p = np.sqrt(np.array([np.diag(res.point_covariance[i]) for i in kept]))
+        write_csv(stage / "points.csv", ["feature_id", "x_km", "y_km", "z_km", "lat_deg", "lon_deg", "height_m",
+                                         "sigma_x_m", "sigma_y_m", "sigma_z_m"],
+                  ([b.point_ids[i], *map(float, b.points[i]), float(a), float(o), float(z), *map(float, s * 1e3)]
+                   for i, a, o, z, s in zip(kept, lat, lon, h, sig_p)))
+        passes = []
+        for ps, C in zip(b.passes, res.pass_covariance):
+            passes.append({"name": ps.name, "photos": [b.photo_ids[j] for j in ps.photos],
+                           **{k: float(v) for k, v in zip(PASS, ps.value)},
+                           **{f"sigma_{k}": float(np.sqrt(C[i, i])) for i, k in enumerate(PASS)}})
+        write_json(stage / "passes.json", {"passes": passes, "units": "km, km/s, s (body-fixed at each epoch)"})
+        if block.ranges is not None:
+            rg = block.ranges
+            T = orientation(b.exterior[rg.photo, 0], b.exterior[rg.photo, 1], b.exterior[rg.photo, 2])
+            X = terminus_km(b.exterior[rg.photo, 3:], T, rg.distance_km)
+            tl, to, th = geodetic(X)
+            write_csv(stage / "termini.csv", ["photo_id", "feature_id", "distance_km", "lat_deg", "lon_deg", "height_m",
+                                              "residual_m"],
+                      ([b.photo_ids[j], b.point_ids[i], float(D), float(a), float(o), float(z),
+                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) - D) * 1e3)]
+                       for j, i, D, a, o, z in zip(rg.photo, rg.point, rg.distance_km, tl, to, th)))
+        o = res.original
+        v = res.residuals_mm * 1e3
+        write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used"],
+                  zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
+                      o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int)))
+        doc = {"block": str(block_dir), "camera": camera.name, "sigma0": float(res.sigma0),
+               "redundancy": int(res.redundancy), "converged": bool(res.converged), "iterations": res.history,
+               "datum": datum, "rejected": res.rejected, "notes": list(res.diagnostics)}
+        for g, C in zip(b.stellar_groups(), [res.calibration_covariance] if not isinstance(
+                res.calibration_covariance, list) else res.calibration_covariance):
+            doc.setdefault("stellar_calibration", []).append(
+                {"phi_omega_kappa_rad": g.calibration.tolist(), "sigma_rad": np.sqrt(np.diag(C)).tolist()})
+        write_json(stage / "adjust.json", doc)
+    print(f"{block_dir}: {b.n_photos} photographs, {b.n_points} points, σ₀ {res.sigma0:.3f} in {len(res.history)} "
+          f"iterations, {len(res.rejected)} reading(s) rejected")
+    for n in res.diagnostics:
+        print(f"  {n}")
+    for f in ("exterior.csv", "points.csv", "passes.json", "termini.csv", "adjust.json"):
+        if (Path(out) / f).exists():
+            print(f"  {Path(out) / f}")
 
 
 def _cmd_calibrate(a):

@@ -1,0 +1,223 @@
+"""A mapping block with Light's constraints, as files: ``lunarshape adjust BLOCK_DIR``.
+
+BLOCK_DIR holds the files of ``lunarshape calibrate MEASUREMENTS_DIR`` (:mod:`.readings`:
+``camera.toml``, ``photos.csv``, ``measurements.csv``, optionally ``points.csv``) and
+
+- in ``photos.csv``, two more columns: ``pass`` (the pass an exposure is on; empty: none) and
+  ``time_s`` (its recorded time), the exposures of a pass in increasing time;
+- ``orbit.toml`` — one ``[[pass]]`` table per pass: ``name``, ``epoch_s``, ``position_km = [x, y, z]``
+  and ``velocity_km_s = [vx, vy, vz]`` (body-fixed, at the epoch: the tracked state),
+  ``sigma_position_km`` and ``sigma_velocity_km_s`` (the tracking's σ per axis; 0: the state given),
+  ``station_sigma_m = [in_track, cross_track, radial]`` (how far a station may lie off the orbit:
+  the timing, Light 1972 Table 1), ``time_bias_sigma_s`` (> 0: a clock bias adjusted, observed to
+  that σ; 0 or absent: none); and optionally ``[stellar] calibration_rad = [φ, ω, κ]``, the start
+  of the stellar → terrain camera calibration (solved);
+- optionally ``ranges.csv`` — ``photo_id, feature_id, distance_km, sigma_km``: laser-altimeter
+  distances from a station to the ground point at its terminus (Light 1972b eqs. 1–3);
+- optionally ``stellar.csv`` — ``photo_id, s11, s12, s13, s21, s22, s23, s31, s32, s33, sigma_rad``:
+  the stellar camera's attitude S (object → stellar camera, rows) at an exposure and its σ per axis.
+
+Checked before anything is adjusted, each error naming file and line (:class:`InputError`): times
+out of order within a pass, a pass not in ``orbit.toml``, a stellar attitude that is not a rotation
+(SSᵀ = I and det S = +1 within 1e-6), an altimeter distance whose ground point — the station plus
+the distance along the a-priori optical axis (Light 1972b eq. 6) — misses the lunar surface.
+
+References
+----------
+Light, D. L. (1972), Photo geodesy from Apollo, Table 1; Light (1972b), eqs. 1–3, 5c and 6.
+"""
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io import _number, _rows, read_toml, toml_get, toml_line
+from ..moon import SURFACE_RADIUS_RANGE_KM
+from .block import Prior
+from .orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
+from .readings import read_block
+from .rotation import orientation
+from .stellar import StellarAttitudes
+
+RANGE_COLUMNS = ["photo_id", "feature_id", "distance_km", "sigma_km"]
+STELLAR_COLUMNS = ["photo_id"] + [f"s{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)] + ["sigma_rad"]
+ROTATION_TOLERANCE = 1e-6
+
+
+def _pass_columns(path, ids):
+    """(pass name or '', time_s or nan, line) of each photograph of photos.csv; times of a pass increasing."""
+    out, last = {}, {}
+    for line, row in _rows(path, ["photo_id"]):
+        name = (row.get("pass") or "").strip()
+        if not name:
+            out[row["photo_id"].strip()] = ("", np.nan, line)
+            continue
+        if "time_s" not in row:
+            raise InputError(path, f"photograph on pass {name!r} without a time_s column; expected the "
+                             "recorded exposure time (s) of every exposure on a pass", line)
+        t = _number(path, line, row, "time_s", -1e10, 1e10, "s")
+        if name in last and t <= last[name][0]:
+            raise InputError(path, f"time_s = {t!r} is not after the previous exposure of pass {name!r} (line "
+                             f"{last[name][1]}, {last[name][0]!r} s); expected the exposures of a pass in "
+                             "increasing time", line)
+        last[name] = (t, line)
+        out[row["photo_id"].strip()] = (name, t, line)
+    return out
+
+
+def _passes(d, block, on_pass):
+    path = d / "orbit.toml"
+    doc = read_toml(path)
+    tables = toml_get(doc, "pass", path, "tables")
+    passes, names = [], set()
+    for k, tb in enumerate(tables):
+        w = f"pass[{k}]."
+        name = toml_get(tb, "name", path, "str", w)
+        if name in names:
+            raise InputError(path, f"pass {name!r} appears twice", toml_line(path, "name"))
+        names.add(name)
+        epoch = toml_get(tb, "epoch_s", path, "number", w, lo=-1e10, hi=1e10, unit="s")
+        r = np.array(toml_get(tb, "position_km", path, 3, w))
+        v = np.array(toml_get(tb, "velocity_km_s", path, 3, w))
+        if not SURFACE_RADIUS_RANGE_KM[0] < np.linalg.norm(r) < 1e5:
+            raise InputError(path, f"key '{w}position_km' is {np.linalg.norm(r):.1f} km from the Moon's centre; "
+                             "expected a body-fixed position in km above the surface", toml_line(path, "position_km"))
+        sp = toml_get(tb, "sigma_position_km", path, "number", w, lo=0.0, hi=1e4, unit="km")
+        sv = toml_get(tb, "sigma_velocity_km_s", path, "number", w, lo=0.0, hi=10.0, unit="km/s")
+        st = np.array(toml_get(tb, "station_sigma_m", path, 3, w))
+        if np.any(st <= 0):
+            raise InputError(path, f"key '{w}station_sigma_m' = {st.tolist()}: expected three σ > 0 (m)",
+                             toml_line(path, "station_sigma_m"))
+        sb = toml_get(tb, "time_bias_sigma_s", path, "number", w, default=0.0, lo=0.0, hi=1e4, unit="s")
+        photos = [j for j, p in enumerate(block.photo_ids) if on_pass.get(p, ("",))[0] == name]
+        if len(photos) < 2:
+            raise InputError(path, f"pass {name!r} has {len(photos)} exposure(s) in photos.csv; expected two or "
+                             "more (the pass column)", toml_line(path, "name"))
+        times = [on_pass[block.photo_ids[j]][1] for j in photos]
+        value = np.r_[r, v, 0.0, 0.0]
+        free = np.r_[np.full(3, sp > 0), np.full(3, sv > 0), sb > 0, False]
+        # a σ of 0: the parameter fixed (its weight set to 0 below); the 1.0 only keeps the matrix invertible
+        cov = np.diag([(sp or 1.0) ** 2] * 3 + [(sv or 1.0) ** 2] * 3 + [(sb or 1.0) ** 2, 1.0])
+        prior = Prior.from_covariance(value, cov)
+        prior.weight[np.ix_(~free, ~free)] = 0.0           # a fixed parameter is not observed
+        scov = covariance_from_orbit_terms(np.diag((st * 1e-3) ** 2), r, v)
+        passes.append(Pass(photos, times, epoch, value, free=free, prior=prior, station_cov_km2=scov, name=name))
+    for p, (name, _, line) in on_pass.items():
+        if name and name not in names:
+            raise InputError(d / "photos.csv", f"pass {name!r} of photograph {p} is not in orbit.toml", line)
+    calibration = None
+    if "stellar" in doc:
+        calibration = np.array(toml_get(toml_get(doc, "stellar", path, "table"), "calibration_rad", path, 3,
+                                        "stellar."))
+    return passes, calibration
+
+
+def _ranges(path, block):
+    photo_of = {p: i for i, p in enumerate(block.photo_ids)}
+    point_of = {p: i for i, p in enumerate(block.point_ids)}
+    rows = []
+    for line, row in _rows(path, RANGE_COLUMNS):
+        p, f = row["photo_id"].strip(), row["feature_id"].strip()
+        if p not in photo_of:
+            raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
+        if f not in point_of:
+            raise InputError(path, f"feature {f!r} is read on no photograph of measurements.csv; expected the "
+                             "altimeter's terminus read on the photographs it falls on", line)
+        dist = _number(path, line, row, "distance_km", 1e-3, 1e5, "km")
+        sig = _number(path, line, row, "sigma_km", 1e-9, 10.0, "km")
+        j = photo_of[p]
+        T = orientation(*block.exterior[j, :3])
+        X = terminus_km(block.exterior[j, 3:][None], T[None], [dist])[0]
+        r = float(np.linalg.norm(X))
+        lo, hi = SURFACE_RADIUS_RANGE_KM
+        if not lo <= r <= hi:
+            raise InputError(path, f"the altimeter's ground point of photograph {p} ({dist:g} km along its a-priori "
+                             f"optical axis) lies {r:.1f} km from the Moon's centre, off the lunar surface "
+                             f"({lo:g}–{hi:g} km): the beam misses the terrain — check distance_km and the "
+                             "photograph's orientation in photos.csv", line)
+        rows.append((j, point_of[f], dist, sig))
+    if not rows:
+        return None
+    a = np.array(rows, dtype=object)
+    return Ranges(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2].astype(float), a[:, 3].astype(float))
+
+
+def _stellar(path, block, calibration):
+    photo_of = {p: i for i, p in enumerate(block.photo_ids)}
+    photos, S, sig = [], [], []
+    for line, row in _rows(path, STELLAR_COLUMNS):
+        p = row["photo_id"].strip()
+        if p not in photo_of:
+            raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
+        m = np.array([_number(path, line, row, c, -1.0 - ROTATION_TOLERANCE, 1.0 + ROTATION_TOLERANCE)
+                      for c in STELLAR_COLUMNS[1:10]]).reshape(3, 3)
+        off = float(np.abs(m @ m.T - np.eye(3)).max())
+        if off > ROTATION_TOLERANCE or np.linalg.det(m) < 0:
+            raise InputError(path, f"the stellar attitude of photograph {p} is not a rotation matrix "
+                             f"(|S Sᵀ − I| = {off:.2g}, det S = {np.linalg.det(m):+.6f}); expected an orthonormal "
+                             f"matrix with determinant +1 within {ROTATION_TOLERANCE:g}", line)
+        photos.append(photo_of[p])
+        S.append(m)
+        sig.append(_number(path, line, row, "sigma_rad", 1e-9, 0.1, "rad"))
+    if not photos:
+        return None
+    if calibration is None:
+        raise InputError(path.parent / "orbit.toml", "stellar.csv is given but orbit.toml has no [stellar] "
+                         "calibration_rad = [φ, ω, κ]: the start of the stellar → terrain camera calibration")
+    return StellarAttitudes(photos, np.array(S), np.array(sig), calibration)
+
+
+def read_mapping_block(block_dir):
+    """The block of BLOCK_DIR with its passes, altimeter distances and stellar attitudes."""
+    d = Path(block_dir)
+    block, camera = read_block(d, np.zeros(8, bool))
+    on_pass = _pass_columns(d / "photos.csv", block.photo_ids)
+    if (d / "orbit.toml").exists():
+        block.passes, calibration = _passes(d, block, on_pass)
+    else:
+        calibration = None
+        named = [(p, ln) for p, (n, _, ln) in on_pass.items() if n]
+        if named:
+            raise InputError(d / "photos.csv", f"photograph {named[0][0]} is on a pass but BLOCK_DIR has no "
+                             "orbit.toml", named[0][1])
+    if (d / "ranges.csv").exists():
+        block.ranges = _ranges(d / "ranges.csv", block)
+    if (d / "stellar.csv").exists():
+        block.stellar = _stellar(d / "stellar.csv", block, calibration)
+    return block, camera
+
+
+def write_mapping_block(out_dir, camera_name, format_mm, block, truth_exterior, start_exterior, pas, ranges, stellar,
+                        station_sigma_m, tracking_sigma, calibration_start):
+    """A simulated strip as BLOCK_DIR files that :func:`read_mapping_block` reads (the readings as
+    simulated, the exposures at their start values)."""
+    from ..io import write_csv, write_json, write_toml
+    from .readings import PHOTO_COLUMNS
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    write_toml(out / "camera.toml", {
+        "name": camera_name, "focal_mm": float(block.inner[2]), "principal_point_mm": [0.0, 0.0],
+        "format_mm": [float(format_mm), float(format_mm)],
+        "distortion": {"model": "brown", "k1": 0.0, "k2": 0.0, "k3": 0.0, "p1": 0.0, "p2": 0.0}},
+        header="# the terrain camera of a simulated mapping strip (lunarshape adjust --simulate)\n")
+    time_of = dict(zip(pas.photos.tolist(), pas.times_s.tolist()))
+    write_csv(out / "photos.csv", PHOTO_COLUMNS + ["pass", "time_s"],
+              ([p, *map(float, start_exterior[j]), pas.name if j in time_of else "", time_of.get(j, "")]
+               for j, p in enumerate(block.photo_ids)))
+    write_csv(out / "measurements.csv", ["feature_id", "photo_id", "a_mm", "b_mm", "sigma_mm"],
+              ([block.point_ids[i], block.photo_ids[j], float(x), float(y), float(s)]
+               for i, j, (x, y), s in zip(block.point, block.photo, block.xy_mm, block.sigma_mm)))
+    sp, sv = tracking_sigma
+    write_toml(out / "orbit.toml", {
+        "pass": [{"name": pas.name, "epoch_s": float(pas.epoch_s), "position_km": pas.value[:3].tolist(),
+                  "velocity_km_s": pas.value[3:6].tolist(), "sigma_position_km": float(sp),
+                  "sigma_velocity_km_s": float(sv), "station_sigma_m": [float(x) for x in station_sigma_m]}],
+        "stellar": {"calibration_rad": [float(x) for x in calibration_start]}},
+        header="# the tracked orbit of the strip and the stellar calibration's start (lunarshape adjust --simulate)\n")
+    write_csv(out / "ranges.csv", RANGE_COLUMNS,
+              ([block.photo_ids[j], block.point_ids[i], float(D), float(s)]
+               for j, i, D, s in zip(ranges.photo, ranges.point, ranges.distance_km, ranges.sigma_km)))
+    write_csv(out / "stellar.csv", STELLAR_COLUMNS,
+              ([block.photo_ids[j], *map(float, S.ravel()), float(s)]
+               for j, S, s in zip(stellar.photos, stellar.rotations, stellar.sigma_rad)))
+    write_json(out / "truth.json", {"exterior": {p: list(map(float, e)) for p, e in zip(block.photo_ids, truth_exterior)}})
