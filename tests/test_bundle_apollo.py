@@ -151,3 +151,18 @@ def test_bad_block_files_are_named_and_nothing_written(strip_block, tmp_path, ca
     assert f"{d / name}:{line}:" in out.err and words in out.err, out.err
     assert "Traceback" not in out.err
     assert not (tmp_path / "o").exists()
+
+
+def test_the_altimeter_bias_from_files(strip_block, tmp_path, capsys):
+    """orbit.toml's altimeter_bias_sigma_m asks for one bias per pass: adjusted and reported (the
+    simulated strip has none: it comes back within 3.5σ of 0)."""
+    import shutil
+    d = tmp_path / "blk"
+    shutil.copytree(strip_block[0], d)
+    text = (d / "orbit.toml").read_text()
+    (d / "orbit.toml").write_text(text.replace('name = "strip"', 'name = "strip"\naltimeter_bias_sigma_m = 0.0'))
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 0, out.err
+    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
+    (b,) = doc["altimeter_biases"]
+    assert b["name"] == "strip" and 0 < b["sigma_m"] < 20 and abs(b["bias_m"]) < 3.5 * b["sigma_m"]

@@ -3,7 +3,7 @@ differences, their signs and limits one by one, and station covariances from orb
 import numpy as np
 import pytest
 
-from pipeline.bundle.orbitbound import covariance_from_orbit_terms, orbit_axes, stations
+from pipeline.bundle.orbitbound import Ranges, covariance_from_orbit_terms, orbit_axes, range_rows, stations
 from pipeline.moon import GM_KM3_S2
 from pipeline.orbit import propagate, propagate_with_partials
 
@@ -387,3 +387,110 @@ def test_pass_in_a_rotated_frame():
     np.testing.assert_allclose(Jb, np.einsum("ab,nbc->nac", R, Ja), atol=1e-12)
     np.testing.assert_allclose(Vb, Va @ R.T, atol=1e-15)
     np.testing.assert_allclose(np.linalg.norm(Xb, axis=1), np.linalg.norm(Xa, axis=1), rtol=1e-15)
+
+
+def _whitened_residuals(pb, ext, pts, q):
+    """Every whitened residual of a block without passes or stellar groups, end to end: the
+    readings, the distances, the exposures' a-priori observations and the biases' (a test's own
+    assembly, for a dense Gauss–Newton step to compare with)."""
+    from pipeline.bundle.collinearity import evaluate
+    b = pb.b
+    F = evaluate(b.inner, ext, pts, b.photo, b.point, b.xy_mm, jacobians=False)[0] / b.sigma_mm[:, None]
+    Fr = range_rows(b.ranges, ext, pts, pb.biases(q))[0][:, 0]
+    L = np.sqrt(np.einsum("jii->ji", b.exterior_prior.weight))           # diagonal weights here
+    Fe = (L * (ext - b.exterior_prior.value)).ravel()
+    sb = b.ranges.bias_sigma_km
+    Fb = np.where(sb > 0, pb.biases(q) / np.where(sb > 0, sb, 1.0), 0.0)
+    return np.r_[F.ravel(), Fr, Fe, Fb]
+
+
+def test_altimeter_biases_in_the_reduced_system_are_the_dense_step():
+    """Altimeter biases are tied to the termini through the distances, so the points' elimination
+    reaches them (solver._with_biases). The reduced system's step — cameras, biases, and the points
+    by back-substitution — equals the dense Gauss–Newton step built from a finite-difference
+    Jacobian of every residual; and the biases' and a point's variances equal the dense inverse's."""
+    from pipeline.bundle.block import Prior
+    from pipeline.bundle.cholesky import Factor
+    from pipeline.bundle.orbitbound import Ranges
+    from pipeline.bundle.solver import Options, _Problem
+    rng = np.random.default_rng(5)
+    b0, state, times, ext_true = _strip(rng, n_photos=5, per_photo=12)
+    b = _with_altimeter(b0, ext_true, rng)
+    r = b.ranges
+    # two biases (the first three distances share one with a 5 m a-priori σ, the rest one free),
+    # started off their truth (0) and the block off its own
+    b.ranges = Ranges(r.photo, r.point, r.distance_km, r.sigma_km, bias_of=[0, 0, 0, 1, 1],
+                      bias_km=[0.004, -0.003], bias_sigma_km=[0.005, 0.0])
+    w = np.zeros((b.n_photos, 6, 6))
+    w[:, np.arange(6), np.arange(6)] = np.r_[[1e6] * 3, [1e2] * 3]             # 1 mrad, 100 m
+    b.exterior_prior = Prior(ext_true.copy(), w)
+    b.exterior = ext_true + np.c_[rng.normal(0, 1e-4, (b.n_photos, 3)), rng.normal(0, 0.01, (b.n_photos, 3))]
+    b.points = b.points + rng.normal(0, 0.01, b.points.shape)
+    pb = _Problem(b, Options(datum="none"))
+    q = pb.group_values()
+    red, _ = pb.reduced(b.inner, b.exterior, b.points, 0.0, q)
+    fac = Factor(red.S)
+    dc = fac.solve(red.rhs)
+    nc = 8 + 6 * b.n_photos
+    dp = red.back_substitute(dc[:nc], dc[nc:])
+    # the dense step: unknowns exterior, points, biases
+    m, n = b.n_photos, b.n_points
+    x0 = np.r_[b.exterior.ravel(), b.points.ravel(), q]
+
+    def resid(x):
+        return _whitened_residuals(pb, x[:6 * m].reshape(m, 6), x[6 * m:6 * m + 3 * n].reshape(n, 3), x[6 * m + 3 * n:])
+    h = np.r_[np.tile(np.r_[[1e-7] * 3, [1e-6] * 3], m), np.full(3 * n, 1e-6), np.full(2, 1e-6)]
+    J = np.stack([(resid(x0 + e) - resid(x0 - e)) / (2 * s) for e, s in zip(np.diag(h), h)], 1)
+    step = np.linalg.solve(J.T @ J, -J.T @ resid(x0))
+    np.testing.assert_allclose(dc[8:nc], step[:6 * m], rtol=1e-4, atol=1e-6 * np.abs(step[:6 * m]).max())
+    np.testing.assert_allclose(dc[nc:], step[6 * m + 3 * n:], rtol=1e-4, atol=1e-9)
+    np.testing.assert_allclose(dp.ravel(), step[6 * m:6 * m + 3 * n], rtol=1e-4, atol=1e-6 * np.abs(step).max())
+    # variances: the biases' (the reduced system's inverse) and a terminus point's radius
+    N = J.T @ J
+    Ninv = np.linalg.inv(N)
+    np.testing.assert_allclose(np.diag(fac.solve(np.eye(red.rhs.size)))[nc:], np.diag(Ninv)[6 * m + 3 * n:], rtol=1e-4)
+    p = int(b.ranges.point[0])
+    u = b.points[p] / np.linalg.norm(b.points[p])
+    hp = np.zeros((n, 3))
+    hp[p] = u
+    dense = np.zeros(N.shape[0])
+    dense[6 * m + 3 * p:6 * m + 3 * p + 3] = u
+    assert red.functional_variance(fac.solve, hp, m) == pytest.approx(dense @ Ninv @ dense, rel=1e-4)
+    own, T = red.point_functionals(np.broadcast_to(u, (n, 3)) * (np.arange(n) == p)[:, None])
+    assert own[p] + T[:, p] @ fac.solve(T[:, p]) == pytest.approx(dense @ Ninv @ dense, rel=1e-4)
+    Q = red.point_covariance(fac.solve, [p])[0]
+    assert u @ Q @ u == pytest.approx(dense @ Ninv @ dense, rel=1e-4)
+
+
+def test_altimeter_bias_recovered():
+    """An altimeter reading every distance 5 m long (a zero error, Light 1972b's dD): adjusted with a
+    bias per pass, the bias comes back within 3.5σ of 5 m and the orbit's radius within 3.5σ of the
+    truth. The bias is determined by the photographs' own heights, to about 5 m on the 60-frame
+    strip (measured 5.3 m), and it costs the orbit's radius part of the altimeter's help (measured σ
+    55 m with the bias against 35 m without)."""
+    from dataclasses import replace
+    from pipeline.bundle.apollo import Strip, _case, _start, build
+    from pipeline.bundle.orbitbound import orbit_axes
+    from pipeline.bundle.solver import Options, adjust
+    d = Strip(frames=60, points_per_frame=20)
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        b, ranges, stellar, pas, truth = build(d, rng)
+        biased = replace(ranges, distance_km=ranges.distance_km + 0.005)
+        start = _start(b, rng)
+        R = orbit_axes(truth["state"][:3], truth["state"][3:])
+        out = {}
+        for model in ("with", "without"):
+            s = _case(start, pas, biased, stellar, d, "orbit+altimeter+stellar")
+            s.ranges = (Ranges(biased.photo, biased.point, biased.distance_km, biased.sigma_km,
+                               bias_of=np.zeros(biased.photo.size, int)) if model == "with" else biased)
+            res = adjust(s, Options(datum="none"))
+            assert res.converged
+            err = (res.block.passes[0].value[:3] - truth["state"][:3]) @ R[2]
+            sig = np.sqrt(R[2] @ res.pass_covariance[0][:3, :3] @ R[2])
+            out[model] = (err, sig, res)
+        err, sig, res = out["with"]
+        dD, s_dD = res.block.ranges.bias_km[0], res.range_bias_sigma_km[0]
+        assert abs(dD - 0.005) < 3.5 * s_dD and s_dD < 0.01, (dD, s_dD)
+        assert abs(err) < 3.5 * sig, (err, sig)
+        assert sig > 1.2 * out["without"][1]

@@ -156,6 +156,10 @@ def adjust_block(block_dir, out, robust=None):
                 res.calibration_covariance, list) else res.calibration_covariance):
             doc.setdefault("stellar_calibration", []).append(
                 {"phi_omega_kappa_rad": g.calibration.tolist(), "sigma_rad": np.sqrt(np.diag(C)).tolist()})
+        if b.ranges is not None and b.ranges.n_biases:
+            doc["altimeter_biases"] = [{"name": nm, "bias_m": float(v * 1e3), "sigma_m": float(sg * 1e3)}
+                                       for nm, v, sg in zip(b.ranges.bias_names, b.ranges.bias_km,
+                                                            res.range_bias_sigma_km)]
         write_json(stage / "adjust.json", doc)
     print(f"{block_dir}: {b.n_photos} photographs, {b.n_points} points, σ₀ {res.sigma0:.3f} in {len(res.history)} "
           f"iterations, {len(res.rejected)} reading(s) rejected")

@@ -10,7 +10,9 @@ BLOCK_DIR holds the files of ``lunarshape calibrate MEASUREMENTS_DIR`` (:mod:`.r
   ``sigma_position_km`` and ``sigma_velocity_km_s`` (the tracking's σ per axis; 0: the state given),
   ``station_sigma_m = [in_track, cross_track, radial]`` (how far a station may lie off the orbit:
   the timing, Light 1972 Table 1), ``time_bias_sigma_s`` (> 0: a clock bias adjusted, observed to
-  that σ; 0 or absent: none); and optionally ``[stellar] calibration_rad = [φ, ω, κ]``, the start
+  that σ; 0 or absent: none), ``altimeter_bias_sigma_m`` (present: one altimeter bias dD for the
+  distances from this pass's stations, adjusted — observed about 0 with that σ, or free if 0;
+  absent: none); and optionally ``[stellar] calibration_rad = [φ, ω, κ]``, the start
   of the stellar → terrain camera calibration (solved);
 - optionally ``ranges.csv`` — ``photo_id, feature_id, distance_km, sigma_km``: laser-altimeter
   distances from a station to the ground point at its terminus (Light 1972b eqs. 1–3);
@@ -69,7 +71,7 @@ def _passes(d, block, on_pass):
     path = d / "orbit.toml"
     doc = read_toml(path)
     tables = toml_get(doc, "pass", path, "tables")
-    passes, names = [], set()
+    passes, names, bias_sigma = [], set(), {}
     for k, tb in enumerate(tables):
         w = f"pass[{k}]."
         name = toml_get(tb, "name", path, "str", w)
@@ -89,6 +91,9 @@ def _passes(d, block, on_pass):
             raise InputError(path, f"key '{w}station_sigma_m' = {st.tolist()}: expected three σ > 0 (m)",
                              toml_line(path, "station_sigma_m"))
         sb = toml_get(tb, "time_bias_sigma_s", path, "number", w, default=0.0, lo=0.0, hi=1e4, unit="s")
+        ab = toml_get(tb, "altimeter_bias_sigma_m", path, "number", w, default=None, lo=0.0, hi=1e4, unit="m")
+        if ab is not None:
+            bias_sigma[name] = ab * 1e-3
         photos = [j for j, p in enumerate(block.photo_ids) if on_pass.get(p, ("",))[0] == name]
         if len(photos) < 2:
             raise InputError(path, f"pass {name!r} has {len(photos)} exposure(s) in photos.csv; expected two or "
@@ -109,7 +114,7 @@ def _passes(d, block, on_pass):
     if "stellar" in doc:
         calibration = np.array(toml_get(toml_get(doc, "stellar", path, "table"), "calibration_rad", path, 3,
                                         "stellar."))
-    return passes, calibration
+    return passes, calibration, bias_sigma
 
 
 def _ranges(path, block):
@@ -173,15 +178,23 @@ def read_mapping_block(block_dir):
     block, camera = read_block(d, np.zeros(8, bool))
     on_pass = _pass_columns(d / "photos.csv", block.photo_ids)
     if (d / "orbit.toml").exists():
-        block.passes, calibration = _passes(d, block, on_pass)
+        block.passes, calibration, bias_sigma = _passes(d, block, on_pass)
     else:
-        calibration = None
+        calibration, bias_sigma = None, {}
         named = [(p, ln) for p, (n, _, ln) in on_pass.items() if n]
         if named:
             raise InputError(d / "photos.csv", f"photograph {named[0][0]} is on a pass but BLOCK_DIR has no "
                              "orbit.toml", named[0][1])
     if (d / "ranges.csv").exists():
         block.ranges = _ranges(d / "ranges.csv", block)
+        if block.ranges is not None and bias_sigma:
+            # one bias per pass that asks for it, shared by the distances from its stations
+            names = [n for n in bias_sigma]
+            pass_of = [on_pass.get(block.photo_ids[j], ("",))[0] for j in block.ranges.photo]
+            block.ranges = Ranges(block.ranges.photo, block.ranges.point, block.ranges.distance_km,
+                                  block.ranges.sigma_km, bias_of=[names.index(p) if p in names else -1 for p in pass_of],
+                                  bias_sigma_km=[bias_sigma[n] for n in names], bias_names=names)
+            block.notes.append("altimeter biases adjusted for pass(es) " + ", ".join(names))
     if (d / "stellar.csv").exists():
         block.stellar = _stellar(d / "stellar.csv", block, calibration)
     return block, camera

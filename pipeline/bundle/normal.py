@@ -144,15 +144,24 @@ class Reduced:
     photo: np.ndarray
     point: np.ndarray
     diag_full: np.ndarray   # diagonal of the whole (unreduced, undamped) normal matrix over c
+    Wq: np.ndarray = None   # (n_points, 3, k) the points' coupling to the groups tied to them (altimeter biases)
+    q_cols: np.ndarray = None   # (k,) their columns in S
 
-    def back_substitute(self, dc):
-        """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c) for a camera correction dc (8 + 6m,) → (n_points, 3)."""
+    def _q_index(self, dq):
+        """Where the point-tied groups are in a vector of the groups' corrections ``dq``."""
+        return self.q_cols - (self.rhs.size - dq.size)
+
+    def back_substitute(self, dc, dq=None):
+        """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c − N_pq δ_q) for a camera correction dc (8 + 6m,) and the
+        groups' dq → (n_points, 3)."""
         di, de = dc[:8], dc[8:].reshape(-1, 6)
         t = self.bp - np.einsum("pka,k->pa", self.Wi, di)
         dp = de[self.photo]
         t -= segment_sum(self.point, self.We[:, 0] * dp[:, 0, None] + self.We[:, 1] * dp[:, 1, None]
                          + self.We[:, 2] * dp[:, 2, None] + self.We[:, 3] * dp[:, 3, None]
                          + self.We[:, 4] * dp[:, 4, None] + self.We[:, 5] * dp[:, 5, None], self.Vinv.shape[0])
+        if self.Wq is not None and dq is not None:
+            t -= np.einsum("pag,g->pa", self.Wq, dq[self._q_index(dq)])
         return matvec3(self.Vinv, t)
 
     def functional_variance(self, solve, h_points, n_photos):
@@ -163,7 +172,9 @@ class Reduced:
         t = np.zeros(self.rhs.size)
         t[:8] = np.einsum("pka,pa->k", self.Wi, v)
         te = segment_sum(self.photo, np.einsum("nka,na->nk", self.We, v[self.point]), n_photos)
-        t[8:8 + 6 * n_photos] = te.ravel()            # any groups after the exposures: no coupling
+        t[8:8 + 6 * n_photos] = te.ravel()            # the groups after the exposures: only those tied to points
+        if self.Wq is not None:
+            t[self.q_cols] = np.einsum("pag,pa->g", self.Wq, v)
         return float(np.sum(h_points * v) + t @ solve(t))
 
     def point_functionals(self, h_points):
@@ -179,6 +190,8 @@ class Reduced:
         te = np.einsum("nka,na->nk", self.We, v[self.point])                 # per reading (n_obs, 6)
         rows = 8 + 6 * self.photo[:, None] + np.arange(6)
         np.add.at(T, (rows, np.broadcast_to(self.point[:, None], rows.shape)), te)
+        if self.Wq is not None:
+            T[self.q_cols] = np.einsum("pag,pa->gp", self.Wq, v)
         return np.sum(h_points * v, axis=1), T
 
     def point_covariance(self, solve, points):
@@ -192,6 +205,8 @@ class Reduced:
             for o in sel:
                 j = self.photo[o]
                 B[8 + 6 * j: 14 + 6 * j] += self.We[o]
+            if self.Wq is not None:
+                B[self.q_cols] += self.Wq[p].T
             B = B @ self.Vinv[p]
             out.append(self.Vinv[p] + B.T @ solve(B))
         return np.array(out)

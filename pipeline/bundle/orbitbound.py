@@ -158,40 +158,79 @@ class Ranges:
     entered in the adjustment as a one-row reading of point j on photograph i (:func:`range_rows`),
     so the points' elimination carries it unchanged.
 
+    With a bias dD (Light 1972b: the altimeter's zero error, one per pass), the observation is
+    D_k = |X_j − X^c_i| + dD ± σ_k, and each bias is a parameter of the adjustment, free or
+    observed a priori about 0.
+
     Attributes
     ----------
     photo, point : ndarray of int (n,)
     distance_km, sigma_km : ndarray (n,)
+    bias_of : ndarray of int (n,)
+        The bias of each distance (an index into ``bias_km``), −1 for none (default: none).
+    bias_km : ndarray (k,)
+        The biases dD: start values, then the adjusted ones.
+    bias_sigma_km : ndarray (k,)
+        A-priori σ of each bias about 0; 0: not observed (free).
+    bias_names : list of str (k,)
+        What each bias belongs to (e.g. its pass); default dD0, dD1, …
     """
 
     photo: np.ndarray
     point: np.ndarray
     distance_km: np.ndarray
     sigma_km: np.ndarray
+    bias_of: np.ndarray = None
+    bias_km: np.ndarray = None
+    bias_sigma_km: np.ndarray = None
+    bias_names: list = None
 
     def __post_init__(self):
         self.photo = np.asarray(self.photo, np.int64)
         self.point = np.asarray(self.point, np.int64)
         self.distance_km = np.asarray(self.distance_km, float).reshape(self.photo.shape)
         self.sigma_km = np.broadcast_to(np.asarray(self.sigma_km, float), self.photo.shape).copy()
+        self.bias_of = (np.full(self.photo.shape, -1, np.int64) if self.bias_of is None
+                        else np.asarray(self.bias_of, np.int64).reshape(self.photo.shape))
+        k = int(self.bias_of.max()) + 1 if self.bias_of.size else 0
+        self.bias_km = np.zeros(k) if self.bias_km is None else np.asarray(self.bias_km, float).reshape(k).copy()
+        self.bias_sigma_km = (np.zeros(k) if self.bias_sigma_km is None
+                              else np.broadcast_to(np.asarray(self.bias_sigma_km, float), (k,)).copy())
+        self.bias_names = [f"dD{i}" for i in range(k)] if self.bias_names is None else list(self.bias_names)
+
+    @property
+    def n_biases(self):
+        return self.bias_km.size
 
 
-def range_rows(ranges, exterior, points):
+def range_rows(ranges, exterior, points, bias_km=None):
     """Whitened residuals and Jacobians of the distances, shaped as readings (two rows, the second 0).
 
-    Returns F (n, 2), J_exterior (n, 2, 6), J_point (n, 2, 3): F = (|X_j − X^c_i| − D)/σ,
-    ∂F/∂X_j = uᵀ/σ and ∂F/∂X^c_i = −uᵀ/σ, u the unit vector from the station to the point."""
+    Returns F (n, 2), J_exterior (n, 2, 6), J_point (n, 2, 3): F = (|X_j − X^c_i| + dD − D)/σ,
+    ∂F/∂X_j = uᵀ/σ and ∂F/∂X^c_i = −uᵀ/σ, u the unit vector from the station to the point; the
+    partial with respect to a distance's bias is 1/σ (:func:`range_bias_partials`). ``bias_km``:
+    the biases' values (default ``ranges.bias_km``)."""
     d = points[ranges.point] - exterior[ranges.photo, 3:]
     dist = np.linalg.norm(d, axis=1)
     u = d / dist[:, None]
     n = ranges.photo.size
     F = np.zeros((n, 2))
-    F[:, 0] = (dist - ranges.distance_km) / ranges.sigma_km
+    bias = ranges.bias_km if bias_km is None else np.asarray(bias_km, float)
+    has = ranges.bias_of >= 0
+    model = dist.copy()
+    model[has] += bias[ranges.bias_of[has]]
+    F[:, 0] = (model - ranges.distance_km) / ranges.sigma_km
     Je = np.zeros((n, 2, 6))
     Jp = np.zeros((n, 2, 3))
     Jp[:, 0] = u / ranges.sigma_km[:, None]
     Je[:, 0, 3:] = -Jp[:, 0]
     return F, Je, Jp
+
+
+def range_bias_partials(ranges):
+    """∂F/∂dD of each whitened distance residual (:func:`range_rows`): 1/σ where the distance has a
+    bias, 0 where it has none."""
+    return np.where(ranges.bias_of >= 0, 1.0 / ranges.sigma_km, 0.0)
 
 
 def terminus_km(stations_km, rotations, distance_km, axis_camera=(0.0, 0.0, -1.0)):

@@ -19,7 +19,9 @@ re-adjusted by ordinary least squares, so the covariance is that of the kept rea
 Parameter groups beyond the exposures and points — orbit-bound passes (:mod:`.orbitbound`) and
 stellar-camera calibrations (:mod:`.stellar`) — are appended to the reduced system after the
 exposures (:meth:`_Problem._with_groups`); their observations tie them to the exposures only, so
-the points' elimination is unchanged. Altimeter distances enter as one-row readings.
+the points' elimination is unchanged. Altimeter distances enter as one-row readings; their biases
+dD (one per pass, Light 1972b) are the one group tied to points (the termini), so the elimination
+reaches them (:meth:`_Problem._with_biases`) and back-substitution carries them.
 
 Posterior covariance Σ = σ₀² S⁻¹ of the inner cone (and of chosen exposures) from solving S X = E
 with unit vectors E — never the whole inverse — and of chosen points by
@@ -30,17 +32,17 @@ References
 Kenefick, Gyer & Harp (1971), NASA CR-115176, §2.2 (reduced normal equations, σ from the
 inverse), §3.2 (mean error of the residuals). Marquardt (1963). Huber (1964).
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..errors import SolutionError
-from .block import Block
+from .block import Block, Prior
 from .cholesky import DENSE_MAX, Factor, Singular
 from .collinearity import EXTERIOR, INNER, evaluate
 from .datum import minimal_constraints, null_space, to_inner_datum
 from .normal import Structure, reduce_normals, segment_sum
-from .orbitbound import range_rows
+from .orbitbound import range_bias_partials, range_rows
 from .stellar import stellar_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
@@ -105,6 +107,7 @@ class Result:
     original: Block = None               # the block as given: residuals_mm and used follow its readings
     model: str = "forward"               # the observation equations' form (Options.model)
     pass_covariance: list = field(default_factory=list)   # σ₀² Q of each pass's 8 parameters (PASS order)
+    range_bias_sigma_km: np.ndarray = None                # σ of the altimeter's biases (Ranges.bias_km)
     calibration_covariance: np.ndarray = None             # σ₀² Q of the stellar camera's calibration angles
 
     @property
@@ -137,10 +140,15 @@ class _Problem:
         self.Pp = (np.zeros((n, 3, 3)) if block.point_prior is None
                    else block.point_prior.weight * self.fp[:, :, None] * self.fp[:, None, :])
         # parameter groups after the exposures (Light 1972b): each pass's orbit (8), then the
-        # stellar camera's calibration (3); q is their values end to end
+        # stellar camera's calibration (3), then the altimeter's biases (1 each); q is their values
+        # end to end
         self.passes = list(block.passes)
         self.stellars = block.stellar_groups()
-        groups = [(ps.free, ps.prior) for ps in self.passes] + [(x.free, x.prior) for x in self.stellars]
+        self.n_bias = 0 if self.ranges is None else self.ranges.n_biases
+        biases = [] if not self.n_bias else [
+            (np.ones(1, bool), None if s_b <= 0 else Prior(np.zeros(1), np.array([[1.0 / s_b ** 2]])))
+            for s_b in self.ranges.bias_sigma_km]
+        groups = [(ps.free, ps.prior) for ps in self.passes] + [(x.free, x.prior) for x in self.stellars] + biases
         self.group_sizes = [len(f) for f, _ in groups]
         self.group_offsets = np.r_[0, np.cumsum(self.group_sizes)].astype(int)
         self.fq = np.concatenate([np.asarray(f, float) for f, _ in groups]) if groups else np.zeros(0)
@@ -154,7 +162,18 @@ class _Problem:
     def group_values(self):
         """The groups' current values, end to end (:attr:`group_offsets`)."""
         vals = [ps.value for ps in self.passes] + [x.calibration for x in self.stellars]
+        if self.n_bias:
+            vals.append(self.ranges.bias_km)
         return np.concatenate(vals) if vals else np.zeros(0)
+
+    @property
+    def bias_offset(self):
+        """Where the altimeter's biases start in q."""
+        return int(self.group_offsets[len(self.passes) + len(self.stellars)])
+
+    def biases(self, q):
+        """The altimeter's biases in ``q`` (None when there are none)."""
+        return None if not self.n_bias or q is None else q[self.bias_offset:self.bias_offset + self.n_bias]
 
     def n_unknowns(self):
         return int(self.fi.sum() + self.fe.sum() + self.fp.sum() + self.fq.sum())
@@ -223,16 +242,18 @@ class _Problem:
         w = self.weight / b.sigma_mm ** 2
         orbit = self.group_cost(ext, q) if self.group_sizes else 0.0
         if self.ranges is not None:
-            orbit += float(np.sum(range_rows(self.ranges, ext, pts)[0] ** 2))
+            orbit += float(np.sum(range_rows(self.ranges, ext, pts, self.biases(q))[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
     def reduced(self, inner, ext, pts, lam, q=None, lin=None):
         """The reduced camera system (:func:`~.normal.reduce_normals`), with the parameter groups
         (passes, stellar calibration) appended after the exposures (:meth:`_with_groups`); ``lin`` is
         :meth:`linearise` at the same point, when already computed."""
-        red, uz = self._reduced(inner, ext, pts, lam, lin)
+        red, uz = self._reduced(inner, ext, pts, lam, lin, self.biases(q))
         if self.group_sizes:
             red = self._with_groups(red, ext, q, lam)
+        if self.n_bias:
+            red = self._with_biases(red, ext, pts, q, lam)
         return red, uz
 
     def _with_groups(self, red, ext, q, lam):
@@ -275,8 +296,8 @@ class _Problem:
             rows.append(np.repeat(gc, g))
             cols.append(np.tile(gc, g))
             vals.append(N.ravel())
-        extra = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                              shape=(n, n)).tocsc()
+        extra = (sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsc()
+                 if vals else sp.csc_matrix((n, n)))               # only the altimeter's biases: filled later
         if isinstance(red.S, np.ndarray):
             S = np.zeros((n, n))
             S[:nc, :nc] = red.S
@@ -288,7 +309,62 @@ class _Problem:
         red.diag_full = np.r_[red.diag_full, S.diagonal()[nc:]]
         return red
 
-    def _reduced(self, inner, ext, pts, lam, lin=None):
+    def _with_biases(self, red, ext, pts, q, lam):
+        """The altimeter's biases, after the other groups: unlike those, they are tied to points (the
+        termini) through the distances, so the points' elimination reaches them. With N_pb the
+        biases' coupling to the points and Z = V⁻¹N_pb: S_bb = N_bb − N_bpᵀZ (+ prior),
+        S_ib = −N_ipV⁻¹N_pb, S_eb = N_eb − N_epV⁻¹N_pb, r_b = −J_bᵀF − Zᵀg_p, and back-substitution
+        subtracts Z·δb (:class:`~.normal.Reduced` keeps N_pb as ``Wq``). Kenefick 1971 §2.2."""
+        import scipy.sparse as sp
+        rg, kb, o0 = self.ranges, self.n_bias, self.bias_offset
+        m, n = self.b.n_photos, self.b.n_points
+        nc = 8 + 6 * m
+        Fr, Jer, Jpr = range_rows(rg, ext, pts, self.biases(q))
+        jb = range_bias_partials(rg)
+        has = np.flatnonzero(rg.bias_of >= 0)
+        g = rg.bias_of[has]
+        Je = Jer[has, 0, :] * self.fe[rg.photo[has]]                       # (r, 6)
+        Jp = Jpr[has, 0, :] * self.fp[rg.point[has]]                       # (r, 3)
+        Wq = np.zeros((n, 3, kb))
+        np.add.at(Wq, (rg.point[has][:, None], np.arange(3), g[:, None]), jb[has, None] * Jp)
+        Z = np.einsum("pab,pbg->pag", red.Vinv, Wq)
+        Nbb = np.zeros(kb)
+        np.add.at(Nbb, g, jb[has] ** 2)
+        rb = np.zeros(kb)
+        np.add.at(rb, g, -jb[has] * Fr[has, 0])
+        Sbb = np.diag(Nbb) - np.einsum("pag,pah->gh", Wq, Z)
+        Neb = np.zeros((m, 6, kb))
+        np.add.at(Neb, (rg.photo[has][:, None], np.arange(6), g[:, None]), jb[has, None] * Je)
+        Seb = Neb - segment_sum(red.photo, np.einsum("nka,nag->nkg", red.We, Z[red.point]), m)
+        Sib = -np.einsum("pka,pag->kg", red.Wi, Z)
+        rb = rb - np.einsum("pag,pa->g", Z, red.bp)
+        qb = q[o0:o0 + kb]
+        for k in range(kb):
+            P = self.Pq[len(self.passes) + len(self.stellars) + k]
+            Sbb[k, k] += P[0, 0]
+            rb[k] -= P[0, 0] * qb[k]                                          # the prior is about 0
+        Sbb[np.arange(kb), np.arange(kb)] *= 1.0 + lam
+        cols = nc + o0 + np.arange(kb)
+        Scb = np.r_[Sib, Seb.reshape(6 * m, kb)]                              # (nc, kb)
+        if isinstance(red.S, np.ndarray):
+            S = red.S.copy()
+            S[:nc, cols] = Scb
+            S[cols, :nc] = Scb.T
+            S[np.ix_(cols, cols)] = Sbb
+        else:
+            A = sp.lil_matrix(red.S.shape)
+            A[:nc, cols[0]:cols[-1] + 1] = Scb
+            A[cols[0]:cols[-1] + 1, :nc] = Scb.T
+            A[cols[0]:cols[-1] + 1, cols[0]:cols[-1] + 1] = Sbb - red.S[cols][:, cols].toarray()
+            S = (red.S + A.tocsc()).tocsc()
+        red.S = S
+        red.rhs = red.rhs.copy()
+        red.rhs[cols] = rb
+        red.diag_full = np.r_[red.diag_full[:cols[0]], np.diag(Sbb) / (1.0 + lam), red.diag_full[cols[-1] + 1:]]
+        red.Wq, red.q_cols = Wq, cols
+        return red
+
+    def _reduced(self, inner, ext, pts, lam, lin=None, biases=None):
         b = self.b
         F, Ji, Je, Jp, uz = lin if lin is not None else self.linearise(inner, ext, pts)
         s = np.sqrt(self.weight) / b.sigma_mm
@@ -302,7 +378,7 @@ class _Problem:
                "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
                "V0": self.Pp + np.einsum("ja,ab->jab", 1.0 - self.fp, np.eye(3)), "gp": gp}
         if self.ranges is not None:
-            Fr, Jer, Jpr = range_rows(self.ranges, ext, pts)
+            Fr, Jer, Jpr = range_rows(self.ranges, ext, pts, biases)
             Fw = np.r_[Fw, Fr]
             Ji = np.r_[Ji, np.zeros((Fr.shape[0], 2, 8))]
             Je = np.r_[Je, Jer * self.fe[self.ranges.photo][:, None, :]]
@@ -431,7 +507,7 @@ def _iterate(pb, x, opts, history):
                 lam *= 10
                 continue
             dc = fac.solve(red.rhs)
-            dp = red.back_substitute(dc[:nc])
+            dp = red.back_substitute(dc[:nc], dc[nc:])
             ni, ne, npt = inner + dc[:8], ext + dc[8:nc].reshape(-1, 6), pts + dp
             nq = q + dc[nc:]
             new_lin = pb.linearise(ni, ne, npt)
@@ -478,6 +554,9 @@ def _adjust(block, opts=None):
     block = block.copy()
     notes += _apply_datum(block, opts)
     pb = _Problem(block, opts)
+    if pb.n_bias and opts.datum == "inner":
+        raise SolutionError("block", "inner constraints with altimeter biases are not supported; expected datum "
+                            "'minimal' or 'none' (the orbit's a-priori observations)")
     pb.redundancy = 2 * block.n_obs + pb.n_prior_obs() - pb.n_unknowns()
     if pb.redundancy <= 0:
         raise SolutionError("block", f"{2 * block.n_obs} observations for {pb.n_unknowns()} unknowns: "
@@ -547,9 +626,14 @@ def _adjust(block, opts=None):
     for k, ps in enumerate(b.passes):
         ps.value = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
     pass_cov = group_cov[:len(b.passes)]
+    n_st = len(b.stellar_groups())
     for i, x in enumerate(b.stellar_groups()):
         k = len(b.passes) + i
         x.calibration = q[pb.group_offsets[k]:pb.group_offsets[k + 1]].copy()
+    bias_sigma = None
+    if pb.n_bias:
+        b.ranges = replace(b.ranges, bias_km=pb.biases(q).copy())
+        bias_sigma = np.sqrt(np.array([c[0, 0] for c in group_cov[len(b.passes) + n_st:]]))
     ext_cov, pt_cov = {}, {}
     for j in opts.covariance_photos:
         idx = 8 + 6 * int(j) + np.arange(6)
@@ -571,7 +655,8 @@ def _adjust(block, opts=None):
     res.original = original
     res.model = opts.model
     res.pass_covariance = pass_cov
-    cal_cov = group_cov[len(b.passes):]
+    cal_cov = group_cov[len(b.passes):len(b.passes) + n_st]
+    res.range_bias_sigma_km = bias_sigma
     res.calibration_covariance = (None if b.stellar is None else cal_cov if isinstance(b.stellar, (list, tuple))
                                   else cal_cov[0])
     res.diagnostics += diagnose_weak(res, pb)
