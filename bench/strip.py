@@ -60,8 +60,8 @@ def _peak_rss_mb():
 def _child(frames):
     d = replace(read_strip(SAMPLE), frames=int(frames))
     rng = np.random.default_rng(d.seed)
-    b, ranges, stellar, pas, truth = build(d, rng)
-    s = _case(_start(b, rng), pas, ranges, stellar, d, "orbit+altimeter+stellar")
+    b, ranges, stellar, passes, truth = build(d, rng)
+    s = _case(_start(b, rng), passes, ranges, stellar, d, "orbit+altimeter+stellar")
     t0 = time.perf_counter()
     res = _adjust_case(s, 0, ())
     wall = time.perf_counter() - t0

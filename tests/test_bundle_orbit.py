@@ -475,13 +475,13 @@ def test_altimeter_bias_recovered():
     d = Strip(frames=60, points_per_frame=20)
     for seed in (1, 2):
         rng = np.random.default_rng(seed)
-        b, ranges, stellar, pas, truth = build(d, rng)
+        b, ranges, stellar, passes, truth = build(d, rng)
         biased = replace(ranges, distance_km=ranges.distance_km + 0.005)
         start = _start(b, rng)
         R = orbit_axes(truth["state"][:3], truth["state"][3:])
         out = {}
         for model in ("with", "without"):
-            s = _case(start, pas, biased, stellar, d, "orbit+altimeter+stellar")
+            s = _case(start, passes, biased, stellar, d, "orbit+altimeter+stellar")
             s.ranges = (Ranges(biased.photo, biased.point, biased.distance_km, biased.sigma_km,
                                bias_of=np.zeros(biased.photo.size, int)) if model == "with" else biased)
             res = adjust(s, Options(datum="none"))

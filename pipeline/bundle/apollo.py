@@ -42,6 +42,7 @@ class Strip:
     centre_lon_deg: float = 90.0
     frames: int = 40
     interval_s: float = 22.0
+    frames_per_pass: int = 160           # the sunlit half of a revolution at 111 km and 22 s: a pass each
     points_per_frame: int = 30
     sigma_image_um: float = 5.0
     altimeter_sigma_m: float = 2.0
@@ -111,20 +112,34 @@ def build(d, rng, noise=None):
     noisy = np.einsum("nab,nbc->nac", orientation(*noise.normal(0, s_st, (3, d.frames))), T)
     S = np.einsum("ba,nbc->nac", orientation(*cal), noisy)               # Cᵀ · (T observed)
     stellar = StellarAttitudes(np.arange(d.frames), S, s_st, cal)
-    R = orbit_axes(state[:3], state[3:])                                   # in-track, cross, radial
     cov_pos = (d.tracking_position_m * 1e-3) ** 2 * np.eye(3)
     cov_vel = (d.tracking_velocity_m_s * 1e-3) ** 2 * np.eye(3)
     prior_cov = np.zeros((8, 8))
     prior_cov[:3, :3], prior_cov[3:6, 3:6] = cov_pos, cov_vel
     prior_cov[6, 6] = prior_cov[7, 7] = 1.0
-    tracked = np.r_[state + np.r_[noise.normal(0, d.tracking_position_m * 1e-3, 3),
-                                  noise.normal(0, d.tracking_velocity_m_s * 1e-3, 3)], 0.0, 0.0]
-    station_cov = np.einsum("ji,jk,kl->il", R, np.diag([(d.timing_in_track_m * 1e-3) ** 2, 1e-8, 1e-8]), R)
-    pas = Pass(np.arange(d.frames), times, 0.0, tracked, prior=Prior.from_covariance(tracked, prior_cov),
-               station_cov_km2=station_cov, name="strip")
-    truth = {"state": state, "exterior": ext.copy(), "points": allp.copy(), "calibration": cal,
+    # a pass per ``frames_per_pass`` frames (the sunlit half of a revolution: a pass spanning a whole
+    # revolution was measured to leave the normal equations near-singular in its velocity), each
+    # with its own tracked state at its first exposure; one pass: the epoch 0
+    passes, states = [], []
+    starts = range(0, d.frames, d.frames_per_pass)
+    for k, i0 in enumerate(starts):
+        idx = np.arange(i0, min(i0 + d.frames_per_pass, d.frames))
+        t0 = 0.0 if len(starts) == 1 else float(times[idx[0]])
+        if t0 == 0.0:
+            st = state
+        else:
+            X0, _, V0 = stations(state, 0.0, [t0])
+            st = np.r_[X0[0], V0[0]]
+        R = orbit_axes(st[:3], st[3:])                                     # in-track, cross, radial
+        tracked = np.r_[st + np.r_[noise.normal(0, d.tracking_position_m * 1e-3, 3),
+                                   noise.normal(0, d.tracking_velocity_m_s * 1e-3, 3)], 0.0, 0.0]
+        station_cov = np.einsum("ji,jk,kl->il", R, np.diag([(d.timing_in_track_m * 1e-3) ** 2, 1e-8, 1e-8]), R)
+        passes.append(Pass(idx, times[idx], t0, tracked, prior=Prior.from_covariance(tracked, prior_cov),
+                           station_cov_km2=station_cov, name="strip" if len(starts) == 1 else f"rev{k + 1}"))
+        states.append(st)
+    truth = {"state": state, "states": states, "velocities": V, "exterior": ext.copy(), "points": allp.copy(), "calibration": cal,
              "n_points": n_pts}
-    return b, ranges, stellar, pas, truth
+    return b, ranges, stellar, passes, truth
 
 
 def _start(b, rng):
@@ -142,7 +157,7 @@ CALIBRATION_START_OFF_DEG = 0.3
 CASES = ("photographs", "orbit", "orbit+altimeter", "orbit+stellar", "orbit+altimeter+stellar")
 
 
-def _case(start, pas, ranges, stellar, d, case):
+def _case(start, passes, ranges, stellar, d, case):
     """The start block with the constraints of ``case``. "photographs": the classical strip without
     the orbit — each station observed on its own where the tracked ephemeris puts it, weighted by the
     tracking's position σ (the stations' errors are the tracked orbit's, common to all of them, and
@@ -151,12 +166,14 @@ def _case(start, pas, ranges, stellar, d, case):
     s = start.copy()
     if case == "photographs":
         sig = d.tracking_position_m * 1e-3
-        X, _, _ = pas.stations()
+        X = np.zeros((s.n_photos, 3))
+        for p in passes:
+            X[p.photos] = p.stations()[0]
         w = np.zeros((s.n_photos, 6, 6))
         w[:, 3:, 3:] = np.eye(3) / sig ** 2
         s.exterior_prior = Prior(np.c_[np.zeros((s.n_photos, 3)), X], w)
         return s
-    s.passes = [replace(pas, value=pas.value.copy())]
+    s.passes = [replace(p, value=p.value.copy()) for p in passes]
     if "altimeter" in case:
         s.ranges = ranges
     if "stellar" in case:
@@ -167,10 +184,11 @@ def _case(start, pas, ranges, stellar, d, case):
 def _errors(res, truth, sample):
     """Errors and σ of the stations (in-track, cross-track, radial) and of sampled points (east,
     north, up at each point), all in km."""
-    R = orbit_axes(truth["state"][:3], truth["state"][3:])
+    R = orbit_axes(truth["exterior"][:, 3:], truth["velocities"])          # each station's own axes
     b = res.block
-    e_st = (b.exterior[:, 3:] - truth["exterior"][:, 3:]) @ R.T
-    s_st = np.sqrt(np.array([np.diag(R @ res.exterior_covariance[j][3:, 3:] @ R.T) for j in range(b.n_photos)]))
+    e_st = np.einsum("nab,nb->na", R, b.exterior[:, 3:] - truth["exterior"][:, 3:])
+    C = np.array([res.exterior_covariance[j][3:, 3:] for j in range(b.n_photos)])
+    s_st = np.sqrt(np.einsum("nab,nbc,nac->na", R, C, R))
     e_pt, s_pt = [], []
     for p in sample:
         u = truth["points"][p] / np.linalg.norm(truth["points"][p])
@@ -188,21 +206,21 @@ def _adjust_case(s, n_photos, sample):
 
 
 def simulated(d):
-    """The strip of ``d`` as :func:`study` adjusts it: (block, ranges, stellar, pass, truth, start block)."""
+    """The strip of ``d`` as :func:`study` adjusts it: (block, ranges, stellar, passes, truth, start block)."""
     rng = np.random.default_rng(d.seed)
-    b, ranges, stellar, pas, truth = build(d, rng)
-    return b, ranges, stellar, pas, truth, _start(b, rng)
+    b, ranges, stellar, passes, truth = build(d, rng)
+    return b, ranges, stellar, passes, truth, _start(b, rng)
 
 
 def study(d, cases=CASES):
     """Adjust the strip with each set of constraints; returns a dict per case (see the module docstring)."""
-    b, ranges, stellar, pas, truth, start = simulated(d)
-    R = orbit_axes(truth["state"][:3], truth["state"][3:])
+    b, ranges, stellar, passes, truth, start = simulated(d)
+    R = orbit_axes(truth["states"][0][:3], truth["states"][0][3:])        # the first pass's epoch
     n = truth["n_points"]
     sample = tuple(range(0, n, max(1, n // 40)))
     out = {"readings": int(b.n_obs), "frames": int(b.n_photos), "points": int(n)}
     for case in cases:
-        res = _adjust_case(_case(start, pas, ranges, stellar, d, case), b.n_photos, sample)
+        res = _adjust_case(_case(start, passes, ranges, stellar, d, case), b.n_photos, sample)
         e_st, s_st, e_pt, s_pt = _errors(res, truth, sample)
         pts = res.block.points[:n]
         dp = pts - truth["points"][:n]
@@ -222,7 +240,7 @@ def study(d, cases=CASES):
         if res.block.passes:
             est = res.block.passes[0].value
             C = res.pass_covariance[0][:3, :3]
-            err = est[:3] - truth["state"][:3]
+            err = est[:3] - truth["states"][0][:3]
             row.update({"orbit_radial_sigma_m": float(np.sqrt(R[2] @ C @ R[2]) * 1e3),
                         "orbit_radial_error_m": float(err @ R[2] * 1e3),
                         "orbit_in_track_sigma_m": float(np.sqrt(R[0] @ C @ R[0]) * 1e3),
@@ -255,10 +273,10 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
     for t in it:
         noise = np.random.default_rng([d.seed, t])
         # the same seed draws the same geometry every trial; the errors come from the trial's own stream
-        b, ranges, stellar, pas, truth = build(d, np.random.default_rng(d.seed), noise)
+        b, ranges, stellar, passes, truth = build(d, np.random.default_rng(d.seed), noise)
         n = truth["n_points"]
         sample = tuple(range(0, n, max(1, n // n_sample)))
-        res = _adjust_case(_case(_start(b, noise), pas, ranges, stellar, d, case), b.n_photos, sample)
+        res = _adjust_case(_case(_start(b, noise), passes, ranges, stellar, d, case), b.n_photos, sample)
         e_st, s_st, e_pt, s_pt = _errors(res, truth, sample)
         E["station"].append(e_st)
         S["station"].append(s_st)

@@ -83,8 +83,8 @@ def write_strip_block(d, out_dir):
     """The simulated strip's readings and constraints as BLOCK_DIR files (:mod:`.lightfiles`)."""
     from .apollo import CALIBRATION_START_OFF_DEG, simulated
     from .lightfiles import write_mapping_block
-    b, ranges, stellar, pas, truth, start = simulated(d)
-    write_mapping_block(out_dir, "apollo-metric-76mm", d.format_mm, b, truth["exterior"], start.exterior, pas, ranges,
+    b, ranges, stellar, passes, truth, start = simulated(d)
+    write_mapping_block(out_dir, "apollo-metric-76mm", d.format_mm, b, truth["exterior"], start.exterior, passes, ranges,
                         stellar, (d.timing_in_track_m, 0.1, 0.1),
                         (d.tracking_position_m * 1e-3, d.tracking_velocity_m_s * 1e-3),
                         stellar.calibration + np.radians(CALIBRATION_START_OFF_DEG))

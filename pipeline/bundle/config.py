@@ -119,6 +119,7 @@ def read_strip(path):
         centre_lon_deg=num(orb, "centre_lon_deg", "orbit.", -360.0, 360.0, "°"),
         frames=_int(orb, "frames", path, "orbit.", 3, 5000),
         interval_s=num(orb, "interval_s", "orbit.", 0.1, 3600.0, "s"),
+        frames_per_pass=_int(orb, "frames_per_pass", path, "orbit.", 3, 5000, default=160),
         timing_in_track_m=num(orb, "timing_in_track_m", "orbit.", 1e-3, 1e4, "m"),
         tracking_position_m=num(orb, "tracking_position_m", "orbit.", 1e-3, 1e6, "m"),
         tracking_velocity_m_s=num(orb, "tracking_velocity_m_s", "orbit.", 1e-6, 1e3, "m/s"),

@@ -200,8 +200,8 @@ def read_mapping_block(block_dir):
     return block, camera
 
 
-def write_mapping_block(out_dir, camera_name, format_mm, block, truth_exterior, start_exterior, pas, ranges, stellar,
-                        station_sigma_m, tracking_sigma, calibration_start):
+def write_mapping_block(out_dir, camera_name, format_mm, block, truth_exterior, start_exterior, passes, ranges,
+                        stellar, station_sigma_m, tracking_sigma, calibration_start):
     """A simulated strip as BLOCK_DIR files that :func:`read_mapping_block` reads (the readings as
     simulated, the exposures at their start values)."""
     from ..io import write_csv, write_json, write_toml
@@ -213,18 +213,18 @@ def write_mapping_block(out_dir, camera_name, format_mm, block, truth_exterior, 
         "format_mm": [float(format_mm), float(format_mm)],
         "distortion": {"model": "brown", "k1": 0.0, "k2": 0.0, "k3": 0.0, "p1": 0.0, "p2": 0.0}},
         header="# the terrain camera of a simulated mapping strip (lunarshape adjust --simulate)\n")
-    time_of = dict(zip(pas.photos.tolist(), pas.times_s.tolist()))
+    on = {int(j): (ps.name, float(t)) for ps in passes for j, t in zip(ps.photos, ps.times_s)}
     write_csv(out / "photos.csv", PHOTO_COLUMNS + ["pass", "time_s"],
-              ([p, *map(float, start_exterior[j]), pas.name if j in time_of else "", time_of.get(j, "")]
-               for j, p in enumerate(block.photo_ids)))
+              ([p, *map(float, start_exterior[j]), *on.get(j, ("", ""))] for j, p in enumerate(block.photo_ids)))
     write_csv(out / "measurements.csv", ["feature_id", "photo_id", "a_mm", "b_mm", "sigma_mm"],
               ([block.point_ids[i], block.photo_ids[j], float(x), float(y), float(s)]
                for i, j, (x, y), s in zip(block.point, block.photo, block.xy_mm, block.sigma_mm)))
     sp, sv = tracking_sigma
     write_toml(out / "orbit.toml", {
-        "pass": [{"name": pas.name, "epoch_s": float(pas.epoch_s), "position_km": pas.value[:3].tolist(),
-                  "velocity_km_s": pas.value[3:6].tolist(), "sigma_position_km": float(sp),
-                  "sigma_velocity_km_s": float(sv), "station_sigma_m": [float(x) for x in station_sigma_m]}],
+        "pass": [{"name": ps.name, "epoch_s": float(ps.epoch_s), "position_km": ps.value[:3].tolist(),
+                  "velocity_km_s": ps.value[3:6].tolist(), "sigma_position_km": float(sp),
+                  "sigma_velocity_km_s": float(sv), "station_sigma_m": [float(x) for x in station_sigma_m]}
+                 for ps in passes],
         "stellar": {"calibration_rad": [float(x) for x in calibration_start]}},
         header="# the tracked orbit of the strip and the stellar calibration's start (lunarshape adjust --simulate)\n")
     write_csv(out / "ranges.csv", RANGE_COLUMNS,
