@@ -166,3 +166,18 @@ def test_the_altimeter_bias_from_files(strip_block, tmp_path, capsys):
     doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
     (b,) = doc["altimeter_biases"]
     assert b["name"] == "strip" and 0 < b["sigma_m"] < 20 and abs(b["bias_m"]) < 3.5 * b["sigma_m"]
+
+
+@pytest.mark.slow
+def test_strip_montecarlo_scatter_is_the_stated_sigma():
+    """100 draws of a 24-frame strip's errors (one geometry), adjusted with every constraint: the
+    scatter of the stations' and sampled ground points' errors, per component, within 15 % of the
+    σ the adjustment states (a ratio's own sampling error is about 7 % at 100 trials)."""
+    from dataclasses import replace
+    from pipeline.bundle.apollo import montecarlo
+    from pipeline.bundle.config import read_strip
+    d = replace(read_strip(SAMPLE), frames=24, points_per_frame=20)
+    r = montecarlo(d, 100, "orbit+altimeter+stellar")
+    for c in ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up"):
+        assert 0.85 < r[c]["pooled_ratio"] < 1.15, (c, r[c])
+    assert r["sigma0_mean"] == pytest.approx(1.0, abs=0.02)

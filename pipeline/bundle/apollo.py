@@ -183,7 +183,8 @@ def _case(start, passes, ranges, stellar, d, case):
 
 def _errors(res, truth, sample):
     """Errors and σ of the stations (in-track, cross-track, radial) and of sampled points (east,
-    north, up at each point), all in km."""
+    north, up at each point), all in km. ``sample`` must hold points the adjustment determined
+    (:func:`_sample`)."""
     R = orbit_axes(truth["exterior"][:, 3:], truth["velocities"])          # each station's own axes
     b = res.block
     e_st = np.einsum("nab,nb->na", R, b.exterior[:, 3:] - truth["exterior"][:, 3:])
@@ -198,6 +199,14 @@ def _errors(res, truth, sample):
         e_pt.append(A @ (b.points[p] - truth["points"][p]))
         s_pt.append(np.sqrt(np.diag(A @ res.point_covariance[p] @ A.T)))
     return e_st, s_st, np.array(e_pt), np.array(s_pt)
+
+
+def _sample(b, n, k=40):
+    """About ``k`` of the first ``n`` points, spread over the strip, each read on two photographs or
+    more (a point on one is dropped by the adjustment and has no σ)."""
+    pairs = np.unique(b.point * b.n_photos + b.photo)
+    seen = np.bincount(pairs // b.n_photos, minlength=b.n_points)[:n] >= 2
+    return tuple(int(i) for i in range(0, n, max(1, n // k)) if seen[i])
 
 
 def _adjust_case(s, n_photos, sample):
@@ -217,7 +226,7 @@ def study(d, cases=CASES):
     b, ranges, stellar, passes, truth, start = simulated(d)
     R = orbit_axes(truth["states"][0][:3], truth["states"][0][3:])        # the first pass's epoch
     n = truth["n_points"]
-    sample = tuple(range(0, n, max(1, n // 40)))
+    sample = _sample(b, n)
     out = {"readings": int(b.n_obs), "frames": int(b.n_photos), "points": int(n)}
     for case in cases:
         res = _adjust_case(_case(start, passes, ranges, stellar, d, case), b.n_photos, sample)
@@ -274,8 +283,7 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
         noise = np.random.default_rng([d.seed, t])
         # the same seed draws the same geometry every trial; the errors come from the trial's own stream
         b, ranges, stellar, passes, truth = build(d, np.random.default_rng(d.seed), noise)
-        n = truth["n_points"]
-        sample = tuple(range(0, n, max(1, n // n_sample)))
+        sample = _sample(b, truth["n_points"], n_sample)
         res = _adjust_case(_case(_start(b, noise), passes, ranges, stellar, d, case), b.n_photos, sample)
         e_st, s_st, e_pt, s_pt = _errors(res, truth, sample)
         E["station"].append(e_st)
