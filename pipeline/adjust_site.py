@@ -81,7 +81,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     fids = jones.feature_ids[rad.feature]
     sb = site_block(jones.site, _states(site_dir, jones.site), jones.M, obs.photo[keep], row_of[obs.feature[keep]],
                     obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep], jones.attitude.angles_rad, rad.xyz_km,
-                    jones.photo_ids, fids, per=options.per)
+                    jones.photo_ids, fids, per=options.per, hold_roll=~jones.attitude.solved[:, 2])
     log.info("%s: bundle of %d photographs, %d features, %d readings; %d passes bound to the Table I states; "
              "attitude per %s", jones.site.name, sb.block.n_photos, sb.block.n_points, sb.block.n_obs,
              len(sb.block.passes), options.per)

@@ -80,12 +80,19 @@ def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
     assert abs(red.radii.chi2(err) / n - 1) < 4 * np.sqrt(2 / n)
     assert abs(err.mean()) < 3.5 * red.radii.sigma_site_mean_m
     assert np.all(red.radii.sigma_mean_m >= red.radii.sigma_independent_m)
+    # where Jones holds the roll (one sequence), so does the bundle; per-feature RMS then comparable
+    # to Jones' (measured 0.95–1.2× over the six sites, both modes)
+    tj = np.array([truth["features"][f]["radius_km"] for f in jones.feature_ids])
+    rms_j = np.sqrt(np.mean(((jones.radii.radius_km - tj) * 1e3) ** 2))
+    assert np.sqrt(np.mean(err ** 2)) < 1.3 * rms_j
     if per == "sequence":
         for i, name in enumerate(red.sequences):
             for k, ang in enumerate(ANGLES[:2]):
                 seq = red.document["sequences"][name]
                 z = (seq[f"{ang}_rad"] - truth["attitude"][name][f"{ang}_rad"]) / seq[f"sigma_{ang}_rad"]
                 assert abs(z) < 3.5, (name, ang, z)
+            if not jones.attitude.solved[i, 2]:
+                assert abs(red.document["sequences"][name]["roll_rad"]) < 1e-5       # held at Jones' 0
 
 
 def _run(args, capsys):

@@ -17,12 +17,16 @@ sequence and a ground point per feature, e.g. Jones' reduction of the same readi
 * **Stations.** Each sequence is one pass (:class:`~.orbitbound.Pass`): its state at the first
   exposure given (Table I, as Jones takes it), a clock bias β adjusted and observed a priori to
   Δ/√12 (the common part of the truncation error, Jones' step 6), and each station within its own
-  time error of the orbit (in track v·σ_t with σ_t = Δ/√12, or 5 ms for exact times — a clock's
-  own resolution; 1 m across and radially) — Light 1972b eq. 5c.
+  time error of the orbit (in track v·σ_t with σ_t = Δ/√12; times the site declares exact are
+  taken as exact, as Jones takes them, to 0.1 ms; 1 m across and radially) — Light 1972b eq. 5c.
 * **Attitude.** ``per="sequence"``: one attitude per sequence as a parameter group (a
   :class:`~.stellar.StellarAttitudes` whose "stellar" rotations are the identity), every
   photograph of the sequence held to it within 1e-6 rad; ``per="photograph"``: every photograph's
-  φ, ω, κ free, started from its sequence's.
+  φ, ω, κ free, started from its sequence's. Where Jones holds a sequence's roll (one sequence
+  cannot observe it), the bundle holds it too (``hold_roll``: a rank-one prior on the roll's
+  combination of φ, ω, κ); left free, the roll's σ (~1e-3 rad on an 80 mm strip) tilts the whole
+  site across the track — measured: per-feature RMS 114.6 m free against 9.9 m held on IP-5 with
+  one attitude per photograph.
 
 Results (:func:`site_results`) come back in Jones' terms: selenographic coordinates, latitude,
 longitude and radius of each feature with its σ (the radial cofactor uᵀQ_pp u of the points'
@@ -54,8 +58,8 @@ from .stellar import StellarAttitudes
 SEQUENCE_TIE_RAD = 1e-6
 #: a-priori σ of a station off its orbit across the track and radially (km)
 STATION_CROSS_KM = 1e-3
-#: σ of an exposure time recorded exactly: a clock's own resolution (s)
-EXACT_TIME_SIGMA_S = 0.005
+#: σ of an exposure time the site declares exact (no truncation): taken as exact, as Jones does (s)
+EXACT_TIME_SIGMA_S = 1e-4
 ATTITUDE_MODES = ("sequence", "photograph")
 
 
@@ -86,7 +90,7 @@ class SiteBlock:
 
 
 def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
-               photo_ids, feature_ids, per="sequence"):
+               photo_ids, feature_ids, per="sequence", hold_roll=None):
     """The bundle block of a Lunar Orbiter site (see the module docstring).
 
     Parameters
@@ -104,6 +108,10 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
     points_km : ndarray (n_features, 3)
         Start ground points, selenographic (km).
     per : "sequence" | "photograph"
+    hold_roll : sequence of bool (n_sequences,) or None
+        Sequences whose roll is held at its start value, as Jones holds it where one sequence
+        cannot observe it (:data:`ROLL_HOLD_RAD`: a prior on the one combination of φ, ω, κ that is
+        the roll, the other two left free).
     """
     if per not in ATTITUDE_MODES:
         raise ValueError(f"per = {per!r}; expected one of {ATTITUDE_MODES}")
@@ -137,10 +145,37 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
         b.passes.append(Pass(k, [t[index[p]] for p in ps], t[i0], value,
                              free=np.r_[np.zeros(6, bool), True, False], prior=prior, station_cov_km2=cov,
                              frame=L, name=name))
+    held = np.zeros(len(names), bool) if hold_roll is None else np.asarray(hold_roll, bool)
     if per == "sequence":
-        b.stellar = [StellarAttitudes(k, np.repeat(np.eye(3)[None], k.size, 0), SEQUENCE_TIE_RAD, b.exterior[k[0], :3])
-                     for k in seq_photos if k.size]
+        b.stellar = []
+        for i, k in enumerate(seq_photos):
+            if not k.size:
+                continue
+            c0 = b.exterior[k[0], :3]
+            b.stellar.append(StellarAttitudes(k, np.repeat(np.eye(3)[None], k.size, 0), SEQUENCE_TIE_RAD, c0,
+                                              prior=_roll_prior(c0, M, L) if held[i] else None))
+    elif held.any():
+        w = np.zeros((b.n_photos, 6, 6))
+        for i in np.flatnonzero(held):
+            for j in seq_photos[i]:
+                w[j, :3, :3] = _roll_prior(b.exterior[j, :3], M, L).weight
+        b.exterior_prior = Prior(b.exterior.copy(), w)
     return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t)
+
+
+#: how closely a held roll is kept at its start value (rad)
+ROLL_HOLD_RAD = 1e-6
+
+
+def _roll_prior(angles, M, L):
+    """A prior holding Jones' roll of an orientation (φ, ω, κ, local → camera) at its value: the
+    weight g gᵀ/σ² with g = ∂roll/∂(φ, ω, κ), rank one (swing and tilt not observed)."""
+    T, dT = orientation_derivatives(*angles)
+    A = M @ L.T
+    R = A @ T.T
+    dR = np.einsum("ab,cbk->ack", A, dT)
+    g = jones_angles_jacobian(R, dR)[2]
+    return Prior(np.asarray(angles, float).copy(), np.outer(g, g) / ROLL_HOLD_RAD ** 2)
 
 
 def adjust_site(sb, robust=None):

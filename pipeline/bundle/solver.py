@@ -181,8 +181,9 @@ class _Problem:
     def n_prior_obs(self):
         """Observations besides the readings: a-priori ones of parameters, three per orbit-bound
         station and per stellar attitude, one per altimeter distance."""
-        return int(np.count_nonzero(np.diag(self.Pi)) + np.count_nonzero(np.einsum("jii->ji", self.Pe))
-                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(np.count_nonzero(np.diag(P)) for P in self.Pq)
+        # the exposures' and groups' by rank: a prior may observe one combination (e.g. Jones' roll)
+        return int(np.count_nonzero(np.diag(self.Pi)) + int(np.sum(np.linalg.matrix_rank(self.Pe)))
+                   + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(int(np.linalg.matrix_rank(P)) for P in self.Pq)
                    + 3 * sum(ps.photos.size for ps in self.passes)
                    + sum(3 * x.photos.size for x in self.stellars)
                    + (0 if self.ranges is None else self.ranges.photo.size))
