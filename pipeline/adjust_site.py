@@ -28,7 +28,7 @@ from .attitude import ANGLES, Observations
 from .errors import InputError, SolutionError
 from .io import write_json
 from .radii import FeatureRadii
-from .reduce import ReduceOptions, reduce_site, write_outputs, write_pictures, write_tables
+from .reduce import ReduceOptions, radii_summary, reduce_site, write_outputs, write_pictures, write_tables
 
 log = logging.getLogger("lunarshape.adjust")
 
@@ -154,12 +154,7 @@ def _summary(red, jones, sb, res, sr):
         "iterations": len(res.history),
         "converged": bool(res.converged),
         "weighted_rms_m": _ground_rms_m(red, res),
-        "mean_radius_km": float(r.radius_km.mean()),
-        "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
-        "sigma_site_mean_m": r.sigma_site_mean_m,
-        "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
-        "median_sigma_independent_m": float(np.median(r.sigma_independent_m)),
-        "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0)),
+        **radii_summary(r),
         # the clock bias of each pass (Jones' step 6 as a common correction of the sequence)
         "time_correction": True,
         "time_shift_added_s": jones.time_shift_s,

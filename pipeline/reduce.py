@@ -298,18 +298,24 @@ def summarise(red, time_correction, max_distortion_mm):
         "iterations": len(red.attitude.history),
         "converged": red.attitude.converged,
         "weighted_rms_m": red.attitude.weighted_rms_km * 1e3,
-        "mean_radius_km": float(r.radius_km.mean()),
-        "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
-        "sigma_site_mean_m": r.sigma_site_mean_m,
-        "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
-        "median_sigma_independent_m": float(np.median(r.sigma_independent_m)),
-        "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0)),
+        **radii_summary(r),
         "time_correction": bool(time_correction),
         "time_shift_added_s": red.time_shift_s,
         "time_corrections_s": {p: float(d) for p, d in zip(red.photo_ids, red.attitude.dt_s)},
         "max_distortion_correction_um": max_distortion_mm * 1e3,
         "n_screened": len(red.screened),
     }
+
+
+def radii_summary(r):
+    """The summary's statistics of a site's radii (:class:`~pipeline.radii.FeatureRadii`)."""
+    n = r.radius_km.size
+    return {"mean_radius_km": float(r.radius_km.mean()),
+            "sigma_mean_m": float(r.radius_km.std(ddof=1) / np.sqrt(n) * 1e3) if n > 1 else None,
+            "sigma_site_mean_m": r.sigma_site_mean_m,
+            "median_sigma_mean_m": float(np.median(r.sigma_mean_m)),
+            "median_sigma_independent_m": float(np.median(r.sigma_independent_m)),
+            "fraction_sigma_below_45m": float(np.mean(r.sigma_mean_m < 45.0))}
 
 
 def attitude_document(red):

@@ -21,12 +21,18 @@ def _run(argv, capsys):
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
+def simulated(tmp_path_factory):
+    """The 40-frame strip through adjust --simulate: OUT holds adjust.json and the strip as files."""
     root = tmp_path_factory.mktemp("adjust")
     cfg = root / "strip.toml"
     cfg.write_text(SAMPLE.read_text().replace("frames = 60", "frames = 40"))
     cli.main(["-q", "adjust", "--simulate", str(cfg), "--out", str(root / "out")])
-    return json.loads((root / "out" / "adjust.json").read_text())
+    return root / "out"
+
+
+@pytest.fixture(scope="module")
+def study(simulated):
+    return json.loads((simulated / "adjust.json").read_text())
 
 
 def test_every_case_is_honest(study):
@@ -68,13 +74,9 @@ def test_bad_config_is_named_and_nothing_written(tmp_path, capsys, edit, key):
 
 
 @pytest.fixture(scope="module")
-def strip_block(tmp_path_factory):
+def strip_block(simulated, study):
     """The 40-frame strip as BLOCK_DIR files (written by adjust --simulate) and its study."""
-    root = tmp_path_factory.mktemp("strip-block")
-    cfg = root / "strip.toml"
-    cfg.write_text(SAMPLE.read_text().replace("frames = 60", "frames = 40"))
-    cli.main(["-q", "adjust", "--simulate", str(cfg), "--out", str(root / "sim")])
-    return root / "sim" / "block", json.loads((root / "sim" / "adjust.json").read_text())
+    return simulated / "block", study
 
 
 def test_the_strip_from_files_is_the_strip(strip_block, tmp_path, capsys):
