@@ -170,11 +170,8 @@ ROLL_HOLD_RAD = 1e-6
 def _roll_prior(angles, M, L):
     """A prior holding Jones' roll of an orientation (φ, ω, κ, local → camera) at its value: the
     weight g gᵀ/σ² with g = ∂roll/∂(φ, ω, κ), rank one (swing and tilt not observed)."""
-    T, dT = orientation_derivatives(*angles)
-    A = M @ L.T
-    R = A @ T.T
-    dR = np.einsum("ab,cbk->ack", A, dT)
-    g = jones_angles_jacobian(R, dR)[2]
+    _, J = _jones_of(np.asarray(angles, float)[None], M, L)
+    g = J[0, 2]
     return Prior(np.asarray(angles, float).copy(), np.outer(g, g) / ROLL_HOLD_RAD ** 2)
 
 
@@ -206,9 +203,11 @@ class SiteResults:
     sigma_time_bias_s: np.ndarray
 
 
-def _jones_of(T, dT, sb):
-    """Swing, tilt, roll of orientations T (local → camera) and their Jacobian w.r.t. T's (φ, ω, κ)."""
-    A = sb.M @ sb.frame.T                                 # local → moon-stabilized
+def _jones_of(angles, M, L):
+    """Swing, tilt, roll (n, 3) of orientations (φ, ω, κ) (n, 3), local → camera, and their
+    Jacobian (n, 3, 3) with respect to (φ, ω, κ). R = M Lᵀ Tᵀ (camera → moon-stabilized)."""
+    T, dT = orientation_derivatives(angles[:, 0], angles[:, 1], angles[:, 2])
+    A = M @ L.T                                           # local → moon-stabilized
     R = np.einsum("ab,nbc->nac", A, np.swapaxes(T, -1, -2))
     dR = np.einsum("ab,nbck->nack", A, np.swapaxes(dT, 1, 2))
     return jones_angles(R), jones_angles_jacobian(R, dR)
@@ -242,8 +241,7 @@ def site_results(sb, res):
         cal = b.exterior[:, :3]
         cov = np.array([res.exterior_covariance[j][:3, :3] for j in range(b.n_photos)])
         keys = list(range(b.n_photos))
-    T, dT = orientation_derivatives(cal[:, 0], cal[:, 1], cal[:, 2])
-    ang, J = _jones_of(T, dT, sb)
+    ang, J = _jones_of(cal, sb.M, sb.frame)
     acov = np.einsum("nij,njk,nlk->nil", J, cov, J)
     n_rows = len(sb.sequences) if sb.per == "sequence" else b.n_photos
     angles = np.full((n_rows, 3), np.nan)
