@@ -109,8 +109,10 @@ def _measure_section(red, out):
             + pictures)
 
 
-def site_report(red, out_dir, dm=None):
-    """Write ``report.html`` beside the outputs; compares with ``truth.json`` when the site has one."""
+def site_report(red, out_dir, dm=None, manifest=".lunarshape.json"):
+    """Write ``report.html`` beside the outputs; compares with ``truth.json`` when the site has one.
+    ``manifest``: where the published set's ``.lunarshape.json`` is, relative to the report (a set
+    inside another, as ``adjust``'s ``jones/``, points to its parent's)."""
     out = Path(out_dir)
     s = red.summary
     truth_path = Path(red.site.directory) / "truth.json"
@@ -169,7 +171,7 @@ def site_report(red, out_dir, dm=None):
     prov_rows += [(f"SHA-256 of {k}", v) for k, v in prov.get("inputs_sha256", {}).items()]
     t2 = _table_ii(red, dm)
     outputs = ["attitude.json", "features.csv", "screening.csv", "summary.json", "contour.png", "contour.svg",
-               "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", ".lunarshape.json"]
+               "depth.tif", "convergence.png", "sigma_mean.png", "residuals.png", manifest]
     outputs += [f for f in ("view3d.png",) if (out / f).exists()]      # none where no OpenGL rendered it
     links = " · ".join(f'<a href="{f}">{f}</a>' for f in outputs)
     scr = _table([(x["feature_id"], x["photo_id"], x["line"], x["reason"]) for x in red.screened[:200]],

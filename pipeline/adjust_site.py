@@ -85,9 +85,17 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     log.info("%s: bundle of %d photographs, %d features, %d readings; %d passes bound to the Table I states; "
              "attitude per %s", jones.site.name, sb.block.n_photos, sb.block.n_points, sb.block.n_obs,
              len(sb.block.passes), options.per)
-    res = adjust_site(sb, robust=options.robust)
+    try:
+        res = adjust_site(sb, robust=options.robust)
+    except SolutionError as e:                     # the solver names "block": here it is the site
+        raise SolutionError(site_dir, f"the bundle adjustment: {e.message}") from None
     if not res.converged:
         raise SolutionError(site_dir, f"the bundle adjustment did not converge ({'; '.join(res.diagnostics[-1:])})")
+    from .bundle.command import MAX_SIGMA0
+    if res.sigma0 > MAX_SIGMA0:
+        raise SolutionError(site_dir, f"the bundle adjustment's σ₀ is {res.sigma0:.1f}: the readings' residuals are "
+                            "that many times their stated sigma_mm, although Jones' reduction accepted them; "
+                            "check the states and the exposure times")
     sr = site_results(sb, res)
     n = sr.radius_km.size
     radii = FeatureRadii(np.arange(n), sr.n_photos, sr.xyz_km, sr.lat_deg, sr.lon_deg, sr.radius_km,
@@ -98,9 +106,10 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     line_of = _lines(jones)
     screened = list(jones.screened)
     for r in res.rejected:
-        screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": line_of.get(
-            (r["point_id"], r["photo_id"]), ""), "reason": f"rejected by the bundle's robust adjustment: normalised "
-                                                          f"residual {r['normalised_residual']:.1f} σ₀"})
+        r["line"] = line_of.get((r["point_id"], r["photo_id"]))
+        screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": r["line"] or "",
+                         "reason": f"rejected by the bundle's robust adjustment: normalised residual "
+                                   f"{r['normalised_residual']:.1f} σ₀"})
     ob = Observations(b.point[used], b.photo[used], b.xy_mm[used, 0], b.xy_mm[used, 1], b.sigma_mm[used])
     red = BundleReduction(jones.site, fids, radii, ob, res.residuals_mm[used], list(jones.photo_ids),
                           list(jones.site.sequences), screened, res.history)
@@ -118,13 +127,12 @@ def _states(site_dir, site):
 
 
 def _lines(jones):
-    """(feature id, photo id) → line of measurements.csv, for naming a rejected reading."""
-    import csv
-    p = Path(jones.site.directory) / "measurements.csv"
+    """(feature id, photo id) → line of measurements.csv (its first reading: a repeat is screened),
+    for naming a rejected reading."""
+    from .io import _rows
     out = {}
-    with open(p, newline="", encoding="utf-8") as fh:
-        for i, row in enumerate(csv.DictReader(fh), start=2):
-            out[(row.get("feature_id"), row.get("photo_id"))] = i
+    for line, row in _rows(Path(jones.site.directory) / "measurements.csv", ["feature_id", "photo_id"]):
+        out.setdefault((row["feature_id"].strip(), row["photo_id"].strip()), line)
     return out
 
 
@@ -218,7 +226,8 @@ def write_adjustment(red, jones, out_dir, options=AdjustOptions()):
     """The bundle's set in ``out_dir`` and Jones' in ``out_dir/jones`` (see the module docstring)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    write_outputs(jones, out / "jones", ReduceOptions(charts=options.charts, reference_km=options.reference_km))
+    write_outputs(jones, out / "jones", ReduceOptions(charts=options.charts, reference_km=options.reference_km),
+                  manifest="../.lunarshape.json")
     write_tables(red, out)
     write_json(out / "adjustment.json", red.document)
     if "sequences" in red.document:
@@ -271,12 +280,24 @@ def register(subparsers):
     s.set_defaults(func=_cmd_adjust)
 
 
+_DEFAULTS = {"attitude": "sequence", "robust": None, "reference_km": 1735.0, "no_charts": False}
+
+
+def _ignored(a, what, names):
+    """Say which of the options given do not apply to this form of the command."""
+    given = [n for n in names if getattr(a, n, _DEFAULTS[n]) != _DEFAULTS[n]]
+    if given:
+        log.warning("%s %s not apply to %s: ignored", ", ".join("--" + n.replace("_", "-") for n in given),
+                    "does" if len(given) == 1 else "do", what)
+
+
 def _cmd_adjust(a):
     from .io import OutputSet
     if a.simulate and a.site_dir:
         raise InputError(a.site_dir, "give either SITE_DIR or --simulate CONFIG, not both")
     if a.simulate:
         from .bundle.command import simulate_strip
+        _ignored(a, "--simulate", ("attitude", "robust", "reference_km", "no_charts"))
         return simulate_strip(a.simulate, a.out)
     if not a.site_dir:
         raise InputError("adjust", "expected SITE_DIR or --simulate CONFIG.toml")
@@ -286,6 +307,7 @@ def _cmd_adjust(a):
                          "orbit.toml, …)")
     if not (Path(a.site_dir) / "site.toml").exists() and (Path(a.site_dir) / "photos.csv").exists():
         from .bundle.command import adjust_block
+        _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts"))
         return adjust_block(a.site_dir, a.out, a.robust)
     opts = AdjustOptions(per=a.attitude, robust=a.robust, reference_km=a.reference_km, charts=not a.no_charts,
                          progress=not getattr(a, "quiet", False))

@@ -669,7 +669,7 @@ class Measurements:
     path: Path = None
 
 
-def read_measurements(path, camera, photo_ids):
+def read_measurements(path, camera, photo_ids, photos_file="states.csv"):
     """Read ``measurements.csv`` and check every row.
 
     Errors (file and line named): a coordinate that is not a finite number, outside the format,
@@ -689,7 +689,7 @@ def read_measurements(path, camera, photo_ids):
             raise InputError(path, "empty feature_id", line)
         if pid not in known:
             raise InputError(path, f"photo_id {_short(pid)} is not a photograph of the site "
-                             f"(expected one of the states.csv photo_ids)", line)
+                             f"(expected one of the {photos_file} photo_ids)", line)
         a, b = (_number(path, line, row, c) for c in ("a_mm", "b_mm"))
         s = _number(path, line, row, "sigma_mm", *SIGMA_READING_RANGE_MM, "mm (a reading's standard deviation)")
         if abs(a) > w / 2 or abs(b) > h / 2:

@@ -353,8 +353,9 @@ def published_input(red, stage_dir, final_dir):
     red.summary["provenance"]["site_dir"] = str(Path(final_dir).resolve() / rel)
 
 
-def write_outputs(red, out_dir, options=ReduceOptions()):
-    """Write attitude.json, features.csv, screening.csv, summary.json, plots, chart and report."""
+def write_outputs(red, out_dir, options=ReduceOptions(), manifest=".lunarshape.json"):
+    """Write attitude.json, features.csv, screening.csv, summary.json, plots, chart and report
+    (``manifest``: the set's ``.lunarshape.json`` relative to ``out_dir``, for the report's link)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "attitude.json", attitude_document(red))
@@ -364,7 +365,7 @@ def write_outputs(red, out_dir, options=ReduceOptions()):
         from contour import report
         plots.convergence(red, out / "convergence.png")
         dm = write_pictures(red, out, options.reference_km)
-        report.site_report(red, out, dm)
+        report.site_report(red, out, dm, manifest)
     log.debug("wrote %s", out)           # the staging directory: the command logs where it is published
     return out
 

@@ -43,8 +43,8 @@ def check_site_states(site, states, tolerance_km=DEFAULT_TOLERANCE_KM):
         back = np.flatnonzero(np.diff(t) <= 0)
         if back.size:
             k = back[0] + 1
-            raise InputError(path, f"photograph {photos[k]} at time_s {t[k]!r} is not later than {photos[k - 1]} "
-                             f"({t[k - 1]!r}); expected times increasing along sequence {name} as site.toml "
+            raise InputError(path, f"photograph {photos[k]} at time_s {float(t[k])!r} is not later than {photos[k - 1]} "
+                             f"({float(t[k - 1])!r}); expected times increasing along sequence {name} as site.toml "
                              "lists it", states.line[rows[k]])
         st = states.state[rows]
         if site.datum_photo in photos:

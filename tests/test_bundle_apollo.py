@@ -183,3 +183,106 @@ def test_strip_montecarlo_scatter_is_the_stated_sigma():
     for c in ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up"):
         assert 0.85 < r[c]["pooled_ratio"] < 1.15, (c, r[c])
     assert r["sigma0_mean"] == pytest.approx(1.0, abs=0.02)
+
+
+def _orbit_edit(key, new):
+    """Replace the whole ``key = …`` of orbit.toml (a multi-line array too) by ``new``."""
+    import re
+
+    def fn(lines):
+        text = re.sub(rf"^{key} = (\[[^\]]*\]|[^\n]*)", new, "\n".join(lines), count=1, flags=re.M)
+        lines[:] = text.split("\n")
+    return fn
+
+
+def _times_in_ms(lines):
+    for k in range(1, len(lines)):
+        c = lines[k].split(",")
+        c[-1] = repr(float(c[-1]) * 1000)
+        lines[k] = ",".join(c)
+
+
+def _repeat_range(lines):
+    lines.insert(3, lines[1])
+
+
+def _wrong_terminus(lines):
+    c = lines[3].split(",")
+    c[1] = "T010"
+    lines[3] = ",".join(c)
+
+
+@pytest.mark.parametrize("name, fn, where, words", [
+    ("orbit.toml", _orbit_edit("sigma_velocity_km_s", "sigma_velocity_km_s = 0.0001\nalitmeter_bias_sigma_m = 0.0"),
+     "orbit.toml:", "is not a key of a pass"),
+    ("orbit.toml", _orbit_edit("station_sigma_m", "station_sigma_m = [1e-30, 0.1, 0.1]"), "orbit.toml:", "within 0.01"),
+    ("photos.csv", _times_in_ms, "photos.csv:", "more than its orbital period"),
+    ("ranges.csv", _repeat_range, "ranges.csv:4:", "appears again (first on line 2)"),
+    ("ranges.csv", _wrong_terminus, "", "largest normalised residuals"),
+])
+def test_more_bad_block_files(strip_block, tmp_path, capsys, name, fn, where, words):
+    """The hostile pass's cases: an unknown key, a station σ that would make the system singular, times
+    in ms (a pass of many revolutions: the propagation would run for minutes), a repeated distance,
+    and a distance to the wrong terminus (refused — σ₀ in the hundreds, or no convergence — with its
+    largest normalised residuals named by file and line)."""
+    d = _edit(strip_block[0], tmp_path, name, fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"{d}/{where}" if where else str(d) in out.err, out.err
+    assert words in out.err and "Traceback" not in out.err, out.err
+    assert not (tmp_path / "o").exists()
+    if name == "ranges.csv" and fn is _wrong_terminus:
+        assert "ranges.csv:4 (F003)" in out.err
+
+
+def test_block_velocity_and_a_later_pass_are_checked(strip_block, tmp_path, capsys):
+    """A velocity in m/s is refused naming its key; an error in a second [[pass]] names that pass's
+    own line, not the first pass's."""
+    import shutil
+    d = tmp_path / "blk"
+    shutil.copytree(strip_block[0], d)
+    text = (d / "orbit.toml").read_text()
+    head, tail = text.split("[stellar]")
+    second = head[head.index("[[pass]]"):].replace('name = "strip"', 'name = "later"').replace(
+        "sigma_position_km = 0.1", "sigma_position_km = -1.0")
+    (d / "orbit.toml").write_text(head + second + "[stellar]" + tail)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    line = next(i for i, ln in enumerate((d / "orbit.toml").read_text().splitlines(), 1) if "-1.0" in ln)
+    assert code == 2 and f"orbit.toml:{line}: key 'pass[1].sigma_position_km'" in out.err, out.err
+    fast = text.replace("velocity_km_s = [", "velocity_km_s = [\n    1000.0,", 1)
+    # a velocity in m/s: the speed named
+    lines = text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("velocity_km_s"))
+    for k in range(i + 1, i + 4):
+        lines[k] = f"    {float(lines[k].strip().rstrip(',')) * 1000},"
+    (d / "orbit.toml").write_text("\n".join(lines) + "\n")
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "velocity_km_s' is a speed of" in out.err and "km/s" in out.err, out.err
+    assert fast
+
+
+def test_block_control_point_and_termini_with_bias(strip_block, tmp_path, capsys):
+    """A control point (points.csv, σ > 0) adjusts (it crashed: a NaN start of a point not intersected
+    entered its prior); with an altimeter bias the termini's residuals are the adjusted ones (≈ 0)."""
+    import csv
+    import shutil
+    d = tmp_path / "blk"
+    shutil.copytree(strip_block[0], d)
+    # the first point controlled where a first adjustment puts it, ±100 m
+    assert _run(["adjust", d, "--out", tmp_path / "first"], capsys)[0] == 0
+    with open(tmp_path / "first" / "points.csv", newline="") as fh:
+        q1 = next(csv.DictReader(fh))
+    (d / "points.csv").write_text(f"feature_id,x_km,y_km,z_km,sigma_km\n{q1['feature_id']},{q1['x_km']},{q1['y_km']},"
+                                  f"{q1['z_km']},0.1\n")
+    rows = (d / "ranges.csv").read_text().splitlines()
+    rows = [rows[0]] + [",".join(c[:2] + [repr(float(c[2]) + 0.03)] + c[3:]) for c in (r.split(",") for r in rows[1:])]
+    (d / "ranges.csv").write_text("\n".join(rows) + "\n")
+    text = (d / "orbit.toml").read_text()
+    (d / "orbit.toml").write_text(text.replace('name = "strip"', 'name = "strip"\naltimeter_bias_sigma_m = 0.0'))
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 0, out.err
+    with open(tmp_path / "o" / "termini.csv", newline="") as fh:
+        res = [float(r["residual_m"]) for r in csv.DictReader(fh)]
+    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
+    (b,) = doc["altimeter_biases"]
+    assert abs(b["bias_m"] - 30.0) < 3.5 * b["sigma_m"]
+    assert max(abs(x) for x in res) < 10.0                 # 2 m distances: a few σ at most, not the 30 m bias

@@ -8,10 +8,12 @@ read at the principal point and transferred to its neighbours); the attitude of 
 observed through a stellar camera at an unknown calibration; the stations on the orbit within the
 1 ms timing (±2.3 m in track, Light 1972 Table 1), and the orbit's state known from tracking.
 
-:func:`study` adjusts the same readings four ways — photographs with the tracked orbit alone, then
-with the altimeter, with the stellar camera, and with both — and states for each the σ (from the
+:func:`study` adjusts the same readings five ways (:data:`CASES`) — the stations from the tracked
+ephemeris weighted as independent (no orbit), the stations bound to the tracked orbit, then with
+the altimeter, with the stellar camera, and with both — and states for each the σ (from the
 adjustment's covariance) and the true error of the orbit's radius and in-track position, of the
-points' radii, and of the calibration. Frames: the Moon's body-fixed frame (km); the strip is
+stations, of the points' radii and planimetric positions, and of the calibration;
+:func:`montecarlo` draws the errors anew many times over one geometry. Frames: the Moon's body-fixed frame (km); the strip is
 centred at (0°, ``centre_lon_deg``), away from ±x where Kenefick's φ = ±90° (gimbal lock).
 
 References

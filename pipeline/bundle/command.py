@@ -79,6 +79,42 @@ def simulate_strip(config, out):
           f"{Path(out) / 'block'} --out DIR)")
 
 
+#: σ₀ beyond which an adjustment is refused, not published: its residuals are that many times their σ
+MAX_SIGMA0 = 10.0
+
+
+def worst_observations(res, where, n=3):
+    """The largest normalised residuals of each kind of observation — readings, altimeter distances,
+    stellar attitudes, stations off their orbit — as text naming the file and line where known."""
+    from .orbitbound import range_rows
+    from .stellar import stellar_rows
+    b, o = res.block, res.original
+    out = []
+    e = np.hypot(res.residuals_mm[:, 0], res.residuals_mm[:, 1]) / o.sigma_mm
+    e = np.where(res.used, e, 0.0)
+    for k in np.argsort(-e)[:n]:
+        line = "" if o.line is None else f":{int(o.line[k])}"
+        out.append(f"measurements.csv{line} ({o.point_ids[o.point[k]]} on {o.photo_ids[o.photo[k]]}) {e[k]:.1f}σ")
+    if b.ranges is not None:
+        F = np.abs(range_rows(b.ranges, b.exterior, b.points)[0][:, 0])
+        for k in np.argsort(-F)[:n]:
+            line = "" if b.ranges.line is None else f":{int(b.ranges.line[k])}"
+            out.append(f"ranges.csv{line} ({b.photo_ids[b.ranges.photo[k]]}) {F[k]:.1f}σ")
+    for g in b.stellar_groups():
+        F = np.linalg.norm(stellar_rows(g, b.exterior, g.calibration)[0], axis=1)
+        for k in np.argsort(-F)[:n]:
+            line = "" if g.line is None else f":{int(g.line[k])}"
+            out.append(f"stellar.csv{line} ({b.photo_ids[g.photos[k]]}) {F[k]:.1f}σ")
+    for ps in b.passes:
+        X, _, _ = ps.stations()
+        L = np.linalg.cholesky(np.linalg.inv(ps.station_cov_km2))
+        F = np.linalg.norm(np.einsum("nba,nb->na", L, b.exterior[ps.photos, 3:] - X), axis=1)
+        for k in np.argsort(-F)[:1]:
+            out.append(f"the station of {b.photo_ids[ps.photos[k]]} off pass {ps.name}'s orbit {F[k]:.1f}σ")
+    scored = sorted(out, key=lambda t: -float(t.rsplit(" ", 1)[1].rstrip("σ")))
+    return scored[:2 * n]
+
+
 def write_strip_block(d, out_dir):
     """The simulated strip's readings and constraints as BLOCK_DIR files (:mod:`.lightfiles`)."""
     from .apollo import CALIBRATION_START_OFF_DEG, simulated
@@ -109,11 +145,23 @@ def adjust_block(block_dir, out, robust=None):
                  "attitudes; datum %s", block_dir, block.n_photos, block.n_points, block.n_obs, len(block.passes),
                  0 if block.ranges is None else block.ranges.photo.size,
                  sum(g.photos.size for g in block.stellar_groups()), datum)
-        res = adjust(block, Options(datum=datum, robust=robust, covariance_photos=tuple(range(block.n_photos)),
-                                    covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
+        try:
+            res = adjust(block, Options(datum=datum, robust=robust, covariance_photos=tuple(range(block.n_photos)),
+                                        covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
+        except SolutionError as e:                 # the solver names "block": here it is a directory
+            raise SolutionError(block_dir, e.message) from None
+        worst = worst_observations(res, block_dir)
         if not res.converged:
-            raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics))
+            raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics[-1:])
+                                + "; largest normalised residuals: " + "; ".join(worst))
         b = res.block
+        if res.sigma0 > MAX_SIGMA0:
+            raise SolutionError(block_dir, f"σ₀ = {res.sigma0:.1f}: the observations' residuals are {res.sigma0:.0f}× "
+                                "their stated σ — a blunder, a wrong unit or convention, or σ far too small; "
+                                "largest normalised residuals: " + "; ".join(worst))
+        if res.sigma0 > 2.0:
+            log.warning("σ₀ = %.2f: the residuals exceed their stated σ; largest: %s", res.sigma0, "; ".join(worst))
+            res.diagnostics.append(f"σ₀ = {res.sigma0:.2f}; largest normalised residuals: " + "; ".join(worst))
         sig_e = np.sqrt(np.array([np.diag(res.exterior_covariance[j]) for j in range(b.n_photos)]))
         write_csv(stage / "exterior.csv", ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km",
                                            "sigma_phi_rad", "sigma_omega_rad", "sigma_kappa_rad", "sigma_x_m",
@@ -135,15 +183,17 @@ def adjust_block(block_dir, out, robust=None):
                            **{f"sigma_{k}": float(np.sqrt(C[i, i])) for i, k in enumerate(PASS)}})
         write_json(stage / "passes.json", {"passes": passes, "units": "km, km/s, s (body-fixed at each epoch)"})
         if block.ranges is not None:
-            rg = block.ranges
+            rg = b.ranges                       # with the adjusted biases: the distance is D − dD
+            dD = np.zeros(rg.photo.size)
+            dD[rg.bias_of >= 0] = rg.bias_km[rg.bias_of[rg.bias_of >= 0]]
             T = orientation(b.exterior[rg.photo, 0], b.exterior[rg.photo, 1], b.exterior[rg.photo, 2])
-            X = terminus_km(b.exterior[rg.photo, 3:], T, rg.distance_km)
+            X = terminus_km(b.exterior[rg.photo, 3:], T, rg.distance_km - dD)
             tl, to, th = geodetic(X)
-            write_csv(stage / "termini.csv", ["photo_id", "feature_id", "distance_km", "lat_deg", "lon_deg", "height_m",
-                                              "residual_m"],
-                      ([b.photo_ids[j], b.point_ids[i], float(D), float(a), float(o), float(z),
-                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) - D) * 1e3)]
-                       for j, i, D, a, o, z in zip(rg.photo, rg.point, rg.distance_km, tl, to, th)))
+            write_csv(stage / "termini.csv", ["photo_id", "feature_id", "distance_km", "bias_m", "lat_deg", "lon_deg",
+                                              "height_m", "residual_m"],
+                      ([b.photo_ids[j], b.point_ids[i], float(D), float(e * 1e3), float(a), float(o), float(z),
+                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) + e - D) * 1e3)]
+                       for j, i, D, e, a, o, z in zip(rg.photo, rg.point, rg.distance_km, dD, tl, to, th)))
         o = res.original
         v = res.residuals_mm * 1e3
         write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used"],

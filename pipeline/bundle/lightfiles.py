@@ -34,7 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io import _number, _rows, read_toml, toml_get, toml_line
-from ..moon import SURFACE_RADIUS_RANGE_KM
+from ..moon import GM_KM3_S2, SURFACE_RADIUS_RANGE_KM
 from .block import Prior
 from .orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
 from .readings import read_block
@@ -42,6 +42,12 @@ from .rotation import orientation
 from .stellar import StellarAttitudes
 
 RANGE_COLUMNS = ["photo_id", "feature_id", "distance_km", "sigma_km"]
+PASS_KEYS = {"name", "epoch_s", "position_km", "velocity_km_s", "sigma_position_km", "sigma_velocity_km_s",
+             "station_sigma_m", "time_bias_sigma_s", "altimeter_bias_sigma_m"}
+#: a lunar orbiter's speed (km/s): circular at 10 km is 1.68, escape from 100 km 2.30
+SPEED_RANGE_KM_S = (0.3, 3.0)
+#: a station's σ off its orbit (m): below a centimetre the normal equations lose their precision
+STATION_SIGMA_RANGE_M = (0.01, 1e5)
 STELLAR_COLUMNS = ["photo_id"] + [f"s{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)] + ["sigma_rad"]
 ROTATION_TOLERANCE = 1e-6
 
@@ -72,33 +78,63 @@ def _passes(d, block, on_pass):
     doc = read_toml(path)
     tables = toml_get(doc, "pass", path, "tables")
     passes, names, bias_sigma = [], set(), {}
+    unknown = sorted(set(doc) - {"pass", "stellar"})
+    if unknown:
+        raise InputError(path, f"unknown key(s) {unknown}; expected [[pass]] tables and an optional [stellar]",
+                         toml_line(path, unknown[0]))
     for k, tb in enumerate(tables):
         w = f"pass[{k}]."
-        name = toml_get(tb, "name", path, "str", w)
+
+        def get(key, kind, **kw):
+            # toml_get names the first line a key is on; a later pass's key is on its own table's line
+            try:
+                return toml_get(tb, key, path, kind, w, **kw)
+            except InputError as e:
+                raise InputError(path, e.message, _pass_line(path, k, key)) from None
+
+        def bad(key, message):
+            return InputError(path, f"key '{w}{key}' {message}", _pass_line(path, k, key))
+        extra = sorted(set(tb) - PASS_KEYS)
+        if extra:
+            raise bad(extra[0], f"is not a key of a pass; expected among {sorted(PASS_KEYS)}")
+        name = get("name", "str")
         if name in names:
-            raise InputError(path, f"pass {name!r} appears twice", toml_line(path, "name"))
+            raise bad("name", f"= {name!r}: the pass appears twice; expected one [[pass]] per pass")
         names.add(name)
-        epoch = toml_get(tb, "epoch_s", path, "number", w, lo=-1e10, hi=1e10, unit="s")
-        r = np.array(toml_get(tb, "position_km", path, 3, w))
-        v = np.array(toml_get(tb, "velocity_km_s", path, 3, w))
+        epoch = get("epoch_s", "number", lo=-1e10, hi=1e10, unit="s")
+        r = np.array(get("position_km", 3))
+        v = np.array(get("velocity_km_s", 3))
         if not SURFACE_RADIUS_RANGE_KM[0] < np.linalg.norm(r) < 1e5:
-            raise InputError(path, f"key '{w}position_km' is {np.linalg.norm(r):.1f} km from the Moon's centre; "
-                             "expected a body-fixed position in km above the surface", toml_line(path, "position_km"))
-        sp = toml_get(tb, "sigma_position_km", path, "number", w, lo=0.0, hi=1e4, unit="km")
-        sv = toml_get(tb, "sigma_velocity_km_s", path, "number", w, lo=0.0, hi=10.0, unit="km/s")
-        st = np.array(toml_get(tb, "station_sigma_m", path, 3, w))
-        if np.any(st <= 0):
-            raise InputError(path, f"key '{w}station_sigma_m' = {st.tolist()}: expected three σ > 0 (m)",
-                             toml_line(path, "station_sigma_m"))
-        sb = toml_get(tb, "time_bias_sigma_s", path, "number", w, default=0.0, lo=0.0, hi=1e4, unit="s")
-        ab = toml_get(tb, "altimeter_bias_sigma_m", path, "number", w, default=None, lo=0.0, hi=1e4, unit="m")
+            raise bad("position_km", f"is {np.linalg.norm(r):.1f} km from the Moon's centre; expected a body-fixed "
+                      "position in km above the surface")
+        if not SPEED_RANGE_KM_S[0] <= np.linalg.norm(v) <= SPEED_RANGE_KM_S[1]:
+            raise bad("velocity_km_s", f"is a speed of {np.linalg.norm(v):.4g} km/s; expected a lunar orbit's, "
+                      f"{SPEED_RANGE_KM_S[0]:g}–{SPEED_RANGE_KM_S[1]:g} km/s (body-fixed, km/s)")
+        sp = get("sigma_position_km", "number", lo=0.0, hi=1e4, unit="km")
+        sv = get("sigma_velocity_km_s", "number", lo=0.0, hi=10.0, unit="km/s")
+        st = np.array(get("station_sigma_m", 3))
+        if np.any(st < STATION_SIGMA_RANGE_M[0]) or np.any(st > STATION_SIGMA_RANGE_M[1]):
+            raise bad("station_sigma_m", f"= {st.tolist()}: expected three σ (in track, across, radially) within "
+                      f"{STATION_SIGMA_RANGE_M[0]:g}–{STATION_SIGMA_RANGE_M[1]:g} m")
+        sb = get("time_bias_sigma_s", "number", default=0.0, lo=0.0, hi=1e4, unit="s")
+        ab = get("altimeter_bias_sigma_m", "number", default=None, lo=0.0, hi=1e4, unit="m")
         if ab is not None:
             bias_sigma[name] = ab * 1e-3
         photos = [j for j, p in enumerate(block.photo_ids) if on_pass.get(p, ("",))[0] == name]
         if len(photos) < 2:
-            raise InputError(path, f"pass {name!r} has {len(photos)} exposure(s) in photos.csv; expected two or "
-                             "more (the pass column)", toml_line(path, "name"))
+            raise bad("name", f"= {name!r}: the pass has {len(photos)} exposure(s) in photos.csv; expected two or "
+                      "more (the pass column)")
         times = [on_pass[block.photo_ids[j]][1] for j in photos]
+        # the two-body period of the state: a pass longer than a revolution is refused (its
+        # normal equations lose their precision in the velocity), and a time in ms is caught here
+        a_km = 1.0 / (2.0 / np.linalg.norm(r) - (v @ v) / GM_KM3_S2)
+        period = 2 * np.pi * np.sqrt(a_km ** 3 / GM_KM3_S2) if a_km > 0 else np.inf
+        far = int(np.argmax(np.abs(np.array(times) - epoch)))
+        if abs(times[far] - epoch) > period:
+            raise InputError(d / "photos.csv", f"time_s = {times[far]!r} lies {abs(times[far] - epoch):.6g} s from the "
+                             f"epoch of pass {name!r} ({epoch!r} s), more than its orbital period ({period:.0f} s); "
+                             "expected the exposures of a pass within a revolution of its epoch, in s (a longer arc: "
+                             "split it into passes)", on_pass[block.photo_ids[photos[far]]][2])
         value = np.r_[r, v, 0.0, 0.0]
         free = np.r_[np.full(3, sp > 0), np.full(3, sv > 0), sb > 0, False]
         # a σ of 0: the parameter fixed (its weight set to 0 below); the 1.0 only keeps the matrix invertible
@@ -112,19 +148,44 @@ def _passes(d, block, on_pass):
             raise InputError(d / "photos.csv", f"pass {name!r} of photograph {p} is not in orbit.toml", line)
     calibration = None
     if "stellar" in doc:
-        calibration = np.array(toml_get(toml_get(doc, "stellar", path, "table"), "calibration_rad", path, 3,
-                                        "stellar."))
+        st = toml_get(doc, "stellar", path, "table")
+        extra = sorted(set(st) - {"calibration_rad"})
+        if extra:
+            raise InputError(path, f"key 'stellar.{extra[0]}' is not a key of [stellar]; expected calibration_rad",
+                             toml_line(path, extra[0]))
+        calibration = np.array(toml_get(st, "calibration_rad", path, 3, "stellar."))
     return passes, calibration, bias_sigma
+
+
+def _pass_line(path, k, key):
+    """The line of ``key`` in the ``k``-th ``[[pass]]`` table of a TOML file (else that table's header)."""
+    import re
+    header, count = None, -1
+    for i, ln in enumerate(Path(path).read_text(errors="replace").splitlines(), start=1):
+        if re.match(r"\s*\[\[\s*pass\s*\]\]", ln):
+            count += 1
+            if count == k:
+                header = i
+            elif count > k:
+                break
+        elif re.match(r"\s*\[", ln) and count >= k:
+            break
+        elif count == k and re.match(rf"\s*\"?{re.escape(key)}\"?\s*=", ln):
+            return i
+    return header
 
 
 def _ranges(path, block):
     photo_of = {p: i for i, p in enumerate(block.photo_ids)}
     point_of = {p: i for i, p in enumerate(block.point_ids)}
-    rows = []
+    rows, seen = [], {}
     for line, row in _rows(path, RANGE_COLUMNS):
         p, f = row["photo_id"].strip(), row["feature_id"].strip()
         if p not in photo_of:
             raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
+        if (p, f) in seen:
+            raise InputError(path, f"the distance from {p} to {f} appears again (first on line {seen[p, f]})", line)
+        seen[p, f] = line
         if f not in point_of:
             raise InputError(path, f"feature {f!r} is read on no photograph of measurements.csv; expected the "
                              "altimeter's terminus read on the photographs it falls on", line)
@@ -140,20 +201,24 @@ def _ranges(path, block):
                              f"optical axis) lies {r:.1f} km from the Moon's centre, off the lunar surface "
                              f"({lo:g}–{hi:g} km): the beam misses the terrain — check distance_km and the "
                              "photograph's orientation in photos.csv", line)
-        rows.append((j, point_of[f], dist, sig))
+        rows.append((j, point_of[f], dist, sig, line))
     if not rows:
         return None
     a = np.array(rows, dtype=object)
-    return Ranges(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2].astype(float), a[:, 3].astype(float))
+    return Ranges(a[:, 0].astype(int), a[:, 1].astype(int), a[:, 2].astype(float), a[:, 3].astype(float),
+                  line=a[:, 4].astype(int))
 
 
 def _stellar(path, block, calibration):
     photo_of = {p: i for i, p in enumerate(block.photo_ids)}
-    photos, S, sig = [], [], []
+    photos, S, sig, seen, lines = [], [], [], {}, []
     for line, row in _rows(path, STELLAR_COLUMNS):
         p = row["photo_id"].strip()
         if p not in photo_of:
             raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
+        if p in seen:
+            raise InputError(path, f"photograph {p} appears again (first on line {seen[p]})", line)
+        seen[p] = line
         m = np.array([_number(path, line, row, c, -1.0 - ROTATION_TOLERANCE, 1.0 + ROTATION_TOLERANCE)
                       for c in STELLAR_COLUMNS[1:10]]).reshape(3, 3)
         off = float(np.abs(m @ m.T - np.eye(3)).max())
@@ -162,6 +227,7 @@ def _stellar(path, block, calibration):
                              f"(|S Sᵀ − I| = {off:.2g}, det S = {np.linalg.det(m):+.6f}); expected an orthonormal "
                              f"matrix with determinant +1 within {ROTATION_TOLERANCE:g}", line)
         photos.append(photo_of[p])
+        lines.append(line)
         S.append(m)
         sig.append(_number(path, line, row, "sigma_rad", 1e-9, 0.1, "rad"))
     if not photos:
@@ -169,7 +235,7 @@ def _stellar(path, block, calibration):
     if calibration is None:
         raise InputError(path.parent / "orbit.toml", "stellar.csv is given but orbit.toml has no [stellar] "
                          "calibration_rad = [φ, ω, κ]: the start of the stellar → terrain camera calibration")
-    return StellarAttitudes(photos, np.array(S), np.array(sig), calibration)
+    return StellarAttitudes(photos, np.array(S), np.array(sig), calibration, line=np.array(lines))
 
 
 def read_mapping_block(block_dir):
@@ -193,7 +259,8 @@ def read_mapping_block(block_dir):
             pass_of = [on_pass.get(block.photo_ids[j], ("",))[0] for j in block.ranges.photo]
             block.ranges = Ranges(block.ranges.photo, block.ranges.point, block.ranges.distance_km,
                                   block.ranges.sigma_km, bias_of=[names.index(p) if p in names else -1 for p in pass_of],
-                                  bias_sigma_km=[bias_sigma[n] for n in names], bias_names=names)
+                                  bias_sigma_km=[bias_sigma[n] for n in names], bias_names=names,
+                                  line=block.ranges.line)
             block.notes.append("altimeter biases adjusted for pass(es) " + ", ".join(names))
     if (d / "stellar.csv").exists():
         block.stellar = _stellar(d / "stellar.csv", block, calibration)

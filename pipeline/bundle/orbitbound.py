@@ -184,6 +184,7 @@ class Ranges:
     bias_km: np.ndarray = None
     bias_sigma_km: np.ndarray = None
     bias_names: list = None
+    line: np.ndarray = None          # source line of each distance (for naming it in a report)
 
     def __post_init__(self):
         self.photo = np.asarray(self.photo, np.int64)

@@ -88,7 +88,7 @@ def read_block(meas_dir, free):
         raise InputError(d, "is not a directory; expected one holding camera.toml, photos.csv and measurements.csv")
     camera = load_camera(d / "camera.toml")
     ids, ext, sig = read_photos(d / "photos.csv")
-    m, _ = read_measurements(d / "measurements.csv", camera, ids)
+    m, duplicates = read_measurements(d / "measurements.csv", camera, ids, photos_file="photos.csv")
     index = {p: i for i, p in enumerate(ids)}
     fids, point = np.unique(m.feature_id, return_inverse=True)
     photo = np.array([index[p] for p in m.photo_id])
@@ -101,7 +101,7 @@ def read_block(meas_dir, free):
     if (d / "points.csv").exists():
         given = read_points(d / "points.csv")
         w = np.zeros((len(fids), 3, 3))
-        val = pts.copy()
+        val = np.nan_to_num(pts)                # a point not intersected is not observed (weight 0): no NaN
         for i, f in enumerate(fids):            # per named control point of the file (reading files, not iterating)
             if f in given:
                 xyz, s = given[f]
@@ -130,6 +130,9 @@ def read_block(meas_dir, free):
                   photo_ids=list(ids), point_ids=[str(f) for f in fids], line=m.line)
     if note:
         block.notes.append(note)
+    if duplicates:
+        block.notes.append(f"{len(duplicates)} reading(s) entered twice, kept once (measurements.csv lines "
+                           f"{', '.join(str(x['line']) for x in duplicates[:10])})")
     return block, camera
 
 

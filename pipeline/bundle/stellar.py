@@ -56,6 +56,7 @@ class StellarAttitudes:
     calibration: np.ndarray
     free: np.ndarray = None
     prior: object = None
+    line: np.ndarray = None          # source line of each attitude (for naming it in a report)
 
     def __post_init__(self):
         self.photos = np.asarray(self.photos, np.int64)
