@@ -41,6 +41,10 @@ def _attitude_rows(bundle, jones, truth):
             tv = truth["attitude"][name][f"{ang}_rad"] if truth else None
             jv = jones.attitude.angles_rad[i, k] if jones.attitude.solved[i, k] else None
             bv, bs = (b[f"{ang}_rad"], b[f"sigma_{ang}_rad"]) if b else (None, None)
+            if bv is not None and bs is None:                 # held, as Jones holds it
+                rows.append((name, ang, f"{bv:.7f} (held, as Jones)", "not solved (held at 0)",
+                             "" if tv is None else f"{tv:.7f}", "", ""))
+                continue
             rows.append((name, ang, "" if bv is None else f"{bv:.7f} ± {bs:.1e}",
                          "" if jv is None else f"{jv:.7f} ± {sig_j[i, k]:.1e}",
                          "" if tv is None else f"{tv:.7f}",

@@ -206,16 +206,20 @@ def _document(red, sb, res, sr):
            "rejected": res.rejected, "notes": list(res.diagnostics),
            "time_sigma_s": sb.time_sigma_s}
     if sb.per == "sequence":
-        doc["sequences"] = _sequences(red, sr)
+        doc["sequences"] = _sequences(red, sr, sb.held_roll)
     return doc
 
 
-def _sequences(red, sr):
-    """Swing, tilt, roll of each sequence in the contract's form of attitude.json."""
+def _sequences(red, sr, held_roll):
+    """Swing, tilt, roll of each sequence in the contract's form of attitude.json (a roll held at
+    Jones' 0 has no σ: null, and ``roll_held``)."""
     seqs = {}
     for i, name in enumerate(red.sequences):
         d = {f"{a}_rad": float(sr.angles_rad[i, k]) for k, a in enumerate(ANGLES)}
         d.update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[i, k]) for k, a in enumerate(ANGLES)})
+        d["roll_held"] = bool(held_roll[i])
+        if held_roll[i]:
+            d["sigma_roll_rad"] = None
         d["iterations"] = [{"iteration": h["iteration"], "sigma0": h["sigma0"]} for h in red.history]
         d["photos"] = red.site.sequences[name]
         seqs[name] = d

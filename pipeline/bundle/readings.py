@@ -100,6 +100,10 @@ def read_block(meas_dir, free):
     point_prior = None
     if (d / "points.csv").exists():
         given = read_points(d / "points.csv")
+        unread = sorted(set(given) - set(map(str, fids)))
+        if unread:
+            raise InputError(d / "points.csv", f"point(s) {unread[:5]} are read on no photograph of measurements.csv; "
+                             "expected points.csv to give points the block reads")
         w = np.zeros((len(fids), 3, 3))
         val = np.nan_to_num(pts)                # a point not intersected is not observed (weight 0): no NaN
         for i, f in enumerate(fids):            # per named control point of the file (reading files, not iterating)

@@ -87,6 +87,7 @@ class SiteBlock:
     sequences: list            # sequence names, in the site's order
     sequence_photos: list      # per sequence: the block's photograph indices
     time_sigma_s: float
+    held_roll: np.ndarray = None   # per sequence: roll held at its start (Jones' assumption)
 
 
 def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
@@ -160,7 +161,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
             for j in seq_photos[i]:
                 w[j, :3, :3] = _roll_prior(b.exterior[j, :3], M, L).weight
         b.exterior_prior = Prior(b.exterior.copy(), w)
-    return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t)
+    return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t, held)
 
 
 #: how closely a held roll is kept at its start value (rad)
