@@ -82,6 +82,10 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     sb = site_block(jones.site, _states(site_dir, jones.site), jones.M, obs.photo[keep], row_of[obs.feature[keep]],
                     obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep], jones.attitude.angles_rad, rad.xyz_km,
                     jones.photo_ids, fids, per=options.per, hold_roll=~jones.attitude.solved[:, 2])
+    if (Path(site_dir) / "film_covariance.npz").exists():
+        log.warning("%s: the bundle weights each reading by its own σ; the film reduction's correlations "
+                    "within a photograph (film_covariance.npz), which Jones' reduction carries, are not carried",
+                    jones.site.name)
     log.info("%s: bundle of %d photographs, %d features, %d readings; %d passes bound to the Table I states; "
              "attitude per %s", jones.site.name, sb.block.n_photos, sb.block.n_points, sb.block.n_obs,
              len(sb.block.passes), options.per)
