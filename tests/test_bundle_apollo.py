@@ -286,3 +286,17 @@ def test_block_control_point_and_termini_with_bias(strip_block, tmp_path, capsys
     (b,) = doc["altimeter_biases"]
     assert abs(b["bias_m"] - 30.0) < 3.5 * b["sigma_m"]
     assert max(abs(x) for x in res) < 10.0                 # 2 m distances: a few σ at most, not the 30 m bias
+
+
+def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
+    """One distance 5 km long (at ±2 m) is not screened (robust weighting covers the image readings
+    only): the block is published with σ₀ ≈ 5 and a note naming ranges.csv's line among the largest
+    residuals, not silently."""
+    def fn(lines):
+        c = lines[3].split(",")
+        c[2] = repr(float(c[2]) + 5.0)
+        lines[3] = ",".join(c)
+    d = _edit(strip_block[0], tmp_path, "ranges.csv", fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "plain"], capsys)
+    doc = json.loads((tmp_path / "plain" / "adjust.json").read_text())
+    assert code == 0 and doc["sigma0"] > 2 and any("ranges.csv:4 (F003)" in n for n in doc["notes"]), doc["notes"]
