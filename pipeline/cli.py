@@ -435,6 +435,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
         sys.exit(130)
+    except BrokenPipeError:
+        # the reader of our output went away (``lunarshape … | head``): the outputs are published
+        # before anything is printed, so stop quietly, as a Unix tool does
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        sys.exit(141)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -99,3 +99,14 @@ def test_unknown_sample_site(tmp_path, capsys):
         main(["simulate", "IP-4", "--out", str(tmp_path / "x")])
     err = capsys.readouterr().err
     assert e.value.code == 2 and "IP-4: no sample site" in err and "site-packages" not in err
+
+
+def test_a_closed_pipe_is_not_a_traceback(tmp_path):
+    """``lunarshape … | head -0``: the reader goes away before the summary is printed; the command
+    stops quietly (exit 141, as a Unix tool killed by SIGPIPE), its outputs published."""
+    p = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "simulate", "IP-5", "--out", str(tmp_path / "s")],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait() in (0, 141) and "Traceback" not in err, err
+    assert (tmp_path / "s" / "truth.json").is_file()
