@@ -79,9 +79,10 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     row_of[rad.feature] = np.arange(rad.feature.size)
     keep = row_of[obs.feature] >= 0
     fids = jones.feature_ids[rad.feature]
-    sb = site_block(jones.site, _states(site_dir, jones.site), jones.M, obs.photo[keep], row_of[obs.feature[keep]],
+    sb = site_block(jones.site, jones.states, jones.M, obs.photo[keep], row_of[obs.feature[keep]],
                     obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep], jones.attitude.angles_rad, rad.xyz_km,
-                    jones.photo_ids, fids, per=options.per, hold_roll=~jones.attitude.solved[:, 2])
+                    jones.photo_ids, fids, per=options.per, hold_roll=~jones.attitude.solved[:, 2],
+                    line=jones.observation_line[keep])
     if (Path(site_dir) / "film_covariance.npz").exists():
         log.warning("%s: the bundle weights each reading by its own σ; the film reduction's correlations "
                     "within a photograph (film_covariance.npz), which Jones' reduction carries, are not carried",
@@ -107,11 +108,9 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
                          sr.common_m, sr.common_q)
     b = res.original
     used = res.used
-    line_of = _lines(jones)
     screened = list(jones.screened)
     for r in res.rejected:
-        r["line"] = line_of.get((r["point_id"], r["photo_id"]))
-        screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": r["line"] or "",
+        screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": r["line"],
                          "reason": f"rejected by the bundle's robust adjustment: normalised residual "
                                    f"{r['normalised_residual']:.1f} σ₀"})
     ob = Observations(b.point[used], b.photo[used], b.xy_mm[used, 0], b.xy_mm[used, 1], b.sigma_mm[used])
@@ -125,22 +124,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     return red
 
 
-def _states(site_dir, site):
-    from .io import read_states
-    return read_states(Path(site_dir) / "states.csv", site)
-
-
-def _lines(jones):
-    """(feature id, photo id) → line of measurements.csv (its first reading: a repeat is screened),
-    for naming a rejected reading."""
-    from .io import _rows
-    out = {}
-    for line, row in _rows(Path(jones.site.directory) / "measurements.csv", ["feature_id", "photo_id"]):
-        out.setdefault((row["feature_id"].strip(), row["photo_id"].strip()), line)
-    return out
-
-
-def _ground_rms_m(red, res):
+def _ground_rms_m(res):
     """RMS of the readings' residuals at the ground (per coordinate): mm × range / focal."""
     b = res.block
     o = res.original
@@ -165,7 +149,7 @@ def _summary(red, jones, sb, res, sr):
         "n_condition_equations": int(2 * res.used.sum()),
         "iterations": len(res.history),
         "converged": bool(res.converged),
-        "weighted_rms_m": _ground_rms_m(red, res),
+        "weighted_rms_m": _ground_rms_m(res),
         **radii_summary(r),
         # the clock bias of each pass (Jones' step 6 as a common correction of the sequence)
         "time_correction": True,

@@ -54,6 +54,8 @@ class Reduction:
     photo_ids: list
     time_shift_s: float
     summary: dict = field(default_factory=dict)
+    states: object = None                 # the site's states.csv as read (pipeline.io.read_states)
+    observation_line: np.ndarray = None   # measurements.csv line of each observation
 
 
 def _observations(feature_ids, photo_index, a, b, sigma):
@@ -212,7 +214,8 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
     if chi2 > 4.0:
         log.warning("χ²/n of the readings is %.2f: their sigma_mm understate the errors by about %.1f×", chi2,
                     np.sqrt(chi2))
-    red = Reduction(site, fu, radii, res, seq_names, screened, g, obs, M, resid, states.photo_id, shift)
+    red = Reduction(site, fu, radii, res, seq_names, screened, g, obs, M, resid, states.photo_id, shift,
+                    states=states, observation_line=meas.line[src])
     red.summary = summarise(red, tc, dmax)
     red.summary["chi2_per_dof"] = chi2
     red.summary["provenance"] = provenance(site_dir, site)

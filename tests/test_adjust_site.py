@@ -119,5 +119,5 @@ def test_adjust_bad_input(sites, tmp_path, capsys):
     lines[5] = ",".join(cols)
     (bad / "measurements.csv").write_text("\n".join(lines) + "\n")
     code, err = _run(["adjust", bad, "--out", tmp_path / "o"], capsys)
-    assert code == 2 and "measurements.csv" in err and "6" in err
+    assert code == 2 and f"{bad / 'measurements.csv'}:6:" in err, err
     assert not (tmp_path / "o").exists()

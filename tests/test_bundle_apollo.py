@@ -92,16 +92,13 @@ def test_the_strip_from_files_is_the_strip(strip_block, tmp_path, capsys):
     from pipeline.bundle.orbitbound import orbit_axes
     p = json.loads((tmp_path / "o" / "passes.json").read_text())["passes"][0]
     est = np.array([p["x"], p["y"], p["z"]])
-    truth = json.loads((block / "truth.json").read_text())["exterior"]
-    # the station of the epoch (the middle of 40 frames lies between two; compare the orbit's radial
-    # error through the study's value instead): the same estimate within a millimetre
+    # the orbit's radial error at the epoch, as the study states it: the same estimate within a mm
     from pipeline.bundle.config import read_strip
     from pipeline.bundle.apollo import simulated
     d = read_strip(block.parent.parent / "strip.toml")
     state = simulated(d)[4]["state"]
     R = orbit_axes(state[:3], state[3:])
     assert (est - state[:3]) @ R[2] * 1e3 == pytest.approx(want["orbit_radial_error_m"], abs=1e-3)
-    assert len(truth) == 40
     for f in ("exterior.csv", "points.csv", "termini.csv", "residuals.csv"):
         assert (tmp_path / "o" / f).is_file()
 
@@ -227,7 +224,8 @@ def test_more_bad_block_files(strip_block, tmp_path, capsys, name, fn, where, wo
     largest normalised residuals named by file and line)."""
     d = _edit(strip_block[0], tmp_path, name, fn)
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
-    assert code == 2 and f"{d}/{where}" if where else str(d) in out.err, out.err
+    assert code == 2, out.err
+    assert (f"{d}/{where}" if where else f"{d}:") in out.err, out.err
     assert words in out.err and "Traceback" not in out.err, out.err
     assert not (tmp_path / "o").exists()
     if name == "ranges.csv" and fn is _wrong_terminus:
@@ -248,7 +246,6 @@ def test_block_velocity_and_a_later_pass_are_checked(strip_block, tmp_path, caps
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
     line = next(i for i, ln in enumerate((d / "orbit.toml").read_text().splitlines(), 1) if "-1.0" in ln)
     assert code == 2 and f"orbit.toml:{line}: key 'pass[1].sigma_position_km'" in out.err, out.err
-    fast = text.replace("velocity_km_s = [", "velocity_km_s = [\n    1000.0,", 1)
     # a velocity in m/s: the speed named
     lines = text.splitlines()
     i = next(k for k, ln in enumerate(lines) if ln.startswith("velocity_km_s"))
@@ -257,7 +254,6 @@ def test_block_velocity_and_a_later_pass_are_checked(strip_block, tmp_path, caps
     (d / "orbit.toml").write_text("\n".join(lines) + "\n")
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
     assert code == 2 and "velocity_km_s' is a speed of" in out.err and "km/s" in out.err, out.err
-    assert fast
 
 
 def test_block_control_point_and_termini_with_bias(strip_block, tmp_path, capsys):

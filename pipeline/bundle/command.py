@@ -83,36 +83,34 @@ def simulate_strip(config, out):
 MAX_SIGMA0 = 10.0
 
 
-def worst_observations(res, where, n=3):
+def worst_observations(res, n=3):
     """The largest normalised residuals of each kind of observation — readings, altimeter distances,
-    stellar attitudes, stations off their orbit — as text naming the file and line where known."""
+    stellar attitudes, stations off their orbit — as text naming the file and line where known,
+    largest first."""
     from .orbitbound import range_rows
     from .stellar import stellar_rows
     b, o = res.block, res.original
-    out = []
-    e = np.hypot(res.residuals_mm[:, 0], res.residuals_mm[:, 1]) / o.sigma_mm
-    e = np.where(res.used, e, 0.0)
-    for k in np.argsort(-e)[:n]:
-        line = "" if o.line is None else f":{int(o.line[k])}"
-        out.append(f"measurements.csv{line} ({o.point_ids[o.point[k]]} on {o.photo_ids[o.photo[k]]}) {e[k]:.1f}σ")
+
+    def at(lines, k):
+        return "" if lines is None else f":{int(lines[k])}"
+    out = []                                                     # (normalised residual, text)
+    e = np.where(res.used, np.hypot(res.residuals_mm[:, 0], res.residuals_mm[:, 1]) / o.sigma_mm, 0.0)
+    out += [(e[k], f"measurements.csv{at(o.line, k)} ({o.point_ids[o.point[k]]} on {o.photo_ids[o.photo[k]]})")
+            for k in np.argsort(-e)[:n]]
     if b.ranges is not None:
         F = np.abs(range_rows(b.ranges, b.exterior, b.points)[0][:, 0])
-        for k in np.argsort(-F)[:n]:
-            line = "" if b.ranges.line is None else f":{int(b.ranges.line[k])}"
-            out.append(f"ranges.csv{line} ({b.photo_ids[b.ranges.photo[k]]}) {F[k]:.1f}σ")
+        out += [(F[k], f"ranges.csv{at(b.ranges.line, k)} ({b.photo_ids[b.ranges.photo[k]]})")
+                for k in np.argsort(-F)[:n]]
     for g in b.stellar_groups():
         F = np.linalg.norm(stellar_rows(g, b.exterior, g.calibration)[0], axis=1)
-        for k in np.argsort(-F)[:n]:
-            line = "" if g.line is None else f":{int(g.line[k])}"
-            out.append(f"stellar.csv{line} ({b.photo_ids[g.photos[k]]}) {F[k]:.1f}σ")
+        out += [(F[k], f"stellar.csv{at(g.line, k)} ({b.photo_ids[g.photos[k]]})") for k in np.argsort(-F)[:n]]
     for ps in b.passes:
         X, _, _ = ps.stations()
         L = np.linalg.cholesky(np.linalg.inv(ps.station_cov_km2))
         F = np.linalg.norm(np.einsum("nba,nb->na", L, b.exterior[ps.photos, 3:] - X), axis=1)
-        for k in np.argsort(-F)[:1]:
-            out.append(f"the station of {b.photo_ids[ps.photos[k]]} off pass {ps.name}'s orbit {F[k]:.1f}σ")
-    scored = sorted(out, key=lambda t: -float(t.rsplit(" ", 1)[1].rstrip("σ")))
-    return scored[:2 * n]
+        k = int(np.argmax(F))
+        out.append((F[k], f"the station of {b.photo_ids[ps.photos[k]]} off pass {ps.name}'s orbit"))
+    return [f"{text} {score:.1f}σ" for score, text in sorted(out, key=lambda x: -x[0])[:2 * n]]
 
 
 def write_strip_block(d, out_dir):
@@ -150,7 +148,7 @@ def adjust_block(block_dir, out, robust=None):
                                         covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
         except SolutionError as e:                 # the solver names "block": here it is a directory
             raise SolutionError(block_dir, e.message) from None
-        worst = worst_observations(res, block_dir)
+        worst = worst_observations(res)
         if not res.converged:
             raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics[-1:])
                                 + "; largest normalised residuals: " + "; ".join(worst))

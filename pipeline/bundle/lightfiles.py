@@ -52,7 +52,7 @@ STELLAR_COLUMNS = ["photo_id"] + [f"s{i}{j}" for i in (1, 2, 3) for j in (1, 2, 
 ROTATION_TOLERANCE = 1e-6
 
 
-def _pass_columns(path, ids):
+def _pass_columns(path):
     """(pass name or '', time_s or nan, line) of each photograph of photos.csv; times of a pass increasing."""
     out, last = {}, {}
     for line, row in _rows(path, ["photo_id"]):
@@ -242,7 +242,7 @@ def read_mapping_block(block_dir):
     """The block of BLOCK_DIR with its passes, altimeter distances and stellar attitudes."""
     d = Path(block_dir)
     block, camera = read_block(d, np.zeros(8, bool))
-    on_pass = _pass_columns(d / "photos.csv", block.photo_ids)
+    on_pass = _pass_columns(d / "photos.csv")
     if (d / "orbit.toml").exists():
         block.passes, calibration, bias_sigma = _passes(d, block, on_pass)
     else:

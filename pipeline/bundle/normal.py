@@ -194,22 +194,29 @@ class Reduced:
             T[self.q_cols] = np.einsum("pag,pa->gp", self.Wq, v)
         return np.sum(h_points * v, axis=1), T
 
-    def point_covariance(self, solve, points):
-        """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ (3 right-hand sides each)."""
-        out = []
-        nc = self.rhs.size
-        for p in np.atleast_1d(points):          # chosen points only: a handful, never all
-            B = np.zeros((nc, 3))
-            B[:8] = self.Wi[p]
-            sel = np.flatnonzero(self.point == p)
-            for o in sel:
-                j = self.photo[o]
-                B[8 + 6 * j: 14 + 6 * j] += self.We[o]
+    def point_covariance(self, solve, points, chunk=512):
+        """Cofactor blocks Q_pp of chosen points: V⁻¹ + V⁻¹ N_cpᵀ S⁻¹ N_cp V⁻¹ — vectorised, in
+        chunks of ``chunk`` points (3 right-hand sides each per solve), so that every point of a
+        block costs a few solves, not one each."""
+        points = np.atleast_1d(np.asarray(points, np.int64))
+        nc, out = self.rhs.size, []
+        pos = -np.ones(self.Vinv.shape[0], np.int64)
+        for c0 in range(0, points.size, chunk):
+            P = points[c0:c0 + chunk]
+            k = P.size
+            pos[P] = np.arange(k)
+            B = np.zeros((nc, k, 3))
+            B[:8] = np.transpose(self.Wi[P], (1, 0, 2))
+            o = np.flatnonzero(pos[self.point] >= 0)                 # readings of these points
+            rows = 8 + 6 * self.photo[o][:, None] + np.arange(6)
+            np.add.at(B, (rows, pos[self.point[o]][:, None]), self.We[o])
             if self.Wq is not None:
-                B[self.q_cols] += self.Wq[p].T
-            B = B @ self.Vinv[p]
-            out.append(self.Vinv[p] + B.T @ solve(B))
-        return np.array(out)
+                B[self.q_cols] += np.transpose(self.Wq[P], (2, 0, 1))
+            B = np.einsum("ckb,kba->cka", B, self.Vinv[P]).reshape(nc, 3 * k)
+            X = solve(B).reshape(nc, k, 3)
+            out.append(self.Vinv[P] + np.einsum("cka,ckb->kab", B.reshape(nc, k, 3), X))
+            pos[P] = -1
+        return np.concatenate(out) if out else np.zeros((0, 3, 3))
 
 
 def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):

@@ -91,7 +91,7 @@ class SiteBlock:
 
 
 def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
-               photo_ids, feature_ids, per="sequence", hold_roll=None):
+               photo_ids, feature_ids, per="sequence", hold_roll=None, line=None):
     """The bundle block of a Lunar Orbiter site (see the module docstring).
 
     Parameters
@@ -109,6 +109,8 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
     points_km : ndarray (n_features, 3)
         Start ground points, selenographic (km).
     per : "sequence" | "photograph"
+    line : ndarray of int (n,) or None
+        Each reading's line in measurements.csv (named when a reading is rejected).
     hold_roll : sequence of bool (n_sequences,) or None
         Sequences whose roll is held at its start value, as Jones holds it where one sequence
         cannot observe it (:data:`ROLL_HOLD_RAD`: a prior on the one combination of φ, ω, κ that is
@@ -127,7 +129,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
     stations = np.array([st[index[p], :3] for p in pids]) @ L.T
     b = Block(photo, feature, np.c_[a_mm, b_mm], sigma_mm, [0, 0, site.camera.focal_mm, 0, 0, 0, 0, 0],
               np.c_[angles_of(T), stations], np.asarray(points_km, float) @ L.T, inner_free=np.zeros(8, bool),
-              photo_ids=pids, point_ids=[str(f) for f in feature_ids])
+              photo_ids=pids, point_ids=[str(f) for f in feature_ids], line=line)
     sig_t = max(float(site.time_truncation_s or 0.0) / np.sqrt(12.0), EXACT_TIME_SIGMA_S)
     seq_photos = []
     for name in names:
@@ -199,7 +201,6 @@ class SiteResults:
     n_photos: np.ndarray           # photographs each feature's used readings are on
     angles_rad: np.ndarray         # (n_sequences or n_photos, 3) swing, tilt, roll
     sigma_angles_rad: np.ndarray   # same shape
-    angles_cov_rad2: np.ndarray    # (k, 3, 3)
     time_bias_s: np.ndarray        # (n_sequences,) the clock bias of each pass (nan where none)
     sigma_time_bias_s: np.ndarray
 
@@ -247,8 +248,7 @@ def site_results(sb, res):
     n_rows = len(sb.sequences) if sb.per == "sequence" else b.n_photos
     angles = np.full((n_rows, 3), np.nan)
     sig = np.full((n_rows, 3), np.nan)
-    full = np.full((n_rows, 3, 3), np.nan)
-    angles[keys], full[keys] = ang, acov
+    angles[keys] = ang
     sig[keys] = np.sqrt(np.diagonal(acov, axis1=1, axis2=2))
     bias = np.full(len(sb.sequences), np.nan)
     sbias = np.full(len(sb.sequences), np.nan)
@@ -260,4 +260,4 @@ def site_results(sb, res):
             bias[i] = b.passes[j].value[k_bias]
             sbias[i] = np.sqrt(res.pass_covariance[j][k_bias, k_bias])
     return SiteResults(xyz, lat, lon, rad, np.sqrt(sig_own ** 2 + var_common), sig_own, common, Q,
-                       float(s0 * np.sqrt(var_mean) * 1e3), n_ph, angles, sig, full, bias, sbias)
+                       float(s0 * np.sqrt(var_mean) * 1e3), n_ph, angles, sig, bias, sbias)
