@@ -2,7 +2,7 @@
 the orbit (Light 1972b), beside Jones' reduction of the same readings; and the simulated Apollo
 15-like strip (``--simulate``).
 
-    lunarshape adjust SITE_DIR --out DIR [--attitude sequence|photograph] [--robust huber]
+    lunarshape adjust SITE_DIR --out DIR [--attitude sequence|photograph] [--robust huber|cauchy|snooping]
     lunarshape adjust --simulate apollo15-strip --out DIR
 
 For a site: Jones' reduction runs first (its screening and its attitude and radii are the
@@ -36,7 +36,7 @@ log = logging.getLogger("lunarshape.adjust")
 @dataclass
 class AdjustOptions:
     per: str = "sequence"           # one attitude per sequence (as Jones) or per photograph
-    robust: str = None              # None | "huber" | "cauchy" (then rejection at 4σ₀)
+    robust: str = None              # None | "huber" | "cauchy" | "snooping" (solver.Options.robust)
     reference_km: float = 1735.0
     charts: bool = True
     progress: bool = True
@@ -111,8 +111,8 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     screened = list(jones.screened)
     for r in res.rejected:
         screened.append({"feature_id": r["point_id"], "photo_id": r["photo_id"], "line": r["line"],
-                         "reason": f"rejected by the bundle's robust adjustment: normalised residual "
-                                   f"{r['normalised_residual']:.1f} σ₀"})
+                         "reason": f"rejected by the bundle adjustment ({r['reason']}): normalised residual "
+                                   f"{r['normalised_residual']:.1f}" + ("" if r["w"] is None else f", w {r['w']:.2f}")})
     ob = Observations(b.point[used], b.photo[used], b.xy_mm[used, 0], b.xy_mm[used, 1], b.sigma_mm[used])
     red = BundleReduction(jones.site, fids, radii, ob, res.residuals_mm[used], list(jones.photo_ids),
                           list(jones.site.sequences), screened, res.history)
@@ -263,9 +263,12 @@ def register(subparsers):
     s.add_argument("--attitude", choices=("sequence", "photograph"), default="sequence",
                    help="one attitude per sequence, as Jones (default), or one per photograph (weak on a "
                         "single strip: only the points tie the photographs' rotations)")
-    s.add_argument("--robust", choices=("huber", "cauchy"),
-                   help="robust weights, then readings beyond 4σ₀ rejected and reported (default: none — "
-                        "Jones' screening has already run on the same readings)")
+    s.add_argument("--robust", choices=("huber", "cauchy", "snooping"),
+                   help="huber / cauchy: robust weights and a first cut at 4 robust σ, then Baarda's data snooping "
+                        "(the w-test of every reading and altimeter distance at α₀ = 0.001, from its redundancy "
+                        "number; a rejected reading taken back once it passes); snooping: the w-test alone. "
+                        "Every rejection is reported with its line and w (default: none — Jones' screening has "
+                        "already run on a site's readings)")
     s.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=1735.0,
                    help="reference sphere of the contour charts (default Jones' 1735.000 km)")
     s.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")

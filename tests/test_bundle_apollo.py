@@ -1,6 +1,7 @@
 """``lunarshape adjust --simulate``: a simulated Apollo 15-like strip adjusted with Light's constraints
 (orbit, altimeter, stellar camera). Every case's errors against the truth within their stated σ,
 σ₀ ≈ 1, and the constraints together determining the orbit's radius better than tracking alone."""
+import csv
 import json
 
 import pytest
@@ -285,9 +286,9 @@ def test_block_control_point_and_termini_with_bias(strip_block, tmp_path, capsys
 
 
 def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
-    """One distance 5 km long (at ±2 m) is not screened (robust weighting covers the image readings
-    only): the block is published with σ₀ ≈ 5 and a note naming ranges.csv's line among the largest
-    residuals, not silently."""
+    """One distance 5 km long (at ±2 m): without ``--robust`` the block is published with σ₀ ≈ 5 and
+    a note naming ranges.csv's line among the largest residuals, not silently; with data snooping
+    the distance is rejected by its w-test."""
     def fn(lines):
         c = lines[3].split(",")
         c[2] = repr(float(c[2]) + 5.0)
@@ -296,3 +297,16 @@ def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
     code, out = _run(["adjust", d, "--out", tmp_path / "plain"], capsys)
     doc = json.loads((tmp_path / "plain" / "adjust.json").read_text())
     assert code == 0 and doc["sigma0"] > 2 and any("ranges.csv:4 (F003)" in n for n in doc["notes"]), doc["notes"]
+    # with data snooping the distance is rejected by its w-test, named by file and line, and the
+    # block's σ₀ is back to 1; the other files say it too (termini.csv used = 0, w over 3.29)
+    code, out = _run(["adjust", d, "--out", tmp_path / "snoop", "--robust", "snooping"], capsys)
+    doc = json.loads((tmp_path / "snoop" / "adjust.json").read_text())
+    dist = [r for r in doc["rejected"] if r["kind"] == "distance"]
+    assert code == 0 and len(dist) == 1 and dist[0]["file"] == "ranges.csv" and dist[0]["line"] == 4, doc["rejected"]
+    assert dist[0]["w"] > 3.29 and abs(doc["sigma0"] - 1.0) < 0.2
+    with open(tmp_path / "snoop" / "termini.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["used"] for r in rows].count("0") == 1 and float(rows[2]["w"]) > 3.29
+    with open(tmp_path / "snoop" / "residuals.csv") as fh:
+        r_num = [float(r["redundancy"]) for r in csv.DictReader(fh) if r["used"] == "1"]
+    assert all(0.0 <= r <= 2.0 for r in r_num)

@@ -42,7 +42,10 @@ def register(subparsers):
                    help="minimal constraints, inner constraints, or none (a-priori observations fix it)")
     s.add_argument("--balance-radius-mm", type=positive_float, default=None,
                    help="radius where δ′ is zero (default 0.77 of the half-diagonal: 30 mm on 55 × 55 mm)")
-    s.add_argument("--robust", choices=["huber", "cauchy"], help="robust weights, then reject > 4σ₀ readings")
+    s.add_argument("--robust", choices=["huber", "cauchy", "snooping"],
+                   help="huber / cauchy: robust weights and a first cut at 4 robust σ, then Baarda's data snooping "
+                        "(w-test of every reading at α₀ = 0.001, rejected ones taken back when they pass); "
+                        "snooping: the w-test alone. Rejected readings are listed with their line and w")
     s.add_argument("--trials", type=nonneg_int, help="Monte Carlo trials (overrides the CONFIG's [montecarlo] trials)")
     s.add_argument("--model", choices=["forward", "kenefick"], default="forward",
                    help="observation equations: each reading predicted through the inverse of the distortion "
@@ -187,16 +190,25 @@ def adjust_block(block_dir, out, robust=None):
             T = orientation(b.exterior[rg.photo, 0], b.exterior[rg.photo, 1], b.exterior[rg.photo, 2])
             X = terminus_km(b.exterior[rg.photo, 3:], T, rg.distance_km - dD)
             tl, to, th = geodetic(X)
+            red_num, w = _reliability(res, res.original.n_obs)
+            used = np.ones(rg.photo.size, int) if res.ranges_used is None else res.ranges_used.astype(int)
             write_csv(stage / "termini.csv", ["photo_id", "feature_id", "distance_km", "bias_m", "lat_deg", "lon_deg",
-                                              "height_m", "residual_m"],
+                                              "height_m", "residual_m", "used", "redundancy", "w"],
                       ([b.photo_ids[j], b.point_ids[i], float(D), float(e * 1e3), float(a), float(o), float(z),
-                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) + e - D) * 1e3)]
-                       for j, i, D, e, a, o, z in zip(rg.photo, rg.point, rg.distance_km, dD, tl, to, th)))
+                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) + e - D) * 1e3), u, r_, w_]
+                       for j, i, D, e, a, o, z, u, r_, w_ in zip(rg.photo, rg.point, rg.distance_km, dD, tl, to, th,
+                                                                 used, red_num[res.original.n_obs:],
+                                                                 w[res.original.n_obs:])))
         o = res.original
         v = res.residuals_mm * 1e3
-        write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used"],
+        red_num, w = _reliability(res, o.n_obs)
+        write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used",
+                                            "redundancy", "w"],
                   zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
-                      o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int)))
+                      o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int),
+                      red_num[:o.n_obs], w[:o.n_obs]))
+        for r in res.rejected:
+            r["file"] = "ranges.csv" if r["kind"] == "distance" else "measurements.csv"
         doc = {"block": str(block_dir), "camera": camera.name, "sigma0": float(res.sigma0),
                "redundancy": int(res.redundancy), "converged": bool(res.converged), "iterations": res.history,
                "datum": datum, "rejected": res.rejected, "notes": list(res.diagnostics)}
@@ -216,6 +228,16 @@ def adjust_block(block_dir, out, robust=None):
     for f in ("exterior.csv", "points.csv", "passes.json", "termini.csv", "adjust.json"):
         if (Path(out) / f).exists():
             print(f"  {Path(out) / f}")
+
+
+def _reliability(res, n_readings):
+    """Each reading's redundancy number and w (the readings as given, then the distances) as CSV
+    cells: empty where there are no tests (no ``--robust``) or the reading was dropped."""
+    n = n_readings + (0 if res.ranges_used is None else res.ranges_used.size)
+    if res.tests is None:
+        return [""] * n, [""] * n
+    fmt = lambda a: ["" if not np.isfinite(x) else f"{x:.4f}" for x in a]       # noqa: E731
+    return fmt(res.tests.redundancy), fmt(res.tests.w)
 
 
 def _cmd_calibrate(a):

@@ -10,11 +10,16 @@ one that does not. The iteration stops when the relative change of σ₀ falls b
     σ₀² = (Σ vᵀ Λ⁻¹ v over the readings + the a-priori observations) / redundancy,
     redundancy = observations (2 per reading + the observed parameters) − unknowns.
 
-Robust estimation (``robust = "huber" | "cauchy"``): iteratively reweighted, each reading weighted
-by ψ(e)/e of its normalised residual e = |v|/(σ·ŝ), ŝ the robust scale of the normalised residuals
-(median of the 2-D norm / 1.1774, the median of a χ₂ variable); then every reading with e above
-``reject_k`` is rejected (weight 0, reported with its photograph, point and line) and the block
-re-adjusted by ordinary least squares, so the covariance is that of the kept readings.
+Robust estimation (``robust = "huber" | "cauchy" | "snooping"``). Huber / Cauchy: iteratively
+reweighted, each reading weighted by ψ(e)/e of its normalised residual e = |v|/(σ·ŝ), ŝ the robust
+scale of the normalised residuals (median of the 2-D norm / 1.1774, the median of a χ₂ variable);
+then every reading with e above ``reject_k`` is left out (weight 0) and the block re-adjusted by
+ordinary least squares. Then — and alone with "snooping" — Baarda's data snooping
+(:mod:`.snooping`): every reading, image readings and altimeter distances alike, is tested by its
+residual in its own cofactor (redundancy numbers from the reduced system); the worst reading of
+each point over the critical w (α₀ = ``alpha``) is rejected and a left-out reading now under it
+taken back, until nothing changes. Every reading left out is reported with its photograph, point,
+line, w and why; the covariance is that of the kept readings.
 
 Parameter groups beyond the exposures and points — orbit-bound passes (:mod:`.orbitbound`) and
 stellar-camera calibrations (:mod:`.stellar`) — are appended to the reduced system after the
@@ -43,6 +48,7 @@ from .collinearity import EXTERIOR, INNER, evaluate
 from .datum import minimal_constraints, null_space, to_inner_datum
 from .normal import Structure, reduce_normals, segment_sum
 from .orbitbound import range_bias_partials, range_rows
+from .snooping import SNOOP_MAX, critical_w, hat_blocks, snoop_round, w_tests
 from .stellar import stellar_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
@@ -56,7 +62,13 @@ class Options:
         "none": the a-priori observations of exposures or points must fix the datum.
     datum_photo : int or None
         The exposure held fixed by minimal constraints (default: the one nearest the centroid).
-    robust : None | "huber" | "cauchy"
+    robust : None | "huber" | "cauchy" | "snooping"
+        Huber / Cauchy weights and a cut at ``reject_k``, then data snooping; or data snooping
+        alone (for a start without gross errors).
+    alpha : float
+        Significance of each reading's w-test (Baarda's α₀; 0.001: w > 3.29).
+    snoop_rounds : int
+        At most this many rounds of rejections and re-admissions.
     robust_k : float
         Huber / Cauchy constant in units of the normalised 2-D residual.
     reject_k : float
@@ -78,6 +90,8 @@ class Options:
     covariance_photos: tuple = ()
     covariance_points: tuple = ()
     model: str = "forward"
+    alpha: float = 0.001
+    snoop_rounds: int = 30
 
 
 @dataclass
@@ -109,6 +123,10 @@ class Result:
     pass_covariance: list = field(default_factory=list)   # σ₀² Q of each pass's 8 parameters (PASS order)
     range_bias_sigma_km: np.ndarray = None                # σ of the altimeter's biases (Ranges.bias_km)
     calibration_covariance: np.ndarray = None             # σ₀² Q of the stellar camera's calibration angles
+    tests: object = None                 # the w-tests (snooping.Tests): the readings as given (NaN: dropped), then the distances
+    ranges_used: np.ndarray = None       # bool per distance
+    critical_w: float = None
+    snoop_rounds: int = 0
 
     @property
     def inner_sigma(self):
@@ -134,6 +152,8 @@ class _Problem:
         self.structure = Structure.of(self.photo_all, self.point_all, m, n)
         self.dense = 8 + 6 * m <= opts.dense_max
         self.weight = np.ones(block.n_obs)
+        self.range_weight = np.ones(0 if self.ranges is None else self.ranges.photo.size)
+        self.orphan = np.zeros(n, bool)       # points taken out by rejections (never taken back)
         self.Pi = np.zeros((8, 8)) if block.inner_prior is None else block.inner_prior.weight * np.outer(self.fi, self.fi)
         self.Pe = (np.zeros((m, 6, 6)) if block.exterior_prior is None
                    else block.exterior_prior.weight * self.fe[:, :, None] * self.fe[:, None, :])
@@ -186,7 +206,7 @@ class _Problem:
                    + np.count_nonzero(np.einsum("jii->ji", self.Pp)) + sum(int(np.linalg.matrix_rank(P)) for P in self.Pq)
                    + 3 * sum(ps.photos.size for ps in self.passes)
                    + sum(3 * x.photos.size for x in self.stellars)
-                   + (0 if self.ranges is None else self.ranges.photo.size))
+                   + int(np.count_nonzero(self.range_weight)))
 
     def group_pieces(self, ext, q):
         """The groups' whitened observations: per group (photos, F (n, r), J_exposure (n, r, 6),
@@ -243,8 +263,18 @@ class _Problem:
         w = self.weight / b.sigma_mm ** 2
         orbit = self.group_cost(ext, q) if self.group_sizes else 0.0
         if self.ranges is not None:
-            orbit += float(np.sum(range_rows(self.ranges, ext, pts, self.biases(q))[0] ** 2))
+            orbit += float(np.sum(self.range_rows(ext, pts, self.biases(q))[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
+
+    def range_rows(self, ext, pts, biases, weighted=True):
+        """The distances' whitened rows (:func:`~.orbitbound.range_rows`) and their biases' partials,
+        times √(weight) of each distance (0 for one rejected) unless ``weighted`` is False."""
+        F, Je, Jp = range_rows(self.ranges, ext, pts, biases)
+        jb = range_bias_partials(self.ranges)
+        if weighted:
+            s = np.sqrt(self.range_weight)
+            F, Je, Jp, jb = F * s[:, None], Je * s[:, None, None], Jp * s[:, None, None], jb * s
+        return F, Je, Jp, jb
 
     def reduced(self, inner, ext, pts, lam, q=None, lin=None):
         """The reduced camera system (:func:`~.normal.reduce_normals`), with the parameter groups
@@ -320,8 +350,7 @@ class _Problem:
         rg, kb, o0 = self.ranges, self.n_bias, self.bias_offset
         m, n = self.b.n_photos, self.b.n_points
         nc = 8 + 6 * m
-        Fr, Jer, Jpr = range_rows(rg, ext, pts, self.biases(q))
-        jb = range_bias_partials(rg)
+        Fr, Jer, Jpr, jb = self.range_rows(ext, pts, self.biases(q))
         has = np.flatnonzero(rg.bias_of >= 0)
         g = rg.bias_of[has]
         Je = Jer[has, 0, :] * self.fe[rg.photo[has]]                       # (r, 6)
@@ -365,6 +394,41 @@ class _Problem:
         red.Wq, red.q_cols = Wq, cols
         return red
 
+    def tests(self, x, red, fac):
+        """Baarda's w-test of every reading, the image readings then the distances
+        (:func:`~.snooping.w_tests`), at the solution ``x`` with ``red`` its undamped reduced system
+        and ``fac`` the factor of ``red.S``; a reading left out is tested with its full weight."""
+        inner, ext, pts, q = x
+        b = self.b
+        F, Ji, Je, Jp, _ = self.linearise(inner, ext, pts)
+        s = 1.0 / b.sigma_mm
+        v = F * s[:, None]
+        Ai = Ji * (s[:, None, None] * self.fi)
+        Ae = Je * (s[:, None, None] * self.fe[b.photo][:, None, :])
+        Ap = Jp * (s[:, None, None] * self.fp[b.point][:, None, :])
+        dims = np.full(b.n_obs, 2)
+        used = self.weight > 0
+        Aq = q_col = None
+        if self.ranges is not None:
+            rg = self.ranges
+            Fr, Jer, Jpr, jb = self.range_rows(ext, pts, self.biases(q), weighted=False)
+            v = np.r_[v, Fr]
+            Ai = np.r_[Ai, np.zeros((Fr.shape[0], 2, 8))]
+            Ae = np.r_[Ae, Jer * self.fe[rg.photo][:, None, :]]
+            Ap = np.r_[Ap, Jpr * self.fp[rg.point][:, None, :]]
+            dims = np.r_[dims, np.ones(Fr.shape[0], int)]
+            used = np.r_[used, self.range_weight > 0]
+            Aq = np.zeros((v.shape[0], 2))
+            q_col = -np.ones(v.shape[0], int)
+            if self.n_bias:
+                has = np.flatnonzero(rg.bias_of >= 0)
+                Aq[b.n_obs + has, 0] = jb[has]
+                q_col[b.n_obs + has] = red.q_cols[rg.bias_of[has]]
+        ntot = red.rhs.size
+        S_inv = fac.solve(np.eye(ntot))
+        H = hat_blocks(red, S_inv, Ai, Ae, Ap, self.photo_all, self.point_all, Aq, q_col)
+        return w_tests(H, v, used, dims)
+
     def _reduced(self, inner, ext, pts, lam, lin=None, biases=None):
         b = self.b
         F, Ji, Je, Jp, uz = lin if lin is not None else self.linearise(inner, ext, pts)
@@ -379,7 +443,7 @@ class _Problem:
                "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
                "V0": self.Pp + np.einsum("ja,ab->jab", 1.0 - self.fp, np.eye(3)), "gp": gp}
         if self.ranges is not None:
-            Fr, Jer, Jpr = range_rows(self.ranges, ext, pts, biases)
+            Fr, Jer, Jpr, _ = self.range_rows(ext, pts, biases)
             Fw = np.r_[Fw, Fr]
             Ji = np.r_[Ji, np.zeros((Fr.shape[0], 2, 8))]
             Je = np.r_[Je, Jer * self.fe[self.ranges.photo][:, None, :]]
@@ -566,8 +630,10 @@ def _adjust(block, opts=None):
     x = (block.inner.copy(), block.exterior.copy(), block.points.copy(), pb.group_values())
     history = []
     x, converged, why = _iterate(pb, x, opts, history)
-    rejected = []
-    if opts.robust:
+    reason = np.full(pb.photo_all.size, None, object)      # why a reading is out: robust, w-test, orphan
+    n_tot = 8 + 6 * block.n_photos + int(pb.group_offsets[-1])
+    snoop = bool(opts.robust) and n_tot <= SNOOP_MAX
+    if opts.robust and opts.robust != "snooping":
         for _ in range(8):
             cost, F = pb.cost(*x)
             norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
@@ -577,28 +643,21 @@ def _adjust(block, opts=None):
         cost, F = pb.cost(*x)
         norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
         _, e = _robust_weights(norm, opts.robust, opts.robust_k)
-        bad = e > opts.reject_k
-        # a point left with readings on fewer than two photographs is taken out with them
-        used_pairs = np.unique(block.point[~bad] * block.n_photos + block.photo[~bad])
-        n_left = np.bincount(used_pairs // block.n_photos, minlength=block.n_points)
-        orphan = (n_left < 2) & ~block.point_fixed.all(1) & (pb.Pp.reshape(block.n_points, -1) == 0).all(1)
-        if orphan.any():
-            notes.append(f"{int(orphan.sum())} point(s) left on fewer than two photographs by the rejections: "
-                         f"taken out ({', '.join(block.point_ids[i] for i in np.flatnonzero(orphan)[:10])})")
-            bad |= orphan[block.point]
-            block.point_fixed[orphan] = True
-            pb.fp[orphan] = 0.0
-        pb.weight = (~bad).astype(float)
-        n_used = int((~bad).sum())
-        pb.redundancy = 2 * n_used + pb.n_prior_obs() - pb.n_unknowns()
-        idx_kept = np.flatnonzero(keep)
-        for o in np.flatnonzero(bad):
-            rejected.append({"reading": int(idx_kept[o]), "photo_id": block.photo_ids[block.photo[o]],
-                             "point_id": block.point_ids[block.point[o]],
-                             "line": None if block.line is None else int(block.line[o]),
-                             "normalised_residual": float(e[o]),
-                             "residual_um": [float(F[o, 0] * 1e3), float(F[o, 1] * 1e3)]})
+        # each point keeps its two best readings here: which of them is wrong is the w-test's to say
+        order = np.lexsort((e, block.point))
+        rank = np.empty(block.n_obs, int)
+        start = np.searchsorted(block.point[order], block.point[order], side="left")
+        rank[order] = np.arange(block.n_obs) - start
+        bad = (e > opts.reject_k) & (rank >= 2)
+        reason[:block.n_obs][bad] = "robust"
+        _set_used(pb, block, ~bad, pb.range_weight > 0, reason, notes)
         x, converged, why = _iterate(pb, x, opts, history)
+    if opts.robust and not snoop:
+        notes.append(f"the w-test needs the inverse of the reduced system, of order {n_tot} here (at most "
+                     f"{SNOOP_MAX}): readings rejected by their normalised residual alone (> {opts.reject_k:g})")
+    n_rounds = 0
+    if snoop:
+        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes)
     if not converged:
         notes.append(f"not converged: {why}")
     inner, ext, pts, q = x
@@ -614,6 +673,9 @@ def _adjust(block, opts=None):
         fac = Factor(red.S)
     except Singular as e:
         raise SolutionError("block", diagnose_singular(red, e, block, _param_names(block))) from None
+    tests = pb.tests((inner, ext, pts, q), red, fac) if snoop else None
+    Fr = None if pb.ranges is None else pb.range_rows(ext, pts, pb.biases(q), weighted=False)[0][:, 0]
+    rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts)
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -654,6 +716,11 @@ def _adjust(block, opts=None):
     res = Result(b, converged, sigma0, int(pb.redundancy), history, resid, used, rejected, Q,
                  sigma0 ** 2 * Q, ext_cov, pt_cov, fac, red, notes, mean_error_um)
     res.original = original
+    res.tests = None if tests is None else tests.expanded(np.r_[np.flatnonzero(keep), original.n_obs + np.arange(
+        tests.w.size - block.n_obs)], original.n_obs + tests.w.size - block.n_obs)
+    res.ranges_used = None if pb.ranges is None else pb.range_weight > 0
+    res.critical_w = critical_w(opts.alpha) if snoop else None
+    res.snoop_rounds = n_rounds
     res.model = opts.model
     res.pass_covariance = pass_cov
     cal_cov = group_cov[len(b.passes):len(b.passes) + n_st]
@@ -662,6 +729,113 @@ def _adjust(block, opts=None):
                                   else cal_cov[0])
     res.diagnostics += diagnose_weak(res, pb)
     return res
+
+
+def _set_used(pb, block, img_used, rng_used, reason, notes, revive=None):
+    """Take the readings in ``img_used`` / ``rng_used`` (bool) into the adjustment, the others out
+    (weight 0). A point left on fewer than two photographs (one with an altimeter distance) and not
+    observed a priori first takes back its readings in ``revive`` (left out by the robust weights,
+    e.g. the sound one of a pair whose blunder the weights preferred), and if still short is taken
+    out with its readings (``reason`` "orphan"); the redundancy follows."""
+    m, n = block.n_photos, block.n_points
+    img_used, rng_used = img_used.copy(), rng_used.copy()
+    ranged = np.zeros(n, bool)
+    if pb.ranges is not None:
+        ranged[pb.ranges.point[rng_used]] = True
+    free = ~block.point_fixed.all(1) & (pb.Pp.reshape(n, -1) == 0).all(1)
+
+    def short(used):
+        pairs = np.unique(block.point[used] * m + block.photo[used])
+        n_left = np.bincount(pairs // m, minlength=n)
+        return free & (n_left < 2) & ~(ranged & (n_left == 1))
+
+    orphan = short(img_used)
+    if revive is not None and orphan.any():
+        back = revive[:block.n_obs] & orphan[block.point] & ~img_used
+        img_used |= back
+        reason[:block.n_obs][back] = None
+        revive[:block.n_obs][back] = False
+        orphan = short(img_used)
+    if orphan.any():
+        notes.append(f"{int(orphan.sum())} point(s) left on fewer than two photographs by the rejections: "
+                     f"taken out ({', '.join(block.point_ids[i] for i in np.flatnonzero(orphan)[:10])})")
+        out = orphan[pb.point_all] & np.r_[img_used, rng_used]
+        reason[out] = "orphan"
+        img_used &= ~orphan[block.point]
+        if pb.ranges is not None:
+            rng_used &= ~orphan[pb.ranges.point]
+        block.point_fixed[orphan] = True
+        pb.fp[orphan] = 0.0
+        pb.orphan |= orphan
+    pb.weight = img_used.astype(float)
+    pb.range_weight = rng_used.astype(float)
+    pb.redundancy = 2 * int(img_used.sum()) + pb.n_prior_obs() - pb.n_unknowns()
+    if pb.redundancy <= 0:
+        raise SolutionError("block", f"no redundancy left after rejecting {int((~img_used).sum())} reading(s); "
+                            "expected more readings per point")
+
+
+def _snoop(pb, block, x, opts, history, reason, notes):
+    """Data snooping (:mod:`.snooping`): test, reject the worst reading of each point over the
+    critical w, take back a rejected one now under it, re-adjust; until nothing changes. Returns
+    (x, converged, why, rounds)."""
+    w_crit = critical_w(opts.alpha)
+    n_img = block.n_obs
+    readmitted = np.zeros(reason.size, bool)
+    converged, why = True, ""
+    for rnd in range(opts.snoop_rounds):
+        red, _ = pb.reduced(*x[:3], 0.0, x[3])
+        try:
+            fac = Factor(red.S)
+        except Singular:
+            notes.append("data snooping stopped: the reduced system became singular after the rejections")
+            return x, converged, why, rnd
+        t = pb.tests(x, red, fac)
+        used = np.r_[pb.weight > 0, pb.range_weight > 0]
+        reject, back = snoop_round(t, used, ~pb.orphan[pb.point_all], pb.point_all, w_crit, readmitted)
+        if not (reject.any() or back.any()):
+            return x, converged, why, rnd
+        reason[reject] = "w-test"
+        reason[back] = None
+        readmitted |= back
+        used = (used & ~reject) | back
+        revive = (reason == "robust") & ~readmitted
+        before = revive.copy()
+        _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
+        readmitted |= before & ~revive                     # taken back to keep a point: once, as above
+        x, converged, why = _iterate(pb, x, opts, history)
+    notes.append(f"data snooping stopped after {opts.snoop_rounds} rounds with readings still changing")
+    return x, converged, why, opts.snoop_rounds
+
+
+def _rejections(block, pb, keep, reason, F, Fr, tests, opts):
+    """The readings left out, each with its photograph, point, source line, residual, w and why
+    (``Fr``: the distances' whitened residuals)."""
+    out = []
+    idx_kept = np.flatnonzero(keep)
+    n_img = block.n_obs
+    w_crit = critical_w(opts.alpha)
+    why = {"robust": f"normalised residual > {opts.reject_k:g} after {opts.robust} weights",
+           "w-test": f"w-test: w > {w_crit:.2f} (α₀ = {opts.alpha:g})",
+           "orphan": "its point was left on fewer than two photographs"}
+    for o in np.flatnonzero(reason != None):                          # noqa: E711 (object array)
+        w = None if tests is None else float(tests.w[o])
+        if o < n_img:
+            e = float(np.hypot(*F[o]) / block.sigma_mm[o])
+            out.append({"kind": "reading", "reading": int(idx_kept[o]), "photo_id": block.photo_ids[block.photo[o]],
+                        "point_id": block.point_ids[block.point[o]],
+                        "line": None if block.line is None else int(block.line[o]),
+                        "normalised_residual": e, "w": w, "reason": why[reason[o]],
+                        "residual_um": [float(F[o, 0] * 1e3), float(F[o, 1] * 1e3)]})
+        else:
+            k = o - n_img
+            rg = pb.ranges
+            out.append({"kind": "distance", "distance": int(k), "photo_id": block.photo_ids[rg.photo[k]],
+                        "point_id": block.point_ids[rg.point[k]],
+                        "line": None if rg.line is None else int(rg.line[k]),
+                        "normalised_residual": float(abs(Fr[k])), "w": w, "reason": why[reason[o]],
+                        "residual_m": float(Fr[k] * rg.sigma_km[k] * 1e3)})
+    return out
 
 
 def _inner_datum(b, approx_points, fac, red, pb, ext_cov, pt_cov, sigma0):
