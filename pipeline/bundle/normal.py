@@ -15,9 +15,10 @@ independent points), so the points are eliminated block by block:
 
 S (the reduced camera system, order 8 + 6m) is formed from the per-reading blocks: N_cp has one
 6 × 3 block per reading (photograph × point) and an 8 × 3 block per point (inner cone × point);
-the exposure–exposure part of N_cp V⁻¹ N_cpᵀ is a sparse product over the pairs of photographs that
-share points. Everything is vectorised over readings and points (segment sums by ``np.bincount``).
-Fixed parameters are carried with zero columns and a unit diagonal, so their correction is zero.
+the exposure–exposure part of N_cp V⁻¹ N_cpᵀ is a sum over the pairs of photographs that share
+points. All of it is one compiled pass over the points (:func:`~.kernels.eliminate_points`); the
+blocks of S are then placed in a dense array or a sparse CSC matrix. Fixed parameters are carried
+with zero columns and a unit diagonal, so their correction is zero.
 Levenberg–Marquardt damping multiplies every diagonal element of the normal matrix by (1 + λ).
 
 References
@@ -40,90 +41,22 @@ def segment_sum(index, values, n):
     return out.reshape((n,) + shape)
 
 
-def inv3(V):
-    """Inverses of 3 × 3 blocks (n, 3, 3) by the adjugate; singular blocks give inf/nan for the caller to catch."""
-    a, b, c = V[:, 0, 0], V[:, 0, 1], V[:, 0, 2]
-    d, e, f = V[:, 1, 0], V[:, 1, 1], V[:, 1, 2]
-    g, h, i = V[:, 2, 0], V[:, 2, 1], V[:, 2, 2]
-    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
-    det = a * A + b * B + c * C
-    adj = np.stack([np.stack([A, -(b * i - c * h), b * f - c * e], -1),
-                    np.stack([B, a * i - c * g, -(a * f - c * d)], -1),
-                    np.stack([C, -(a * h - b * g), a * e - b * d], -1)], -2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return adj / det[:, None, None]
-
-
 @dataclass
 class Structure:
-    """Index arrays that depend only on which point is read on which photograph (kept over iterations).
+    """Index arrays that depend only on which point is read on which photograph (kept over iterations)."""
 
-    ``by_photo`` and ``by_point`` are sparse 0/1 matrices (groups × readings): a segment sum over
-    the readings of each photograph or point is one sparse product with them.
-    """
-
-    order: np.ndarray       # readings sorted by photograph (for the block-sparse N_cp)
-    indptr: np.ndarray      # BSR row pointer over photographs
     n_photos: int
     n_points: int
-    by_photo: object = None
-    by_point: object = None
-    order_point: np.ndarray = None      # readings sorted by point
-    indptr_point: np.ndarray = None
+    order_point: np.ndarray             # readings sorted by point
+    indptr_point: np.ndarray            # each point's span in order_point
+    photo: np.ndarray                   # the photograph of each reading
+    pairs: tuple = None                 # the blocks of S_ee (:func:`_pairs`), made on first use
 
     @classmethod
     def of(cls, photo, point, n_photos, n_points):
-        order = np.lexsort((point, photo))
-        counts = np.bincount(photo, minlength=n_photos)
-        n = photo.size
-        ones = np.ones(n)
-        by_photo = sp.csr_matrix((ones, (photo, np.arange(n))), shape=(n_photos, n))
-        by_point = sp.csr_matrix((ones, (point, np.arange(n))), shape=(n_points, n))
         order_point = np.argsort(point, kind="stable")
         indptr_point = np.r_[0, np.cumsum(np.bincount(point, minlength=n_points))]
-        return cls(order, np.r_[0, np.cumsum(counts)], n_photos, n_points, by_photo, by_point,
-                   order_point, indptr_point)
-
-
-def group_sum(G, values):
-    """Σ of ``values`` (n_obs, …) by the 0/1 group matrix ``G`` (groups × n_obs) → (groups, …)."""
-    flat = values.reshape(values.shape[0], -1)
-    return np.asarray(G @ flat).reshape((G.shape[0],) + values.shape[1:])
-
-
-def _blockwise(kernel, A, B, shape):
-    """``kernel(A[a:b], B[a:b])`` into one array of ``shape``, block by block (:mod:`.chunks`)."""
-    from .chunks import for_blocks
-    out = np.empty(shape)
-
-    def run(a, b):
-        out[a:b] = kernel(A[a:b], B[a:b])
-
-    for_blocks(run, shape[0])
-    return out
-
-
-def _atb(A, B):
-    return A[:, 0, :, None] * B[:, 0, None, :] + A[:, 1, :, None] * B[:, 1, None, :]
-
-
-def _ab3(A, B):
-    return A[:, :, 0, None] * B[:, None, 0, :] + A[:, :, 1, None] * B[:, None, 1, :] + A[:, :, 2, None] * B[:, None, 2, :]
-
-
-def atb(A, B):
-    """Per-reading AᵀB for A (n, 2, p), B (n, 2, q) → (n, p, q), by broadcasting (no small matmuls)."""
-    return _blockwise(_atb, A, B, (A.shape[0], A.shape[2], B.shape[2]))
-
-
-def ab3(A, B):
-    """Per-item A B for A (n, p, 3), B (n, 3, q) → (n, p, q), by broadcasting."""
-    return _blockwise(_ab3, A, B, (A.shape[0], A.shape[1], B.shape[2]))
-
-
-def abt3(A, B):
-    """Per-item A Bᵀ for A (n, p, 3), B (n, q, 3) → (n, p, q), by broadcasting."""
-    return A[:, :, None, 0] * B[:, None, :, 0] + A[:, :, None, 1] * B[:, None, :, 1] + A[:, :, None, 2] * B[:, None, :, 2]
+        return cls(n_photos, n_points, order_point, indptr_point, np.ascontiguousarray(photo, np.int64))
 
 
 def matvec3(A, v):
@@ -219,23 +152,17 @@ class Reduced:
         return np.concatenate(out) if out else np.zeros((0, 3, 3))
 
 
-def _banded_product(Ye_sorted, point_sorted, indptr, WbT, m, n, bands=4):
-    """Σ over shared points of N_ep V⁻¹ N_peᵀ: the BSR product Y Wᵀ by bands of photographs (rows of
-    Y are contiguous in the photograph-sorted readings), run on the pool and stacked (CSR)."""
-    from .chunks import pool
-    if m < 100 * bands:                  # small blocks: one product, no thread hand-offs
-        bands = 1
-    cuts = np.linspace(0, m, bands + 1).astype(int)
-
-    def band(a, b):
-        lo, hi = indptr[a], indptr[b]
-        Y = sp.bsr_matrix((Ye_sorted[lo:hi], point_sorted[lo:hi], indptr[a:b + 1] - lo), shape=(6 * (b - a), 3 * n))
-        return (Y @ WbT).tocsr()
-
-    if bands == 1:
-        return band(0, m)
-    parts = [pool().submit(band, a, b) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
-    return sp.vstack([f.result() for f in parts], format="csr")
+def _pairs(structure):
+    """The blocks of S_ee (photograph pairs a ≤ b sharing a point, and every diagonal) and the slot
+    of each pair of readings of a point (:mod:`.kernels`); made once per structure."""
+    if structure.pairs is None:
+        from .kernels import pair_keys
+        m = structure.n_photos
+        keys = pair_keys(structure.order_point, structure.indptr_point, structure.photo, m)
+        diag = np.arange(m, dtype=np.int64) * (m + 1)
+        uniq, inv = np.unique(np.r_[keys, diag], return_inverse=True)
+        structure.pairs = (inv[:keys.size].astype(np.int64), uniq // m, uniq % m)
+    return structure.pairs
 
 
 def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True):
@@ -256,58 +183,48 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
     dense : bool
         Return S as a dense array (small blocks) or as a sparse CSC matrix.
     """
+    from .kernels import eliminate_points
     m, n = structure.n_photos, structure.n_points
-    # JᵀJ and −JᵀF: per-reading blocks by broadcast products and sums by sparse 0/1 matrices; the
-    # inner-cone couplings by block-sparse products (Jᵀ sorted by photograph or point) with dense Jᵢ
-    nobs = F.shape[0]
-    Gj, Gq = structure.by_photo, structure.by_point
-    Ji2, F2 = Ji.reshape(2 * nobs, 8), F.reshape(2 * nobs)
-    C = Ji2.T @ Ji2 + priors["C0"]
-    gi = -(Ji2.T @ F2) + priors["g0"]
-    o, q = structure.order, structure.order_point
-    JeT = sp.bsr_matrix((Je[o].transpose(0, 2, 1), o, structure.indptr), shape=(6 * m, 2 * nobs))
-    JpT = sp.bsr_matrix((Jp[q].transpose(0, 2, 1), q, structure.indptr_point), shape=(3 * n, 2 * nobs))
-    H = (JeT @ Ji2).reshape(m, 6, 8)                                          # exposure × inner
-    ge = -(JeT @ F2).reshape(m, 6) + priors["ge"]
-    Wi = (JpT @ Ji2).reshape(n, 3, 8).transpose(0, 2, 1)                      # inner × point
-    gp = -(JpT @ F2).reshape(n, 3) + priors["gp"]
-    U = group_sum(Gj, atb(Je, Je)) + priors["U0"]
-    V = group_sum(Gq, atb(Jp, Jp)) + priors["V0"]
-    We = atb(Je, Jp)                                                         # exposure × point, (n, 6, 3)
+    slot, sa, sb = _pairs(structure)
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)            # noqa: E731
+    C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re = eliminate_points(
+        f64(Ji), f64(Je), f64(Jp), f64(F), photo, structure.order_point, structure.indptr_point,
+        f64(priors["V0"]), f64(priors["gp"]), float(lam), slot, sa.size, m)
+    C = C + priors["C0"]
+    gi = gi + priors["g0"]
+    U = U + priors["U0"]
+    ge = ge + priors["ge"]
     diag_full = np.r_[np.diag(C), np.einsum("jii->ji", U).ravel()]
     if lam:
-        f = 1.0 + lam
         C = C + np.diag(np.diag(C)) * lam
         idx = np.arange(6)
-        U = U.copy()
-        U[:, idx, idx] *= f
-        idx = np.arange(3)
-        V = V.copy()
-        V[:, idx, idx] *= f
-    Vinv = inv3(V)
-    Zi = ab3(Wi, Vinv)                                                       # N_ip V⁻¹ (n, 8, 3)
-    Ye = ab3(We, Vinv[point])                                                # N_ep V⁻¹ per reading
-    Yb = sp.bsr_matrix((Ye[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
-    Wb = sp.bsr_matrix((We[o], point[o], structure.indptr), shape=(6 * m, 3 * n))
-    S_ii = C - np.tensordot(Zi, Wi, axes=([0, 2], [0, 2]))
-    S_ei = H.reshape(6 * m, 8) - Wb @ Zi.transpose(0, 2, 1).reshape(3 * n, 8)   # (6m, 8)
-    r_i = gi - np.tensordot(Zi, gp, axes=([0, 2], [0, 1]))
-    r_e = ge - (Yb @ gp.ravel()).reshape(m, 6)
-    # pairs of photographs sharing points: Wbᵀ built by points (no BSR transpose), the product split
-    # into bands of photographs run on the pool
-    qo = structure.order_point
-    WbT = sp.bsr_matrix((We[qo].transpose(0, 2, 1), photo[qo], structure.indptr_point), shape=(3 * n, 6 * m))
-    S_ee = _banded_product(Ye[o], point[o], structure.indptr, WbT, m, n)
-    S_ee = sp.bsr_matrix((U, np.arange(m), np.arange(m + 1)), shape=(6 * m, 6 * m)).tocsr() - S_ee
-    S_ie_full = np.ascontiguousarray(S_ei.T)
-    rhs = np.r_[r_i, r_e.ravel()]
+        U[:, idx, idx] *= 1.0 + lam
+    S_ii = C - Sii
+    S_ei = (H - Sei).reshape(6 * m, 8)
+    rhs = np.r_[gi - ri, (ge - re).ravel()]
+    P = -P
+    d = sa == sb
+    P[np.flatnonzero(d)] += U[sa[d]]
+    nc = 8 + 6 * m
+    a6 = np.arange(6)
+    rows = np.broadcast_to(8 + 6 * sa[:, None, None] + a6[:, None], P.shape)
+    cols = np.broadcast_to(8 + 6 * sb[:, None, None] + a6[None, :], P.shape)
     if dense:
-        S = np.empty((8 + 6 * m, 8 + 6 * m))
+        S = np.empty((nc, nc))
         S[:8, :8] = S_ii
-        S[:8, 8:] = S_ie_full
-        S[8:, :8] = S_ie_full.T
-        S[8:, 8:] = S_ee.toarray()
+        S[8:, :8] = S_ei
+        S[:8, 8:] = S_ei.T
+        S[8:, 8:] = 0.0
+        S[rows, cols] = P
+        S[cols, rows] = P
     else:
-        S = sp.bmat([[sp.csr_matrix(S_ii), sp.csr_matrix(S_ie_full)],
-                     [sp.csr_matrix(S_ie_full.T), S_ee]], format="csc")
+        off = ~d
+        r_e, c_e, v_e = rows.ravel(), cols.ravel(), P.ravel()
+        lo_r, lo_c, lo_v = cols[off].ravel(), rows[off].ravel(), P[off].ravel()
+        ie_r = np.repeat(np.arange(8, nc), 8)
+        ie_c = np.tile(np.arange(8), 6 * m)
+        ii_r, ii_c = np.repeat(np.arange(8), 8), np.tile(np.arange(8), 8)
+        S = sp.csc_matrix((np.concatenate([S_ii.ravel(), S_ei.ravel(), S_ei.ravel(), v_e, lo_v]),
+                           (np.concatenate([ii_r, ie_r, ie_c, r_e, lo_r]),
+                            np.concatenate([ii_c, ie_c, ie_r, c_e, lo_c]))), shape=(nc, nc))
     return Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full)
