@@ -12,6 +12,9 @@ SEED    ?= 1
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
 	@test -f /usr/include/suitesparse/cholmod.h || (apt-get update && apt-get install -y libsuitesparse-dev)
+	@# CHOLMOD's supernodal factorisation runs on the system BLAS: OpenBLAS, not the reference BLAS
+	@# (4× faster on the 1,000-photograph benchmark's reduced system; bench/bench_bundle.py)
+	@dpkg -s libopenblas0-pthread >/dev/null 2>&1 || (apt-get update && apt-get install -y --no-install-recommends libopenblas0-pthread)
 	@# headless Chromium: the report's page is tested in a browser (tests/browser.py)
 	@command -v chromium >/dev/null || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium)
 	$(PY) -m venv $(VENV)

@@ -84,9 +84,9 @@ def test_jacobians_against_finite_differences(model):
 
 
 def test_forward_residual_is_the_reading_minus_its_prediction():
-    """The forward model's F is x − x_p − x̄ₚ, with x̄ₚ the exact inverse of the correction; to first
-    order it is G⁻¹ times eq. 1 at the measured coordinates."""
-    from pipeline.bundle.collinearity import ideal_to_measured
+    """The forward model's F is x − x_p − x̄ₚ, with x̄ₚ the exact inverse of the correction (the
+    compiled Newton's method against the simulator's own inversion, :meth:`Distortion.distort`);
+    to first order it is G⁻¹ times eq. 1 at the measured coordinates."""
     from pipeline.bundle.simulator import project
     from pipeline.camera import Distortion
     rng = np.random.default_rng(8)
@@ -94,15 +94,17 @@ def test_forward_residual_is_the_reading_minus_its_prediction():
     exact = project(inner, ext, pts, photo, point)[0]
     F = evaluate(inner, ext, pts, photo, point, xy, False)[0]
     np.testing.assert_allclose(F, xy - exact, atol=1e-11)
-    # Newton's inverse against the correction it inverts, to 1e-12 mm
-    ideal = rng.uniform(-30, 30, (50, 2))
-    xb, ok = ideal_to_measured(inner, ideal)
-    assert ok.all()
-    d = Distortion(*inner[3:])
-    np.testing.assert_allclose(np.stack(d.undistort(xb[:, 0], xb[:, 1]), -1), ideal, atol=1e-12)
     Fk = evaluate(inner, ext, pts, photo, point, xy, False, model="kenefick")[0]
-    from pipeline.bundle.collinearity import _distortion
-    _, _, _, _, _, gxx, gxy, gyy = _distortion(inner, xy[:, 0], xy[:, 1])
+    # G = ∂(x̄ + Δ)/∂x̄ at the readings, by central differences of the camera's own correction
+    d = Distortion(*inner[3:])
+    xb, yb, h = xy[:, 0] - inner[0], xy[:, 1] - inner[1], 1e-5
+
+    def und(x, y):
+        return np.stack(d.undistort(x, y), -1)
+
+    gx = (und(xb + h, yb) - und(xb - h, yb)) / (2 * h)
+    gy = (und(xb, yb + h) - und(xb, yb - h)) / (2 * h)
+    gxx, gxy, gyy = gx[:, 0], gx[:, 1], gy[:, 1]
     GF = np.stack([gxx * F[:, 0] + gxy * F[:, 1], gxy * F[:, 0] + gyy * F[:, 1]], -1)
     # they differ in second order: ½|F|²·|∂²Δ| ≈ ½·(0.03 mm)²·6k₁r (r ≈ 35 mm) ≈ 3e-7 mm
     np.testing.assert_allclose(Fk, GF, atol=3e-7)

@@ -16,7 +16,7 @@ Two ways to turn eq. 1 into residuals (``model``):
 
 ``"forward"`` (default)
     the reading is *predicted*: x̄ₚ solves x̄ₚ + Δ(x̄ₚ) = −c·U/U_z (the inverse of the correction, by
-    Newton's method; :func:`ideal_to_measured`), and F = (x − x_p) − x̄ₚ is the residual of the
+    Newton's method; :func:`~.kernels.collinearity_rows`), and F = (x − x_p) − x̄ₚ is the residual of the
     measured coordinate itself, in mm on the positive. Its Jacobian is G⁻¹ times that of eq. 1,
     G = ∂(x̄ + Δ)/∂x̄ at x̄ₚ (implicit differentiation: G dx̄ₚ = −∂F₁/∂θ).
 ``"kenefick"``
@@ -53,46 +53,6 @@ MODELS = {"forward": "forward: each reading predicted by inverting eq. 1's corre
                       "(biases k1, k2 and c' by the noise)"}
 
 
-def _distortion(inner, x_mm, y_mm):
-    """x̄, ȳ, the corrections (Δx, Δy) and the partials of (x̄ + Δx, ȳ + Δy) w.r.t. (x̄, ȳ)."""
-    xp, yp, _, k1, k2, k3, p1, p2 = inner
-    xb, yb = x_mm - xp, y_mm - yp
-    r2 = xb * xb + yb * yb
-    K = r2 * (k1 + r2 * (k2 + r2 * k3))
-    dK = 2.0 * (k1 + r2 * (2.0 * k2 + 3.0 * r2 * k3))          # ∂K/∂(x̄) = dK·x̄
-    dx = xb * K + p1 * (r2 + 2 * xb * xb) + 2 * p2 * xb * yb
-    dy = yb * K + 2 * p1 * xb * yb + p2 * (r2 + 2 * yb * yb)
-    gxx = 1 + K + xb * xb * dK + 6 * p1 * xb + 2 * p2 * yb
-    gxy = xb * yb * dK + 2 * p1 * yb + 2 * p2 * xb
-    gyy = 1 + K + yb * yb * dK + 2 * p1 * xb + 6 * p2 * yb
-    return xb, yb, r2, dx, dy, gxx, gxy, gyy
-
-
-def ideal_to_measured(inner, ideal_mm, iterations=12, tol_mm=1e-12):
-    """x̄ (about the principal point, mm) whose corrected coordinate x̄ + Δ(x̄) is ``ideal_mm``.
-
-    Newton's method on the 2×2 system, started from x̄ = ideal − Δ(ideal); quadratic convergence, to
-    below 1e-12 mm in two or three steps for corrections under 1 mm. Returns x̄ and a bool per
-    reading, false where it did not converge (far outside any format, where the polynomial turns).
-    """
-    xp, yp = inner[0], inner[1]
-    d = _distortion(inner, ideal_mm[:, 0] + xp, ideal_mm[:, 1] + yp)
-    xb, yb = ideal_mm[:, 0] - d[3], ideal_mm[:, 1] - d[4]
-    for _ in range(iterations):
-        _, _, _, dx, dy, gxx, gxy, gyy = _distortion(inner, xb + xp, yb + yp)
-        hx, hy = xb + dx - ideal_mm[:, 0], yb + dy - ideal_mm[:, 1]
-        det = gxx * gyy - gxy * gxy
-        xb = xb - (gyy * hx - gxy * hy) / det
-        yb = yb - (gxx * hy - gxy * hx) / det
-        with np.errstate(invalid="ignore"):
-            if not np.nanmax(np.abs(np.r_[hx, hy]), initial=0.0) > tol_mm:
-                break
-    # converged where the last residual was below 1e-9 mm: the step after it is quadratically smaller
-    with np.errstate(invalid="ignore"):
-        ok = np.hypot(hx, hy) < 1e-9
-    return np.stack([xb, yb], -1), ok
-
-
 def _photo_frames(exterior):
     """T of every photograph and the axes a_φ = R₃e_y, a_ω = −R₃R₂e_x (∂U/∂φ = a_φ × U, ∂U/∂ω = a_ω × U;
     ∂U/∂κ = −e_z × U), from T = R₃(κ) R₂(φ) R₁(ω) (:mod:`.rotation`)."""
@@ -111,30 +71,8 @@ def residuals(inner, exterior, points, photo, point, xy_mm, model="forward"):
 
 
 def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):
-    """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
-
-    The work is done in blocks of readings (:mod:`.chunks`); see :func:`_evaluate` for the
-    parameters and what is returned.
-    """
-    from .chunks import CHUNK, for_blocks
-    n = np.asarray(photo).size
-    if n <= CHUNK:
-        return _evaluate(inner, exterior, points, photo, point, xy_mm, jacobians, model)
-    F, uz = np.empty((n, 2)), np.empty(n)
-    Ji, Je, Jp = (np.empty((n, 2, k)) for k in (8, 6, 3)) if jacobians else (None, None, None)
-
-    def run(a, b):
-        r = _evaluate(inner, exterior, points, photo[a:b], point[a:b], xy_mm[a:b], jacobians, model)
-        F[a:b], uz[a:b] = r[0], r[4]
-        if jacobians:
-            Ji[a:b], Je[a:b], Jp[a:b] = r[1], r[2], r[3]
-
-    for_blocks(run, n)
-    return F, Ji, Je, Jp, uz
-
-
-def _evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):
-    """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, vectorised over readings.
+    """Residuals F and the three Jacobian blocks of Kenefick's eq. 2, computed per reading in parallel
+    (compiled: :func:`~.kernels.collinearity_rows`).
 
     Parameters
     ----------
@@ -164,51 +102,18 @@ def _evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, mode
     u_z : ndarray (n_obs,)
         U_z (km); positive where the point lies behind the camera.
     """
-    inner = np.asarray(inner, float)
-    c = inner[2]
-    Tp, axes = _photo_frames(exterior)                       # once per photograph
-    T = Tp[photo]
-    d = points[point] - exterior[photo, 3:]
-    U = np.einsum("nij,nj->ni", T, d)
-    iz = 1.0 / U[:, 2]
-    qx, qy = U[:, 0] * iz, U[:, 1] * iz
-    if model == "kenefick":
-        at = xy_mm
-    elif model == "forward":
-        pred, ok = ideal_to_measured(inner, -c * np.stack([qx, qy], -1))
-        at = np.where(ok[:, None], pred + inner[:2], xy_mm)
-    else:
+    from .kernels import collinearity_rows
+    if model not in ("forward", "kenefick"):
         raise ValueError(f"model {model!r}; expected 'forward' or 'kenefick'")
-    xb, yb, r2, dx, dy, gxx, gxy, gyy = _distortion(inner, at[:, 0], at[:, 1])
-    F = np.stack([xb + dx + c * qx, yb + dy + c * qy], -1)      # eq. 1 at `at`: 0 where predicted
-    if model == "forward":
-        det = gxx * gyy - gxy * gxy
-        Ginv = np.stack([np.stack([gyy, -gxy], -1), np.stack([-gxy, gxx], -1)], -2) / det[:, None, None]
-        F = np.where(ok[:, None], xy_mm - at, np.einsum("nab,nb->na", Ginv, F))
+    inner = np.ascontiguousarray(inner, dtype=np.float64)
+    exterior = np.ascontiguousarray(exterior, dtype=np.float64)
+    T, axes = _photo_frames(exterior)                        # once per photograph
+    F, Ji, Je, Jp, uz = collinearity_rows(inner, np.ascontiguousarray(T), np.ascontiguousarray(axes), exterior,
+                                          np.ascontiguousarray(points, dtype=np.float64),
+                                          np.ascontiguousarray(photo, dtype=np.int64),
+                                          np.ascontiguousarray(point, dtype=np.int64),
+                                          np.ascontiguousarray(xy_mm, dtype=np.float64), model == "forward",
+                                          bool(jacobians))
     if not jacobians:
-        return F, None, None, None, U[:, 2]
-    n = F.shape[0]
-    Ji = np.empty((n, 2, 8))
-    Ji[:, 0, 0], Ji[:, 0, 1] = -gxx, -gxy
-    Ji[:, 1, 0], Ji[:, 1, 1] = -gxy, -gyy
-    Ji[:, 0, 2], Ji[:, 1, 2] = qx, qy
-    r4 = r2 * r2
-    Ji[:, 0, 3], Ji[:, 0, 4], Ji[:, 0, 5] = xb * r2, xb * r4, xb * r4 * r2
-    Ji[:, 1, 3], Ji[:, 1, 4], Ji[:, 1, 5] = yb * r2, yb * r4, yb * r4 * r2
-    Ji[:, 0, 6], Ji[:, 0, 7] = r2 + 2 * xb * xb, 2 * xb * yb
-    Ji[:, 1, 6], Ji[:, 1, 7] = 2 * xb * yb, r2 + 2 * yb * yb
-    # ∂(c U_x/U_z, c U_y/U_z)/∂U = c/U_z · [[1, 0, −q_x], [0, 1, −q_y]]; ∂U/∂X_j = T;
-    # ∂U/∂(φ, ω, κ) = a × U with the axes a of :func:`_photo_frames`; ∂U/∂X^c = −T
-    ci = c * iz
-    Je = np.empty((n, 2, 6))
-    Jp = np.empty((n, 2, 3))
-    Jp[:, 0] = ci[:, None] * (T[:, 0] - qx[:, None] * T[:, 2])
-    Jp[:, 1] = ci[:, None] * (T[:, 1] - qy[:, None] * T[:, 2])
-    for k in range(3):                                       # the three angles
-        dU = np.cross(axes[photo, k], U) if k < 2 else np.stack([U[:, 1], -U[:, 0], np.zeros(n)], -1)
-        Je[:, 0, k] = ci * (dU[:, 0] - qx * dU[:, 2])
-        Je[:, 1, k] = ci * (dU[:, 1] - qy * dU[:, 2])
-    Je[:, :, 3:] = -Jp
-    if model == "forward":               # ∂F/∂θ = G⁻¹ ∂F₁/∂θ (module docstring)
-        Ji, Je, Jp = (np.einsum("nab,nbk->nak", Ginv, J) for J in (Ji, Je, Jp))
-    return F, Ji, Je, Jp, U[:, 2]
+        return F, None, None, None, uz
+    return F, Ji, Je, Jp, uz

@@ -79,6 +79,8 @@ class Reduced:
     diag_full: np.ndarray   # diagonal of the whole (unreduced, undamped) normal matrix over c
     Wq: np.ndarray = None   # (n_points, 3, k) the points' coupling to the groups tied to them (altimeter biases)
     q_cols: np.ndarray = None   # (k,) their columns in S
+    order_point: np.ndarray = None      # the readings sorted by point, and each point's span
+    indptr_point: np.ndarray = None
 
     def _q_index(self, dq):
         """Where the point-tied groups are in a vector of the groups' corrections ``dq``."""
@@ -86,16 +88,14 @@ class Reduced:
 
     def back_substitute(self, dc, dq=None):
         """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c − N_pq δ_q) for a camera correction dc (8 + 6m,) and the
-        groups' dq → (n_points, 3)."""
-        di, de = dc[:8], dc[8:].reshape(-1, 6)
-        t = self.bp - np.einsum("pka,k->pa", self.Wi, di)
-        dp = de[self.photo]
-        t -= segment_sum(self.point, self.We[:, 0] * dp[:, 0, None] + self.We[:, 1] * dp[:, 1, None]
-                         + self.We[:, 2] * dp[:, 2, None] + self.We[:, 3] * dp[:, 3, None]
-                         + self.We[:, 4] * dp[:, 4, None] + self.We[:, 5] * dp[:, 5, None], self.Vinv.shape[0])
+        groups' dq → (n_points, 3) (:func:`~.kernels.back_substitute_points`)."""
+        from .kernels import back_substitute_points
+        di, de = np.ascontiguousarray(dc[:8], float), np.ascontiguousarray(dc[8:], float).reshape(-1, 6)
+        dp = back_substitute_points(self.Vinv, self.bp, self.Wi, self.We, self.photo, self.order_point,
+                                    self.indptr_point, di, de)
         if self.Wq is not None and dq is not None:
-            t -= np.einsum("pag,g->pa", self.Wq, dq[self._q_index(dq)])
-        return matvec3(self.Vinv, t)
+            dp -= matvec3(self.Vinv, np.einsum("pag,g->pa", self.Wq, dq[self._q_index(dq)]))
+        return dp
 
     def functional_variance(self, solve, h_points, n_photos):
         """Cofactor hᵀ N⁻¹ h of a linear function hᵀδp of the points alone (``h_points`` (n_points, 3)):
@@ -165,15 +165,16 @@ def _pairs(structure):
     return structure.pairs
 
 
-def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True):
-    """Form the reduced camera system from whitened residuals and Jacobians.
+def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True, w=None, fi=None, fe=None,
+                   fp=None):
+    """Form the reduced camera system from the readings' residuals and Jacobians.
 
     Parameters
     ----------
     F : ndarray (n_obs, 2)
-        Whitened residuals.
+        Residuals.
     Ji, Je, Jp : ndarray (n_obs, 2, 8), (n_obs, 2, 6), (n_obs, 2, 3)
-        Whitened Jacobians, fixed columns already zeroed.
+        Jacobians.
     priors : dict
         ``C0`` (8, 8) and ``g0`` (8,) for the inner cone, ``U0`` (m, 6, 6), ``ge`` (m, 6) for the
         exposures, ``V0`` (n, 3, 3), ``gp`` (n, 3) for the points: the a-priori weights (plus unit
@@ -182,14 +183,31 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         Levenberg–Marquardt λ: the diagonal of the normal matrix is multiplied by (1 + λ).
     dense : bool
         Return S as a dense array (small blocks) or as a sparse CSC matrix.
+    w : ndarray (n_obs,), optional
+        Each reading's whitening √(weight)/σ (default 1: F and J already whitened).
+    fi, fe, fp : ndarray (8,), (m, 6), (n, 3), optional
+        1 for a free parameter, 0 for a fixed one, whose columns are zeroed (default all free).
     """
+    from numba import get_num_threads
+
     from .kernels import eliminate_points
     m, n = structure.n_photos, structure.n_points
     slot, sa, sb = _pairs(structure)
+    nobs = F.shape[0]
+    w = np.ones(nobs) if w is None else w
+    fi = np.ones(8) if fi is None else fi
+    fe = np.ones((m, 6)) if fe is None else fe
+    fp = np.ones((n, 3)) if fp is None else fp
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)            # noqa: E731
+    spans = get_num_threads() if nobs > 20000 else 1
     C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re = eliminate_points(
-        f64(Ji), f64(Je), f64(Jp), f64(F), photo, structure.order_point, structure.indptr_point,
-        f64(priors["V0"]), f64(priors["gp"]), float(lam), slot, sa.size, m)
+        f64(Ji), f64(Je), f64(Jp), f64(F), f64(w), f64(fi), f64(fe), f64(fp), structure.photo,
+        structure.order_point, structure.indptr_point, f64(priors["V0"]), f64(priors["gp"]), float(lam), slot,
+        sa.size, m, spans)
+    if spans > 1:
+        C, gi, U, ge, H, Sii, Sei, P, ri, re = (x.sum(0) for x in (C, gi, U, ge, H, Sii, Sei, P, ri, re))
+    else:
+        C, gi, U, ge, H, Sii, Sei, P, ri, re = (x[0] for x in (C, gi, U, ge, H, Sii, Sei, P, ri, re))
     C = C + priors["C0"]
     gi = gi + priors["g0"]
     U = U + priors["U0"]
@@ -227,4 +245,6 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         S = sp.csc_matrix((np.concatenate([S_ii.ravel(), S_ei.ravel(), S_ei.ravel(), v_e, lo_v]),
                            (np.concatenate([ii_r, ie_r, ie_c, r_e, lo_r]),
                             np.concatenate([ii_c, ie_c, ie_r, c_e, lo_c]))), shape=(nc, nc))
-    return Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full)
+    red = Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full)
+    red.order_point, red.indptr_point = structure.order_point, structure.indptr_point
+    return red

@@ -432,24 +432,18 @@ class _Problem:
     def _reduced(self, inner, ext, pts, lam, lin=None, biases=None):
         b = self.b
         F, Ji, Je, Jp, uz = lin if lin is not None else self.linearise(inner, ext, pts)
-        s = np.sqrt(self.weight) / b.sigma_mm
-        Fw = F * s[:, None]
-        # whitened, fixed columns zeroed: new arrays (``lin`` is kept for a retried step), one pass each
-        Ji = Ji * (s[:, None, None] * self.fi)
-        Je = Je * (s[:, None, None] * self.fe[b.photo][:, None, :])
-        Jp = Jp * (s[:, None, None] * self.fp[b.point][:, None, :])
+        w = np.sqrt(self.weight) / b.sigma_mm           # whitened in the kernel, fixed columns zeroed there
         _, gi, ge, gp = self.prior_terms(inner, ext, pts)
         pri = {"C0": self.Pi + np.diag(1.0 - self.fi), "g0": gi,
                "U0": self.Pe + np.einsum("ja,ab->jab", 1.0 - self.fe, np.eye(6)), "ge": ge,
                "V0": self.Pp + np.einsum("ja,ab->jab", 1.0 - self.fp, np.eye(3)), "gp": gp}
-        if self.ranges is not None:
+        if self.ranges is not None:                     # their rows are whitened already
             Fr, Jer, Jpr, _ = self.range_rows(ext, pts, biases)
-            Fw = np.r_[Fw, Fr]
+            F, w = np.r_[F, Fr], np.r_[w, np.ones(Fr.shape[0])]
             Ji = np.r_[Ji, np.zeros((Fr.shape[0], 2, 8))]
-            Je = np.r_[Je, Jer * self.fe[self.ranges.photo][:, None, :]]
-            Jp = np.r_[Jp, Jpr * self.fp[self.ranges.point][:, None, :]]
-        return reduce_normals(Fw, Ji, Je, Jp, self.photo_all, self.point_all, self.structure, pri, lam,
-                              self.dense), uz
+            Je, Jp = np.r_[Je, Jer], np.r_[Jp, Jpr]
+        return reduce_normals(F, Ji, Je, Jp, self.photo_all, self.point_all, self.structure, pri, lam,
+                              self.dense, w, self.fi, self.fe, self.fp), uz
 
 
 def _param_names(block):
