@@ -205,3 +205,67 @@ def test_functional_variance_against_the_dense_inverse():
     dense_cov = H.T @ np.linalg.solve(N, H)
     assert np.allclose(np.diag(own) + T.T @ solve(T), dense_cov, rtol=1e-8, atol=1e-12 * np.abs(dense_cov).max())
     assert np.allclose(own, np.einsum("pa,pab,pb->p", u, red.Vinv, u))
+
+
+@pytest.mark.parametrize("spans", [1, 2, 3])
+@pytest.mark.parametrize("dense", [True, False])
+def test_reduced_system_is_the_schur_complement_of_the_dense_normals(spans, dense):
+    """The compiled elimination (:func:`reduce_normals`) against the dense normal matrix built
+    column by column: S = N_cc − N_cp N_pp⁻¹ N_pc and its right-hand side, with readings in a
+    shuffled order, one point read twice on one photograph, uneven weights, fixed parameters, point
+    priors and Marquardt damping; in one span of points and split into several (run in parallel);
+    back-substitution against the dense solution."""
+    from pipeline.bundle.collinearity import evaluate
+    from pipeline.bundle.normal import Structure, reduce_normals
+    rng = np.random.default_rng(4)
+    b = _noisy(build_block(_design(count=30), np.random.default_rng(9)), rng)
+    extra = int(np.flatnonzero(np.bincount(b.point) >= 3)[0])         # read again on one of its photographs
+    k0 = int(np.flatnonzero(b.point == extra)[0])
+    perm = rng.permutation(b.n_obs + 1)
+    photo = np.r_[b.photo, b.photo[k0]][perm]
+    point = np.r_[b.point, b.point[k0]][perm]
+    xy = np.r_[b.xy_mm, b.xy_mm[k0:k0 + 1] + 0.01][perm]
+    sigma = np.r_[b.sigma_mm, b.sigma_mm[k0]][perm]
+    m, n, N = b.n_photos, b.n_points, photo.size
+    F, Ji, Je, Jp, _ = evaluate(b.inner, b.exterior, b.points, photo, point, xy)
+    w = rng.uniform(0.5, 1.5, N) / sigma
+    fi = np.array([1, 1, 1, 1, 0, 0, 1, 0.0])
+    fe = np.ones((m, 6))
+    fe[0] = 0.0
+    fe[1, 3] = 0.0
+    fp = np.ones((n, 3))
+    V0 = np.zeros((n, 3, 3))
+    V0[:5] = np.eye(3) * 4.0                                           # five points observed a priori
+    gp0 = rng.normal(0, 1, (n, 3)) * (np.arange(n) < 5)[:, None]
+    pri = {"C0": np.diag(1.0 - fi), "g0": np.zeros(8), "U0": np.einsum("ja,ab->jab", 1.0 - fe, np.eye(6)),
+           "ge": np.zeros((m, 6)), "V0": V0, "gp": gp0}
+    lam = 1e-3
+    red = reduce_normals(F, Ji, Je, Jp, photo, point, Structure.of(photo, point, m, n), pri, lam, dense, w, fi, fe,
+                         fp, spans)
+    # the dense system
+    nc, k = 8 + 6 * m, 8 + 6 * m + 3 * n
+    J = np.zeros((2 * N, k))
+    rows = np.arange(N)
+    for r in range(2):
+        J[2 * rows + r, :8] = Ji[:, r] * fi * w[:, None]
+        for a in range(6):
+            J[2 * rows + r, 8 + 6 * photo + a] = Je[:, r, a] * fe[photo, a] * w
+        for a in range(3):
+            J[2 * rows + r, nc + 3 * point + a] = Jp[:, r, a] * w
+    Nm = J.T @ J
+    Nm[:nc, :nc] += np.diag(np.r_[1.0 - fi, (1.0 - fe).ravel()])
+    for p in range(n):
+        Nm[nc + 3 * p:nc + 3 * p + 3, nc + 3 * p:nc + 3 * p + 3] += V0[p]
+    Nm[np.arange(k), np.arange(k)] *= 1.0 + lam
+    g = -J.T @ (F * w[:, None]).ravel()
+    g[nc:] += gp0.ravel()
+    Spp_inv = np.linalg.inv(Nm[nc:, nc:])
+    S_ref = Nm[:nc, :nc] - Nm[:nc, nc:] @ Spp_inv @ Nm[nc:, :nc]
+    r_ref = g[:nc] - Nm[:nc, nc:] @ Spp_inv @ g[nc:]
+    S = red.S if dense else red.S.toarray()
+    scale = np.abs(S_ref).max()
+    assert np.allclose(S, S_ref, rtol=1e-9, atol=1e-11 * scale)
+    assert np.allclose(red.rhs, r_ref, rtol=1e-9, atol=1e-11 * np.abs(r_ref).max())
+    x = np.linalg.solve(Nm, g)
+    dp = red.back_substitute(x[:nc])
+    assert np.allclose(dp.ravel(), x[nc:], rtol=1e-7, atol=1e-9 * np.abs(x[nc:]).max())

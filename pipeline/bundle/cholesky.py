@@ -11,6 +11,9 @@ weakest real design here (Apollo 14 at one κ: 3e-7).
 
 The sparse path uses CHOLMOD (SuiteSparse, through scikit-sparse) with its fill-reducing ordering;
 where scikit-sparse is not installed the sparse system is factored densely (a warning in the log).
+CHOLMOD's supernodal factorisation calls the system's BLAS (``libblas.so.3``): with the reference
+BLAS the 6,008-order system of the 1,000-photograph benchmark took 0.70 s, with OpenBLAS 0.17 s,
+so the Makefile installs Debian's OpenBLAS.
 Dense factorisations (order ≤ :data:`DENSE_MAX`) run on one BLAS thread: LAPACK's blocked Cholesky
 of a small matrix issues many short BLAS calls, and on a busy machine waking a second BLAS
 thread for each made a 188 × 188 factorisation take a second instead of half a millisecond.

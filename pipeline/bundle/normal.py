@@ -166,7 +166,7 @@ def _pairs(structure):
 
 
 def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dense=True, w=None, fi=None, fe=None,
-                   fp=None):
+                   fp=None, spans=None):
     """Form the reduced camera system from the readings' residuals and Jacobians.
 
     Parameters
@@ -187,6 +187,9 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         Each reading's whitening √(weight)/σ (default 1: F and J already whitened).
     fi, fe, fp : ndarray (8,), (m, 6), (n, 3), optional
         1 for a free parameter, 0 for a fixed one, whose columns are zeroed (default all free).
+    spans : int, optional
+        Spans of points run in parallel (default: the threads numba has, for more than 20,000
+        readings; one below).
     """
     from numba import get_num_threads
 
@@ -199,7 +202,8 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
     fe = np.ones((m, 6)) if fe is None else fe
     fp = np.ones((n, 3)) if fp is None else fp
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)            # noqa: E731
-    spans = get_num_threads() if nobs > 20000 else 1
+    if spans is None:
+        spans = get_num_threads() if nobs > 20000 else 1
     C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re = eliminate_points(
         f64(Ji), f64(Je), f64(Jp), f64(F), f64(w), f64(fi), f64(fe), f64(fp), structure.photo,
         structure.order_point, structure.indptr_point, f64(priors["V0"]), f64(priors["gp"]), float(lam), slot,
