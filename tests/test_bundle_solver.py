@@ -13,6 +13,8 @@ from pipeline.bundle.simulator import Design, build_block
 from pipeline.bundle.solver import Options, adjust
 from pipeline.errors import SolutionError
 
+from bundle_dense import dense_jacobian
+
 TRUE_INNER = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
 CHI2_8_999 = 26.12
 
@@ -176,16 +178,7 @@ def test_functional_variance_against_the_dense_inverse():
     red, _ = pb.reduced(b.inner, b.exterior, b.points, 0.0)
     m, n = b.n_photos, b.n_points
     F, Ji, Je, Jp, _ = evaluate(b.inner, b.exterior, b.points, b.photo, b.point, b.xy_mm)
-    s = 1.0 / b.sigma_mm
-    k = 8 + 6 * m + 3 * n
-    J = np.zeros((2 * b.n_obs, k))
-    rows = np.arange(b.n_obs)
-    for r in range(2):
-        J[2 * rows + r, :8] = Ji[:, r] * pb.fi * s[:, None]
-        for a in range(6):
-            J[2 * rows + r, 8 + 6 * b.photo + a] = Je[:, r, a] * pb.fe[b.photo, a] * s
-        for a in range(3):
-            J[2 * rows + r, 8 + 6 * m + 3 * b.point + a] = Jp[:, r, a] * pb.fp[b.point, a] * s
+    J = dense_jacobian(Ji, Je, Jp, b.photo, b.point, 1.0 / b.sigma_mm, pb.fi, pb.fe, pb.fp, m, n)
     free = np.r_[pb.fi, pb.fe.ravel(), pb.fp.ravel()]
     N = J.T @ J + np.diag(1.0 - free)
     h = np.zeros((n, 3))
@@ -244,14 +237,7 @@ def test_reduced_system_is_the_schur_complement_of_the_dense_normals(spans, dens
                          fp, spans)
     # the dense system
     nc, k = 8 + 6 * m, 8 + 6 * m + 3 * n
-    J = np.zeros((2 * N, k))
-    rows = np.arange(N)
-    for r in range(2):
-        J[2 * rows + r, :8] = Ji[:, r] * fi * w[:, None]
-        for a in range(6):
-            J[2 * rows + r, 8 + 6 * photo + a] = Je[:, r, a] * fe[photo, a] * w
-        for a in range(3):
-            J[2 * rows + r, nc + 3 * point + a] = Jp[:, r, a] * w
+    J = dense_jacobian(Ji, Je, Jp, photo, point, w, fi, fe, fp, m, n)
     Nm = J.T @ J
     Nm[:nc, :nc] += np.diag(np.r_[1.0 - fi, (1.0 - fe).ravel()])
     for p in range(n):

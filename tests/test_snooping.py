@@ -15,6 +15,8 @@ from pipeline.bundle.simulator import Design, build_block
 from pipeline.bundle.snooping import critical_w, snoop_round, w_tests
 from pipeline.bundle.solver import Options, adjust
 
+from bundle_dense import dense_jacobian
+
 TRUE_INNER = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
 
 
@@ -40,15 +42,7 @@ def test_hat_blocks_are_the_dense_normal_matrix():
     t = pb.tests((b.inner, b.exterior, b.points, np.zeros(0)), red, Factor(red.S))
     m, n = b.n_photos, b.n_points
     _, Ji, Je, Jp, _ = evaluate(b.inner, b.exterior, b.points, b.photo, b.point, b.xy_mm)
-    s = 1.0 / b.sigma_mm
-    J = np.zeros((2 * b.n_obs, 8 + 6 * m + 3 * n))
-    rows = np.arange(b.n_obs)
-    for r in range(2):
-        J[2 * rows + r, :8] = Ji[:, r] * pb.fi * s[:, None]
-        for a in range(6):
-            J[2 * rows + r, 8 + 6 * b.photo + a] = Je[:, r, a] * pb.fe[b.photo, a] * s
-        for a in range(3):
-            J[2 * rows + r, 8 + 6 * m + 3 * b.point + a] = Jp[:, r, a] * pb.fp[b.point, a] * s
+    J = dense_jacobian(Ji, Je, Jp, b.photo, b.point, 1.0 / b.sigma_mm, pb.fi, pb.fe, pb.fp, m, n)
     free = np.r_[pb.fi, pb.fe.ravel(), pb.fp.ravel()]
     N = J.T @ J + np.diag(1.0 - free)
     Hd = J @ np.linalg.solve(N, J.T)
