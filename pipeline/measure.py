@@ -104,7 +104,7 @@ from .argtypes import nonneg_float, positive_int, scan_scale
 from .errors import InputError
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
-from .measure_geometry import SiteGeometry, intersect, photo_corrections
+from .measure_geometry import SiteGeometry, intersect, intersect_many, photo_corrections
 from .moon import LOLA_MEAN_RADIUS_KM
 
 log = logging.getLogger("lunarshape.measure")
@@ -547,21 +547,28 @@ def _closure(geom, features, min_photos):
 
 
 def _test(geom, feats):
-    """Intersect each feature with the (corrected) geometry and test its readings (see :func:`closure`)."""
+    """Intersect each feature with the (corrected) geometry and test its readings (see :func:`closure`),
+    all features at once (:func:`~pipeline.measure_geometry.intersect_many`)."""
+    if not feats:
+        return []
+    accs = [f.accepted() for f in feats]
+    pss = [list(a) for a in accs]
+    pids = [p for ps in pss for p in ps]
+    fidx = np.repeat(np.arange(len(feats)), [len(ps) for ps in pss])
+    ab = np.array([a[p].ab_mm for a, ps in zip(accs, pss) for p in ps])
+    cov = np.array([a[p].cov_mm for a, ps in zip(accs, pss) for p in ps])
+    X, v, T, red, ok = intersect_many(geom, pids, fidx, ab, cov, np.array([f.X_km for f in feats], float))
     out = []
-    for f in feats:
-        acc = f.accepted()
-        ps = list(acc)
-        try:
-            Xf, v, T, red = intersect(geom, ps, np.array([acc[p].ab_mm for p in ps]),
-                                      np.array([acc[p].cov_mm for p in ps]), f.X_km, with_redundancy=True)
-        except np.linalg.LinAlgError:
+    ends = np.cumsum([len(ps) for ps in pss])
+    for i, (f, ps) in enumerate(zip(feats, pss)):
+        if not ok[i]:
             continue
-        f.X_km = Xf
-        tests = [float(np.nan_to_num(t, nan=0.0)) for t in T]
-        for p, t, vi in zip(ps, tests, v):
+        sl = slice(ends[i] - len(ps), ends[i])
+        f.X_km = X[i]
+        tests = [float(np.nan_to_num(t, nan=0.0)) for t in T[sl]]
+        for p, t, vi in zip(ps, tests, v[sl]):
             f.readings[p].test, f.readings[p].residual_mm = t, vi
-        out.append((f, ps, tests, v, red))
+        out.append((f, ps, tests, v[sl], red[sl]))
     return out
 
 

@@ -14,7 +14,7 @@ References
 Jones 1969, "Theory" (eq. 8–9: the rays of the photographs, f = −focal on the positive);
 Baarda 1968, "A testing procedure for use in geodetic networks" (w-test of the residuals).
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -33,6 +33,20 @@ class SiteGeometry:
     camera: object
     velocities_km_s: dict = None  # photo id → (3,) selenographic (for station shifts along the track)
     time_sigma_s: float = 0.03    # a-priori σ of an exposure time: truncation step / √12
+    _stacked: tuple = field(default=None, repr=False, compare=False)
+
+    def stacked(self, pids):
+        """Per reading (photo ids ``pids``): selenographic → camera matrices B = Rᵀ M (n, 3, 3),
+        stations (n, 3) and velocities (n, 3) — indexed from one array per photograph, made once."""
+        if self._stacked is None:
+            ids = list(self.stations_km)
+            B = np.array([self.rotations[p].T @ self.M for p in ids])
+            S = np.array([self.stations_km[p] for p in ids])
+            V = np.array([self.velocities_km_s[p] for p in ids]) if self.velocities_km_s else np.zeros_like(S)
+            self._stacked = ({p: i for i, p in enumerate(ids)}, B, S, V)
+        index, B, S, V = self._stacked
+        k = np.fromiter((index[p] for p in pids), np.int64, len(pids))
+        return B[k], S[k], V[k]
 
     @classmethod
     def of(cls, site, states, attitude):
@@ -155,6 +169,71 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=Fa
     return X, v, T
 
 
+def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6):
+    """:func:`intersect` of many features at once (their readings end to end, vectorised).
+
+    Parameters
+    ----------
+    geom : SiteGeometry;  pids : (n,) photo id of each reading;  feature_index : (n,) ints 0…m−1;
+    ab_mm : (n, 2) readings (distortion not removed);  cov_mm : (n, 2, 2);  X0_km : (m, 3).
+
+    Returns
+    -------
+    X_km : (m, 3);  v_mm : (n, 2);  T : (n,);  redundancy : (n,) — as :func:`intersect` gives each
+    feature's; ok : (m,) bool, False for a feature whose normal equations are singular (its rows
+    are then NaN: every ray of it parallel), where :func:`intersect` raises or returns no point.
+    """
+    fi = np.asarray(feature_index, np.int64)
+    m = len(X0_km)
+    ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
+    obs = np.stack([ai, bi], 1)
+    W = np.linalg.inv(cov_mm)
+    X = np.array(X0_km, float)
+    ok = np.ones(m, bool)
+    active = np.ones(m, bool)
+
+    def normals(X):
+        pred, J = reading_jacobians(geom, pids, X[fi])[:2]
+        v = obs - pred
+        WJ = W @ J
+        N = np.zeros((m, 3, 3))
+        np.add.at(N, fi, np.einsum("nia,nib->nab", J, WJ))
+        g = np.zeros((m, 3))
+        np.add.at(g, fi, np.einsum("nia,ni->na", WJ, v))
+        return v, J, N, g
+
+    def regular(N):          # not singular to rounding: |det N| above 1e-12 of its scale³
+        return np.abs(np.linalg.det(N)) > 1e-12 * np.abs(N).max(axis=(1, 2)) ** 3
+
+    for _ in range(iterations):
+        _, _, N, g = normals(X)
+        good = active & regular(N)
+        ok &= ~(active & ~good)
+        active &= good
+        if not active.any():
+            break
+        dX = np.zeros((m, 3))
+        dX[active] = np.linalg.solve(N[active], g[active][:, :, None])[:, :, 0]
+        X += dX
+        active &= np.linalg.norm(dX, axis=1) >= 1e-7       # converged features stop, as one by one
+    v, J, N, _ = normals(X)
+    ok &= regular(N)
+    Ni = np.full((m, 3, 3), np.nan)
+    Ni[ok] = np.linalg.inv(N[ok])
+    Qvv = cov_mm - np.einsum("nia,nab,njb->nij", J, Ni[fi], J)
+    redundancy = 0.5 * np.einsum("nij,nji->n", Qvv, W)
+    ev, U = np.linalg.eigh(np.where(np.isfinite(Qvv), Qvv, 0.0))
+    proj = np.einsum("nak,na->nk", U, v)
+    T = np.full(len(fi), np.nan)
+    full = (ev[:, 0] > 1e-6 * ev[:, 1]) & (ev[:, 0] > 0)
+    T[full] = np.sum(proj[full] ** 2 / ev[full], axis=1)
+    one = ~full & (ev[:, 1] > 0)                          # one redundant direction: the test along it
+    T[one] = proj[one, 1] ** 2 / ev[one, 1]
+    bad = ~ok[fi]
+    X[~ok], v[bad], T[bad], redundancy[bad] = np.nan, np.nan, np.nan, np.nan
+    return X, v, T, redundancy, ok
+
+
 def _skew(c):
     """[c]× of vectors c (..., 3): [c]× w = c × w."""
     z = np.zeros(c.shape[:-1])
@@ -176,9 +255,7 @@ def reading_jacobians(geom, pids, X_km):
     :meth:`SiteGeometry.corrected`: c ← c + [c]×ω);  J_t : (n, 2) ∂(a, b)/∂t, the station moved
     along its velocity.
     """
-    B = np.array([geom.rotations[p].T @ geom.M for p in pids])          # selenographic → camera
-    S = np.array([geom.stations_km[p] for p in pids])
-    V = np.array([geom.velocities_km_s[p] for p in pids])
+    B, S, V = geom.stacked(pids)                                        # B: selenographic → camera
     c = np.einsum("nij,nj->ni", B, np.asarray(X_km, float) - S)
     f = -geom.camera.focal_mm
     z = np.zeros(len(c))
@@ -217,7 +294,8 @@ def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corr
     pids = np.asarray(pids)
     fi = np.asarray(feature_index)
     photos = list(dict.fromkeys(pids.tolist()))
-    pix = np.array([photos.index(p) for p in pids])
+    where = {p: i for i, p in enumerate(photos)}
+    pix = np.fromiter((where[p] for p in pids.tolist()), np.int64, len(pids))
     k = 4 if time_corrections else 3
     P, m = len(photos), len(X0_km)
     ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
@@ -270,11 +348,13 @@ def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corr
 
 def _same_feature_pairs(sorted_fi):
     """Index pairs (r, s) of readings of the same feature, ``sorted_fi`` sorted (all pairs, r = s too)."""
+    sorted_fi = np.asarray(sorted_fi)
+    n = sorted_fi.size
     starts = np.flatnonzero(np.r_[True, sorted_fi[1:] != sorted_fi[:-1]])
-    ends = np.r_[starts[1:], len(sorted_fi)]
-    r, s = [], []
-    for a, b in zip(starts, ends):
-        idx = np.arange(a, b)
-        r.append(np.repeat(idx, b - a))
-        s.append(np.tile(idx, b - a))
-    return np.concatenate(r), np.concatenate(s)
+    sizes = np.diff(np.r_[starts, n])
+    group = np.repeat(np.arange(starts.size), sizes)         # each reading's feature block
+    k = sizes[group]                                         # its block's size: k pairs per reading
+    r = np.repeat(np.arange(n), k)
+    first = np.repeat(np.cumsum(k) - k, k)                   # where each reading's pairs start
+    s = np.repeat(starts[group], k) + np.arange(r.size) - first
+    return r, s

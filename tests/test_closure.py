@@ -189,3 +189,39 @@ def test_a_wrong_crater_on_many_photographs_is_rejected_whole(sites):
     screen(geom, feats, robust=False, pass_no=2)
     kept = {(f.fid, p) for f in feats if len(f.accepted()) >= 3 for p in f.accepted()}
     assert not (kept & planted), len(kept & planted)
+
+
+def test_intersect_many_is_intersect_feature_by_feature(sites):
+    """The vectorised forward intersection of all features gives each feature's own intersect():
+    ground point, residuals, tests and redundancy numbers (a feature on two photographs along the
+    base included, with its one-direction test), and a singular feature is flagged, not raised."""
+    from pipeline.measure_geometry import intersect, intersect_many
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    geom = SiteGeometry.of(site, states, att)
+    feats = feats[:60]
+    two = feats[0]                                      # one feature read on two photographs only
+    for p in list(two.readings)[2:]:
+        del two.readings[p]
+    pids, fidx, ab, cov = [], [], [], []
+    for i, f in enumerate(feats):
+        for p, r in f.readings.items():
+            pids.append(p), fidx.append(i), ab.append(r.ab_mm), cov.append(r.cov_mm)
+    ab, cov = np.array(ab), np.array(cov)
+    X0 = np.array([f.X_km for f in feats])
+    X, v, T, red, ok = intersect_many(geom, pids, fidx, ab, cov, X0)
+    assert ok.all()
+    fidx = np.array(fidx)
+    for i, f in enumerate(feats):
+        sel = np.flatnonzero(fidx == i)
+        Xi, vi, Ti, ri = intersect(geom, [pids[k] for k in sel], ab[sel], cov[sel], X0[i], with_redundancy=True)
+        assert np.allclose(X[i], Xi, atol=1e-9, rtol=0)
+        assert np.allclose(v[sel], vi, atol=1e-10, rtol=0)
+        assert np.allclose(T[sel], Ti, rtol=1e-6, atol=1e-9, equal_nan=True)
+        assert np.allclose(red[sel], ri, atol=1e-9)
+    # every reading of one feature at one ray (a photograph repeated): singular, flagged
+    rays = [pids[k] for k in np.flatnonzero(fidx == 1)]
+    sel = np.flatnonzero(fidx == 1)
+    p_same = [rays[0]] * len(sel)
+    Xb, vb, Tb, rb, okb = intersect_many(geom, p_same, np.zeros(len(sel), int), np.repeat(ab[sel][:1], len(sel), 0),
+                                         cov[sel], X0[1:2])
+    assert not okb[0] and np.isnan(Xb).all() and np.isnan(Tb).all()
