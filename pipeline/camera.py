@@ -152,12 +152,18 @@ class Distortion:
 
     def distort(self, x_mm, y_mm, iterations=8):
         """Ideal → measured coordinates (mm), the inverse of :meth:`undistort` by fixed-point
-        iteration; converges to below 1e-12 mm for corrections under 1 mm in a few steps."""
+        iteration; converges to below 1e-12 mm for corrections under 1 mm in a few steps (it stops
+        once a step moves no coordinate by 1e-13 mm, at most ``iterations`` steps)."""
         xi, yi = np.asarray(x_mm, float), np.asarray(y_mm, float)
         x, y = xi.copy(), yi.copy()
         for _ in range(iterations):
             dx, dy = self.correction(x, y)
-            x, y = xi - dx, yi - dy
+            xn, yn = xi - dx, yi - dy
+            with np.errstate(invalid="ignore"):
+                step = max(float(np.nanmax(np.abs(xn - x), initial=0.0)), float(np.nanmax(np.abs(yn - y), initial=0.0)))
+            x, y = xn, yn
+            if step < 1e-13:
+                break
         return x, y
 
 
