@@ -188,9 +188,12 @@ class PhotoReduction:
         through the adjustment: :meth:`film_factor` gives the whole correlated part. Raises
         :class:`UnusableFramelet` on a framelet that is not usable.
         """
-        F, C = self.film_factor([(framelet_index, u_px, v_px)])
-        J = F.reshape(-1, 2, F.shape[1])
-        return np.einsum("nip,pq,njq->nij", J, C, J)
+        f = self.usable_framelet(framelet_index)
+        j = next(k for k, g in enumerate(self.framelets) if g.index == f.index)
+        # only this framelet's five parameters enter: J C_jj Jᵀ (the rest of film_factor's F is zero)
+        J = f.photo_jacobian(np.stack([np.atleast_1d(u_px), np.atleast_1d(v_px)], -1))
+        Cj = self.covariance[5 * j:5 * j + 5, 5 * j:5 * j + 5]
+        return np.einsum("nip,pq,njq->nij", J, Cj, J)
 
     def film_factor(self, readings):
         """The film reduction's share of the readings' covariance as a factor F C Fᵀ.

@@ -159,10 +159,10 @@ class Distortion:
         for _ in range(iterations):
             dx, dy = self.correction(x, y)
             xn, yn = xi - dx, yi - dy
-            with np.errstate(invalid="ignore"):
-                step = max(float(np.nanmax(np.abs(xn - x), initial=0.0)), float(np.nanmax(np.abs(yn - y), initial=0.0)))
+            # NaN (a point that never converges) compares False: all steps then run
+            done = bool(np.all(np.abs(xn - x) < 1e-13) and np.all(np.abs(yn - y) < 1e-13))
             x, y = xn, yn
-            if step < 1e-13:
+            if done:
                 break
         return x, y
 
