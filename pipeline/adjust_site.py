@@ -191,7 +191,7 @@ def _document(red, sb, res, sr):
                      "rows_selenographic": sb.frame.tolist()},
            "sigma0": float(res.sigma0), "redundancy": int(res.redundancy), "converged": bool(res.converged),
            "iterations": res.history, "passes": passes, "photographs": photos,
-           "rejected": res.rejected, "notes": list(res.diagnostics),
+           "rejected": [dict(r, file="measurements.csv") for r in res.rejected], "notes": list(res.diagnostics),
            "time_sigma_s": sb.time_sigma_s}
     if sb.per == "sequence":
         doc["sequences"] = _sequences(red, sr, sb.held_roll)

@@ -146,9 +146,11 @@ def test_blunders_are_found_with_the_power_the_test_has():
     partners = set(np.flatnonzero(np.isin(b.point, b.point[bad])).tolist())
     false = out - partners
     assert len(false) <= 0.001 * n + 5 * np.sqrt(0.001 * n) + 1
-    # partners lost: one per blunder on a point of two photographs, and few besides
+    # partners lost: on a point of two or three photographs a blunder may be inseparable from the
+    # other readings (their tests alike) and take them with it; elsewhere few
     n_photos_of = np.array([np.unique(b.photo[b.point == p]).size for p in b.point[bad]])
-    assert len((out & partners) - set(bad.tolist())) <= np.sum(n_photos_of == 2) + 0.02 * k
+    thin = n_photos_of <= 3
+    assert len((out & partners) - set(bad.tolist())) <= np.sum(n_photos_of[thin] - 1) + 0.02 * k
     assert abs(res.sigma0 - 1.0) < 0.1
     # the calibration back where the clean block puts it, within its σ
     free = np.flatnonzero(res.block.inner_free)
@@ -179,25 +181,109 @@ def test_a_distance_blunder_is_rejected(strip):
 
 
 def test_snoop_round_rules():
-    """One rejection per point and round, the largest; none under half the round's largest; a
-    left-out reading under the critical value taken back once."""
+    """One rejection per point and per photograph and round, the largest first; none under half the
+    round's largest; a reading of the same point testing alike (within 1 %) rejected with it as
+    inseparable; a left-out reading under the critical value taken back once; an untestable one
+    (dof 0) neither rejected nor taken back."""
     from pipeline.bundle.snooping import Tests
     w = np.array([5.0, 4.0, 20.0, 3.0, 9.0, 2.0])
     t = Tests(np.zeros((6, 2, 2)), np.ones(6), w ** 2, np.full(6, 1), w, stats.norm.sf(w) * 2)
     used = np.array([True, True, True, True, True, False])
     group = np.array([0, 0, 1, 2, 3, 4])
-    reject, back = snoop_round(t, used, np.ones(6, bool), group, 3.29, np.zeros(6, bool))
-    assert reject.tolist() == [False, False, True, False, False, False]       # 5 and 9 < 20 / 2
+    photo = np.arange(6)
+    reject, alike, back = snoop_round(t, used, np.ones(6, bool), group, photo, 3.29, np.zeros(6, bool))
+    assert reject.tolist() == [False, False, True, False, False, False] and not alike.any()   # 5, 9 < 20 / 2
     assert back.tolist() == [False] * 5 + [True]
-    w2 = np.array([5.0, 8.0, 9.0, 3.0, 9.0, 2.0])
-    t2 = replace(t, w=w2)
-    reject, back = snoop_round(t2, used, np.ones(6, bool), group, 3.29, np.r_[np.zeros(5, bool), True])
-    assert reject.tolist() == [False, True, True, False, True, False]          # one per point
+    t2 = replace(t, w=np.array([5.0, 8.0, 9.0, 3.0, 9.0, 2.0]))
+    reject, alike, back = snoop_round(t2, used, np.ones(6, bool), group, photo, 3.29, np.r_[np.zeros(5, bool), True])
+    assert reject.tolist() == [False, True, True, False, True, False]        # one per point
     assert not back.any()
-    # an untestable reading (dof 0) is neither rejected nor taken back
+    # one per photograph: readings 2 and 4 on one photograph, 4 the larger
+    t5 = replace(t, w=np.array([5.0, 8.0, 9.0, 3.0, 7.0, 2.0]))
+    reject, alike, _ = snoop_round(t5, used, np.ones(6, bool), group, np.array([0, 1, 2, 3, 2, 5]), 3.29,
+                                   np.zeros(6, bool))
+    assert reject.tolist() == [False, True, True, False, False, False] and not alike.any()
+    # equal tests on one photograph (different points): inseparable, both go
+    reject, alike, _ = snoop_round(t2, used, np.ones(6, bool), group, np.array([0, 1, 2, 3, 2, 5]), 3.29,
+                                   np.zeros(6, bool))
+    assert reject.tolist() == [False, True, True, False, True, False] and alike[[2, 4]].all()
+    # two readings of one point testing alike: both go, as inseparable
+    t4 = replace(t, w=np.array([12.0, 11.95, 2.0, 1.0, 1.0, 1.0]))
+    reject, alike, _ = snoop_round(t4, used, np.ones(6, bool), group, photo, 3.29, np.zeros(6, bool))
+    assert reject.tolist() == [True, True, False, False, False, False] and alike[:2].all()
     t3 = replace(t, dof=np.zeros(6, int))
-    reject, back = snoop_round(t3, used, np.ones(6, bool), group, 3.29, np.zeros(6, bool))
+    reject, alike, back = snoop_round(t3, used, np.ones(6, bool), group, photo, 3.29, np.zeros(6, bool))
     assert not reject.any() and not back.any()
+
+
+def test_a_thinly_read_photograph_keeps_its_readings():
+    """A photograph read on four points only, one of them 33 σ off: its four readings share its
+    exterior unknowns and test exactly alike, so the blunder cannot be located. The photograph
+    keeps its readings (rejecting them all would leave it undetermined — the hostile pass: they
+    went in one round and the adjustment failed), and a note names them and says why; a photograph
+    of six readings, where the test can tell, loses only the blunder."""
+    base = _noisy(_block(count=120, seed=11), np.random.default_rng(12))
+    j = 0
+    for n_keep, locatable in ((4, False), (12, True)):
+        on_j = np.flatnonzero(base.photo == j)
+        keep = np.ones(base.n_obs, bool)
+        keep[on_j[n_keep:]] = False
+        b = base.copy(photo=base.photo[keep], point=base.point[keep], xy_mm=base.xy_mm[keep].copy(),
+                      sigma_mm=base.sigma_mm[keep])
+        k = int(np.flatnonzero(b.photo == j)[1])
+        b.xy_mm[k] += 0.5
+        res = adjust(b, Options(robust="snooping"))
+        out = {r["reading"] for r in res.rejected}
+        if locatable:
+            assert k in out and not (out & set(np.flatnonzero(b.photo == j).tolist()) - {k})
+            assert abs(res.sigma0 - 1.0) < 0.1
+        else:
+            assert res.used[b.photo == j].all()
+            assert any("data snooping stopped" in n and b.photo_ids[j] in n for n in res.diagnostics), res.diagnostics
+
+
+def test_a_blunder_on_a_point_of_two_photographs_is_inseparable():
+    """Every point on two photographs only, a blunder on one reading of some: where the two readings
+    of such a point test alike both are left out as inseparable; the sound one is never named the
+    blunder while the blunder is kept (the hostile pass: it was, by rounding)."""
+    rng = np.random.default_rng(5)
+    b = _noisy(_block(count=200, seed=3), rng)
+    order = np.lexsort((rng.random(b.n_obs), b.point))          # two readings of each point, at random
+    p_sorted = b.point[order]
+    rank = np.arange(b.n_obs) - np.searchsorted(p_sorted, p_sorted)
+    keep = np.zeros(b.n_obs, bool)
+    keep[order[rank < 2]] = True
+    b = b.copy(photo=b.photo[keep], point=b.point[keep], xy_mm=b.xy_mm[keep].copy(), sigma_mm=b.sigma_mm[keep])
+    pts = rng.choice(np.unique(b.point), 8, replace=False)
+    bad = np.array([int(np.flatnonzero(b.point == p)[0]) for p in pts])
+    b.xy_mm[bad] += 0.4 * np.c_[np.ones(8), -np.ones(8)]
+    res = adjust(b, Options(robust="snooping"))
+    out = {r["reading"] for r in res.rejected}
+    assert set(bad.tolist()) <= out
+    for r in res.rejected:                  # a sound reading is never named the blunder on its own
+        if r["reading"] not in set(bad.tolist()):
+            assert "cannot be told" in r["reason"] or "fewer than two" in r["reason"], r
+
+
+def test_options_are_checked():
+    from pipeline.errors import SolutionError
+    b = _noisy(_block(count=40), np.random.default_rng(1))
+    for kw in ({"alpha": 0.0}, {"alpha": 2.0}, {"alpha": -1e-3}, {"snoop_rounds": 0}, {"robust": "tukey"}):
+        with pytest.raises(SolutionError):
+            adjust(b, Options(robust=kw.pop("robust", "snooping"), **kw))
+
+
+def test_snooping_beyond_its_order_is_refused(monkeypatch):
+    """Above the order the w-test can invert, ``snooping`` alone is refused (not run without tests);
+    Huber / Cauchy fall back to their cut, said in a note."""
+    from pipeline.bundle import solver
+    from pipeline.errors import SolutionError
+    b = _noisy(_block(count=40), np.random.default_rng(1))
+    monkeypatch.setattr(solver, "SNOOP_MAX", 10)
+    with pytest.raises(SolutionError, match="data snooping needs"):
+        adjust(b, Options(robust="snooping"))
+    res = adjust(b, Options(robust="cauchy"))
+    assert any("normalised residual alone" in n for n in res.diagnostics)
 
 
 def test_w_tests_of_a_reading_without_redundancy():

@@ -130,11 +130,14 @@ def write_strip_block(d, out_dir):
 def adjust_block(block_dir, out, robust=None):
     """``lunarshape adjust BLOCK_DIR --out DIR``: a mapping block with Light's constraints from files
     (:mod:`.lightfiles`) adjusted; writes exterior.csv, points.csv, passes.json, termini.csv,
-    residuals.csv and adjust.json."""
+    residuals.csv and adjust.json. Residuals are observed − predicted: a reading's (µm, on the
+    photograph) in residuals.csv, a distance's (m) in termini.csv; with ``robust`` each has its
+    redundancy number and w."""
     from ..errors import SolutionError
     from ..io import OutputSet, write_csv, write_json
     from .lightfiles import read_mapping_block
     from .orbitbound import PASS, geodetic, terminus_km
+    from .report import reliability_cells
     from .rotation import orientation
     from .solver import Options, adjust
     block_dir = Path(block_dir)
@@ -190,18 +193,18 @@ def adjust_block(block_dir, out, robust=None):
             T = orientation(b.exterior[rg.photo, 0], b.exterior[rg.photo, 1], b.exterior[rg.photo, 2])
             X = terminus_km(b.exterior[rg.photo, 3:], T, rg.distance_km - dD)
             tl, to, th = geodetic(X)
-            red_num, w = _reliability(res, res.original.n_obs)
+            red_num, w = reliability_cells(res, res.original.n_obs)
             used = np.ones(rg.photo.size, int) if res.ranges_used is None else res.ranges_used.astype(int)
             write_csv(stage / "termini.csv", ["photo_id", "feature_id", "distance_km", "bias_m", "lat_deg", "lon_deg",
                                               "height_m", "residual_m", "used", "redundancy", "w"],
                       ([b.photo_ids[j], b.point_ids[i], float(D), float(e * 1e3), float(a), float(o), float(z),
-                        float((np.linalg.norm(b.points[i] - b.exterior[j, 3:]) + e - D) * 1e3), u, r_, w_]
+                        float((D - e - np.linalg.norm(b.points[i] - b.exterior[j, 3:])) * 1e3), u, r_, w_]
                        for j, i, D, e, a, o, z, u, r_, w_ in zip(rg.photo, rg.point, rg.distance_km, dD, tl, to, th,
                                                                  used, red_num[res.original.n_obs:],
                                                                  w[res.original.n_obs:])))
         o = res.original
         v = res.residuals_mm * 1e3
-        red_num, w = _reliability(res, o.n_obs)
+        red_num, w = reliability_cells(res, o.n_obs)
         write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used",
                                             "redundancy", "w"],
                   zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
@@ -230,20 +233,13 @@ def adjust_block(block_dir, out, robust=None):
             print(f"  {Path(out) / f}")
 
 
-def _reliability(res, n_readings):
-    """Each reading's redundancy number and w (the readings as given, then the distances) as CSV
-    cells: empty where there are no tests (no ``--robust``) or the reading was dropped."""
-    n = n_readings + (0 if res.ranges_used is None else res.ranges_used.size)
-    if res.tests is None:
-        return [""] * n, [""] * n
-    fmt = lambda a: ["" if not np.isfinite(x) else f"{x:.4f}" for x in a]       # noqa: E731
-    return fmt(res.tests.redundancy), fmt(res.tests.w)
-
-
 def _cmd_calibrate(a):
     if a.simulate and a.meas_dir:
         raise InputError(a.meas_dir, "give either MEASUREMENTS_DIR or --simulate CONFIG, not both")
     if a.simulate:
+        if a.robust:
+            raise InputError("--robust", "applies to a block of readings (MEASUREMENTS_DIR), not to --simulate, "
+                             "whose precision is that of its design (its readings have no blunders)")
         return _simulate(a)
     if not a.meas_dir:
         raise InputError("calibrate", "expected MEASUREMENTS_DIR or --simulate CONFIG.toml")

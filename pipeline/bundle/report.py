@@ -34,7 +34,7 @@ def calibration_document(res, r0_mm, corner_mm):
         "iterations": res.history,
         "n_readings": int(res.used.sum()),
         "n_rejected": len(res.rejected),
-        "rejected": res.rejected,
+        "rejected": [dict(r, file="measurements.csv") for r in res.rejected],
         "free": res.block.free_inner_names(),
         "weak": weak,
         "weak_details": getattr(res, "weak_details", []),
@@ -45,6 +45,28 @@ def calibration_document(res, r0_mm, corner_mm):
         "observation_equations": MODELS[res.model],
     })
     return finite(rep)
+
+
+def _pm(q, fmt, unit=""):
+    """"value ± σ" of a {"value", "sigma"} entry; "undetermined" for a missing value (φ₀ without
+    decentering carried), the σ left out where it is missing (a weak parameter)."""
+    v, s = q.get("value"), q.get("sigma")
+    if v is None or not np.isfinite(v):
+        return "undetermined"
+    return f"{v:{fmt}}{unit}" + ("" if s is None or not np.isfinite(s) else f" ± {s:{fmt}}{unit}")
+
+
+def reliability_cells(res, n_readings):
+    """Each reading's redundancy number and w (the readings as given, then the distances) as CSV
+    cells: empty where there are no tests (no robust estimation) or the reading was dropped, and w
+    "untestable" where nothing else checks the reading (redundancy number ≈ 0)."""
+    n = n_readings + (0 if getattr(res, "ranges_used", None) is None else res.ranges_used.size)
+    if res.tests is None:
+        return [""] * n, [""] * n
+    t = res.tests
+    red = ["" if not np.isfinite(x) else f"{max(x, 0.0):.4f}" for x in t.redundancy]
+    w = ["" if not np.isfinite(x) else ("untestable" if d == 0 else f"{x:.4f}") for x, d in zip(t.w, t.dof)]
+    return red, w
 
 
 def plot_distortion(doc, path, title):
@@ -64,15 +86,14 @@ def plot_distortion(doc, path, title):
     ax[0].axvline(doc["balance_radius_mm"], color="0.5", lw=0.5, ls=":")
     ax[0].set_xlabel("r (mm)")
     ax[0].set_ylabel("δ′ (µm), positive outward")
-    ax[0].set_title(f"balanced radial distortion, c′ = {doc['c_balanced_mm']['value']:.3f} "
-                    f"± {doc['c_balanced_mm']['sigma']:.3f} mm", fontsize=9)
+    ax[0].set_title(f"balanced radial distortion, c′ = {_pm(doc['c_balanced_mm'], '.3f')} mm", fontsize=9)
     ax[0].legend(fontsize=8)
     ax[1].plot(r, P, "k-")
     ax[1].fill_between(r, np.maximum(P - sP, 0), P + sP, color="0.8", label="±1σ")
     ax[1].set_xlabel("r (mm)")
     ax[1].set_ylabel("P(r) (µm)")
     ph = doc["phase_angle_deg"]
-    ax[1].set_title(f"decentering profile, φ₀ = {ph['value']:.0f}° ± {ph['sigma']:.0f}°", fontsize=9)
+    ax[1].set_title(f"decentering profile, φ₀ = {_pm(ph, '.0f', '°')}", fontsize=9)
     ax[1].legend(fontsize=8)
     fig.suptitle(f"{title} — δ′ zero at r₀ = {doc['balance_radius_mm']:g} mm; c′ = c/(1 + K(r₀))", fontsize=10)
     fig.tight_layout()
@@ -111,9 +132,11 @@ def write_calibration(stage, res, camera, r0_mm):
     write_csv(stage / "points.csv", ["feature_id", "x_km", "y_km", "z_km"],
               [[p] + list(map(float, row)) for p, row in zip(b.point_ids, b.points)])
     v = res.residuals_mm * 1e3
-    write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used"],
+    red_num, w = reliability_cells(res, o.n_obs)
+    write_csv(stage / "residuals.csv", ["photo_id", "feature_id", "line", "vx_um", "vy_um", "used", "redundancy", "w"],
               zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
-                  o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int)))
+                  o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int),
+                  red_num, w))
     return doc
 
 

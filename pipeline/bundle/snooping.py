@@ -27,10 +27,13 @@ I + H_i. Each test is stated as the equivalent normal deviate w (the two-sided N
 of its p-value), so that one critical value (3.29 for α₀ = 0.001) serves every dimension.
 A reading with Q_vv,i ≈ 0 (r_i < 10⁻⁶: nothing else checks it) cannot be tested and is said so.
 
-The iteration (:func:`snoop_round`) rejects, in each round, the reading of largest w of each point
-whose w exceeds the critical value and half the round's largest w (a blunder spreads into the
-other readings of its point and, weakly, of its photograph), and takes back a rejected reading
-whose w has fallen below the critical value, once.
+The iteration (:func:`snoop_round`) rejects, in each round, the readings of largest w over the
+critical value and over half the round's largest, at most one per point and one per photograph
+(a blunder spreads into the other readings of its point and, on a photograph of few readings,
+into all of them); a reading of the same point whose w ties with a rejected one's (on two
+photographs, or three along one base, either may be the wrong one), or of the same photograph
+(read on a handful of points), is rejected with it as inseparable; and a rejected reading whose w has fallen below the critical value is taken back,
+once.
 
 References
 ----------
@@ -193,7 +196,7 @@ def w_tests(H, v, used, dims):
     return Tests(H, red_num, T, dof, w, p)
 
 
-def snoop_round(tests, used, candidate, group, w_crit, readmitted):
+def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, tie=0.99):
     """One round of the iteration: which readings to reject and which to take back.
 
     Parameters
@@ -203,25 +206,47 @@ def snoop_round(tests, used, candidate, group, w_crit, readmitted):
         In the adjustment now.
     candidate : ndarray of bool (n,)
         May change at all (False for readings left out for another reason, e.g. an orphaned point).
-    group : ndarray of int (n,)
-        The point of each reading: one rejection per point and round.
+    group, photo : ndarray of int (n,)
+        The point and the photograph of each reading: one rejection per point and per photograph
+        and round (a blunder spreads into the other readings of its point and, on a photograph
+        with few readings, into all of them).
     w_crit : float
     readmitted : ndarray of bool (n,)
         Taken back once already (not taken back again).
+    tie : float
+        A reading of the same point or photograph whose w is within this factor of a rejected
+        one's cannot be told from it (a point on two photographs, or three along one base; a
+        photograph read on a handful of points: their tests are nearly equal whichever is wrong):
+        both are rejected, as inseparable — and if that leaves the block singular, the caller
+        keeps them all and says so.
 
     Returns
     -------
-    reject, take_back : ndarray of bool (n,)
+    reject, inseparable, take_back : ndarray of bool (n,)
+        ``inseparable`` ⊂ ``reject``: rejected with another reading of their point they test alike.
     """
     w = tests.w
     over = used & candidate & (tests.dof > 0) & (w > w_crit)
     reject = np.zeros(w.size, bool)
+    inseparable = np.zeros(w.size, bool)
     if over.any():
         floor = max(w_crit, 0.5 * float(w[over].max()))
         idx = np.flatnonzero(over & (w >= floor))
-        # the largest of each point: sort by w descending, keep the first of each group
         idx = idx[np.argsort(-w[idx], kind="stable")]
-        _, first = np.unique(group[idx], return_index=True)
-        reject[idx[first]] = True
+        hit_point, hit_photo = set(), set()
+        for i in idx:                                   # the worst first: one per point and photograph
+            g, p = int(group[i]), int(photo[i])
+            if g in hit_point or p in hit_photo:
+                continue
+            hit_point.add(g)
+            hit_photo.add(p)
+            reject[i] = True
+        for i in np.flatnonzero(reject):
+            near = (group == group[i]) | (photo == photo[i])
+            alike = over & near & (w >= tie * w[i]) & ~reject
+            if alike.any():
+                reject |= alike
+                inseparable[i] = True
+                inseparable |= alike
     take_back = ~used & candidate & ~readmitted & (tests.dof > 0) & (w <= w_crit)
-    return reject, take_back
+    return reject, inseparable, take_back

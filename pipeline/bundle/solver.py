@@ -604,9 +604,20 @@ def adjust(block, opts=None):
         return _adjust(block, opts)
 
 
+def _check_options(opts):
+    if opts.robust not in (None, "huber", "cauchy", "snooping"):
+        raise SolutionError("robust", f"robust {opts.robust!r}: expected None, 'huber', 'cauchy' or 'snooping'")
+    if not (0.0 < opts.alpha < 0.5):
+        raise SolutionError("alpha", f"alpha = {opts.alpha!r}: expected a significance between 0 and 0.5 "
+                            "(Baarda's α₀ = 0.001 by default)")
+    if int(opts.snoop_rounds) < 1:
+        raise SolutionError("snoop_rounds", f"snoop_rounds = {opts.snoop_rounds!r}: expected at least 1")
+
+
 def _adjust(block, opts=None):
     from .diagnose import diagnose_singular, diagnose_weak
     opts = opts or Options()
+    _check_options(opts)
     original = block
     block, keep, notes = check_block(block)
     notes = list(original.notes) + notes
@@ -624,9 +635,13 @@ def _adjust(block, opts=None):
     x = (block.inner.copy(), block.exterior.copy(), block.points.copy(), pb.group_values())
     history = []
     x, converged, why = _iterate(pb, x, opts, history)
-    reason = np.full(pb.photo_all.size, None, object)      # why a reading is out: robust, w-test, orphan
+    reason = np.full(pb.photo_all.size, None, object)      # why a reading is out: robust, w-test, inseparable, orphan
+    w_at = np.full(pb.photo_all.size, np.nan)              # its w when the w-test rejected it
     n_tot = 8 + 6 * block.n_photos + int(pb.group_offsets[-1])
     snoop = bool(opts.robust) and n_tot <= SNOOP_MAX
+    if opts.robust == "snooping" and not snoop:
+        raise SolutionError("robust", f"data snooping needs the inverse of the reduced system, of order {n_tot} "
+                            f"here (at most {SNOOP_MAX}); expected robust 'huber' or 'cauchy' for a block this large")
     if opts.robust and opts.robust != "snooping":
         for _ in range(8):
             cost, F = pb.cost(*x)
@@ -651,7 +666,7 @@ def _adjust(block, opts=None):
                      f"{SNOOP_MAX}): readings rejected by their normalised residual alone (> {opts.reject_k:g})")
     n_rounds = 0
     if snoop:
-        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes)
+        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes, w_at)
     if not converged:
         notes.append(f"not converged: {why}")
     inner, ext, pts, q = x
@@ -668,8 +683,16 @@ def _adjust(block, opts=None):
     except Singular as e:
         raise SolutionError("block", diagnose_singular(red, e, block, _param_names(block))) from None
     tests = pb.tests((inner, ext, pts, q), red, fac) if snoop else None
+    if tests is not None:
+        un = np.flatnonzero((tests.dof == 0) & np.r_[pb.weight > 0, pb.range_weight > 0])
+        if un.size:
+            names = [(f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
+                      + (" (distance)" if i >= block.n_obs else "")) for i in un[:8]]
+            notes.append(f"{un.size} reading(s) cannot be tested: their redundancy number is 0, nothing else "
+                         f"checks them, so a blunder in them passes unseen ({', '.join(names)}"
+                         f"{', …' if un.size > 8 else ''})")
     Fr = None if pb.ranges is None else pb.range_rows(ext, pts, pb.biases(q), weighted=False)[0][:, 0]
-    rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts)
+    rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at)
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -769,57 +792,86 @@ def _set_used(pb, block, img_used, rng_used, reason, notes, revive=None):
                             "expected more readings per point")
 
 
-def _snoop(pb, block, x, opts, history, reason, notes):
-    """Data snooping (:mod:`.snooping`): test, reject the worst reading of each point over the
-    critical w, take back a rejected one now under it, re-adjust; until nothing changes. Returns
-    (x, converged, why, rounds)."""
+def _snoop(pb, block, x, opts, history, reason, notes, w_at):
+    """Data snooping (:mod:`.snooping`): test, reject the worst readings over the critical w (one
+    per point and photograph, with those that test alike), take back a rejected one now under it,
+    re-adjust; until nothing changes. A round whose rejections would leave the system singular or
+    without redundancy is undone and the iteration stopped, with a note. ``w_at`` gets each
+    rejected reading's w when it was rejected. Returns (x, converged, why, rounds)."""
+    from ..errors import SolutionError
     w_crit = critical_w(opts.alpha)
     n_img = block.n_obs
     readmitted = np.zeros(reason.size, bool)
     converged, why = True, ""
+    red, _ = pb.reduced(*x[:3], 0.0, x[3])
+    try:
+        fac = Factor(red.S)
+    except Singular:
+        notes.append("data snooping not run: the reduced system is singular")
+        return x, converged, why, 0
     for rnd in range(opts.snoop_rounds):
-        red, _ = pb.reduced(*x[:3], 0.0, x[3])
-        try:
-            fac = Factor(red.S)
-        except Singular:
-            notes.append("data snooping stopped: the reduced system became singular after the rejections")
-            return x, converged, why, rnd
         t = pb.tests(x, red, fac)
         used = np.r_[pb.weight > 0, pb.range_weight > 0]
-        reject, back = snoop_round(t, used, ~pb.orphan[pb.point_all], pb.point_all, w_crit, readmitted)
+        reject, alike, back = snoop_round(t, used, ~pb.orphan[pb.point_all], pb.point_all, pb.photo_all, w_crit,
+                                          readmitted)
         if not (reject.any() or back.any()):
             return x, converged, why, rnd
+        saved = (pb.weight.copy(), pb.range_weight.copy(), reason.copy(), pb.orphan.copy(), block.point_fixed.copy(),
+                 pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history), converged, why)
         reason[reject] = "w-test"
+        reason[alike] = "inseparable"
+        w_at[reject] = t.w[reject]
         reason[back] = None
         readmitted |= back
         used = (used & ~reject) | back
         revive = (reason == "robust") & ~readmitted
         before = revive.copy()
-        _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
-        readmitted |= before & ~revive                     # taken back to keep a point: once, as above
-        x, converged, why = _iterate(pb, x, opts, history)
+        try:
+            _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
+            readmitted |= before & ~revive                 # taken back to keep a point: once, as above
+            x, converged, why = _iterate(pb, x, opts, history)
+            red, _ = pb.reduced(*x[:3], 0.0, x[3])
+            fac = Factor(red.S)
+        except (Singular, SolutionError):
+            (pb.weight, pb.range_weight, reason[:], pb.orphan, block.point_fixed, pb.fp, pb.redundancy, x,
+             readmitted, w_at[:], n_hist, converged, why) = saved
+            del history[n_hist:]
+            names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
+                     for i in np.flatnonzero(reject)[:5]]
+            notes.append(f"data snooping stopped after {rnd} round(s): rejecting the next {int(reject.sum())} "
+                         f"reading(s) ({', '.join(names)}{', …' if reject.sum() > 5 else ''}) would leave the "
+                         "block singular or without redundancy — a photograph or point too thinly read to tell "
+                         "which reading is wrong; they are kept, and their w is in the tests")
+            return x, converged, why, rnd
     notes.append(f"data snooping stopped after {opts.snoop_rounds} rounds with readings still changing")
     return x, converged, why, opts.snoop_rounds
 
 
-def _rejections(block, pb, keep, reason, F, Fr, tests, opts):
+def _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at):
     """The readings left out, each with its photograph, point, source line, residual, w and why
-    (``Fr``: the distances' whitened residuals)."""
+    (``Fr``: the distances' whitened residuals). Residuals are observed − predicted for both kinds
+    (a reading's in µm on the photograph, a distance's in m). ``w`` is the test that rejected it
+    (its value then) and ``w_final`` its test against the final adjustment (a reading left out:
+    its misclosure in its cofactor I + H)."""
     out = []
     idx_kept = np.flatnonzero(keep)
     n_img = block.n_obs
     w_crit = critical_w(opts.alpha)
-    why = {"robust": f"normalised residual > {opts.reject_k:g} after {opts.robust} weights",
+    why = {"robust": f"normalised residual > {opts.reject_k:g} after {opts.robust} weights, and its w-test not "
+                     "passed since",
            "w-test": f"w-test: w > {w_crit:.2f} (α₀ = {opts.alpha:g})",
+           "inseparable": f"w-test: w > {w_crit:.2f} (α₀ = {opts.alpha:g}), and another reading of its point or "
+                          "photograph tests alike, so which of them is wrong cannot be told: both left out",
            "orphan": "its point was left on fewer than two photographs"}
     for o in np.flatnonzero(reason != None):                          # noqa: E711 (object array)
-        w = None if tests is None else float(tests.w[o])
+        w_final = None if tests is None or not np.isfinite(tests.w[o]) else float(tests.w[o])
+        w = float(w_at[o]) if np.isfinite(w_at[o]) else w_final
         if o < n_img:
             e = float(np.hypot(*F[o]) / block.sigma_mm[o])
             out.append({"kind": "reading", "reading": int(idx_kept[o]), "photo_id": block.photo_ids[block.photo[o]],
                         "point_id": block.point_ids[block.point[o]],
                         "line": None if block.line is None else int(block.line[o]),
-                        "normalised_residual": e, "w": w, "reason": why[reason[o]],
+                        "normalised_residual": e, "w": w, "w_final": w_final, "reason": why[reason[o]],
                         "residual_um": [float(F[o, 0] * 1e3), float(F[o, 1] * 1e3)]})
         else:
             k = o - n_img
@@ -827,8 +879,8 @@ def _rejections(block, pb, keep, reason, F, Fr, tests, opts):
             out.append({"kind": "distance", "distance": int(k), "photo_id": block.photo_ids[rg.photo[k]],
                         "point_id": block.point_ids[rg.point[k]],
                         "line": None if rg.line is None else int(rg.line[k]),
-                        "normalised_residual": float(abs(Fr[k])), "w": w, "reason": why[reason[o]],
-                        "residual_m": float(Fr[k] * rg.sigma_km[k] * 1e3)})
+                        "normalised_residual": float(abs(Fr[k])), "w": w, "w_final": w_final,
+                        "reason": why[reason[o]], "residual_m": float(-Fr[k] * rg.sigma_km[k] * 1e3)})
     return out
 
 
