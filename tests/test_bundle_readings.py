@@ -102,3 +102,24 @@ def test_unconstrained_datum_exit_2(tmp_path, capsys):
     assert e.value.code == 2
     assert "datum is undefined" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_calibrate_with_focal_length_alone_and_rejections_named(calibrated, tmp_path):
+    """``--free c``: no decentering carried, so φ₀ is undetermined — said in the plot's title, not a
+    traceback (the hostile pass); with ``--robust`` the four 0.3 mm blunders are rejected by their
+    w-test, each naming measurements.csv and its line, and residuals.csv carries every reading's
+    redundancy number and w."""
+    import csv
+    from pipeline.cli import main
+    root, b, bad = calibrated
+    main(["-q", "calibrate", str(root / "block"), "--out", str(tmp_path / "c"), "--free", "c"])
+    assert (tmp_path / "c" / "distortion.png").stat().st_size > 0
+    doc = json.loads((root / "out" / "calibration.json").read_text())
+    lines = {r["line"] for r in doc["rejected"]}
+    assert {int(i) + 2 for i in bad} <= lines                               # header is line 1
+    assert all(r["file"] == "measurements.csv" and r["w"] > 3.29 for r in doc["rejected"])
+    with open(root / "out" / "residuals.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    used = [r for r in rows if r["used"] == "1"]
+    assert all(0.0 <= float(r["redundancy"]) <= 2.0 for r in used)
+    assert sum(float(r["redundancy"]) for r in used) == pytest.approx(doc["redundancy"], rel=1e-3)
