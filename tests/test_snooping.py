@@ -294,3 +294,40 @@ def test_w_tests_of_a_reading_without_redundancy():
     assert t.dof.tolist() == [0, 2] and t.w[0] == 0.0
     assert t.T[1] == pytest.approx(9.0 / 1.5)
     assert np.isnan(t.redundancy[1]) and t.redundancy[0] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_wrong_control_point_is_rejected_not_its_readings():
+    """Six control points (σ 20 m), one of them 1 km off in height: its a-priori coordinates test
+    worse than any of its readings, so they are rejected and the readings kept (the hostile pass:
+    all nine sound readings of the point were rejected and the wrong control value kept)."""
+    from pipeline.bundle.block import Prior
+    b = _noisy(_block(count=120, seed=11), np.random.default_rng(12))
+    truth = b.points.copy()
+    ctl = np.array([3, 17, 40, 55, 80, 101])
+    w = np.zeros((b.n_points, 3, 3))
+    w[ctl] = np.eye(3) / 0.02 ** 2
+    val = truth + np.random.default_rng(2).normal(0, 0.02, truth.shape)
+    bad = 40
+    val[bad, 2] += 1.0
+    b.point_prior = Prior(val, w)
+    res = adjust(b, Options(robust="snooping"))
+    kinds = [(r["kind"], r["point_id"]) for r in res.rejected]
+    assert ("control", b.point_ids[bad]) in kinds
+    assert not any(r["kind"] == "reading" and r["point_id"] == b.point_ids[bad] for r in res.rejected)
+    assert abs(res.sigma0 - 1.0) < 0.1
+    assert abs(res.block.points[bad, 2] - truth[bad, 2]) < 0.05          # the readings put it back
+    assert np.array_equal(b.point_prior.weight[bad], np.eye(3) / 0.02 ** 2)   # the caller's block untouched
+
+
+def test_prior_test_statistic_is_chi2():
+    """T of a sound prior is χ²(rank): residual and cofactor built from a known Σ₀ and Q."""
+    from pipeline.bundle.snooping import prior_tests
+    rng = np.random.default_rng(3)
+    S0 = np.eye(3) * 4.0
+    Q = np.diag([1.0, 2.0, 3.0])
+    C = S0 - Q
+    e = rng.multivariate_normal(np.zeros(3), C, 4000)
+    T, dof, w = prior_tests(e, np.zeros_like(e), np.repeat(np.linalg.inv(S0)[None], 4000, 0),
+                            np.repeat(Q[None], 4000, 0))
+    assert (dof == 3).all() and abs(T.mean() - 3.0) < 5 * np.sqrt(6 / 4000)
+    assert abs(np.mean(w > 3.29) - 0.001) < 0.003

@@ -250,3 +250,34 @@ def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, tie=0.
                 inseparable |= alike
     take_back = ~used & candidate & ~readmitted & (tests.dof > 0) & (w <= w_crit)
     return reject, inseparable, take_back
+
+
+def _w_of(T, dof):
+    """The two-sided normal deviate with the p-value of χ²(dof) at T, exact far into the tail (the
+    log of the survival function; where it underflows, its asymptote −T/2 + (k/2 − 1) ln(T/2) −
+    ln Γ(k/2))."""
+    T, dof = np.asarray(T, float), np.asarray(dof, float)
+    lp = np.full(T.shape, 0.0)
+    ok = dof > 0
+    lp[ok] = stats.chi2.logsf(T[ok], dof[ok])
+    far = ok & ~np.isfinite(lp)
+    lp[far] = -T[far] / 2 + (dof[far] / 2 - 1) * np.log(T[far] / 2) - special.gammaln(dof[far] / 2)
+    w = np.where(ok, -special.ndtri_exp(np.minimum(lp, 0.0) - np.log(2.0)), 0.0)
+    return np.maximum(w, 0.0)
+
+
+def prior_tests(values, estimates, weights, Q):
+    """The w-test of a-priori observations of points (control points): the residual e = x₀ − x̂ of
+    each has the cofactor Σ₀ − Q_x̂ (Σ₀ = W⁺ the prior's covariance, Q_x̂ the point's posterior
+    cofactor), and T = eᵀ(Σ₀ − Q_x̂)⁺e is χ²(rank) for a sound one. Returns (T, dof, w), one per
+    point given (``values``, ``estimates`` (k, 3), ``weights``, ``Q`` (k, 3, 3))."""
+    lam, E = np.linalg.eigh(weights)
+    big = lam > 1e-12 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300)
+    S0 = np.einsum("nak,nk,nbk->nab", E, np.where(big, 1.0 / np.where(big, lam, 1.0), 0.0), E)
+    C = S0 - Q
+    mu, F = np.linalg.eigh(C)
+    keep = mu > 1e-9 * np.maximum(np.abs(mu).max(axis=1, keepdims=True), 1e-300)
+    proj = np.einsum("nak,na->nk", F, values - estimates)
+    T = np.sum(np.where(keep, proj ** 2 / np.where(keep, mu, 1.0), 0.0), axis=1)
+    dof = keep.sum(1)
+    return T, dof, _w_of(T, dof)

@@ -48,7 +48,7 @@ from .collinearity import EXTERIOR, INNER, evaluate
 from .datum import minimal_constraints, null_space, to_inner_datum
 from .normal import Structure, reduce_normals, segment_sum
 from .orbitbound import range_bias_partials, range_rows
-from .snooping import SNOOP_MAX, critical_w, hat_blocks, snoop_round, w_tests
+from .snooping import SNOOP_MAX, critical_w, hat_blocks, prior_tests, snoop_round, w_tests
 from .stellar import stellar_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
@@ -637,6 +637,7 @@ def _adjust(block, opts=None):
     x, converged, why = _iterate(pb, x, opts, history)
     reason = np.full(pb.photo_all.size, None, object)      # why a reading is out: robust, w-test, inseparable, orphan
     w_at = np.full(pb.photo_all.size, np.nan)              # its w when the w-test rejected it
+    controls_out = {}                                      # control points whose coordinates were rejected: w
     n_tot = 8 + 6 * block.n_photos + int(pb.group_offsets[-1])
     snoop = bool(opts.robust) and n_tot <= SNOOP_MAX
     if opts.robust == "snooping" and not snoop:
@@ -666,7 +667,7 @@ def _adjust(block, opts=None):
                      f"{SNOOP_MAX}): readings rejected by their normalised residual alone (> {opts.reject_k:g})")
     n_rounds = 0
     if snoop:
-        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes, w_at)
+        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out)
     if not converged:
         notes.append(f"not converged: {why}")
     inner, ext, pts, q = x
@@ -693,6 +694,14 @@ def _adjust(block, opts=None):
                          f"{', …' if un.size > 8 else ''})")
     Fr = None if pb.ranges is None else pb.range_rows(ext, pts, pb.biases(q), weighted=False)[0][:, 0]
     rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at)
+    w_crit = critical_w(opts.alpha)
+    for p, wp in sorted(controls_out.items()):
+        rejected.append({"kind": "control", "point_id": block.point_ids[p], "w": wp, "w_final": None,
+                         "reason": f"w-test of its a-priori coordinates: w > {w_crit:.2f} (α₀ = {opts.alpha:g}), worse "
+                                   "than any of its readings: the control value is wrong, not the readings; the "
+                                   "point is kept as a pass point"})
+        notes.append(f"control point {block.point_ids[p]}: its a-priori coordinates rejected by their w-test "
+                     f"(w = {wp:.1f}); its readings kept")
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -792,7 +801,15 @@ def _set_used(pb, block, img_used, rng_used, reason, notes, revive=None):
                             "expected more readings per point")
 
 
-def _snoop(pb, block, x, opts, history, reason, notes, w_at):
+def _control_points(pb, block):
+    """Points observed a priori (control) and still in the adjustment: their coordinates are tested."""
+    if block.point_prior is None:
+        return np.zeros(0, np.int64)
+    has = np.abs(pb.Pp).reshape(block.n_points, -1).max(1) > 0
+    return np.flatnonzero(has & ~block.point_fixed.all(1) & ~pb.orphan)
+
+
+def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out):
     """Data snooping (:mod:`.snooping`): test, reject the worst readings over the critical w (one
     per point and photograph, with those that test alike), take back a rejected one now under it,
     re-adjust; until nothing changes. A round whose rejections would leave the system singular or
@@ -801,6 +818,8 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at):
     from ..errors import SolutionError
     w_crit = critical_w(opts.alpha)
     n_img = block.n_obs
+    if block.point_prior is not None:              # its weights may change here: not the caller's arrays
+        block.point_prior = Prior(block.point_prior.value, np.array(block.point_prior.weight, float))
     readmitted = np.zeros(reason.size, bool)
     converged, why = True, ""
     red, _ = pb.reduced(*x[:3], 0.0, x[3])
@@ -814,10 +833,31 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at):
         used = np.r_[pb.weight > 0, pb.range_weight > 0]
         reject, alike, back = snoop_round(t, used, ~pb.orphan[pb.point_all], pb.point_all, pb.photo_all, w_crit,
                                           readmitted)
-        if not (reject.any() or back.any()):
+        # a control point whose a-priori coordinates test worse than any of its readings: the
+        # coordinates are rejected, not the readings (a wrong control value makes every reading
+        # of its point test high)
+        ctl = _control_points(pb, block)
+        ctl_out = []
+        if ctl.size:
+            _, _, wc = prior_tests(block.point_prior.value[ctl], x[2][ctl], pb.Pp[ctl],
+                                   red.point_covariance(fac.solve, ctl))
+            for p, wp in zip(ctl, wc):
+                mine = pb.point_all == p
+                worst = float(np.max(np.where(mine & used, t.w, 0.0), initial=0.0))
+                if wp > w_crit and wp >= worst:
+                    ctl_out.append((int(p), float(wp)))
+                    reject &= ~mine
+                    alike &= ~mine
+        if not (reject.any() or back.any() or ctl_out):
             return x, converged, why, rnd
         saved = (pb.weight.copy(), pb.range_weight.copy(), reason.copy(), pb.orphan.copy(), block.point_fixed.copy(),
-                 pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history), converged, why)
+                 pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history), converged, why,
+                 pb.Pp.copy(), None if block.point_prior is None else block.point_prior.weight.copy(),
+                 dict(controls_out))
+        for p, wp in ctl_out:
+            pb.Pp[p] = 0.0
+            block.point_prior.weight[p] = 0.0
+            controls_out[p] = wp
         reason[reject] = "w-test"
         reason[alike] = "inseparable"
         w_at[reject] = t.w[reject]
@@ -834,7 +874,11 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at):
             fac = Factor(red.S)
         except (Singular, SolutionError):
             (pb.weight, pb.range_weight, reason[:], pb.orphan, block.point_fixed, pb.fp, pb.redundancy, x,
-             readmitted, w_at[:], n_hist, converged, why) = saved
+             readmitted, w_at[:], n_hist, converged, why, pb.Pp, prior_w, ctl_saved) = saved
+            if prior_w is not None:
+                block.point_prior.weight[...] = prior_w
+            controls_out.clear()
+            controls_out.update(ctl_saved)
             del history[n_hist:]
             names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
                      for i in np.flatnonzero(reject)[:5]]
