@@ -331,3 +331,22 @@ def test_prior_test_statistic_is_chi2():
                             np.repeat(Q[None], 4000, 0))
     assert (dof == 3).all() and abs(T.mean() - 3.0) < 5 * np.sqrt(6 / 4000)
     assert abs(np.mean(w > 3.29) - 0.001) < 0.003
+
+
+def test_a_wrong_stellar_attitude_is_rejected_not_the_readings(strip):
+    """One stellar attitude turned by 0.02 rad about its z axis (about 200 σ): its own test is worse
+    than any reading of its photograph, so the attitude is rejected and the photograph's readings
+    and distances kept (the hostile pass: 72 sound readings and 6 distances were rejected instead,
+    at σ₀ 1.99)."""
+    from pipeline.bundle.rotation import orientation
+    st = strip.stellar
+    i = 5
+    R = st.rotations.copy()
+    R[i] = orientation(0.0, 0.0, 0.02) @ R[i]
+    d = strip.copy(stellar=replace(st, rotations=R))
+    res = adjust(d, Options(datum="none", robust="snooping"))
+    j = int(st.photos[i])
+    assert [(r["kind"], r["photo_id"]) for r in res.rejected if r["kind"] == "stellar"] == [("stellar", strip.photo_ids[j])]
+    assert not any(r["photo_id"] == strip.photo_ids[j] and r["kind"] in ("reading", "distance") for r in res.rejected)
+    assert abs(res.sigma0 - 1.0) < 0.15
+    assert st.photos.size == strip.stellar.photos.size == len(R)                # the caller's block untouched

@@ -210,8 +210,9 @@ def adjust_block(block_dir, out, robust=None):
                   zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
                       o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int),
                       red_num[:o.n_obs], w[:o.n_obs]))
+        files = {"distance": "ranges.csv", "stellar": "stellar.csv", "control": "points.csv"}
         for r in res.rejected:
-            r["file"] = "ranges.csv" if r["kind"] == "distance" else "measurements.csv"
+            r["file"] = files.get(r["kind"], "measurements.csv")
         doc = {"block": str(block_dir), "camera": camera.name, "sigma0": float(res.sigma0),
                "redundancy": int(res.redundancy), "converged": bool(res.converged), "iterations": res.history,
                "datum": datum, "rejected": res.rejected, "notes": list(res.diagnostics)}

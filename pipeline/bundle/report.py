@@ -34,7 +34,8 @@ def calibration_document(res, r0_mm, corner_mm):
         "iterations": res.history,
         "n_readings": int(res.used.sum()),
         "n_rejected": len(res.rejected),
-        "rejected": [dict(r, file="measurements.csv") for r in res.rejected],
+        "rejected": [dict(r, file="points.csv" if r["kind"] == "control" else "measurements.csv")
+                     for r in res.rejected],
         "free": res.block.free_inner_names(),
         "weak": weak,
         "weak_details": getattr(res, "weak_details", []),

@@ -156,7 +156,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
                 continue
             c0 = b.exterior[k[0], :3]
             b.stellar.append(StellarAttitudes(k, np.repeat(np.eye(3)[None], k.size, 0), SEQUENCE_TIE_RAD, c0,
-                                              prior=_roll_prior(c0, M, L) if held[i] else None))
+                                              prior=_roll_prior(c0, M, L) if held[i] else None, tested=False))
     elif held.any():
         w = np.zeros((b.n_photos, 6, 6))
         for i in np.flatnonzero(held):

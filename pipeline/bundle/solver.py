@@ -426,8 +426,41 @@ class _Problem:
                 q_col[b.n_obs + has] = red.q_cols[rg.bias_of[has]]
         ntot = red.rhs.size
         S_inv = fac.solve(np.eye(ntot))
+        self._S_inv = S_inv                         # for stellar_tests at the same solution
         H = hat_blocks(red, S_inv, Ai, Ae, Ap, self.photo_all, self.point_all, Aq, q_col)
         return w_tests(H, v, used, dims)
+
+    def stellar_tests(self, x):
+        """The w-test of every observed stellar attitude (3 rows each: T = vᵀ(I − H)⁺v, χ²₃, with
+        H = A Q_cc Aᵀ over the exposure's angles and the calibration — no point enters), at the
+        solution :meth:`tests` was last computed at. Returns per stellar group (k, w) arrays, None
+        for a group not tested (a site's sequence tie)."""
+        from .snooping import _w_of
+        inner, ext, pts, q = x
+        out = []
+        m = self.b.n_photos
+        nc = 8 + 6 * m
+        for i, st in enumerate(self.stellars):
+            if not st.tested or st.photos.size == 0:
+                out.append(None)
+                continue
+            k = len(self.passes) + i
+            o = self.group_offsets[k]
+            F, Ja, Jc = stellar_rows(st, ext, q[o:o + 3])
+            Ja = Ja * self.fe[st.photos][:, None, :3]
+            Jc = Jc * self.fq[o:o + 3]
+            cols_e = 8 + 6 * st.photos[:, None] + np.arange(3)                      # (n, 3)
+            cols_c = np.broadcast_to(nc + o + np.arange(3), cols_e.shape)
+            cols = np.concatenate([cols_e, cols_c], 1)                             # (n, 6)
+            A = np.concatenate([Ja, Jc], 2)                                        # (n, 3, 6)
+            Q = self._S_inv[cols[:, :, None], cols[:, None, :]]                    # (n, 6, 6)
+            C = np.eye(3) - np.einsum("nak,nkl,nbl->nab", A, Q, A)
+            lam, E = np.linalg.eigh(C)
+            ok = lam > 1e-6
+            proj = np.einsum("nak,na->nk", E, F)
+            T = np.sum(np.where(ok, proj ** 2 / np.where(ok, lam, 1.0), 0.0), axis=1)
+            out.append(_w_of(T, ok.sum(1)))
+        return out
 
     def _reduced(self, inner, ext, pts, lam, lin=None, biases=None):
         b = self.b
@@ -638,6 +671,7 @@ def _adjust(block, opts=None):
     reason = np.full(pb.photo_all.size, None, object)      # why a reading is out: robust, w-test, inseparable, orphan
     w_at = np.full(pb.photo_all.size, np.nan)              # its w when the w-test rejected it
     controls_out = {}                                      # control points whose coordinates were rejected: w
+    stellar_out = []                                       # stellar attitudes rejected: photo, line, w
     n_tot = 8 + 6 * block.n_photos + int(pb.group_offsets[-1])
     snoop = bool(opts.robust) and n_tot <= SNOOP_MAX
     if opts.robust == "snooping" and not snoop:
@@ -667,7 +701,8 @@ def _adjust(block, opts=None):
                      f"{SNOOP_MAX}): readings rejected by their normalised residual alone (> {opts.reject_k:g})")
     n_rounds = 0
     if snoop:
-        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out)
+        x, converged, why, n_rounds = _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out,
+                                             stellar_out)
     if not converged:
         notes.append(f"not converged: {why}")
     inner, ext, pts, q = x
@@ -702,6 +737,13 @@ def _adjust(block, opts=None):
                                    "point is kept as a pass point"})
         notes.append(f"control point {block.point_ids[p]}: its a-priori coordinates rejected by their w-test "
                      f"(w = {wp:.1f}); its readings kept")
+    for so in stellar_out:
+        rejected.append({"kind": "stellar", "photo_id": block.photo_ids[so["photo"]], "line": so["line"], "w": so["w"],
+                         "w_final": None, "reason": f"w-test of the stellar attitude: w > {w_crit:.2f} (α₀ = "
+                                                    f"{opts.alpha:g}), worse than any reading of its photograph"})
+        notes.append(f"stellar attitude of {block.photo_ids[so['photo']]}"
+                     + ("" if so["line"] is None else f" (line {so['line']})")
+                     + f" rejected by its w-test (w = {so['w']:.1f}); the photograph's readings kept")
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -809,7 +851,7 @@ def _control_points(pb, block):
     return np.flatnonzero(has & ~block.point_fixed.all(1) & ~pb.orphan)
 
 
-def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out):
+def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stellar_out):
     """Data snooping (:mod:`.snooping`): test, reject the worst readings over the critical w (one
     per point and photograph, with those that test alike), take back a rejected one now under it,
     re-adjust; until nothing changes. A round whose rejections would leave the system singular or
@@ -848,12 +890,34 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out):
                     ctl_out.append((int(p), float(wp)))
                     reject &= ~mine
                     alike &= ~mine
-        if not (reject.any() or back.any() or ctl_out):
+        # a stellar attitude testing worse than any reading of its photograph: the attitude goes
+        st_out = []
+        for g, wg in enumerate(pb.stellar_tests(x)):
+            if wg is None:
+                continue
+            st = pb.stellars[g]
+            for i in np.argsort(-wg):
+                j = st.photos[i]
+                mine = pb.photo_all == j
+                worst = float(np.max(np.where(mine & used, t.w, 0.0), initial=0.0))
+                if wg[i] > w_crit and wg[i] >= worst and not any(gj == j for _, _, gj, _ in st_out):
+                    st_out.append((g, int(i), int(j), float(wg[i])))
+                    reject &= ~mine
+                    alike &= ~mine
+                break                                      # one per group and round: the worst
+        if not (reject.any() or back.any() or ctl_out or st_out):
             return x, converged, why, rnd
         saved = (pb.weight.copy(), pb.range_weight.copy(), reason.copy(), pb.orphan.copy(), block.point_fixed.copy(),
                  pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history), converged, why,
                  pb.Pp.copy(), None if block.point_prior is None else block.point_prior.weight.copy(),
-                 dict(controls_out))
+                 dict(controls_out), list(pb.stellars), block.stellar, list(stellar_out))
+        for g, i, j, wg in st_out:
+            st = pb.stellars[g]
+            stellar_out.append({"photo": j, "line": None if st.line is None else int(np.asarray(st.line)[i]),
+                                "w": wg})
+            pb.stellars[g] = st.without(i)
+        if st_out:
+            block.stellar = list(pb.stellars) if isinstance(block.stellar, (list, tuple)) else pb.stellars[0]
         for p, wp in ctl_out:
             pb.Pp[p] = 0.0
             block.point_prior.weight[p] = 0.0
@@ -874,7 +938,9 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out):
             fac = Factor(red.S)
         except (Singular, SolutionError):
             (pb.weight, pb.range_weight, reason[:], pb.orphan, block.point_fixed, pb.fp, pb.redundancy, x,
-             readmitted, w_at[:], n_hist, converged, why, pb.Pp, prior_w, ctl_saved) = saved
+             readmitted, w_at[:], n_hist, converged, why, pb.Pp, prior_w, ctl_saved, pb.stellars, block.stellar,
+             st_saved) = saved
+            stellar_out[:] = st_saved
             if prior_w is not None:
                 block.point_prior.weight[...] = prior_w
             controls_out.clear()

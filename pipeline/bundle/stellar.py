@@ -48,6 +48,9 @@ class StellarAttitudes:
         Which calibration angles are adjusted (default all).
     prior : :class:`~.block.Prior` or None
         A-priori observation of the calibration angles.
+    tested : bool
+        Whether data snooping tests the attitudes (a group that ties photographs to one attitude,
+        as a site's sequence, is a condition rather than observations: not tested).
     """
 
     photos: np.ndarray
@@ -57,6 +60,7 @@ class StellarAttitudes:
     free: np.ndarray = None
     prior: object = None
     line: np.ndarray = None          # source line of each attitude (for naming it in a report)
+    tested: bool = True              # observations to test for blunders (False: a tie, not an observation)
 
     def __post_init__(self):
         self.photos = np.asarray(self.photos, np.int64)
@@ -64,6 +68,13 @@ class StellarAttitudes:
         self.sigma_rad = np.broadcast_to(np.asarray(self.sigma_rad, float), self.photos.shape).copy()
         self.calibration = np.asarray(self.calibration, float).reshape(3).copy()
         self.free = np.ones(3, bool) if self.free is None else np.asarray(self.free, bool).reshape(3)
+
+    def without(self, i):
+        """The same group less its ``i``-th attitude (one rejected as a blunder)."""
+        keep = np.arange(self.photos.size) != i
+        return StellarAttitudes(self.photos[keep], self.rotations[keep], self.sigma_rad[keep], self.calibration,
+                                self.free, self.prior, None if self.line is None else np.asarray(self.line)[keep],
+                                self.tested)
 
 
 def stellar_rows(st, exterior, calibration):
