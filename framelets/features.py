@@ -61,7 +61,9 @@ def framelet_region(sol, film, shape, half_px, scale, format_margin_mm=1.0):
         # fillConvexPoly rounds at the border: keep only pixels whose centre is inside (those a
         # pixel or more within the raster's edge are; the edge band is tested)
         band = mask & ~cv2.erode(mask, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-        V, U = np.nonzero(band)
+        nz = cv2.findNonZero(band)                  # the band's pixels (faster than np.nonzero on a scan)
+        nz = np.zeros((0, 2), int) if nz is None else nz.reshape(-1, 2)      # (x, y) = (u, v)
+        U, V = nz[:, 0], nz[:, 1]
         a = P[0, 0] * U + P[0, 1] * V + P[0, 2]
         b = P[1, 0] * U + P[1, 1] * V + P[1, 2]
         out = (np.abs(a) <= a_lim) & (b >= b_lo) & (b <= b_hi)
@@ -89,6 +91,17 @@ def local_contrast(img, half_px):
     m = cv2.boxFilter(img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
     m2 = cv2.boxFilter(img * img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
     return np.sqrt(np.maximum(m2 - m * m, 0.0))
+
+
+def local_contrast_at(img, half_px, v, u):
+    """:func:`local_contrast` at the pixels (v, u) only (the window's σ, the image's border
+    replicated as the box filter replicates it): the same numbers without filtering the whole scan."""
+    h = int(half_px)
+    pad = np.pad(np.asarray(img, np.float64), h, mode="edge")
+    o = np.arange(-h, h + 1)
+    win = pad[(np.asarray(v)[:, None, None] + h + o[None, :, None]), (np.asarray(u)[:, None, None] + h + o[None, None, :])]
+    m = win.mean(axis=(1, 2))
+    return np.sqrt(np.maximum((win * win).mean(axis=(1, 2)) - m * m, 0.0))
 
 
 def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0):
@@ -134,8 +147,9 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     uv = uv[mask[uv[:, 1], uv[:, 0]]]
     hb = half_px // 2 * 2 + 1
     eig = cv2.cornerMinEigenVal(g1, blockSize=hb, ksize=3)
-    con = local_contrast(small, half_px // 2)
-    return uv.astype(int), eig[uv[:, 1] // 2, uv[:, 0] // 2].astype(float), con[uv[:, 1] // 2, uv[:, 0] // 2].astype(float)
+    vs2, us2 = uv[:, 1] // 2, uv[:, 0] // 2
+    con = local_contrast_at(small, half_px // 2, vs2, us2)
+    return uv.astype(int), eig[vs2, us2].astype(float), con
 
 
 def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min_score=0.0):

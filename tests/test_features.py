@@ -81,3 +81,15 @@ def test_framelet_region_stays_on_the_framelets_own_film(film):
     assert np.abs(a).max() <= film.format_mm[0] / 2 - 1.0 - reach
     # most of the scan line is offered: the seams and margins take only the window's reach
     assert reg.any(axis=1).sum() > (film.scan_length_mm - 2 * 1.5 * reach) / px - 3
+
+
+def test_local_contrast_at_points_is_the_box_filters():
+    """The window σ at chosen pixels equals the whole-scan box filters' (float32) at them, at the
+    border too (replicated)."""
+    from framelets.features import local_contrast, local_contrast_at
+    rng = np.random.default_rng(7)
+    img = rng.random((60, 90)).astype(np.float32)
+    v = np.r_[rng.integers(0, 60, 200), 0, 59, 0]
+    u = np.r_[rng.integers(0, 90, 200), 0, 89, 89]
+    full = local_contrast(img, 4)[v, u]
+    assert np.allclose(local_contrast_at(img, 4, v, u), full, rtol=1e-4, atol=1e-5)
