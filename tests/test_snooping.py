@@ -203,10 +203,21 @@ def test_snoop_round_rules():
     reject, alike, _ = snoop_round(t5, used, np.ones(6, bool), group, np.array([0, 1, 2, 3, 2, 5]), 3.29,
                                    np.zeros(6, bool))
     assert reject.tolist() == [False, True, True, False, False, False] and not alike.any()
-    # equal tests on one photograph (different points): inseparable, both go
-    reject, alike, _ = snoop_round(t2, used, np.ones(6, bool), group, np.array([0, 1, 2, 3, 2, 5]), 3.29,
-                                   np.zeros(6, bool))
+    # equal tests on one thinly read photograph (different points): inseparable, both go; on a
+    # photograph of many readings they are two blunders for two rounds
+    on = np.array([0, 1, 2, 3, 2, 5])
+    reject, alike, _ = snoop_round(t2, used, np.ones(6, bool), group, on, 3.29, np.zeros(6, bool),
+                                   photo_readings=np.full(6, 5))
     assert reject.tolist() == [False, True, True, False, True, False] and alike[[2, 4]].all()
+    reject, alike, _ = snoop_round(t2, used, np.ones(6, bool), group, on, 3.29, np.zeros(6, bool),
+                                   photo_readings=np.full(6, 200))
+    assert reject[[2, 4]].sum() == 1 and not alike.any()
+    # a reading held back because its photograph had a worse one is not replaced by a lower reading
+    # of its own point: its point waits for the next round
+    t6 = replace(t, w=np.array([13.6, 10.9, 20.0, 3.0, 1.0, 2.0]))
+    reject, _, _ = snoop_round(t6, used, np.ones(6, bool), np.array([0, 0, 1, 2, 3, 4]), np.array([7, 8, 7, 3, 4, 5]),
+                               3.29, np.zeros(6, bool))
+    assert reject.tolist() == [False, False, True, False, False, False]
     # two readings of one point testing alike: both go, as inseparable
     t4 = replace(t, w=np.array([12.0, 11.95, 2.0, 1.0, 1.0, 1.0]))
     reject, alike, _ = snoop_round(t4, used, np.ones(6, bool), group, photo, 3.29, np.zeros(6, bool))
@@ -239,7 +250,7 @@ def test_a_thinly_read_photograph_keeps_its_readings():
             assert abs(res.sigma0 - 1.0) < 0.1
         else:
             assert res.used[b.photo == j].all()
-            assert any("data snooping stopped" in n and b.photo_ids[j] in n for n in res.diagnostics), res.diagnostics
+            assert any("too thinly read" in n and b.photo_ids[j] in n for n in res.diagnostics), res.diagnostics
 
 
 def test_a_blunder_on_a_point_of_two_photographs_is_inseparable():
@@ -310,6 +321,9 @@ def test_a_wrong_control_point_is_rejected_not_its_readings():
     bad = 40
     val[bad, 2] += 1.0
     b.point_prior = Prior(val, w)
+    for datum in ("none", "minimal"):      # the sound controls stay (the second pass: all six went at once)
+        r = adjust(b, Options(robust="snooping", datum=datum))
+        assert [x["point_id"] for x in r.rejected if x["kind"] == "control"] == [b.point_ids[bad]], datum
     res = adjust(b, Options(robust="snooping"))
     kinds = [(r["kind"], r["point_id"]) for r in res.rejected]
     assert ("control", b.point_ids[bad]) in kinds

@@ -137,7 +137,7 @@ def adjust_block(block_dir, out, robust=None):
     from ..io import OutputSet, write_csv, write_json
     from .lightfiles import read_mapping_block
     from .orbitbound import PASS, geodetic, terminus_km
-    from .report import reliability_cells
+    from .report import rejected_counts, reliability_cells
     from .rotation import orientation
     from .solver import Options, adjust
     block_dir = Path(block_dir)
@@ -226,7 +226,7 @@ def adjust_block(block_dir, out, robust=None):
                                                             res.range_bias_sigma_km)]
         write_json(stage / "adjust.json", doc)
     print(f"{block_dir}: {b.n_photos} photographs, {b.n_points} points, σ₀ {res.sigma0:.3f} in {len(res.history)} "
-          f"iterations, {len(res.rejected)} reading(s) rejected")
+          f"iterations, {rejected_counts(res.rejected)}")
     for n in res.diagnostics:
         print(f"  {n}")
     for f in ("exterior.csv", "points.csv", "passes.json", "termini.csv", "adjust.json"):
@@ -314,7 +314,7 @@ def _from_readings(a):
     from ..errors import SolutionError
     from ..io import OutputSet
     from .block import free_set
-    from .report import write_calibration
+    from .report import rejected_counts, write_calibration
     from .solver import Options, adjust
     try:
         free = free_set(a.free)
@@ -339,7 +339,7 @@ def _from_readings(a):
     out.publish()
     c = doc["c_balanced_mm"]
     print(f"calibrated {camera.name}: σ₀ {res.sigma0:.3f}, mean error {res.mean_error_um:.1f} µm, "
-          f"c′ {c['value']:.4f} ± {c['sigma']:.4f} mm (r₀ = {r0:g} mm), {len(res.rejected)} reading(s) rejected")
+          f"c′ {c['value']:.4f} ± {c['sigma']:.4f} mm (r₀ = {r0:g} mm), {rejected_counts(res.rejected)}")
     for n in res.diagnostics:
         print(f"  {n}")
     print(f"  {Path(a.out) / 'camera.toml'}\n  {Path(a.out) / 'calibration.json'}")

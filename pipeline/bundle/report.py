@@ -66,8 +66,17 @@ def reliability_cells(res, n_readings):
         return [""] * n, [""] * n
     t = res.tests
     red = ["" if not np.isfinite(x) else f"{max(x, 0.0):.4f}" for x in t.redundancy]
-    w = ["" if not np.isfinite(x) else ("untestable" if d == 0 else f"{x:.4f}") for x, d in zip(t.w, t.dof)]
+    w = ["" if not np.isfinite(x) or d < 0 else ("untestable" if d == 0 else f"{x:.4f}") for x, d in zip(t.w, t.dof)]
     return red, w
+
+
+def rejected_counts(rejected):
+    """"3 readings, 1 distance, 1 control point rejected"-style summary of a rejection list."""
+    names = {"reading": ("reading", "readings"), "distance": ("distance", "distances"),
+             "control": ("control point", "control points"), "stellar": ("stellar attitude", "stellar attitudes")}
+    n = {k: sum(r.get("kind", "reading") == k for r in rejected) for k in names}
+    parts = [f"{v} {names[k][v != 1]}" for k, v in n.items() if v or k == "reading"]
+    return ", ".join(parts) + " rejected"
 
 
 def plot_distortion(doc, path, title):

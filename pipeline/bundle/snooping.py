@@ -27,12 +27,12 @@ I + H_i. Each test is stated as the equivalent normal deviate w (the two-sided N
 of its p-value), so that one critical value (3.29 for α₀ = 0.001) serves every dimension.
 A reading with Q_vv,i ≈ 0 (r_i < 10⁻⁶: nothing else checks it) cannot be tested and is said so.
 
-The iteration (:func:`snoop_round`) rejects, in each round, the readings of largest w over the
-critical value and over half the round's largest, at most one per point and one per photograph
+The iteration (:func:`snoop_round`) rejects, in each round, the readings over the critical value
+and over half the round's largest that are the worst of both their point and their photograph
 (a blunder spreads into the other readings of its point and, on a photograph of few readings,
-into all of them); a reading of the same point whose w ties with a rejected one's (on two
-photographs, or three along one base, either may be the wrong one), or of the same photograph
-(read on a handful of points), is rejected with it as inseparable; and a rejected reading whose w has fallen below the critical value is taken back,
+into all of them); a reading of the same point whose w is within 5 % of a rejected one's (on
+two photographs, or three along one base, either may be the wrong one), or of the same thinly
+read photograph within 1 %, is rejected with it as inseparable; and a rejected reading whose w has fallen below the critical value is taken back,
 once.
 
 References
@@ -196,7 +196,8 @@ def w_tests(H, v, used, dims):
     return Tests(H, red_num, T, dof, w, p)
 
 
-def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, tie=0.99):
+def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, photo_readings=None, tie_point=0.95,
+                tie_photo=0.99, few=12):
     """One round of the iteration: which readings to reject and which to take back.
 
     Parameters
@@ -205,25 +206,30 @@ def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, tie=0.
     used : ndarray of bool (n,)
         In the adjustment now.
     candidate : ndarray of bool (n,)
-        May change at all (False for readings left out for another reason, e.g. an orphaned point).
+        May change at all (False for readings left out for another reason, e.g. an orphaned point,
+        or kept because their blunder cannot be located).
     group, photo : ndarray of int (n,)
-        The point and the photograph of each reading: one rejection per point and per photograph
-        and round (a blunder spreads into the other readings of its point and, on a photograph
-        with few readings, into all of them).
+        The point and the photograph of each reading. A reading is rejected only where it is the
+        worst over the critical value of both its point and its photograph this round (a blunder
+        spreads into the other readings of its point and, on a photograph of few readings, into
+        all of them); the others wait for the next round's tests.
     w_crit : float
     readmitted : ndarray of bool (n,)
         Taken back once already (not taken back again).
-    tie : float
-        A reading of the same point or photograph whose w is within this factor of a rejected
-        one's cannot be told from it (a point on two photographs, or three along one base; a
-        photograph read on a handful of points: their tests are nearly equal whichever is wrong):
-        both are rejected, as inseparable — and if that leaves the block singular, the caller
-        keeps them all and says so.
+    photo_readings : ndarray of int (n_photos,), optional
+        Readings in use on each photograph (for ``few``).
+    tie_point, tie_photo, few : float, float, int
+        A reading of the same point whose w is within ``tie_point`` of a rejected one's (either
+        way), or of the same photograph read on fewer than ``few`` readings within ``tie_photo``,
+        cannot be told from it (a point on two or three photographs, a photograph read on a
+        handful of points: their tests are nearly equal whichever is wrong): both are rejected,
+        as inseparable — and where that would leave the block singular, the caller keeps them and
+        says so.
 
     Returns
     -------
     reject, inseparable, take_back : ndarray of bool (n,)
-        ``inseparable`` ⊂ ``reject``: rejected with another reading of their point they test alike.
+        ``inseparable`` ⊂ ``reject``: rejected with another reading they test alike.
     """
     w = tests.w
     over = used & candidate & (tests.dof > 0) & (w > w_crit)
@@ -231,19 +237,20 @@ def snoop_round(tests, used, candidate, group, photo, w_crit, readmitted, tie=0.
     inseparable = np.zeros(w.size, bool)
     if over.any():
         floor = max(w_crit, 0.5 * float(w[over].max()))
-        idx = np.flatnonzero(over & (w >= floor))
+        idx = np.flatnonzero(over)
         idx = idx[np.argsort(-w[idx], kind="stable")]
         hit_point, hit_photo = set(), set()
-        for i in idx:                                   # the worst first: one per point and photograph
+        for i in idx:                    # the worst first; a point or photograph once met waits
             g, p = int(group[i]), int(photo[i])
-            if g in hit_point or p in hit_photo:
-                continue
+            if w[i] >= floor and g not in hit_point and p not in hit_photo:
+                reject[i] = True
             hit_point.add(g)
             hit_photo.add(p)
-            reject[i] = True
+        thin = np.zeros(w.size, bool) if photo_readings is None else photo_readings[photo] < few
         for i in np.flatnonzero(reject):
-            near = (group == group[i]) | (photo == photo[i])
-            alike = over & near & (w >= tie * w[i]) & ~reject
+            near_pt = (group == group[i]) & (w >= tie_point * w[i]) & (w <= w[i] / tie_point)
+            near_ph = (photo == photo[i]) & thin[i] & (w >= tie_photo * w[i]) & (w <= w[i] / tie_photo)
+            alike = over & (near_pt | near_ph) & ~reject
             if alike.any():
                 reject |= alike
                 inseparable[i] = True

@@ -640,11 +640,12 @@ def adjust(block, opts=None):
 def _check_options(opts):
     if opts.robust not in (None, "huber", "cauchy", "snooping"):
         raise SolutionError("robust", f"robust {opts.robust!r}: expected None, 'huber', 'cauchy' or 'snooping'")
-    if not (0.0 < opts.alpha < 0.5):
+    import numbers
+    if not isinstance(opts.alpha, numbers.Real) or not (0.0 < opts.alpha < 0.5):
         raise SolutionError("alpha", f"alpha = {opts.alpha!r}: expected a significance between 0 and 0.5 "
                             "(Baarda's α₀ = 0.001 by default)")
-    if int(opts.snoop_rounds) < 1:
-        raise SolutionError("snoop_rounds", f"snoop_rounds = {opts.snoop_rounds!r}: expected at least 1")
+    if not isinstance(opts.snoop_rounds, numbers.Integral) or opts.snoop_rounds < 1:
+        raise SolutionError("snoop_rounds", f"snoop_rounds = {opts.snoop_rounds!r}: expected a whole number ≥ 1")
 
 
 def _adjust(block, opts=None):
@@ -719,7 +720,22 @@ def _adjust(block, opts=None):
     except Singular as e:
         raise SolutionError("block", diagnose_singular(red, e, block, _param_names(block))) from None
     tests = pb.tests((inner, ext, pts, q), red, fac) if snoop else None
+    if tests is not None and pb.orphan.any():       # a point taken out is held at a stale value: no test
+        gone = pb.orphan[pb.point_all]
+        tests.w[gone], tests.T[gone], tests.p[gone], tests.redundancy[gone] = np.nan, np.nan, np.nan, np.nan
+        tests.dof[gone] = -1
     if tests is not None:
+        dims = np.r_[np.full(block.n_obs, 2.0), np.ones(pb.range_weight.size)]
+        low = (tests.dof > 0) & (tests.redundancy / dims < 0.1) & np.r_[pb.weight > 0, pb.range_weight > 0]
+        n_img, n_rng = int(low[:block.n_obs].sum()), int(low[block.n_obs:].sum())
+        if n_img or n_rng:
+            names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
+                     for i in np.flatnonzero(low)[:8]]
+            notes.append(f"{n_img} reading(s) and {n_rng} distance(s) have redundancy numbers below 0.1 per "
+                         f"coordinate: a blunder there shows little in its residual and is found only above about "
+                         f"{4.13 / np.sqrt(0.1):.0f} σ (δ₀/√r, 80 % power at α₀ = {opts.alpha:g}; a photograph read "
+                         f"on few points, an altimeter distance to its own terminus) "
+                         f"({', '.join(names)}{', …' if low.sum() > 8 else ''})")
         un = np.flatnonzero((tests.dof == 0) & np.r_[pb.weight > 0, pb.range_weight > 0])
         if un.size:
             names = [(f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
@@ -743,7 +759,7 @@ def _adjust(block, opts=None):
                                                     f"{opts.alpha:g}), worse than any reading of its photograph"})
         notes.append(f"stellar attitude of {block.photo_ids[so['photo']]}"
                      + ("" if so["line"] is None else f" (line {so['line']})")
-                     + f" rejected by its w-test (w = {so['w']:.1f}); the photograph's readings kept")
+                     + f" rejected by its w-test (w = {so['w']:.1f}), not the photograph's readings")
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -855,8 +871,10 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
     """Data snooping (:mod:`.snooping`): test, reject the worst readings over the critical w (one
     per point and photograph, with those that test alike), take back a rejected one now under it,
     re-adjust; until nothing changes. A round whose rejections would leave the system singular or
-    without redundancy is undone and the iteration stopped, with a note. ``w_at`` gets each
-    rejected reading's w when it was rejected. Returns (x, converged, why, rounds)."""
+    without redundancy is undone and tried again without its inseparable readings, then with its
+    worst reading alone; what it could not reject is kept and said (a thinly read photograph or
+    point, where the test cannot locate the blunder). ``w_at`` gets each rejected reading's w when
+    it was rejected. Returns (x, converged, why, rounds)."""
     from ..errors import SolutionError
     w_crit = critical_w(opts.alpha)
     n_img = block.n_obs
@@ -870,82 +888,80 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
     except Singular:
         notes.append("data snooping not run: the reduced system is singular")
         return x, converged, why, 0
+    unlocated = np.zeros(reason.size, bool)      # over the critical value, but which is wrong cannot be told
     for rnd in range(opts.snoop_rounds):
         t = pb.tests(x, red, fac)
         used = np.r_[pb.weight > 0, pb.range_weight > 0]
-        reject, alike, back = snoop_round(t, used, ~pb.orphan[pb.point_all], pb.point_all, pb.photo_all, w_crit,
-                                          readmitted)
+        on_photo = np.bincount(pb.photo_all[used], minlength=block.n_photos)
+        reject, alike, back = snoop_round(t, used, ~pb.orphan[pb.point_all] & ~unlocated, pb.point_all, pb.photo_all,
+                                          w_crit, readmitted, on_photo)
         # a control point whose a-priori coordinates test worse than any of its readings: the
         # coordinates are rejected, not the readings (a wrong control value makes every reading
-        # of its point test high)
+        # of its point test high) — the worst one per round, the others tested again after it
         ctl = _control_points(pb, block)
         ctl_out = []
         if ctl.size:
             _, _, wc = prior_tests(block.point_prior.value[ctl], x[2][ctl], pb.Pp[ctl],
                                    red.point_covariance(fac.solve, ctl))
-            for p, wp in zip(ctl, wc):
-                mine = pb.point_all == p
-                worst = float(np.max(np.where(mine & used, t.w, 0.0), initial=0.0))
-                if wp > w_crit and wp >= worst:
-                    ctl_out.append((int(p), float(wp)))
-                    reject &= ~mine
-                    alike &= ~mine
+            worst_of = np.array([float(np.max(np.where((pb.point_all == p) & used, t.w, 0.0), initial=0.0))
+                                 for p in ctl])
+            bad = np.flatnonzero((wc > w_crit) & (wc >= worst_of))
+            if bad.size:
+                k = bad[np.argmax(wc[bad])]
+                ctl_out.append((int(ctl[k]), float(wc[k])))
+                mine = pb.point_all == ctl[k]
+                reject &= ~mine
+                alike &= ~mine
         # a stellar attitude testing worse than any reading of its photograph: the attitude goes
         st_out = []
         for g, wg in enumerate(pb.stellar_tests(x)):
             if wg is None:
                 continue
             st = pb.stellars[g]
-            for i in np.argsort(-wg):
-                j = st.photos[i]
-                mine = pb.photo_all == j
-                worst = float(np.max(np.where(mine & used, t.w, 0.0), initial=0.0))
-                if wg[i] > w_crit and wg[i] >= worst and not any(gj == j for _, _, gj, _ in st_out):
-                    st_out.append((g, int(i), int(j), float(wg[i])))
-                    reject &= ~mine
-                    alike &= ~mine
-                break                                      # one per group and round: the worst
+            i = int(np.argmax(wg))                           # one per group and round: the worst
+            j = st.photos[i]
+            mine = pb.photo_all == j
+            worst = float(np.max(np.where(mine & used, t.w, 0.0), initial=0.0))
+            if wg[i] > w_crit and wg[i] >= worst:
+                st_out.append((g, i, int(j), float(wg[i])))
+                reject &= ~mine
+                alike &= ~mine
         if not (reject.any() or back.any() or ctl_out or st_out):
-            return x, converged, why, rnd
-        saved = (pb.weight.copy(), pb.range_weight.copy(), reason.copy(), pb.orphan.copy(), block.point_fixed.copy(),
-                 pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history), converged, why,
-                 pb.Pp.copy(), None if block.point_prior is None else block.point_prior.weight.copy(),
-                 dict(controls_out), list(pb.stellars), block.stellar, list(stellar_out))
-        for g, i, j, wg in st_out:
-            st = pb.stellars[g]
-            stellar_out.append({"photo": j, "line": None if st.line is None else int(np.asarray(st.line)[i]),
-                                "w": wg})
-            pb.stellars[g] = st.without(i)
-        if st_out:
-            block.stellar = list(pb.stellars) if isinstance(block.stellar, (list, tuple)) else pb.stellars[0]
-        for p, wp in ctl_out:
-            pb.Pp[p] = 0.0
-            block.point_prior.weight[p] = 0.0
-            controls_out[p] = wp
-        reason[reject] = "w-test"
-        reason[alike] = "inseparable"
-        w_at[reject] = t.w[reject]
-        reason[back] = None
-        readmitted |= back
-        used = (used & ~reject) | back
-        revive = (reason == "robust") & ~readmitted
-        before = revive.copy()
-        try:
-            _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
-            readmitted |= before & ~revive                 # taken back to keep a point: once, as above
-            x, converged, why = _iterate(pb, x, opts, history)
-            red, _ = pb.reduced(*x[:3], 0.0, x[3])
-            fac = Factor(red.S)
-        except (Singular, SolutionError):
-            (pb.weight, pb.range_weight, reason[:], pb.orphan, block.point_fixed, pb.fp, pb.redundancy, x,
-             readmitted, w_at[:], n_hist, converged, why, pb.Pp, prior_w, ctl_saved, pb.stellars, block.stellar,
-             st_saved) = saved
-            stellar_out[:] = st_saved
-            if prior_w is not None:
-                block.point_prior.weight[...] = prior_w
-            controls_out.clear()
-            controls_out.update(ctl_saved)
-            del history[n_hist:]
+            break
+        # the round as tested; if it leaves the block singular or without redundancy, again
+        # without the inseparable readings (kept, as not locatable), then with the worst alone
+        tries = [(reject, alike)]
+        if alike.any():
+            tries.append((reject & ~alike, np.zeros_like(alike)))
+        if reject.sum() > 1:
+            one = np.zeros_like(reject)
+            cand = np.flatnonzero(reject & ~alike)
+            if cand.size:
+                one[cand[np.argmax(t.w[cand])]] = True
+                tries.append((one, np.zeros_like(alike)))
+        done = False
+        for k, (rj, al) in enumerate(tries):
+            saved = _snoop_state(pb, block, x, reason, readmitted, w_at, history, controls_out, stellar_out)
+            try:
+                x, converged, why, red, fac = _apply_round(pb, block, x, opts, history, reason, notes, w_at, t,
+                                                           rj, al, back, ctl_out, st_out, readmitted, controls_out,
+                                                           stellar_out, n_img)
+                done = True
+            except (Singular, SolutionError):
+                x = _restore_state(pb, block, reason, readmitted, w_at, history, controls_out, stellar_out, saved)
+                continue
+            if k > 0:                                   # what the first try would have rejected, kept
+                held = reject & ~rj
+                # with the other readings of their points: the unlocated blunder shows in them too
+                unlocated |= held | np.isin(pb.point_all, pb.point_all[held])
+                names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
+                         for i in np.flatnonzero(held)[:6]]
+                notes.append(f"{int(held.sum())} reading(s) test over the critical w, but rejecting them would leave "
+                             "the block singular or without redundancy — a photograph or point too thinly read to "
+                             f"tell which reading is wrong: kept, with the other readings of their points "
+                             f"({', '.join(names)}{', …' if held.sum() > 6 else ''})")
+            break
+        if not done:
             names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
                      for i in np.flatnonzero(reject)[:5]]
             notes.append(f"data snooping stopped after {rnd} round(s): rejecting the next {int(reject.sum())} "
@@ -953,8 +969,60 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
                          "block singular or without redundancy — a photograph or point too thinly read to tell "
                          "which reading is wrong; they are kept, and their w is in the tests")
             return x, converged, why, rnd
-    notes.append(f"data snooping stopped after {opts.snoop_rounds} rounds with readings still changing")
-    return x, converged, why, opts.snoop_rounds
+    else:
+        notes.append(f"data snooping stopped after {opts.snoop_rounds} rounds with readings still changing")
+        return x, converged, why, opts.snoop_rounds
+    return x, converged, why, rnd
+
+
+def _snoop_state(pb, block, x, reason, readmitted, w_at, history, controls_out, stellar_out):
+    """What a round of snooping changes, to undo it (:func:`_restore_state`)."""
+    return (pb.weight.copy(), pb.range_weight.copy(), reason.copy(), pb.orphan.copy(), block.point_fixed.copy(),
+            pb.fp.copy(), pb.redundancy, x, readmitted.copy(), w_at.copy(), len(history),
+            pb.Pp.copy(), None if block.point_prior is None else block.point_prior.weight.copy(),
+            dict(controls_out), list(pb.stellars), block.stellar, list(stellar_out))
+
+
+def _restore_state(pb, block, reason, readmitted, w_at, history, controls_out, stellar_out, saved):
+    """Undo a round (:func:`_snoop_state`); returns the solution as it was."""
+    (pb.weight, pb.range_weight, reason[:], pb.orphan, block.point_fixed, pb.fp, pb.redundancy, x,
+     readmitted[:], w_at[:], n_hist, pb.Pp, prior_w, ctl_saved, pb.stellars, block.stellar, st_saved) = saved
+    stellar_out[:] = st_saved
+    if prior_w is not None:
+        block.point_prior.weight[...] = prior_w
+    controls_out.clear()
+    controls_out.update(ctl_saved)
+    del history[n_hist:]
+    return x
+
+
+def _apply_round(pb, block, x, opts, history, reason, notes, w_at, t, reject, alike, back, ctl_out, st_out,
+                 readmitted, controls_out, stellar_out, n_img):
+    """Apply a round's rejections and take-backs, re-adjust and factor; raises Singular or
+    SolutionError where the block cannot bear them. Returns (x, converged, why, red, fac)."""
+    for g, i, j, wg in st_out:
+        st = pb.stellars[g]
+        stellar_out.append({"photo": j, "line": None if st.line is None else int(np.asarray(st.line)[i]), "w": wg})
+        pb.stellars[g] = st.without(i)
+    if st_out:
+        block.stellar = list(pb.stellars) if isinstance(block.stellar, (list, tuple)) else pb.stellars[0]
+    for p, wp in ctl_out:
+        pb.Pp[p] = 0.0
+        block.point_prior.weight[p] = 0.0
+        controls_out[p] = wp
+    reason[reject] = "w-test"
+    reason[alike] = "inseparable"
+    w_at[reject] = t.w[reject]
+    reason[back] = None
+    readmitted |= back
+    used = (np.r_[pb.weight > 0, pb.range_weight > 0] & ~reject) | back
+    revive = (reason == "robust") & ~readmitted
+    before = revive.copy()
+    _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
+    readmitted |= before & ~revive                     # taken back to keep a point: once, as above
+    x, converged, why = _iterate(pb, x, opts, history)
+    red, _ = pb.reduced(*x[:3], 0.0, x[3])
+    return x, converged, why, red, Factor(red.S)
 
 
 def _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at):
