@@ -9,29 +9,21 @@ Printed: the features on both sequences, and for each case the site mean's error
 truth surface at the features, its σ_site and the per-feature radius RMS (m). A relative roll δ of
 two sequences a base B apart at height H moves the intersected heights by about H²/B·δ.
 """
-import argparse
-import json
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pipeline.bundle.siteblock import adjust_site, site_block, site_results  # noqa: E402
-from pipeline.reduce import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.simulate import SimOptions, simulate  # noqa: E402
+from truncated_site import arguments, reduced_site  # noqa: E402
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--site", default="IP-9.2")
-    ap.add_argument("--seed", type=int, default=1)
-    a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        d = simulate(a.site, Path(tmp) / "s", SimOptions(seed=a.seed, truncate_times=True))
-        truth = json.loads((d / "truth.json").read_text())
-        red = reduce_site(d, ReduceOptions(charts=False, progress=False))
+    a = arguments(__doc__, argv)
+    with reduced_site(a.site, a.seed) as (_, truth, red):
+        pass                   # the reduction lives in memory: its directory is not needed after it
     obs, rad = red.observations, red.radii
     row_of = -np.ones(int(obs.feature.max()) + 1, int)
     row_of[rad.feature] = np.arange(rad.feature.size)

@@ -8,30 +8,21 @@ speed. The truth is the true exposure time less the centred recorded one. A tren
 along a sequence is a scale error of its bases; it is what separates the two reductions' site
 means on IP-9.2 (issue 11's note).
 """
-import argparse
-import json
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pipeline.adjust_site import AdjustOptions, bundle_of  # noqa: E402
 from pipeline.orbit import at_exposure  # noqa: E402
-from pipeline.reduce import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.simulate import SimOptions, simulate  # noqa: E402
+from truncated_site import arguments, reduced_site  # noqa: E402
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--site", default="IP-9.2")
-    ap.add_argument("--seed", type=int, default=1)
-    a = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as root:
-        d = simulate(a.site, Path(root) / "site", SimOptions(seed=a.seed, truncate_times=True))
-        truth = json.loads((d / "truth.json").read_text())
-        jones = reduce_site(d, ReduceOptions(charts=False, progress=False))
+    a = arguments(__doc__, argv)
+    with reduced_site(a.site, a.seed) as (d, truth, jones):
         b = bundle_of(jones, d, AdjustOptions(charts=False, progress=False))
     states = jones.states
     st, t, _ = at_exposure(states.state, states.time_s, jones.site.time_truncation_s)
