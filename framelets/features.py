@@ -85,17 +85,9 @@ def selection_mask(img, region, half_px, dark=0.12, bright=0.98):
     return region & (dark_frac <= MAX_DARK_FRACTION) & ~sat
 
 
-def local_contrast(img, half_px):
-    """σ of the gray levels over the window about every pixel (box filters of g and g²)."""
-    k = (2 * half_px + 1,) * 2
-    m = cv2.boxFilter(img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
-    m2 = cv2.boxFilter(img * img, cv2.CV_32F, k, borderType=cv2.BORDER_REPLICATE)
-    return np.sqrt(np.maximum(m2 - m * m, 0.0))
-
-
 def local_contrast_at(img, half_px, v, u):
-    """:func:`local_contrast` at the pixels (v, u) only (the window's σ, the image's border
-    replicated as the box filter replicates it): the same numbers without filtering the whole scan."""
+    """σ of the gray levels over the (2h+1)² window about each of the pixels (v, u), the image's
+    border replicated — at those pixels only, not filtered over the whole scan."""
     h = int(half_px)
     pad = np.pad(np.asarray(img, np.float64), h, mode="edge")
     o = np.arange(-h, h + 1)
@@ -114,7 +106,7 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     than the ground's own is not a feature. Returns (uv_px (n, 2) integer pixels, cornerness (n,),
     contrast (n,)): cornerness the smaller eigenvalue of the structure tensor summed over the
     matching window (``cv2.cornerMinEigenVal`` with the window as block, so it scales as the
-    inverse variance of a match's weakest direction), contrast :func:`local_contrast`.
+    inverse variance of a match's weakest direction), contrast :func:`local_contrast_at`.
     """
     img = np.ascontiguousarray(img, np.float32)
     if min_distance_px is None:

@@ -130,7 +130,8 @@ class _Spline:
         self.u0, self.v0, self.u1, self.v1 = u0, v0, u1 - 1, v1 - 1
         self.s = RectBivariateSpline(np.arange(v0, v1, dtype=float), np.arange(u0, u1, dtype=float), crop,
                                      kx=3, ky=3, s=0)
-        self._knots = None
+        tv, tu = self.s.get_knots()
+        self._knots = (np.ascontiguousarray(tv), np.ascontiguousarray(tu), np.ascontiguousarray(self.s.get_coeffs()))
 
     def inside(self, uv, pad=1.0):
         return bool(np.all((uv[:, 0] >= self.u0 + pad) & (uv[:, 0] <= self.u1 - pad)
@@ -140,9 +141,6 @@ class _Spline:
         """g, ∂g/∂u, ∂g/∂v at points (u, v): FITPACK's spline evaluated in one compiled pass
         (:func:`framelets.bicubic.bicubic_eval`, the same knots and coefficients as ``ev``)."""
         from .bicubic import bicubic_eval
-        if self._knots is None:
-            tv, tu = self.s.get_knots()
-            self._knots = (np.ascontiguousarray(tv), np.ascontiguousarray(tu), np.ascontiguousarray(self.s.get_coeffs()))
         g, gv, gu = bicubic_eval(*self._knots, np.ascontiguousarray(uv[:, 1], float), np.ascontiguousarray(uv[:, 0], float))
         return g, gu, gv
 

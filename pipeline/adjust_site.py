@@ -168,6 +168,7 @@ def _summary(red, jones, sb, res, sr):
 
 def _document(red, sb, res, sr):
     """adjustment.json: the bundle's orientation, stations, passes, iterations and rejections."""
+    from .bundle.report import with_files
     b = res.block
     photos = {}
     for j, p in enumerate(red.photo_ids):
@@ -191,7 +192,7 @@ def _document(red, sb, res, sr):
                      "rows_selenographic": sb.frame.tolist()},
            "sigma0": float(res.sigma0), "redundancy": int(res.redundancy), "converged": bool(res.converged),
            "iterations": res.history, "passes": passes, "photographs": photos,
-           "rejected": [dict(r, file="measurements.csv") for r in res.rejected], "notes": list(res.diagnostics),
+           "rejected": with_files(res.rejected), "notes": list(res.diagnostics),
            "time_sigma_s": sb.time_sigma_s}
     if sb.per == "sequence":
         doc["sequences"] = _sequences(red, sr, sb.held_roll)

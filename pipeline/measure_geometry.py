@@ -118,7 +118,8 @@ def _exp_so3(w):
 
 
 def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=False):
-    """Forward intersection of one feature's readings and each reading's 2-D test statistic.
+    """Forward intersection of one feature's readings and each reading's 2-D test statistic
+    (:func:`intersect_many` for one feature; raises ``LinAlgError`` where its rays do not intersect).
 
     Parameters
     ----------
@@ -135,42 +136,19 @@ def intersect(geom, pids, ab_mm, cov_mm, X0_km, iterations=6, with_redundancy=Fa
     its variance left in its residual: E|v|² = 2·r·σ² for an isotropic σ).
     """
     n = len(pids)
-    ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
-    obs = np.stack([ai, bi], 1)
-    W = np.linalg.inv(cov_mm)
-    X = np.asarray(X0_km, float).copy()
-    for _ in range(iterations):
-        pred, J = reading_jacobians(geom, pids, np.broadcast_to(X, (n, 3)))[:2]
-        v = obs - pred
-        N = np.einsum("nia,nij,njb->ab", J, W, J)
-        g = np.einsum("nia,nij,nj->a", J, W, v)
-        dX = np.linalg.solve(N, g)
-        X += dX
-        if np.linalg.norm(dX) < 1e-7:
-            break
-    pred, J = reading_jacobians(geom, pids, np.broadcast_to(X, (n, 3)))[:2]
-    v = obs - pred
-    N = np.einsum("nia,nij,njb->ab", J, W, J)
-    Ni = np.linalg.inv(N)
-    T = np.full(n, np.nan)
-    redundancy = np.zeros(n)
-    for i in range(n):
-        Qvv = cov_mm[i] - J[i] @ Ni @ J[i].T
-        redundancy[i] = 0.5 * np.trace(Qvv @ W[i])
-        ev = np.linalg.eigvalsh(Qvv)
-        if ev.min() > 1e-6 * ev.max() and ev.min() > 0:
-            T[i] = float(v[i] @ np.linalg.solve(Qvv, v[i]))
-        elif ev.max() > 0:             # one redundant direction: the test in that direction (χ²₁ · 2 scale)
-            w, U = np.linalg.eigh(Qvv)
-            k = int(np.argmax(w))
-            T[i] = float((U[:, k] @ v[i]) ** 2 / w[k])
+    X, v, T, redundancy, ok = intersect_many(geom, list(pids), np.zeros(n, np.int64), np.asarray(ab_mm, float),
+                                             np.asarray(cov_mm, float), np.asarray(X0_km, float)[None], iterations)
+    if not ok[0]:
+        raise np.linalg.LinAlgError("the feature's rays do not intersect (singular normal equations)")
     if with_redundancy:
-        return X, v, T, redundancy
-    return X, v, T
+        return X[0], v, T, redundancy
+    return X[0], v, T
 
 
 def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6):
-    """:func:`intersect` of many features at once (their readings end to end, vectorised).
+    """Forward intersection of many features at once (their readings end to end, vectorised):
+    Gauss–Newton on the collinearity of each ray, weighted by the readings' covariances, then each
+    reading's test (see :func:`intersect`).
 
     Parameters
     ----------

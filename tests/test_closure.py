@@ -191,14 +191,17 @@ def test_a_wrong_crater_on_many_photographs_is_rejected_whole(sites):
     assert not (kept & planted), len(kept & planted)
 
 
-def test_intersect_many_is_intersect_feature_by_feature(sites):
-    """The vectorised forward intersection of all features gives each feature's own intersect():
-    ground point, residuals, tests and redundancy numbers (a feature on two photographs along the
-    base included, with its one-direction test), and a singular feature is flagged, not raised."""
+def test_intersect_many_against_a_general_least_squares_solver(sites):
+    """The vectorised forward intersection of all features against, feature by feature, scipy's
+    least_squares on the whitened collinearity residuals (the ground point) and the dense
+    Q_vv = C − J N⁻¹ Jᵀ of that point (residuals, tests, redundancy numbers) — a feature on two
+    photographs included, with its one-direction test; a feature whose rays are all one ray is
+    flagged, and intersect() raises for it."""
+    from scipy.optimize import least_squares
     from pipeline.measure_geometry import intersect, intersect_many
     site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
     geom = SiteGeometry.of(site, states, att)
-    feats = feats[:60]
+    feats = feats[:40]
     two = feats[0]                                      # one feature read on two photographs only
     for p in list(two.readings)[2:]:
         del two.readings[p]
@@ -211,17 +214,34 @@ def test_intersect_many_is_intersect_feature_by_feature(sites):
     X, v, T, red, ok = intersect_many(geom, pids, fidx, ab, cov, X0)
     assert ok.all()
     fidx = np.array(fidx)
-    for i, f in enumerate(feats):
+    obs = np.stack(geom.camera.distortion.undistort(ab[:, 0], ab[:, 1]), 1)
+    for i in range(len(feats)):
         sel = np.flatnonzero(fidx == i)
-        Xi, vi, Ti, ri = intersect(geom, [pids[k] for k in sel], ab[sel], cov[sel], X0[i], with_redundancy=True)
-        assert np.allclose(X[i], Xi, atol=1e-9, rtol=0)
-        assert np.allclose(v[sel], vi, atol=1e-10, rtol=0)
-        assert np.allclose(T[sel], Ti, rtol=1e-6, atol=1e-9, equal_nan=True)
-        assert np.allclose(red[sel], ri, atol=1e-9)
-    # every reading of one feature at one ray (a photograph repeated): singular, flagged
-    rays = [pids[k] for k in np.flatnonzero(fidx == 1)]
+        ps = [pids[k] for k in sel]
+        L = np.linalg.cholesky(np.linalg.inv(cov[sel]))                  # Lᵀ whitens: W = L Lᵀ
+
+        def resid(x):
+            pred = reading_jacobians(geom, ps, np.broadcast_to(x, (sel.size, 3)))[0]
+            return np.einsum("nab,na->nb", L, obs[sel] - pred).ravel()
+
+        ref = least_squares(resid, X0[i], xtol=1e-15, ftol=1e-15, gtol=1e-15, method="lm").x
+        assert np.allclose(X[i], ref, atol=1e-8, rtol=0)                  # 1 cm
+        pred, J = reading_jacobians(geom, ps, np.broadcast_to(X[i], (sel.size, 3)))[:2]
+        assert np.allclose(v[sel], obs[sel] - pred, atol=1e-12)
+        W = np.linalg.inv(cov[sel])
+        Nm = np.einsum("nia,nij,njb->ab", J, W, J)
+        Qvv = cov[sel] - np.einsum("nia,ab,njb->nij", J, np.linalg.inv(Nm), J)
+        assert np.allclose(red[sel], 0.5 * np.einsum("nij,nji->n", Qvv, W), atol=1e-9)
+        for k, q in zip(sel, Qvv):
+            lam, U = np.linalg.eigh(q)
+            keep = lam > 1e-6 * lam.max()
+            expect = np.sum((U[:, keep].T @ v[k]) ** 2 / lam[keep])
+            assert T[k] == pytest.approx(expect, rel=1e-6)
+    # every reading of one feature on one ray (one photograph repeated): singular, flagged
     sel = np.flatnonzero(fidx == 1)
-    p_same = [rays[0]] * len(sel)
-    Xb, vb, Tb, rb, okb = intersect_many(geom, p_same, np.zeros(len(sel), int), np.repeat(ab[sel][:1], len(sel), 0),
+    same = [pids[sel[0]]] * sel.size
+    Xb, vb, Tb, rb, okb = intersect_many(geom, same, np.zeros(sel.size, int), np.repeat(ab[sel][:1], sel.size, 0),
                                          cov[sel], X0[1:2])
     assert not okb[0] and np.isnan(Xb).all() and np.isnan(Tb).all()
+    with pytest.raises(np.linalg.LinAlgError):
+        intersect(geom, same, np.repeat(ab[sel][:1], sel.size, 0), cov[sel], X0[1])

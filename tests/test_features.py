@@ -84,12 +84,15 @@ def test_framelet_region_stays_on_the_framelets_own_film(film):
 
 
 def test_local_contrast_at_points_is_the_box_filters():
-    """The window σ at chosen pixels equals the whole-scan box filters' (float32) at them, at the
-    border too (replicated)."""
-    from framelets.features import local_contrast, local_contrast_at
+    """The window σ at chosen pixels equals that of the whole-scan box filters of g and g² (OpenCV,
+    float32, border replicated) at them, at the border too."""
+    import cv2
+    from framelets.features import local_contrast_at
     rng = np.random.default_rng(7)
     img = rng.random((60, 90)).astype(np.float32)
     v = np.r_[rng.integers(0, 60, 200), 0, 59, 0]
     u = np.r_[rng.integers(0, 90, 200), 0, 89, 89]
-    full = local_contrast(img, 4)[v, u]
-    assert np.allclose(local_contrast_at(img, 4, v, u), full, rtol=1e-4, atol=1e-5)
+    m = cv2.boxFilter(img, cv2.CV_32F, (9, 9), borderType=cv2.BORDER_REPLICATE)
+    m2 = cv2.boxFilter(img * img, cv2.CV_32F, (9, 9), borderType=cv2.BORDER_REPLICATE)
+    full = np.sqrt(np.maximum(m2 - m * m, 0.0))[v, u]
+    assert np.allclose(local_contrast_at(img, 4, v, u), full, rtol=1e-4, atol=1e-5)       # float32 sums

@@ -39,7 +39,8 @@ def test_hat_blocks_are_the_dense_normal_matrix():
     _apply_datum(b, Options())
     pb = _Problem(b, Options())
     red, _ = pb.reduced(b.inner, b.exterior, b.points, 0.0)
-    t = pb.tests((b.inner, b.exterior, b.points, np.zeros(0)), red, Factor(red.S))
+    t = pb.tests((b.inner, b.exterior, b.points, np.zeros(0)), red, Factor(red.S).solve(np.eye(red.rhs.size)),
+                 pb.linearise(b.inner, b.exterior, b.points))
     m, n = b.n_photos, b.n_points
     _, Ji, Je, Jp, _ = evaluate(b.inner, b.exterior, b.points, b.photo, b.point, b.xy_mm)
     J = dense_jacobian(Ji, Je, Jp, b.photo, b.point, 1.0 / b.sigma_mm, pb.fi, pb.fe, pb.fp, m, n)
@@ -174,8 +175,9 @@ def test_a_distance_blunder_is_rejected(strip):
     dist = [x for x in res.rejected if x["kind"] == "distance"]
     assert [x["distance"] for x in dist] == [k], res.rejected
     assert dist[0]["photo_id"] == strip.photo_ids[rg.photo[k]] and "w-test" in dist[0]["reason"]
-    # left out, its misclosure has the cofactor 1 + h' with h' = h/(1 − h) = (1 − r)/r: w ≈ 100 √r
-    assert dist[0]["w"] == pytest.approx(big_sigma * np.sqrt(r), rel=0.1)
+    # left out, its misclosure has the cofactor 1 + h' with h' = h/(1 − h) = (1 − r)/r: w = 100 √r
+    # plus the misclosure's own noise, N(0, 1) in w: within 3.5 of it
+    assert abs(dist[0]["w_final"] - big_sigma * np.sqrt(r)) < 3.5
     assert res.ranges_used.sum() == rg.photo.size - 1
     assert abs(res.sigma0 - 1.0) < 0.25
 

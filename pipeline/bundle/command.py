@@ -137,7 +137,7 @@ def adjust_block(block_dir, out, robust=None):
     from ..io import OutputSet, write_csv, write_json
     from .lightfiles import read_mapping_block
     from .orbitbound import PASS, geodetic, terminus_km
-    from .report import rejected_counts, reliability_cells
+    from .report import rejected_counts, reliability_cells, with_files
     from .rotation import orientation
     from .solver import Options, adjust
     block_dir = Path(block_dir)
@@ -210,12 +210,9 @@ def adjust_block(block_dir, out, robust=None):
                   zip([o.photo_ids[j] for j in o.photo], [o.point_ids[i] for i in o.point],
                       o.line if o.line is not None else range(o.n_obs), v[:, 0], v[:, 1], res.used.astype(int),
                       red_num[:o.n_obs], w[:o.n_obs]))
-        files = {"distance": "ranges.csv", "stellar": "stellar.csv", "control": "points.csv"}
-        for r in res.rejected:
-            r["file"] = files.get(r["kind"], "measurements.csv")
         doc = {"block": str(block_dir), "camera": camera.name, "sigma0": float(res.sigma0),
                "redundancy": int(res.redundancy), "converged": bool(res.converged), "iterations": res.history,
-               "datum": datum, "rejected": res.rejected, "notes": list(res.diagnostics)}
+               "datum": datum, "rejected": with_files(res.rejected), "notes": list(res.diagnostics)}
         for g, C in zip(b.stellar_groups(), [res.calibration_covariance] if not isinstance(
                 res.calibration_covariance, list) else res.calibration_covariance):
             doc.setdefault("stellar_calibration", []).append(

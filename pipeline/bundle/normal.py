@@ -249,6 +249,5 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
         S = sp.csc_matrix((np.concatenate([S_ii.ravel(), S_ei.ravel(), S_ei.ravel(), v_e, lo_v]),
                            (np.concatenate([ii_r, ie_r, ie_c, r_e, lo_r]),
                             np.concatenate([ii_c, ie_c, ie_r, c_e, lo_c]))), shape=(nc, nc))
-    red = Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full)
-    red.order_point, red.indptr_point = structure.order_point, structure.indptr_point
-    return red
+    return Reduced(S, rhs, Vinv, gp, Wi, We, photo, point, diag_full, order_point=structure.order_point,
+                   indptr_point=structure.indptr_point)

@@ -34,8 +34,7 @@ def calibration_document(res, r0_mm, corner_mm):
         "iterations": res.history,
         "n_readings": int(res.used.sum()),
         "n_rejected": len(res.rejected),
-        "rejected": [dict(r, file="points.csv" if r["kind"] == "control" else "measurements.csv")
-                     for r in res.rejected],
+        "rejected": with_files(res.rejected),
         "free": res.block.free_inner_names(),
         "weak": weak,
         "weak_details": getattr(res, "weak_details", []),
@@ -68,6 +67,16 @@ def reliability_cells(res, n_readings):
     red = ["" if not np.isfinite(x) else f"{max(x, 0.0):.4f}" for x in t.redundancy]
     w = ["" if not np.isfinite(x) or d < 0 else ("untestable" if d == 0 else f"{x:.4f}") for x, d in zip(t.w, t.dof)]
     return red, w
+
+
+#: the input file each kind of rejected observation was read from
+REJECTION_FILES = {"reading": "measurements.csv", "distance": "ranges.csv", "stellar": "stellar.csv",
+                   "control": "points.csv"}
+
+
+def with_files(rejected):
+    """The rejection entries (:attr:`Result.rejected`) each with the ``file`` it was read from."""
+    return [dict(r, file=REJECTION_FILES[r.get("kind", "reading")]) for r in rejected]
 
 
 def rejected_counts(rejected):

@@ -168,6 +168,17 @@ def hat_blocks(red, S_inv, Ai, Ae, Ap, photo, point, Aq=None, q_col=None):
     return H
 
 
+def quadratic_form(C, v, tiny, relative=False):
+    """T = vᵀC⁺v of residuals ``v`` (n, k) in their cofactors ``C`` (n, k, k), and its degrees of
+    freedom, the rank of C: eigenvalues above ``tiny`` (or above ``tiny`` times the largest, with
+    ``relative``) count; a residual along the others is not a test."""
+    lam, E = np.linalg.eigh(C)
+    floor = tiny * np.maximum(np.abs(lam).max(axis=1, keepdims=True), 1e-300) if relative else tiny
+    ok = lam > floor
+    proj = np.einsum("nab,na->nb", E, v)
+    return np.sum(np.where(ok, proj ** 2 / np.where(ok, lam, 1.0), 0.0), axis=1), ok.sum(1)
+
+
 def w_tests(H, v, used, dims):
     """The tests of the readings (:class:`Tests`) from their hat blocks ``H`` (n, 2, 2), whitened
     residuals ``v`` (n, 2), whether each is in the adjustment (``used``), and how many of its two
@@ -178,11 +189,7 @@ def w_tests(H, v, used, dims):
     if np.any(dims == 1):                                # a distance's second row is not an observation
         one = dims == 1
         C[one, 0, 1] = C[one, 1, 0] = C[one, 1, 1] = 0.0
-    lam, E = np.linalg.eigh(C)
-    ok = lam > 1e-6
-    proj = np.einsum("nab,na->nb", E, v)
-    T = np.sum(np.where(ok, proj ** 2 / np.where(ok, lam, 1.0), 0.0), axis=1)
-    dof = ok.sum(1)
+    T, dof = quadratic_form(C, v, 1e-6)
     # p and w in closed form, exact far into the tail (a gross blunder's T may be 10⁶): for one
     # degree of freedom w = √T; for two, ln p = −T/2 and w = −Φ⁻¹(p/2) from ln(p/2)
     w = np.zeros(n)
@@ -281,10 +288,5 @@ def prior_tests(values, estimates, weights, Q):
     lam, E = np.linalg.eigh(weights)
     big = lam > 1e-12 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300)
     S0 = np.einsum("nak,nk,nbk->nab", E, np.where(big, 1.0 / np.where(big, lam, 1.0), 0.0), E)
-    C = S0 - Q
-    mu, F = np.linalg.eigh(C)
-    keep = mu > 1e-9 * np.maximum(np.abs(mu).max(axis=1, keepdims=True), 1e-300)
-    proj = np.einsum("nak,na->nk", F, values - estimates)
-    T = np.sum(np.where(keep, proj ** 2 / np.where(keep, mu, 1.0), 0.0), axis=1)
-    dof = keep.sum(1)
+    T, dof = quadratic_form(S0 - Q, values - estimates, 1e-9, relative=True)
     return T, dof, _w_of(T, dof)

@@ -266,6 +266,10 @@ class _Problem:
             orbit += float(np.sum(self.range_rows(ext, pts, self.biases(q))[0] ** 2))
         return float(np.sum(w[:, None] * F * F)) + self.prior_terms(inner, ext, pts)[0] + orbit, F
 
+    def in_use(self):
+        """Whether each reading, then each distance, is in the adjustment (weight > 0)."""
+        return np.r_[self.weight > 0, self.range_weight > 0]
+
     def range_rows(self, ext, pts, biases, weighted=True):
         """The distances' whitened rows (:func:`~.orbitbound.range_rows`) and their biases' partials,
         times √(weight) of each distance (0 for one rejected) unless ``weighted`` is False."""
@@ -394,13 +398,14 @@ class _Problem:
         red.Wq, red.q_cols = Wq, cols
         return red
 
-    def tests(self, x, red, fac):
+    def tests(self, x, red, S_inv, lin):
         """Baarda's w-test of every reading, the image readings then the distances
-        (:func:`~.snooping.w_tests`), at the solution ``x`` with ``red`` its undamped reduced system
-        and ``fac`` the factor of ``red.S``; a reading left out is tested with its full weight."""
+        (:func:`~.snooping.w_tests`), at the solution ``x`` with ``red`` its undamped reduced system,
+        ``S_inv`` the inverse of ``red.S`` and ``lin`` (:meth:`linearise`) the readings there; a
+        reading left out is tested with its full weight."""
         inner, ext, pts, q = x
         b = self.b
-        F, Ji, Je, Jp, _ = self.linearise(inner, ext, pts)
+        F, Ji, Je, Jp, _ = lin
         s = 1.0 / b.sigma_mm
         v = F * s[:, None]
         Ai = Ji * (s[:, None, None] * self.fi)
@@ -424,18 +429,15 @@ class _Problem:
                 has = np.flatnonzero(rg.bias_of >= 0)
                 Aq[b.n_obs + has, 0] = jb[has]
                 q_col[b.n_obs + has] = red.q_cols[rg.bias_of[has]]
-        ntot = red.rhs.size
-        S_inv = fac.solve(np.eye(ntot))
-        self._S_inv = S_inv                         # for stellar_tests at the same solution
         H = hat_blocks(red, S_inv, Ai, Ae, Ap, self.photo_all, self.point_all, Aq, q_col)
         return w_tests(H, v, used, dims)
 
-    def stellar_tests(self, x):
+    def stellar_tests(self, x, S_inv):
         """The w-test of every observed stellar attitude (3 rows each: T = vᵀ(I − H)⁺v, χ²₃, with
         H = A Q_cc Aᵀ over the exposure's angles and the calibration — no point enters), at the
-        solution :meth:`tests` was last computed at. Returns per stellar group (k, w) arrays, None
-        for a group not tested (a site's sequence tie)."""
-        from .snooping import _w_of
+        solution ``x`` with ``S_inv`` the inverse of its reduced system. Returns per stellar group
+        its attitudes' w (k,), None for a group not tested (a site's sequence tie)."""
+        from .snooping import _w_of, quadratic_form
         inner, ext, pts, q = x
         out = []
         m = self.b.n_photos
@@ -453,13 +455,9 @@ class _Problem:
             cols_c = np.broadcast_to(nc + o + np.arange(3), cols_e.shape)
             cols = np.concatenate([cols_e, cols_c], 1)                             # (n, 6)
             A = np.concatenate([Ja, Jc], 2)                                        # (n, 3, 6)
-            Q = self._S_inv[cols[:, :, None], cols[:, None, :]]                    # (n, 6, 6)
-            C = np.eye(3) - np.einsum("nak,nkl,nbl->nab", A, Q, A)
-            lam, E = np.linalg.eigh(C)
-            ok = lam > 1e-6
-            proj = np.einsum("nak,na->nk", E, F)
-            T = np.sum(np.where(ok, proj ** 2 / np.where(ok, lam, 1.0), 0.0), axis=1)
-            out.append(_w_of(T, ok.sum(1)))
+            Q = S_inv[cols[:, :, None], cols[:, None, :]]                    # (n, 6, 6)
+            T, dof = quadratic_form(np.eye(3) - np.einsum("nak,nkl,nbl->nab", A, Q, A), F, 1e-6)
+            out.append(_w_of(T, dof))
         return out
 
     def _reduced(self, inner, ext, pts, lam, lin=None, biases=None):
@@ -719,30 +717,24 @@ def _adjust(block, opts=None):
         fac = Factor(red.S)
     except Singular as e:
         raise SolutionError("block", diagnose_singular(red, e, block, _param_names(block))) from None
-    tests = pb.tests((inner, ext, pts, q), red, fac) if snoop else None
+    tests = pb.tests((inner, ext, pts, q), red, fac.solve(np.eye(red.rhs.size)), lin) if snoop else None
     if tests is not None and pb.orphan.any():       # a point taken out is held at a stale value: no test
         gone = pb.orphan[pb.point_all]
         tests.w[gone], tests.T[gone], tests.p[gone], tests.redundancy[gone] = np.nan, np.nan, np.nan, np.nan
         tests.dof[gone] = -1
     if tests is not None:
         dims = np.r_[np.full(block.n_obs, 2.0), np.ones(pb.range_weight.size)]
-        low = (tests.dof > 0) & (tests.redundancy / dims < 0.1) & np.r_[pb.weight > 0, pb.range_weight > 0]
+        low = (tests.dof > 0) & (tests.redundancy / dims < 0.1) & pb.in_use()
         n_img, n_rng = int(low[:block.n_obs].sum()), int(low[block.n_obs:].sum())
         if n_img or n_rng:
-            names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
-                     for i in np.flatnonzero(low)[:8]]
             notes.append(f"{n_img} reading(s) and {n_rng} distance(s) have redundancy numbers below 0.1 per "
                          f"coordinate: a blunder there shows little in its residual and is found only above about "
                          f"{4.13 / np.sqrt(0.1):.0f} σ (δ₀/√r, 80 % power at α₀ = {opts.alpha:g}; a photograph read "
-                         f"on few points, an altimeter distance to its own terminus) "
-                         f"({', '.join(names)}{', …' if low.sum() > 8 else ''})")
-        un = np.flatnonzero((tests.dof == 0) & np.r_[pb.weight > 0, pb.range_weight > 0])
+                         f"on few points, an altimeter distance to its own terminus) ({_named(block, pb, low, 8)})")
+        un = np.flatnonzero((tests.dof == 0) & pb.in_use())
         if un.size:
-            names = [(f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
-                      + (" (distance)" if i >= block.n_obs else "")) for i in un[:8]]
             notes.append(f"{un.size} reading(s) cannot be tested: their redundancy number is 0, nothing else "
-                         f"checks them, so a blunder in them passes unseen ({', '.join(names)}"
-                         f"{', …' if un.size > 8 else ''})")
+                         f"checks them, so a blunder in them passes unseen ({_named(block, pb, un, 8)})")
     Fr = None if pb.ranges is None else pb.range_rows(ext, pts, pb.biases(q), weighted=False)[0][:, 0]
     rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at)
     w_crit = critical_w(opts.alpha)
@@ -882,7 +874,8 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
         block.point_prior = Prior(block.point_prior.value, np.array(block.point_prior.weight, float))
     readmitted = np.zeros(reason.size, bool)
     converged, why = True, ""
-    red, _ = pb.reduced(*x[:3], 0.0, x[3])
+    lin = pb.linearise(*x[:3])
+    red, _ = pb.reduced(*x[:3], 0.0, x[3], lin)
     try:
         fac = Factor(red.S)
     except Singular:
@@ -890,8 +883,9 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
         return x, converged, why, 0
     unlocated = np.zeros(reason.size, bool)      # over the critical value, but which is wrong cannot be told
     for rnd in range(opts.snoop_rounds):
-        t = pb.tests(x, red, fac)
-        used = np.r_[pb.weight > 0, pb.range_weight > 0]
+        S_inv = fac.solve(np.eye(red.rhs.size))
+        t = pb.tests(x, red, S_inv, lin)
+        used = pb.in_use()
         on_photo = np.bincount(pb.photo_all[used], minlength=block.n_photos)
         reject, alike, back = snoop_round(t, used, ~pb.orphan[pb.point_all] & ~unlocated, pb.point_all, pb.photo_all,
                                           w_crit, readmitted, on_photo)
@@ -914,7 +908,7 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
                 alike &= ~mine
         # a stellar attitude testing worse than any reading of its photograph: the attitude goes
         st_out = []
-        for g, wg in enumerate(pb.stellar_tests(x)):
+        for g, wg in enumerate(pb.stellar_tests(x, S_inv)):
             if wg is None:
                 continue
             st = pb.stellars[g]
@@ -943,7 +937,7 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
         for k, (rj, al) in enumerate(tries):
             saved = _snoop_state(pb, block, x, reason, readmitted, w_at, history, controls_out, stellar_out)
             try:
-                x, converged, why, red, fac = _apply_round(pb, block, x, opts, history, reason, notes, w_at, t,
+                x, converged, why, lin, red, fac = _apply_round(pb, block, x, opts, history, reason, notes, w_at, t,
                                                            rj, al, back, ctl_out, st_out, readmitted, controls_out,
                                                            stellar_out, n_img)
                 done = True
@@ -954,18 +948,14 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
                 held = reject & ~rj
                 # with the other readings of their points: the unlocated blunder shows in them too
                 unlocated |= held | np.isin(pb.point_all, pb.point_all[held])
-                names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
-                         for i in np.flatnonzero(held)[:6]]
                 notes.append(f"{int(held.sum())} reading(s) test over the critical w, but rejecting them would leave "
                              "the block singular or without redundancy — a photograph or point too thinly read to "
                              f"tell which reading is wrong: kept, with the other readings of their points "
-                             f"({', '.join(names)}{', …' if held.sum() > 6 else ''})")
+                             f"({_named(block, pb, held, 6)})")
             break
         if not done:
-            names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
-                     for i in np.flatnonzero(reject)[:5]]
             notes.append(f"data snooping stopped after {rnd} round(s): rejecting the next {int(reject.sum())} "
-                         f"reading(s) ({', '.join(names)}{', …' if reject.sum() > 5 else ''}) would leave the "
+                         f"reading(s) ({_named(block, pb, reject, 5)}) would leave the "
                          "block singular or without redundancy — a photograph or point too thinly read to tell "
                          "which reading is wrong; they are kept, and their w is in the tests")
             return x, converged, why, rnd
@@ -973,6 +963,15 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
         notes.append(f"data snooping stopped after {opts.snoop_rounds} rounds with readings still changing")
         return x, converged, why, opts.snoop_rounds
     return x, converged, why, rnd
+
+
+def _named(block, pb, which, k):
+    """"photo/point, …" of the readings ``which`` (a mask or indices over the readings, then the
+    distances), the first ``k``."""
+    idx = np.flatnonzero(which) if np.asarray(which).dtype == bool else np.asarray(which)
+    names = [f"{block.photo_ids[pb.photo_all[i]]}/{block.point_ids[pb.point_all[i]]}"
+             + (" (distance)" if i >= block.n_obs else "") for i in idx[:k]]
+    return ", ".join(names) + (", …" if idx.size > k else "")
 
 
 def _snoop_state(pb, block, x, reason, readmitted, w_at, history, controls_out, stellar_out):
@@ -999,7 +998,7 @@ def _restore_state(pb, block, reason, readmitted, w_at, history, controls_out, s
 def _apply_round(pb, block, x, opts, history, reason, notes, w_at, t, reject, alike, back, ctl_out, st_out,
                  readmitted, controls_out, stellar_out, n_img):
     """Apply a round's rejections and take-backs, re-adjust and factor; raises Singular or
-    SolutionError where the block cannot bear them. Returns (x, converged, why, red, fac)."""
+    SolutionError where the block cannot bear them. Returns (x, converged, why, lin, red, fac)."""
     for g, i, j, wg in st_out:
         st = pb.stellars[g]
         stellar_out.append({"photo": j, "line": None if st.line is None else int(np.asarray(st.line)[i]), "w": wg})
@@ -1015,14 +1014,15 @@ def _apply_round(pb, block, x, opts, history, reason, notes, w_at, t, reject, al
     w_at[reject] = t.w[reject]
     reason[back] = None
     readmitted |= back
-    used = (np.r_[pb.weight > 0, pb.range_weight > 0] & ~reject) | back
+    used = (pb.in_use() & ~reject) | back
     revive = (reason == "robust") & ~readmitted
     before = revive.copy()
     _set_used(pb, block, used[:n_img], used[n_img:], reason, notes, revive)
     readmitted |= before & ~revive                     # taken back to keep a point: once, as above
     x, converged, why = _iterate(pb, x, opts, history)
-    red, _ = pb.reduced(*x[:3], 0.0, x[3])
-    return x, converged, why, red, Factor(red.S)
+    lin = pb.linearise(*x[:3])
+    red, _ = pb.reduced(*x[:3], 0.0, x[3], lin)
+    return x, converged, why, lin, red, Factor(red.S)
 
 
 def _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at):
