@@ -103,9 +103,21 @@ def ncc_search(template, image, centre_px, radius_px, lobe_px=None):
 
 
 def resample(image, points_uv):
-    """Bilinear samples of ``image`` at (n, 2) points (u, v) (cv2.remap; outside → NaN)."""
-    p = np.asarray(points_uv, np.float32)
-    out = cv2.remap(np.ascontiguousarray(image, np.float32), p[:, 0].reshape(1, -1), p[:, 1].reshape(1, -1),
+    """Bilinear samples of ``image`` (any real dtype) at (n, 2) points (u, v) (cv2.remap; outside → NaN).
+
+    Only the crop about the points is converted to float32 (a scan is many megapixels, a window a
+    few hundred)."""
+    p = np.asarray(points_uv, float)
+    rows, cols = image.shape
+    lo = np.clip(np.floor(np.nanmin(p, 0)).astype(int) - 1, 0, [cols, rows]) if p.size else np.zeros(2, int)
+    hi = np.clip(np.ceil(np.nanmax(p, 0)).astype(int) + 2, 0, [cols, rows]) if p.size else np.zeros(2, int)
+    if np.any(hi <= lo):
+        return np.full(len(p), np.nan, np.float32)
+    crop = np.ascontiguousarray(image[lo[1]:hi[1], lo[0]:hi[0]], np.float32)
+    # a point beyond the image's last pixel but inside the crop's border stays outside: the
+    # crop's edges are the image's wherever the crop was clipped
+    q = (p - lo).astype(np.float32)
+    out = cv2.remap(crop, q[:, 0].reshape(1, -1), q[:, 1].reshape(1, -1),
                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
     return out.ravel()
 

@@ -338,12 +338,15 @@ def _edges_from_rows(img, film, k, v):
     return ends[i] + 0.5, starts[j] - 0.5
 
 
-def detect_framelet(path, index, film, scale, position=None):
+def detect_framelet(path, index, film, scale, position=None, on_scan=None):
     """Marks of one framelet file; ``position`` (0-based) is where on the film it lies, when its
-    numbers say so, else its index."""
+    numbers say so, else its index. ``on_scan(path, image)``, when given, is handed the decoded
+    scan (float32 in [0, 1], as in the file) before it is searched."""
     if not 0 <= index < film.n_framelets:
         raise InputError(path, f"framelet number {index + 1} outside 1–{film.n_framelets} of this format")
     img = load_scan(path, film, scale)
+    if on_scan is not None:
+        on_scan(path, img)
     found = _format_edges(img, film, scale)
     if found is None or None in found[1]:
         raise InputError(path, "format edges not found: is this a framelet of this camera?")
@@ -423,8 +426,11 @@ def _sequence_base(c):
     return float((c[k] + np.median(near)) % 1000)
 
 
-def reduce_photo(photo_dir, film, scale=None, progress=True):
+def reduce_photo(photo_dir, film, scale=None, progress=True, on_scan=None):
     """Reduce every framelet scan in ``photo_dir``; returns a :class:`PhotoReduction`.
+
+    ``on_scan(path, image)``, when given, receives each scan as it is decoded (float32 in [0, 1]),
+    for a caller that works on the same images next (the measuring) and need not decode them again.
 
     ``scale`` (the scan resolution relative to 25 µm per pixel) is read from the scans' size when
     None; a stated one that contradicts the scans is an :class:`InputError`
@@ -478,7 +484,7 @@ def reduce_photo(photo_dir, film, scale=None, progress=True):
                       disable=not progress or quiet()):
         for p in ps:
             try:
-                marks, approx = detect_framelet(p, i, film, scale)
+                marks, approx = detect_framelet(p, i, film, scale, on_scan=on_scan)
             except InputError as e:
                 problems.append({"file": p.name, "problem": str(e)})
                 refused.append({"file": p.name, "reason": str(e)})

@@ -94,8 +94,10 @@ von Varianz- und Kovarianzkomponenten" (variance components).
 import logging
 import shutil
 import tempfile
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -188,18 +190,34 @@ class Feature:
         return {p: r for p, r in self.readings.items() if r.status in ("accepted", "reference")}
 
 
-class _Scans:
-    """Framelet images of the site at pyramid level ``level``, loaded on demand (float32, [0, 1]),
-    the most recent kept. Pixel x of level L is file pixel 2^L·x (``cv2.pyrDown``'s sampling);
-    ``blur_px`` is the total Gaussian σ wanted, in level pixels."""
+def _matching_level(opt, scale):
+    """(pyramid level matched on, total Gaussian σ in that level's pixels) at scan ``scale``."""
+    blur_file = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
+    level = opt.level if opt.level is not None else max(0, int(np.floor(np.log2(max(blur_file, 1e-9) / 2.5))))
+    return level, blur_file / 2 ** level
 
-    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30):
+
+class _Scans:
+    """Framelet images of the site at pyramid level ``level``, loaded on demand or handed over by
+    the film reduction that decoded them (:meth:`prime`), the most recent kept. Pixel x of level
+    L is file pixel 2^L·x (``cv2.pyrDown``'s sampling); ``blur_px`` is the total Gaussian σ
+    wanted, in level pixels.
+
+    Kept as float16 in [0, 1]: half the memory of float32, so that a whole site at 25 µm (IP-5:
+    520 framelets of 16 Mpx, 8 MB each at level 1) fits the budget. Its spacing, at most 2⁻¹¹,
+    is a 1.4·10⁻⁴ rms rounding, far below the film grain (about 10⁻²) and the 8-bit scan's own
+    step (1/255). Users convert the crops they work on."""
+
+    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30, file_shape=None):
         self.site_dir, self.red, self.blur_px, self.level = Path(site_dir), reductions, blur_px, level
-        # as many as fit in the budget: the carrying visits every photograph for each new one, so
-        # a cache smaller than the site decodes each file many times (IP-7 at ¼ scale: all 390)
-        rows, cols = next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1)
-        self.keep = max(30, int(budget_bytes * 4 ** level // (4 * rows * cols)))
+        # as many as fit in the budget: the carrying visits the photographs about each new one in
+        # turn, a window of about ten photographs sliding along the sequence, and a least-recently
+        # used cache smaller than that window misses on nearly every visit (IP-5 at 25 µm with
+        # float32 and room for 262 framelets: each decoded 2.6 times, half the measuring's time)
+        rows, cols = file_shape or (next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1))
+        self.keep = max(30, int(budget_bytes * 4 ** level // (2 * rows * cols)))
         self.cache = OrderedDict()
+        self.prime_s = 0.0              # time spent making level images of what the film reduction decoded
 
     def shape(self, file_shape):
         """Shape of a level image of a file of ``file_shape`` (pyrDown rounds up)."""
@@ -214,16 +232,13 @@ class _Scans:
 
     def cached_uint8(self, pid, sol):
         """Framelet ``sol`` of ``pid`` as uint8: from the cache if there (at level 0), else read from its file."""
-        img = self.cache.get((pid, sol.index)) if self.level == 0 else None
+        img = self.cache.get((pid, Path(sol.file).name)) if self.level == 0 else None
         return (img * 255).astype(np.uint8) if img is not None else self._read(pid, sol)
 
-    def image(self, pid, index):
+    def level_image(self, img01):
+        """The level image (float16) of a decoded scan ``img01`` (float32 in [0, 1], file pixels)."""
         import cv2
-        key = (pid, index)
-        if key in self.cache:
-            self.cache.move_to_end(key)
-            return self.cache[key]
-        img = self._read(pid, self.red[pid].framelet(index)).astype(np.float32) / 255.0
+        img = img01
         for _ in range(self.level):
             img = cv2.pyrDown(img)
         # pyrDown's kernel (1 4 6 4 1)/16 has σ = 1 px of the level it reads: Σ_l 4^-l in level-L px²
@@ -231,9 +246,31 @@ class _Scans:
         blur = np.sqrt(max(self.blur_px ** 2 - pyr2, 0.0))
         if blur > 0:
             img = cv2.GaussianBlur(img, (0, 0), blur)
+        return img.astype(np.float16)
+
+    def _put(self, key, img):
         self.cache[key] = img
+        self.cache.move_to_end(key)
         if len(self.cache) > self.keep:
             self.cache.popitem(last=False)
+
+    def prime(self, pid, path, img01):
+        """Keep the level image of the scan ``path`` of ``pid`` that the film reduction has just
+        decoded (``img01`` as :func:`framelets.detect.load_scan` returns it), so it is not decoded twice."""
+        import time
+        t0 = time.perf_counter()
+        self._put((pid, Path(path).name), self.level_image(img01))
+        self.prime_s += time.perf_counter() - t0
+
+    def image(self, pid, index):
+        sol = self.red[pid].framelet(index)
+        key = (pid, Path(sol.file).name)
+        if key in self.cache:
+            self.cache.move_to_end(key)
+            return self.cache[key]
+        # the film reduction's own conversion (load_scan), so a primed image and a read one are equal
+        img = self.level_image(np.multiply(self._read(pid, sol), np.float32(1.0 / 255.0), dtype=np.float32))
+        self._put(key, img)
         return img
 
 
@@ -265,8 +302,9 @@ def _start_attitude(site, given):
     return out
 
 
-def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress):
-    """Film reduction of every photograph with scans; returns photo id → PhotoReduction."""
+def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress, on_scan=None):
+    """Film reduction of every photograph with scans; returns photo id → PhotoReduction.
+    ``on_scan(pid, path, image)`` receives each scan the film reduction decodes."""
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
     from tqdm import tqdm
@@ -280,7 +318,8 @@ def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress):
         red = reductions.get(pid) if reductions is not None else None
         if red is None:
             try:
-                red = reduce_photo(pdir, film, scale, progress=False)
+                red = reduce_photo(pdir, film, scale, progress=False,
+                                   on_scan=None if on_scan is None else partial(on_scan, pid))
             except InputError as e:
                 problems.append({"photo": pid, "file": str(e.path), "problem": f"film reduction failed: {e}"})
                 continue
@@ -296,19 +335,20 @@ def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress):
 
 
 class _Measurer:
-    def __init__(self, site_dir, site, states, film, reds, scale, opt):
+    def __init__(self, site_dir, site, states, film, reds, scale, opt, scans=None):
         from framelets import lsm
         self.lsm = lsm
         self.site, self.states, self.film, self.reds, self.scale, self.opt = site, states, film, reds, scale, opt
         # pixel sizes are those of the level matched on: scale / 2^level behaves as the scan's scale
-        blur_file = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
-        self.level = opt.level if opt.level is not None else max(0, int(np.floor(np.log2(max(blur_file, 1e-9) / 2.5))))
+        self.level, self.blur = _matching_level(opt, scale)
         self.lv = 2 ** self.level
         self.s = scale / self.lv
-        self.blur = blur_file / self.lv
         self.smooth = (opt.detect_smooth_px / self.lv if opt.detect_smooth_px is not None
                        else opt.px(self.s, 4.0, 1.0))
-        self.scans = _Scans(site_dir, reds, self.blur, self.level)
+        if scans is None or scans.level != self.level or scans.blur_px != self.blur:
+            scans = _Scans(site_dir, reds, self.blur, self.level)
+        scans.red = reds
+        self.scans = scans
         self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, 12)))
         self.px_mm = film.scan_pixel_mm / film.magnification / self.s          # of a level pixel
         self.time = dict(zip(states.photo_id, states.time_s))
@@ -370,7 +410,7 @@ class _Measurer:
         red = self.reds[pid]
         uv_all, ab_all, sc_all, fr_all = [], [], [], []
         for i in sorted(red.usable):
-            img = self.scans.image(pid, i)
+            img = self.scans.image(pid, i).astype(np.float32)
             sol = self.at_level(pid, i)
             region = framelet_region(sol, self.film, img.shape, self.h, self.s)
             mask = selection_mask(img, region, self.h)
@@ -693,8 +733,14 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     states = read_states(site_dir / "states.csv", site)
     pids = [p for ps in site.sequences.values() for p in ps]
     problems = []
+    # the film reduction hands its decoded scans to the measuring's cache (at the site's scale,
+    # from the first photograph's scan size when not given; a photograph at another is not kept)
+    scans = _primed_scans(site_dir, site, pids, scale, opt)
+    t0 = time.perf_counter()
     film, reds = _reduce_film(site_dir, site, pids, scale, reductions if reductions is not None else {},
-                              problems, opt.progress)
+                              problems, opt.progress, on_scan=None if scans is None else scans.prime)
+    t_film = time.perf_counter() - t0 - (scans.prime_s if scans is not None else 0.0)
+    t0 = time.perf_counter()
     if scale is None and reds:
         from collections import Counter
         scale = Counter(r.scale for r in reds.values()).most_common(1)[0][0]
@@ -709,7 +755,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                          f"needed ({len(problems)} problem(s): "
                          + "; ".join(f"{p.get('photo', '?')}: {p['problem']}" for p in problems[:3])
                          + ("; …" if len(problems) > 3 else "") + ")")
-    me = _Measurer(site_dir, site, states, film, reds, scale, opt)
+    me = _Measurer(site_dir, site, states, film, reds, scale, opt, scans)
     att0 = _start_attitude(site, opt.start_attitude)
     me.geom = SiteGeometry.of(site, states, att0)
     # search radii in the matching level's pixels
@@ -779,8 +825,29 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 if r.status != "rejected":
                     r.status = "rejected"
                     r.reason = f"feature on {len(acc)} photograph(s): fewer than {opt.min_photos}, no closure check"
+    # the measuring's share: making level images of the scans the film reduction decoded is its work
+    summary["timing_s"] = {"film_reduction": t_film, "measuring": time.perf_counter() - t0 + me.scans.prime_s,
+                           "photos_reduced": len(reds)}
     _write(out_dir, site_dir, site, me, features, problems, summary, opt)
     return out_dir, problems, summary
+
+
+def _primed_scans(site_dir, site, pids, scale, opt):
+    """A :class:`_Scans` for the film reduction to fill, or None when no scan size can be read."""
+    from framelets.detect import scan_scale
+    from framelets.film import FilmFormat
+    film = FilmFormat.from_camera(site.camera)
+    for pid in pids:
+        files = sorted((Path(site_dir) / "scans" / pid).glob("framelet_*"))
+        if not files:
+            continue
+        try:
+            s = scan_scale(files, film, scale)
+        except InputError:
+            return None                    # the film reduction reports it
+        level, blur = _matching_level(opt, s)
+        return _Scans(site_dir, None, blur, level, file_shape=film.framelet_shape_px(s))
+    return None
 
 
 def _first_attitude(site_dir, site, states, features, me, problems):

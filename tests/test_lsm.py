@@ -170,3 +170,28 @@ def test_relief_bump_matched_at_the_centre():
     ratio = err.std(0) / sd.mean(0)
     # a ratio from 100 draws is good to ≈ 7 %: the plain model's ≈ 1.1 (its σ 10–15 % optimistic) ± 4 of them
     assert np.all((ratio > 0.8) & (ratio < 1.4)), ratio
+
+
+def test_resample_on_a_crop_equals_the_whole_image():
+    """``resample`` converts only the crop about its points: the samples equal bilinear remapping of
+    the whole float32 image, in the interior, on the last pixels and beyond them (NaN), and a
+    float16 scan (the measuring's cache) gives the same to its rounding."""
+    import cv2
+    from framelets.lsm import resample
+    img = pair(3, A_TRUE, T_TRUE)[0].astype(np.float32)
+    rng = np.random.default_rng(5)
+    pts = np.vstack([rng.uniform(-2, SIZE + 1, (400, 2)), [[0, 0], [SIZE - 1, SIZE - 1], [SIZE - 1.5, 3.25],
+                                                           [SIZE - 0.5, 10], [-0.5, 10], [10, SIZE - 1.0]]])
+    want = cv2.remap(img, pts[:, 0].astype(np.float32).reshape(1, -1), pts[:, 1].astype(np.float32).reshape(1, -1),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+    got = resample(img, pts)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=1e-5)
+    for sub in (pts[:3] + 20, pts[400:]):        # a small interior window; the edge points alone
+        w = cv2.remap(img, sub[:, 0].astype(np.float32).reshape(1, -1), sub[:, 1].astype(np.float32).reshape(1, -1),
+                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan).ravel()
+        np.testing.assert_allclose(resample(img, sub), w, rtol=0, atol=1e-5, equal_nan=True)
+    half = resample(img.astype(np.float16), pts)
+    scale = float(np.abs(img).max())
+    np.testing.assert_allclose(half[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=scale * 2 ** -10)
+    assert np.all(np.isnan(resample(img, np.array([[SIZE + 5.0, 3.0], [-4.0, -4.0]]))))

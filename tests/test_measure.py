@@ -180,3 +180,34 @@ def test_report_of_a_measured_site_in_a_browser(measured, tmp_path):
         assert m and 20 <= int(m.group(1)) <= 26, p
     n, bad, console = open_page(tmp_path / "report" / "report.html")
     assert n >= 5 + 2 + len(PHOTOS) and bad == [] and console == [], (n, bad, console)
+
+
+def test_a_scan_handed_over_by_the_film_reduction_equals_one_read(tmp_path):
+    """The measuring's cache takes the film reduction's decoded scans (``_Scans.prime``): the level
+    image it keeps is the very one it would make reading the file itself, at levels 0, 1 and 2,
+    and it is float16 within its rounding of the float32 level image."""
+    from types import SimpleNamespace
+    from framelets.detect import load_scan
+    from pipeline.measure import _Scans
+    rng = np.random.default_rng(2)
+    img = cv2.GaussianBlur(rng.uniform(0, 255, (61, 203)).astype(np.float32), (0, 0), 2.0)
+    path = tmp_path / "framelet_03.png"
+    cv2.imwrite(str(path), np.clip(img * 3 - 250, 0, 255).astype(np.uint8))
+    film = SimpleNamespace(framelet_shape_px=lambda s: (61, 203))
+    img01 = load_scan(path, film, 1.0)
+    red = {"A01": SimpleNamespace(photo_dir=tmp_path, framelet=lambda i: SimpleNamespace(file=path.name, index=i))}
+    for level, blur in ((0, 1.2), (1, 1.5), (2, 0.0)):
+        primed = _Scans(tmp_path, red, blur, level, file_shape=(61, 203))
+        primed.prime("A01", path, img01)
+        assert len(primed.cache) == 1
+        read = _Scans(tmp_path, red, blur, level, file_shape=(61, 203))
+        a, b = primed.image("A01", 2), read.image("A01", 2)
+        assert len(primed.cache) == 1 and a.dtype == np.float16
+        np.testing.assert_array_equal(a, b)
+        lv = img01
+        for _ in range(level):
+            lv = cv2.pyrDown(lv)
+        extra = np.sqrt(max(blur ** 2 - sum(4.0 ** -k for k in range(1, level + 1)), 0.0))
+        lv = cv2.GaussianBlur(lv, (0, 0), extra) if extra > 0 else lv
+        assert a.shape == primed.shape((61, 203)) == lv.shape
+        np.testing.assert_allclose(a.astype(np.float32), lv, rtol=0, atol=2 ** -11)
