@@ -46,17 +46,17 @@ def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
     return [render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans) for pid in ids]
 
 
-def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans="scans"):
-    """One photograph: its scene's geometry here, its film by :func:`framelets.render.render_film`."""
+def photo_ground(site, truth, film, M, craters, pid, options):
+    """The true station (km, selenographic), the true attitude matrix (moon-stabilized) and the
+    ground grid (:class:`framelets.scene.Ground`) of photograph ``pid``: its footprint with 8 % and
+    0.02° of margin, on the site's lattice (:func:`pipeline.scene.build_ground`)."""
     ph = truth["photos"][pid]
     att = truth["attitude"][ph["sequence"]]
     rot_ms = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
     station = np.array(ph["state_true"][:3])
-    camera = site.camera
-    # footprint → ground grid
     w, h = film.format_mm
     corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2], [-w / 2, h / 2]]) * 1.08
-    v = image_vector(corners[:, 0], corners[:, 1], camera.focal_mm)
+    v = image_vector(corners[:, 0], corners[:, 1], site.camera.focal_mm)
     d = (v @ rot_ms.T) @ M
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     od = d @ station
@@ -66,6 +66,13 @@ def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scan
                           seed=int(truth["craters"]["seed"]) + options.seed, step_m=options.ground_step_m,
                           sun_elevation_deg=options.sun_elevation_deg,
                           lat_ref_deg=float(np.mean(truth["craters"]["lat_range_deg"])))
+    return station, rot_ms, ground
+
+
+def render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans="scans"):
+    """One photograph: its scene's geometry here, its film by :func:`framelets.render.render_film`."""
+    station, rot_ms, ground = photo_ground(site, truth, film, M, craters, pid, options)
+    camera = site.camera
     # feature positions on this photograph (true, distortion applied, no pointing noise)
     rho = (f_xyz - station) @ M.T
     fa, fb = project(rho, rot_ms, camera.focal_mm)

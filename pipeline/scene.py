@@ -52,9 +52,27 @@ def ground_noise(lat_deg, lon_deg, cell_deg, seed, lat_ref_deg):
     i0, i1 = int(np.floor(v.min())) - 2, int(np.ceil(v.max())) + 3
     I, J = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1), indexing="ij")
     # uniform on [−√3, √3): unit variance before interpolation
-    lattice = ((_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)).astype(np.float32)
-    mx, my = np.meshgrid((u - j0).astype(np.float32), (v - i0).astype(np.float32))
-    return cv2.remap(lattice, mx, my, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+    lattice = (_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)
+    # separable bicubic interpolation in float64: a node's value depends on its position alone,
+    # not on where the box's lattice begins (float32 coordinates into cv2.remap, quantised to
+    # 1/32 of a cell, made 0.3 % of the nodes of two boxes differ)
+    return (_cubic_weights(v, i0, i1 - i0) @ lattice @ _cubic_weights(u, j0, j1 - j0).T).astype(np.float32)
+
+
+def _cubic_weights(x, first, n, a=-0.75):
+    """Sparse (len(x), n) weights of the cubic convolution kernel (Keys 1981, a = −0.75 as OpenCV's
+    ``INTER_CUBIC``) sampling a lattice of nodes ``first … first + n − 1`` at coordinates ``x``."""
+    from scipy.sparse import csr_matrix
+    x = np.asarray(x, float)
+    k0 = np.floor(x).astype(int)
+    t = x - k0
+    d = np.stack([1 + t, t, 1 - t, 2 - t], 1)                  # distances to nodes k0−1 … k0+2
+    near = (a + 2) * d ** 3 - (a + 3) * d ** 2 + 1
+    far = a * d ** 3 - 5 * a * d ** 2 + 8 * a * d - 4 * a
+    w = np.where(d <= 1, near, far)
+    cols = k0[:, None] + np.arange(-1, 3)[None] - first
+    rows = np.repeat(np.arange(x.size), 4)
+    return csr_matrix((w.ravel(), (rows, cols.ravel())), shape=(x.size, n))
 
 
 #: albedo mottling: (cell size in metres on the ground, relative amplitude), broad to fine. The
@@ -67,11 +85,18 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     """Height field and shaded brightness over a lat/lon box.
 
     ``seed`` and ``lat_ref_deg`` identify the site's albedo texture (:func:`ground_noise`); two
-    boxes of one site with the same pair see the same ground.
+    boxes of one site with the same pair see the same ground: the nodes lie on one lattice of
+    ``step_m`` (in latitude and longitude), so two boxes share every node they both cover.
     """
     step = np.degrees(step_m * 1e-3 / radius_ref_km)
-    lat = np.arange(lat_range[1], lat_range[0] - step, -step)
-    lon = np.arange(lon_range[0], lon_range[1] + step, step)
+    # nodes on the site's lattice (integer multiples of the step), whatever the box: the film half
+    # interpolates between nodes, so boxes of one site with nodes in different places would
+    # image the same ground differently (a rendering of each photograph's own grid phase, up to
+    # a fraction of a cell in where a texture or shadow edge falls: metres at lunar scale)
+    i_lo, i_hi = int(np.floor(lat_range[0] / step)), int(np.ceil(lat_range[1] / step))
+    j_lo, j_hi = int(np.floor(lon_range[0] / step)), int(np.ceil(lon_range[1] / step))
+    lat = np.arange(i_hi, i_lo - 1, -1) * step
+    lon = np.arange(j_lo, j_hi + 1) * step
     LON, LAT = np.meshgrid(lon, lat)
     r = ldem4_radius_grid_km(lat, lon)
     # craters rasterised in windows: each touches only a few radii around itself

@@ -54,3 +54,64 @@ def test_ldem4_grid_equals_the_pointwise_interpolation(lat0, lon0):
     lat = np.clip(lat, -90, 90)
     LON, LAT = np.meshgrid(lon, lat)
     assert np.abs(ldem4_radius_grid_km(lat, lon) - ldem4_radius_km(LAT, LON)).max() < 1e-9
+
+
+def test_two_boxes_of_one_site_image_the_same_ground():
+    """Photographs' ground grids share their nodes (one lattice of the step per site): two boxes
+    that overlap give the same radius and brightness at every node they share (away from the
+    boxes' edges, where the slopes are one-sided and a cast shadow's caster may lie outside),
+    and each node's radius is the terrain's own."""
+    from pipeline.scene import build_ground
+    craters = CraterField.generate([-0.1, 0.3], [20.0, 20.5], seed=4, density_1km_per_km2=0.05)
+    kw = dict(craters=craters, seed=11, step_m=15.0, lat_ref_deg=0.1)
+    boxes = [build_ground((0.0, 0.1), (20.10, 20.22), **kw),
+             build_ground((0.031, 0.157), (20.1337, 20.26), **kw)]      # another phase of the box
+    step = boxes[0].step_deg
+    nodes = []
+    for g in boxes:
+        i = np.round(g.lat0_deg / step - np.arange(g.radius_km.shape[0])).astype(int)   # lat = i·step
+        j = np.round(g.lon0_deg / step + np.arange(g.radius_km.shape[1])).astype(int)
+        assert abs(g.lat0_deg / step - i[0]) < 1e-6 and abs(g.lon0_deg / step - j[0]) < 1e-6
+        nodes.append((i, j))
+    (i1, j1), (i2, j2) = nodes
+    ii = np.intersect1d(i1[40:-40], i2[40:-40])           # 40 cells (600 m) in from both boxes' edges
+    jj = np.intersect1d(j1[40:-40], j2[40:-40])
+    assert ii.size * jj.size > 1000
+
+    def at(g, i, j, field):
+        return getattr(g, field)[np.ix_(np.searchsorted(-i, -ii), np.searchsorted(j, jj))]
+
+    np.testing.assert_array_equal(at(boxes[0], i1, j1, "radius_km"), at(boxes[1], i2, j2, "radius_km"))
+    b1, b2 = at(boxes[0], i1, j1, "brightness"), at(boxes[1], i2, j2, "brightness")
+    # each box is normalised by its own 99.5th percentile and clipped at 1.2 of it (its exposure):
+    # equal up to that one factor where neither is clipped
+    lit = (b1 < 1.2) & (b2 < 1.2) & (b2 > 0)
+    assert lit.mean() > 0.95
+    gain = np.median(b1[lit] / b2[lit])
+    np.testing.assert_allclose(b1[lit], gain * b2[lit], rtol=2e-6, atol=0)
+    lat, lon = np.meshgrid(ii * step, jj * step, indexing="ij")
+    # to the grid's float32 (half a unit in the last place at 1737 km: 6 cm)
+    np.testing.assert_allclose(at(boxes[0], i1, j1, "radius_km"), surface_radius_km(lat, lon, craters),
+                               rtol=0, atol=2048.0 * 2 ** -24 / 2 + 1e-9)
+
+
+def test_ground_noise_is_the_lattice_interpolated():
+    """At lattice nodes the field is the node's hashed value; between them it is OpenCV's bicubic
+    (Keys, a = −0.75) of the same lattice, to the 1/32-cell quantisation of ``cv2.remap``; and it
+    does not depend on the extent of the grid asked."""
+    import cv2
+    from pipeline.scene import _hash_uniform, ground_noise
+    cell, seed = 0.001, 17
+    lat = np.arange(40, 10, -1) * cell                 # nodes (lat_ref 0: lon cells = lat cells)
+    lon = np.arange(100, 160) * cell
+    f = ground_noise(lat, lon, cell, seed, 0.0)
+    I, J = np.meshgrid(np.arange(40, 10, -1), np.arange(100, 160), indexing="ij")
+    np.testing.assert_allclose(f, (_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0), rtol=0, atol=1e-6)
+    lat2, lon2 = 0.0123 + np.arange(60) * 0.37 * cell, 0.1044 + np.arange(80) * 0.41 * cell
+    g = ground_noise(lat2[::-1], lon2, cell, seed, 0.0)
+    I, J = np.meshgrid(np.arange(0, 50), np.arange(90, 150), indexing="ij")
+    lattice = ((_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)).astype(np.float32)
+    mx, my = np.meshgrid((lon2 / cell - 90).astype(np.float32), (lat2[::-1] / cell).astype(np.float32))
+    ref = cv2.remap(lattice, mx, my, cv2.INTER_CUBIC)
+    assert np.abs(g - ref).max() < 0.05 and np.sqrt(np.mean((g - ref) ** 2)) < 0.02
+    np.testing.assert_array_equal(ground_noise(lat2[::-1][5:40], lon2[7:70], cell, seed, 0.0), g[5:40, 7:70])
