@@ -52,6 +52,8 @@ class Match:
     sigma0: float = float("nan")        # residual σ (gray levels of the reference window)
     iterations: int = 0
     shift_px: float = float("nan")      # |LSM − NCC| position change
+    relief_px: float = float("nan")     # the relief bump's move q at the centre (search px), when modelled
+    relief_var_px2: float = 0.0         # its variance (0 when q was given)
 
     @property
     def sigma_px(self):
@@ -164,19 +166,21 @@ def lsm_model(params, offsets, spline, relief=None):
     is r0 + r1·g2(t + A x [+ q φ(x) e]). With ``relief`` = (e (2,), s_px): a bump of relief at the
     window's centre, φ(x) = exp(−|x|²/2s²), that moves the search scan's pixels along the
     parallax direction e by q at the centre — the window's ground is a plane plus that bump.
+    With ``relief`` = (e, s_px, q) the bump's move q is given (not a parameter).
     Returns (model (n,), J (n, 8 or 9), positions (n, 2)).
     """
     t = params[:2]
     A = params[2:6].reshape(2, 2)
     r0, r1 = params[6], params[7]
     y = t + offsets @ A.T
+    fixed = relief is not None and len(relief) > 2 and relief[2] is not None
     if relief is not None:
         e, phi = relief[0], _bump(offsets, relief[1])
-        y = y + params[8] * phi[:, None] * e
+        y = y + (relief[2] if fixed else params[8]) * phi[:, None] * e
     g, gu, gv = spline(y)
     xu, xv = offsets[:, 0], offsets[:, 1]
     cols = [r1 * gu, r1 * gv, r1 * gu * xu, r1 * gu * xv, r1 * gv * xu, r1 * gv * xv, np.ones_like(g), g]
-    if relief is not None:
+    if relief is not None and not fixed:
         cols.append(r1 * (gu * e[0] + gv * e[1]) * phi)
     return r0 + r1 * g, np.stack(cols, 1), y
 
@@ -201,11 +205,13 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         relief inside the window that no plane (the affine model) follows moves the match of the
         centre along the parallax; weights that fall off from the centre hold the match nearer
         to the point itself. The covariance is then the sandwich N⁻¹ JᵀW²J N⁻¹ σ̂².
-    relief : None, or (e, s_px): the parallax direction e (unit, search pixels: where a higher
+    relief : None, or (e, s_px[, q]): the parallax direction e (unit, search pixels: where a higher
         ground point moves on the search scan) and the size s of a bump of relief at the
         centre (:func:`lsm_model`). The matched point is then t + q e: the centre's own
         conjugate, where the plane alone gives that of the window's mean plane (a small crater
-        is matched at its rim's height otherwise).
+        is matched at its rim's height otherwise). q is estimated, or given as the third item
+        (the bump's height common to a feature's photographs, each seeing it through its own
+        parallax).
 
     Returns
     -------
@@ -238,10 +244,13 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     g2_0 = spline(np.asarray(start_px, float) + x @ A.T)[0]
     r1 = g1.std() / max(g2_0.std(), 1e-9)
     p = np.concatenate([np.asarray(start_px, float), A.ravel(), [g1.mean() - r1 * g2_0.mean(), r1]])
+    q_fixed = relief[2] if relief is not None and len(relief) > 2 else None
     if relief is not None:
-        relief = (np.asarray(relief[0], float) / np.linalg.norm(relief[0]), float(relief[1]))
-        p = np.append(p, 0.0)
+        relief = (np.asarray(relief[0], float) / np.linalg.norm(relief[0]), float(relief[1]), q_fixed)
+        if q_fixed is None:
+            p = np.append(p, 0.0)
     n_par = p.size
+    q_of = (lambda p_: float(q_fixed)) if q_fixed is not None else (lambda p_: p_[8])
     for it in range(1, max_iter + 1):
         m, J, y = lsm_model(p, x, spline, relief)
         if not spline.inside(y):
@@ -255,7 +264,8 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
             return Match(False, "normal equations singular (no texture)", iterations=it)
         p = p + dp
         # the point: t, plus the relief bump's move at the centre
-        pt, dpt = p[:2] + (p[8] * relief[0] if relief else 0.0), dp[:2] + (dp[8] * relief[0] if relief else 0.0)
+        pt = p[:2] + (q_of(p) * relief[0] if relief else 0.0)
+        dpt = dp[:2] + (dp[8] * relief[0] if relief and q_fixed is None else 0.0)
         if np.linalg.norm(pt - start_px) > max_move_px:
             return Match(False, f"moved more than {max_move_px:g} px from the correlation peak", iterations=it)
         if np.hypot(*dpt) < tol_px and np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < 1e-4:
@@ -282,11 +292,28 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     # the point t (+ q e) and its covariance
     Jp = np.zeros((2, n_par))
     Jp[:, :2] = np.eye(2)
-    if relief is not None:
+    free_q = relief is not None and q_fixed is None
+    if free_q:
         Jp[:, 8] = relief[0]
     return Match(True, "", pt.copy(), k * s0sq * Jp @ Q @ Jp.T, affine=p[2:6].reshape(2, 2).copy(),
                  gain=float(p[7]), offset=float(p[6]), sigma0=float(np.sqrt(s0sq)), iterations=it,
-                 ncc_final=ncc_final, shift_px=float(np.linalg.norm(pt - start_px)))
+                 ncc_final=ncc_final, shift_px=float(np.linalg.norm(pt - start_px)),
+                 relief_px=q_of(p) if relief is not None else float("nan"),
+                 relief_var_px2=float(k * s0sq * Q[8, 8]) if free_q else 0.0)
+
+
+def common_bump(q_px, var_px2, per_height_px):
+    """The height of one relief bump seen by several matches, each through its own parallax.
+
+    Match k estimates the bump's move q_k (px, variance σ²_k) along its parallax, which moves
+    c_k px per unit of height: q_k = β c_k + ε_k. The least-squares β is
+    Σ (c_k q_k / σ²_k) / Σ (c_k² / σ²_k), of variance 1 / Σ (c_k² / σ²_k). A match near the
+    reference (small c_k) hardly sees the bump: given β, its point no longer carries the noise of
+    its own q_k. Returns (β, its variance) in the unit of height of ``per_height_px``.
+    """
+    q, v, c = (np.asarray(x, float) for x in (q_px, var_px2, per_height_px))
+    w = c * c / v
+    return float(np.sum(c * q / v) / w.sum()), float(1.0 / w.sum())
 
 
 def correlation_factor(resid, max_lag=3):

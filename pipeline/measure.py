@@ -78,12 +78,15 @@ Not yet right: area matching measures a window's mean plane, not its centre. The
 blobs are small craters whose centre lies below their window's mean (4.6 m on average on
 IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1 µm per
 photograph of separation on IP-5) and the features come out high (exact times: +4.7 to +7.4 m).
-``MeasureOptions.relief`` (``--relief``) adds a bump of relief at the window's centre to the
-matching's model (:func:`framelets.lsm.lsm`), moving along the parallax of height: with 1.5
-blob scales the along-track bias is gone (IP-5 at ¼ scale, exact times: −0.44 → +0.01 m mean,
-mean radius +6.0 → +2.6 m; at 25 µm on A01–A04 +2.3 → +0.3 m at three photographs'
-separation) for more noise along the base (pointing 1.90 → 2.12 m RMS at ¼ scale, 1.18 →
-1.22 m at 25 µm). Off by default until the rest of the bias is understood.
+``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds a bump of relief at
+the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving along the
+parallax of height. Estimated by each match alone it removes the along-track bias but adds
+noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
+scale). The bump belongs to the ground, so after the second pass its height is estimated once
+per feature from all its matches, each seeing it through its own parallax
+(:func:`framelets.lsm.common_bump`), and every match is made again with the bump given
+(:meth:`_Measurer.joint_relief`): on IP-5 at ¼ scale with exact times, pointing 1.98 → 1.63 m
+RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8 → 5.6 m (``bench/measure_accuracy.py``).
 
 References
 ----------
@@ -147,8 +150,9 @@ class MeasureOptions:
     noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
-    relief: float = 0.0              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
-                                     # centre of the LSM window, matched along the parallax (framelets.lsm)
+    relief: float = 1.5              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
+                                     # centre of the LSM window, matched along the parallax (framelets.lsm); 0: none
+    joint_relief: bool = True        # with relief: one bump height per feature, from all its matches (Measurer.joint_relief)
     weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
     floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX at 0.25)
     level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
@@ -174,6 +178,7 @@ class Reading:
     pass_no: int = 1
     cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the error model
     residual_mm: np.ndarray = None   # its closure residual (reading − model, ideal coordinates)
+    relief: tuple = None             # (q px, var q px², parallax px per 10 m) of the relief bump, when modelled
 
 
 @dataclass
@@ -429,9 +434,11 @@ class _Measurer:
         return [(int(fr[i]), uv[i], ab[i]) for i in idx]
 
     # -- transfer
-    def match(self, f, pid, X, search_px, pass_no):
+    def match(self, f, pid, X, search_px, pass_no, bump_10m=None):
         """Predict feature ``f`` on photograph ``pid`` from ground point X and match it there.
 
+        ``bump_10m``: with the relief modelled, the bump's height (in 10 m) common to the feature's
+        photographs (:meth:`joint_relief`), given instead of estimated here.
         Returns a Reading (status accepted or rejected with a reason) or None when the feature does
         not fall on the photograph."""
         g = self.geom
@@ -456,12 +463,15 @@ class _Measurer:
             a1, b1, _ = g.project(pid, Xu)
             aj, bj, _ = g.project(f.ref_photo, np.vstack([X[None], Xu]))
             e_ab = np.array([a1[0] - a[0], b1[0] - b[0]]) - Jjk @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
-        searches = []
+        searches, per10 = [], []
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
             search = (self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius)
             if self.opt.relief:
-                search += ((np.linalg.solve(Lk, e_ab), self.smooth * self.opt.relief),)
+                e_px = np.linalg.solve(Lk, e_ab) / self.lv          # level pixels per 10 m
+                per10.append(float(np.linalg.norm(e_px)))
+                q = None if bump_10m is None else bump_10m * per10[-1]
+                search += ((e_px, self.smooth * self.opt.relief, q),)
             searches.append(search)
         # on the level's pixels (the affine between two scans is the same at every level)
         k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
@@ -487,7 +497,29 @@ class _Measurer:
         ab, C, s_match = self.reading(pid, fr_k, m.uv_px, m.cov_px)
         self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
-                       pass_no=pass_no, cov_match_px=m.cov_px)
+                       pass_no=pass_no, cov_match_px=m.cov_px,
+                       relief=(m.relief_px, m.relief_var_px2, per10[max(k, 0)]) if per10 else None)
+
+    def joint_relief(self, f, search_px, pass_no):
+        """One relief bump for the feature, seen by each photograph through its own parallax.
+
+        Each match estimates its bump's move q_k (px) alone, and a photograph near the reference
+        (small parallax c_k, px per 10 m) sees it hardly at all, so its q_k mostly adds noise to
+        the point. The bump is a property of the ground: its height β (in 10 m) is their
+        least-squares common value (:func:`framelets.lsm.common_bump`), and every accepted
+        reading is matched again with q = β c_k given. Returns β, or None when fewer than two
+        matches estimated it."""
+        est = [(p, r.relief) for p, r in f.readings.items()
+               if r.status == "accepted" and r.relief is not None and r.relief[1] > 0 and r.relief[2] > 0]
+        if len(est) < 2:
+            return None
+        beta, _ = self.lsm.common_bump(*(np.array([e[i] for _, e in est]) for i in range(3)))
+        for p, _ in est:
+            r = self.match(f, p, f.X_km, search_px, pass_no, bump_10m=beta)
+            if r is not None and r.status == "accepted":
+                f.readings[p] = r
+        self.refine(f)
+        return beta
 
     def set_noise(self, k, floor2_mm2, features):
         """Adopt the matching error model (k, σ²_floor) and recompute every accepted reading's covariance."""
@@ -810,6 +842,9 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.refine(f)
                 me.carry(f, retry, s_second * 2, s_second, 2)
                 me.set_reference_sigma(f)
+            if opt.relief and opt.joint_relief:
+                for f in tqdm(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
+                    me.joint_relief(f, s_second, 2)
             # the error model and the screening, alternately: readings the second pass still
             # holds wrong inflate the model's variances, which let them through the screening
             for rnd in range(opt.noise_rounds):
@@ -970,10 +1005,11 @@ def register(sub):
                                     "refused when it is not the site's")
     s.add_argument("--per-photo", type=positive_int, default=MeasureOptions.per_photo,
                    help="new features selected per photograph (Jones: about 15)")
-    s.add_argument("--relief", type=nonneg_float, default=0.0, metavar="SCALES",
-                   help="model a bump of relief at each window's centre, of this many blob scales (1.5 takes "
-                        "most of the area matching's height bias out: IP-5 at ¼ scale, exact times, +6.0 m → "
-                        "+2.6 m, for 12 %% more pointing noise); 0 (default): the affine plane alone")
+    s.add_argument("--relief", type=nonneg_float, default=MeasureOptions.relief, metavar="SCALES",
+                   help="model a bump of relief at each window's centre, of this many blob scales, one height "
+                        "per feature seen through each photograph's parallax (default %(default)s: on IP-5 at "
+                        "¼ scale, exact times, mean radius +6.3 → +2.3 m, pointing 1.98 → 1.63 m RMS); "
+                        "0: the affine plane alone")
     s.add_argument("--no-second-pass", action="store_true",
                    help="skip the second pass after a first attitude solution")
     s.set_defaults(func=_cmd_measure)

@@ -195,3 +195,51 @@ def test_resample_on_a_crop_equals_the_whole_image():
     scale = float(np.abs(img).max())
     np.testing.assert_allclose(half[~np.isnan(want)], want[~np.isnan(want)], rtol=0, atol=scale * 2 ** -10)
     assert np.all(np.isnan(resample(img, np.array([[SIZE + 5.0, 3.0], [-4.0, -4.0]]))))
+
+
+def test_common_bump_against_truth_and_noise():
+    """β from matches q_k = β c_k + ε_k (σ_k known): unbiased, its scatter over draws equal to the
+    stated variance 1/Σ(c²/σ²), and a match of tiny parallax hardly weighs."""
+    from framelets.lsm import common_bump
+    rng = np.random.default_rng(8)
+    c = np.array([0.05, 0.4, 0.9, 1.3, 1.8])
+    sd = np.array([0.3, 0.25, 0.3, 0.35, 0.4])
+    beta_true = -0.7
+    draws = [common_bump(beta_true * c + rng.normal(0, sd), sd ** 2, c) for _ in range(4000)]
+    b, v = np.array(draws).T
+    assert np.allclose(v, 1 / np.sum(c * c / sd ** 2))
+    assert abs(b.mean() - beta_true) < 4 * np.sqrt(v[0] / len(b))
+    assert abs(b.std() / np.sqrt(v[0]) - 1) < 4 / np.sqrt(2 * len(b))
+    # the near match's q moved by 1 px moves β by c²/σ² of the total weight times 1/c: little
+    b0 = common_bump(beta_true * c, sd ** 2, c)[0]
+    q = beta_true * c
+    q[0] += 1.0
+    assert abs(common_bump(q, sd ** 2, c)[0] - b0) < 0.02
+
+
+def test_relief_bump_given_finds_the_centre_with_less_noise():
+    """With the bump's move q given (its true value) instead of estimated, the match finds the
+    centre's conjugate t + q e as well, with a smaller σ along e; the model's partials with q
+    given are the plain model's (eight columns) and check against finite differences."""
+    img1, img2 = _bump_pair(11)
+    true = T_TRUE + Q_RELIEF * E_RELIEF
+    free = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5, relief=(E_RELIEF, S_RELIEF))
+    given = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5,
+                  relief=(E_RELIEF, S_RELIEF, Q_RELIEF))
+    assert free.ok and given.ok, (free.reason, given.reason)
+    np.testing.assert_allclose(given.uv_px, true, atol=0.02)
+    assert given.relief_px == Q_RELIEF and given.relief_var_px2 == 0.0 and free.relief_var_px2 > 0
+    s_free = E_RELIEF @ free.cov_px @ E_RELIEF
+    s_given = E_RELIEF @ given.cov_px @ E_RELIEF
+    assert s_given < 0.8 * s_free
+    x = window_offsets(10)
+    spline = _Spline(img2, 0, 0, SIZE, SIZE)
+    p = np.concatenate([T_TRUE, A_TRUE.ravel(), [0.1, 1.05]])
+    _, J, _ = lsm_model(p, x, spline, (E_RELIEF, S_RELIEF, Q_RELIEF))
+    assert J.shape[1] == 8
+    for k in range(8):
+        dp = np.zeros(8)
+        dp[k] = 1e-5
+        num = (lsm_model(p + dp, x, spline, (E_RELIEF, S_RELIEF, Q_RELIEF))[0]
+               - lsm_model(p - dp, x, spline, (E_RELIEF, S_RELIEF, Q_RELIEF))[0]) / 2e-5
+        np.testing.assert_allclose(J[:, k], num, rtol=1e-4, atol=1e-6 * np.abs(num).max())
