@@ -1096,6 +1096,9 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
         if tried >= 4 and hit == 0:
             failed.setdefault(j, []).append(j2)
             failed.setdefault(j2, []).append(j)
+    n_dropped = np.zeros(nf, int)
+    for o in dropped:
+        n_dropped[o[1]] += o[0] in ("tooth", "ref")
     out = {}
     for j, f in enumerate(sols):
         why = ""
@@ -1112,6 +1115,13 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
                    "(foreign), mirrored or swapped, or too degraded to match")
         elif marks[j] == 0 and ties[j] == 0:
             why = "no sawtooth or gray-scale reference kept and no overlap tie: its place is not determined by marks"
+        elif (0 < marks[j] <= n_dropped[j] and (ties[j] < MIN_TIES_ALONE or np.ptp(tie_u[j]) < 0.5 * f.shape[1])):
+            # its own marks contradict each other, so they say nothing of which is right: only
+            # ties could. A blurred framelet whose two sawteeth disagreed by 20 µm kept the wrong
+            # one and was measured 18 µm off at a corner σ of 2.3 µm
+            why = (f"its marks disagree ({n_dropped[j]} rejected, {marks[j]} kept) and its {ties[j]} overlap ties "
+                   f"span {np.ptp(tie_u[j]) / f.shape[1] if ties[j] else 0:.0%} of its scan line (≥ {MIN_TIES_ALONE} "
+                   "over half needed to say which mark is right): its place is not determined")
         elif marks[j] == 0 and (ties[j] < MIN_TIES_ALONE or np.ptp(tie_u[j]) < 0.5 * f.shape[1]):
             # the priors on rotation and scale, not the data, would then give its σ: a blurred
             # framelet held so was measured 81 µm off at a corner σ of 3.5 µm

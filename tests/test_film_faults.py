@@ -5,11 +5,11 @@ no reading is taken from a framelet that was not reduced.
 One photograph (A10 of IP-5, at the ¼ fixture scale of tests/test_film.py) is rendered once, with
 one framelet of another photograph; a copy of its directory is then given every fault at once
 (:func:`faulty`) and reduced once. Measured on it (largest error at the corners and centre):
-the undetermined framelets are unusable — rotated 180° and flipped along b σ 2414 µm (the t_b
-prior) against a true 3700 µm, drowned in noise σ 2414 against 202 µm, blurred σ 59 against
-113 µm — where before they claimed 0.01 µm; framelets 3 and 4, left with only each other between
-two such, σ 34 µm against a true 33–34 µm (unusable); the usable ones σ 0.7–1.9 µm against true
-errors of 0.4–3.9 µm (≤ 3 σ).
+the undetermined framelets are unusable — rotated 180° and flipped along b σ 2064 µm (the t_b
+prior) against a true 3430–3490 µm, drowned in noise σ 2064 against 237 µm, blurred σ 66 against
+98 µm (its two sawteeth disagree by 20 µm: which is right, three overlap ties cannot say; kept
+on the wrong one it had claimed 2.3 µm against 18 µm) — where before they claimed 0.01 µm; the
+usable ones σ 0.4–0.9 µm against true errors of 0.5–2.1 µm (≤ 4 σ).
 """
 import csv
 import dataclasses
