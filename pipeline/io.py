@@ -194,10 +194,14 @@ class OutputSet:
                              f"allows {name_max}")
         self._take_lock()
         try:
-            self.stage = Path(tempfile.mkdtemp(prefix=f"{_STAGE}{os.getpid()}-", dir=self.parent))
+            with _signals_held():       # an interrupt between making it and knowing it would leave it behind
+                self.stage = Path(tempfile.mkdtemp(prefix=f"{_STAGE}{os.getpid()}-", dir=self.parent))
         except OSError as e:
             self._release()
             raise InputError(out_dir, f"cannot write beside it in {self.parent}: {e.strerror or e}") from None
+        except BaseException:           # interrupted before the caller's ``with`` could clean up
+            self._release()
+            raise
 
     # -- the lock beside OUT: one run at a time into one directory
     def _lock_path(self):
@@ -211,7 +215,9 @@ class OutputSet:
               "out": str(self.out), "since": _now()}
         for _ in range(3):
             try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
+                with _signals_held():   # made and owned at once: an interrupt must not leave it unowned
+                    fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
+                    self._lock = lock
             except FileExistsError:
                 try:
                     other = json.loads(lock.read_text())
@@ -230,9 +236,12 @@ class OutputSet:
                 continue
             except OSError as e:
                 raise InputError(self.out, f"cannot write beside it in {self.parent}: {e.strerror or e}") from None
-            with os.fdopen(fd, "w") as fh:
-                json.dump(me, fh)
-            self._lock = lock
+            try:
+                with os.fdopen(fd, "w") as fh:
+                    json.dump(me, fh)
+            except BaseException:
+                self._release()
+                raise
             return
         raise InputError(self.out, "could not take the output lock (another run keeps taking it)")
 
@@ -296,6 +305,22 @@ class OutputSet:
             self.publish()
         else:
             self.abort()
+        return False
+
+
+class _signals_held:
+    """Defer SIGINT and SIGTERM over a few system calls whose result must be recorded before an
+    interrupt can act on it (POSIX ``pthread_sigmask``; a no-op where there is none)."""
+
+    def __enter__(self):
+        import signal
+        self._mask = (signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+                      if hasattr(signal, "pthread_sigmask") else None)
+
+    def __exit__(self, *exc):
+        import signal
+        if self._mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._mask)
         return False
 
 
