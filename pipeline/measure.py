@@ -53,31 +53,33 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
 Measured the hard way (``bench/measure_sites.py``: scans rendered at scale 0.25, the truth moved
-out of the tree while measuring; truncated times, zero start attitude), matched readings against
-the truth:
+out of the tree while measuring; truncated times unless said, zero start attitude), matched
+readings against the truth (each coordinate within 3σ):
 
-======  ==============  ========  ==========  =====  ========  ==============  ========
-site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius     blunders
-======  ==============  ========  ==========  =====  ========  ==============  ========
-IP-1    233 (178)       1265      99.4 %      0.76   2.3 m     −18.6 m (31)    63/63
-IP-2    467 (358)       2711      99.2 %      0.80   2.2 m     +6.4 m (12)     136/136
-IP-5    352 (269)       2026      99.5 %      0.66   1.9 m     −1.4 m (18)     100/101
-IP-7    249 (200)       1349      99.6 %      0.79   2.1 m     +39 m (28)      67/67
-IP-8.1  233 (184)       1275      99.5 %      0.67   2.1 m     +2.2 m (31)     63/64
-IP-9.2  621 (495)       5894      99.3 %      0.69   1.9 m     −4.9 m (14)     295/295
-======  ==============  ========  ==========  =====  ========  ==============  ========
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
+site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
+IP-1    233 (178)       1257      98.6 %      0.55   2.0 m     −22.8 m (31)     +3.3 m (0.4)    63/63
+IP-2    465 (358)       2711      98.7 %      0.54   1.9 m     +3.7 m (12)      +4.2 m (0.2)    136/136
+IP-5    354 (269)       2024      98.7 %      0.51   1.7 m     −5.2 m (18)      +2.3 m (0.3)    100/101
+IP-7    251 (200)       1340      99.2 %      0.55   1.8 m     +35.8 m (28)     +3.4 m (0.3)    67/67
+IP-8.1  232 (184)       1279      99.2 %      0.48   1.8 m     −1.0 m (31)      +2.6 m (0.4)    64/64
+IP-9.2  608 (495)       5714      98.4 %      0.55   1.8 m     −7.7 m (14)      +2.3 m (0.2)    286/286
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
-features, σ_site in brackets; blunders: 5 % of the readings displaced by 5–50σ, rejected of
-displaced, ≤ 0.3 % of the clean rejected; 2 % of the features carried to a look-alike crater on
-all photographs on one side of the reference: all rejected. Swing and tilt within 7·10⁻⁵ rad and
-|z| < 3 everywhere.) With exact times every site's mean radius is 4.7–7.4 m high (σ 0.2–0.4 m):
-see below. The ground's texture is tied to the ground
+features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
+readings displaced by 5–50σ, rejected of displaced, ≤ 0.7 % of the clean rejected; 2 % of the
+features carried to a look-alike crater on all photographs on one side of the reference: all
+rejected. Swing and tilt |z| < 3 everywhere. The ellipse over the six sites agrees with the true
+surface's at the same features: a, b within 0.5 of their standard errors.) With exact times every
+site's mean radius is 2.3–4.2 m high (σ 0.2–0.4 m): see below. The ground's texture is tied to the ground
 (:mod:`pipeline.scene`), so the photographs share their detail down to the 15 m scene cells.
 Not yet right: area matching measures a window's mean plane, not its centre. The selection's
 blobs are small craters whose centre lies below their window's mean (4.6 m on average on
 IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1 µm per
-photograph of separation on IP-5) and the features come out high (exact times: +4.7 to +7.4 m).
+photograph of separation on IP-5) and the features came out high (exact times: +4.7 to +7.4 m
+with the plane alone).
 ``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds a bump of relief at
 the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving along the
 parallax of height. Estimated by each match alone it removes the along-track bias but adds
