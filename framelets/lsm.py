@@ -21,6 +21,7 @@ References
 Gruen, A. W. 1985, "Adaptive least squares correlation: a powerful image matching technique",
 South African Journal of Photogrammetry, Remote Sensing and Cartography 14(3), 175–187.
 """
+import dataclasses
 from dataclasses import dataclass, field
 
 import cv2
@@ -54,6 +55,22 @@ class Match:
     shift_px: float = float("nan")      # |LSM − NCC| position change
     relief_px: float = float("nan")     # the relief bump's move q at the centre (search px), when modelled
     relief_var_px2: float = 0.0         # its variance (0 when q was given)
+    relief_cov_tq_px2: np.ndarray = field(default_factory=lambda: np.zeros(2))   # cov(t, q)
+    cov_t_px2: np.ndarray = field(default_factory=lambda: np.full((2, 2), np.nan))  # cov(t, t)
+
+    def with_relief(self, q_px, e):
+        """The match had the bump's move been ``q_px`` (unit parallax direction ``e``): the
+        linearised least-squares solution with q held, t + cov(t, q)/var(q)·(q − q̂), its point
+        t + q e and covariance cov(t) − cov(t, q) cov(q, t)/var(q). Equal to matching again with
+        q given, to the linearisation (tested)."""
+        if not self.relief_var_px2 > 0:
+            return self
+        e = np.asarray(e, float) / np.linalg.norm(e)
+        g = self.relief_cov_tq_px2 / self.relief_var_px2
+        t = self.uv_px - self.relief_px * e + g * (q_px - self.relief_px)
+        cov = self.cov_t_px2 - np.outer(self.relief_cov_tq_px2, g)
+        return dataclasses.replace(self, uv_px=t + q_px * e, cov_px=cov, relief_px=float(q_px), relief_var_px2=0.0,
+                                   relief_cov_tq_px2=np.zeros(2))
 
     @property
     def sigma_px(self):
@@ -299,7 +316,9 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
                  gain=float(p[7]), offset=float(p[6]), sigma0=float(np.sqrt(s0sq)), iterations=it,
                  ncc_final=ncc_final, shift_px=float(np.linalg.norm(pt - start_px)),
                  relief_px=q_of(p) if relief is not None else float("nan"),
-                 relief_var_px2=float(k * s0sq * Q[8, 8]) if free_q else 0.0)
+                 relief_var_px2=float(k * s0sq * Q[8, 8]) if free_q else 0.0,
+                 relief_cov_tq_px2=k * s0sq * Q[:2, 8].copy() if free_q else np.zeros(2),
+                 cov_t_px2=k * s0sq * Q[:2, :2].copy())
 
 
 def common_bump(q_px, var_px2, per_height_px):

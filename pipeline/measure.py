@@ -86,8 +86,8 @@ parallax of height. Estimated by each match alone it removes the along-track bia
 noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
 scale). The bump belongs to the ground, so after the second pass its height is estimated once
 per feature from all its matches, each seeing it through its own parallax
-(:func:`framelets.lsm.common_bump`), and every match is made again with the bump given
-(:meth:`_Measurer.joint_relief`): on IP-5 at ¼ scale with exact times, pointing 1.98 → 1.63 m
+(:func:`framelets.lsm.common_bump`), and every match takes the bump as given
+(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼ scale with exact times, pointing 1.98 → 1.63 m
 RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8 → 5.6 m (``bench/measure_accuracy.py``).
 
 References
@@ -96,6 +96,7 @@ Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985,
 squares correlation"; Baarda 1968 (data snooping); Förstner 1979, "Ein Verfahren zur Schätzung
 von Varianz- und Kovarianzkomponenten" (variance components).
 """
+import dataclasses
 import logging
 import shutil
 import tempfile
@@ -180,7 +181,17 @@ class Reading:
     pass_no: int = 1
     cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the error model
     residual_mm: np.ndarray = None   # its closure residual (reading − model, ideal coordinates)
-    relief: tuple = None             # (q px, var q px², parallax px per 10 m) of the relief bump, when modelled
+    relief: object = None            # _Relief: what the match estimated of the relief bump, when modelled
+
+
+class _Relief:
+    """What a match estimated of the relief bump: its move q (level px), var q, the parallax c
+    (level px per 10 m), the unit parallax direction e, and the match (level pixels) to update."""
+
+    def __init__(self, m, e, per10):
+        self.q, self.var, self.per10 = m.relief_px, m.relief_var_px2, per10
+        self.e = np.asarray(e, float) / np.linalg.norm(e)
+        self.match = m
 
 
 @dataclass
@@ -436,11 +447,9 @@ class _Measurer:
         return [(int(fr[i]), uv[i], ab[i]) for i in idx]
 
     # -- transfer
-    def match(self, f, pid, X, search_px, pass_no, bump_10m=None):
+    def match(self, f, pid, X, search_px, pass_no):
         """Predict feature ``f`` on photograph ``pid`` from ground point X and match it there.
 
-        ``bump_10m``: with the relief modelled, the bump's height (in 10 m) common to the feature's
-        photographs (:meth:`joint_relief`), given instead of estimated here.
         Returns a Reading (status accepted or rejected with a reason) or None when the feature does
         not fall on the photograph."""
         g = self.geom
@@ -472,8 +481,7 @@ class _Measurer:
             if self.opt.relief:
                 e_px = np.linalg.solve(Lk, e_ab) / self.lv          # level pixels per 10 m
                 per10.append(float(np.linalg.norm(e_px)))
-                q = None if bump_10m is None else bump_10m * per10[-1]
-                search += ((e_px, self.smooth * self.opt.relief, q),)
+                search += ((e_px, self.smooth * self.opt.relief),)
             searches.append(search)
         # on the level's pixels (the affine between two scans is the same at every level)
         k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
@@ -481,7 +489,8 @@ class _Measurer:
                                   weight_sigma_px=None if not self.opt.weight_sigma else self.opt.weight_sigma * self.h)
         fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
         uv_k = (boxes[k][1] if k >= 0 else boxes[0][1]) * self.lv
-        m.uv_px, m.cov_px = m.uv_px * self.lv, m.cov_px * self.lv ** 2          # file pixels
+        level_match = m
+        m = dataclasses.replace(m, uv_px=m.uv_px * self.lv, cov_px=m.cov_px * self.lv ** 2)   # file pixels
         sol_k = self.reds[pid].framelet(fr_k)
         if not m.ok:
             return Reading(fr_k, uv_k, ab_k, np.eye(2), np.nan, "rejected", f"matching: {m.reason}",
@@ -500,26 +509,30 @@ class _Measurer:
         self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
                        pass_no=pass_no, cov_match_px=m.cov_px,
-                       relief=(m.relief_px, m.relief_var_px2, per10[max(k, 0)]) if per10 else None)
+                       relief=_Relief(level_match, searches[max(k, 0)][4][0], per10[max(k, 0)]) if per10 else None)
 
-    def joint_relief(self, f, search_px, pass_no):
+    def joint_relief(self, f):
         """One relief bump for the feature, seen by each photograph through its own parallax.
 
         Each match estimates its bump's move q_k (px) alone, and a photograph near the reference
         (small parallax c_k, px per 10 m) sees it hardly at all, so its q_k mostly adds noise to
         the point. The bump is a property of the ground: its height β (in 10 m) is their
         least-squares common value (:func:`framelets.lsm.common_bump`), and every accepted
-        reading is matched again with q = β c_k given. Returns β, or None when fewer than two
-        matches estimated it."""
-        est = [(p, r.relief) for p, r in f.readings.items()
-               if r.status == "accepted" and r.relief is not None and r.relief[1] > 0 and r.relief[2] > 0]
+        reading becomes its match with q = β c_k given (:meth:`framelets.lsm.Match.with_relief`,
+        no second matching). Returns β, or None when fewer than two matches estimated it."""
+        est = [(p, r) for p, r in f.readings.items()
+               if r.status == "accepted" and r.relief is not None and r.relief.var > 0 and r.relief.per10 > 0]
         if len(est) < 2:
             return None
-        beta, _ = self.lsm.common_bump(*(np.array([e[i] for _, e in est]) for i in range(3)))
-        for p, _ in est:
-            r = self.match(f, p, f.X_km, search_px, pass_no, bump_10m=beta)
-            if r is not None and r.status == "accepted":
-                f.readings[p] = r
+        beta, _ = self.lsm.common_bump(*(np.array([getattr(r.relief, a) for _, r in est]) for a in ("q", "var", "per10")))
+        for p, r in est:
+            # the match with the bump given: the linearised solution of its own normal equations
+            # (framelets.lsm.Match.with_relief), in level pixels, then file pixels
+            m = r.relief.match.with_relief(beta * r.relief.per10, r.relief.e)
+            uv, cov = m.uv_px * self.lv, m.cov_px * self.lv ** 2
+            r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, uv, cov)
+            r.uv_px, r.cov_match_px, r.sigma_px = uv, cov, m.sigma_px * self.lv
+            r.relief = None                        # given now, not estimated
         self.refine(f)
         return beta
 
@@ -846,7 +859,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.set_reference_sigma(f)
             if opt.relief and opt.joint_relief:
                 for f in tqdm(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
-                    me.joint_relief(f, s_second, 2)
+                    me.joint_relief(f)
             # the error model and the screening, alternately: readings the second pass still
             # holds wrong inflate the model's variances, which let them through the screening
             for rnd in range(opt.noise_rounds):

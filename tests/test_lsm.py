@@ -243,3 +243,23 @@ def test_relief_bump_given_finds_the_centre_with_less_noise():
         num = (lsm_model(p + dp, x, spline, (E_RELIEF, S_RELIEF, Q_RELIEF))[0]
                - lsm_model(p - dp, x, spline, (E_RELIEF, S_RELIEF, Q_RELIEF))[0]) / 2e-5
         np.testing.assert_allclose(J[:, k], num, rtol=1e-4, atol=1e-6 * np.abs(num).max())
+
+
+def test_holding_the_bump_afterwards_equals_matching_with_it_given():
+    """``Match.with_relief``: the free-bump match with q then held (the linearised solution of
+    its own normal equations) equals matching again with q given: in the point to 0.01 px for the
+    true q and for one 0.5 px off, and in its covariance to 15 % for the true q (noisy images:
+    off the true q, the given match's residuals carry the wrong bump, the held one's do not)."""
+    img1, img2 = _bump_pair(11)
+    rng = np.random.default_rng(9)
+    noise = 0.05 * img1.std()
+    img1, img2 = img1 + rng.normal(0, noise, img1.shape), img2 + rng.normal(0, noise, img2.shape)
+    free = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5, relief=(E_RELIEF, S_RELIEF))
+    assert free.ok, free.reason
+    for q in (Q_RELIEF, Q_RELIEF + 0.5):
+        given = match(img1, (40, 40), img2, T_TRUE + [1.2, -0.8], np.eye(2), 10, 5, relief=(E_RELIEF, S_RELIEF, q))
+        held = free.with_relief(q, E_RELIEF)
+        assert given.ok and held.relief_px == q and held.relief_var_px2 == 0.0
+        np.testing.assert_allclose(held.uv_px, given.uv_px, atol=0.01)
+        if q == Q_RELIEF:
+            np.testing.assert_allclose(np.sqrt(np.diag(held.cov_px)), np.sqrt(np.diag(given.cov_px)), rtol=0.15)
