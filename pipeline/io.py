@@ -14,6 +14,7 @@ import os
 import re
 import tempfile
 import tomllib
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -308,20 +309,18 @@ class OutputSet:
         return False
 
 
-class _signals_held:
+@contextmanager
+def _signals_held():
     """Defer SIGINT and SIGTERM over a few system calls whose result must be recorded before an
     interrupt can act on it (POSIX ``pthread_sigmask``; a no-op where there is none)."""
-
-    def __enter__(self):
-        import signal
-        self._mask = (signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-                      if hasattr(signal, "pthread_sigmask") else None)
-
-    def __exit__(self, *exc):
-        import signal
-        if self._mask is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, self._mask)
-        return False
+    import signal
+    held = hasattr(signal, "pthread_sigmask")
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if held else None
+    try:
+        yield
+    finally:
+        if held:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 def _now():

@@ -87,8 +87,9 @@ noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m
 scale). The bump belongs to the ground, so after the second pass its height is estimated once
 per feature from all its matches, each seeing it through its own parallax
 (:func:`framelets.lsm.common_bump`), and every match takes the bump as given
-(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼ scale with exact times, pointing 1.98 → 1.63 m
-RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8 → 5.6 m (``bench/measure_accuracy.py``).
+(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼
+scale with exact times, pointing 1.98 → 1.63 m RMS, mean radius +6.3 → +2.3 m, per-feature
+radius RMS 7.8 → 5.6 m (``bench/measure_accuracy.py``).
 
 References
 ----------
@@ -184,14 +185,17 @@ class Reading:
     relief: object = None            # _Relief: what the match estimated of the relief bump, when modelled
 
 
+@dataclass
 class _Relief:
-    """What a match estimated of the relief bump: its move q (level px), var q, the parallax c
-    (level px per 10 m), the unit parallax direction e, and the match (level pixels) to update."""
+    """A match that estimated the relief bump (level pixels: its move ``match.relief_px`` and
+    variance ``match.relief_var_px2``) and its parallax of height, ``e_px`` (level px per 10 m)."""
 
-    def __init__(self, m, e, per10):
-        self.q, self.var, self.per10 = m.relief_px, m.relief_var_px2, per10
-        self.e = np.asarray(e, float) / np.linalg.norm(e)
-        self.match = m
+    match: object
+    e_px: np.ndarray
+
+    @property
+    def per10(self):
+        return float(np.linalg.norm(self.e_px))
 
 
 @dataclass
@@ -275,7 +279,6 @@ class _Scans:
     def prime(self, pid, path, img01):
         """Keep the level image of the scan ``path`` of ``pid`` that the film reduction has just
         decoded (``img01`` as :func:`framelets.detect.load_scan` returns it), so it is not decoded twice."""
-        import time
         t0 = time.perf_counter()
         self._put((pid, Path(path).name), self.level_image(img01))
         self.prime_s += time.perf_counter() - t0
@@ -474,13 +477,12 @@ class _Measurer:
             a1, b1, _ = g.project(pid, Xu)
             aj, bj, _ = g.project(f.ref_photo, np.vstack([X[None], Xu]))
             e_ab = np.array([a1[0] - a[0], b1[0] - b[0]]) - Jjk @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
-        searches, per10 = [], []
+        searches = []
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
             search = (self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius)
             if self.opt.relief:
                 e_px = np.linalg.solve(Lk, e_ab) / self.lv          # level pixels per 10 m
-                per10.append(float(np.linalg.norm(e_px)))
                 search += ((e_px, self.smooth * self.opt.relief),)
             searches.append(search)
         # on the level's pixels (the affine between two scans is the same at every level)
@@ -509,7 +511,7 @@ class _Measurer:
         self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
                        pass_no=pass_no, cov_match_px=m.cov_px,
-                       relief=_Relief(level_match, searches[max(k, 0)][4][0], per10[max(k, 0)]) if per10 else None)
+                       relief=_Relief(level_match, searches[max(k, 0)][4][0]) if self.opt.relief else None)
 
     def joint_relief(self, f):
         """One relief bump for the feature, seen by each photograph through its own parallax.
@@ -520,15 +522,17 @@ class _Measurer:
         least-squares common value (:func:`framelets.lsm.common_bump`), and every accepted
         reading becomes its match with q = β c_k given (:meth:`framelets.lsm.Match.with_relief`,
         no second matching). Returns β, or None when fewer than two matches estimated it."""
-        est = [(p, r) for p, r in f.readings.items()
-               if r.status == "accepted" and r.relief is not None and r.relief.var > 0 and r.relief.per10 > 0]
+        est = [(p, r) for p, r in f.readings.items() if r.status == "accepted" and r.relief is not None
+               and r.relief.match.relief_var_px2 > 0 and r.relief.per10 > 0]
         if len(est) < 2:
             return None
-        beta, _ = self.lsm.common_bump(*(np.array([getattr(r.relief, a) for _, r in est]) for a in ("q", "var", "per10")))
+        beta, _ = self.lsm.common_bump([r.relief.match.relief_px for _, r in est],
+                                       [r.relief.match.relief_var_px2 for _, r in est],
+                                       [r.relief.per10 for _, r in est])
         for p, r in est:
             # the match with the bump given: the linearised solution of its own normal equations
             # (framelets.lsm.Match.with_relief), in level pixels, then file pixels
-            m = r.relief.match.with_relief(beta * r.relief.per10, r.relief.e)
+            m = r.relief.match.with_relief(beta * r.relief.per10, r.relief.e_px)
             uv, cov = m.uv_px * self.lv, m.cov_px * self.lv ** 2
             r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, uv, cov)
             r.uv_px, r.cov_match_px, r.sigma_px = uv, cov, m.sigma_px * self.lv

@@ -210,11 +210,13 @@ def test_common_bump_against_truth_and_noise():
     assert np.allclose(v, 1 / np.sum(c * c / sd ** 2))
     assert abs(b.mean() - beta_true) < 4 * np.sqrt(v[0] / len(b))
     assert abs(b.std() / np.sqrt(v[0]) - 1) < 4 / np.sqrt(2 * len(b))
-    # the near match's q moved by 1 px moves β by c²/σ² of the total weight times 1/c: little
+    # the near match's q moved by 1 px moves β by its weight c₀/σ₀² over Σ c²/σ²: 0.012 of a px
     b0 = common_bump(beta_true * c, sd ** 2, c)[0]
     q = beta_true * c
     q[0] += 1.0
-    assert abs(common_bump(q, sd ** 2, c)[0] - b0) < 0.02
+    np.testing.assert_allclose(common_bump(q, sd ** 2, c)[0] - b0, c[0] / sd[0] ** 2 / np.sum(c * c / sd ** 2),
+                               rtol=1e-9)
+    assert c[0] / sd[0] ** 2 / np.sum(c * c / sd ** 2) < 0.02
 
 
 def test_relief_bump_given_finds_the_centre_with_less_noise():

@@ -113,5 +113,7 @@ def test_ground_noise_is_the_lattice_interpolated():
     lattice = ((_hash_uniform(I, J, seed) - 0.5) * 2 * np.sqrt(3.0)).astype(np.float32)
     mx, my = np.meshgrid((lon2 / cell - 90).astype(np.float32), (lat2[::-1] / cell).astype(np.float32))
     ref = cv2.remap(lattice, mx, my, cv2.INTER_CUBIC)
+    # remap rounds a coordinate by up to 1/64 of a cell; the field's slope is at most about 3
+    # per cell (unit variance, lattice values within ±√3): 0.05 at most, its rms well under half
     assert np.abs(g - ref).max() < 0.05 and np.sqrt(np.mean((g - ref) ** 2)) < 0.02
     np.testing.assert_array_equal(ground_noise(lat2[::-1][5:40], lon2[7:70], cell, seed, 0.0), g[5:40, 7:70])
