@@ -12,6 +12,9 @@ other photograph with the true states and attitude, lens distortion applied. Rep
 * features, readings, against the site's Jones Table I count (``samples/sites/<site>.toml``);
 * the readings' errors against their σ: fraction within 3σ (each coordinate, and 2-D:
   |e|² / σ² ≤ χ²₂(99.73 %) = 11.83), χ²/n; pointing RMS at lunar scale (m);
+* ``drawn_surface``: the same truth on the ground as the renderer draws it (bilinear between the
+  15 m lattice's nodes, :func:`pipeline.scene.drawn_radius_km`) — the features' true heights on it
+  against the terrain's, and the matched readings' pointing RMS against it;
 * the reduction of MEASURED_DIR (``reduce_site``): swing, tilt errors and z, the mean radius
   against the truth surface at the measured features;
 * ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
@@ -43,8 +46,12 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
-def true_readings(site_dir, measured_dir):
-    """Per reading of measurements.csv: measured (a, b), σ, true (a, b), range (km), is-reference."""
+def true_readings(site_dir, measured_dir, surface="terrain"):
+    """Per reading of measurements.csv: measured (a, b), σ, true (a, b), range (km), is-reference.
+
+    ``surface`` "drawn": the reference rays meet the ground as the renderer draws it (the terrain
+    at the lattice's nodes, bilinear between them: :func:`pipeline.scene.drawn_radius_km`) rather
+    than the terrain itself — how much of an error is the truth's own definition."""
     site_dir, measured_dir = Path(site_dir), Path(measured_dir)
     site = read_site(site_dir)
     truth = json.loads((site_dir / "truth.json").read_text())
@@ -55,6 +62,13 @@ def true_readings(site_dir, measured_dir):
     rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
     station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}
     st_cache = {}
+    radius_fn = None
+    if surface == "drawn":
+        from framelets.render import RenderOptions
+        from pipeline.scene import drawn_radius_km
+        radius_fn = lambda lat, lon: drawn_radius_km(lat, lon, craters, RenderOptions().ground_step_m)  # noqa: E731
+    elif surface != "terrain":
+        raise ValueError(f"surface {surface!r}: 'terrain' or 'drawn'")
 
     def scan_truth(p):
         if p not in st_cache:
@@ -69,7 +83,7 @@ def true_readings(site_dir, measured_dir):
         a, b = T @ [float(r["u_px"]), float(r["v_px"]), 1.0]
         ai, bi = cam.distortion.undistort(a, b)
         d = (image_vector(ai, bi, cam.focal_mm) @ rot[r["photo_id"]].T) @ M
-        X[fid] = intersect_rays(station[r["photo_id"]][None], d[None], craters)[0][0]
+        X[fid] = intersect_rays(station[r["photo_id"]][None], d[None], craters, radius_fn=radius_fn)[0][0]
     out = []
     for r in _csv(measured_dir / "measurements.csv"):
         fid, p = r["feature_id"], r["photo_id"]
@@ -253,6 +267,12 @@ def main():
     jones = tomllib.loads(recipe.read_text())["n_features"] if recipe.exists() else None
     doc = {"site": site.name, "n_features": len(X), "n_features_jones_table_I": jones,
            "n_readings": len(rows), "readings": reading_stats(rows, site.camera.focal_mm)}
+    rows_d, X_d, _ = true_readings(a.site_dir, a.measured_dir, surface="drawn")
+    dh_m = np.array([(np.linalg.norm(X_d[f]) - np.linalg.norm(X[f])) * 1e3 for f in X])
+    doc["drawn_surface"] = {"height_minus_terrain_mean_m": float(dh_m.mean()),
+                            "height_minus_terrain_rms_m": float(np.sqrt(np.mean(dh_m ** 2))),
+                            "height_minus_terrain_max_abs_m": float(np.abs(dh_m).max()),
+                            "matched_pointing_rms_m": reading_stats(rows_d, site.camera.focal_mm)["matched"]["pointing_rms_m"]}
     if not a.no_reduce:
         red, doc["reduction"] = reduction_stats(a.measured_dir, X, truth)
         if a.blunders:

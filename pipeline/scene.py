@@ -10,8 +10,12 @@ running maximum).
 The albedo is a function of the ground, not of the photograph: :func:`ground_noise` draws its
 values on a lattice fixed in latitude and longitude, seeded per site, so every photograph of a
 site sees the same texture at the same place — as real film of one surface does, and as image
-matching between photographs needs. The heights are exactly LDEM_4 plus the crater field, the
-truth every accuracy study intersects its rays with (no unrecorded roughness).
+matching between photographs needs. The heights at the nodes are exactly LDEM_4 plus the crater
+field, the truth every accuracy study intersects its rays with (no unrecorded roughness); between
+the nodes the film half interpolates bilinearly (:func:`drawn_radius_km`), which departs from the
+terrain by the chord of its curvature: at the 352 features measured on IP-5 (¼ scale, exact times)
+by +0.13 m on average, 0.15 m RMS, 0.6 m at most, and the pointing RMS against either surface is
+the same to 7 mm (``bench/measure_accuracy.py``, ``drawn_surface``).
 
 The film half (:mod:`framelets.render`) images the result: it gets the :class:`framelets.scene.Ground`
 arrays and a function of film points giving their rays (:func:`ray_geometry` bound to a station
@@ -22,7 +26,7 @@ import numpy as np
 
 from framelets.scene import Ground
 from .camera import image_vector
-from .terrain import ldem4_radius_grid_km
+from .terrain import ldem4_radius_grid_km, surface_radius_km
 
 
 def _hash_uniform(i, j, seed):
@@ -80,6 +84,31 @@ def _cubic_weights(x, first, n, a=-0.75):
 ALBEDO_TEXTURE = ((6000.0, 0.12), (600.0, 0.05), (45.0, 0.10), (25.0, 0.06))
 
 
+def lattice_step_deg(step_m=15.0, radius_ref_km=1737.0):
+    """The site lattice's step (degrees of latitude and of longitude alike) for ``step_m``."""
+    return float(np.degrees(step_m * 1e-3 / radius_ref_km))
+
+
+def drawn_radius_km(lat_deg, lon_deg, craters, step_m=15.0, radius_ref_km=1737.0):
+    """Radius (km) of the ground as the film half draws it: the terrain
+    (:func:`pipeline.terrain.surface_radius_km`) at the site lattice's nodes (lat = i·step,
+    lon = j·step, as :func:`build_ground` lays them), bilinear between them
+    (:meth:`framelets.scene.Ground.lookup`), in float64.
+
+    The renderer's own lookup agrees with it to its float32 (0.12 mm in a radius of 1737 km is
+    6 cm) and to ``cv2.remap``'s rounding of a position to 1/32 of a cell, which moves a radius
+    by at most the slope times 1/64 of a cell (tested)."""
+    step = lattice_step_deg(step_m, radius_ref_km)
+    lat, lon = np.asarray(lat_deg, float), np.asarray(lon_deg, float)
+    i, j = np.floor(lat / step), np.floor(lon / step)
+    fi, fj = lat / step - i, lon / step - j
+    r = 0.0
+    for di, wi in ((0, 1 - fi), (1, fi)):
+        for dj, wj in ((0, 1 - fj), (1, fj)):
+            r = r + wi * wj * surface_radius_km((i + di) * step, (j + dj) * step, craters)
+    return r
+
+
 def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation_deg=18.0,
                  sun_from_east=True, radius_ref_km=1737.0, lat_ref_deg=0.0):
     """Height field and shaded brightness over a lat/lon box.
@@ -88,7 +117,7 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     boxes of one site with the same pair see the same ground: the nodes lie on one lattice of
     ``step_m`` (in latitude and longitude), so two boxes share every node they both cover.
     """
-    step = np.degrees(step_m * 1e-3 / radius_ref_km)
+    step = lattice_step_deg(step_m, radius_ref_km)
     # nodes on the site's lattice (integer multiples of the step), whatever the box: the film half
     # interpolates between nodes, so boxes of one site with nodes in different places would
     # image the same ground differently (a rendering of each photograph's own grid phase, up to
@@ -105,8 +134,13 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     for octave, (cell_m, amplitude) in enumerate(ALBEDO_TEXTURE):
         albedo += amplitude * ground_noise(lat, lon, np.degrees(cell_m * 1e-3 / radius_ref_km),
                                            seed + 7919 * octave, lat_ref_deg)
-    inside = ((craters.lat_deg > lat[-1] - 0.1) & (craters.lat_deg < lat[0] + 0.1)
-              & (craters.lon_deg > lon[0] - 0.1) & (craters.lon_deg < lon[-1] + 0.1))
+    # every crater whose reach (4 radii, as in CraterField.height_km) meets the box: a crater
+    # centred farther out than a fixed margin can still lift the box's edge by metres (a 6 km
+    # crater's rim reaches 12 km), and the photograph next door, whose box holds it, would see it
+    reach = 4 * craters.diameter_km / 2 / k
+    reach_lon = reach / np.cos(np.radians(craters.lat_deg))
+    inside = ((craters.lat_deg > lat[-1] - reach) & (craters.lat_deg < lat[0] + reach)
+              & (craters.lon_deg > lon[0] - reach_lon) & (craters.lon_deg < lon[-1] + reach_lon))
     for la, lo, d, fr in zip(craters.lat_deg[inside], craters.lon_deg[inside],
                              craters.diameter_km[inside], craters.freshness[inside]):
         R = d / 2

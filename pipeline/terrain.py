@@ -157,12 +157,14 @@ def surface_radius_km(lat_deg, lon_deg, craters=None):
     return r
 
 
-def intersect_rays(origin_km, direction, craters=None, iterations=12):
+def intersect_rays(origin_km, direction, craters=None, iterations=12, radius_fn=None):
     """First intersection of rays with the synthetic ground (selenographic, km).
 
     Fixed-point iteration on the surface radius: intersect the ray with the sphere of the current
     radius estimate, read the ground radius there, repeat. Converges for near-vertical rays over
     gentle slopes (the photographic geometry here); returns the points and the final mismatch (km).
+    ``radius_fn(lat_deg, lon_deg)`` replaces :func:`surface_radius_km` as the ground when given
+    (e.g. :func:`pipeline.scene.drawn_radius_km`, the ground as the renderer draws it).
     """
     o = np.atleast_2d(np.asarray(origin_km, float))
     d = np.atleast_2d(np.asarray(direction, float))
@@ -176,7 +178,7 @@ def intersect_rays(origin_km, direction, craters=None, iterations=12):
         p = o + t[:, None] * d
         lat = np.degrees(np.arcsin(p[:, 2] / np.linalg.norm(p, axis=1)))
         lon = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
-        r_new = surface_radius_km(lat, lon, craters)
+        r_new = surface_radius_km(lat, lon, craters) if radius_fn is None else radius_fn(lat, lon)
         mismatch = np.abs(r_new - r_est)
         r_est = r_new
     return p, mismatch

@@ -117,3 +117,38 @@ def test_ground_noise_is_the_lattice_interpolated():
     # per cell (unit variance, lattice values within ±√3): 0.05 at most, its rms well under half
     assert np.abs(g - ref).max() < 0.05 and np.sqrt(np.mean((g - ref) ** 2)) < 0.02
     np.testing.assert_array_equal(ground_noise(lat2[::-1][5:40], lon2[7:70], cell, seed, 0.0), g[5:40, 7:70])
+
+
+def test_drawn_surface_is_the_renderers_lookup():
+    """:func:`pipeline.scene.drawn_radius_km` (float64 bilinear between the lattice's nodes) is the
+    ground the renderer casts its rays on (``Ground.lookup`` of :func:`build_ground`'s grid): equal
+    at the nodes to the terrain itself, and between them to the lookup's float32 (one unit in the
+    last place at 1737 km, 0.12 m) plus ``cv2.remap``'s rounding of a position to 1/32 cell (the
+    local slope times half of that, along each axis)."""
+    from pipeline.scene import build_ground, drawn_radius_km, lattice_step_deg
+    craters = CraterField.generate([-0.1, 0.3], [20.0, 20.5], seed=4, density_1km_per_km2=0.05)
+    g = build_ground((0.0, 0.1), (20.10, 20.22), craters=craters, seed=11, step_m=15.0, lat_ref_deg=0.1)
+    step = lattice_step_deg(15.0)
+    assert g.step_deg == step
+    i = np.round(g.lat0_deg / step) - np.arange(g.radius_km.shape[0])
+    j = np.round(g.lon0_deg / step) + np.arange(g.radius_km.shape[1])
+    LAT, LON = np.meshgrid(i * step, j * step, indexing="ij")
+    np.testing.assert_array_equal(drawn_radius_km(LAT, LON, craters), surface_radius_km(LAT, LON, craters))
+    # every node, to the grid's edges, is the terrain's own (to float32: half a unit in the last
+    # place at 1737 km, 6 cm) — the craters that lift an edge from outside the box included
+    np.testing.assert_allclose(g.radius_km, surface_radius_km(LAT, LON, craters), rtol=0, atol=2 ** -14 + 1e-9)
+    rng = np.random.default_rng(3)
+    lat = rng.uniform(0.001, 0.099, 5000)
+    lon = rng.uniform(20.101, 20.219, 5000)
+    drawn = drawn_radius_km(lat, lon, craters)
+    looked = g.lookup(lat, lon, g.radius_km).astype(np.float64)
+    # the steepest of the cell's edges, km per km
+    r = g.radius_km.astype(np.float64)
+    col, row = (lon - g.lon0_deg) / step, (g.lat0_deg - lat) / step
+    c0, r0 = np.floor(col).astype(int), np.floor(row).astype(int)
+    cell_km = 15e-3
+    slope = np.maximum.reduce([np.abs(r[r0, c0 + 1] - r[r0, c0]), np.abs(r[r0 + 1, c0 + 1] - r[r0 + 1, c0]),
+                               np.abs(r[r0 + 1, c0] - r[r0, c0]), np.abs(r[r0 + 1, c0 + 1] - r[r0, c0 + 1])]) / cell_km
+    bound = 2 * 2 ** -13 + 2 * slope * cell_km / 64
+    assert np.all(np.abs(drawn - looked) <= bound)
+    assert np.abs(drawn - looked).max() > 0          # float32 and the rounding are there: the bound is tight enough to see them
