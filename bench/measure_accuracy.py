@@ -46,12 +46,14 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
-def true_readings(site_dir, measured_dir, surface="terrain"):
+def true_readings(site_dir, measured_dir, surfaces=("terrain",)):
     """Per reading of measurements.csv: measured (a, b), σ, true (a, b), range (km), is-reference.
 
-    ``surface`` "drawn": the reference rays meet the ground as the renderer draws it (the terrain
+    Returns (rows, X, truth): X the features' true ground points (selenographic, km). With
+    ``surfaces`` = ("terrain", "drawn") the files are read once and rows and X are dicts by
+    surface: "drawn" puts the reference rays on the ground as the renderer draws it (the terrain
     at the lattice's nodes, bilinear between them: :func:`pipeline.scene.drawn_radius_km`) rather
-    than the terrain itself — how much of an error is the truth's own definition."""
+    than on the terrain itself — how much of an error is the truth's own definition."""
     site_dir, measured_dir = Path(site_dir), Path(measured_dir)
     site = read_site(site_dir)
     truth = json.loads((site_dir / "truth.json").read_text())
@@ -62,37 +64,50 @@ def true_readings(site_dir, measured_dir, surface="terrain"):
     rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
     station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}
     st_cache = {}
-    radius_fn = None
-    if surface == "drawn":
-        from framelets.render import RenderOptions
-        from pipeline.scene import drawn_radius_km
-        radius_fn = lambda lat, lon: drawn_radius_km(lat, lon, craters, RenderOptions().ground_step_m)  # noqa: E731
-    elif surface != "terrain":
-        raise ValueError(f"surface {surface!r}: 'terrain' or 'drawn'")
 
     def scan_truth(p):
         if p not in st_cache:
             st_cache[p] = json.loads((site_dir / "scans" / p / "scan_truth.json").read_text())
         return st_cache[p]
 
+    def radius_fn(surface):
+        if surface == "terrain":
+            return None
+        if surface == "drawn":
+            from framelets.render import RenderOptions
+            from pipeline.scene import drawn_radius_km
+            return lambda lat, lon: drawn_radius_km(lat, lon, craters, RenderOptions().ground_step_m)
+        raise ValueError(f"surface {surface!r}: 'terrain' or 'drawn'")
+
     refs = {r["feature_id"]: r for r in _csv(measured_dir / "matching.csv") if r["status"] == "reference"}
-    X = {}
-    for fid, r in refs.items():
+    fids = list(refs)
+    origins, dirs = [], []
+    for fid in fids:
+        r = refs[fid]
         fr = scan_truth(r["photo_id"])["framelets"][int(r["framelet"]) - 1]
         T = np.array(fr["pixel_to_photo"])
         a, b = T @ [float(r["u_px"]), float(r["v_px"]), 1.0]
         ai, bi = cam.distortion.undistort(a, b)
-        d = (image_vector(ai, bi, cam.focal_mm) @ rot[r["photo_id"]].T) @ M
-        X[fid] = intersect_rays(station[r["photo_id"]][None], d[None], craters, radius_fn=radius_fn)[0][0]
-    out = []
-    for r in _csv(measured_dir / "measurements.csv"):
-        fid, p = r["feature_id"], r["photo_id"]
-        rho = (X[fid] - station[p]) @ M.T
-        a, b = project(rho, rot[p], cam.focal_mm)
-        a, b = cam.distortion.distort(a, b)
-        out.append((fid, p, float(r["a_mm"]), float(r["b_mm"]), float(r["sigma_mm"]), float(a), float(b),
-                    float(np.linalg.norm(rho)), refs[fid]["photo_id"] == p))
-    return out, X, truth
+        dirs.append((image_vector(ai, bi, cam.focal_mm) @ rot[r["photo_id"]].T) @ M)
+        origins.append(station[r["photo_id"]])
+    meas = _csv(measured_dir / "measurements.csv")
+    rows, Xs = {}, {}
+    for surface in surfaces:
+        fn = radius_fn(surface)
+        P = intersect_rays(np.array(origins), np.array(dirs), craters, radius_fn=fn)[0] if fids else np.zeros((0, 3))
+        X = dict(zip(fids, P))
+        out = []
+        for r in meas:
+            fid, p = r["feature_id"], r["photo_id"]
+            rho = (X[fid] - station[p]) @ M.T
+            a, b = project(rho, rot[p], cam.focal_mm)
+            a, b = cam.distortion.distort(a, b)
+            out.append((fid, p, float(r["a_mm"]), float(r["b_mm"]), float(r["sigma_mm"]), float(a), float(b),
+                        float(np.linalg.norm(rho)), refs[fid]["photo_id"] == p))
+        rows[surface], Xs[surface] = out, X
+    if tuple(surfaces) == ("terrain",):
+        return rows["terrain"], Xs["terrain"], truth
+    return rows, Xs, truth
 
 
 def reading_stats(rows, focal_mm):
@@ -261,13 +276,14 @@ def main():
     ap.add_argument("--no-reduce", action="store_true")
     ap.add_argument("--blunders", action="store_true")
     a = ap.parse_args()
-    rows, X, truth = true_readings(a.site_dir, a.measured_dir)
+    rows_by, X_by, truth = true_readings(a.site_dir, a.measured_dir, surfaces=("terrain", "drawn"))
+    rows, X = rows_by["terrain"], X_by["terrain"]
     site = read_site(a.site_dir)
     recipe = SAMPLES / "sites" / f"{site.name}.toml"
     jones = tomllib.loads(recipe.read_text())["n_features"] if recipe.exists() else None
     doc = {"site": site.name, "n_features": len(X), "n_features_jones_table_I": jones,
            "n_readings": len(rows), "readings": reading_stats(rows, site.camera.focal_mm)}
-    rows_d, X_d, _ = true_readings(a.site_dir, a.measured_dir, surface="drawn")
+    rows_d, X_d = rows_by["drawn"], X_by["drawn"]
     dh_m = np.array([(np.linalg.norm(X_d[f]) - np.linalg.norm(X[f])) * 1e3 for f in X])
     doc["drawn_surface"] = {"height_minus_terrain_mean_m": float(dh_m.mean()),
                             "height_minus_terrain_rms_m": float(np.sqrt(np.mean(dh_m ** 2))),

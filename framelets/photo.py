@@ -1102,6 +1102,8 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     out = {}
     for j, f in enumerate(sols):
         why = ""
+        tie_span = np.ptp(tie_u[j]) / f.shape[1] if ties[j] else 0.0      # of its scan line
+        held_by_ties = ties[j] >= MIN_TIES_ALONE and tie_span >= 0.5
         d_refs = [o for o in dropped if o[0] == "ref" and o[1] == j]
         x, y, sk = f.params[:3]
         mag_err = f.magnification(film, scale) / film.magnification - 1
@@ -1115,18 +1117,18 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
                    "(foreign), mirrored or swapped, or too degraded to match")
         elif marks[j] == 0 and ties[j] == 0:
             why = "no sawtooth or gray-scale reference kept and no overlap tie: its place is not determined by marks"
-        elif (0 < marks[j] <= n_dropped[j] and (ties[j] < MIN_TIES_ALONE or np.ptp(tie_u[j]) < 0.5 * f.shape[1])):
+        elif 0 < marks[j] <= n_dropped[j] and not held_by_ties:
             # its own marks contradict each other, so they say nothing of which is right: only
             # ties could. A blurred framelet whose two sawteeth disagreed by 20 µm kept the wrong
             # one and was measured 18 µm off at a corner σ of 2.3 µm
             why = (f"its marks disagree ({n_dropped[j]} rejected, {marks[j]} kept) and its {ties[j]} overlap ties "
-                   f"span {np.ptp(tie_u[j]) / f.shape[1] if ties[j] else 0:.0%} of its scan line (≥ {MIN_TIES_ALONE} "
+                   f"span {tie_span:.0%} of its scan line (≥ {MIN_TIES_ALONE} "
                    "over half needed to say which mark is right): its place is not determined")
-        elif marks[j] == 0 and (ties[j] < MIN_TIES_ALONE or np.ptp(tie_u[j]) < 0.5 * f.shape[1]):
+        elif marks[j] == 0 and not held_by_ties:
             # the priors on rotation and scale, not the data, would then give its σ: a blurred
             # framelet held so was measured 81 µm off at a corner σ of 3.5 µm
             why = (f"no sawtooth or gray-scale reference kept, and its {ties[j]} overlap ties span "
-                   f"{np.ptp(tie_u[j]) / f.shape[1]:.0%} of its scan line (≥ {MIN_TIES_ALONE} over half needed): "
+                   f"{tie_span:.0%} of its scan line (≥ {MIN_TIES_ALONE} over half needed): "
                    "its rotation and scale along the line are not determined")
         elif abs(mag_err) > 0.05 or abs(np.arctan2(y, x)) > 0.02 or abs(sk) > 0.01:
             why = (f"transform out of what a re-recording does (magnification {mag_err:+.1%} from nominal, rotation "

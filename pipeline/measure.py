@@ -477,13 +477,13 @@ class _Measurer:
             a1, b1, _ = g.project(pid, Xu)
             aj, bj, _ = g.project(f.ref_photo, np.vstack([X[None], Xu]))
             e_ab = np.array([a1[0] - a[0], b1[0] - b[0]]) - Jjk @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
-        searches = []
+        searches, e_pxs = [], []
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
             search = (self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius)
             if self.opt.relief:
-                e_px = np.linalg.solve(Lk, e_ab) / self.lv          # level pixels per 10 m
-                search += ((e_px, self.smooth * self.opt.relief),)
+                e_pxs.append(np.linalg.solve(Lk, e_ab) / self.lv)          # level pixels per 10 m
+                search += ((e_pxs[-1], self.smooth * self.opt.relief),)
             searches.append(search)
         # on the level's pixels (the affine between two scans is the same at every level)
         k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
@@ -491,8 +491,7 @@ class _Measurer:
                                   weight_sigma_px=None if not self.opt.weight_sigma else self.opt.weight_sigma * self.h)
         fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
         uv_k = (boxes[k][1] if k >= 0 else boxes[0][1]) * self.lv
-        level_match = m
-        m = dataclasses.replace(m, uv_px=m.uv_px * self.lv, cov_px=m.cov_px * self.lv ** 2)   # file pixels
+        level_match, m = m, self.in_file_px(m)
         sol_k = self.reds[pid].framelet(fr_k)
         if not m.ok:
             return Reading(fr_k, uv_k, ab_k, np.eye(2), np.nan, "rejected", f"matching: {m.reason}",
@@ -511,7 +510,11 @@ class _Measurer:
         self.shifts.setdefault(pid, []).append(ab - ab_pred)
         return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
                        pass_no=pass_no, cov_match_px=m.cov_px,
-                       relief=_Relief(level_match, searches[max(k, 0)][4][0]) if self.opt.relief else None)
+                       relief=_Relief(level_match, e_pxs[max(k, 0)]) if self.opt.relief else None)
+
+    def in_file_px(self, m):
+        """A match on the level's pixels as one on the file's (level pixel x is file pixel 2^L·x)."""
+        return dataclasses.replace(m, uv_px=m.uv_px * self.lv, cov_px=m.cov_px * self.lv ** 2)
 
     def joint_relief(self, f):
         """One relief bump for the feature, seen by each photograph through its own parallax.
@@ -531,11 +534,10 @@ class _Measurer:
                                        [r.relief.per10 for _, r in est])
         for p, r in est:
             # the match with the bump given: the linearised solution of its own normal equations
-            # (framelets.lsm.Match.with_relief), in level pixels, then file pixels
-            m = r.relief.match.with_relief(beta * r.relief.per10, r.relief.e_px)
-            uv, cov = m.uv_px * self.lv, m.cov_px * self.lv ** 2
-            r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, uv, cov)
-            r.uv_px, r.cov_match_px, r.sigma_px = uv, cov, m.sigma_px * self.lv
+            # (framelets.lsm.Match.with_relief), on the level's pixels, then the file's
+            m = self.in_file_px(r.relief.match.with_relief(beta * r.relief.per10, r.relief.e_px))
+            r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, m.uv_px, m.cov_px)
+            r.uv_px, r.cov_match_px, r.sigma_px = m.uv_px, m.cov_px, m.sigma_px
             r.relief = None                        # given now, not estimated
         self.refine(f)
         return beta

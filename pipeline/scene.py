@@ -141,12 +141,12 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     reach_lon = reach / np.cos(np.radians(craters.lat_deg))
     inside = ((craters.lat_deg > lat[-1] - reach) & (craters.lat_deg < lat[0] + reach)
               & (craters.lon_deg > lon[0] - reach_lon) & (craters.lon_deg < lon[-1] + reach_lon))
-    for la, lo, d, fr in zip(craters.lat_deg[inside], craters.lon_deg[inside],
-                             craters.diameter_km[inside], craters.freshness[inside]):
+    for la, lo, d, fr, ext, ext_lon in zip(craters.lat_deg[inside], craters.lon_deg[inside],
+                                           craters.diameter_km[inside], craters.freshness[inside],
+                                           reach[inside], reach_lon[inside]):
         R = d / 2
-        ext = 4 * R / k
         r0, r1 = np.searchsorted(-lat, [-(la + ext), -(la - ext)])
-        c0, c1 = np.searchsorted(lon, [lo - ext / np.cos(np.radians(la)), lo + ext / np.cos(np.radians(la))])
+        c0, c1 = np.searchsorted(lon, [lo - ext_lon, lo + ext_lon])
         if r1 <= r0 or c1 <= c0:
             continue
         dy = (LAT[r0:r1, c0:c1] - la) * k
