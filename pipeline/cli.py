@@ -442,6 +442,8 @@ def main(argv=None):
         os.dup2(devnull, sys.stdout.fileno())
         sys.exit(141)
     finally:
+        from .io import abort_unpublished
+        abort_unpublished()          # a set an interrupt caught before its ``with`` took charge
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return 0

@@ -109,6 +109,7 @@ def quiet():
 # ---------------------------------------------------------------------------------- output sets
 MANIFEST = ".lunarshape.json"
 _STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
+_LIVE = {}      # id → OutputSet holding a lock: what :func:`abort_unpublished` cleans up
 
 
 def _rename_exchange(a, b):
@@ -201,7 +202,7 @@ class OutputSet:
             self._release()
             raise InputError(out_dir, f"cannot write beside it in {self.parent}: {e.strerror or e}") from None
         except BaseException:           # interrupted before the caller's ``with`` could clean up
-            self._release()
+            self.abort()
             raise
 
     # -- the lock beside OUT: one run at a time into one directory
@@ -219,6 +220,7 @@ class OutputSet:
                 with _signals_held():   # made and owned at once: an interrupt must not leave it unowned
                     fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
                     self._lock = lock
+                    _LIVE[id(self)] = self
             except FileExistsError:
                 try:
                     other = json.loads(lock.read_text())
@@ -265,6 +267,7 @@ class OutputSet:
             except FileNotFoundError:
                 pass
             self._lock = None
+        _LIVE.pop(id(self), None)
 
     # -- publishing
     def publish(self):
@@ -307,6 +310,20 @@ class OutputSet:
         else:
             self.abort()
         return False
+
+
+def abort_unpublished():
+    """Abort every output set of this process that holds its lock and was not published.
+
+    A ``with OutputSet(...)`` cleans up after itself, except when an interrupt lands where the
+    ``with`` cannot see it: a signal deferred over the staging's creation (:func:`_signals_held`)
+    is acted on at the interpreter's next check, which can fall in the constructor's return or in
+    ``__enter__``, before the ``with`` has taken charge. The command line calls this on every way
+    out (:func:`pipeline.cli.main`). Returns how many sets it aborted."""
+    live = list(_LIVE.values())
+    for o in live:
+        o.abort()
+    return len(live)
 
 
 @contextmanager

@@ -474,6 +474,22 @@ def test_interrupt_leaves_old_or_new_set(site, tmp_path, sig):
     assert "old" in seen     # at least one interrupt fell before the publication
 
 
+def test_interrupt_before_the_with_takes_charge(site, tmp_path, capsys, monkeypatch):
+    """A signal held over the staging's creation is acted on at the interpreter's next check,
+    which can be ``__enter__`` itself, before the ``with`` can clean up (seen once in about 15
+    SIGINT runs of the test above): the command line still removes the staging and the lock."""
+    from pipeline import io
+
+    def interrupted(self):
+        raise KeyboardInterrupt("signal 2")
+
+    monkeypatch.setattr(io.OutputSet, "__enter__", interrupted)
+    code, err = run(["reduce", str(site), "--out", str(tmp_path / "o")], capsys)
+    assert code == 130 and "interrupted" in err, err
+    assert not [x.name for x in tmp_path.iterdir() if x.name.startswith(".lunarshape-")]
+    assert not (tmp_path / "o").exists() and not io._LIVE
+
+
 # --------------------------------------------------------------------------- film-side inputs
 @pytest.mark.parametrize("edit,needle", [
     (lambda d: d.pop("film"), "missing key 'film'"),
