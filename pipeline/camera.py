@@ -153,18 +153,25 @@ class Distortion:
     def distort(self, x_mm, y_mm, iterations=8):
         """Ideal → measured coordinates (mm), the inverse of :meth:`undistort` by fixed-point
         iteration; converges to below 1e-12 mm for corrections under 1 mm in a few steps (it stops
-        once a step moves no coordinate by 1e-13 mm, at most ``iterations`` steps)."""
+        once a step moves no coordinate by 1e-13 mm, at most ``iterations`` steps).
+
+        Far outside the format (hundreds of mm, where the polynomial's slope exceeds one) the
+        iteration diverges: such a point is NaN, without floating-point warnings, and so fails
+        every in-format test (a ground point seen nearly edge-on by another photograph)."""
         xi, yi = np.asarray(x_mm, float), np.asarray(y_mm, float)
         x, y = xi.copy(), yi.copy()
-        for _ in range(iterations):
-            dx, dy = self.correction(x, y)
-            xn, yn = xi - dx, yi - dy
-            # NaN (a point that never converges) compares False: all steps then run
-            done = bool(np.all(np.abs(xn - x) < 1e-13) and np.all(np.abs(yn - y) < 1e-13))
-            x, y = xn, yn
-            if done:
-                break
-        return x, y
+        step = np.zeros(np.broadcast(x, y).shape)
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(iterations):
+                dx, dy = self.correction(x, y)
+                xn, yn = xi - dx, yi - dy
+                step = np.maximum(np.abs(xn - x), np.abs(yn - y))
+                x, y = xn, yn
+                # NaN (a point that never converges) compares False: all steps then run
+                if bool(np.all(step < 1e-13)):
+                    break
+        bad = ~(step < 1e-6)                  # diverging (or NaN): not a position on this film
+        return np.where(bad, np.nan, x), np.where(bad, np.nan, y)
 
 
 @dataclass(frozen=True)

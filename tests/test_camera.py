@@ -53,6 +53,24 @@ def test_distort_inverts_undistort():
     assert np.max(np.hypot(am - a, bm - b)) > 5e-3   # the sample lens distorts by micrometres
 
 
+def test_distort_far_outside_the_format_is_nan_without_warnings():
+    """A ground point another photograph sees nearly edge-on projects to hundreds of mm, where
+    the fixed-point inverse diverges: NaN (it then fails every in-format test), no overflow
+    warnings; the points on the film are untouched."""
+    import warnings
+    cam = load_camera(SAMPLES / "cameras" / "lo-moderate-80mm.toml")
+    a = np.array([0.0, 27.5, -27.5, 1e3, -1e5, 1e300, np.nan, np.inf])
+    b = np.array([0.0, 32.5, 32.5, 1e3, 0.0, 0.0, 0.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        am, bm = cam.distortion.distort(a, b)
+    assert np.all(np.isfinite(am[:3])) and np.all(np.isfinite(bm[:3]))
+    assert np.all(np.isnan(am[3:])) and np.all(np.isnan(bm[3:]))
+    a2, b2 = cam.distortion.undistort(am[:3], bm[:3])
+    np.testing.assert_allclose(a2, a[:3], atol=1e-12)
+    np.testing.assert_allclose(b2, b[:3], atol=1e-12)
+
+
 def test_camera_file_keys():
     cam = load_camera(SAMPLES / "cameras" / "lo-moderate-80mm.toml")
     assert cam.focal_mm == 80.0 and cam.format_mm == (55.0, 65.0)
