@@ -149,8 +149,8 @@ def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min
 
     Greedy: candidates in decreasing order of score × exp(−b² / 2σ_b²) (the score normalised by
     its median), each taken when it is at least ``min_separation_mm`` from every one already taken
-    and from ``taken_ab_mm`` (features carried onto this photograph), and its score reaches
-    ``min_score``. Returns the indices taken.
+    and from ``taken_ab_mm`` (features carried onto this photograph; a non-finite position is on
+    no film and occupies nothing), and its score reaches ``min_score``. Returns the indices taken.
     """
     ab = np.asarray(ab_mm, float).reshape(-1, 2)
     score = np.asarray(score, float)
@@ -160,6 +160,7 @@ def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min
     order = np.argsort(-value)
     taken = [] if taken_ab_mm is None else [np.asarray(taken_ab_mm, float).reshape(-1, 2)]
     occupied = np.vstack(taken) if taken else np.zeros((0, 2))
+    occupied = occupied[np.all(np.isfinite(occupied), 1)]     # one NaN would make every distance NaN
     out = []
     for i in order:
         if score[i] < min_score:

@@ -59,37 +59,45 @@ readings against the truth (each coordinate within 3σ):
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
-IP-1    233 (178)       1257      98.6 %      0.55   2.0 m     −22.8 m (31)     +3.3 m (0.4)    63/63
-IP-2    465 (358)       2711      98.7 %      0.54   1.9 m     +3.7 m (12)      +4.2 m (0.2)    136/136
-IP-5    354 (269)       2024      98.7 %      0.51   1.7 m     −5.2 m (18)      +2.3 m (0.3)    100/101
-IP-7    251 (200)       1340      99.2 %      0.55   1.8 m     +35.8 m (28)     +3.4 m (0.3)    67/67
-IP-8.1  232 (184)       1279      99.2 %      0.48   1.8 m     −1.0 m (31)      +2.6 m (0.4)    64/64
-IP-9.2  608 (495)       5714      98.4 %      0.55   1.8 m     −7.7 m (14)      +2.3 m (0.2)    286/286
+IP-1    231 (178)       1200      98.6 %      0.61   2.0 m     −21.9 m (31)     +3.4 m (0.4)    60/60
+IP-2    473 (358)       2610      98.1 %      0.59   1.9 m     +3.4 m (12)      +4.2 m (0.2)    130/130
+IP-5    355 (269)       1967      99.6 %      0.44   1.5 m     −4.4 m (18)      +3.4 m (0.3)    97/98
+IP-7    251 (200)       1314      99.0 %      0.53   1.7 m     +35.4 m (28)     +3.5 m (0.3)    66/66
+IP-8.1  232 (184)       1230      99.2 %      0.51   1.6 m     −0.1 m (31)      +3.4 m (0.4)    61/62
+IP-9.2  638 (495)       5846      98.9 %      0.52   1.6 m     −7.0 m (14)      +2.7 m (0.2)    292/292
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
 features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
-readings displaced by 5–50σ, rejected of displaced, ≤ 0.7 % of the clean rejected; 2 % of the
-features carried to a look-alike crater on all photographs on one side of the reference: all
-rejected. Swing and tilt |z| < 3 everywhere. The ellipse over the six sites agrees with the true
-surface's at the same features: a, b within 0.5 of their standard errors.) With exact times every
-site's mean radius is 2.3–4.2 m high (σ 0.2–0.4 m): see below. The ground's texture is tied to the ground
-(:mod:`pipeline.scene`), so the photographs share their detail down to the 15 m scene cells.
-Not yet right: area matching measures a window's mean plane, not its centre. The selection's
-blobs are small craters whose centre lies below their window's mean (4.6 m on average on
-IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1 µm per
-photograph of separation on IP-5) and the features came out high (exact times: +4.7 to +7.4 m
-with the plane alone).
-``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds a bump of relief at
-the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving along the
-parallax of height. Estimated by each match alone it removes the along-track bias but adds
-noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
-scale). The bump belongs to the ground, so after the second pass its height is estimated once
-per feature from all its matches, each seeing it through its own parallax
+readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected — a blunder kept
+is a 5–6σ one near the parallax, below its minimal detectable bias, where it moves only its
+feature's height; 2 % of the features carried to a look-alike crater on all photographs on one side
+of the reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites
+agrees with the true surface's at the same features: a, b within 0.5 of their standard errors.)
+With exact times every site's mean radius is 2.7–4.2 m high (σ 0.2–0.4 m): see below. The ground's
+texture is tied to the ground (:mod:`pipeline.scene`), so the photographs share their detail down
+to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
+centre. The selection's blobs are small craters whose centre lies below their window's mean (4.6 m
+on average on IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1
+µm per photograph of separation on IP-5) and the features came out high (exact times: +4.7 to +7.4
+m with the plane alone). ``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds
+a bump of relief at the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving
+along the parallax of height. Estimated by each match alone it removes the along-track bias but
+adds noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
+scale). The bump belongs to the ground, so after the second pass its height is estimated once per
+feature from all its matches, each seeing it through its own parallax
 (:func:`framelets.lsm.common_bump`), and every match takes the bump as given
-(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼
-scale with exact times, pointing 1.98 → 1.63 m RMS, mean radius +6.3 → +2.3 m, per-feature
-radius RMS 7.8 → 5.6 m (``bench/measure_accuracy.py``).
+(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼ scale
+with exact times, pointing 1.98 → 1.63 m RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8
+→ 5.6 m (``bench/measure_accuracy.py``).
+
+The window (``MeasureOptions.half_window_px``) is ±16 px at ¼ scale, ±32 px of level 1 at 25 µm
+(the same ground): the larger window averages more texture. IP-5 at 25 µm points 1.09 m RMS at ±12
+(¼-scale pixels), 0.97 m at ±16 and 1.11 m at ±20, where more windows cross a framelet seam (2,022,
+1,940 and 1,838 readings). What ±16 removes is the error besides each feature's height (0.67 → 0.49
+m RMS); the heights stay (4.6 → 4.7 m RMS). Over the six sites at ¼ scale, IP-5, -7, -8.1 and -9.2
+point 0.1–0.2 m better (IP-5 exact 1.63 → 1.52 m), IP-1 and IP-2 the same within 0.05 m, with 2–4 %
+fewer readings and an exact-times mean radius up to 1.1 m higher (IP-5 +2.3 → +3.4 m).
 
 References
 ----------
@@ -138,7 +146,8 @@ class MeasureOptions:
     """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
 
     per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
-    half_window_px: int = None       # LSM window half side (default 12 px at scale 0.25)
+    half_window_px: int = None       # LSM window half side in file pixels (default 16 px at scale 0.25; on
+                                     # IP-5 at 25 µm 1.09 m RMS at 12, 0.97 at 16, 1.11 at 20 at 0.25-equivalent)
     blur_px: float = None            # Gaussian σ applied to the scans before matching (default 1.5 px at 0.25: of
                                      # 1.0–2.5 px on IP-5, 1.3–1.7 point best (1.9–2.0 m RMS); 1.0 loses the first attitude)
     detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
@@ -370,7 +379,7 @@ class _Measurer:
             scans = _Scans(site_dir, reds, self.blur, self.level)
         scans.red = reds
         self.scans = scans
-        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, 12)))
+        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, 16)))
         self.px_mm = film.scan_pixel_mm / film.magnification / self.s          # of a level pixel
         self.time = dict(zip(states.photo_id, states.time_s))
         self.frs = film.framelets()
@@ -830,7 +839,8 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             taken = []
             if features:                 # where the features so far fall here (all at once)
                 a, b, ahead = me.geom.project(pid, np.array([f.X_km for f in features]))
-                taken = list(zip(a[ahead], b[ahead]))
+                on = ahead & np.isfinite(a) & np.isfinite(b)      # NaN: far outside the format
+                taken = list(zip(a[on], b[on]))
             # the terrain radius guessed for a new feature's first prediction: the median of the
             # features intersected so far (nearest first), since a 1 km error in it moves the
             # prediction by its parallax, about 100 m per 6 km of base at 50 km height

@@ -64,6 +64,22 @@ def test_choose_is_denser_near_the_principal_line_and_keeps_its_distance():
     assert len(choose(ab, score, 10, 13.0, 1.5, min_score=2.0)) == 0     # nothing good enough
 
 
+def test_choose_keeps_its_distance_when_a_carried_feature_is_off_the_film():
+    """A feature carried from elsewhere that projects far outside this photograph is NaN
+    (``Distortion.distort``): it occupies nothing, and must not switch the distance test off for
+    the others (one NaN made every minimum distance NaN, and NaN < d is False)."""
+    rng = np.random.default_rng(5)
+    ab = np.column_stack([rng.uniform(-3, 3, 400), rng.uniform(-3, 3, 400)])
+    score = rng.uniform(0.5, 1.5, 400)
+    taken = np.array([[0.0, 0.0], [np.nan, np.nan], [np.inf, 1.0], [2.0, -2.0]])
+    idx = choose(ab, score, 50, sigma_b_mm=13.0, min_separation_mm=1.5, taken_ab_mm=taken)
+    sel = ab[idx]
+    assert len(idx) > 0
+    assert np.min(np.hypot(*(sel[:, None] - taken[[0, 3]][None]).transpose(2, 0, 1))) >= 1.5
+    only_nan = choose(ab, score, 50, 13.0, 1.5, taken_ab_mm=np.full((3, 2), np.nan))
+    assert np.array_equal(only_nan, choose(ab, score, 50, 13.0, 1.5))
+
+
 def test_framelet_region_stays_on_the_framelets_own_film(film):
     fr = film.framelets()[12]
     rows, cols = film.framelet_shape_px(SCALE)
