@@ -60,21 +60,21 @@ readings against the truth (each coordinate within 3σ):
 site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 IP-1    231 (178)       1200      98.6 %      0.61   2.0 m     −21.9 m (31)     +3.4 m (0.4)    60/60
-IP-2    473 (358)       2610      98.1 %      0.59   1.9 m     +3.4 m (12)      +4.2 m (0.2)    130/130
-IP-5    355 (269)       1967      99.6 %      0.44   1.5 m     −4.4 m (18)      +3.4 m (0.3)    97/98
-IP-7    251 (200)       1314      99.0 %      0.53   1.7 m     +35.4 m (28)     +3.5 m (0.3)    66/66
+IP-2    471 (358)       2562      98.3 %      0.56   1.8 m     +3.1 m (12)      +3.9 m (0.3)    128/128
+IP-5    354 (269)       1943      99.1 %      0.46   1.6 m     −4.8 m (18)      +3.0 m (0.3)    97/97
+IP-7    251 (200)       1314      99.0 %      0.53   1.6 m     +35.4 m (28)     +3.5 m (0.3)    66/66
 IP-8.1  232 (184)       1230      99.2 %      0.51   1.6 m     −0.1 m (31)      +3.4 m (0.4)    61/62
-IP-9.2  638 (495)       5846      98.9 %      0.52   1.6 m     −7.0 m (14)      +2.7 m (0.2)    292/292
+IP-9.2  613 (495)       5367      98.6 %      0.51   1.6 m     −7.4 m (14)      +2.2 m (0.2)    268/268
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
 features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
-readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected — a blunder kept
-is a 5–6σ one near the parallax, below its minimal detectable bias, where it moves only its
-feature's height; 2 % of the features carried to a look-alike crater on all photographs on one side
+readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected — the two kept
+(IP-7 exact, IP-8.1) were 5.0 and 5.3σ within 30° of the parallax, which the feature's height
+mostly absorbs; 2 % of the features carried to a look-alike crater on all photographs on one side
 of the reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites
 agrees with the true surface's at the same features: a, b within 0.5 of their standard errors.)
-With exact times every site's mean radius is 2.7–4.2 m high (σ 0.2–0.4 m): see below. The ground's
+With exact times every site's mean radius is 2.2–3.9 m high (σ 0.2–0.4 m): see below. The ground's
 texture is tied to the ground (:mod:`pipeline.scene`), so the photographs share their detail down
 to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
 centre. The selection's blobs are small craters whose centre lies below their window's mean (4.6 m
@@ -96,8 +96,8 @@ The window (``MeasureOptions.half_window_px``) is ±16 px at ¼ scale, ±32 px o
 (¼-scale pixels), 0.97 m at ±16 and 1.11 m at ±20, where more windows cross a framelet seam (2,022,
 1,940 and 1,838 readings). What ±16 removes is the error besides each feature's height (0.67 → 0.49
 m RMS); the heights stay (4.6 → 4.7 m RMS). Over the six sites at ¼ scale, IP-5, -7, -8.1 and -9.2
-point 0.1–0.2 m better (IP-5 exact 1.63 → 1.52 m), IP-1 and IP-2 the same within 0.05 m, with 2–4 %
-fewer readings and an exact-times mean radius up to 1.1 m higher (IP-5 +2.3 → +3.4 m).
+point 0.1–0.2 m better (IP-5 exact 1.63 → 1.53 m), IP-1 and IP-2 the same within 0.05 m, with 2–6 %
+fewer readings and an exact-times mean radius up to 0.8 m higher (IP-8.1 +2.6 → +3.4 m).
 
 References
 ----------
