@@ -109,7 +109,7 @@ def quiet():
 # ---------------------------------------------------------------------------------- output sets
 MANIFEST = ".lunarshape.json"
 _STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
-_LIVE = {}      # id → OutputSet holding a lock: what :func:`abort_unpublished` cleans up
+_LIVE = set()   # the OutputSets holding a lock: what :func:`abort_unpublished` cleans up
 
 
 def _rename_exchange(a, b):
@@ -220,7 +220,7 @@ class OutputSet:
                 with _signals_held():   # made and owned at once: an interrupt must not leave it unowned
                     fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
                     self._lock = lock
-                    _LIVE[id(self)] = self
+                    _LIVE.add(self)
             except FileExistsError:
                 try:
                     other = json.loads(lock.read_text())
@@ -267,7 +267,7 @@ class OutputSet:
             except FileNotFoundError:
                 pass
             self._lock = None
-        _LIVE.pop(id(self), None)
+        _LIVE.discard(self)
 
     # -- publishing
     def publish(self):
@@ -320,7 +320,7 @@ def abort_unpublished():
     is acted on at the interpreter's next check, which can fall in the constructor's return or in
     ``__enter__``, before the ``with`` has taken charge. The command line calls this on every way
     out (:func:`pipeline.cli.main`). Returns how many sets it aborted."""
-    live = list(_LIVE.values())
+    live = list(_LIVE)
     for o in live:
         o.abort()
     return len(live)

@@ -135,6 +135,9 @@ REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its def
 # (1.4 µm) gave χ²/n 0.68 on A01–A04 of IP-5 but 1.41 on the whole site (features on up to seven
 # photographs: the bias grows with the base), and a swing 5σ off: the floor stays on the film.
 MATCH_FLOOR_PX = 0.2
+# LSM window half side in pixels at ¼ scale (MeasureOptions.px scales it with the resolution): IP-5
+# at 25 µm points 1.09 m RMS at 12, 0.97 m at 16 and 1.11 m at 20 (more windows cross a seam)
+HALF_WINDOW_PX = 16
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
@@ -146,8 +149,7 @@ class MeasureOptions:
     """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
 
     per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
-    half_window_px: int = None       # LSM window half side in file pixels (default 16 px at scale 0.25; on
-                                     # IP-5 at 25 µm 1.09 m RMS at 12, 0.97 at 16, 1.11 at 20 at 0.25-equivalent)
+    half_window_px: int = None       # LSM window half side, file pixels (default HALF_WINDOW_PX at 0.25)
     blur_px: float = None            # Gaussian σ applied to the scans before matching (default 1.5 px at 0.25: of
                                      # 1.0–2.5 px on IP-5, 1.3–1.7 point best (1.9–2.0 m RMS); 1.0 loses the first attitude)
     detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
@@ -379,7 +381,7 @@ class _Measurer:
             scans = _Scans(site_dir, reds, self.blur, self.level)
         scans.red = reds
         self.scans = scans
-        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, 16)))
+        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, HALF_WINDOW_PX)))
         self.px_mm = film.scan_pixel_mm / film.magnification / self.s          # of a level pixel
         self.time = dict(zip(states.photo_id, states.time_s))
         self.frs = film.framelets()
@@ -839,8 +841,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             taken = []
             if features:                 # where the features so far fall here (all at once)
                 a, b, ahead = me.geom.project(pid, np.array([f.X_km for f in features]))
-                on = ahead & np.isfinite(a) & np.isfinite(b)      # NaN: far outside the format
-                taken = list(zip(a[on], b[on]))
+                taken = list(zip(a[ahead], b[ahead]))     # NaN ones (far off the film) occupy nothing
             # the terrain radius guessed for a new feature's first prediction: the median of the
             # features intersected so far (nearest first), since a 1 km error in it moves the
             # prediction by its parallax, about 100 m per 6 km of base at 50 km height
