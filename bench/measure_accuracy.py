@@ -20,7 +20,9 @@ other photograph with the true states and attitude, lens distortion applied. Rep
 * ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
   direction, screened again with the reduced attitude (:func:`pipeline.measure.screen`): the
   fraction of the displaced rejected and of the clean kept, and the reduction of what is left;
-  separately, 2 % of the features carried to the wrong crater of a look-alike pair
+  each displacement's detectability (Baarda's non-centrality in its feature's intersection,
+  :func:`noncentralities`), the fraction rejected of those the test detects with 99 % power, the
+  number its power predicts rejected, and every displaced reading kept, described; separately, 2 % of the features carried to the wrong crater of a look-alike pair
   (:func:`lookalike_stats`), the same figures.
 """
 import argparse
@@ -39,6 +41,10 @@ from pipeline.io import SAMPLES, read_site, read_states, write_json  # noqa: E40
 from pipeline.terrain import CraterField, intersect_rays  # noqa: E402
 
 CHI2_2_9973 = 11.829
+# non-centrality at which the screen's χ²₂ test at α = 0.1 % (bound 13.82) detects a displacement
+# with 99 % power (the issue's "≥ 99 % rejected"): scipy.stats.ncx2.sf(13.816, 2, 35.25) = 0.99;
+# Baarda's usual β₀ = 80 % is at 19.66
+LAMBDA_99 = 35.25
 
 
 def _csv(path):
@@ -182,9 +188,45 @@ def _measured_features(measured_dir):
     return feats
 
 
-def _screen_and_reduce(measured_dir, red, feats, planted, X, truth):
+def noncentralities(geom, feats, displacement, X):
+    """Baarda's non-centrality λ = dᵀ W Q_vv W d of each planted displacement d in its feature's
+    forward intersection as planted (all its readings; Förstner 1987): E[T] = 2 + λ for the
+    screen's χ²₂ statistic T = vᵀ Q_vv⁻¹ v. A move along the parallax goes mostly into the
+    feature's height, leaving little in the residuals, so λ can be far below |d|²/σ².
+
+    Parameters
+    ----------
+    geom : SiteGeometry (the reduced attitude);  feats : {feature id: Feature} with the planted
+    readings in place;  displacement : {(feature id, photo id): (2,) d in mm};  X : {feature id:
+    (3,) true ground point, km} (where the partials are taken).
+
+    Returns
+    -------
+    {(feature id, photo id): λ}
+    """
+    from pipeline.measure_geometry import reading_jacobians
+    out = {}
+    for fid in sorted({k[0] for k in displacement}):
+        f = feats[fid]
+        ps = [p for p, r in f.readings.items() if r.status in ("accepted", "reference")]
+        J = reading_jacobians(geom, ps, np.repeat(np.asarray(X[fid], float)[None], len(ps), 0))[1]
+        C = np.array([f.readings[p].cov_mm for p in ps])
+        W = np.linalg.inv(C)
+        N = np.einsum("nia,nij,njb->ab", J, W, J)
+        Q = C - J @ np.linalg.inv(N) @ J.transpose(0, 2, 1)
+        for i, p in enumerate(ps):
+            if (fid, p) in displacement:
+                Wd = W[i] @ displacement[(fid, p)]
+                out[(fid, p)] = float(Wd @ Q[i] @ Wd)
+    return out
+
+
+def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement=None):
     """Screen ``feats`` with the reduced attitude, then reduce what is left; the planted readings'
-    fate and the reduction's figures."""
+    fate and the reduction's figures. With ``displacement`` ({(feature, photo): d mm}) also each
+    planted reading's non-centrality (:func:`noncentralities`): the rate rejected among those the
+    test detects with 99 % power (λ ≥ :data:`LAMBDA_99`), the number the test's power predicts
+    rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described."""
     import tempfile
     from pipeline.measure import _copy_site, _rows, screen
     from pipeline.measure_geometry import SiteGeometry
@@ -197,11 +239,28 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth):
     for f in feats.values():        # start point: the reference ray on a sphere
         r = f.readings[f.ref_photo]
         f.X_km = geom.on_sphere(f.ref_photo, r.ab_mm[0], r.ab_mm[1], 1737.0)
+    lam = noncentralities(geom, feats, displacement, X) if displacement else None
     screen(geom, list(feats.values()), robust=False, pass_no=2)
     kept = {(f.fid, p) for f in feats.values() if len(f.accepted()) >= 3 for p in f.accepted()}
     rej = {(f.fid, p) for f in feats.values() for p, r in f.readings.items() if r.status != "reference"} - kept
     out = {"n_planted": len(planted), "rejected_planted": len(rej & planted) / max(1, len(planted)),
            "clean_rejected": len(rej - planted) / max(1, n_clean)}
+    if lam is not None:
+        from scipy.stats import ncx2
+        from pipeline.measure import CHI2_2_999
+        detectable = {k for k, v in lam.items() if v >= LAMBDA_99}
+        out["n_detectable"] = len(detectable)
+        out["rejected_detectable"] = len(rej & detectable) / max(1, len(detectable))
+        out["n_rejected_planted"] = len(rej & planted)
+        out["n_rejected_predicted"] = float(sum(ncx2.sf(CHI2_2_999, 2, v) for v in lam.values()))
+        out["kept"] = []
+        for k in sorted(planted - rej):
+            f, d = feats[k[0]], displacement[k]
+            out["kept"].append({"feature_id": k[0], "photo_id": k[1], "noncentrality": lam[k],
+                                "power": float(ncx2.sf(CHI2_2_999, 2, lam[k])),
+                                "displacement_sigma": float(np.linalg.norm(d) / f.readings[k[1]].sigma_match_mm),
+                                "angle_from_b_deg": float(np.degrees(np.arctan2(abs(d[0]), abs(d[1])))),
+                                "test_chi2": float(f.readings[k[1]].test), "n_photos": len(f.readings)})
     with tempfile.TemporaryDirectory() as tmp:
         _copy_site(Path(measured_dir), site, Path(tmp))
         write_csv(Path(tmp) / "measurements.csv", MEASUREMENT_COLUMNS, _rows(list(feats.values()), 3))
@@ -215,14 +274,15 @@ def blunder_stats(site_dir, measured_dir, red, X, truth, seed=5, fraction=0.05):
     rng = np.random.default_rng(seed)
     cand = [(f, p) for f in feats.values() for p, r in f.readings.items() if r.status == "accepted"]
     pick = rng.choice(len(cand), int(round(fraction * sum(len(f.readings) for f in feats.values()))), replace=False)
-    displaced = set()
+    displaced = {}
     for i in pick:
         f, p = cand[i]
         r = f.readings[p]
         ang = rng.uniform(0, 2 * np.pi)
-        r.ab_mm = r.ab_mm + rng.uniform(5, 50) * r.sigma_match_mm * np.array([np.cos(ang), np.sin(ang)])
-        displaced.add((f.fid, p))
-    return _screen_and_reduce(measured_dir, red, feats, displaced, X, truth)
+        d = rng.uniform(5, 50) * r.sigma_match_mm * np.array([np.cos(ang), np.sin(ang)])
+        r.ab_mm = r.ab_mm + d
+        displaced[(f.fid, p)] = d
+    return _screen_and_reduce(measured_dir, red, feats, set(displaced), X, truth, displaced)
 
 
 def lookalike_stats(site_dir, measured_dir, red, X, truth, seed=6, fraction=0.02, offset_m=(150.0, 600.0)):

@@ -143,7 +143,8 @@ def main():
                   f"{d['n_features_jones_table_I']}), {r['within_3sigma_2d']:.1%} within 3σ, χ²/n "
                   f"{r['chi2_per_coordinate']:.2f}, pointing {r['pointing_rms_m']:.2f} m; mean radius "
                   f"{red['mean_radius_error_m']:+.1f} m (σ {red['sigma_site_mean_m']:.1f}); blunders "
-                  f"{d['blunders']['rejected_planted']:.1%}, look-alikes {d['lookalikes']['rejected_planted']:.1%}; " +
+                  f"{d['blunders']['rejected_planted']:.1%} ({d['blunders']['rejected_detectable']:.1%} of the "
+                  f"{d['blunders']['n_detectable']} detectable), look-alikes {d['lookalikes']['rejected_planted']:.1%}; " +
                   ", ".join(f"{k} z {v['z']:+.1f}" for k, v in red["angles"].items()), flush=True)
             if a.json:
                 write_json(a.json, doc)

@@ -245,3 +245,70 @@ def test_intersect_many_against_a_general_least_squares_solver(sites):
     assert not okb[0] and np.isnan(Xb).all() and np.isnan(Tb).all()
     with pytest.raises(np.linalg.LinAlgError):
         intersect(geom, same, np.repeat(ab[sel][:1], sel.size, 0), cov[sel], X0[1])
+
+
+def test_noncentrality_is_the_statistic_of_a_displacement_alone(sites):
+    """Baarda's non-centrality λ = dᵀ W Q_vv W d (``bench/measure_accuracy.noncentralities``, the
+    detectability of a planted blunder) is the screen's statistic of a reading displaced by d
+    when nothing else is wrong: readings at their true projections, one moved by 10σ along a or
+    along b. A move along b (the along-track base: the parallax, which the feature's height
+    takes) leaves less in the residuals than one along a, and never more than |d|²/σ²."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    from measure_accuracy import noncentralities
+    from pipeline.measure_geometry import intersect
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    true = _site_readings.true_geometry
+    feats = [f for f in feats if len(f.readings) >= 3][:30]
+    ratio = {0: [], 1: []}
+    for f in feats:
+        X = f.X_km / (1 + 1e-4)
+        ps = list(f.readings)
+        for p in ps:
+            a, b, _ = true.project(p, X[None])
+            f.readings[p].ab_mm = np.array([a[0], b[0]])
+        p = next(q for q in ps if q != f.ref_photo)
+        i = ps.index(p)
+        s = f.readings[p].sigma_match_mm
+        for axis in (0, 1):
+            d = np.zeros(2)
+            d[axis] = 10 * s
+            lam = noncentralities(true, {f.fid: f}, {(f.fid, p): d}, {f.fid: X})[(f.fid, p)]
+            ab = np.array([f.readings[q].ab_mm for q in ps])
+            ab[i] += d
+            T = intersect(true, ps, ab, np.array([f.readings[q].cov_mm for q in ps]), X)[2]
+            # linear model: exact but for the 20 µm move's curvature in the collinearity
+            assert T[i] == pytest.approx(lam, rel=2e-3, abs=1e-3)
+            assert 0.0 <= lam <= 100.0 + 1e-9
+            ratio[axis].append(lam / 100.0)
+    assert np.median(ratio[1]) < np.median(ratio[0])
+
+
+def test_may_see_holds_every_photograph_the_feature_falls_on(sites):
+    """The carrying's pre-selection (SiteGeometry.may_see, ideal coordinates, all photographs at
+    once) keeps every photograph where the projection with distortion falls in the format, drops
+    those it falls far outside of, and never keeps a camera the point is behind."""
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    geom = SiteGeometry.of(site, states, att)
+    photos = [p for ps in site.sequences.values() for p in ps]
+    w, h = site.camera.format_mm
+    n_in = n_out = 0
+    for f in feats[:60]:
+        kept = set(geom.may_see(f.X_km, photos, 10.0))
+        for p in photos:
+            a, b, ahead = geom.project(p, f.X_km[None])
+            inside = bool(ahead[0]) and bool(site.camera.in_format(a[0], b[0], 0.0))
+            far = not ahead[0] or abs(a[0]) > w / 2 + 11.0 or abs(b[0]) > h / 2 + 11.0
+            if inside:
+                assert p in kept
+                n_in += 1
+            if far:
+                assert p not in kept
+                n_out += 1
+    assert n_in > 100 and n_out > 100
+    # behind the camera: the point mirrored through the station
+    p = photos[0]
+    X = feats[0].X_km
+    S = geom.stations_km[p]
+    assert geom.may_see(2 * S - X, [p], 1e6) == [] and geom.may_see(X, [], 10.0) == []
