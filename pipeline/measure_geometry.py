@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .blas import one_blas_thread
 from .camera import image_vector, project, rotation
 from .frames import moon_stabilized_matrix
 from .orbit import at_exposure
@@ -98,6 +99,21 @@ class SiteGeometry:
         a, b = np.where(ahead, a, 0.0), np.where(ahead, b, 0.0)
         a, b = self.camera.distortion.distort(a, b)
         return a, b, ahead
+
+    def may_see(self, X_km, pids, margin_mm):
+        """The photographs among ``pids`` whose format, grown by ``margin_mm`` on every side, holds
+        ground point ``X_km`` in front of the camera — ideal coordinates, all photographs at once
+        (a pre-selection: distortion, below 0.1 mm on a mapping lens, is inside any margin)."""
+        pids = list(pids)
+        if not pids:
+            return []
+        B, S, _ = self.stacked(pids)
+        c = np.einsum("nij,nj->ni", B, np.asarray(X_km, float) - S)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a, b = project(c, np.eye(3), self.camera.focal_mm)          # c is already in the camera frame
+        w, h = self.camera.format_mm
+        keep = (c[:, 2] < 0) & (np.abs(a) <= w / 2 + margin_mm) & (np.abs(b) <= h / 2 + margin_mm)
+        return [p for p, k in zip(pids, keep) if k]
 
     def photo_to_photo_jacobian(self, pj, pk, a_mm, b_mm, radius_km, step_mm=0.2):
         """∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere → photograph k (2 × 2)."""
@@ -312,7 +328,8 @@ def photo_corrections(geom, pids, feature_index, ab_mm, cov_mm, X0_km, time_corr
         S = Ncc.transpose(0, 2, 1, 3).reshape(P * k, P * k) + np.diag(prior)
         x_prior = np.concatenate([rot, dt[:, None]], 1) if time_corrections else rot
         rhs = gc.reshape(-1) - prior * x_prior.reshape(-1)
-        d = np.linalg.solve(S, rhs).reshape(P, k)
+        with one_blas_thread():                  # order 4 × photographs: see pipeline.blas
+            d = np.linalg.solve(S, rhs).reshape(P, k)
         dX = np.einsum("mab,mb->ma", Nxx_inv, gx)
         np.add.at(dX, fi, -np.einsum("nab,nb->na", A, d[pix]))
         rot += d[:, :3]

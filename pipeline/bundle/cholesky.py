@@ -16,7 +16,8 @@ BLAS the 6,008-order system of the 1,000-photograph benchmark took 0.70 s, with 
 so the Makefile installs Debian's OpenBLAS.
 Dense factorisations (order ≤ :data:`DENSE_MAX`) run on one BLAS thread: LAPACK's blocked Cholesky
 of a small matrix issues many short BLAS calls, and on a busy machine waking a second BLAS
-thread for each made a 188 × 188 factorisation take a second instead of half a millisecond.
+thread for each made a 188 × 188 factorisation take a second instead of half a millisecond
+(:func:`pipeline.blas.one_blas_thread`).
 
 References
 ----------
@@ -27,7 +28,8 @@ import logging
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
-from threadpoolctl import ThreadpoolController
+
+from ..blas import one_blas_thread
 
 log = logging.getLogger(__name__)
 
@@ -39,16 +41,6 @@ except ImportError:          # pragma: no cover - exercised only where scikit-sp
 
 #: the reduced system is factored densely up to this order, sparsely (CHOLMOD) beyond
 DENSE_MAX = 400
-_CONTROLLER = None
-
-
-def one_blas_thread():
-    """A context in which BLAS runs on one thread. The controller is made once: finding the loaded
-    BLAS libraries costs about 2 ms, more than a small block's whole factorisation."""
-    global _CONTROLLER
-    if _CONTROLLER is None:
-        _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 class Singular(Exception):

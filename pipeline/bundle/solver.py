@@ -630,7 +630,7 @@ def adjust(block, opts=None):
     ----------
     Kenefick, Gyer & Harp (1971), NASA CR-115176, eqs. 6–8 and §2.2.
     """
-    from .cholesky import one_blas_thread
+    from ..blas import one_blas_thread
     with one_blas_thread():
         return _adjust(block, opts)
 
