@@ -139,10 +139,11 @@ class Distortion:
     def correction(self, x_mm, y_mm):
         """Correction (dx, dy) in mm to add to measured coordinates about the principal point."""
         x, y = np.asarray(x_mm, float), np.asarray(y_mm, float)
-        r2 = x * x + y * y
-        radial = self.k1 * r2 + self.k2 * r2 ** 2 + self.k3 * r2 ** 3
-        dx = x * radial + self.p1 * (r2 + 2 * x * x) + 2 * self.p2 * x * y
-        dy = y * radial + 2 * self.p1 * x * y + self.p2 * (r2 + 2 * y * y)
+        xx, yy, xy2 = x * x, y * y, 2.0 * x * y
+        r2 = xx + yy
+        radial = r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))          # Horner: called in every
+        dx = x * radial + self.p1 * (r2 + 2.0 * xx) + self.p2 * xy2      # step of distort()
+        dy = y * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * yy)
         return dx, dy
 
     def undistort(self, x_mm, y_mm):
@@ -152,8 +153,10 @@ class Distortion:
 
     def distort(self, x_mm, y_mm, iterations=8):
         """Ideal → measured coordinates (mm), the inverse of :meth:`undistort` by fixed-point
-        iteration; converges to below 1e-12 mm for corrections under 1 mm in a few steps (it stops
-        once a step moves no coordinate by 1e-13 mm, at most ``iterations`` steps).
+        iteration; converges to below 1e-11 mm for corrections under 1 mm in a few steps (it stops
+        once a step moves no coordinate by 1e-10 mm, at most ``iterations`` steps: each step shrinks
+        the error by the correction's slope, below 0.1 for such a lens and about 2·10⁻³ for the
+        sample lenses, so what is left is at most a tenth of the last step).
 
         Far outside the format (hundreds of mm, where the polynomial's slope exceeds one) the
         iteration diverges: such a point is NaN, without floating-point warnings, and so fails
@@ -168,7 +171,7 @@ class Distortion:
                 step = np.maximum(np.abs(xn - x), np.abs(yn - y))
                 x, y = xn, yn
                 # NaN (a point that never converges) compares False: all steps then run
-                if bool(np.all(step < 1e-13)):
+                if bool(np.all(step < 1e-10)):
                     break
         bad = ~(step < 1e-6)                  # diverging (or NaN): not a position on this film
         return np.where(bad, np.nan, x), np.where(bad, np.nan, y)

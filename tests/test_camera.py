@@ -51,6 +51,13 @@ def test_distort_inverts_undistort():
     np.testing.assert_allclose(a2, a, atol=1e-12)
     np.testing.assert_allclose(b2, b, atol=1e-12)
     assert np.max(np.hypot(am - a, bm - b)) > 5e-3   # the sample lens distorts by micrometres
+    # the strongest lens accepted (MAX_DISTORTION_MM: 1 mm at the format's corner), its slope 0.07
+    strong = Distortion(k1=1.0 / np.hypot(27.5, 32.5) ** 3, p1=1e-5)
+    am, bm = strong.distort(a, b)
+    assert 0.9 < np.max(np.hypot(am - a, bm - b)) < 1.1
+    a2, b2 = strong.undistort(am, bm)
+    np.testing.assert_allclose(a2, a, atol=1e-11)
+    np.testing.assert_allclose(b2, b, atol=1e-11)
 
 
 def test_distort_far_outside_the_format_is_nan_without_warnings():
