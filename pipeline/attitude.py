@@ -209,11 +209,9 @@ def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
         T = terms.dq[slot]                                   # (2 e, 2 q, n)
         dqs = dq_dangle[idx]                                 # (n, 2 q, 3 angles)
         d = T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :]
-        if n_seq == 1:
-            J[:, :, 0] += d
-        else:
-            onehot = geom.sequence[obs.photo[idx]][:, None] == np.arange(n_seq)
-            J += d[:, :, None, :] * onehot[None, :, :, None]
+        # each combination's slot belongs to one sequence: add there (not a one-hot product over
+        # every sequence, 5× the time on IP-9.2's two)
+        J[:, np.arange(n), geom.sequence[obs.photo[idx]]] += d
     return J.reshape(2, n, 3 * n_seq)
 
 

@@ -69,10 +69,14 @@ IP-9.2  613 (495)       5367      98.6 %      0.51   1.6 m     −7.4 m (14)    
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
 features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
-readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected — the two kept
-(IP-7 exact, IP-8.1) were 5.0 and 5.3σ within 30° of the parallax, which the feature's height
-mostly absorbs; 2 % of the features carried to a look-alike crater on all photographs on one side
-of the reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites
+readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected. A move along
+the parallax goes mostly into the feature's height: what the closure can see of a displacement is
+its non-centrality λ in the feature's intersection (Baarda; ``bench/measure_accuracy.py``), and
+the test at 0.1 % detects it with 99 % power from λ = 35.2. Of the 1,270 displacements over the
+twelve runs (six sites, both timings) with λ above that, all were rejected; of all 1,397, 1,394,
+where the test's power predicts 1,391. The three kept (IP-7 exact, IP-8.1, IP-9.2) were 5.0–5.6σ
+within 27° of the parallax, λ 22, 15 and 14: power 87, 59 and 58 %. 2 % of the features carried
+to a look-alike crater on all photographs on one side of the reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites
 agrees with the true surface's at the same features: a, b within 0.5 of their standard errors.)
 With exact times every site's mean radius is 2.2–3.9 m high (σ 0.2–0.4 m): see below. The ground's
 texture is tied to the ground (:mod:`pipeline.scene`), so the photographs share their detail down
@@ -138,6 +142,10 @@ MATCH_FLOOR_PX = 0.2
 # LSM window half side in pixels at ¼ scale (MeasureOptions.px scales it with the resolution): IP-5
 # at 25 µm points 1.09 m RMS at 12, 0.97 m at 16 and 1.11 m at 20 (more windows cross a seam)
 HALF_WINDOW_PX = 16
+# a feature is carried only to the photographs whose format, grown by this, holds its ground point
+# (SiteGeometry.may_see, all at once; match() decides): its readings refine the point by far less
+# than the margin's 10 km of height at 50 km (a 1 km move shifts an image point ≲ 0.6 mm)
+CARRY_MARGIN_MM = 10.0
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
@@ -230,6 +238,19 @@ def _matching_level(opt, scale):
     return level, blur_file / 2 ** level
 
 
+def _to_float16(img):
+    """``img`` as float16, rounded to nearest as numpy's ``astype`` rounds (bit for bit), by OpenCV:
+    14× faster on a framelet (numpy converts element by element in software)."""
+    import cv2
+    return cv2.multiply(np.ascontiguousarray(img), 1.0, dtype=cv2.CV_16F)
+
+
+def _to_float32(img):
+    """``img`` (float16) as float32, exactly, by OpenCV (9× faster than numpy's ``astype``)."""
+    import cv2
+    return cv2.multiply(np.ascontiguousarray(img), 1.0, dtype=cv2.CV_32F)
+
+
 class _Scans:
     """Framelet images of the site at pyramid level ``level``, loaded on demand or handed over by
     the film reduction that decoded them (:meth:`prime`), the most recent kept. Pixel x of level
@@ -265,8 +286,10 @@ class _Scans:
 
     def cached_uint8(self, pid, sol):
         """Framelet ``sol`` of ``pid`` as uint8: from the cache if there (at level 0), else read from its file."""
+        import cv2
         img = self.cache.get((pid, Path(sol.file).name)) if self.level == 0 else None
-        return (img * 255).astype(np.uint8) if img is not None else self._read(pid, sol)
+        # to the nearest gray level (numpy's float16 arithmetic, which it emulates, is 3× slower)
+        return cv2.convertScaleAbs(img, alpha=255.0) if img is not None else self._read(pid, sol)
 
     def level_image(self, img01):
         """The level image (float16) of a decoded scan ``img01`` (float32 in [0, 1], file pixels)."""
@@ -279,7 +302,7 @@ class _Scans:
         blur = np.sqrt(max(self.blur_px ** 2 - pyr2, 0.0))
         if blur > 0:
             img = cv2.GaussianBlur(img, (0, 0), blur)
-        return img.astype(np.float16)
+        return _to_float16(img)
 
     def _put(self, key, img):
         self.cache[key] = img
@@ -442,7 +465,7 @@ class _Measurer:
         red = self.reds[pid]
         uv_all, ab_all, sc_all, fr_all = [], [], [], []
         for i in sorted(red.usable):
-            img = self.scans.image(pid, i).astype(np.float32)
+            img = _to_float32(self.scans.image(pid, i))
             sol = self.at_level(pid, i)
             region = framelet_region(sol, self.film, img.shape, self.h, self.s)
             mask = selection_mask(img, region, self.h)
@@ -587,9 +610,9 @@ class _Measurer:
     def carry(self, f, pids, search_first, search_later, pass_no, only=None):
         """Match feature ``f`` on photographs ``pids``, nearest in time to its reference first."""
         t0 = self.time[f.ref_photo]
+        pids = self.geom.may_see(f.X_km, [p for p in pids if p != f.ref_photo and (only is None or p in only)],
+                                 CARRY_MARGIN_MM)
         for pid in sorted(pids, key=lambda p: abs(self.time[p] - t0)):
-            if pid == f.ref_photo or (only is not None and pid not in only):
-                continue
             narrow = len(f.accepted()) >= 2
             r = self.match(f, pid, f.X_km, search_later if narrow else search_first, pass_no)
             if narrow and r is not None and r.status == "rejected" and r.reason.startswith(

@@ -172,3 +172,27 @@ def test_jones_angles_jacobian_against_finite_differences():
                 np.array([[0, -1, 0], [1, 0, 0], [0, 0, 0]])]
         Ja = jones_angles_jacobian(R, np.stack([R @ g for g in gens], -1))
         assert np.allclose(Ja, Jfd, atol=1e-8)
+
+
+def test_scan_level_images_convert_to_float16_as_numpy_does():
+    """The measuring keeps its level images as float16, converted by OpenCV for speed
+    (pipeline.measure._to_float16 / _to_float32): bit for bit numpy's astype, round to nearest even
+    included, at ±0, a gray level, the halfway cases about 1, the subnormals, the largest float16
+    and the first value past it, ±∞ and NaN; and back to float32 exactly."""
+    from pipeline.measure import _to_float16, _to_float32
+    x = np.array([[0.0, -0.0, 1.0, 1 / 255, 254 / 255, 1 + 2 ** -12, 1 + 3 * 2 ** -12, 6e-8, 3e-8, 1e-9,
+                   65504.0, 65520.0, 1e6, -1e6, np.inf, -np.inf, np.nan]], np.float32)
+    with np.errstate(over="ignore"):
+        expect = x.astype(np.float16)
+    got = _to_float16(x)
+    assert got.dtype == np.float16 and got.shape == x.shape
+    assert np.array_equal(got.view(np.uint16), expect.view(np.uint16))
+    assert got[0, 5] == 1.0 and got[0, 6] == np.float16(1 + 2 ** -10)      # ties to even
+    assert np.signbit(got[0, 1]) and got[0, 11] == np.inf                   # −0 kept; past 65504: ∞
+    back = _to_float32(expect)
+    assert back.dtype == np.float32 and np.array_equal(back, expect.astype(np.float32), equal_nan=True)
+    # a framelet's worth of random gray levels, and a strided view
+    rng = np.random.default_rng(0)
+    img = rng.random((243, 421), dtype=np.float32)
+    assert np.array_equal(_to_float16(img).view(np.uint16), img.astype(np.float16).view(np.uint16))
+    assert np.array_equal(_to_float16(img[:, ::3]).view(np.uint16), img[:, ::3].astype(np.float16).view(np.uint16))
