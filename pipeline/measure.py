@@ -64,7 +64,7 @@ IP-2    471 (358)       2562      98.3 %      0.56   1.8 m     +3.1 m (12)      
 IP-5    354 (269)       1943      99.1 %      0.46   1.6 m     −4.8 m (18)      +3.0 m (0.3)    97/97
 IP-7    251 (200)       1314      99.0 %      0.53   1.6 m     +35.4 m (28)     +3.5 m (0.3)    66/66
 IP-8.1  232 (184)       1230      99.2 %      0.51   1.6 m     −0.1 m (31)      +3.4 m (0.4)    61/62
-IP-9.2  613 (495)       5367      98.6 %      0.51   1.6 m     −7.4 m (14)      +2.2 m (0.2)    268/268
+IP-9.2  613 (495)       5366      98.6 %      0.51   1.6 m     −7.4 m (14)      +2.2 m (0.2)    267/268
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
@@ -72,12 +72,13 @@ features, σ_site in brackets, with truncated times and with exact times; blunde
 readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected. A move along
 the parallax goes mostly into the feature's height: what the closure can see of a displacement is
 its non-centrality λ in the feature's intersection (Baarda; ``bench/measure_accuracy.py``), and
-the test at 0.1 % detects it with 99 % power from λ = 35.2. Of the 1,270 displacements over the
+the test at 0.1 % detects it with 99 % power from λ = 35.2. Of the 1,330 displacements over the
 twelve runs (six sites, both timings) with λ above that, all were rejected; of all 1,397, 1,394,
 where the test's power predicts 1,391. The three kept (IP-7 exact, IP-8.1, IP-9.2) were 5.0–5.6σ
 within 27° of the parallax, λ 22, 15 and 14: power 87, 59 and 58 %. 2 % of the features carried
-to a look-alike crater on all photographs on one side of the reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites
-agrees with the true surface's at the same features: a, b within 0.5 of their standard errors.)
+to a look-alike crater on all photographs on one side of the reference: all rejected. Swing and
+tilt |z| < 2 everywhere. The ellipse over the six sites agrees with the true surface's at the same
+features: a, b within 0.5 of their standard errors.)
 With exact times every site's mean radius is 2.2–3.9 m high (σ 0.2–0.4 m): see below. The ground's
 texture is tied to the ground (:mod:`pipeline.scene`), so the photographs share their detail down
 to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
