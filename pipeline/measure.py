@@ -145,7 +145,8 @@ MATCH_FLOOR_PX = 0.2
 HALF_WINDOW_PX = 16
 # a feature is carried only to the photographs whose format, grown by this, holds its ground point
 # (SiteGeometry.may_see, all at once; match() decides): its readings refine the point by far less
-# than the margin's 10 km of height at 50 km (a 1 km move shifts an image point ≲ 0.6 mm)
+# than the margin (a 1 km change of height at 50 km shifts a point at the edge of the 80 mm
+# camera's format by ≲ 0.6 mm, of the 610 mm camera's by ≲ 2.2 mm)
 CARRY_MARGIN_MM = 10.0
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
 CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
