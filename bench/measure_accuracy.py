@@ -22,8 +22,9 @@ other photograph with the true states and attitude, lens distortion applied. Rep
   fraction of the displaced rejected and of the clean kept, and the reduction of what is left;
   each displacement's detectability (Baarda's non-centrality in its feature's intersection,
   :func:`noncentralities`), the fraction rejected of those the test detects with 99 % power, the
-  number its power predicts rejected, and every displaced reading kept, described; separately, 2 % of the features carried to the wrong crater of a look-alike pair
-  (:func:`lookalike_stats`), the same figures.
+  number its power predicts rejected, and every displaced reading kept, described; separately,
+  2 % of the features carried to the wrong crater of a look-alike pair (:func:`lookalike_stats`),
+  the same figures.
 """
 import argparse
 import csv
@@ -204,7 +205,7 @@ def noncentralities(geom, feats, displacement, X):
     -------
     {(feature id, photo id): λ}
     """
-    from pipeline.measure_geometry import reading_jacobians
+    from pipeline.measure_geometry import reading_jacobians, residual_cofactors
     out = {}
     for fid in sorted({k[0] for k in displacement}):
         f = feats[fid]
@@ -212,8 +213,8 @@ def noncentralities(geom, feats, displacement, X):
         J = reading_jacobians(geom, ps, np.repeat(np.asarray(X[fid], float)[None], len(ps), 0))[1]
         C = np.array([f.readings[p].cov_mm for p in ps])
         W = np.linalg.inv(C)
-        N = np.einsum("nia,nij,njb->ab", J, W, J)
-        Q = C - J @ np.linalg.inv(N) @ J.transpose(0, 2, 1)
+        N_inv = np.linalg.inv(np.einsum("nia,nij,njb->ab", J, W, J))
+        Q = residual_cofactors(J, np.broadcast_to(N_inv, (len(ps), 3, 3)), C)
         for i, p in enumerate(ps):
             if (fid, p) in displacement:
                 Wd = W[i] @ displacement[(fid, p)]
@@ -228,7 +229,7 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
     test detects with 99 % power (λ ≥ :data:`LAMBDA_99`), the number the test's power predicts
     rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described."""
     import tempfile
-    from pipeline.measure import _copy_site, _rows, screen
+    from pipeline.measure import CHI2_2_999, _copy_site, _rows, screen
     from pipeline.measure_geometry import SiteGeometry
     from pipeline.io import MEASUREMENT_COLUMNS, write_csv
     site = read_site(measured_dir)
@@ -247,7 +248,6 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
            "clean_rejected": len(rej - planted) / max(1, n_clean)}
     if lam is not None:
         from scipy.stats import ncx2
-        from pipeline.measure import CHI2_2_999
         detectable = {k for k, v in lam.items() if v >= LAMBDA_99}
         out["n_detectable"] = len(detectable)
         out["rejected_detectable"] = len(rej & detectable) / max(1, len(detectable))

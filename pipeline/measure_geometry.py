@@ -111,8 +111,7 @@ class SiteGeometry:
         c = np.einsum("nij,nj->ni", B, np.asarray(X_km, float) - S)
         with np.errstate(divide="ignore", invalid="ignore"):
             a, b = project(c, np.eye(3), self.camera.focal_mm)          # c is already in the camera frame
-        w, h = self.camera.format_mm
-        keep = (c[:, 2] < 0) & (np.abs(a) <= w / 2 + margin_mm) & (np.abs(b) <= h / 2 + margin_mm)
+        keep = (c[:, 2] < 0) & self.camera.in_format(a, b, -margin_mm)
         return [p for p, k in zip(pids, keep) if k]
 
     def photo_to_photo_jacobian(self, pj, pk, a_mm, b_mm, radius_km, step_mm=0.2):
@@ -214,7 +213,7 @@ def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6
     ok &= regular(N)
     Ni = np.full((m, 3, 3), np.nan)
     Ni[ok] = np.linalg.inv(N[ok])
-    Qvv = cov_mm - np.einsum("nia,nab,njb->nij", J, Ni[fi], J)
+    Qvv = residual_cofactors(J, Ni[fi], cov_mm)
     redundancy = 0.5 * np.einsum("nij,nji->n", Qvv, W)
     ev, U = np.linalg.eigh(np.where(np.isfinite(Qvv), Qvv, 0.0))
     proj = np.einsum("nak,na->nk", U, v)
@@ -226,6 +225,13 @@ def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6
     bad = ~ok[fi]
     X[~ok], v[bad], T[bad], redundancy[bad] = np.nan, np.nan, np.nan, np.nan
     return X, v, T, redundancy, ok
+
+
+def residual_cofactors(J, N_inv, cov_mm):
+    """Each reading's residual cofactor block Q_vv = C − J N⁻¹ Jᵀ (n, 2, 2) in a forward
+    intersection: ``J`` (n, 2, 3) ∂(a, b)/∂X, ``N_inv`` (n, 3, 3) the inverse normal matrix of
+    each reading's feature, ``cov_mm`` (n, 2, 2) the readings' covariances."""
+    return cov_mm - np.einsum("nia,nab,njb->nij", J, N_inv, J)
 
 
 def _skew(c):
