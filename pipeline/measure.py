@@ -242,7 +242,7 @@ def _matching_level(opt, scale):
 
 def _to_float16(img):
     """``img`` as float16, rounded to nearest as numpy's ``astype`` rounds (bit for bit), by OpenCV:
-    14× faster on a framelet (numpy converts element by element in software)."""
+    11× faster on a ¼-scale framelet (numpy converts element by element in software)."""
     import cv2
     return cv2.multiply(np.ascontiguousarray(img), 1.0, dtype=cv2.CV_16F)
 
