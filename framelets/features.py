@@ -29,7 +29,6 @@ Shi & Tomasi 1994, "Good features to track" (the smaller eigenvalue); Förstner 
 """
 import cv2
 import numpy as np
-from skimage.feature import peak_local_max
 
 #: a window with more than this fraction of dark pixels is in a shadow
 MAX_DARK_FRACTION = 0.02
@@ -79,10 +78,25 @@ def selection_mask(img, region, half_px, dark=0.12, bright=0.98):
     ``bright``.
     """
     k = 2 * half_px + 1
-    dark_frac = cv2.boxFilter((img < dark).astype(np.float32), -1, (k, k), normalize=True,
-                              borderType=cv2.BORDER_REPLICATE)
-    sat = cv2.dilate((img >= bright).astype(np.uint8), np.ones((k, k), np.uint8)) > 0
-    return region & (dark_frac <= MAX_DARK_FRACTION) & ~sat
+    # dark pixels counted in integers (exact, and half the time of a float box filter)
+    n_dark = cv2.boxFilter((img < dark).view(np.uint8), cv2.CV_32S, (k, k), normalize=False,
+                           borderType=cv2.BORDER_REPLICATE)
+    sat = cv2.dilate((img >= bright).view(np.uint8), np.ones((k, k), np.uint8)) > 0
+    return region & (n_dark <= MAX_DARK_FRACTION * k * k) & ~sat
+
+
+def local_maxima(img, size_px, threshold):
+    """Pixels (v, u) (n, 2) that are the maximum of their ``size_px`` square neighbourhood (the
+    border replicated) and above ``threshold``, strongest first (ties in row order) — as
+    ``skimage.feature.peak_local_max(img, min_distance=1, footprint=ones, threshold_abs=…,
+    exclude_border=False)`` gives them (tested), by a grey dilation (``cv2.dilate``): 5× faster
+    on a framelet than scipy's maximum filter it uses. A constant image has none."""
+    img = np.ascontiguousarray(img, np.float32)
+    peak = img == cv2.dilate(img, np.ones((size_px, size_px), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    if peak.all():
+        return np.zeros((0, 2), np.int64)
+    vu = np.argwhere(peak & (img > threshold))
+    return vu[np.argsort(-img[vu[:, 0], vu[:, 1]], kind="stable")]
 
 
 def local_contrast_at(img, half_px, v, u):
@@ -102,7 +116,7 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     Point-like: extrema of the difference of Gaussians at ``blob_px`` (σ) and 1.6 × that (blobs
     such as small fresh craters, bright or dark), found on the half-resolution scan
     (``cv2.pyrDown``) as local maxima over a neighbourhood of about the window's half side
-    (``skimage.feature.peak_local_max``); finer detail
+    (:func:`local_maxima`); finer detail
     than the ground's own is not a feature. Returns (uv_px (n, 2) integer pixels, cornerness (n,),
     contrast (n,)): cornerness the smaller eigenvalue of the structure tensor summed over the
     matching window (``cv2.cornerMinEigenVal`` with the window as block, so it scales as the
@@ -122,14 +136,12 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     k = max(int(min_distance_px // 2) | 1, 2 * int(np.ceil(2 * s)) + 1)
     if not m_small.any():
         return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)
-    # local maxima over a k × k neighbourhood (scikit-image) that stand out of the texture:
-    # three times the median response over the offered area
+    # local maxima over a k × k neighbourhood that stand out of the texture: three times the
+    # median response over the offered area
     floor = max(3.0 * float(np.median(dog[m_small])), 1e-12)
     # over the whole scan, then kept inside the mask: a slope at the mask's edge toward a blob
-    # outside it is no maximum
-    # (a k × k footprint, no spacing pass: the greedy choice spaces the features itself)
-    vu = peak_local_max(dog, min_distance=1, footprint=np.ones((k, k), bool), threshold_abs=floor,
-                        exclude_border=False)
+    # outside it is no maximum (no spacing pass: the greedy choice spaces the features itself)
+    vu = local_maxima(dog, k, floor)
     vu = vu[m_small[vu[:, 0], vu[:, 1]]]
     if len(vu) == 0:
         return np.zeros((0, 2), int), np.zeros(0), np.zeros(0)

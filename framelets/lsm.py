@@ -22,6 +22,7 @@ Gruen, A. W. 1985, "Adaptive least squares correlation: a powerful image matchin
 South African Journal of Photogrammetry, Remote Sensing and Cartography 14(3), 175–187.
 """
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import cv2
@@ -78,11 +79,15 @@ class Match:
         return float(np.sqrt(np.trace(self.cov_px) / 2))
 
 
+@functools.lru_cache(maxsize=16)
 def window_offsets(half_px):
-    """Integer offsets (n, 2) as (du, dv) of a square window of side 2·half + 1, row-major."""
+    """Integer offsets (n, 2) as (du, dv) of a square window of side 2·half + 1, row-major
+    (one read-only array per size: every match of a site uses the same)."""
     r = np.arange(-half_px, half_px + 1, dtype=float)
     dv, du = np.meshgrid(r, r, indexing="ij")
-    return np.stack([du.ravel(), dv.ravel()], 1)
+    out = np.stack([du.ravel(), dv.ravel()], 1)
+    out.flags.writeable = False
+    return out
 
 
 def ncc_search(template, image, centre_px, radius_px, lobe_px=None):
@@ -176,14 +181,15 @@ class _Spline:
         return g, gu, gv
 
 
-def lsm_model(params, offsets, spline, relief=None):
+def lsm_model(params, offsets, spline, relief=None, phi=None):
     """Model window and Jacobian of least-squares matching (Gruen 1985, eq. 4–8).
 
     ``params`` = (t_u, t_v, a_uu, a_uv, a_vu, a_vv, r0, r1[, q]); the model at reference offsets x
     is r0 + r1·g2(t + A x [+ q φ(x) e]). With ``relief`` = (e (2,), s_px): a bump of relief at the
     window's centre, φ(x) = exp(−|x|²/2s²), that moves the search scan's pixels along the
     parallax direction e by q at the centre — the window's ground is a plane plus that bump.
-    With ``relief`` = (e, s_px, q) the bump's move q is given (not a parameter).
+    With ``relief`` = (e, s_px, q) the bump's move q is given (not a parameter). ``phi``: φ at
+    ``offsets`` when already computed (it does not change between iterations).
     Returns (model (n,), J (n, 8 or 9), positions (n, 2)).
     """
     t = params[:2]
@@ -192,14 +198,25 @@ def lsm_model(params, offsets, spline, relief=None):
     y = t + offsets @ A.T
     fixed = relief is not None and len(relief) > 2 and relief[2] is not None
     if relief is not None:
-        e, phi = relief[0], _bump(offsets, relief[1])
+        e = relief[0]
+        if phi is None:
+            phi = _bump(offsets, relief[1])
         y = y + (relief[2] if fixed else params[8]) * phi[:, None] * e
     g, gu, gv = spline(y)
     xu, xv = offsets[:, 0], offsets[:, 1]
-    cols = [r1 * gu, r1 * gv, r1 * gu * xu, r1 * gu * xv, r1 * gv * xu, r1 * gv * xv, np.ones_like(g), g]
-    if relief is not None and not fixed:
-        cols.append(r1 * (gu * e[0] + gv * e[1]) * phi)
-    return r0 + r1 * g, np.stack(cols, 1), y
+    free_q = relief is not None and not fixed
+    J = np.empty((len(g), 9 if free_q else 8))
+    rgu, rgv = r1 * gu, r1 * gv
+    J[:, 0], J[:, 1] = rgu, rgv
+    np.multiply(rgu, xu, out=J[:, 2])
+    np.multiply(rgu, xv, out=J[:, 3])
+    np.multiply(rgv, xu, out=J[:, 4])
+    np.multiply(rgv, xv, out=J[:, 5])
+    J[:, 6] = 1.0
+    J[:, 7] = g
+    if free_q:
+        J[:, 8] = (rgu * e[0] + rgv * e[1]) * phi
+    return r0 + r1 * g, J, y
 
 
 def _bump(offsets, s_px):
@@ -268,8 +285,9 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
             p = np.append(p, 0.0)
     n_par = p.size
     q_of = (lambda p_: float(q_fixed)) if q_fixed is not None else (lambda p_: p_[8])
+    phi = _bump(x, relief[1]) if relief is not None else None
     for it in range(1, max_iter + 1):
-        m, J, y = lsm_model(p, x, spline, relief)
+        m, J, y = lsm_model(p, x, spline, relief, phi)
         if not spline.inside(y):
             return Match(False, "window leaves the search scan", iterations=it)
         v = g1 - m
@@ -289,7 +307,7 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
             break
     else:
         return Match(False, f"did not converge in {max_iter} iterations", iterations=max_iter)
-    m, J, y = lsm_model(p, x, spline, relief)
+    m, J, y = lsm_model(p, x, spline, relief, phi)
     if not spline.inside(y):
         return Match(False, "window leaves the search scan", iterations=it)
     v = g1 - m
@@ -304,7 +322,7 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         return Match(False, "normal equations singular (no texture)", iterations=it)
     if weight_sigma_px is not None:
         Q = Q @ (JW.T @ JW) @ Q
-    ncc_final = float(np.corrcoef(g1, m)[0, 1]) if g1.std() > 0 else float("nan")
+    ncc_final = _correlation(g1, m)
     k = correlation_factor(v.reshape(2 * half_px + 1, 2 * half_px + 1))
     # the point t (+ q e) and its covariance
     Jp = np.zeros((2, n_par))
@@ -341,20 +359,32 @@ def correlation_factor(resid, max_lag=3):
     Gruen's σ0² N⁻¹ assumes independent pixels; residuals correlated over a few pixels (blur,
     texture the model does not carry) leave fewer independent observations. The factor is the
     sum of the residuals' normalised autocorrelation over lags |du|, |dv| ≤ ``max_lag`` (the
-    effective correlation area in pixels), at least 1: for white residuals it is ≈ 1.
+    effective correlation area in pixels), at least 1: for white residuals it is ≈ 1. Each lag's
+    autocorrelation is the mean product over the pixels both windows share; all lags at once
+    from one FFT of the zero-padded window (equal to the sums over the overlaps, to rounding).
     """
-    r = resid - resid.mean()
+    r = np.asarray(resid, float)
+    r = r - r.mean()
     var = float((r * r).mean())
     if var <= 0:
         return 1.0
-    n = r.shape[0]
-    tot = 0.0
-    for dv in range(-max_lag, max_lag + 1):
-        for du in range(-max_lag, max_lag + 1):
-            a = r[max(0, dv):n + min(0, dv), max(0, du):n + min(0, du)]
-            b = r[max(0, -dv):n + min(0, -dv), max(0, -du):n + min(0, -du)]
-            tot += float((a * b).mean()) / var
-    return max(1.0, tot)
+    nv, nu = r.shape
+    L = int(max_lag)
+    shape = (nv + L, nu + L)                # enough padding that lags up to L do not wrap
+    F = np.fft.rfft2(r, shape)
+    acf = np.fft.irfft2(F * np.conj(F), shape)
+    lags = np.arange(-L, L + 1)
+    S = acf[np.ix_(lags % shape[0], lags % shape[1])]
+    counts = np.outer(nv - np.abs(lags), nu - np.abs(lags))
+    return max(1.0, float(np.sum(S / counts)) / var)
+
+
+def _correlation(a, b):
+    """Pearson correlation of two equal-length vectors (NaN when either is constant)."""
+    a = a - a.mean()
+    b = b - b.mean()
+    den = np.sqrt(float(a @ a) * float(b @ b))
+    return float(a @ b) / den if den > 0 else float("nan")
 
 
 def match(ref_image, ref_px, image, predicted_px, affine, half_px, search_px, min_ncc=0.6,

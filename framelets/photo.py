@@ -90,15 +90,15 @@ class FrameletSolution:
         return self.canonical_to_photo(self.canonical(p))
 
     def pixel_to_photo_affine(self):
-        """2×3 affine from the file's own pixel (u, v) to photo (a, b) mm."""
-        A, t = self.matrix()
-        F = np.eye(2)
-        off = np.zeros(2)
-        if self.direction < 0:
-            F = np.diag([-1.0, 1.0])
-            off = np.array([self.shape[1] - 1, 0.0])
-        L = A @ F
-        return np.hstack([L, (A @ (off - self.centre_px) + t)[:, None]])
+        """2×3 affine from the file's own pixel (u, v) to photo (a, b) mm: :meth:`matrix` after
+        :meth:`canonical` (a reversed sweep mirrors u about the file's last column), written out
+        since the measuring asks for it at every match."""
+        x, y, sk, ta, tb = (float(p) for p in self.params)
+        s = -1.0 if self.direction < 0 else 1.0
+        du = (self.shape[1] - 1 if self.direction < 0 else 0.0) - self.centre_px[0]
+        dv = -self.centre_px[1]
+        return np.array([[s * x, sk * x - y, x * du + (sk * x - y) * dv + ta],
+                         [s * y, sk * y + x, y * du + (sk * y + x) * dv + tb]])
 
     def magnification(self, film, scale):
         x, y = self.params[:2]

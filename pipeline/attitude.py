@@ -209,9 +209,11 @@ def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
         T = terms.dq[slot]                                   # (2 e, 2 q, n)
         dqs = dq_dangle[idx]                                 # (n, 2 q, 3 angles)
         d = T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :]
-        # each combination's slot belongs to one sequence: add there (not a one-hot product over
-        # every sequence, 5× the time on IP-9.2's two)
-        J[:, np.arange(n), geom.sequence[obs.photo[idx]]] += d
+        # each combination's slot belongs to one sequence: add there, a sequence at a time in
+        # place (a fancy-indexed += over all combinations copies J twice: 5× the time on IP-9.2)
+        seq = geom.sequence[obs.photo[idx]]
+        for s in range(n_seq):
+            J[:, :, s] += d if n_seq == 1 else np.where((seq == s)[None, :, None], d, 0.0)
     return J.reshape(2, n, 3 * n_seq)
 
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from .errors import InputError
 
@@ -138,13 +139,7 @@ class Distortion:
 
     def correction(self, x_mm, y_mm):
         """Correction (dx, dy) in mm to add to measured coordinates about the principal point."""
-        x, y = np.asarray(x_mm, float), np.asarray(y_mm, float)
-        xx, yy, xy2 = x * x, y * y, 2.0 * x * y
-        r2 = xx + yy
-        radial = r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))          # Horner: called in every
-        dx = x * radial + self.p1 * (r2 + 2.0 * xx) + self.p2 * xy2      # step of distort()
-        dy = y * radial + self.p1 * xy2 + self.p2 * (r2 + 2.0 * yy)
-        return dx, dy
+        return _brown(np.asarray(x_mm, float), np.asarray(y_mm, float), self.k1, self.k2, self.k3, self.p1, self.p2)
 
     def undistort(self, x_mm, y_mm):
         """Measured → ideal coordinates (mm): x + correction(x)."""
@@ -153,28 +148,54 @@ class Distortion:
 
     def distort(self, x_mm, y_mm, iterations=8):
         """Ideal → measured coordinates (mm), the inverse of :meth:`undistort` by fixed-point
-        iteration; converges to below 1e-11 mm for corrections under 1 mm in a few steps (it stops
-        once a step moves no coordinate by 1e-10 mm, at most ``iterations`` steps: each step shrinks
-        the error by the correction's slope, below 0.1 for such a lens and about 2·10⁻³ for the
-        sample lenses, so what is left is at most a tenth of the last step).
+        iteration; converges to below 1e-11 mm for corrections under 1 mm in a few steps (each
+        point stops once its step moves it by less than 1e-10 mm in both coordinates, at most
+        ``iterations`` steps: each step shrinks the error by the correction's slope, below 0.1
+        for such a lens and about 2·10⁻³ for the sample lenses, so what is left is at most a
+        tenth of the last step). Compiled (numba), point by point: a prediction projects a few
+        points at a time, where numpy's per-call overhead was the whole cost.
 
         Far outside the format (hundreds of mm, where the polynomial's slope exceeds one) the
         iteration diverges: such a point is NaN, without floating-point warnings, and so fails
         every in-format test (a ground point seen nearly edge-on by another photograph)."""
-        xi, yi = np.asarray(x_mm, float), np.asarray(y_mm, float)
-        x, y = xi.copy(), yi.copy()
-        step = np.zeros(np.broadcast(x, y).shape)
-        with np.errstate(over="ignore", invalid="ignore"):
-            for _ in range(iterations):
-                dx, dy = self.correction(x, y)
-                xn, yn = xi - dx, yi - dy
-                step = np.maximum(np.abs(xn - x), np.abs(yn - y))
-                x, y = xn, yn
-                # NaN (a point that never converges) compares False: all steps then run
-                if bool(np.all(step < 1e-10)):
-                    break
-        bad = ~(step < 1e-6)                  # diverging (or NaN): not a position on this film
-        return np.where(bad, np.nan, x), np.where(bad, np.nan, y)
+        xi, yi = np.broadcast_arrays(np.asarray(x_mm, float), np.asarray(y_mm, float))
+        x, y = _distort_points(np.ascontiguousarray(xi).ravel(), np.ascontiguousarray(yi).ravel(),
+                               self.k1, self.k2, self.k3, self.p1, self.p2, int(iterations))
+        return x.reshape(xi.shape), y.reshape(xi.shape)
+
+
+def _brown(x, y, k1, k2, k3, p1, p2):
+    """The correction (dx, dy) of :class:`Distortion`, arithmetic only: numpy arrays, or
+    scalars in the compiled :func:`_distort_points` (one formula for both)."""
+    xx, yy, xy2 = x * x, y * y, 2.0 * x * y
+    r2 = xx + yy
+    radial = r2 * (k1 + r2 * (k2 + r2 * k3))          # Horner: evaluated in every step of distort()
+    return x * radial + p1 * (r2 + 2.0 * xx) + p2 * xy2, y * radial + p1 * xy2 + p2 * (r2 + 2.0 * yy)
+
+
+_brown_compiled = njit(cache=True)(_brown)
+
+
+@njit(cache=True)
+def _distort_points(xi, yi, k1, k2, k3, p1, p2, iterations):
+    """:meth:`Distortion.distort` on flat arrays: the same correction as :meth:`Distortion.correction`."""
+    n = xi.size
+    xo, yo = np.empty(n), np.empty(n)
+    for i in range(n):
+        x, y = xi[i], yi[i]
+        step = np.inf
+        for _ in range(iterations):
+            dx, dy = _brown_compiled(x, y, k1, k2, k3, p1, p2)
+            xn, yn = xi[i] - dx, yi[i] - dy
+            step = max(abs(xn - x), abs(yn - y))
+            x, y = xn, yn
+            if step < 1e-10:                  # NaN compares False: all steps then run
+                break
+        if step < 1e-6:
+            xo[i], yo[i] = x, y
+        else:                                 # diverging (or NaN): not a position on this film
+            xo[i], yo[i] = np.nan, np.nan
+    return xo, yo
 
 
 @dataclass(frozen=True)

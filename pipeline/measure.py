@@ -126,7 +126,7 @@ from .argtypes import nonneg_float, positive_int, scan_scale
 from .errors import InputError
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
-from .measure_geometry import SiteGeometry, intersect, intersect_many, photo_corrections
+from .measure_geometry import SiteGeometry, intersect_many, intersect_points, photo_corrections
 from .moon import LOLA_MEAN_RADIUS_KM
 
 log = logging.getLogger("lunarshape.measure")
@@ -452,14 +452,31 @@ class _Measurer:
         """Photo mm and covariance (matching + film) of a reading at file pixel ``uv`` (``cov_px``
         in file px²): the matching part k·Σ_LSM + σ²_floor·I (:func:`matching_noise`), or Σ as
         given for a reference."""
-        red = self.reds[pid]
-        sol = red.framelet(fr)
-        L = sol.pixel_to_photo_affine()[:, :2]
-        ab = sol.file_to_photo(np.asarray(uv, float))
+        ab, Cm, Cf = self.reading_parts([(pid, fr, uv, cov_px)])
         k, floor2 = (1.0, 0.0) if reference else self.noise
-        Cm = L @ cov_px @ L.T * k + floor2 * np.eye(2)
-        Cf = red.reading_covariance(fr, np.array([uv[0]]), np.array([uv[1]]))[0]
-        return ab, Cm + Cf, float(np.sqrt(np.trace(Cm) / 2))
+        Cm = Cm[0] * k + floor2 * np.eye(2)
+        return ab[0], Cm + Cf[0], float(np.sqrt(np.trace(Cm) / 2))
+
+    def reading_parts(self, items):
+        """Photo mm of readings and the two parts of their covariance, unscaled: the matching's
+        L Σ Lᵀ (L the framelet's pixel → mm affine) and the film reduction's, (n, 2) and
+        (n, 2, 2) each, for ``items`` (photo id, framelet, file pixel uv, Σ in file px²) — by
+        framelet, each framelet's readings at once."""
+        n = len(items)
+        ab, Cm, Cf = np.empty((n, 2)), np.empty((n, 2, 2)), np.empty((n, 2, 2))
+        groups = {}
+        for i, (pid, fr, _, _) in enumerate(items):
+            groups.setdefault((pid, fr), []).append(i)
+        for (pid, fr), idx in groups.items():
+            red = self.reds[pid]
+            sol = red.framelet(fr)
+            L = sol.pixel_to_photo_affine()[:, :2]
+            uv = np.array([items[i][2] for i in idx], float).reshape(-1, 2)
+            cov = np.array([items[i][3] for i in idx], float).reshape(-1, 2, 2)
+            ab[idx] = sol.file_to_photo(uv)
+            Cm[idx] = L @ cov @ L.T
+            Cf[idx] = red.reading_covariance(fr, uv[:, 0], uv[:, 1])
+        return ab, Cm, Cf
 
     # -- selection
     def select(self, pid, n, taken_ab):
@@ -491,28 +508,20 @@ class _Measurer:
 
         Returns a Reading (status accepted or rejected with a reason) or None when the feature does
         not fall on the photograph."""
-        g = self.geom
-        a, b, ahead = g.project(pid, X[None])
-        if not ahead[0] or not self.site.camera.in_format(a[0], b[0], 1.0):
+        ref = self.reds[f.ref_photo].framelet(f.ref_framelet)
+        ab_j = ref.file_to_photo(f.ref_uv.astype(float))
+        # the parallax of height (with relief): how a higher ground point moves on this
+        # photograph, less how its move on the reference maps here (photo mm per 10 m): along the base
+        ab_pred, ahead, Jjk, e_ab = self.geom.transfer(f.ref_photo, pid, ab_j, X,
+                                                       rise_km=0.01 if self.opt.relief else None)
+        if not ahead or not self.site.camera.in_format(ab_pred[0], ab_pred[1], 1.0):
             return None
-        ab_pred = np.array([a[0], b[0]])
         ab_k = ab_pred + self.photo_shift(pid)
         boxes = self.search_boxes(pid, ab_k, search_px)
         if not boxes:
             return Reading(-1, np.full(2, np.nan), ab_k, np.eye(2), np.nan, "rejected",
                            "window crosses a framelet seam or a masked framelet: not matched", pass_no=pass_no)
-        ref = self.reds[f.ref_photo].framelet(f.ref_framelet)
-        ab_j = ref.file_to_photo(f.ref_uv.astype(float))
-        Jjk = g.photo_to_photo_jacobian(f.ref_photo, pid, ab_j[0], ab_j[1], float(np.linalg.norm(X)))
         Lj = ref.pixel_to_photo_affine()[:, :2]
-        if self.opt.relief:
-            # the parallax of height: how a higher ground point moves on this photograph, less how
-            # its move on the reference maps here (photo mm per 10 m): along the base
-            up = X / np.linalg.norm(X)
-            Xu = (X + 0.01 * up)[None]
-            a1, b1, _ = g.project(pid, Xu)
-            aj, bj, _ = g.project(f.ref_photo, np.vstack([X[None], Xu]))
-            e_ab = np.array([a1[0] - a[0], b1[0] - b[0]]) - Jjk @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
         searches, e_pxs = [], []
         for fr, centre, radius in boxes:
             Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
@@ -581,10 +590,14 @@ class _Measurer:
     def set_noise(self, k, floor2_mm2, features):
         """Adopt the matching error model (k, σ²_floor) and recompute every accepted reading's covariance."""
         self.noise = (k, floor2_mm2)
-        for f in features:
-            for p, r in f.readings.items():
-                if r.status == "accepted":
-                    r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, r.uv_px, r.cov_match_px)
+        rs = [(p, r) for f in features for p, r in f.readings.items() if r.status == "accepted"]
+        if not rs:
+            return
+        ab, Cm, Cf = self.reading_parts([(p, r.framelet, r.uv_px, r.cov_match_px) for p, r in rs])
+        Cm = Cm * k + floor2_mm2 * np.eye(2)
+        s_match = np.sqrt(np.trace(Cm, axis1=1, axis2=2) / 2)
+        for (_, r), abi, Ci, si in zip(rs, ab, Cm + Cf, s_match):
+            r.ab_mm, r.cov_mm, r.sigma_match_mm = abi, Ci, float(si)
 
     def photo_shift(self, pid, last=40, least=5):
         """Median offset (mm) of the recent matches on ``pid`` from their predictions.
@@ -601,12 +614,10 @@ class _Measurer:
         if len(acc) < 2:
             return
         pids = list(acc)
-        try:
-            X, _, _ = intersect(self.geom, pids, np.array([acc[p].ab_mm for p in pids]),
-                                np.array([acc[p].cov_mm for p in pids]), f.X_km)
-        except np.linalg.LinAlgError:
-            return
-        if np.all(np.isfinite(X)) and abs(np.linalg.norm(X) - np.linalg.norm(f.X_km)) < 20.0:
+        X, ok = intersect_points(self.geom, pids, np.zeros(len(pids)), np.array([acc[p].ab_mm for p in pids]),
+                                 np.array([acc[p].cov_mm for p in pids]), f.X_km[None])
+        X = X[0]
+        if ok[0] and np.all(np.isfinite(X)) and abs(np.linalg.norm(X) - np.linalg.norm(f.X_km)) < 20.0:
             f.X_km = X
 
     def carry(self, f, pids, search_first, search_later, pass_no, only=None):
@@ -770,20 +781,20 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
     floor_px = me.opt.floor_px if me.opt.floor_px is not None else me.opt.px(me.s, MATCH_FLOOR_PX, 0.0)
     floor2_min = (floor_px * me.px_mm) ** 2
     for _ in range(rounds):
-        x, y, film = [], [], []
+        items, y = [], []
         for f, pids, _, v, red in closure(me.geom, features, min_photos):
             for p, vi, ri in zip(pids, v, red):
                 r = f.readings[p]
                 if p == f.ref_photo or ri < 0.2 or r.cov_match_px is None:
                     continue
-                L = me.reds[p].framelet(r.framelet).pixel_to_photo_affine()[:, :2]
-                x.append(0.5 * np.trace(L @ r.cov_match_px @ L.T))
-                film.append(0.5 * np.trace(me.reds[p].reading_covariance(r.framelet, r.uv_px[:1], r.uv_px[1:])[0]))
+                items.append((p, r.framelet, r.uv_px, r.cov_match_px))
                 y.append(float(vi @ vi) / ri)
-        if len(x) < 20 * bins:            # too few to fit: the a-priori floor alone
+        if len(items) < 20 * bins:        # too few to fit: the a-priori floor alone
             me.set_noise(me.noise[0], max(me.noise[1], floor2_min), features)
             break
-        x, y, film = map(np.array, (x, y, film))
+        _, Cm, Cf = me.reading_parts(items)
+        x, film = (0.5 * np.trace(C, axis1=1, axis2=2) for C in (Cm, Cf))
+        y = np.array(y)
         edges = np.quantile(x, np.linspace(0, 1, bins + 1))
         idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
         xb = np.array([np.median(x[idx == b]) for b in range(bins)])

@@ -114,12 +114,44 @@ class SiteGeometry:
         keep = (c[:, 2] < 0) & self.camera.in_format(a, b, -margin_mm)
         return [p for p, k in zip(pids, keep) if k]
 
-    def photo_to_photo_jacobian(self, pj, pk, a_mm, b_mm, radius_km, step_mm=0.2):
-        """∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere → photograph k (2 × 2)."""
+    def transfer(self, pj, pk, ab_j_mm, X_km, step_mm=0.2, rise_km=None):
+        """A feature's prediction on photograph ``pk`` and the local map from photograph ``pj`` to it.
+
+        Parameters
+        ----------
+        pj, pk : photo ids of the reference and the search photograph
+        ab_j_mm : (2,) the feature's reading on ``pj`` (photo mm)
+        X_km : (3,) its ground point (km, selenographic)
+        step_mm : step of the central differences
+        rise_km : None, or a rise of the ground point for the parallax of height
+
+        Returns
+        -------
+        ab_k_mm : (2,) ``X_km`` projected on ``pk`` (distortion applied)
+        ahead : whether ``X_km`` is in front of ``pk``'s camera
+        J : (2, 2) ∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere of radius |X|
+            → photograph k, by central differences
+        e_mm : (2,) with ``rise_km``: how the point raised by ``rise_km`` moves on ``pk``, less
+            how its move on ``pj`` maps there through J (the parallax of height); else None
+
+        All of ``pk``'s projections in one call (and ``pj``'s in one more for the parallax).
+        """
+        X = np.asarray(X_km, float)
         h = step_mm
-        X = self.on_sphere(pj, a_mm + np.array([h, -h, 0.0, 0.0]), b_mm + np.array([0.0, 0.0, h, -h]), radius_km)
-        a, b, _ = self.project(pk, X)              # central differences in a, then in b
-        return np.array([[a[0] - a[1], a[2] - a[3]], [b[0] - b[1], b[2] - b[3]]]) / (2 * h)
+        Xs = self.on_sphere(pj, ab_j_mm[0] + np.array([h, -h, 0.0, 0.0]), ab_j_mm[1] + np.array([0.0, 0.0, h, -h]),
+                            float(np.linalg.norm(X)))
+        pts = [X[None], Xs]
+        if rise_km is not None:
+            Xu = X + rise_km * X / np.linalg.norm(X)
+            pts.append(Xu[None])
+        a, b, ahead = self.project(pk, np.vstack(pts))
+        # central differences in a, then in b
+        J = np.array([[a[1] - a[2], a[3] - a[4]], [b[1] - b[2], b[3] - b[4]]]) / (2 * h)
+        e = None
+        if rise_km is not None:
+            aj, bj, _ = self.project(pj, np.vstack([X[None], Xu[None]]))
+            e = np.array([a[5] - a[0], b[5] - b[0]]) - J @ np.array([aj[1] - aj[0], bj[1] - bj[0]])
+        return np.array([a[0], b[0]]), bool(ahead[0]), J, e
 
 
 def _exp_so3(w):
@@ -177,10 +209,40 @@ def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6
     are then NaN: every ray of it parallel), where :func:`intersect` raises or returns no point.
     """
     fi = np.asarray(feature_index, np.int64)
+    W = np.linalg.inv(cov_mm)
+    X, ok, normals, regular = _gauss_newton(geom, pids, fi, ab_mm, W, X0_km, iterations)
+    v, J, N, _ = normals(X)
+    ok &= regular(N)
+    Ni = np.full((len(X), 3, 3), np.nan)
+    Ni[ok] = np.linalg.inv(N[ok])
+    Qvv = residual_cofactors(J, Ni[fi], cov_mm)
+    redundancy = 0.5 * np.einsum("nij,nji->n", Qvv, W)
+    ev, U = np.linalg.eigh(np.where(np.isfinite(Qvv), Qvv, 0.0))
+    proj = np.einsum("nak,na->nk", U, v)
+    T = np.full(len(fi), np.nan)
+    full = (ev[:, 0] > 1e-6 * ev[:, 1]) & (ev[:, 0] > 0)
+    T[full] = np.sum(proj[full] ** 2 / ev[full], axis=1)
+    one = ~full & (ev[:, 1] > 0)                          # one redundant direction: the test along it
+    T[one] = proj[one, 1] ** 2 / ev[one, 1]
+    bad = ~ok[fi]
+    X[~ok], v[bad], T[bad], redundancy[bad] = np.nan, np.nan, np.nan, np.nan
+    return X, v, T, redundancy, ok
+
+
+def intersect_points(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6):
+    """The ground points of :func:`intersect_many` alone, without the readings' tests (for a
+    prediction: a third of the work). Returns (X_km (m, 3), ok (m,))."""
+    X, ok, _, _ = _gauss_newton(geom, pids, np.asarray(feature_index, np.int64), ab_mm, np.linalg.inv(cov_mm),
+                                X0_km, iterations)
+    X[~ok] = np.nan
+    return X, ok
+
+
+def _gauss_newton(geom, pids, fi, ab_mm, W, X0_km, iterations):
+    """Gauss–Newton of :func:`intersect_many`: returns (X, ok, normals(X) → (v, J, N, g), regular(N))."""
     m = len(X0_km)
     ai, bi = geom.camera.distortion.undistort(ab_mm[:, 0], ab_mm[:, 1])
     obs = np.stack([ai, bi], 1)
-    W = np.linalg.inv(cov_mm)
     X = np.array(X0_km, float)
     ok = np.ones(m, bool)
     active = np.ones(m, bool)
@@ -209,22 +271,7 @@ def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6
         dX[active] = np.linalg.solve(N[active], g[active][:, :, None])[:, :, 0]
         X += dX
         active &= np.linalg.norm(dX, axis=1) >= 1e-7       # converged features stop, as one by one
-    v, J, N, _ = normals(X)
-    ok &= regular(N)
-    Ni = np.full((m, 3, 3), np.nan)
-    Ni[ok] = np.linalg.inv(N[ok])
-    Qvv = residual_cofactors(J, Ni[fi], cov_mm)
-    redundancy = 0.5 * np.einsum("nij,nji->n", Qvv, W)
-    ev, U = np.linalg.eigh(np.where(np.isfinite(Qvv), Qvv, 0.0))
-    proj = np.einsum("nak,na->nk", U, v)
-    T = np.full(len(fi), np.nan)
-    full = (ev[:, 0] > 1e-6 * ev[:, 1]) & (ev[:, 0] > 0)
-    T[full] = np.sum(proj[full] ** 2 / ev[full], axis=1)
-    one = ~full & (ev[:, 1] > 0)                          # one redundant direction: the test along it
-    T[one] = proj[one, 1] ** 2 / ev[one, 1]
-    bad = ~ok[fi]
-    X[~ok], v[bad], T[bad], redundancy[bad] = np.nan, np.nan, np.nan, np.nan
-    return X, v, T, redundancy, ok
+    return X, ok, normals, regular
 
 
 def residual_cofactors(J, N_inv, cov_mm):

@@ -312,3 +312,37 @@ def test_may_see_holds_every_photograph_the_feature_falls_on(sites):
     X = feats[0].X_km
     S = geom.stations_km[p]
     assert geom.may_see(2 * S - X, [p], 1e6) == [] and geom.may_see(X, [], 10.0) == []
+
+
+def test_transfer_predicts_and_maps_small_moves_and_the_parallax_of_height(sites):
+    """SiteGeometry.transfer: the prediction is the projection; J maps a small move of the
+    reference reading to the move of its sphere point's image on the other photograph (to the
+    central differences' O(step²) and the move's own curvature); e is a 10 m rise's move less
+    what J makes of its move on the reference; and on the reference itself J is I, e is 0."""
+    site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
+    geom = SiteGeometry.of(site, states, att)
+    pj, pk = site.sequences["A"][2], site.sequences["A"][4]
+    f = next(f for f in feats if pj in f.readings and pk in f.readings)
+    X = f.X_km
+    a, b, _ = geom.project(pj, X[None])
+    ab_j = np.array([a[0], b[0]])
+    ab_k, ahead, J, e = geom.transfer(pj, pk, ab_j, X, rise_km=0.01)
+    ak, bk, _ = geom.project(pk, X[None])
+    assert ahead and np.allclose(ab_k, [ak[0], bk[0]], rtol=0, atol=1e-12)
+    r = np.linalg.norm(X)
+    for d in ([0.05, 0.0], [0.0, 0.05], [-0.03, 0.04]):
+        Xd = geom.on_sphere(pj, ab_j[0] + d[0], ab_j[1] + d[1], r)
+        ad, bd, _ = geom.project(pk, Xd[None])
+        X0s = geom.on_sphere(pj, ab_j[0], ab_j[1], r)
+        a0, b0, _ = geom.project(pk, X0s[None])
+        moved = np.array([ad[0] - a0[0], bd[0] - b0[0]])
+        assert np.allclose(moved, J @ np.array(d), rtol=0, atol=1e-5 * np.linalg.norm(d))
+    Xu = X + 0.01 * X / r
+    au, bu, _ = geom.project(pk, Xu[None])
+    aju, bju, _ = geom.project(pj, Xu[None])
+    expect = np.array([au[0] - ak[0], bu[0] - bk[0]]) - J @ np.array([aju[0] - a[0], bju[0] - b[0]])
+    assert np.allclose(e, expect, rtol=0, atol=1e-12)
+    assert np.linalg.norm(e) > 1e-3           # 10 m of height moves a point by microns along the base
+    _, _, Jjj, ejj = geom.transfer(pj, pj, ab_j, X, rise_km=0.01)
+    assert np.allclose(Jjj, np.eye(2), atol=1e-6) and np.allclose(ejj, 0.0, atol=1e-9)
+    assert geom.transfer(pj, pk, ab_j, X)[3] is None

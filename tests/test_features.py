@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from framelets.features import candidates, choose, framelet_region, selection_mask
+from framelets.features import candidates, choose, framelet_region, local_maxima, selection_mask
 from framelets.film import FilmFormat
 from framelets.photo import FrameletSolution
 from pipeline.camera import load_camera
@@ -46,6 +46,47 @@ def test_candidates_find_the_blobs_and_avoid_shadow_and_saturation():
     d = np.min(np.hypot(*(uv[:, None, :] - np.array(ok)[None]).transpose(2, 0, 1)), 1)
     assert np.median(d) < 6
     assert np.all(eig > 0) and np.all(con > 0)
+
+
+@pytest.mark.parametrize("size_px", [3, 9, 17])
+def test_local_maxima_are_scikit_images_peaks_in_the_same_order(size_px):
+    """cv2.dilate's local maxima against skimage.feature.peak_local_max (the reference it
+    replaces for speed): the same pixels, the same order, on a textured scan with plateaus, a
+    constant border strip and maxima on the image's edge; none on a constant image."""
+    from skimage.feature import peak_local_max
+    rng = np.random.default_rng(5)
+    img = _blobs((120, 500), np.column_stack([rng.uniform(0, 500, 60), rng.uniform(0, 120, 60)]), sigma=3.0)
+    img = np.abs(img - 0.5) + rng.normal(0, 0.01, img.shape).astype(np.float32)
+    img[:, :20] = 0.2                                        # a plateau: every pixel its own max
+    img[50:53, 300:303] = img.max() + 0.1                    # a flat-topped peak (9 equal pixels)
+    thr = float(np.median(img))
+    ref = peak_local_max(img, min_distance=1, footprint=np.ones((size_px, size_px), bool), threshold_abs=thr,
+                         exclude_border=False)
+    got = local_maxima(img, size_px, thr)
+    assert len(got) > 20
+    np.testing.assert_array_equal(got, ref)
+    flat = np.full((40, 40), 0.3, np.float32)
+    assert len(local_maxima(flat, size_px, 0.0)) == 0
+    assert len(peak_local_max(flat, min_distance=1, footprint=np.ones((size_px, size_px), bool), threshold_abs=0.0,
+                              exclude_border=False)) == 0
+
+
+def test_selection_mask_counts_dark_pixels_as_a_fraction_of_the_window():
+    """A window is in shadow from more than MAX_DARK_FRACTION of dark pixels: with h = 8 (289
+    pixels), 5 dark pixels (1.7 %) leave the centre selectable, 6 (2.1 %) do not; one saturated
+    pixel anywhere in the window excludes it."""
+    from framelets.features import MAX_DARK_FRACTION
+    assert 5 / 289 <= MAX_DARK_FRACTION < 6 / 289
+    region = np.ones((60, 60), bool)
+    for n_dark, ok in ((5, True), (6, False)):
+        img = np.full((60, 60), 0.5, np.float32)
+        img[30, 22:22 + n_dark] = 0.05                       # inside the window of (30, 30), at its edge
+        assert selection_mask(img, region, 8)[30, 30] == ok
+        assert selection_mask(img, region, 8)[30, 50]        # far from the dark pixels
+    img = np.full((60, 60), 0.5, np.float32)
+    img[38, 38] = 1.0
+    m = selection_mask(img, region, 8)
+    assert not m[30, 30] and m[30, 29] and m[29, 30]
 
 
 def test_choose_is_denser_near_the_principal_line_and_keeps_its_distance():

@@ -196,3 +196,17 @@ def test_scan_level_images_convert_to_float16_as_numpy_does():
     img = rng.random((243, 421), dtype=np.float32)
     assert np.array_equal(_to_float16(img).view(np.uint16), img.astype(np.float16).view(np.uint16))
     assert np.array_equal(_to_float16(img[:, ::3]).view(np.uint16), img[:, ::3].astype(np.float16).view(np.uint16))
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_pixel_to_photo_affine_is_file_to_photo(direction):
+    """The framelet's written-out affine equals its canonical map (a reversed sweep mirrors u
+    about the file's last column) at the corners and centre of the file, both sweep senses."""
+    from framelets.photo import FrameletSolution
+    sol = FrameletSolution(3, "f.png", direction, (240, 4200), np.array([0.0125, -0.0003, 2e-4, 1.7, -12.4]),
+                           np.array([2099.5, 119.5]))
+    uv = np.array([[0.0, 0.0], [4199.0, 0.0], [0.0, 239.0], [4199.0, 239.0], [1234.5, 77.25]])
+    P = sol.pixel_to_photo_affine()
+    np.testing.assert_allclose(uv @ P[:, :2].T + P[:, 2], sol.file_to_photo(uv), rtol=0, atol=1e-12)
+    # the u axis runs toward +a on a forward sweep and toward −a on a reversed one
+    assert np.sign(P[0, 0]) == direction
