@@ -150,10 +150,25 @@ def candidates(img, mask, half_px, max_n=400, min_distance_px=None, blob_px=4.0)
     uv = np.stack([us[order], vs[order]], 1) * 2
     uv = uv[mask[uv[:, 1], uv[:, 0]]]
     hb = half_px // 2 * 2 + 1
-    eig = cv2.cornerMinEigenVal(g1, blockSize=hb, ksize=3)
     vs2, us2 = uv[:, 1] // 2, uv[:, 0] // 2
+    eig = min_eigenvalue_at(g1, hb, vs2, us2)
     con = local_contrast_at(small, half_px // 2, vs2, us2)
-    return uv.astype(int), eig[vs2, us2].astype(float), con
+    return uv.astype(int), eig, con
+
+
+def min_eigenvalue_at(img, block_px, v, u):
+    """``cv2.cornerMinEigenVal(img, blockSize=block_px, ksize=3)`` at the pixels (v, u) only: on a
+    crop about each that holds its Sobel and block neighbourhoods whole (the image's own border
+    where the crop meets it), so equal to the whole image's value (tested) at a tenth of the
+    pixels for the few dozen candidates of a framelet."""
+    r = block_px // 2 + 2
+    rows, cols = img.shape
+    out = np.empty(len(v))
+    for i, (vi, ui) in enumerate(zip(np.asarray(v, int), np.asarray(u, int))):
+        v0, u0 = max(0, vi - r), max(0, ui - r)
+        crop = np.ascontiguousarray(img[v0:min(rows, vi + r + 1), u0:min(cols, ui + r + 1)])
+        out[i] = cv2.cornerMinEigenVal(crop, blockSize=block_px, ksize=3)[vi - v0, ui - u0]
+    return out
 
 
 def choose(ab_mm, score, n, sigma_b_mm, min_separation_mm, taken_ab_mm=None, min_score=0.0):

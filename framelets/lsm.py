@@ -223,8 +223,8 @@ def _bump(offsets, s_px):
     return np.exp(-0.5 * (offsets ** 2).sum(1) / float(s_px) ** 2)
 
 
-def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=1e-3, max_move_px=3.0,
-        weight_sigma_px=None, relief=None):
+def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px=3e-3, max_move_px=3.0,
+        weight_sigma_px=None, relief=None, tol_affine=3e-4):
     """Least-squares matching of the window of ``ref_image`` at integer pixel ``ref_px`` onto ``image``.
 
     Parameters
@@ -235,6 +235,10 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     affine : (2, 2) start of A (reference offsets → search offsets)
     half_px : half side of the window
     max_move_px : how far the solution may move from the start before it is refused
+    tol_px, tol_affine : converged once a step moves the point by less than ``tol_px`` and no
+        affine element by ``tol_affine``. Against 1e-3 and 1e-4 (the 1,045 matches of IP-1 at ¼
+        scale): 0.7 fewer iterations of 4.7 and the point within 0.006 px (99 % within 0.003
+        px) of the stricter one's, a thirtieth of a match's σ
     weight_sigma_px : None for a uniform window, else the σ of Gaussian weights about its centre:
         relief inside the window that no plane (the affine model) follows moves the match of the
         centre along the parallax; weights that fall off from the centre hold the match nearer
@@ -303,7 +307,7 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
         dpt = dp[:2] + (dp[8] * relief[0] if relief and q_fixed is None else 0.0)
         if np.linalg.norm(pt - start_px) > max_move_px:
             return Match(False, f"moved more than {max_move_px:g} px from the correlation peak", iterations=it)
-        if np.hypot(*dpt) < tol_px and np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < 1e-4:
+        if np.hypot(*dpt) < tol_px and np.hypot(*dp[:2]) < tol_px and np.abs(dp[2:6]).max() < tol_affine:
             break
     else:
         return Match(False, f"did not converge in {max_iter} iterations", iterations=max_iter)

@@ -204,16 +204,23 @@ def _slot_index(comb):
 def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
     """∂(ε_w, ε_s)/∂(θ, τ, φ of every sequence), shape (2, n_comb, 3·n_seq)."""
     n = len(comb)
-    J = np.zeros((2, n, n_seq, 3))
+    ds, seqs = [], []
     for slot, idx in _slot_index(comb).items():
         T = terms.dq[slot]                                   # (2 e, 2 q, n)
         dqs = dq_dangle[idx]                                 # (n, 2 q, 3 angles)
-        d = T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :]
-        # each combination's slot belongs to one sequence: add there, a sequence at a time in
-        # place (a fancy-indexed += over all combinations copies J twice: 5× the time on IP-9.2)
-        seq = geom.sequence[obs.photo[idx]]
-        for s in range(n_seq):
-            J[:, :, s] += d if n_seq == 1 else np.where((seq == s)[None, :, None], d, 0.0)
+        ds.append(T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :])
+        seqs.append(geom.sequence[obs.photo[idx]])
+    J = np.zeros((2, n, n_seq, 3))
+    # each slot adds to its photograph's sequence; the three slots of a combination mostly share
+    # one, where their sum is written at once (a fancy-indexed += per slot copies J: 5× the time)
+    same = (seqs[0] == seqs[1]) & (seqs[1] == seqs[2])
+    Jf = J.reshape(2, n * n_seq, 3)
+    rows = np.arange(n) * n_seq
+    Jf[:, rows[same] + seqs[0][same]] = (ds[0] + ds[1] + ds[2])[:, same]
+    if not same.all():
+        mixed = ~same
+        for d, seq in zip(ds, seqs):
+            np.add.at(Jf, (slice(None), rows[mixed] + seq[mixed]), d[:, mixed])
     return J.reshape(2, n, 3 * n_seq)
 
 

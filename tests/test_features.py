@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from framelets.features import candidates, choose, framelet_region, local_maxima, selection_mask
+from framelets.features import (candidates, choose, framelet_region, local_maxima, min_eigenvalue_at,
+                                selection_mask)
 from framelets.film import FilmFormat
 from framelets.photo import FrameletSolution
 from pipeline.camera import load_camera
@@ -69,6 +70,19 @@ def test_local_maxima_are_scikit_images_peaks_in_the_same_order(size_px):
     assert len(local_maxima(flat, size_px, 0.0)) == 0
     assert len(peak_local_max(flat, min_distance=1, footprint=np.ones((size_px, size_px), bool), threshold_abs=0.0,
                               exclude_border=False)) == 0
+
+
+@pytest.mark.parametrize("block_px", [3, 9])
+def test_min_eigenvalue_at_points_is_the_whole_images(block_px):
+    """The structure tensor's smaller eigenvalue on crops about the points equals OpenCV's over
+    the whole image there: inside, on each edge and in each corner (the image's own border)."""
+    import cv2
+    rng = np.random.default_rng(7)
+    img = cv2.GaussianBlur(rng.normal(0.5, 0.2, (90, 300)).astype(np.float32), (0, 0), 1.5)
+    v = np.array([0, 0, 89, 89, 45, 1, 88, 45, 45, 30, 60])
+    u = np.array([0, 299, 0, 299, 150, 150, 150, 1, 298, 77, 211])
+    whole = cv2.cornerMinEigenVal(img, blockSize=block_px, ksize=3)
+    np.testing.assert_array_equal(min_eigenvalue_at(img, block_px, v, u), whole[v, u].astype(float))
 
 
 def test_selection_mask_counts_dark_pixels_as_a_fraction_of_the_window():
