@@ -42,10 +42,17 @@ from pipeline.io import SAMPLES, read_site, read_states, write_json  # noqa: E40
 from pipeline.terrain import CraterField, intersect_rays  # noqa: E402
 
 CHI2_2_9973 = 11.829
-# non-centrality at which the screen's χ²₂ test at α = 0.1 % (bound 13.82) detects a displacement
-# with 99 % power (the issue's "≥ 99 % rejected"): scipy.stats.ncx2.sf(13.816, 2, 35.25) = 0.99;
-# Baarda's usual β₀ = 80 % is at 19.66
-LAMBDA_99 = 35.25
+
+
+def lambda_for_power(alpha, power=0.99):
+    """The non-centrality λ from which the screen's χ²₂ test at ``alpha`` rejects a displacement
+    with ``power`` (the issue's "≥ 99 % rejected"): 35.25 at 0.1 %, 27.41 at 1 %; Baarda's usual
+    β₀ = 80 % is at 19.66 and 13.88."""
+    from scipy.optimize import brentq
+    from scipy.stats import ncx2
+    from pipeline.measure import chi2_2_bound
+    bound = chi2_2_bound(alpha)
+    return float(brentq(lambda lam: ncx2.sf(bound, 2, lam) - power, 0.0, 1e3, xtol=1e-10))
 
 
 def _csv(path):
@@ -226,10 +233,11 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
     """Screen ``feats`` with the reduced attitude, then reduce what is left; the planted readings'
     fate and the reduction's figures. With ``displacement`` ({(feature, photo): d mm}) also each
     planted reading's non-centrality (:func:`noncentralities`): the rate rejected among those the
-    test detects with 99 % power (λ ≥ :data:`LAMBDA_99`), the number the test's power predicts
-    rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described."""
+    test detects with 99 % power (λ ≥ :func:`lambda_for_power`), the number the test's power
+    predicts rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described.
+    The screen tests at the significance the measuring used (``measure.json``)."""
     import tempfile
-    from pipeline.measure import CHI2_2_999, _copy_site, _rows, screen
+    from pipeline.measure import SCREEN_ALPHA, _copy_site, _rows, chi2_2_bound, screen
     from pipeline.measure_geometry import SiteGeometry
     from pipeline.io import MEASUREMENT_COLUMNS, write_csv
     site = read_site(measured_dir)
@@ -241,23 +249,27 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
         r = f.readings[f.ref_photo]
         f.X_km = geom.on_sphere(f.ref_photo, r.ab_mm[0], r.ab_mm[1], 1737.0)
     lam = noncentralities(geom, feats, displacement, X) if displacement else None
-    screen(geom, list(feats.values()), robust=False, pass_no=2)
+    mj = Path(measured_dir) / "measure.json"
+    alpha = json.loads(mj.read_text()).get("screen_alpha", SCREEN_ALPHA) if mj.is_file() else SCREEN_ALPHA
+    bound = chi2_2_bound(alpha)
+    screen(geom, list(feats.values()), robust=False, pass_no=2, alpha=alpha)
     kept = {(f.fid, p) for f in feats.values() if len(f.accepted()) >= 3 for p in f.accepted()}
     rej = {(f.fid, p) for f in feats.values() for p, r in f.readings.items() if r.status != "reference"} - kept
-    out = {"n_planted": len(planted), "rejected_planted": len(rej & planted) / max(1, len(planted)),
+    out = {"screen_alpha": alpha, "n_planted": len(planted),
+           "rejected_planted": len(rej & planted) / max(1, len(planted)),
            "clean_rejected": len(rej - planted) / max(1, n_clean)}
     if lam is not None:
         from scipy.stats import ncx2
-        detectable = {k for k, v in lam.items() if v >= LAMBDA_99}
+        detectable = {k for k, v in lam.items() if v >= lambda_for_power(alpha)}
         out["n_detectable"] = len(detectable)
         out["rejected_detectable"] = len(rej & detectable) / max(1, len(detectable))
         out["n_rejected_planted"] = len(rej & planted)
-        out["n_rejected_predicted"] = float(sum(ncx2.sf(CHI2_2_999, 2, v) for v in lam.values()))
+        out["n_rejected_predicted"] = float(sum(ncx2.sf(bound, 2, v) for v in lam.values()))
         out["kept"] = []
         for k in sorted(planted - rej):
             f, d = feats[k[0]], displacement[k]
             out["kept"].append({"feature_id": k[0], "photo_id": k[1], "noncentrality": lam[k],
-                                "power": float(ncx2.sf(CHI2_2_999, 2, lam[k])),
+                                "power": float(ncx2.sf(bound, 2, lam[k])),
                                 "displacement_sigma": float(np.linalg.norm(d) / f.readings[k[1]].sigma_match_mm),
                                 "angle_from_b_deg": float(np.degrees(np.arctan2(abs(d[0]), abs(d[1])))),
                                 "test_chi2": float(f.readings[k[1]].test), "n_photos": len(f.readings)})

@@ -31,5 +31,7 @@ positive_float = bounded(float, 0.0, low_open=True)
 nonneg_float = bounded(float, 0.0)
 positive_int = bounded(int, 1)
 nonneg_int = bounded(int, 0)
+#: a test's significance level: 0.5 would reject half of what is good
+significance = bounded(float, 0.0, 0.5, low_open=True)
 #: scan resolution relative to 25 µm per pixel: 4 is 6.25 µm, finer than any film grain recorded
 scan_scale = bounded(float, 0.0, 4.0, low_open=True)

@@ -112,6 +112,7 @@ von Varianz- und Kovarianzkomponenten" (variance components).
 """
 import dataclasses
 import logging
+import math
 import shutil
 import tempfile
 import time
@@ -122,7 +123,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .argtypes import nonneg_float, positive_int, scan_scale
+from .argtypes import nonneg_float, positive_int, scan_scale, significance
 from .errors import InputError
 from .filmcov import FILE as FILM_COV_FILE, write_film_covariance
 from .io import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
@@ -149,7 +150,15 @@ HALF_WINDOW_PX = 16
 # camera's format by ≲ 0.6 mm, of the 610 mm camera's by ≲ 2.2 mm)
 CARRY_MARGIN_MM = 10.0
 MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
-CHI2_2_999 = 13.816          # χ²₂ bound of a good reading at 0.1 % false rejection
+# significance of the closure screen's test of a reading (the false-rejection rate of a good
+# one). At Baarda's classic 0.1 % (bound 13.82) a displacement of 5σ near the parallax, whose
+# non-centrality in its feature's intersection is only λ ≈ 14–22, is rejected with 58–87 %
+# power: 3 of 1,397 planted over the six sites (both timings) were kept. At 1 % (bound 9.21)
+# the power is 82–97 % there, 99 % from λ = 27.4, and the clean readings rejected rose from
+# 0.04–0.55 % to 0.20–0.86 % (the same readings re-screened, stop 22): a few more readings lost
+# for a screen that keeps no 5σ blunder it can see. Readings it rejects are re-matched in the
+# second pass (re-predicted from the first attitude) and tested again.
+SCREEN_ALPHA = 0.01
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
                  "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
 
@@ -172,6 +181,7 @@ class MeasureOptions:
     min_photos: int = 3
     sigma_b_mm: float = 0.2 * 65.0   # Jones' concentration about the principal line (b = 0)
     second_pass: bool = True
+    screen_alpha: float = SCREEN_ALPHA   # significance of the closure screen's test of a reading
     noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
     chips: int = 12
     progress: bool = True
@@ -712,19 +722,29 @@ def _test(geom, feats):
     return out
 
 
-def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02):
+def chi2_2_bound(alpha):
+    """The value a χ²₂ variate exceeds with probability ``alpha``: −2 ln α (its survival
+    function is exp(−x/2)); 13.82 at 0.1 %, 9.21 at 1 %."""
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"a significance level is in (0, 1), not {alpha!r}")
+    return -2.0 * math.log(alpha)
+
+
+def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02, alpha=SCREEN_ALPHA):
     """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
 
     Each feature's accepted readings are intersected and tested (:func:`closure`); the reading
-    with the largest 2-D statistic is rejected when it exceeds the χ²₂ 0.1 % bound (times the
-    median statistic / its expectation when ``robust``, for a start attitude that may be wrong),
-    and the feature is intersected again. The reference reading defines the feature and is never
+    with the largest 2-D statistic is rejected when it exceeds the χ²₂ bound at ``alpha``
+    (:data:`SCREEN_ALPHA`; times the median statistic / its expectation when ``robust``, for a
+    start attitude that may be wrong), and the feature is intersected again (data snooping,
+    Baarda 1968). The reference reading defines the feature and is never
     rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
     The photographs' corrections are solved again once the readings rejected since their last
     solution exceed ``resolve_fraction`` of all; until then only the features that lost a reading
     are intersected again (a few blunders barely move a photograph's correction, which rests on
     all of its readings).
     """
+    bound = chi2_2_bound(alpha)
     geom_c, res = _closure(geom, features, min_photos)
     n_all = sum(len(ps) for _, ps, *_ in res)
     since = 0
@@ -744,11 +764,11 @@ def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02)
             if not cand:
                 continue
             t, p = max(cand)
-            if t > CHI2_2_999 * scale:
+            if t > bound * scale:
                 r = f.readings[p]
                 r.status, r.pass_no = "rejected", pass_no
-                r.reason = (f"forward intersection: residual statistic {t:.1f} > {CHI2_2_999 * scale:.1f} "
-                            f"(χ²₂ 0.1 %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
+                r.reason = (f"forward intersection: residual statistic {t:.1f} > {bound * scale:.1f} "
+                            f"(χ²₂ {alpha * 100:g} %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
                             f"{len(pids)} photographs")
                 changed.append(f)
         if not changed:
@@ -895,8 +915,9 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     bar.close()
     for f in features:
         me.set_reference_sigma(f)
-    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos)
-    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()}}
+    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
+    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()},
+               "screen_alpha": opt.screen_alpha}
     if opt.second_pass:
         att1 = _first_attitude(site_dir, site, states, features, me, problems)
         if att1 is not None:
@@ -919,7 +940,8 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 k, floor_px = matching_noise(me, features, opt.min_photos)
                 log.info("matching error model from the closure (round %d of %d, then screened again): "
                          "σ² = %.2f·σ²_LSM + (%.3f px)²", rnd + 1, opt.noise_rounds, k, floor_px)
-                screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos)
+                screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos,
+                       alpha=opt.screen_alpha)
             summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
     for f in features:
         acc = f.accepted()
@@ -1045,7 +1067,8 @@ def _cmd_measure(a):
         if cam.name != site.camera.name:
             raise InputError(a.camera, f"camera {cam.name!r}, but the site {a.site_dir} was taken with "
                              f"{site.camera.name!r} (site.toml): its scans would be misread")
-    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass, relief=a.relief)
+    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass, relief=a.relief,
+                         screen_alpha=a.alpha)
     with OutputSet(a.out, "measure", inputs=[a.site_dir]) as stage:
         _, problems, s = measure_site(a.site_dir, stage, a.scale, opt)
     print(f"{site.name}: {s['n_features']} features, {s['n_readings']} readings on {s['n_photos_measured']} "
@@ -1078,6 +1101,10 @@ def register(sub):
                         "per feature seen through each photograph's parallax (default %(default)s: on IP-5 at "
                         "¼ scale, exact times, mean radius +6.3 → +2.3 m, pointing 1.98 → 1.63 m RMS); "
                         "0: the affine plane alone")
+    s.add_argument("--alpha", type=significance, default=SCREEN_ALPHA,
+                   help="significance of the blunder screen's χ²₂ test of each reading by forward intersection "
+                        "(default %(default)g: at 0.001 a 5σ displacement near the parallax escapes up to 4 times "
+                        "in 10; at 0.01 under 2, at 0.2–0.9 %% of the good readings rejected)")
     s.add_argument("--no-second-pass", action="store_true",
                    help="skip the second pass after a first attitude solution")
     s.set_defaults(func=_cmd_measure)

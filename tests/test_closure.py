@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.camera import rotation
 from pipeline.io import read_site, read_states
-from pipeline.measure import CHI2_2_999, Feature, Reading, closure, screen
+from pipeline.measure import Feature, Reading, chi2_2_bound, closure, screen
 from pipeline.measure_geometry import SiteGeometry, _exp_so3, photo_corrections, reading_jacobians
 
 SIGMA_MM = 0.002          # 2 µm, the matching's σ at ¼ scale
@@ -101,7 +101,20 @@ def test_closure_statistics_follow_chi2_with_the_attitude_known(sites):
     T = np.array([t for f, pids, ts, *_ in res for p, t in zip(pids, ts) if p != f.ref_photo])
     # the per-photograph corrections take a few degrees of freedom: the mean a little below 2
     assert 1.5 < T.mean() < 2.3, T.mean()
-    assert np.mean(T > CHI2_2_999) < 0.005
+    assert np.mean(T > chi2_2_bound(0.001)) < 0.005
+    assert np.mean(T > chi2_2_bound(0.01)) < 0.02
+
+
+@pytest.mark.parametrize("alpha", [0.1, 0.01, 0.001, 1e-6])
+def test_chi2_2_bound_is_scipys_quantile(alpha):
+    from scipy.stats import chi2
+    assert chi2_2_bound(alpha) == pytest.approx(chi2.isf(alpha, 2), rel=1e-12)
+
+
+@pytest.mark.parametrize("alpha", [0.0, -0.0, 1.0, -0.01, 1.5, float("nan"), float("inf")])
+def test_chi2_2_bound_refuses_what_is_no_significance_level(alpha):
+    with pytest.raises(ValueError):
+        chi2_2_bound(alpha)
 
 
 def test_reading_jacobians_against_finite_differences(sites):
