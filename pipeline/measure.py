@@ -737,8 +737,8 @@ def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02,
     with the largest 2-D statistic is rejected when it exceeds the χ²₂ bound at ``alpha``
     (:data:`SCREEN_ALPHA`; times the median statistic / its expectation when ``robust``, for a
     start attitude that may be wrong), and the feature is intersected again (data snooping,
-    Baarda 1968). The reference reading defines the feature and is never
-    rejected. Readings get ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
+    Baarda 1968). The reference reading defines the feature and is never rejected. Readings get
+    ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
     The photographs' corrections are solved again once the readings rejected since their last
     solution exceed ``resolve_fraction`` of all; until then only the features that lost a reading
     are intersected again (a few blunders barely move a photograph's correction, which rests on
