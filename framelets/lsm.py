@@ -238,7 +238,7 @@ def lsm(ref_image, ref_px, image, start_px, affine, half_px, max_iter=25, tol_px
     tol_px, tol_affine : converged once a step moves the point by less than ``tol_px`` and no
         affine element by ``tol_affine``. Against 1e-3 and 1e-4 (the 1,045 matches of IP-1 at ¼
         scale): 0.7 fewer iterations of 4.7 and the point within 0.006 px (99 % within 0.003
-        px) of the stricter one's, a thirtieth of a match's σ
+        px) of the stricter one's, a thirtieth of the matching's σ floor (0.2 px)
     weight_sigma_px : None for a uniform window, else the σ of Gaussian weights about its centre:
         relief inside the window that no plane (the affine model) follows moves the match of the
         centre along the parallax; weights that fall off from the centre hold the match nearer

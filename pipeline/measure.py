@@ -59,27 +59,26 @@ readings against the truth (each coordinate within 3σ):
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
-IP-1    231 (178)       1200      98.6 %      0.61   2.0 m     −21.9 m (31)     +3.4 m (0.4)    60/60
-IP-2    471 (358)       2562      98.3 %      0.56   1.8 m     +3.1 m (12)      +3.9 m (0.3)    128/128
-IP-5    354 (269)       1943      99.1 %      0.46   1.6 m     −4.8 m (18)      +3.0 m (0.3)    97/97
-IP-7    251 (200)       1314      99.0 %      0.53   1.6 m     +35.4 m (28)     +3.5 m (0.3)    66/66
-IP-8.1  232 (184)       1230      99.2 %      0.51   1.6 m     −0.1 m (31)      +3.4 m (0.4)    61/62
-IP-9.2  613 (495)       5366      98.6 %      0.51   1.6 m     −7.4 m (14)      +2.2 m (0.2)    267/268
+IP-1    231 (178)       1193      98.8 %      0.59   1.95 m    −21.8 m (31)     +3.5 m (0.4)    60/60
+IP-2    471 (358)       2550      98.6 %      0.53   1.78 m    +3.0 m (12)      +3.9 m (0.3)    128/128
+IP-5    354 (269)       1932      99.1 %      0.45   1.54 m    −4.8 m (18)      +3.0 m (0.3)    97/97
+IP-7    251 (200)       1309      99.3 %      0.50   1.60 m    +35.4 m (28)     +3.6 m (0.3)    65/65
+IP-8.1  229 (184)       1215      99.3 %      0.49   1.62 m    −0.2 m (31)      +3.4 m (0.4)    61/61
+IP-9.2  613 (495)       5341      98.8 %      0.49   1.56 m    −7.5 m (14)      +2.1 m (0.2)    267/267
 ======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
 
 (I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
 features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
-readings displaced by 5–50σ, rejected of displaced, ≤ 0.6 % of the clean rejected. A move along
-the parallax goes mostly into the feature's height: what the closure can see of a displacement is
-its non-centrality λ in the feature's intersection (Baarda; ``bench/measure_accuracy.py``), and
-the test at 0.1 % detects it with 99 % power from λ = 35.2. Of the 1,330 displacements over the
-twelve runs (six sites, both timings) with λ above that, all were rejected; of all 1,397, 1,394,
-where the test's power predicts 1,391. The three kept (IP-7 exact, IP-8.1, IP-9.2) were 5.0–5.6σ
-within 27° of the parallax, λ 22, 15 and 14: power 87, 59 and 58 %. 2 % of the features carried
-to a look-alike crater on all photographs on one side of the reference: all rejected. Swing and
-tilt |z| < 2 everywhere. The ellipse over the six sites agrees with the true surface's at the same
-features: a, b within 0.5 of their standard errors.)
-With exact times every site's mean radius is 2.2–3.9 m high (σ 0.2–0.4 m): see below. The ground's
+readings displaced by 5–50σ, rejected of displaced, 0.06–0.67 % of the clean rejected, the
+screen at α = 1 % (:data:`SCREEN_ALPHA`). A move along the parallax goes mostly into the
+feature's height: what the closure can see of a displacement is its non-centrality λ in the
+feature's intersection (Baarda; ``bench/measure_accuracy.py``). At 0.1 % three of 1,397
+displacements over the twelve runs (six sites, both timings) were kept, 5.0–5.6σ within 27° of
+the parallax at λ 14–22; at 1 % all 1,392 were rejected, where the test's power predicts 1,390.8.
+2 % of the features carried to a look-alike crater on all photographs on one side of the
+reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites agrees
+with the true surface's at the same features: a, b within 0.5 of their standard errors.)
+With exact times every site's mean radius is 2.1–3.9 m high (σ 0.2–0.4 m): see below. The ground's
 texture is tied to the ground (:mod:`pipeline.scene`), so the photographs share their detail down
 to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
 centre. The selection's blobs are small craters whose centre lies below their window's mean (4.6 m
@@ -154,10 +153,10 @@ MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no textu
 # one). At Baarda's classic 0.1 % (bound 13.82) a displacement of 5σ near the parallax, whose
 # non-centrality in its feature's intersection is only λ ≈ 14–22, is rejected with 58–87 %
 # power: 3 of 1,397 planted over the six sites (both timings) were kept. At 1 % (bound 9.21)
-# the power is 82–97 % there, 99 % from λ = 27.4, and the clean readings rejected rose from
-# 0.04–0.55 % to 0.20–0.86 % (the same readings re-screened, stop 22): a few more readings lost
-# for a screen that keeps no 5σ blunder it can see. Readings it rejects are re-matched in the
-# second pass (re-predicted from the first attitude) and tested again.
+# the power is 82–97 % there, 99 % from λ = 27.4: the six sites measured with it rejected all
+# 1,392 planted, and 0.06–0.67 % of the clean readings (0.04–0.55 % at 0.1 %), pointing within
+# 0.02 m or better (a few heavy-tailed readings go). Readings it rejects in the first pass are
+# re-matched in the second (re-predicted from the first attitude) and tested again.
 SCREEN_ALPHA = 0.01
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
                  "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
