@@ -154,8 +154,8 @@ MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no textu
 # non-centrality in its feature's intersection is only λ ≈ 14–22, is rejected with 58–87 %
 # power: 3 of 1,397 planted over the six sites (both timings) were kept. At 1 % (bound 9.21)
 # the power is 82–97 % there, 99 % from λ = 27.4: the six sites measured with it rejected all
-# 1,392 planted, and 0.06–0.67 % of the clean readings (0.04–0.55 % at 0.1 %), pointing within
-# 0.02 m or better (a few heavy-tailed readings go). Readings it rejects in the first pass are
+# 1,392 planted, and 0.06–0.67 % of the clean readings (0.04–0.55 % at 0.1 %); pointing was
+# better on all twelve runs, by 0.01–0.07 m (the heavy-tailed readings it now rejects cost it). Readings it rejects in the first pass are
 # re-matched in the second (re-predicted from the first attitude) and tested again.
 SCREEN_ALPHA = 0.01
 MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
