@@ -146,6 +146,7 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
     tc = options.time_correction if options.time_correction is not None else site.time_truncation_s > 0
     sigma_t = site.time_truncation_s / np.sqrt(12.0)
 
+    start = None                    # the attitude a screening pass starts from (None: normal)
     for pass_no in range(options.screen_passes + 1):
         fu, order, obs = _observations(meas.feature_id[rows], photo_index[rows], a[rows], b[rows],
                                        meas.sigma_mm[rows])
@@ -161,7 +162,7 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
                 raise InputError(Path(site_dir) / "film_covariance.npz", str(e.args[0])) from None
         res = solve_attitude(obs, geom, n_seq, solve_roll=solve_roll, max_iter=options.max_iter,
                              time_correction=tc, sigma_time_s=sigma_t, min_ref_base_km=options.min_ref_base_km,
-                             reading_cov=reading_cov,
+                             reading_cov=reading_cov, initial=start,
                              progress=f"{site.name} attitude, pass {pass_no + 1}" if options.progress else False)
         g = Geometry(geom.position_km + geom.velocity_km_s * res.dt_s[:, None], geom.velocity_km_s,
                      geom.sequence, geom.focal_mm, geom.time_s)
@@ -183,6 +184,10 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
             log.info("screening pass %d: %d features off the lunar surface rejected", pass_no + 1, far.size)
             rows = rows[~np.isin(rows, src[np.isin(obs.feature, far)])]
             continue
+        # the next pass from this one's attitude (the first from Jones' normal one): a few readings
+        # less barely move it, and it converges in half the iterations. Not from a pass that put
+        # features off the Moon: its attitude may be far off.
+        start = np.where(np.isfinite(res.angles_rad), res.angles_rad, 0.0)
         reject, score = flag_inconsistent(studentized_residuals(obs, g, res.angles_rad), obs, options.screen_k)
         if reject.size == 0 or pass_no == options.screen_passes:
             break
