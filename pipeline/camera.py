@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from .errors import InputError
 
@@ -158,44 +157,20 @@ class Distortion:
         Far outside the format (hundreds of mm, where the polynomial's slope exceeds one) the
         iteration diverges: such a point is NaN, without floating-point warnings, and so fails
         every in-format test (a ground point seen nearly edge-on by another photograph)."""
+        from .distort_compiled import distort_points     # numba, imported when first needed
         xi, yi = np.broadcast_arrays(np.asarray(x_mm, float), np.asarray(y_mm, float))
-        x, y = _distort_points(np.ascontiguousarray(xi).ravel(), np.ascontiguousarray(yi).ravel(),
+        x, y = distort_points(np.ascontiguousarray(xi).ravel(), np.ascontiguousarray(yi).ravel(),
                                self.k1, self.k2, self.k3, self.p1, self.p2, int(iterations))
         return x.reshape(xi.shape), y.reshape(xi.shape)
 
 
 def _brown(x, y, k1, k2, k3, p1, p2):
     """The correction (dx, dy) of :class:`Distortion`, arithmetic only: numpy arrays, or
-    scalars in the compiled :func:`_distort_points` (one formula for both)."""
+    scalars in :func:`pipeline.distort_compiled.distort_points` (one formula for both)."""
     xx, yy, xy2 = x * x, y * y, 2.0 * x * y
     r2 = xx + yy
     radial = r2 * (k1 + r2 * (k2 + r2 * k3))          # Horner: evaluated in every step of distort()
     return x * radial + p1 * (r2 + 2.0 * xx) + p2 * xy2, y * radial + p1 * xy2 + p2 * (r2 + 2.0 * yy)
-
-
-_brown_compiled = njit(cache=True)(_brown)
-
-
-@njit(cache=True)
-def _distort_points(xi, yi, k1, k2, k3, p1, p2, iterations):
-    """:meth:`Distortion.distort` on flat arrays: the same correction as :meth:`Distortion.correction`."""
-    n = xi.size
-    xo, yo = np.empty(n), np.empty(n)
-    for i in range(n):
-        x, y = xi[i], yi[i]
-        step = np.inf
-        for _ in range(iterations):
-            dx, dy = _brown_compiled(x, y, k1, k2, k3, p1, p2)
-            xn, yn = xi[i] - dx, yi[i] - dy
-            step = max(abs(xn - x), abs(yn - y))
-            x, y = xn, yn
-            if step < 1e-10:                  # NaN compares False: all steps then run
-                break
-        if step < 1e-6:
-            xo[i], yo[i] = x, y
-        else:                                 # diverging (or NaN): not a position on this film
-            xo[i], yo[i] = np.nan, np.nan
-    return xo, yo
 
 
 @dataclass(frozen=True)

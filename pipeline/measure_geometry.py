@@ -230,8 +230,9 @@ def intersect_many(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6
 
 
 def intersect_points(geom, pids, feature_index, ab_mm, cov_mm, X0_km, iterations=6):
-    """The ground points of :func:`intersect_many` alone, without the readings' tests (for a
-    prediction: a third of the work). Returns (X_km (m, 3), ok (m,))."""
+    """The ground points of :func:`intersect_many` alone (for a prediction): its Gauss–Newton
+    without the final normals, the residual cofactors and their eigenvalues that its tests need.
+    Returns (X_km (m, 3), ok (m,)); X is NaN where ok is False."""
     X, ok, _, _ = _gauss_newton(geom, pids, np.asarray(feature_index, np.int64), ab_mm, np.linalg.inv(cov_mm),
                                 X0_km, iterations)
     X[~ok] = np.nan

@@ -209,9 +209,9 @@ def test_intersect_many_against_a_general_least_squares_solver(sites):
     least_squares on the whitened collinearity residuals (the ground point) and the dense
     Q_vv = C − J N⁻¹ Jᵀ of that point (residuals, tests, redundancy numbers) — a feature on two
     photographs included, with its one-direction test; a feature whose rays are all one ray is
-    flagged, and intersect() raises for it."""
+    flagged, and intersect() raises for it. intersect_points gives the same points."""
     from scipy.optimize import least_squares
-    from pipeline.measure_geometry import intersect, intersect_many
+    from pipeline.measure_geometry import intersect, intersect_many, intersect_points
     site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
     geom = SiteGeometry.of(site, states, att)
     feats = feats[:40]
@@ -258,6 +258,12 @@ def test_intersect_many_against_a_general_least_squares_solver(sites):
     assert not okb[0] and np.isnan(Xb).all() and np.isnan(Tb).all()
     with pytest.raises(np.linalg.LinAlgError):
         intersect(geom, same, np.repeat(ab[sel][:1], sel.size, 0), cov[sel], X0[1])
+    # the points alone (the measuring's refine): the same points, the same singular feature
+    Xp, okp = intersect_points(geom, pids, fidx, ab, cov, X0)
+    assert okp.all() and np.array_equal(Xp, X)
+    Xq, okq = intersect_points(geom, same, np.zeros(sel.size, int), np.repeat(ab[sel][:1], sel.size, 0), cov[sel],
+                               X0[1:2])
+    assert not okq[0] and np.isnan(Xq).all()
 
 
 def test_noncentrality_is_the_statistic_of_a_displacement_alone(sites):
