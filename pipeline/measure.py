@@ -518,7 +518,7 @@ class _Measurer:
         Returns a Reading (status accepted or rejected with a reason) or None when the feature does
         not fall on the photograph."""
         ref = self.reds[f.ref_photo].framelet(f.ref_framelet)
-        ab_j = ref.file_to_photo(f.ref_uv.astype(float))
+        ab_j = f.readings[f.ref_photo].ab_mm      # the reference pixel in photo mm, converted once
         # the parallax of height (with relief): how a higher ground point moves on this
         # photograph, less how its move on the reference maps here (photo mm per 10 m): along the base
         ab_pred, ahead, Jjk, e_ab = self.geom.transfer(f.ref_photo, pid, ab_j, X,
