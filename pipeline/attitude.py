@@ -36,6 +36,14 @@ from .camera import image_vector, rotation_derivatives
 
 ANGLES = ("swing", "tilt", "roll")
 
+#: shortest base along the track between a combination's photographs j and its reference n (km).
+#: Eq. 12's H divides by the reference pair's y-parallax, so its relative error is that of the base:
+#: with times truncated to 0.1 s (±95 m on a base, SPEC "Error budget") a 1 km base gives H to 10 %,
+#: and on IP-9.2 such A–B references (12 km across the track, little along it) stop the iterations
+#: converging. Within a sequence every base is the forward base (5–7 km at 86 % overlap), so this
+#: only drops short references between side-lapping sequences.
+MIN_REF_BASE_KM = 3.0
+
 
 @dataclass
 class Geometry:
@@ -77,7 +85,7 @@ def _feature_runs(feature):
     return starts, counts
 
 
-def build_combinations(obs, geom, min_ref_base_km=1.0):
+def build_combinations(obs, geom, min_ref_base_km=MIN_REF_BASE_KM):
     """All (j, k, n) combinations of every feature, vectorised by feature multiplicity.
 
     The loop runs over the distinct numbers of photographs per feature (a few dozen at most),
@@ -339,7 +347,7 @@ class AttitudeResult:
 
 
 def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20, tol_rad=1e-10,
-                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=1.0, chunk=131072,
+                   time_correction=False, sigma_time_s=0.0, min_ref_base_km=MIN_REF_BASE_KM, chunk=131072,
                    progress=False, reading_cov=None):
     """Gauss–Newton on the attitude (and optionally the times) from the condition equations.
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .attitude import Geometry, Observations, solve_attitude, ANGLES
+from .attitude import Geometry, Observations, solve_attitude, ANGLES, MIN_REF_BASE_KM
 from .errors import InputError, SolutionError
 from .filmcov import read_film_covariance
 from .frames import moon_stabilized_matrix
@@ -25,7 +25,7 @@ class ReduceOptions:
     max_iter: int = 20
     screen_k: float = 5.0
     screen_passes: int = 5
-    min_ref_base_km: float = 1.0
+    min_ref_base_km: float = MIN_REF_BASE_KM
     reference_km: float = 1735.0    # reference sphere of the contour chart
     charts: bool = True
     progress: bool = True

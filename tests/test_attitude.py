@@ -159,3 +159,24 @@ def test_correlated_reading_covariance(ip92):
     base = solve_attitude(obs, red.geometry, 2, **kw)
     assert np.all(np.diag(corr.covariance) >= np.diag(base.covariance) - 1e-30)
     assert np.trace(corr.covariance) > 1.05 * np.trace(base.covariance)
+
+
+def test_references_closer_than_the_shortest_base_along_the_track_are_not_used():
+    """A reference n of photograph j must lie MIN_REF_BASE_KM or more from j along the track (y):
+    eq. 12's H divides by their y-parallax. Photographs at y = 0, 2.9, 3.0 and 6 km (x, across the
+    track, is no help: H does not use it), one feature on all four."""
+    from pipeline.attitude import MIN_REF_BASE_KM
+    assert MIN_REF_BASE_KM == 3.0
+    y = np.array([0.0, 2.9, 3.0, 6.0])
+    geom = Geometry(np.c_[[0.0, 12.0, 0.0, 0.0], y, np.zeros(4)], np.zeros((4, 3)), np.zeros(4, int), 80.0)
+    obs = Observations(np.zeros(4, int), np.arange(4), np.zeros(4), np.zeros(4), np.full(4, 1e-3))
+    def triples(comb):
+        return sorted(zip(comb.j.tolist(), comb.k.tolist(), comb.n.tolist()))
+
+    got = triples(build_combinations(obs, geom))
+    want = sorted((j, k, n) for j in range(4) for k in range(j + 1, 4) for n in range(4)
+                  if n != j and abs(y[n] - y[j]) >= 3.0)
+    assert got == want
+    assert (0, 1, 1) not in got and (0, 1, 2) in got and (1, 2, 0) not in got   # 2.9 km: out; 3.0: in
+    # a shorter minimum keeps the 2.9 km reference
+    assert (0, 1, 1) in triples(build_combinations(obs, geom, 1.0))
