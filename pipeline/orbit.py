@@ -101,6 +101,19 @@ def inclination_deg(state):
     return float(np.degrees(np.arccos(h[2] / np.linalg.norm(h))))
 
 
+def period_s(state, gm=GM_KM3_S2):
+    """Two-body period (s) of the orbit of a body-fixed state: 2π √(a³/μ), a from the vis-viva
+    energy of the inertial velocity v + ω × r. Raises ValueError for an unbound state."""
+    st = np.asarray(state, float)
+    r = np.linalg.norm(st[:3])
+    v_in = st[3:] + np.cross(_OMEGA, st[:3])
+    energy = 0.5 * v_in @ v_in - gm / r
+    if not energy < 0.0:
+        raise ValueError(f"the state is not on a closed orbit (specific energy {energy:.4g} km²/s² ≥ 0)")
+    a_km = -gm / (2.0 * energy)
+    return float(2.0 * np.pi * np.sqrt(a_km ** 3 / gm))
+
+
 def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
     """Body-fixed states at several time steps from one body-fixed state, with their partials.
 

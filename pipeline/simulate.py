@@ -19,7 +19,7 @@ from . import camera as cam
 from .frames import latlon_radius, moon_stabilized_matrix
 from .io import (SAMPLES, find_camera, sample_recipe, write_csv, write_json, write_toml,
                  MEASUREMENT_COLUMNS, STATE_COLUMNS)
-from .orbit import propagate
+from .orbit import period_s, propagate
 from .terrain import CraterField, intersect_rays, ldem4_radius_km
 
 POINTING_M = 4.0          # Jones 1969, "Feature selection and size": about 4 m at lunar scale
@@ -36,9 +36,27 @@ class SimOptions:
     crater_density: float = 0.01     # N(D > 1 km) per km²
 
 
-def _rotz(deg):
-    c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+def _later_pass(state, revolutions, lon_offset_deg):
+    """Time (s) after ``state`` at which the orbit, ``revolutions`` periods later, passes
+    ``lon_offset_deg`` east of the state's longitude (negative: west). The Moon has turned
+    ω·P ≈ 1.9° under each 3.5 h revolution of Lunar Orbiter I, so the later track lies west and,
+    at 12° inclination, about 12 km across (Jones 1969 Table II: the B points 0.66° west and
+    0.27° south of the A points); the time is solved by the secant method on the longitude."""
+    lon0 = latlon_radius(np.asarray(state, float)[:3])[1]
+
+    def miss(dt):   # degrees east of the target, wrapped to ±180°
+        lon = latlon_radius(propagate(state, [dt])[0][:3])[1]
+        return float((lon - lon0 - lon_offset_deg + 180.0) % 360.0 - 180.0)
+
+    t_a = revolutions * period_s(state)
+    t_b = t_a + 1.0
+    f_a, f_b = miss(t_a), miss(t_b)
+    for _ in range(20):
+        if abs(f_b) < 1e-9:
+            break
+        t_a, t_b, f_a = t_b, t_b - f_b * (t_b - t_a) / (f_b - f_a), f_b
+        f_b = miss(t_b)
+    return t_b
 
 
 def _sequence_plan(recipe, camera, scale):
@@ -84,10 +102,9 @@ def simulate(site, out_dir, options=SimOptions()):
         mid = n_ph // 2
         if si == 0:
             st0, t0 = np.hstack([r0, v0]), t_datum
-        else:   # side-lapping sequence: next revolution, turned about the polar axis (see recipe)
-            rz = _rotz(sidelap["lon_shift_deg"] * si)
-            st0 = np.hstack([rz @ r0, rz @ v0])
-            t0 = t_datum + sidelap["period_s"] * si
+        else:   # side-lapping sequence: si revolutions later, centred off the datum (see recipe)
+            dt0 = _later_pass(np.hstack([r0, v0]), si, sidelap["centre_lon_offset_deg"] * si)
+            st0, t0 = propagate(np.hstack([r0, v0]), [dt0])[0], t_datum + dt0
         offsets = (np.arange(n_ph) - mid) * dt
         states = propagate(st0, offsets)
         s_rec = recipe["sequence"][si]

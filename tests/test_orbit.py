@@ -4,7 +4,7 @@ import pytest
 from pipeline.frames import latlon_radius
 from pipeline.io import sample_recipe, sample_sites
 from pipeline.moon import GM_KM3_S2, OMEGA_RAD_S
-from pipeline.orbit import inclination_deg, propagate
+from pipeline.orbit import inclination_deg, period_s, propagate
 
 
 def _inertial(st, t):
@@ -27,6 +27,29 @@ def test_circular_orbit_closes_after_one_period():
     r_in, v_in = _inertial(out, period)
     np.testing.assert_allclose(r_in, st_in[:3], atol=1e-6)
     np.testing.assert_allclose(v_in, st_in[3:], atol=1e-9)
+
+
+def test_period_closes_an_eccentric_orbit_inertially():
+    """After period_s the inertial state returns (two-body), the body-fixed one turned by ω·P."""
+    d = sample_recipe("IP-9.2")["datum"]              # LO I: perilune ~50 km, apolune ~1870 km
+    st = np.array(d["position_km"] + d["velocity_km_s"])
+    P = period_s(st)
+    assert P == pytest.approx(12560.0, abs=5.0)       # 3.49 h, Lunar Orbiter I's (3.48 h)
+    r_in, v_in = _inertial(propagate(st, [P])[0], P)
+    r0, v0 = _inertial(st, 0.0)
+    np.testing.assert_allclose(r_in, r0, atol=1e-5)
+    np.testing.assert_allclose(v_in, v0, atol=1e-8)
+
+
+def test_period_of_a_circular_orbit_and_unbound_states():
+    r = 1790.0
+    st_bf = np.array([r, 0, 0, 0, np.sqrt(GM_KM3_S2 / r), 0])
+    st_bf[3:] -= np.cross([0, 0, OMEGA_RAD_S], st_bf[:3])        # inertially circular
+    assert period_s(st_bf) == pytest.approx(2 * np.pi * np.sqrt(r ** 3 / GM_KM3_S2), rel=1e-12)
+    v_escape = np.sqrt(2 * GM_KM3_S2 / r)
+    for v in (v_escape, 1.01 * v_escape, np.inf, np.nan):        # parabolic, hyperbolic, ∞, NaN
+        with pytest.raises(ValueError, match="not on a closed orbit"):
+            period_s([r, 0, 0, 0, v, 0])
 
 
 def test_energy_conserved_inertially():

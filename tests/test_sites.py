@@ -100,6 +100,27 @@ def test_roll_recovered_on_side_lapping_sequences(sites):
     assert red.attitude.angles_rad[0, 2] / sig[0] > 10
 
 
+def test_side_lapping_sequence_is_the_next_revolution_as_table_two_places_it(sites):
+    """IP-9.2 B: the datum orbit one revolution later, the Moon turned 1.9° under it, centred
+    0.66° west of A's datum (Table II). It then lies about 12 km across A's track (57 km · sin 12°)
+    and 0.25° south — Table II's B points are 0.27° south of its A points, which we did not fit."""
+    from pipeline.frames import latlon_radius
+    truth = sites.truth("IP-9.2", exact=True)
+    st = {s: np.array([p["state_true"] for p in truth["photos"].values() if p["sequence"] == s]) for s in "AB"}
+    a_mid, b_mid = st["A"][len(st["A"]) // 2], st["B"][len(st["B"]) // 2]
+    up = a_mid[:3] / np.linalg.norm(a_mid[:3])
+    along = a_mid[3:] - (a_mid[3:] @ up) * up
+    across = np.cross(up, along / np.linalg.norm(along))
+    offset_km = (st["B"][:, :3] - a_mid[:3]) @ across
+    assert np.all(np.abs(offset_km + 11.9) < 0.3), offset_km      # B all the way 12 km to the right
+    (lat_a, lon_a, _), (lat_b, lon_b, _) = latlon_radius(a_mid[:3]), latlon_radius(b_mid[:3])
+    assert lon_b - lon_a == pytest.approx(-0.66, abs=0.06)         # its middle photo, not the datum
+    assert lat_b - lat_a == pytest.approx(-0.27, abs=0.05)
+    # one revolution later: the recorded B times follow A's by about one period (3.49 h)
+    t = {s: [p["time_true_s"] for p in truth["photos"].values() if p["sequence"] == s] for s in "AB"}
+    assert np.median(t["B"]) - np.median(t["A"]) == pytest.approx(12560.0 + 20.9, abs=5.0)
+
+
 def test_roll_not_solved_on_single_sequences(sites):
     red = sites.reduction("IP-5", exact=True)
     assert not red.attitude.solved[:, 2].any()
