@@ -16,7 +16,8 @@ sequence and a ground point per feature, e.g. Jones' reduction of the same readi
   moon-stabilized matrix, L the local frame).
 * **Stations.** Each sequence is one pass (:class:`~.orbitbound.Pass`): its state at the first
   exposure given (Table I, as Jones takes it), a clock bias β adjusted and observed a priori to
-  Δ/√12 (the common part of the truncation error, Jones' step 6), and each station within its own
+  Δ/√(12 N) (the common part of the truncation error, Jones' step 6: the mean of the pass's N
+  independent errors, each uniform over Δ after Jones' +Δ/2), and each station within its own
   time error of the orbit (in track v·σ_t with σ_t = Δ/√12; times the site declares exact are
   taken as exact, as Jones takes them, to 0.1 ms; 1 m across and radially) — Light 1972b eq. 5c.
 * **Attitude.** ``per="sequence"``: one attitude per sequence as a parameter group (a
@@ -143,8 +144,9 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
         cov = covariance_from_orbit_terms(np.diag([(speed * sig_t) ** 2, STATION_CROSS_KM ** 2,
                                                    STATION_CROSS_KM ** 2]), st[i0, :3] @ L.T, st[i0, 3:] @ L.T)
         value = np.r_[st[i0], 0.0, 0.0]
-        # the Table I state as Jones takes it (given); the clock's bias free, observed to σ_t
-        prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2, 1.0]))
+        # the Table I state as Jones takes it (given); the clock's bias free, observed to σ_t/√N:
+        # the mean of N independent time errors (with σ_t, IP-9.2's site-mean RMS over 15 seeds was 7.6 m, not 7.3)
+        prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2 / len(ps), 1.0]))
         b.passes.append(Pass(k, [t[index[p]] for p in ps], t[i0], value,
                              free=np.r_[np.zeros(6, bool), True, False], prior=prior, station_cov_km2=cov,
                              frame=L, name=name))
