@@ -126,7 +126,10 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     j_lo, j_hi = int(np.floor(lon_range[0] / step)), int(np.ceil(lon_range[1] / step))
     lat = np.arange(i_hi, i_lo - 1, -1) * step
     lon = np.arange(j_lo, j_hi + 1) * step
-    LON, LAT = np.meshgrid(lon, lat)
+    # rows and columns broadcast instead of meshgrids: the box is millions of nodes, and every
+    # full-size temporary costs its first touch of fresh memory (page faults, which two workers
+    # on one machine take in turn) more than its arithmetic
+    cos_lat = np.cos(np.radians(lat))[:, None]
     r = ldem4_radius_grid_km(lat, lon)
     # craters rasterised in windows: each touches only a few radii around itself
     k = np.radians(1.0) * radius_ref_km
@@ -149,8 +152,8 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
         c0, c1 = np.searchsorted(lon, [lo - ext_lon, lo + ext_lon])
         if r1 <= r0 or c1 <= c0:
             continue
-        dy = (LAT[r0:r1, c0:c1] - la) * k
-        dx = (LON[r0:r1, c0:c1] - lo) * k * np.cos(np.radians(la))
+        dy = (lat[r0:r1, None] - la) * k
+        dx = (lon[None, c0:c1] - lo) * k * np.cos(np.radians(la))
         rho = np.hypot(dx, dy) / R
         depth, rim = 0.2 * d * fr, 0.04 * d * fr
         r[r0:r1, c0:c1] += np.where(rho < 1.0, depth * (rho ** 2 - 1.0) + rim,
@@ -158,18 +161,29 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
         if fr > 0.8:   # fresh: bright ejecta
             albedo[r0:r1, c0:c1] *= 1.0 + 0.35 * (fr - 0.8) / 0.2 * np.exp(-np.clip(rho - 1, 0, None) * 1.5) * (rho < 4)
     # slopes (east, north) and Lommel–Seeliger shading with a Sun due east or west
-    dr_dn = -np.gradient(r, axis=0) / (step_m * 1e-3)
-    dr_de = np.gradient(r, axis=1) / (step_m * 1e-3 * np.cos(np.radians(LAT)))
-    n = np.stack([-dr_de, -dr_dn, np.ones_like(r)], -1)
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    # the unit normal is (−∂r/∂e, −∂r/∂n, 1)/ν with ν = √(1 + ∂r/∂e² + ∂r/∂n²); the Sun lies in
+    # the east–up plane, so μ₀ = n·s and μ = n_up need ν and ∂r/∂e alone (no normal array)
+    dr_dn = np.gradient(r, axis=0)
+    dr_dn /= step_m * 1e-3
+    dr_de = np.gradient(r, axis=1)
+    dr_de /= step_m * 1e-3 * cos_lat
     e = np.radians(sun_elevation_deg)
-    s = np.array([np.cos(e) if sun_from_east else -np.cos(e), 0.0, np.sin(e)])
-    mu0 = np.clip(n @ s, 0.0, None)
-    mu = n[..., 2]
+    s_east, s_up = (np.cos(e) if sun_from_east else -np.cos(e)), np.sin(e)
+    mu = dr_dn ** 2
+    mu += dr_de ** 2
+    mu += 1.0
+    np.sqrt(mu, out=mu)
+    np.divide(1.0, mu, out=mu)                       # μ = 1/ν
+    del dr_dn
+    mu0 = dr_de
+    mu0 *= -s_east
+    mu0 += s_up
+    mu0 *= mu
+    np.clip(mu0, 0.0, None, out=mu0)
     bright = albedo * mu0 / (mu0 + mu)
     # cast shadows: lit if h − x·tan(e) is not exceeded by any point toward the Sun along the row
     x = np.arange(r.shape[1]) * step_m * 1e-3
-    g = (r - radius_ref_km) - (x if sun_from_east else -x)[None, :] * np.tan(e) * np.cos(np.radians(LAT))
+    g = (r - radius_ref_km) - (x if sun_from_east else -x)[None, :] * np.tan(e) * cos_lat
     if sun_from_east:
         horizon = np.maximum.accumulate(g[:, ::-1], axis=1)[:, ::-1]
         horizon = np.concatenate([horizon[:, 1:], np.full((r.shape[0], 1), -np.inf)], 1)
