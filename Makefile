@@ -82,7 +82,7 @@ bench-scans: $(STAMP)
 	$(BIN)/lunarshape -q simulate IP-5 --out $(OUT)/bench/scans-site --seed $(SEED)
 	$(BIN)/lunarshape -q render $(OUT)/bench/scans-site --scale 0.25 --seed $(SEED)
 	$(BIN)/python bench/bench_measure.py $(OUT)/bench/scans-site --scale 0.25 --json $(OUT)/bench/measure.json
-	$(BIN)/python bench/bench_batch_scans.py --scale 0.25 --json $(OUT)/bench/batch_scans.json
+	$(BIN)/python bench/bench_batch_scans.py --scale 0.25 --pairs 2 --json $(OUT)/bench/batch_scans.json
 
 ## make measure-sites: image to contour over the six sites at ¼ scale, the hard way (the truth moved
 ## out of the tree while measuring), truncated and exact times; against the truth (≈ 70 min)

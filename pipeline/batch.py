@@ -7,7 +7,8 @@ With ``from_scans`` the grain is a photograph: per site a simulation task, then 
 photograph (render its framelets, reduce its film), then the site's task (measure on the scans,
 reusing those film reductions, and reduce), which waits on its photographs only — so the
 photographs of all sites spread over the workers and a site is measured as soon as its own are
-done. The scans are files: on an existing cluster OUT must be on a filesystem every worker sees.
+done, while the others' photographs go on (:func:`_photo_priority` orders them). The scans are
+files: on an existing cluster OUT must be on a filesystem every worker sees.
 
 A site that fails (bad input, a solution refused, or a fault) fails alone: its task's error is
 returned as a failure record — the site, the error's type and message — and the other sites go on.
@@ -223,6 +224,23 @@ def run_batch(sites, out_root, scheduler=None, seed=1, exact_times=False, n_work
             cluster.close()
 
 
+#: a site's measuring runs as soon as its photographs are done, before any photograph waiting
+_MEASURE_PRIORITY = 1 << 40
+_SITE_STRIDE = 1 << 20      # more photographs than any site has
+
+
+def _photo_priority(i_site, k_photo, n_sites):
+    """Dask priority (higher first) of photograph ``k_photo`` of the ``i_site``-th site: the sites'
+    photographs in order, each site's measuring overlapping the next site's photographs — except the
+    last two sites', taken in turn, so that their measurings run side by side at the end instead of
+    the last one alone (measured on three sites at ¼ scale: the last site's 30 s left one of two
+    workers idle for 53 s of 623)."""
+    last_two = max(n_sites - 2, 0)
+    if i_site < last_two:
+        return (n_sites - i_site) * _SITE_STRIDE - k_photo
+    return 2 * _SITE_STRIDE - 2 * k_photo - (i_site - last_two)
+
+
 def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts, scale, progress):
     """The photograph-grain graph of :func:`run_batch` with ``from_scans``."""
     from dask.distributed import as_completed
@@ -242,15 +260,16 @@ def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts
             continue
         site_dir, photos = res
         log.info("%s simulated: %d photographs to render and reduce", s, len(photos))
-        pf = [client.submit(film_photo, site_dir, p, scale, seed, key=f"film-{s}-{p}-{seed}", pure=False)
-              for p in photos]
+        pf = [client.submit(film_photo, site_dir, p, scale, seed, key=f"film-{s}-{p}-{seed}", pure=False,
+                            priority=_photo_priority(sites.index(s), k, len(sites)))
+              for k, p in enumerate(photos)]
         photo_bar.total += len(pf)
         photo_bar.refresh()
         for f in pf:
             f.add_done_callback(lambda _f: photo_bar.update())
         site_futures[client.submit(measure_reduce_site, s, site_dir, outs[s], str(Path(out_root).resolve() / s),
-                                   charts, *pf,
-                                   key=f"measure-{s}-{seed}", pure=False)] = s
+                                   charts, *pf, key=f"measure-{s}-{seed}", pure=False,
+                                   priority=_MEASURE_PRIORITY)] = s
     for fut in as_completed(site_futures):
         s = site_futures[fut]
         results[s] = res = _outcome(fut, s)

@@ -74,3 +74,20 @@ def test_batch_on_an_existing_cluster(cluster, tmp_path):
     if contract.exists():
         c = subprocess.run([sys.executable, str(contract), str(out)], capture_output=True, text=True)
         assert c.returncode == 0, c.stdout
+
+
+@pytest.mark.parametrize("n_sites", [1, 2, 3, 5])
+def test_photographs_in_site_order_but_the_last_two_sites_taken_in_turn(n_sites):
+    """Dask runs the higher priority first: every photograph of a site before the next site's,
+    except that the last two sites alternate (their measurings then end the batch side by side);
+    a site's measuring outranks every photograph."""
+    from pipeline.batch import _MEASURE_PRIORITY, _photo_priority
+    n_photos = 4
+    tasks = [(i, k) for i in range(n_sites) for k in range(n_photos)]
+    order = sorted(tasks, key=lambda t: -_photo_priority(t[0], t[1], n_sites))
+    head = max(n_sites - 2, 0)
+    want = [(i, k) for i in range(head) for k in range(n_photos)]
+    want += [(i, k) for k in range(n_photos) for i in range(head, n_sites)]
+    assert order == want
+    assert len({_photo_priority(i, k, n_sites) for i, k in tasks}) == len(tasks)     # no ties
+    assert all(_photo_priority(i, k, n_sites) < _MEASURE_PRIORITY for i, k in tasks)
