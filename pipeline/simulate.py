@@ -1,7 +1,8 @@
 """Synthetic Lunar Orbiter I sites at the measurement level (SPEC "Samples").
 
 For a site of ``samples/sites/``: photograph states along the two-body orbit through Jones' Table I
-datum state (body-fixed, turned with the Moon), photographs every Δt so that consecutive frames
+datum state (body-fixed, turned with the Moon; a side-lapping sequence on a later revolution of
+the same orbit), photographs every Δt so that consecutive frames
 overlap by ``forward_overlap``; features picked about 15 per photograph (none new on the first and
 last), denser near the principal line (the framelet of the 44th sawtooth, b ≈ 0), on LOLA LDEM_4
 plus procedural craters, carried to every photograph they fall on; projected through the camera
@@ -56,6 +57,9 @@ def _later_pass(state, revolutions, lon_offset_deg):
             break
         t_a, t_b, f_a = t_b, t_b - f_b * (t_b - t_a) / (f_b - f_a), f_b
         f_b = miss(t_b)
+    if not abs(f_b) < 1e-6:      # a recipe asking for a longitude the pass does not reach
+        raise ValueError(f"no pass {revolutions} revolution(s) later crosses {lon_offset_deg:+g}° of the datum's "
+                         f"longitude (missed by {f_b:.3g}°)")
     return t_b
 
 
