@@ -126,9 +126,9 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
     j_lo, j_hi = int(np.floor(lon_range[0] / step)), int(np.ceil(lon_range[1] / step))
     lat = np.arange(i_hi, i_lo - 1, -1) * step
     lon = np.arange(j_lo, j_hi + 1) * step
-    # rows and columns broadcast instead of meshgrids: the box is millions of nodes, and every
-    # full-size temporary costs its first touch of fresh memory (page faults, which two workers
-    # on one machine take in turn) more than its arithmetic
+    # rows and columns broadcast instead of meshgrids: the box is millions of nodes, and on the
+    # machines measured a full-size temporary's first touch of fresh memory cost more than its
+    # arithmetic (a profile of one render: 5.5 s in one np.stack of the normals)
     cos_lat = np.cos(np.radians(lat))[:, None]
     r = ldem4_radius_grid_km(lat, lon)
     # craters rasterised in windows: each touches only a few radii around itself
