@@ -34,12 +34,11 @@ def main():
     a = ap.parse_args()
     doc = {"sites": a.sites, "scale": a.scale, "pairs": []}
     for j in range(a.pairs):
-        pair = {}
-        for workers in ((1, 2) if j % 2 == 0 else (2, 1)):
+        pair, order = {}, (1, 2) if j % 2 == 0 else (2, 1)
+        for workers in order:
             pair[workers] = _run(a.sites, a.scale, workers)
             print(f"pair {j + 1}: {workers} worker(s): {pair[workers]['wall_s']:.0f} s", flush=True)
-        doc["pairs"].append({"runs": pair, "first": 1 if j % 2 == 0 else 2,
-                             "speedup": pair[1]["wall_s"] / pair[2]["wall_s"]})
+        doc["pairs"].append({"runs": pair, "first": order[0], "speedup": pair[1]["wall_s"] / pair[2]["wall_s"]})
         print(f"pair {j + 1}: speed-up {doc['pairs'][-1]['speedup']:.2f}", flush=True)
     runs = [r for p in doc["pairs"] for r in p["runs"].values()]
     for s in a.sites:

@@ -260,8 +260,9 @@ def _run_from_scans(client, sites, out_root, out_dirs, seed, exact_times, charts
             continue
         site_dir, photos = res
         log.info("%s simulated: %d photographs to render and reduce", s, len(photos))
+        i_site = sites.index(s)
         pf = [client.submit(film_photo, site_dir, p, scale, seed, key=f"film-{s}-{p}-{seed}", pure=False,
-                            priority=_photo_priority(sites.index(s), k, len(sites)))
+                            priority=_photo_priority(i_site, k, len(sites)))
               for k, p in enumerate(photos)]
         photo_bar.total += len(pf)
         photo_bar.refresh()

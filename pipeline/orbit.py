@@ -16,6 +16,12 @@ from .moon import GM_KM3_S2, OMEGA_RAD_S
 _OMEGA = np.array([0.0, 0.0, OMEGA_RAD_S])
 
 
+def _inertial_velocity(st):
+    """v + ω × r of body-fixed states (..., 6): the velocity in the inertial frame that coincides
+    with the body-fixed one at the states' epoch."""
+    return st[..., 3:] + np.cross(_OMEGA, st[..., :3])
+
+
 def _rot_z(angle_rad):
     """Rotation matrices about z for an array of angles, shape (n, 3, 3)."""
     c, s = np.cos(angle_rad), np.sin(angle_rad)
@@ -46,7 +52,7 @@ def propagate_each(states, dt_s, gm=GM_KM3_S2):
     st = np.atleast_2d(np.asarray(states, float))
     dt = np.broadcast_to(np.asarray(dt_s, float), (st.shape[0],)).copy()
     r = st[:, :3]
-    v_in = st[:, 3:] + np.cross(_OMEGA, r)
+    v_in = _inertial_velocity(st)
     n = st.shape[0]
 
     def rhs(_s, y):
@@ -97,7 +103,7 @@ def propagate(state, dt_s, gm=GM_KM3_S2):
 def inclination_deg(state):
     """Inclination (degrees) of the orbit of a body-fixed state, from its inertial angular momentum."""
     st = np.asarray(state, float)
-    h = np.cross(st[:3], st[3:] + np.cross(_OMEGA, st[:3]))
+    h = np.cross(st[:3], _inertial_velocity(st))
     return float(np.degrees(np.arccos(h[2] / np.linalg.norm(h))))
 
 
@@ -106,7 +112,7 @@ def period_s(state, gm=GM_KM3_S2):
     energy of the inertial velocity v + ω × r. Raises ValueError for an unbound state."""
     st = np.asarray(state, float)
     r = np.linalg.norm(st[:3])
-    v_in = st[3:] + np.cross(_OMEGA, st[:3])
+    v_in = _inertial_velocity(st)
     energy = 0.5 * v_in @ v_in - gm / r
     if not energy < 0.0:
         raise ValueError(f"the state is not on a closed orbit (specific energy {energy:.4g} km²/s² ≥ 0)")

@@ -101,24 +101,35 @@ def test_roll_recovered_on_side_lapping_sequences(sites):
 
 
 def test_side_lapping_sequence_is_the_next_revolution_as_table_two_places_it(sites):
-    """IP-9.2 B: the datum orbit one revolution later, the Moon turned 1.9° under it, centred
-    0.66° west of A's datum (Table II). It then lies about 12 km across A's track (57 km · sin 12°)
-    and 0.25° south — Table II's B points are 0.27° south of its A points, which we did not fit."""
+    """IP-9.2 B: the datum orbit one revolution later, the Moon turned ω·P under it, centred
+    0.66° west of A's datum (Table II). To first order the Moon's turn moves the track west by
+    ω·P·ϱ (ϱ the distance from the polar axis), of which the part across A's track is about 12 km
+    (57 km · sin 12°); B's track departs from parallel by 0.14 km over its length. Table II's B
+    points are 0.27° south of its A points, which the recipe does not fit."""
     from pipeline.frames import latlon_radius
+    from pipeline.moon import OMEGA_RAD_S
+    from pipeline.orbit import period_s
     truth = sites.truth("IP-9.2", exact=True)
     st = {s: np.array([p["state_true"] for p in truth["photos"].values() if p["sequence"] == s]) for s in "AB"}
     a_mid, b_mid = st["A"][len(st["A"]) // 2], st["B"][len(st["B"]) // 2]
     up = a_mid[:3] / np.linalg.norm(a_mid[:3])
     along = a_mid[3:] - (a_mid[3:] @ up) * up
     across = np.cross(up, along / np.linalg.norm(along))
+    east = np.cross([0.0, 0.0, 1.0], up)
+    east /= np.linalg.norm(east)
+    P, rho_km = period_s(a_mid), np.hypot(*a_mid[:2])
+    west_shift_km = OMEGA_RAD_S * P * rho_km
     offset_km = (st["B"][:, :3] - a_mid[:3]) @ across
-    assert np.all(np.abs(offset_km + 11.9) < 0.3), offset_km      # B all the way 12 km to the right
+    assert np.all(np.abs(offset_km - (-west_shift_km * (east @ across))) < 0.3), offset_km
+    assert np.all(np.abs(offset_km + 11.9) < 0.3)                   # 57 km · sin 12°
     (lat_a, lon_a, _), (lat_b, lon_b, _) = latlon_radius(a_mid[:3]), latlon_radius(b_mid[:3])
     assert lon_b - lon_a == pytest.approx(-0.66, abs=0.06)         # its middle photo, not the datum
     assert lat_b - lat_a == pytest.approx(-0.27, abs=0.05)
-    # one revolution later: the recorded B times follow A's by about one period (3.49 h)
+    # one period later, then back east by (ω·P − 0.66°) of ground at the eastward ground speed
+    # (first order: the 20 s it adds is right to about 2 s)
     t = {s: [p["time_true_s"] for p in truth["photos"].values() if p["sequence"] == s] for s in "AB"}
-    assert np.median(t["B"]) - np.median(t["A"]) == pytest.approx(12560.0 + 20.9, abs=5.0)
+    back_s = (OMEGA_RAD_S * P - np.radians(0.66)) * rho_km / (a_mid[3:] @ east)
+    assert np.median(t["B"]) - np.median(t["A"]) == pytest.approx(P + back_s, abs=3.0)
 
 
 def test_roll_not_solved_on_single_sequences(sites):
