@@ -278,15 +278,18 @@ class OutputSet:
         write_json(self.stage / MANIFEST, {"command": self.command, "written": _now(), "files": files})
         os.chmod(self.stage, 0o777 & ~_umask())          # mkdtemp makes it 0700
         try:
-            if not self.out.exists():
-                os.rename(self.stage, self.out)
-            elif not _rename_exchange(self.stage, self.out):
-                old = self.parent / f"{_OLD}{os.getpid()}-{self.out.name[:40]}"
-                os.rename(self.out, old)
-                os.rename(self.stage, self.out)
-                os.rename(old, self.stage)
-            if self.stage.exists():
-                shutil.rmtree(self.stage, ignore_errors=True)
+            # the swap and the removal of the set it put aside, as one step: an interrupt acted on
+            # inside the removal left the old set's remains behind (seen once, a SIGTERM interrupt test)
+            with _signals_held():
+                if not self.out.exists():
+                    os.rename(self.stage, self.out)
+                elif not _rename_exchange(self.stage, self.out):
+                    old = self.parent / f"{_OLD}{os.getpid()}-{self.out.name[:40]}"
+                    os.rename(self.out, old)
+                    os.rename(self.stage, self.out)
+                    os.rename(old, self.stage)
+                if self.stage.exists():
+                    shutil.rmtree(self.stage, ignore_errors=True)
         finally:
             self.stage = None
             self._release()
