@@ -5,8 +5,8 @@ photograph (``lunarshape adjust``'s block, :mod:`pipeline.bundle.siteblock`).
     python bench/adjust_sites.py [--sites IP-5 …] [--times exact truncated] [--seeds 1 2] [--json F]
 
 Per site and timing: the mean radius of the features against the truth surface at them and its σ
-(Jones: the error model's σ_site; bundle: σ₀² hᵀN⁻¹h of the mean radius, h its gradient in the
-points), the per-feature radius RMS against the truth, and χ²/n of the radius errors against each
+(both the error model's, not scaled by σ̂₀: Jones' propagated σ_site; the bundle's √(hᵀN⁻¹h) of the
+mean radius, h its gradient in the points), the per-feature radius RMS against the truth, and χ²/n of the radius errors against each
 method's full covariance (1 when the error model holds).
 """
 import argparse

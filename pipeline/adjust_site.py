@@ -71,18 +71,31 @@ def adjust_site_dir(site_dir, options=AdjustOptions()):
     return bundle_of(jones, site_dir, options), jones
 
 
-def bundle_of(jones, site_dir, options=AdjustOptions()):
-    """The bundle adjustment of a site started from, and on the readings of, Jones' reduction."""
-    from .bundle.siteblock import adjust_site, site_block, site_results
+def site_block_of(jones, per="sequence", hold_roll=None, attitude_rad=None, roll_sigma_rad=None):
+    """The bundle block (:func:`pipeline.bundle.siteblock.site_block`) of the readings and features
+    Jones' reduction kept, started from its attitude and radii.
+
+    ``hold_roll`` (one bool per sequence) defaults to where Jones holds the roll (one sequence
+    cannot observe it); ``attitude_rad`` (n_sequences, 3) replaces Jones' attitude as the start,
+    and as the value of a held roll, held to ``roll_sigma_rad`` (default: held fast)."""
+    from .bundle.siteblock import site_block
     obs, rad = jones.observations, jones.radii
     row_of = -np.ones(int(obs.feature.max()) + 1, int)
     row_of[rad.feature] = np.arange(rad.feature.size)
     keep = row_of[obs.feature] >= 0
-    fids = jones.feature_ids[rad.feature]
-    sb = site_block(jones.site, jones.states, jones.M, obs.photo[keep], row_of[obs.feature[keep]],
-                    obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep], jones.attitude.angles_rad, rad.xyz_km,
-                    jones.photo_ids, fids, per=options.per, hold_roll=~jones.attitude.solved[:, 2],
-                    line=jones.observation_line[keep])
+    return site_block(jones.site, jones.states, jones.M, obs.photo[keep], row_of[obs.feature[keep]],
+                      obs.a_mm[keep], obs.b_mm[keep], obs.sigma_mm[keep],
+                      jones.attitude.angles_rad if attitude_rad is None else attitude_rad, rad.xyz_km,
+                      jones.photo_ids, jones.feature_ids[rad.feature], per=per,
+                      hold_roll=~jones.attitude.solved[:, 2] if hold_roll is None else hold_roll,
+                      line=jones.observation_line[keep], roll_sigma_rad=roll_sigma_rad)
+
+
+def bundle_of(jones, site_dir, options=AdjustOptions()):
+    """The bundle adjustment of a site started from, and on the readings of, Jones' reduction."""
+    from .bundle.siteblock import adjust_site, site_results
+    fids = jones.feature_ids[jones.radii.feature]
+    sb = site_block_of(jones, per=options.per)
     if (Path(site_dir) / "film_covariance.npz").exists():
         log.warning("%s: the bundle weights each reading by its own σ; the film reduction's correlations "
                     "within a photograph (film_covariance.npz), which Jones' reduction carries, are not carried",
@@ -172,8 +185,8 @@ def _document(red, sb, res, sr):
     b = res.block
     photos = {}
     for j, p in enumerate(red.photo_ids):
-        cov = res.exterior_covariance.get(j)
-        sig = np.sqrt(np.diag(cov)) if cov is not None else np.full(6, np.nan)
+        cov = res.exterior_covariance.get(j)              # σ₀² Q: taken back to the error model's Q
+        sig = np.sqrt(np.diag(cov)) / res.sigma0 if cov is not None else np.full(6, np.nan)
         st_sel = b.exterior[j, 3:] @ sb.frame
         photos[p] = {"phi_omega_kappa_local_rad": b.exterior[j, :3].tolist(),
                      "sigma_phi_omega_kappa_rad": sig[:3].tolist(),
@@ -191,6 +204,8 @@ def _document(red, sb, res, sr):
            "frame": {"name": "local level (east, north, up) about the Moon's centre",
                      "rows_selenographic": sb.frame.tolist()},
            "sigma0": float(res.sigma0), "redundancy": int(res.redundancy), "converged": bool(res.converged),
+           "sigmas": "from the error model (the readings' stated σ), as Jones' reduction states them; "
+                     "not scaled by sigma0",
            "iterations": res.history, "passes": passes, "photographs": photos,
            "rejected": with_files(res.rejected), "notes": list(res.diagnostics),
            "time_sigma_s": sb.time_sigma_s}

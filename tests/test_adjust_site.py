@@ -86,6 +86,9 @@ def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
     rms_j = np.sqrt(np.mean(((jones.radii.radius_km - tj) * 1e3) ** 2))
     assert np.sqrt(np.mean(err ** 2)) < 1.3 * rms_j
     if per == "sequence":
+        # the same model as Jones' (one attitude per sequence, stations on the orbit): the rigorous
+        # adjustment's σ_site is at most Jones' (Gauss–Markov); 1 % for the bundle's 0.1 m station priors
+        assert red.radii.sigma_site_mean_m <= 1.01 * jones.radii.sigma_site_mean_m
         for i, name in enumerate(red.sequences):
             for k, ang in enumerate(ANGLES[:2]):
                 seq = red.document["sequences"][name]
@@ -93,6 +96,55 @@ def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
                 assert abs(z) < 3.5, (name, ang, z)
             if not jones.attitude.solved[i, 2]:
                 assert abs(red.document["sequences"][name]["roll_rad"]) < 1e-5       # held at Jones' 0
+
+
+def test_bundle_sigmas_are_the_error_models_not_scaled_by_sigma0(sites):
+    """The radii's σ are those of the readings' stated σ (as Jones'): stating every σ twice as large
+    doubles σ_site and every radius σ, and halves σ̂₀ (scaled by σ̂₀ they would not move). Not
+    exactly: the priors (stations, ties) keep their σ, so weigh twice as much against the readings —
+    σ̂₀ moved by 8e-4 and σ_site by 1.4 % relative from that; the test tells 2 from 1."""
+    from pipeline.adjust_site import site_block_of
+    from pipeline.bundle.siteblock import adjust_site, site_results
+    jones = sites.reduction("IP-5", exact=True)
+    out = []
+    for k in (1.0, 2.0):
+        sb = site_block_of(jones)
+        sb.block.sigma_mm = sb.block.sigma_mm * k
+        res = adjust_site(sb)
+        out.append((res.sigma0, site_results(sb, res)))
+    (s1, r1), (s2, r2) = out
+    np.testing.assert_allclose(s2, s1 / 2, rtol=0.05)
+    np.testing.assert_allclose(r2.sigma_site_mean_m, 2 * r1.sigma_site_mean_m, rtol=0.05)
+    np.testing.assert_allclose(r2.sigma_radius_m, 2 * r1.sigma_radius_m, rtol=0.05)
+    np.testing.assert_allclose(r2.sigma_angles_rad[:, :2], 2 * r1.sigma_angles_rad[:, :2], rtol=0.05)
+    # the estimates move only by the priors' changed weight: a small part of their σ
+    assert np.all(np.abs(r2.radius_km - r1.radius_km) * 1e3 < 0.1 * r1.sigma_radius_m)
+
+
+def test_side_lap_site_mean_is_limited_by_the_sequences_rolls(sites):
+    """IP-9.2 with truncated times: the rolls of A and B, solved from the side-lap, leave σ_site
+    at about 11 m (a relative roll δ moves the heights by H²/B·δ, H 46 km, B 12 km); held at their
+    true values the site mean is within 3 of its σ_site, which falls below 1.5 m, and rolls
+    observed to 15″ (a stellar camera) give a σ_site between the two."""
+    from pipeline.adjust_site import site_block_of
+    from pipeline.bundle.siteblock import adjust_site, site_results
+    jones = sites.reduction("IP-9.2", exact=False)
+    truth = sites.truth("IP-9.2", exact=False)
+    true_r = np.array([truth["features"][str(f)]["radius_km"] for f in jones.feature_ids[jones.radii.feature]])
+    held = np.ones(2, bool)
+    att = jones.attitude.angles_rad.copy()
+    att[:, 2] = [truth["attitude"][s]["roll_rad"] for s in jones.site.sequences]
+    sig = {}
+    for case, kw in (("free", {}), ("true", {"hold_roll": held, "attitude_rad": att}),
+                     ("15as", {"hold_roll": held, "attitude_rad": att, "roll_sigma_rad": np.radians(15 / 3600)})):
+        sb = site_block_of(jones, **kw)
+        sr = site_results(sb, adjust_site(sb))
+        sig[case] = sr.sigma_site_mean_m
+        err = (sr.radius_km - true_r) * 1e3
+        assert abs(err.mean()) < 3 * sr.sigma_site_mean_m, (case, err.mean(), sr.sigma_site_mean_m)
+    assert sig["free"] < jones.radii.sigma_site_mean_m
+    assert sig["true"] < 1.5 and sig["free"] > 5 * sig["true"]
+    assert sig["true"] < sig["15as"] < sig["free"]
 
 
 def _run(args, capsys):

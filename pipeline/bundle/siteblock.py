@@ -19,7 +19,7 @@ sequence and a ground point per feature, e.g. Jones' reduction of the same readi
   Δ/√(12 N) (the common part of the truncation error, Jones' step 6: the mean of the pass's N
   independent errors, each uniform over Δ after Jones' +Δ/2), and each station within its own
   time error of the orbit (in track v·σ_t with σ_t = Δ/√12; times the site declares exact are
-  taken as exact, as Jones takes them, to 0.1 ms; 1 m across and radially) — Light 1972b eq. 5c.
+  taken as exact, as Jones takes them, to 0.1 ms; 0.1 m across and radially) — Light 1972b eq. 5c.
 * **Attitude.** ``per="sequence"``: one attitude per sequence as a parameter group (a
   :class:`~.stellar.StellarAttitudes` whose "stellar" rotations are the identity), every
   photograph of the sequence held to it within 1e-6 rad; ``per="photograph"``: every photograph's
@@ -32,9 +32,12 @@ sequence and a ground point per feature, e.g. Jones' reduction of the same readi
 Results (:func:`site_results`) come back in Jones' terms: selenographic coordinates, latitude,
 longitude and radius of each feature with its σ (the radial cofactor uᵀQ_pp u of the points'
 posterior covariance, split into the part of its own readings uᵀV⁻¹u and the part common to the
-site through the cameras), σ of the mean radius (σ₀² hᵀN⁻¹h), and swing, tilt, roll of each
+site through the cameras), σ of the mean radius (√(hᵀN⁻¹h)), and swing, tilt, roll of each
 sequence or photograph (:func:`pipeline.camera.jones_angles`) with σ propagated from the
-orientation's covariance.
+orientation's covariance. The radii's σ are, as Jones' (``sigma_site_mean_m`` "from the error
+model"), those of the stated reading σ: not scaled by the adjustment's σ̂₀, which is reported
+beside them (its χ² test says whether the stated σ hold). Scaled, the two methods' σ_site would
+differ by each run's chance σ̂₀ (0.96–1.03 over the six sites), not by what they know.
 
 References
 ----------
@@ -57,8 +60,11 @@ from .stellar import StellarAttitudes
 
 #: how closely each photograph is held to its sequence's attitude with ``per="sequence"`` (rad)
 SEQUENCE_TIE_RAD = 1e-6
-#: a-priori σ of a station off its orbit across the track and radially (km)
-STATION_CROSS_KM = 1e-3
+#: a-priori σ of a station off its orbit across the track and radially (km): Jones takes the
+#: stations as on the Table I orbit (exact), as the exact times' 0.1 ms put them in track (0.16 m).
+#: With 1 m, the bundle's σ_site with exact times was 1.02–1.07× Jones' from this alone (measured
+#: on the six sites: the stations' radial σ / √N added to the site mean)
+STATION_CROSS_KM = 1e-4
 #: σ of an exposure time the site declares exact (no truncation): taken as exact, as Jones does (s)
 EXACT_TIME_SIGMA_S = 1e-4
 ATTITUDE_MODES = ("sequence", "photograph")
@@ -92,7 +98,7 @@ class SiteBlock:
 
 
 def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
-               photo_ids, feature_ids, per="sequence", hold_roll=None, line=None):
+               photo_ids, feature_ids, per="sequence", hold_roll=None, line=None, roll_sigma_rad=None):
     """The bundle block of a Lunar Orbiter site (see the module docstring).
 
     Parameters
@@ -116,6 +122,9 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
         Sequences whose roll is held at its start value, as Jones holds it where one sequence
         cannot observe it (:data:`ROLL_HOLD_RAD`: a prior on the one combination of φ, ω, κ that is
         the roll, the other two left free).
+    roll_sigma_rad : float or None
+        σ of a held roll's prior (default :data:`ROLL_HOLD_RAD`, held): a roll observed
+        independently to that σ, e.g. by a stellar camera.
     """
     if per not in ATTITUDE_MODES:
         raise ValueError(f"per = {per!r}; expected one of {ATTITUDE_MODES}")
@@ -151,6 +160,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
                              free=np.r_[np.zeros(6, bool), True, False], prior=prior, station_cov_km2=cov,
                              frame=L, name=name))
     held = np.zeros(len(names), bool) if hold_roll is None else np.asarray(hold_roll, bool)
+    sig_roll = ROLL_HOLD_RAD if roll_sigma_rad is None else float(roll_sigma_rad)
     if per == "sequence":
         b.stellar = []
         for i, k in enumerate(seq_photos):
@@ -158,12 +168,12 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
                 continue
             c0 = b.exterior[k[0], :3]
             b.stellar.append(StellarAttitudes(k, np.repeat(np.eye(3)[None], k.size, 0), SEQUENCE_TIE_RAD, c0,
-                                              prior=_roll_prior(c0, M, L) if held[i] else None, tested=False))
+                                              prior=_roll_prior(c0, M, L, sig_roll) if held[i] else None, tested=False))
     elif held.any():
         w = np.zeros((b.n_photos, 6, 6))
         for i in np.flatnonzero(held):
             for j in seq_photos[i]:
-                w[j, :3, :3] = _roll_prior(b.exterior[j, :3], M, L).weight
+                w[j, :3, :3] = _roll_prior(b.exterior[j, :3], M, L, sig_roll).weight
         b.exterior_prior = Prior(b.exterior.copy(), w)
     return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t, held)
 
@@ -172,12 +182,12 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
 ROLL_HOLD_RAD = 1e-6
 
 
-def _roll_prior(angles, M, L):
-    """A prior holding Jones' roll of an orientation (φ, ω, κ, local → camera) at its value: the
-    weight g gᵀ/σ² with g = ∂roll/∂(φ, ω, κ), rank one (swing and tilt not observed)."""
+def _roll_prior(angles, M, L, sigma_rad):
+    """A prior holding Jones' roll of an orientation (φ, ω, κ, local → camera) at its value to
+    ``sigma_rad``: the weight g gᵀ/σ² with g = ∂roll/∂(φ, ω, κ), rank one (swing and tilt not observed)."""
     _, J = _jones_of(np.asarray(angles, float)[None], M, L)
     g = J[0, 2]
-    return Prior(np.asarray(angles, float).copy(), np.outer(g, g) / ROLL_HOLD_RAD ** 2)
+    return Prior(np.asarray(angles, float).copy(), np.outer(g, g) / sigma_rad ** 2)
 
 
 def adjust_site(sb, robust=None):
@@ -223,12 +233,13 @@ def site_results(sb, res):
     P = b.points
     r = np.linalg.norm(P, axis=1)
     u = P / r[:, None]
-    s0 = float(res.sigma0)
+    # the error model's σ, as Jones' (module docstring): the solver's covariances carry σ̂₀², taken out
+    unscale = 1.0 / float(res.sigma0) ** 2
     own, Tc = res.reduced.point_functionals(u)
     Q = res.factor.solve(np.eye(Tc.shape[0]))
-    common = s0 * 1e3 * Tc.T                               # (n, k) m
+    common = 1e3 * Tc.T                                    # (n, k) m
     var_common = np.einsum("nk,kl,nl->n", common, Q, common)
-    sig_own = s0 * 1e3 * np.sqrt(own)
+    sig_own = 1e3 * np.sqrt(own)
     h = u / r.size
     var_mean = res.reduced.functional_variance(res.factor.solve, h, b.n_photos)
     xyz = P @ sb.frame
@@ -239,11 +250,11 @@ def site_results(sb, res):
     if sb.per == "sequence":
         groups = b.stellar_groups()
         cal = np.array([g.calibration for g in groups])
-        cov = np.array(res.calibration_covariance)
+        cov = np.array(res.calibration_covariance) * unscale
         keys = [i for i, k in enumerate(sb.sequence_photos) if k.size]
     else:
         cal = b.exterior[:, :3]
-        cov = np.array([res.exterior_covariance[j][:3, :3] for j in range(b.n_photos)])
+        cov = np.array([res.exterior_covariance[j][:3, :3] for j in range(b.n_photos)]) * unscale
         keys = list(range(b.n_photos))
     ang, J = _jones_of(cal, sb.M, sb.frame)
     acov = np.einsum("nij,njk,nlk->nil", J, cov, J)
@@ -260,6 +271,6 @@ def site_results(sb, res):
         if name in names:
             j = names.index(name)
             bias[i] = b.passes[j].value[k_bias]
-            sbias[i] = np.sqrt(res.pass_covariance[j][k_bias, k_bias])
+            sbias[i] = np.sqrt(res.pass_covariance[j][k_bias, k_bias] * unscale)
     return SiteResults(xyz, lat, lon, rad, np.sqrt(sig_own ** 2 + var_common), sig_own, common, Q,
-                       float(s0 * np.sqrt(var_mean) * 1e3), n_ph, angles, sig, bias, sbias)
+                       float(np.sqrt(var_mean) * 1e3), n_ph, angles, sig, bias, sbias)
