@@ -83,6 +83,9 @@ def adjust_report(bundle, jones, out_dir, dm=None):
             ("mean radius (km) ± σ of the site mean (m)", f"{s['mean_radius_km']:.4f} ± {s['sigma_site_mean_m']:.1f}",
              f"{j['mean_radius_km']:.4f} ± {j['sigma_site_mean_m']:.1f}",
              f"{s['sigma_site_mean_m'] / j['sigma_site_mean_m']:.2f}"),
+            *([("σ of the site mean were the sequences' rolls known (m)",
+                f"{s['sigma_site_mean_rolls_known_m']:.1f}", "", "")]
+              if s.get("sigma_site_mean_rolls_known_m") is not None else []),
             both("median σ of a feature's radius (m)", "median_sigma_mean_m", "{:.1f}", True),
             both("of which its own readings (m)", "median_sigma_independent_m", "{:.1f}", True),
             both("features with σ < 45 m", "fraction_sigma_below_45m", "{:.0%}"),
@@ -111,7 +114,8 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 lens distortion removed as Jones removes it), each sequence's stations bound to one orbit through its Table I state
 (Light 1972b eq. 5c) with the pass's clock bias adjusted (observed to {doc['time_sigma_s'] * 1e3:.1f} ms) and each
 station within its own time error of the orbit, the attitude per {html.escape(doc['attitude_per'])}, the points free;
-adjusted in the site's local level frame; σ of the radii from the points' posterior covariance, σ₀ applied.
+adjusted in the site's local level frame; σ of the radii from the points' posterior covariance, of the readings'
+stated σ (as Jones' are: σ₀ is reported, not applied).
 <b>Jones</b>: the condition equations (Jones 1969 eqs. 8–18), its complete set in <a href="jones/report.html">jones/</a>.</p>
 <p>Files: {links}</p>
 <h2>Side by side</h2>{_table(rows, ["quantity", "bundle", "Jones", "bundle / Jones"])}

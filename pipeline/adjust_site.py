@@ -115,6 +115,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
                             "that many times their stated sigma_mm, although Jones' reduction accepted them; "
                             "check the states and the exposure times")
     sr = site_results(sb, res)
+    rolls_known = _sigma_site_rolls_known(jones, sb, sr)
     n = sr.radius_km.size
     radii = FeatureRadii(np.arange(n), sr.n_photos, sr.xyz_km, sr.lat_deg, sr.lon_deg, sr.radius_km,
                          sr.sigma_radius_m, np.full(n, np.nan), None, sr.sigma_site_mean_m, sr.sigma_own_m,
@@ -131,10 +132,29 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
                           list(jones.site.sequences), screened, res.history)
     red.document = _document(red, sb, res, sr)
     red.summary = _summary(red, jones, sb, res, sr)
+    red.summary["sigma_site_mean_rolls_known_m"] = rolls_known
+    if rolls_known is not None:
+        log.info("%s: σ of the site mean %.1f m; %.1f m were the sequences' rolls known: the difference is "
+                 "their solved rolls', which an attitude observation (a stellar camera) would reduce",
+                 jones.site.name, sr.sigma_site_mean_m, rolls_known)
     log.info("%s: bundle σ₀ %.3f in %d iterations; mean radius %.4f km ± %.1f m (Jones %.4f km ± %.1f m)",
              jones.site.name, res.sigma0, len(res.history), red.summary["mean_radius_km"],
              red.summary["sigma_site_mean_m"], jones.summary["mean_radius_km"], jones.summary["sigma_site_mean_m"])
     return red
+
+
+def _sigma_site_rolls_known(jones, sb, sr):
+    """σ of the site mean (m) were the rolls the bundle solved known exactly, or None where it solved
+    none (one sequence: held, as Jones): the block adjusted again with them held at the solution.
+
+    On a side-lapping site the sequences' relative roll δ and the site's height trade off (δ moves
+    the intersected heights by about H²/B·δ): the difference to ``sigma_site_mean_m`` is what an
+    independent attitude observation (a stellar camera) could remove."""
+    from .bundle.siteblock import adjust_site, site_results
+    if sb.per != "sequence" or sb.held_roll.all():
+        return None
+    sb2 = site_block_of(jones, hold_roll=np.ones(len(sb.sequences), bool), attitude_rad=sr.angles_rad)
+    return float(site_results(sb2, adjust_site(sb2)).sigma_site_mean_m)
 
 
 def _ground_rms_m(res):

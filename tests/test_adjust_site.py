@@ -40,6 +40,9 @@ def test_adjust_writes_both_sets(adjusted):
     j = json.loads((out / "jones" / "summary.json").read_text())
     assert set(j) <= set(s)
     assert s["method"] == "bundle" and s["converged"] and abs(s["sigma0"] - 1) < 0.1
+    # IP-9.2's two rolls are solved from the side-lap and are most of its σ_site (see
+    # test_side_lap_site_mean_is_limited_by_the_sequences_rolls)
+    assert 0 < s["sigma_site_mean_rolls_known_m"] < s["sigma_site_mean_m"] / 5
     # every link of the report names a file of the set
     import re
     html = (out / "report.html").read_text()
@@ -80,6 +83,7 @@ def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
     assert abs(red.radii.chi2(err) / n - 1) < 4 * np.sqrt(2 / n)
     assert abs(err.mean()) < 3.5 * red.radii.sigma_site_mean_m
     assert np.all(red.radii.sigma_mean_m >= red.radii.sigma_independent_m)
+    assert red.summary["sigma_site_mean_rolls_known_m"] is None         # one sequence: its roll held already
     # where Jones holds the roll (one sequence), so does the bundle; per-feature RMS then comparable
     # to Jones' (measured 0.95–1.2× over the six sites, both modes)
     tj = np.array([truth["features"][f]["radius_km"] for f in jones.feature_ids])
