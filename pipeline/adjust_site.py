@@ -115,7 +115,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
                             "that many times their stated sigma_mm, although Jones' reduction accepted them; "
                             "check the states and the exposure times")
     sr = site_results(sb, res)
-    rolls_known = _sigma_site_rolls_known(jones, sb, sr)
+    rolls_known = _sigma_site_rolls_known(jones, sb, sr, options.robust)
     n = sr.radius_km.size
     radii = FeatureRadii(np.arange(n), sr.n_photos, sr.xyz_km, sr.lat_deg, sr.lon_deg, sr.radius_km,
                          sr.sigma_radius_m, np.full(n, np.nan), None, sr.sigma_site_mean_m, sr.sigma_own_m,
@@ -143,9 +143,10 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     return red
 
 
-def _sigma_site_rolls_known(jones, sb, sr):
+def _sigma_site_rolls_known(jones, sb, sr, robust):
     """σ of the site mean (m) were the rolls the bundle solved known exactly, or None where it solved
-    none (one sequence: held, as Jones): the block adjusted again with them held at the solution.
+    none (one sequence: held, as Jones): the block adjusted again (as robustly) with them held at
+    the solution.
 
     On a side-lapping site the sequences' relative roll δ and the site's height trade off (δ moves
     the intersected heights by about H²/B·δ): the difference to ``sigma_site_mean_m`` is what an
@@ -154,7 +155,16 @@ def _sigma_site_rolls_known(jones, sb, sr):
     if sb.per != "sequence" or sb.held_roll.all():
         return None
     sb2 = site_block_of(jones, hold_roll=np.ones(len(sb.sequences), bool), attitude_rad=sr.angles_rad)
-    return float(site_results(sb2, adjust_site(sb2)).sigma_site_mean_m)
+    try:
+        res = adjust_site(sb2, robust=robust)
+    except SolutionError as e:
+        res = None
+        why = e.message
+    if res is None or not res.converged:            # a diagnostic: the site's result stands without it
+        log.warning("%s: the adjustment with the rolls held failed (%s): no sigma_site_mean_rolls_known_m",
+                    jones.site.name, why if res is None else "did not converge")
+        return None
+    return float(site_results(sb2, res).sigma_site_mean_m)
 
 
 def _ground_rms_m(res):
