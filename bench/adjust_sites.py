@@ -2,7 +2,8 @@
 with the stations bound to each sequence's orbit (Light 1972b), the attitude per sequence or per
 photograph (``lunarshape adjust``'s block, :mod:`pipeline.bundle.siteblock`).
 
-    python bench/adjust_sites.py [--sites IP-5 …] [--times exact truncated] [--seeds 1 2] [--json F]
+    python bench/adjust_sites.py [--sites IP-5 …] [--times exact truncated] [--seeds 1 2]
+                                 [--timing auto|independent|cycle] [--json F]
 
 Per site and timing: the mean radius of the features against the truth surface at them and its σ
 (both the error model's, not scaled by σ̂₀: Jones' propagated σ_site; the bundle's √(hᵀN⁻¹h) of the
@@ -30,7 +31,7 @@ def _scores(radii, true_r):
             "radius_rms_m": float(np.sqrt(np.mean(err ** 2))), "chi2_per_feature": float(radii.chi2(err) / err.size)}
 
 
-def study(site, exact, seed, root):
+def study(site, exact, seed, root, timing="auto"):
     d = simulate(site, Path(root) / f"{site}-{int(exact)}-{seed}", SimOptions(seed=seed, truncate_times=not exact))
     truth = json.loads((d / "truth.json").read_text())
     red = reduce_site(d, ReduceOptions(charts=False, progress=False))
@@ -38,11 +39,12 @@ def study(site, exact, seed, root):
     out = {"site": site, "exact_times": exact, "seed": seed, "features": int(true_r.size),
            "jones": _scores(red.radii, true_r)}
     for per in ("sequence", "photograph"):
-        b = bundle_of(red, d, AdjustOptions(per=per, charts=False, progress=False))
+        b = bundle_of(red, d, AdjustOptions(per=per, charts=False, progress=False, timing=timing))
         tb = np.array([truth["features"][str(f)]["radius_km"] for f in b.feature_ids])
         out[f"bundle_per_{per}"] = dict(_scores(b.radii, tb), converged=b.summary["converged"],
                                         sigma0=b.summary["sigma0"], iterations=b.summary["iterations"],
-                                        clock_bias_s=[p["time_bias_s"] for p in b.document["passes"]])
+                                        clock_bias_s=[p["time_bias_s"] for p in b.document["passes"]],
+                                        timing=[p["timing"] for p in b.document["passes"]])
     return out
 
 
@@ -51,6 +53,9 @@ def main(argv=None):
     ap.add_argument("--sites", nargs="+", default=sample_sites())
     ap.add_argument("--times", nargs="+", choices=["exact", "truncated"], default=["exact", "truncated"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[1])
+    ap.add_argument("--timing", choices=("auto", "independent", "cycle"), default="auto",
+                    help="the bundle's time model (lunarshape adjust --timing; auto: the camera cycle the "
+                         "simulated sites declare)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     rows = []
@@ -58,7 +63,7 @@ def main(argv=None):
         for site in a.sites:
             for times in a.times:
                 for seed in a.seeds:
-                    r = study(site, times == "exact", seed, root)
+                    r = study(site, times == "exact", seed, root, a.timing)
                     rows.append(r)
                     j = r["jones"]
                     line = (f"{site:7s} {times:9s} seed {seed}: Jones {j['mean_error_m']:+7.1f} m "

@@ -62,6 +62,20 @@ def _photo_rows(bundle):
     return rows
 
 
+def _timing_text(doc):
+    """How the report's bundle treated the exposure times, pass by pass."""
+    cyc = [p["sequence"] for p in doc["passes"] if p.get("timing") == "cycle"]
+    text = []
+    if len(cyc) < len(doc["passes"]):
+        text.append(f"the pass's clock bias adjusted (observed to {doc['time_sigma_s'] * 1e3:.1f} ms) and each station "
+                    "within its own time error of the orbit")
+    if cyc:
+        text.append(f"{'sequence' if len(cyc) == 1 else 'sequences'} {', '.join(map(html.escape, cyc))} on one camera "
+                    "cycle within the truncation's bounds (clock bias and rate observed with the cycle's posterior "
+                    "covariance)")
+    return "; ".join(text)
+
+
 def adjust_report(bundle, jones, out_dir, dm=None):
     """Write ``report.html`` of an ``adjust`` set: both reductions of the same readings side by side."""
     out = Path(out_dir)
@@ -112,8 +126,7 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 <h1>Site {name} — bundle adjustment beside Jones' reduction</h1>
 <p>The same readings, reduced two ways. <b>Bundle</b>: collinearity of every reading (Kenefick 1971 eq. 1, the
 lens distortion removed as Jones removes it), each sequence's stations bound to one orbit through its Table I state
-(Light 1972b eq. 5c) with the pass's clock bias adjusted (observed to {doc['time_sigma_s'] * 1e3:.1f} ms) and each
-station within its own time error of the orbit, the attitude per {html.escape(doc['attitude_per'])}, the points free;
+(Light 1972b eq. 5c) with {_timing_text(doc)}, the attitude per {html.escape(doc['attitude_per'])}, the points free;
 adjusted in the site's local level frame; σ of the radii from the points' posterior covariance, of the readings'
 stated σ (as Jones' are: σ₀ is reported, not applied).
 <b>Jones</b>: the condition equations (Jones 1969 eqs. 8–18), its complete set in <a href="jones/report.html">jones/</a>.</p>

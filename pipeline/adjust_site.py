@@ -41,6 +41,7 @@ class AdjustOptions:
     charts: bool = True
     progress: bool = True
     orbit_tolerance_km: float = 1.0
+    timing: str = "auto"            # "auto" (the site's [timing] constant_cycle) | "independent" | "cycle"
 
 
 @dataclass
@@ -71,13 +72,22 @@ def adjust_site_dir(site_dir, options=AdjustOptions()):
     return bundle_of(jones, site_dir, options), jones
 
 
-def site_block_of(jones, per="sequence", hold_roll=None, attitude_rad=None, roll_sigma_rad=None):
+def timing_model(site, timing="auto"):
+    """The bundle's time model for ``site``: ``timing``, or with "auto" "cycle" where the site
+    declares its sequences exposed on one constant interval (``[timing] constant_cycle``)."""
+    if timing == "auto":
+        return "cycle" if site.constant_cycle else "independent"
+    return timing
+
+
+def site_block_of(jones, per="sequence", hold_roll=None, attitude_rad=None, roll_sigma_rad=None, timing="auto"):
     """The bundle block (:func:`pipeline.bundle.siteblock.site_block`) of the readings and features
     Jones' reduction kept, started from its attitude and radii.
 
     ``hold_roll`` (one bool per sequence) defaults to where Jones holds the roll (one sequence
     cannot observe it); ``attitude_rad`` (n_sequences, 3) replaces Jones' attitude as the start,
-    and as the value of a held roll, held to ``roll_sigma_rad`` (default: held fast)."""
+    and as the value of a held roll, held to ``roll_sigma_rad`` (default: held fast); ``timing``
+    see :func:`timing_model`."""
     from .bundle.siteblock import site_block
     obs, rad = jones.observations, jones.radii
     row_of = -np.ones(int(obs.feature.max()) + 1, int)
@@ -88,21 +98,22 @@ def site_block_of(jones, per="sequence", hold_roll=None, attitude_rad=None, roll
                       jones.attitude.angles_rad if attitude_rad is None else attitude_rad, rad.xyz_km,
                       jones.photo_ids, jones.feature_ids[rad.feature], per=per,
                       hold_roll=~jones.attitude.solved[:, 2] if hold_roll is None else hold_roll,
-                      line=jones.observation_line[keep], roll_sigma_rad=roll_sigma_rad)
+                      line=jones.observation_line[keep], roll_sigma_rad=roll_sigma_rad,
+                      timing=timing_model(jones.site, timing))
 
 
 def bundle_of(jones, site_dir, options=AdjustOptions()):
     """The bundle adjustment of a site started from, and on the readings of, Jones' reduction."""
     from .bundle.siteblock import adjust_site, site_results
     fids = jones.feature_ids[jones.radii.feature]
-    sb = site_block_of(jones, per=options.per)
+    sb = site_block_of(jones, per=options.per, timing=options.timing)
     if (Path(site_dir) / "film_covariance.npz").exists():
         log.warning("%s: the bundle weights each reading by its own σ; the film reduction's correlations "
                     "within a photograph (film_covariance.npz), which Jones' reduction carries, are not carried",
                     jones.site.name)
     log.info("%s: bundle of %d photographs, %d features, %d readings; %d passes bound to the Table I states; "
-             "attitude per %s", jones.site.name, sb.block.n_photos, sb.block.n_points, sb.block.n_obs,
-             len(sb.block.passes), options.per)
+             "attitude per %s; exposure times: %s", jones.site.name, sb.block.n_photos, sb.block.n_points,
+             sb.block.n_obs, len(sb.block.passes), options.per, ", ".join(sorted(set(sb.timing))) or "none")
     try:
         res = adjust_site(sb, robust=options.robust)
     except SolutionError as e:                     # the solver names "block": here it is the site
@@ -115,7 +126,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
                             "that many times their stated sigma_mm, although Jones' reduction accepted them; "
                             "check the states and the exposure times")
     sr = site_results(sb, res)
-    rolls_known = _sigma_site_rolls_known(jones, sb, sr, options.robust)
+    rolls_known = _sigma_site_rolls_known(jones, sb, sr, options)
     n = sr.radius_km.size
     radii = FeatureRadii(np.arange(n), sr.n_photos, sr.xyz_km, sr.lat_deg, sr.lon_deg, sr.radius_km,
                          sr.sigma_radius_m, np.full(n, np.nan), None, sr.sigma_site_mean_m, sr.sigma_own_m,
@@ -143,7 +154,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
     return red
 
 
-def _sigma_site_rolls_known(jones, sb, sr, robust):
+def _sigma_site_rolls_known(jones, sb, sr, options):
     """σ of the site mean (m) were the rolls the bundle solved known exactly, or None where it solved
     none (one sequence: held, as Jones): the block adjusted again (as robustly) with them held at
     the solution.
@@ -154,9 +165,10 @@ def _sigma_site_rolls_known(jones, sb, sr, robust):
     from .bundle.siteblock import adjust_site, site_results
     if sb.per != "sequence" or sb.held_roll.all():
         return None
-    sb2 = site_block_of(jones, hold_roll=np.ones(len(sb.sequences), bool), attitude_rad=sr.angles_rad)
+    sb2 = site_block_of(jones, hold_roll=np.ones(len(sb.sequences), bool), attitude_rad=sr.angles_rad,
+                        timing=options.timing)
     try:
-        res = adjust_site(sb2, robust=robust)
+        res = adjust_site(sb2, robust=options.robust)
     except SolutionError as e:
         res = None
         why = e.message
@@ -196,6 +208,7 @@ def _summary(red, jones, sb, res, sr):
         **radii_summary(r),
         # the clock bias of each pass (Jones' step 6 as a common correction of the sequence)
         "time_correction": True,
+        "timing_model": {ps.name: m for ps, m in zip(sb.block.passes, sb.timing)},
         "time_shift_added_s": jones.time_shift_s,
         "time_corrections_s": {p: bias[seq_of[p]] for p in red.photo_ids},
         "max_distortion_correction_um": jones.summary["max_distortion_correction_um"],
@@ -211,6 +224,7 @@ def _summary(red, jones, sb, res, sr):
 
 def _document(red, sb, res, sr):
     """adjustment.json: the bundle's orientation, stations, passes, iterations and rejections."""
+    from .bundle.orbitbound import PASS
     from .bundle.report import with_files
     b = res.block
     photos = {}
@@ -225,10 +239,15 @@ def _document(red, sb, res, sr):
         if sb.per == "photograph":
             photos[p].update({f"{a}_rad": float(sr.angles_rad[j, k]) for k, a in enumerate(ANGLES)})
             photos[p].update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[j, k]) for k, a in enumerate(ANGLES)})
-    passes = [{"sequence": ps.name, "photos": [red.photo_ids[k] for k in ps.photos],
+    k_rate = PASS.index("time_rate")
+    passes = [{"sequence": ps.name, "photos": [red.photo_ids[k] for k in ps.photos], "timing": sb.timing[n],
                "time_bias_s": float(sr.time_bias_s[i]), "sigma_time_bias_s": float(sr.sigma_time_bias_s[i]),
+               # the clock rate is adjusted only on a camera cycle (σ from the error model, as the rest)
+               "time_rate": float(ps.value[k_rate]) if ps.free[k_rate] else None,
+               "sigma_time_rate": float(np.sqrt(res.pass_covariance[n][k_rate, k_rate]) / res.sigma0)
+               if ps.free[k_rate] else None,
                "state_km_km_s": ps.value[:6].tolist()}
-              for i, ps in zip([sb.sequences.index(ps.name) for ps in b.passes], b.passes)]
+              for n, (i, ps) in enumerate(zip([sb.sequences.index(ps.name) for ps in b.passes], b.passes))]
     doc = {"site": red.site.name, "method": "bundle adjustment, stations bound to each sequence's orbit "
            "(Light 1972b eq. 5c), points free", "attitude_per": sb.per,
            "frame": {"name": "local level (east, north, up) about the Moon's centre",
@@ -289,8 +308,9 @@ def register(subparsers):
         description="With SITE_DIR: reduce the site by Jones' method and by the bundle adjustment with each "
                     "sequence's stations bound to its orbit through the Table I state (Light 1972b), the "
                     "clock bias of each pass adjusted, the attitude per sequence (as Jones) or per photograph, "
-                    "the points free; write the bundle's features.csv, summary.json, attitude.json, "
-                    "adjustment.json, chart and report.html beside Jones' complete set in OUT/jones/. "
+                    "the points free; write the bundle's features.csv, summary.json, attitude.json (with "
+                    "--attitude sequence), adjustment.json, chart and report.html beside Jones' complete set "
+                    "in OUT/jones/. "
                     "With BLOCK_DIR (camera.toml, photos.csv with pass and time_s columns, measurements.csv, "
                     "orbit.toml, optionally points.csv, ranges.csv, stellar.csv; documented in "
                     "pipeline/bundle/lightfiles.py): a mapping block with Light's constraints; writes "
@@ -315,13 +335,18 @@ def register(subparsers):
                         "number; a rejected reading taken back once it passes); snooping: the w-test alone. "
                         "Every rejection is reported with its line and w (default: none — Jones' screening has "
                         "already run on a site's readings)")
+    s.add_argument("--timing", choices=("auto", "independent", "cycle"), default="auto",
+                   help="truncated exposure times: independent errors of Δ/√12 each, as Jones; or each "
+                        "sequence on one constant camera interval within the truncation's bounds (the "
+                        "posterior polygon of the cycle, pipeline/bundle/cycle.py); auto (default): cycle "
+                        "where the site's [timing] says constant_cycle = true")
     s.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=1735.0,
                    help="reference sphere of the contour charts (default Jones' 1735.000 km)")
     s.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
     s.set_defaults(func=_cmd_adjust)
 
 
-_DEFAULTS = {"attitude": "sequence", "robust": None, "reference_km": 1735.0, "no_charts": False}
+_DEFAULTS = {"attitude": "sequence", "robust": None, "reference_km": 1735.0, "no_charts": False, "timing": "auto"}
 
 
 def _ignored(a, what, names):
@@ -338,7 +363,7 @@ def _cmd_adjust(a):
         raise InputError(a.site_dir, "give either SITE_DIR or --simulate CONFIG, not both")
     if a.simulate:
         from .bundle.command import simulate_strip
-        _ignored(a, "--simulate", ("attitude", "robust", "reference_km", "no_charts"))
+        _ignored(a, "--simulate", ("attitude", "robust", "reference_km", "no_charts", "timing"))
         return simulate_strip(a.simulate, a.out)
     if not a.site_dir:
         raise InputError("adjust", "expected SITE_DIR or --simulate CONFIG.toml")
@@ -348,10 +373,10 @@ def _cmd_adjust(a):
                          "orbit.toml, …)")
     if not (Path(a.site_dir) / "site.toml").exists() and (Path(a.site_dir) / "photos.csv").exists():
         from .bundle.command import adjust_block
-        _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts"))
+        _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts", "timing"))
         return adjust_block(a.site_dir, a.out, a.robust)
     opts = AdjustOptions(per=a.attitude, robust=a.robust, reference_km=a.reference_km, charts=not a.no_charts,
-                         progress=not getattr(a, "quiet", False))
+                         progress=not getattr(a, "quiet", False), timing=a.timing)
     with OutputSet(a.out, "adjust", inputs=[a.site_dir]) as stage:
         red, jones = adjust_site_dir(a.site_dir, opts)
         write_adjustment(red, jones, stage, opts)

@@ -541,6 +541,7 @@ class Site:
     time_truncation_s: float = 0.0        # 0.1 when exposure times were truncated (Jones)
     comparison: list = field(default_factory=list)
     raw: dict = field(default_factory=dict, repr=False)
+    constant_cycle: bool = False          # each sequence exposed on one constant interval ([timing])
 
 
 def find_camera(site_dir, name):
@@ -649,6 +650,9 @@ def read_site(site_dir):
     camera = load_camera(find_camera(site_dir, cam_name))
     timing = toml_get(d, "timing", path, "table", default={})
     trunc = toml_get(timing, "truncation_s", path, "number", "timing.", default=0.0, lo=0.0, hi=10.0, unit="s")
+    cycle = timing.get("constant_cycle", False)
+    if not isinstance(cycle, bool):
+        raise _bad(path, "timing.constant_cycle", f"= {_short(cycle)}: expected true or false")
     comparison = []
     for i, c in enumerate(toml_get(d, "comparison", path, "tables", default=[])):
         w = f"comparison[{i}]."
@@ -661,7 +665,8 @@ def read_site(site_dir):
                            "vh_radius_km": toml_get(c, "vh_radius_km", path, "number", w,
                                                     lo=SURFACE_RADIUS_RANGE_KM[0], hi=SURFACE_RADIUS_RANGE_KM[1],
                                                     unit="km")})
-    return Site(site_dir, name, mission, camera, photo, time_s, pos, vel, sequences, trunc, comparison, d)
+    return Site(site_dir, name, mission, camera, photo, time_s, pos, vel, sequences, trunc, comparison, d,
+                constant_cycle=cycle)
 
 
 @dataclass

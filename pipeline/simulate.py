@@ -185,7 +185,8 @@ def simulate(site, out_dir, options=SimOptions()):
         "comparison": recipe.get("comparison", []),
     }
     if options.truncate_times:
-        site_doc["timing"] = {"truncation_s": TIME_TRUNCATION_S}
+        # the exposures of a sequence are on one constant interval (offsets k·dt above)
+        site_doc["timing"] = {"truncation_s": TIME_TRUNCATION_S, "constant_cycle": True}
     write_toml(out_dir / "site.toml", site_doc,
                header=f"# synthetic site {site} written by `lunarshape simulate --seed {options.seed}`\n")
     write_csv(out_dir / "states.csv", STATE_COLUMNS, state_rows)

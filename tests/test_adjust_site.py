@@ -151,6 +151,18 @@ def test_side_lap_site_mean_is_limited_by_the_sequences_rolls(sites):
     assert sig["true"] < sig["15as"] < sig["free"]
 
 
+def test_constant_cycle_must_be_a_boolean(sites, tmp_path, capsys):
+    import shutil
+    bad = tmp_path / "bad"
+    shutil.copytree(sites.site_dir("IP-5", exact=False), bad)
+    text = (bad / "site.toml").read_text()
+    assert "constant_cycle = true" in text
+    (bad / "site.toml").write_text(text.replace("constant_cycle = true", 'constant_cycle = "yes"'))
+    code, err = _run(["adjust", bad, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "site.toml" in err and "timing.constant_cycle" in err and "true or false" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 def _run(args, capsys):
     with pytest.raises(SystemExit) as e:
         cli.main(["-q", *map(str, args)])
@@ -177,3 +189,24 @@ def test_adjust_bad_input(sites, tmp_path, capsys):
     code, err = _run(["adjust", bad, "--out", tmp_path / "o"], capsys)
     assert code == 2 and f"{bad / 'measurements.csv'}:6:" in err, err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_a_short_strip_on_one_camera_cycle_has_an_honest_sigma(tmp_path):
+    """IP-7 (15 photographs, interval 3.1955 s: its truncation errors ramp along the strip) over eight
+    seeds: with independent errors of Δ/√12 the site means were at 2.5 σ RMS; on the camera's cycle
+    (the simulation declares constant_cycle) the RMS of error/σ must be within the 99 % bound of
+    χ²₈/8 (√(20.09/8) = 1.58)."""
+    import json
+    from pipeline.reduce import ReduceOptions, reduce_site
+    from pipeline.simulate import SimOptions, simulate
+    z = []
+    for seed in range(1, 9):
+        d = simulate("IP-7", tmp_path / f"s{seed}", SimOptions(seed=seed, truncate_times=True))
+        jones = reduce_site(d, ReduceOptions(charts=False, progress=False))
+        red = bundle_of(jones, d, AdjustOptions(charts=False, progress=False))
+        assert set(red.summary["timing_model"].values()) == {"cycle"}
+        truth = json.loads((d / "truth.json").read_text())
+        true_r = np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
+        z.append((red.radii.radius_km - true_r).mean() * 1e3 / red.radii.sigma_site_mean_m)
+    assert np.sqrt(np.mean(np.square(z))) < 1.58, z

@@ -20,6 +20,10 @@ sequence and a ground point per feature, e.g. Jones' reduction of the same readi
   independent errors, each uniform over Δ after Jones' +Δ/2), and each station within its own
   time error of the orbit (in track v·σ_t with σ_t = Δ/√12; times the site declares exact are
   taken as exact, as Jones takes them, to 0.1 ms; 0.1 m across and radially) — Light 1972b eq. 5c.
+  With ``timing="cycle"`` (a site whose camera exposed each sequence on one constant interval)
+  the exposures are instead on the cycle τ₀ + τ₁ k the truncated times bound (:mod:`.cycle`):
+  the stations at its centroid, the clock bias and rate adjusted and observed with the
+  polygon's covariance, each station within 0.1 ms of its time.
 * **Attitude.** ``per="sequence"``: one attitude per sequence as a parameter group (a
   :class:`~.stellar.StellarAttitudes` whose "stellar" rotations are the identity), every
   photograph of the sequence held to it within 1e-6 rad; ``per="photograph"``: every photograph's
@@ -53,6 +57,7 @@ from ..camera import jones_angles, jones_angles_jacobian, rotation
 from ..frames import latlon_radius
 from ..orbit import at_exposure
 from .block import Block, Prior
+from .cycle import cycle_posterior
 from .orbitbound import PASS, Pass, covariance_from_orbit_terms
 from .rotation import angles_of, orientation_derivatives
 from .solver import Options, adjust
@@ -68,6 +73,9 @@ STATION_CROSS_KM = 1e-4
 #: σ of an exposure time the site declares exact (no truncation): taken as exact, as Jones does (s)
 EXACT_TIME_SIGMA_S = 1e-4
 ATTITUDE_MODES = ("sequence", "photograph")
+#: the exposure times' errors: independent (Jones: σ Δ/√12 each), or on one camera cycle per
+#: sequence, bounded by the truncation (:mod:`.cycle`)
+TIMING_MODELS = ("independent", "cycle")
 
 
 def local_frame(centre_km):
@@ -95,10 +103,12 @@ class SiteBlock:
     sequence_photos: list      # per sequence: the block's photograph indices
     time_sigma_s: float
     held_roll: np.ndarray = None   # per sequence: roll held at its start (Jones' assumption)
+    timing: list = None            # per pass: the time model it got, "independent" or "cycle"
 
 
 def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_rad, points_km,
-               photo_ids, feature_ids, per="sequence", hold_roll=None, line=None, roll_sigma_rad=None):
+               photo_ids, feature_ids, per="sequence", hold_roll=None, line=None, roll_sigma_rad=None,
+               timing="independent"):
     """The bundle block of a Lunar Orbiter site (see the module docstring).
 
     Parameters
@@ -125,6 +135,11 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
     roll_sigma_rad : float or None
         σ of a held roll's prior (default :data:`ROLL_HOLD_RAD`, held): a roll observed
         independently to that σ, e.g. by a stellar camera.
+    timing : "independent" | "cycle"
+        With truncated times, "cycle" puts each sequence's exposures on one constant interval
+        bounded by the truncation (:func:`.cycle.cycle_posterior`; the stations at its centroid,
+        the pass's clock bias and rate observed with its covariance); a sequence whose times fit
+        no one cycle keeps the independent errors.
     """
     if per not in ATTITUDE_MODES:
         raise ValueError(f"per = {per!r}; expected one of {ATTITUDE_MODES}")
@@ -141,7 +156,9 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
               np.c_[angles_of(T), stations], np.asarray(points_km, float) @ L.T, inner_free=np.zeros(8, bool),
               photo_ids=pids, point_ids=[str(f) for f in feature_ids], line=line)
     sig_t = max(float(site.time_truncation_s or 0.0) / np.sqrt(12.0), EXACT_TIME_SIGMA_S)
-    seq_photos = []
+    if timing not in TIMING_MODELS:
+        raise ValueError(f"timing = {timing!r}; expected one of {TIMING_MODELS}")
+    seq_photos, timings = [], []
     for name in names:
         ps = [p for p in site.sequences[name] if p in index and p in pids]
         k = [pids.index(p) for p in ps]
@@ -150,15 +167,31 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
             continue
         i0 = index[ps[0]]
         speed = float(np.linalg.norm(st[i0, 3:]))
-        cov = covariance_from_orbit_terms(np.diag([(speed * sig_t) ** 2, STATION_CROSS_KM ** 2,
-                                                   STATION_CROSS_KM ** 2]), st[i0, :3] @ L.T, st[i0, 3:] @ L.T)
         value = np.r_[st[i0], 0.0, 0.0]
-        # the Table I state as Jones takes it (given); the clock's bias free, observed to σ_t/√N:
-        # the mean of N independent time errors (with σ_t, IP-9.2's site-mean RMS over 15 seeds was 7.6 m, not 7.3)
-        prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2 / len(ps), 1.0]))
-        b.passes.append(Pass(k, [t[index[p]] for p in ps], t[i0], value,
-                             free=np.r_[np.zeros(6, bool), True, False], prior=prior, station_cov_km2=cov,
-                             frame=L, name=name))
+        cyc = None
+        if timing == "cycle" and site.time_truncation_s and len(ps) > 1:
+            cyc = cycle_posterior([states.time_s[index[p]] for p in ps], site.time_truncation_s)
+        timings.append("independent" if cyc is None else "cycle")
+        if cyc is None:
+            sig_in = sig_t
+            times = [t[index[p]] for p in ps]
+            # the Table I state as Jones takes it (given); the clock's bias free, observed to σ_t/√N: the mean
+            # of N independent time errors (with σ_t, IP-9.2's site-mean RMS over 15 seeds was 7.6 m, not 7.3)
+            prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2 / len(ps), 1.0]))
+            free = np.r_[np.zeros(6, bool), True, False]
+        else:
+            # the stations at the cycle's centroid; bias and rate free with the polygon's covariance:
+            # τ − t̂ = δτ₀ + δτ₁ k = β + ρ (t̂ − t₀), so ρ = δτ₁/τ₁ and β = δτ₀ − ρ (τ₀ − t₀)
+            sig_in = EXACT_TIME_SIGMA_S
+            times = list(cyc.times_s)
+            J = np.array([[1.0, -(cyc.tau0_s - t[i0]) / cyc.tau1_s], [0.0, 1.0 / cyc.tau1_s]])
+            cov8 = np.eye(8)
+            cov8[6:, 6:] = J @ cyc.covariance_s2 @ J.T
+            prior = Prior.from_covariance(value, cov8)
+            free = np.r_[np.zeros(6, bool), True, True]
+        cov = covariance_from_orbit_terms(np.diag([(speed * sig_in) ** 2, STATION_CROSS_KM ** 2,
+                                                   STATION_CROSS_KM ** 2]), st[i0, :3] @ L.T, st[i0, 3:] @ L.T)
+        b.passes.append(Pass(k, times, t[i0], value, free=free, prior=prior, station_cov_km2=cov, frame=L, name=name))
     held = np.zeros(len(names), bool) if hold_roll is None else np.asarray(hold_roll, bool)
     sig_roll = ROLL_HOLD_RAD if roll_sigma_rad is None else float(roll_sigma_rad)
     if per == "sequence":
@@ -175,7 +208,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
             for j in seq_photos[i]:
                 w[j, :3, :3] = _roll_prior(b.exterior[j, :3], M, L, sig_roll).weight
         b.exterior_prior = Prior(b.exterior.copy(), w)
-    return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t, held)
+    return SiteBlock(b, L, np.asarray(M, float), per, names, seq_photos, sig_t, held, timings)
 
 
 #: how closely a held roll is kept at its start value (rad)
