@@ -127,7 +127,8 @@ def test_bundle_sigmas_are_the_error_models_not_scaled_by_sigma0(sites):
 
 def test_side_lap_site_mean_is_limited_by_the_sequences_rolls(sites):
     """IP-9.2 with truncated times: the rolls of A and B, solved from the side-lap, leave σ_site
-    at about 11 m (a relative roll δ moves the heights by H²/B·δ, H 46 km, B 12 km); held at their
+    at about 7 m on the camera cycle (11 m with independent time errors; a relative roll δ moves the
+    heights by H²/B·δ, H 46 km, B 12 km); held at their
     true values the site mean is within 3 of its σ_site, which falls below 1.5 m, and rolls
     observed to 15″ (a stellar camera) give a σ_site between the two."""
     from pipeline.adjust_site import site_block_of
@@ -194,7 +195,7 @@ def test_adjust_bad_input(sites, tmp_path, capsys):
 @pytest.mark.slow
 def test_a_short_strip_on_one_camera_cycle_has_an_honest_sigma(tmp_path):
     """IP-7 (15 photographs, interval 3.1955 s: its truncation errors ramp along the strip) over eight
-    seeds: with independent errors of Δ/√12 the site means were at 2.5 σ RMS; on the camera's cycle
+    seeds: with independent errors of Δ/√12 the site means were at 2.46 σ RMS; on the camera's cycle
     (the simulation declares constant_cycle) the RMS of error/σ must be within the 99 % bound of
     χ²₈/8 (√(20.09/8) = 1.58)."""
     import json

@@ -13,7 +13,7 @@ exact for the polygon). Treated instead as N independent errors of σ Δ/√12 e
 the slope of the errors along a sequence is understated where the interval is near a multiple of
 Δ: the errors then step by a near-constant amount from one photograph to the next, a ramp along
 the sequence, and the bases' scale is wrong by that ramp (measured on IP-7, interval 3.1955 s:
-site means at 2.5 σ RMS over eight seeds with independent errors, 1.2 with the polygon).
+site means at 2.46 σ RMS over eight seeds with independent errors, 1.29 with the polygon).
 
 Units: s. The polygon is computed about (r₀, the median recorded interval) to keep it well scaled.
 
