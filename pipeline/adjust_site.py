@@ -371,6 +371,9 @@ def _cmd_adjust(a):
         raise InputError(a.site_dir, "not a directory; expected a site directory (site.toml, states.csv, "
                          "measurements.csv) or a mapping block (camera.toml, photos.csv, measurements.csv, "
                          "orbit.toml, …)")
+    if not (Path(a.site_dir) / "site.toml").exists() and not (Path(a.site_dir) / "photos.csv").exists():
+        raise InputError(a.site_dir, "neither site.toml (a site directory) nor photos.csv (a mapping block) is "
+                         "here; expected one of them")
     if not (Path(a.site_dir) / "site.toml").exists() and (Path(a.site_dir) / "photos.csv").exists():
         from .bundle.command import adjust_block
         _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts", "timing"))

@@ -310,3 +310,27 @@ def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
     with open(tmp_path / "snoop" / "residuals.csv") as fh:
         r_num = [float(r["redundancy"]) for r in csv.DictReader(fh) if r["used"] == "1"]
     assert all(0.0 <= r <= 2.0 for r in r_num)
+
+
+def _no_passes(lines):
+    for k in range(1, len(lines)):
+        c = lines[k].split(",")
+        c[7], c[8] = "", ""
+        lines[k] = ",".join(c)
+
+
+def test_stellar_attitudes_without_an_orbit_file_name_what_is_missing(strip_block, tmp_path, capsys):
+    """Without orbit.toml (and no passes), stellar.csv's calibration start is missing: the message
+    names stellar.csv and the missing orbit.toml, not an orbit.toml that is not there."""
+    d = _edit(strip_block[0], tmp_path, "photos.csv", _no_passes)
+    (d / "orbit.toml").unlink()
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2, out.err
+    assert f"{d}/stellar.csv" in out.err and "no orbit.toml" in out.err, out.err
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_directory_of_neither_kind_is_named(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    code, out = _run(["adjust", tmp_path / "empty", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "neither site.toml" in out.err and "photos.csv" in out.err, out.err

@@ -233,7 +233,12 @@ def _stellar(path, block, calibration):
     if not photos:
         return None
     if calibration is None:
-        raise InputError(path.parent / "orbit.toml", "stellar.csv is given but orbit.toml has no [stellar] "
+        orbit = path.parent / "orbit.toml"
+        if not orbit.is_file():               # name what is missing, not a file that is not there
+            raise InputError(path, "stellar attitudes are given but there is no orbit.toml beside them; expected "
+                             "orbit.toml with [stellar] calibration_rad = [φ, ω, κ] (the start of the stellar → "
+                             "terrain camera calibration)")
+        raise InputError(orbit, "stellar.csv is given but orbit.toml has no [stellar] "
                          "calibration_rad = [φ, ω, κ]: the start of the stellar → terrain camera calibration")
     return StellarAttitudes(photos, np.array(S), np.array(sig), calibration, line=np.array(lines))
 
