@@ -332,15 +332,33 @@ def abort_unpublished():
 @contextmanager
 def _signals_held():
     """Defer SIGINT and SIGTERM over a few system calls whose result must be recorded before an
-    interrupt can act on it (POSIX ``pthread_sigmask``; a no-op where there is none)."""
+    interrupt can act on it.
+
+    Two layers, because the mask is a thread's: ``pthread_sigmask`` blocks them in this thread, but
+    the kernel may hand a process's signal to another thread (BLAS, a progress bar's monitor), and
+    Python then runs the handler in the main thread at once — inside the region (seen: a SIGINT
+    acted on inside ``publish``'s removal of the old set left a staging directory, 1 in ~100
+    interrupt tests). So in the main thread the handlers are also replaced by a recorder for the
+    region, and a signal it caught is raised again after it."""
     import signal
+    import threading
+    wanted = (signal.SIGINT, signal.SIGTERM)
     held = hasattr(signal, "pthread_sigmask")
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM}) if held else None
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, set(wanted)) if held else None
+    caught, saved = [], {}
+    if threading.current_thread() is threading.main_thread():
+        for s in wanted:
+            if signal.getsignal(s) is not None:          # None: a handler not set from Python, kept
+                saved[s] = signal.signal(s, lambda n, frame: caught.append(n))
     try:
         yield
     finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
         if held:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)     # a blocked one is acted on here
+        if caught:
+            signal.raise_signal(caught[0])
 
 
 def _now():

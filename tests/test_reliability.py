@@ -531,3 +531,26 @@ def test_figure_refuses_a_feature_twice(sites, tmp_path, capsys):
     shutil.copyfile(f, g)                 # the same site under another name: its features collide
     code, err = run(["figure", str(f), str(g), "--out", str(tmp_path / "fig")], capsys)
     assert code == 2 and "copy.csv:2" in err and "of site 'IP-1' again (first in" in err
+
+
+def test_signals_held_defers_a_signal_another_thread_receives():
+    """The mask is a thread's: a SIGINT the kernel hands to another thread (one that does not block
+    it, started before the region) must still wait for the end of the region, then act."""
+    import threading
+    from pipeline.io import _signals_held
+    go = threading.Event()
+
+    def kill():
+        go.wait(5)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    t = threading.Thread(target=kill)
+    t.start()
+    done = []
+    with pytest.raises(KeyboardInterrupt):
+        with _signals_held():
+            go.set()
+            t.join()
+            time.sleep(0.05)                 # the interpreter checks for signals many times here
+            done.append("the region ran to its end")
+    assert done == ["the region ran to its end"]
