@@ -10,6 +10,10 @@ Modules, in the order of the computation:
 - :mod:`.orbitbound` — exposure stations bound to one orbit per pass (Light 1972b eq. 5c): the
   pass's state, clock bias and rate as a parameter group (:class:`~.orbitbound.Pass`), station
   covariances from in-track / cross-track / radial terms.
+- :mod:`.cycle` — a sequence's exposures on one camera cycle: the posterior polygon of (τ₀, τ₁)
+  that truncated times bound, its centroid and covariance (the passes' time model on a site).
+- :mod:`.siteblock` — a Lunar Orbiter site as a block: stations bound to each sequence's orbit,
+  attitude per sequence or per photograph, results in Jones' terms.
 - :mod:`.normal` — the normal equations reduced by eliminating the points (Kenefick 1971 §2.2).
 - :mod:`.cholesky` — the reduced system factored by Cholesky, dense or sparse (CHOLMOD).
 - :mod:`.solver` — Levenberg–Marquardt iterations, convergence on σ₀, robust weights, covariances.

@@ -1,8 +1,8 @@
 """Exposure times on one camera cycle, bounded by their truncation: the posterior of the cycle.
 
-A sequence's exposures follow the camera's cycle, a constant interval (Lunar Orbiter's camera
-exposed a sequence on its programmer's fixed cycle; the project's simulation does likewise), so the
-k-th exposure happened at
+Where a camera exposes a sequence on a fixed cycle, a constant interval (the project's simulation
+does; a site declares it with ``[timing] constant_cycle = true``, since neither Jones nor Table I
+says how Lunar Orbiter I's exposures were spaced), the k-th exposure happened at
 
     τ_k = τ₀ + τ₁ k,           k = 0, 1, … (the exposure's place in the sequence),
 
