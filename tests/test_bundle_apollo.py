@@ -334,3 +334,21 @@ def test_a_directory_of_neither_kind_is_named(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     code, out = _run(["adjust", tmp_path / "empty", "--out", tmp_path / "o"], capsys)
     assert code == 2 and "neither site.toml" in out.err and "photos.csv" in out.err, out.err
+
+
+def test_a_blunder_that_barely_moves_sigma0_is_warned_of(strip_block, tmp_path, capsys):
+    """A distance 1.65 km long (at ±2 m) leaves σ₀ below 2 among the strip's thousands of readings
+    (the hostile pass: 1.61) but a residual of tens of σ: without ``--robust`` the note names it
+    (ranges.csv, line 3) and suggests data snooping; the unedited strip has no such note."""
+    def fn(lines):
+        c = lines[2].split(",")
+        c[2] = repr(float(c[2]) + 1.65)
+        lines[2] = ",".join(c)
+    d = _edit(strip_block[0], tmp_path, "ranges.csv", fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
+    assert code == 0 and doc["sigma0"] < 2, doc["sigma0"]
+    assert any("ranges.csv:3" in n and "--robust snooping" in n for n in doc["notes"]), doc["notes"]
+    code, out = _run(["adjust", strip_block[0], "--out", tmp_path / "clean"], capsys)
+    doc = json.loads((tmp_path / "clean" / "adjust.json").read_text())
+    assert code == 0 and not any("a blunder?" in n for n in doc["notes"]), doc["notes"]

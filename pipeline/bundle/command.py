@@ -84,12 +84,15 @@ def simulate_strip(config, out):
 
 #: σ₀ beyond which an adjustment is refused, not published: its residuals are that many times their σ
 MAX_SIGMA0 = 10.0
+#: a residual this many of its σ is warned of without --robust: Gaussian errors reach it with
+#: probability e^(−18) ≈ 1.5e-8 per reading (its two coordinates), 2e-9 per distance
+BLUNDER_SIGMA = 6.0
 
 
 def worst_observations(res, n=3):
     """The largest normalised residuals of each kind of observation — readings, altimeter distances,
-    stellar attitudes, stations off their orbit — as text naming the file and line where known,
-    largest first."""
+    stellar attitudes, stations off their orbit — as (residual / σ, text naming the file and line
+    where known), largest first."""
     from .orbitbound import range_rows
     from .stellar import stellar_rows
     b, o = res.block, res.original
@@ -113,7 +116,7 @@ def worst_observations(res, n=3):
         F = np.linalg.norm(np.einsum("nba,nb->na", L, b.exterior[ps.photos, 3:] - X), axis=1)
         k = int(np.argmax(F))
         out.append((F[k], f"the station of {b.photo_ids[ps.photos[k]]} off pass {ps.name}'s orbit"))
-    return [f"{text} {score:.1f}σ" for score, text in sorted(out, key=lambda x: -x[0])[:2 * n]]
+    return [(float(score), f"{text} {score:.1f}σ") for score, text in sorted(out, key=lambda x: -x[0])[:2 * n]]
 
 
 def write_strip_block(d, out_dir):
@@ -154,7 +157,8 @@ def adjust_block(block_dir, out, robust=None):
                                         covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
         except SolutionError as e:                 # the solver names "block": here it is a directory
             raise SolutionError(block_dir, e.message) from None
-        worst = worst_observations(res)
+        scored = worst_observations(res)
+        worst = [t for _, t in scored]
         if not res.converged:
             raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics[-1:])
                                 + "; largest normalised residuals: " + "; ".join(worst))
@@ -166,6 +170,13 @@ def adjust_block(block_dir, out, robust=None):
         if res.sigma0 > 2.0:
             log.warning("σ₀ = %.2f: the residuals exceed their stated σ; largest: %s", res.sigma0, "; ".join(worst))
             res.diagnostics.append(f"σ₀ = {res.sigma0:.2f}; largest normalised residuals: " + "; ".join(worst))
+        elif robust is None and scored and scored[0][0] > BLUNDER_SIGMA:
+            # one blunder among many good observations barely moves σ₀ (a 25σ distance gave 1.6)
+            note = (f"a residual of {scored[0][0]:.1f}σ although σ₀ is {res.sigma0:.2f}: a blunder? Adjust again "
+                    "with --robust snooping to test and reject it (a blunder also pulls the readings of its "
+                    "points); largest normalised residuals: " + "; ".join(worst))
+            log.warning("%s", note)
+            res.diagnostics.append(note)
         sig_e = np.sqrt(np.array([np.diag(res.exterior_covariance[j]) for j in range(b.n_photos)]))
         write_csv(stage / "exterior.csv", ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km",
                                            "sigma_phi_rad", "sigma_omega_rad", "sigma_kappa_rad", "sigma_x_m",
