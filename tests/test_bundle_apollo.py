@@ -63,6 +63,9 @@ def test_constraints_determine_the_orbit(study):
     (("sigma_m = 2.0", "sigma_m = -2.0"), "altimeter.sigma_m"),
     (("calibration_deg = [2.0, 88.0, -1.0]", "calibration_deg = [89.0, 0.0, 0.0]"), "stellar.calibration_deg"),
     (("[stellar]", "[stellar_camera]"), "stellar"),
+    # a misspelt optional key would fall back to its default unsaid (the hostile pass)
+    (("frames = 60", "frames = 60\nframez = 3"), "orbit.framez"),
+    (("seed = 1", "sead = 1"), "simulation.sead"),
 ])
 def test_bad_config_is_named_and_nothing_written(tmp_path, capsys, edit, key):
     text = SAMPLE.read_text()

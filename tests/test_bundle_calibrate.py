@@ -131,6 +131,7 @@ def test_calibrate_simulate_cli(tmp_path, capsys):
     (("sigma_image_um = 15.0", "sigma_image_um = \"15\""), "errors.sigma_image_um"),
     (("[points]\ncount = 170\n", "[points]\n"), "points.count"),
     (("altitude_km = 108.5", "altitude_km = [108.5"), "not valid TOML"),
+    (("passes = 3", "passes = 3\ncross_trak_km = 2.0"), "orbit.cross_trak_km"),   # misspelt: refused, not ignored
 ])
 def test_bad_config_is_named_and_nothing_written(tmp_path, capsys, edit, key):
     text = (SAMPLES / "apollo14-hasselblad-500mm.toml").read_text()

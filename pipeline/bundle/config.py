@@ -35,6 +35,22 @@ from .collinearity import INNER
 from .simulator import Design
 
 
+#: the keys of each table of a ``calibrate --simulate`` CONFIG (:func:`read_design`)
+DESIGN_KEYS = {"name": (), "description": (),
+               "camera": ("focal_mm", "format_mm", "balance_radius_mm", "free"),
+               "orbit": ("passes", "altitude_km", "cross_track_km", "exposures_per_pass", "convergence_deg",
+                         "kappa_step_deg"),
+               "points": ("count", "relief_km"), "errors": ("sigma_image_um",), "datum": ("kind",),
+               "montecarlo": ("trials", "seed"), "truth": ("xp_mm", "yp_mm", "k1", "k2", "k3", "p1", "p2")}
+#: the keys of each table of an ``adjust --simulate`` CONFIG (:func:`read_strip`)
+STRIP_KEYS = {"name": (), "description": (),
+              "camera": ("focal_mm", "format_mm", "sigma_image_um"),
+              "orbit": ("altitude_km", "inclination_deg", "centre_lon_deg", "frames", "interval_s", "frames_per_pass",
+                        "timing_in_track_m", "tracking_position_m", "tracking_velocity_m_s"),
+              "points": ("per_frame",), "altimeter": ("sigma_m",), "stellar": ("sigma_arcsec", "calibration_deg"),
+              "simulation": ("seed",)}
+
+
 def _int(d, key, path, where, lo, hi, default=None):
     kw = {} if default is None else {"default": default}
     v = toml_get(d, key, path, "number", where, lo=lo, hi=hi, **kw)
@@ -43,9 +59,20 @@ def _int(d, key, path, where, lo, hi, default=None):
     return int(v)
 
 
-def _tables(path, required, optional):
-    """The CONFIG's tables: each of ``required`` must be there; ``optional`` maps a name to its default."""
+def _tables(path, required, optional, keys):
+    """The CONFIG's tables: each of ``required`` must be there; ``optional`` maps a name to its default.
+    ``keys`` maps each table to its keys: any other table or key is refused, so a misspelt optional
+    key does not fall back to its default unsaid."""
     d = read_toml(path)
+    for name in d:
+        if name not in keys:
+            raise InputError(path, f"[{name}] is not a table of this file; expected {', '.join(f'[{k}]' for k in keys)}",
+                             toml_line(path, name))
+        if isinstance(d[name], dict):
+            for k in d[name]:
+                if k not in keys[name]:
+                    raise InputError(path, f"key '{name}.{k}' is not a key of [{name}]; expected one of "
+                                     f"{', '.join(keys[name])}", toml_line(path, k))
     return ([toml_get(d, k, path, "table") for k in required]
             + [toml_get(d, k, path, "table", default=v) for k, v in optional.items()])
 
@@ -54,7 +81,8 @@ def read_design(path):
     """A :class:`~.simulator.Design` from a CONFIG file; :class:`InputError` on any bad key."""
     path = Path(path)
     cam, orb, pts, err, dat, mc, tr = _tables(path, ("camera", "orbit", "points", "errors"),
-                                              {"datum": {"kind": "minimal"}, "montecarlo": {}, "truth": {}})
+                                              {"datum": {"kind": "minimal"}, "montecarlo": {}, "truth": {}},
+                                              DESIGN_KEYS)
     focal = toml_get(cam, "focal_mm", path, "number", "camera.", lo=1.0, hi=5000.0, unit="mm")
     fmt = toml_get(cam, "format_mm", path, 2, "camera.")
     if not all(1.0 <= x <= 1000.0 for x in fmt):
@@ -101,7 +129,7 @@ def read_strip(path):
     from .apollo import Strip
     path = Path(path)
     cam, orb, pts, alt, st, sim = _tables(path, ("camera", "orbit", "points", "altimeter", "stellar"),
-                                          {"simulation": {}})
+                                          {"simulation": {}}, STRIP_KEYS)
 
     def num(t, key, where, lo, hi, unit=""):
         return toml_get(t, key, path, "number", where, lo=lo, hi=hi, unit=unit)
