@@ -288,15 +288,20 @@ def test_block_control_point_and_termini_with_bias(strip_block, tmp_path, capsys
     assert max(abs(x) for x in res) < 10.0                 # 2 m distances: a few σ at most, not the 30 m bias
 
 
+def _longer(row, km):
+    """An edit of ranges.csv: the distance on ``row`` (0: the header) made ``km`` longer."""
+    def fn(lines):
+        c = lines[row].split(",")
+        c[2] = repr(float(c[2]) + km)
+        lines[row] = ",".join(c)
+    return fn
+
+
 def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
     """One distance 5 km long (at ±2 m): without ``--robust`` the block is published with σ₀ ≈ 5 and
     a note naming ranges.csv's line among the largest residuals, not silently; with data snooping
     the distance is rejected by its w-test."""
-    def fn(lines):
-        c = lines[3].split(",")
-        c[2] = repr(float(c[2]) + 5.0)
-        lines[3] = ",".join(c)
-    d = _edit(strip_block[0], tmp_path, "ranges.csv", fn)
+    d = _edit(strip_block[0], tmp_path, "ranges.csv", _longer(3, 5.0))
     code, out = _run(["adjust", d, "--out", tmp_path / "plain"], capsys)
     doc = json.loads((tmp_path / "plain" / "adjust.json").read_text())
     assert code == 0 and doc["sigma0"] > 2 and any("ranges.csv:4 (F003)" in n for n in doc["notes"]), doc["notes"]
@@ -343,11 +348,7 @@ def test_a_blunder_that_barely_moves_sigma0_is_warned_of(strip_block, tmp_path, 
     """A distance 1.65 km long (at ±2 m) leaves σ₀ below 2 among the strip's thousands of readings
     (the hostile pass: 1.61) but a residual of tens of σ: without ``--robust`` the note names it
     (ranges.csv, line 3) and suggests data snooping; the unedited strip has no such note."""
-    def fn(lines):
-        c = lines[2].split(",")
-        c[2] = repr(float(c[2]) + 1.65)
-        lines[2] = ",".join(c)
-    d = _edit(strip_block[0], tmp_path, "ranges.csv", fn)
+    d = _edit(strip_block[0], tmp_path, "ranges.csv", _longer(2, 1.65))
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
     doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
     assert code == 0 and doc["sigma0"] < 2, doc["sigma0"]
