@@ -224,13 +224,11 @@ def _summary(red, jones, sb, res, sr):
 
 def _document(red, sb, res, sr):
     """adjustment.json: the bundle's orientation, stations, passes, iterations and rejections."""
-    from .bundle.orbitbound import PASS
     from .bundle.report import with_files
     b = res.block
     photos = {}
     for j, p in enumerate(red.photo_ids):
-        cov = res.exterior_covariance.get(j)              # σ₀² Q: taken back to the error model's Q
-        sig = np.sqrt(np.diag(cov)) / res.sigma0 if cov is not None else np.full(6, np.nan)
+        sig = sr.sigma_exterior[j]
         st_sel = b.exterior[j, 3:] @ sb.frame
         photos[p] = {"phi_omega_kappa_local_rad": b.exterior[j, :3].tolist(),
                      "sigma_phi_omega_kappa_rad": sig[:3].tolist(),
@@ -239,13 +237,11 @@ def _document(red, sb, res, sr):
         if sb.per == "photograph":
             photos[p].update({f"{a}_rad": float(sr.angles_rad[j, k]) for k, a in enumerate(ANGLES)})
             photos[p].update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[j, k]) for k, a in enumerate(ANGLES)})
-    k_rate = PASS.index("time_rate")
+    def rate(x):                                   # the clock rate is adjusted only on a camera cycle
+        return None if np.isnan(x) else float(x)
     passes = [{"sequence": ps.name, "photos": [red.photo_ids[k] for k in ps.photos], "timing": sb.timing[n],
                "time_bias_s": float(sr.time_bias_s[i]), "sigma_time_bias_s": float(sr.sigma_time_bias_s[i]),
-               # the clock rate is adjusted only on a camera cycle (σ from the error model, as the rest)
-               "time_rate": float(ps.value[k_rate]) if ps.free[k_rate] else None,
-               "sigma_time_rate": float(np.sqrt(res.pass_covariance[n][k_rate, k_rate]) / res.sigma0)
-               if ps.free[k_rate] else None,
+               "time_rate": rate(sr.time_rate[i]), "sigma_time_rate": rate(sr.sigma_time_rate[i]),
                "state_km_km_s": ps.value[:6].tolist()}
               for n, (i, ps) in enumerate(zip([sb.sequences.index(ps.name) for ps in b.passes], b.passes))]
     doc = {"site": red.site.name, "method": "bundle adjustment, stations bound to each sequence's orbit "
@@ -371,10 +367,11 @@ def _cmd_adjust(a):
         raise InputError(a.site_dir, "not a directory; expected a site directory (site.toml, states.csv, "
                          "measurements.csv) or a mapping block (camera.toml, photos.csv, measurements.csv, "
                          "orbit.toml, …)")
-    if not (Path(a.site_dir) / "site.toml").exists() and not (Path(a.site_dir) / "photos.csv").exists():
+    is_site, is_block = (Path(a.site_dir) / "site.toml").exists(), (Path(a.site_dir) / "photos.csv").exists()
+    if not (is_site or is_block):
         raise InputError(a.site_dir, "neither site.toml (a site directory) nor photos.csv (a mapping block) is "
                          "here; expected one of them")
-    if not (Path(a.site_dir) / "site.toml").exists() and (Path(a.site_dir) / "photos.csv").exists():
+    if not is_site:
         from .bundle.command import adjust_block
         _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts", "timing"))
         return adjust_block(a.site_dir, a.out, a.robust)

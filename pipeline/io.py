@@ -429,7 +429,7 @@ def toml_get(d, key, path, kind, where="", default=_REQUIRED, lo=None, hi=None, 
     """The value of ``key`` in the TOML table ``d``, checked.
 
     ``kind`` is one of ``"str"``, ``"number"`` (finite, int or float, not bool; optional range
-    ``lo``–``hi`` in ``unit``), ``"table"``, ``"tables"`` (an array of tables), ``"strs"`` (a
+    ``lo``–``hi`` in ``unit``), ``"bool"``, ``"table"``, ``"tables"`` (an array of tables), ``"strs"`` (a
     list of strings), or an int n: a list of n finite numbers. A missing key with a default gives
     the default; otherwise every mismatch is an :class:`InputError` naming file, key and line.
     """
@@ -449,6 +449,10 @@ def toml_get(d, key, path, kind, where="", default=_REQUIRED, lo=None, hi=None, 
         if (lo is not None and v < lo) or (hi is not None and v > hi):
             raise _bad(path, full, f"= {v!r}: expected a number{_range_text(lo, hi, unit)}")
         return float(v)
+    if kind == "bool":
+        if not isinstance(v, bool):
+            raise _bad(path, full, f"= {_short(v)}: expected true or false")
+        return v
     if kind == "table":
         if not isinstance(v, dict):
             raise _bad(path, full, f"= {_short(v)}: expected a table [{full}]")
@@ -668,9 +672,7 @@ def read_site(site_dir):
     camera = load_camera(find_camera(site_dir, cam_name))
     timing = toml_get(d, "timing", path, "table", default={})
     trunc = toml_get(timing, "truncation_s", path, "number", "timing.", default=0.0, lo=0.0, hi=10.0, unit="s")
-    cycle = timing.get("constant_cycle", False)
-    if not isinstance(cycle, bool):
-        raise _bad(path, "timing.constant_cycle", f"= {_short(cycle)}: expected true or false")
+    cycle = toml_get(timing, "constant_cycle", path, "bool", "timing.", default=False)
     comparison = []
     for i, c in enumerate(toml_get(d, "comparison", path, "tables", default=[])):
         w = f"comparison[{i}]."

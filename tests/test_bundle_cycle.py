@@ -43,7 +43,10 @@ def test_truth_is_inside_and_the_moments_are_the_polygons(interval_s):
     assert s.shape[0] > 2000
     sd = np.sqrt(np.diag(cyc.covariance_s2))
     np.testing.assert_array_less(np.abs(s.mean(0) - [cyc.tau0_s, cyc.tau1_s]), 5 * sd / np.sqrt(s.shape[0]))
-    np.testing.assert_allclose(np.cov(s.T), cyc.covariance_s2, rtol=0.05, atol=0.05 * np.outer(sd, sd).max())
+    # the sampling σ of a sample covariance, (σᵢ²σⱼ² + σᵢⱼ²)/n (Gaussian; a uniform's tails are lighter)
+    C = cyc.covariance_s2
+    tol = 5 * np.sqrt((np.outer(sd, sd) ** 2 + C ** 2) / s.shape[0])
+    np.testing.assert_array_less(np.abs(np.cov(s.T) - C), tol)
 
 
 def test_the_posterior_is_calibrated_over_draws_of_phase_and_interval():
@@ -62,15 +65,24 @@ def test_the_posterior_is_calibrated_over_draws_of_phase_and_interval():
 
 
 def test_a_ramp_is_wide_and_a_generic_interval_narrow():
-    """Near a multiple of Δ the truncation errors are a ramp the times cannot tell from the interval:
-    the interval's σ then exceeds the independent errors' Δ/√12 / √Σ(k − k̄)² (1.7 ms on 15
-    exposures), where a generic interval's polygon is narrower than half of it. Measured 2.9, 1.7
-    and 0.56 ms: the ramp's bound is about Δ/(N − 1)."""
-    ramp = cycle_posterior(_recorded(1000.3, 3.1955, 15)[1], D)
-    generic = cycle_posterior(_recorded(1000.3, 3.07, 15)[1], D)
+    """Near a multiple of Δ the truncation errors are a ramp the times cannot tell from the interval.
+    Where the ramp does not wrap within the sequence the polygon is a parallelogram whose τ₁
+    marginal is a triangle of half-width Δ/(N − 1): σ = Δ/((N − 1)√6), 1.69× the independent
+    errors' Δ/√12 / √Σ(k − k̄)² = Δ/√(N(N² − 1)) on 15 exposures. The first and last exposures
+    alone bound any polygon's τ₁ to a width 2Δ/(N − 1), which the ramp fills; a generic interval's
+    other bounds cut it further, so its σ is below the ramp's."""
+    n = 15
+    t, r = _recorded(1000.37, 3.1955, n)
+    e = t - r
+    assert np.all(np.diff(e) < 0)                    # one ramp, no wrap: the case the formula is for
+    ramp = cycle_posterior(r, D)
+    generic = cycle_posterior(_recorded(1000.37, 3.07, n)[1], D)
     s_ramp, s_gen = np.sqrt(ramp.covariance_s2[1, 1]), np.sqrt(generic.covariance_s2[1, 1])
-    indep = D / np.sqrt(12) / np.sqrt(np.sum((np.arange(15) - 7) ** 2))
-    assert s_ramp > 1.3 * indep and s_gen < indep / 2, (s_ramp, indep, s_gen)
+    indep = D / np.sqrt(n * (n * n - 1))
+    assert s_ramp == pytest.approx(D / ((n - 1) * np.sqrt(6)), rel=1e-9)
+    assert s_ramp > indep
+    width = np.ptp(generic.vertices_s[:, 1])
+    assert width <= 2 * D / (n - 1) + 1e-12 and s_gen < s_ramp, (width, s_gen, s_ramp)
 
 
 def test_times_of_no_one_cycle_and_bad_arguments():

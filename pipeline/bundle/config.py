@@ -66,8 +66,8 @@ def _tables(path, required, optional, keys):
     d = read_toml(path)
     for name in d:
         if name not in keys:
-            raise InputError(path, f"[{name}] is not a table of this file; expected {', '.join(f'[{k}]' for k in keys)}",
-                             toml_line(path, name))
+            what = f"[{name}] is not a table" if isinstance(d[name], dict) else f"key '{name}' is not a key"
+            raise InputError(path, f"{what} of this file; expected {', '.join(keys)}", toml_line(path, name))
         if isinstance(d[name], dict):
             for k in d[name]:
                 if k not in keys[name]:

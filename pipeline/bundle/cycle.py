@@ -48,6 +48,13 @@ class CyclePosterior:
         """The exposures' times at the centroid, τ₀ + τ₁ k."""
         return self.tau0_s + self.tau1_s * self.index
 
+    def bias_rate_covariance(self, epoch_s):
+        """The covariance (2, 2) of a pass's clock bias β and rate ρ (:mod:`.orbitbound`: τ = t + β +
+        ρ (t − t₀)) about the centroid's times t̂ = τ₀ + τ₁ k: τ − t̂ = δτ₀ + δτ₁ k = β + ρ (t̂ − t₀),
+        so ρ = δτ₁/τ₁ and β = δτ₀ − ρ (τ₀ − t₀)."""
+        J = np.array([[1.0, -(self.tau0_s - epoch_s) / self.tau1_s], [0.0, 1.0 / self.tau1_s]])
+        return J @ self.covariance_s2 @ J.T
+
 
 def _moments(V):
     """Area, centroid and covariance (second central moments) of a convex polygon, vertices in order."""

@@ -180,13 +180,11 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
             prior = Prior.from_covariance(value, np.diag([1.0] * 6 + [sig_t ** 2 / len(ps), 1.0]))
             free = np.r_[np.zeros(6, bool), True, False]
         else:
-            # the stations at the cycle's centroid; bias and rate free with the polygon's covariance:
-            # τ − t̂ = δτ₀ + δτ₁ k = β + ρ (t̂ − t₀), so ρ = δτ₁/τ₁ and β = δτ₀ − ρ (τ₀ − t₀)
+            # the stations at the cycle's centroid; bias and rate free with the polygon's covariance
             sig_in = EXACT_TIME_SIGMA_S
             times = list(cyc.times_s)
-            J = np.array([[1.0, -(cyc.tau0_s - t[i0]) / cyc.tau1_s], [0.0, 1.0 / cyc.tau1_s]])
             cov8 = np.eye(8)
-            cov8[6:, 6:] = J @ cyc.covariance_s2 @ J.T
+            cov8[6:, 6:] = cyc.bias_rate_covariance(t[i0])
             prior = Prior.from_covariance(value, cov8)
             free = np.r_[np.zeros(6, bool), True, True]
         cov = covariance_from_orbit_terms(np.diag([(speed * sig_in) ** 2, STATION_CROSS_KM ** 2,
@@ -248,6 +246,9 @@ class SiteResults:
     sigma_angles_rad: np.ndarray   # same shape
     time_bias_s: np.ndarray        # (n_sequences,) the clock bias of each pass (nan where none)
     sigma_time_bias_s: np.ndarray
+    time_rate: np.ndarray          # (n_sequences,) the clock rate (nan where none or not adjusted)
+    sigma_time_rate: np.ndarray
+    sigma_exterior: np.ndarray     # (n_photos, 6) σ of φ, ω, κ (rad) and the station (km, local)
 
 
 def _jones_of(angles, M, L):
@@ -296,14 +297,18 @@ def site_results(sb, res):
     sig = np.full((n_rows, 3), np.nan)
     angles[keys] = ang
     sig[keys] = np.sqrt(np.diagonal(acov, axis1=1, axis2=2))
-    bias = np.full(len(sb.sequences), np.nan)
-    sbias = np.full(len(sb.sequences), np.nan)
+    clock = np.full((4, len(sb.sequences)), np.nan)           # bias, its σ, rate, its σ
     names = [ps.name for ps in b.passes]
-    k_bias = PASS.index("time_bias")
+    k_bias, k_rate = PASS.index("time_bias"), PASS.index("time_rate")
     for i, name in enumerate(sb.sequences):
         if name in names:
             j = names.index(name)
-            bias[i] = b.passes[j].value[k_bias]
-            sbias[i] = np.sqrt(res.pass_covariance[j][k_bias, k_bias] * unscale)
+            ps, var = b.passes[j], np.diag(res.pass_covariance[j]) * unscale
+            clock[:2, i] = ps.value[k_bias], np.sqrt(var[k_bias])
+            if ps.free[k_rate]:
+                clock[2:, i] = ps.value[k_rate], np.sqrt(var[k_rate])
+    sig_ext = np.full((b.n_photos, 6), np.nan)
+    for j, c in res.exterior_covariance.items():
+        sig_ext[j] = np.sqrt(np.diag(c) * unscale)
     return SiteResults(xyz, lat, lon, rad, np.sqrt(sig_own ** 2 + var_common), sig_own, common, Q,
-                       float(np.sqrt(var_mean) * 1e3), n_ph, angles, sig, bias, sbias)
+                       float(np.sqrt(var_mean) * 1e3), n_ph, angles, sig, *clock, sig_ext)
