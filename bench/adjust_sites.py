@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.adjust_site import AdjustOptions, bundle_of  # noqa: E402
-from pipeline.io import sample_sites  # noqa: E402
-from pipeline.reduce import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.simulate import SimOptions, simulate  # noqa: E402
+from pipeline.commands.adjust_site import AdjustOptions, bundle_of  # noqa: E402
+from pipeline.io.files import sample_sites  # noqa: E402
+from pipeline.jones.reduce import ReduceOptions, reduce_site  # noqa: E402
+from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
 
 
 def _scores(radii, true_r):

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.bundle import apollo  # noqa: E402
-from pipeline.bundle.config import read_strip  # noqa: E402
+from pipeline.synthetic import apollo  # noqa: E402
+from pipeline.synthetic.config import read_strip  # noqa: E402
 from pipeline.bundle.solver import Options, adjust  # noqa: E402
-from pipeline.io import SAMPLES  # noqa: E402
+from pipeline.io.files import SAMPLES  # noqa: E402
 
 
 def main(argv=None):

@@ -23,11 +23,11 @@ sys.path.insert(0, str(ROOT))
 
 
 def child(scale, repeats, with_baseline):
-    from pipeline.attitude import (build_combinations, condition_terms, jones_weights, normal_coordinates,
+    from pipeline.jones.attitude import (build_combinations, condition_terms, jones_weights, normal_coordinates,
                                    solve_attitude)
-    from pipeline.radii import feature_coordinates
-    from pipeline.reduce import ReduceOptions, reduce_site
-    from pipeline.simulate import SimOptions, simulate
+    from pipeline.jones.radii import feature_coordinates
+    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.synthetic.simulate import SimOptions, simulate
     with tempfile.TemporaryDirectory() as tmp:
         d = simulate("IP-9.2", Path(tmp) / "site", SimOptions(seed=1, truncate_times=False, feature_scale=scale))
         red = reduce_site(d, ReduceOptions(charts=False, screen_passes=0))

@@ -50,7 +50,7 @@ FTOL = 1e-6
 def make_block(n_photos, n_points, seed=1):
     """Synthetic block (arrays): truth, start and readings; see the module docstring."""
     from pipeline.bundle.rotation import orientation
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     rng = np.random.default_rng(seed)
     foot = HEIGHT_KM * FORMAT_MM / FOCAL_MM                 # ground footprint, km
     base, spacing = 0.25 * foot, 0.35 * foot

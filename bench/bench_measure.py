@@ -3,7 +3,7 @@
     python bench/bench_measure.py SITE_DIR [--scale 0.25] [--json FILE]
 
 SITE_DIR is a site with rendered scans (``lunarshape render SITE_DIR --scale 0.25``). It runs
-:func:`pipeline.measure.measure_site` as ``lunarshape measure`` does: the film reduction of every
+:func:`pipeline.measuring.measure.measure_site` as ``lunarshape measure`` does: the film reduction of every
 photograph with scans, which hands each scan it decodes to the measuring, then the measuring
 (selection, transfer, matching, screening, the first attitude solution, the second pass). Its
 own clock splits the two (``measure.json`` ``timing_s``): the level images the measuring makes of
@@ -16,8 +16,8 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.io import write_json  # noqa: E402
-from pipeline.measure import MeasureOptions, measure_site  # noqa: E402
+from pipeline.io.files import write_json  # noqa: E402
+from pipeline.measuring.measure import MeasureOptions, measure_site  # noqa: E402
 
 
 def main():

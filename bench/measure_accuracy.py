@@ -6,19 +6,19 @@ SITE_DIR is the rendered site (``truth.json``, ``scans/<photo>/scan_truth.json``
 output of ``lunarshape measure`` (``measurements.csv``, ``matching.csv``). The truth of an
 automatically chosen feature: the ground point where the ray through its pixel on its reference
 photograph (through the *true* framelet transform, true state and attitude) meets the true terrain
-(LDEM_4 + the site's crater field, :func:`pipeline.terrain.intersect_rays`), projected into every
+(LDEM_4 + the site's crater field, :func:`pipeline.synthetic.terrain.intersect_rays`), projected into every
 other photograph with the true states and attitude, lens distortion applied. Reported:
 
 * features, readings, against the site's Jones Table I count (``samples/sites/<site>.toml``);
 * the readings' errors against their σ: fraction within 3σ (each coordinate, and 2-D:
   |e|² / σ² ≤ χ²₂(99.73 %) = 11.83), χ²/n; pointing RMS at lunar scale (m);
 * ``drawn_surface``: the same truth on the ground as the renderer draws it (bilinear between the
-  15 m lattice's nodes, :func:`pipeline.scene.drawn_radius_km`) — the features' true heights on it
+  15 m lattice's nodes, :func:`pipeline.synthetic.scene.drawn_radius_km`) — the features' true heights on it
   against the terrain's, and the matched readings' pointing RMS against it;
 * the reduction of MEASURED_DIR (``reduce_site``): swing, tilt errors and z, the mean radius
   against the truth surface at the measured features;
 * ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
-  direction, screened again with the reduced attitude (:func:`pipeline.measure.screen`): the
+  direction, screened again with the reduced attitude (:func:`pipeline.measuring.measure.screen`): the
   fraction of the displaced rejected and of the clean kept, and the reduction of what is left;
   each displacement's detectability (Baarda's non-centrality in its feature's intersection,
   :func:`noncentralities`), the fraction rejected of those the test detects with 99 % power, the
@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.camera import image_vector, project, rotation  # noqa: E402
-from pipeline.frames import moon_stabilized_matrix  # noqa: E402
-from pipeline.io import SAMPLES, read_site, read_states, write_json  # noqa: E402
-from pipeline.terrain import CraterField, intersect_rays  # noqa: E402
+from pipeline.geometry.camera import image_vector, project, rotation  # noqa: E402
+from pipeline.geometry.frames import moon_stabilized_matrix  # noqa: E402
+from pipeline.io.files import SAMPLES, read_site, read_states, write_json  # noqa: E402
+from pipeline.synthetic.terrain import CraterField, intersect_rays  # noqa: E402
 
 CHI2_2_9973 = 11.829
 
@@ -50,7 +50,7 @@ def lambda_for_power(alpha, power=0.99):
     β₀ = 80 % is at 19.66 and 13.88."""
     from scipy.optimize import brentq
     from scipy.stats import ncx2
-    from pipeline.measure import chi2_2_bound
+    from pipeline.measuring.measure import chi2_2_bound
     bound = chi2_2_bound(alpha)
     return float(brentq(lambda lam: ncx2.sf(bound, 2, lam) - power, 0.0, 1e3, xtol=1e-10))
 
@@ -66,7 +66,7 @@ def true_readings(site_dir, measured_dir, surfaces=("terrain",)):
     Returns (rows, X, truth): X the features' true ground points (selenographic, km). With
     ``surfaces`` = ("terrain", "drawn") the files are read once and rows and X are dicts by
     surface: "drawn" puts the reference rays on the ground as the renderer draws it (the terrain
-    at the lattice's nodes, bilinear between them: :func:`pipeline.scene.drawn_radius_km`) rather
+    at the lattice's nodes, bilinear between them: :func:`pipeline.synthetic.scene.drawn_radius_km`) rather
     than on the terrain itself — how much of an error is the truth's own definition."""
     site_dir, measured_dir = Path(site_dir), Path(measured_dir)
     site = read_site(site_dir)
@@ -89,7 +89,7 @@ def true_readings(site_dir, measured_dir, surfaces=("terrain",)):
             return None
         if surface == "drawn":
             from framelets.render import RenderOptions
-            from pipeline.scene import drawn_radius_km
+            from pipeline.synthetic.scene import drawn_radius_km
             return lambda lat, lon: drawn_radius_km(lat, lon, craters, RenderOptions().ground_step_m)
         raise ValueError(f"surface {surface!r}: 'terrain' or 'drawn'")
 
@@ -165,7 +165,7 @@ def separation_stats(rows, focal_mm):
 
 
 def reduction_stats(measured_dir, X, truth):
-    from pipeline.reduce import ReduceOptions, reduce_site
+    from pipeline.jones.reduce import ReduceOptions, reduce_site
     red = reduce_site(measured_dir, ReduceOptions(charts=False, progress=False))
     sig = red.attitude.sigma_rad()
     angles = {}
@@ -182,8 +182,8 @@ def reduction_stats(measured_dir, X, truth):
 
 
 def _measured_features(measured_dir):
-    """measurements.csv as :class:`pipeline.measure.Feature` objects (reference readings marked)."""
-    from pipeline.measure import Feature, Reading
+    """measurements.csv as :class:`pipeline.measuring.measure.Feature` objects (reference readings marked)."""
+    from pipeline.measuring.measure import Feature, Reading
     refs = {r["feature_id"]: r["photo_id"] for r in _csv(Path(measured_dir) / "matching.csv") if r["status"] == "reference"}
     feats = {}
     for r in _csv(Path(measured_dir) / "measurements.csv"):
@@ -212,7 +212,7 @@ def noncentralities(geom, feats, displacement, X):
     -------
     {(feature id, photo id): λ}
     """
-    from pipeline.measure_geometry import reading_jacobians, residual_cofactors
+    from pipeline.geometry.site_geometry import reading_jacobians, residual_cofactors
     out = {}
     for fid in sorted({k[0] for k in displacement}):
         f = feats[fid]
@@ -237,9 +237,9 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
     predicts rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described.
     The screen tests at the significance the measuring used (``measure.json``)."""
     import tempfile
-    from pipeline.measure import SCREEN_ALPHA, _copy_site, _rows, chi2_2_bound, screen
-    from pipeline.measure_geometry import SiteGeometry
-    from pipeline.io import MEASUREMENT_COLUMNS, write_csv
+    from pipeline.measuring.measure import SCREEN_ALPHA, _copy_site, _rows, chi2_2_bound, screen
+    from pipeline.geometry.site_geometry import SiteGeometry
+    from pipeline.io.files import MEASUREMENT_COLUMNS, write_csv
     site = read_site(measured_dir)
     states = read_states(Path(measured_dir) / "states.csv", site)
     att = {s: tuple(red.attitude.angles_rad[i]) for i, s in enumerate(red.sequences)}

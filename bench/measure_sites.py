@@ -27,8 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from measure_accuracy import (blunder_stats, lookalike_stats, reading_stats, reduction_stats,  # noqa: E402
                               separation_stats, true_readings)
-from pipeline.figure import fit_surface  # noqa: E402
-from pipeline.io import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
+from pipeline.geometry.figure import fit_surface  # noqa: E402
+from pipeline.io.files import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
 
 BIN = Path(sys.executable).parent
 

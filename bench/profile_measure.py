@@ -1,4 +1,4 @@
-"""Where the measuring's time goes: cProfile of :func:`pipeline.measure.measure_site` on a rendered
+"""Where the measuring's time goes: cProfile of :func:`pipeline.measuring.measure.measure_site` on a rendered
 site, the film reductions done first (so the profile is the measuring's alone).
 
     python bench/profile_measure.py SITE_DIR [--scale 0.25] [--top 18]
@@ -13,8 +13,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io import read_site  # noqa: E402
-from pipeline.measure import MeasureOptions, measure_site  # noqa: E402
+from pipeline.io.files import read_site  # noqa: E402
+from pipeline.measuring.measure import MeasureOptions, measure_site  # noqa: E402
 
 
 def main(argv=None):

@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.adjust_site import site_block_of  # noqa: E402
+from pipeline.commands.adjust_site import site_block_of  # noqa: E402
 from pipeline.bundle.siteblock import adjust_site, site_results  # noqa: E402
 from truncated_site import arguments, reduced_site  # noqa: E402
 

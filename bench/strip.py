@@ -5,7 +5,7 @@ time and memory against the number of frames.
     python bench/strip.py montecarlo [--trials 100] [--frames 60] [--cases …] [--json F]
     python bench/strip.py scaling [--frames 100 300 1000] [--json F]
 
-``montecarlo``: one geometry, new errors each trial (:func:`pipeline.bundle.apollo.montecarlo`); per
+``montecarlo``: one geometry, new errors each trial (:func:`pipeline.synthetic.apollo.montecarlo`); per
 case and component (stations in track, across, radially; sampled ground points east, north, up)
 the RMS error over the trials, the σ the adjustment states, their ratio (scatter / σ: 1 when the
 σ are honest; its own sampling error is about 1/√(2·trials)), and each case's improvement over the
@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.bundle.apollo import CASES, _adjust_case, _case, _start, build, montecarlo  # noqa: E402
-from pipeline.bundle.config import read_strip  # noqa: E402
-from pipeline.io import SAMPLES  # noqa: E402
+from pipeline.synthetic.apollo import CASES, _adjust_case, _case, _start, build, montecarlo  # noqa: E402
+from pipeline.synthetic.config import read_strip  # noqa: E402
+from pipeline.io.files import SAMPLES  # noqa: E402
 
 SAMPLE = SAMPLES / "adjust" / "apollo15-strip.toml"
 COMPONENTS = ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up")

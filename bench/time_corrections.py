@@ -15,8 +15,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.adjust_site import AdjustOptions, bundle_of  # noqa: E402
-from pipeline.orbit import at_exposure  # noqa: E402
+from pipeline.commands.adjust_site import AdjustOptions, bundle_of  # noqa: E402
+from pipeline.geometry.orbit import at_exposure  # noqa: E402
 from truncated_site import arguments, reduced_site  # noqa: E402
 
 

@@ -15,8 +15,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from geographiclib.geodesic import Geodesic  # noqa: E402
 
-from pipeline.io import FILE_MODE, save_figure  # noqa: E402
-from .depth import depth_matrix  # noqa: E402
+from pipeline.io.files import FILE_MODE, save_figure  # noqa: E402
+from contour.depth import depth_matrix  # noqa: E402
 
 CONTOUR_INTERVAL_M = 100.0
 
@@ -153,7 +153,7 @@ def chart_figure(red, reference_km=1735.0):
     r = red.radii
     dm = depth_matrix(r.lat_deg, r.lon_deg, r.radius_km, r.sigma_mean_m, reference_km)
     fig, ax = plt.subplots(figsize=(9, 9 * dm.lat_deg.size / max(dm.lon_deg.size, 1) + 1.5))
-    from .accuracy import accuracy_statement
+    from contour.accuracy import accuracy_statement
     statement = accuracy_statement(float(np.median(r.sigma_mean_m)), CONTOUR_INTERVAL_M)
     # wrapped: the map-accuracy statement is wider than a narrow site's chart
     title = textwrap.fill(f"Site I {red.site.name[1:]} — elevations above {reference_km:.3f} km, contour "

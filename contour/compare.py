@@ -5,11 +5,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.attitude import ANGLES
-from pipeline.io import atomic_write
-from .accuracy import accuracy_statement
-from .chart import CONTOUR_INTERVAL_M
-from .report import _table
+from pipeline.jones.attitude import ANGLES
+from pipeline.io.files import atomic_write
+from contour.accuracy import accuracy_statement
+from contour.chart import CONTOUR_INTERVAL_M
+from contour.report import _table
 
 
 def _truth_rows(bundle, jones, truth):

@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 
 from pipeline.errors import InputError
-from .edges import fit_edge, sample
-from .film import DIGIT_SEGMENTS, _SEG
+from framelets.edges import fit_edge, sample
+from framelets.film import DIGIT_SEGMENTS, _SEG
 
 SEGMENT_DIGITS = {frozenset(v): k for k, v in DIGIT_SEGMENTS.items()}
 

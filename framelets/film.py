@@ -61,13 +61,13 @@ class FilmFormat:
 
     @classmethod
     def from_camera(cls, camera):
-        """Build the format from a :class:`pipeline.camera.Camera` (its camera file).
+        """Build the format from a :class:`pipeline.geometry.camera.Camera` (its camera file).
 
         Every key is checked (type, finiteness, sign); a camera file without the film tables, or
         with a malformed one, is an :class:`~pipeline.errors.InputError` naming the file and key.
         """
         from pipeline.errors import InputError
-        from pipeline.io import toml_get, toml_line
+        from pipeline.io.files import toml_get, toml_line
         r, path = camera.raw, Path(camera.path or camera.name)
 
         def pos(t, k, where, hi=1e4):

@@ -176,7 +176,7 @@ class _Spline:
     def __call__(self, uv):
         """g, ∂g/∂u, ∂g/∂v at points (u, v): FITPACK's spline evaluated in one compiled pass
         (:func:`framelets.bicubic.bicubic_eval`, the same knots and coefficients as ``ev``)."""
-        from .bicubic import bicubic_eval
+        from framelets.bicubic import bicubic_eval
         g, gv, gu = bicubic_eval(*self._knots, np.ascontiguousarray(uv[:, 1], float), np.ascontiguousarray(uv[:, 0], float))
         return g, gu, gv
 

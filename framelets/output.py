@@ -4,7 +4,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.io import atomic_write, write_csv, write_json
+from pipeline.io.files import atomic_write, write_csv, write_json
 
 
 def composite(red, film, mm_per_px=0.02, load=None):

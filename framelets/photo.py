@@ -44,11 +44,11 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from pipeline.errors import InputError
-from pipeline.io import quiet
-from .detect import (FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, scan_scale,
+from pipeline.io.files import quiet
+from framelets.detect import (FrameletMarks, carry_cut_off, find_gray_scales, find_teeth, load_scan, scan_scale,
                      _px_per_mm)
-from .edges import fit_edge
-from .tone import fit_tone
+from framelets.edges import fit_edge
+from framelets.tone import fit_tone
 
 log = logging.getLogger("lunarshape.framelets")
 FRAMELET_NAME = re.compile(r"framelet_(\d+)\.(png|tif|tiff)$", re.I)

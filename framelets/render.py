@@ -1,8 +1,8 @@
 """Rendered Lunar Orbiter framelet scans of one photograph: its film, read out and re-recorded.
 
 Given the photograph's scene as arrays (a :class:`~framelets.scene.Ground` and a function giving
-the rays of film points — both from the geometry half, :mod:`pipeline.scene`, through
-:func:`pipeline.render.render_site`, ``lunarshape render``): the scene on the spacecraft film
+the rays of film points — both from the geometry half, :mod:`pipeline.synthetic.scene`, through
+:func:`pipeline.synthetic.render.render_site`, ``lunarshape render``): the scene on the spacecraft film
 (the ground ray-cast, :func:`framelets.scene.cast`), the sawteeth and the edge data of the film
 format (``film.py``), then the readout into framelets and the 35 mm re-recording with the
 degradations of a real scan: per-framelet magnification within ±0.5 %, small rotation, skew and
@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.io import atomic_write, quiet, write_json
-from .edges import remap_points
-from .scene import cast
+from pipeline.io.files import atomic_write, quiet, write_json
+from framelets.edges import remap_points
+from framelets.scene import cast
 
 BACKGROUND = 0.03        # transmittance outside the format and the edge-data marks
 
@@ -120,7 +120,7 @@ def _film_image(film, rays, ground, T, shape, units, b_range):
     """Transmittance of the spacecraft film over a framelet's pixels (before the readout).
 
     ``rays(a_mm, b_mm, r0_km)`` gives the rays' geometry at film points
-    (:func:`pipeline.scene.ray_geometry` of the photograph's camera, station and attitude)."""
+    (:func:`pipeline.synthetic.scene.ray_geometry` of the photograph's camera, station and attitude)."""
     rows, cols = shape
     Ti = _affine_inv(T)
     # aperture: the format rectangle (clipped to what the framelet sees) and the notches
@@ -233,7 +233,7 @@ def render_film(film, pid, camera_name, ground, rays, features, options, out_dir
     ----------
     film : FilmFormat;  pid : photo id (seeds the film's random stream with ``options.seed``);
     camera_name : recorded in the truth;  ground : :class:`~framelets.scene.Ground`;
-    rays : function (a_mm, b_mm, r0_km) → ray geometry (:func:`pipeline.scene.ray_geometry`);
+    rays : function (a_mm, b_mm, r0_km) → ray geometry (:func:`pipeline.synthetic.scene.ray_geometry`);
     features : (ids, a_mm, b_mm, on_format) — the true positions of the features on the film
     (distortion applied), for the truth;  options : RenderOptions;  out_dir : Path.
     """

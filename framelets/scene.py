@@ -1,15 +1,15 @@
 """The scene on the film, as arrays: a ground grid of radius and brightness, and its casting.
 
 What the film half needs to image the ground, and no more: :class:`Ground` (a latitude–longitude
-grid of radius and brightness, built by :mod:`pipeline.scene` from the terrain, the craters and
+grid of radius and brightness, built by :mod:`pipeline.synthetic.scene` from the terrain, the craters and
 the light) and :func:`cast`, which finds where rays meet it, given what the rays' geometry does
-not change with height (computed by the geometry half, :func:`pipeline.scene.ray_geometry`).
+not change with height (computed by the geometry half, :func:`pipeline.synthetic.scene.ray_geometry`).
 """
 from dataclasses import dataclass
 
 import numpy as np
 
-from .edges import remap_points
+from framelets.edges import remap_points
 
 
 @dataclass

@@ -4,8 +4,8 @@ import logging
 import sys
 from pathlib import Path
 
-from .argtypes import bounded, positive_float, positive_int, scan_scale
-from .errors import InputError
+from pipeline.commands.argtypes import bounded, positive_float, positive_int, scan_scale
+from pipeline.errors import InputError
 
 log = logging.getLogger("lunarshape")
 
@@ -19,8 +19,8 @@ selenocentric radius of every feature, fit the figure over any set of features, 
 
 
 def _cmd_simulate(a):
-    from .io import OutputSet, sample_recipe
-    from .simulate import SimOptions, simulate
+    from pipeline.io.files import OutputSet, sample_recipe
+    from pipeline.synthetic.simulate import SimOptions, simulate
     sample_recipe(a.site)                  # an unknown site is an error before the output is touched
     with OutputSet(a.out, "simulate") as stage:
         simulate(a.site, stage, SimOptions(seed=a.seed, truncate_times=not a.exact_times,
@@ -29,15 +29,15 @@ def _cmd_simulate(a):
 
 
 def _reduce_opts(a):
-    from .reduce import ReduceOptions
+    from pipeline.jones.reduce import ReduceOptions
     tc = None if a.time_correction == "auto" else a.time_correction == "on"
     return ReduceOptions(time_correction=tc, reference_km=a.reference_km, charts=not a.no_charts,
                          orbit_tolerance_km=a.orbit_tolerance_km)
 
 
 def _cmd_reduce(a):
-    from .io import OutputSet
-    from .reduce import reduce_site, write_outputs
+    from pipeline.io.files import OutputSet
+    from pipeline.jones.reduce import reduce_site, write_outputs
     opts = _reduce_opts(a)
     with OutputSet(a.out, "reduce", inputs=[a.site_dir]) as stage:
         red = reduce_site(a.site_dir, opts)
@@ -57,17 +57,17 @@ def _print_result(red, out):
 
 
 def _cmd_run(a):
-    from .io import OutputSet, sample_recipe
-    from .reduce import published_input, reduce_site, write_outputs
-    from .simulate import SimOptions, simulate
+    from pipeline.io.files import OutputSet, sample_recipe
+    from pipeline.jones.reduce import published_input, reduce_site, write_outputs
+    from pipeline.synthetic.simulate import SimOptions, simulate
     sample_recipe(a.site)
     out = Path(a.out or Path("out") / a.site)
     with OutputSet(out, "run") as stage:
         inp = simulate(a.site, stage / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
         log.info("simulated %s into %s", a.site, out / "input")
         if a.from_scans:
-            from .render import RenderOptions, render_site
-            from .fromscans import measure_from_scans
+            from pipeline.synthetic.render import RenderOptions, render_site
+            from pipeline.measuring.fromscans import measure_from_scans
             render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
             inp, problems = measure_from_scans(inp, stage / "from-scans", a.scale, seed=a.seed)
             log.info("film reduction of the scans: %d problem(s) reported in %s", len(problems),
@@ -80,10 +80,10 @@ def _cmd_run(a):
 
 
 def _cmd_batch(a):
-    from .batch import check_scheduler, run_batch, stack, write_all_features
-    from .figure import figure_document
-    from .figure_plot import figure_plot
-    from .io import OutputSet, sample_recipe, write_csv, write_json
+    from pipeline.commands.batch import check_scheduler, run_batch, stack, write_all_features
+    from pipeline.geometry.figure import figure_document
+    from contour.figure_plot import figure_plot
+    from pipeline.io.files import OutputSet, sample_recipe, write_csv, write_json
     for s in a.sites:
         sample_recipe(s)
     if len(set(a.sites)) != len(a.sites):
@@ -152,10 +152,10 @@ def _cmd_batch(a):
 def _cmd_figure(a):
     import os
     import numpy as np
-    from .errors import SolutionError
-    from .figure import figure_document
-    from .figure_plot import figure_plot
-    from .io import OutputSet, read_features, write_json
+    from pipeline.errors import SolutionError
+    from pipeline.geometry.figure import figure_document
+    from contour.figure_plot import figure_plot
+    from pipeline.io.files import OutputSet, read_features, write_json
     seen = {}
     for f in a.features:
         key = os.path.realpath(f)
@@ -198,10 +198,10 @@ def _cmd_figure(a):
 
 
 def _cmd_render(a):
-    from .render import Degradation, RenderOptions, render_site
+    from pipeline.synthetic.render import Degradation, RenderOptions, render_site
     deg = Degradation.heavy() if a.heavy else Degradation()
-    from .camera import load_camera
-    from .io import read_site, resolve_camera
+    from pipeline.geometry.camera import load_camera
+    from pipeline.io.files import read_site, resolve_camera
     cam = load_camera(resolve_camera(a.camera)) if a.camera else None
     site = read_site(a.site_dir)
     if not (Path(a.site_dir) / "truth.json").is_file():
@@ -222,8 +222,8 @@ def _cmd_framelets(a):
     from framelets.film import FilmFormat
     from framelets.output import write_photo_reduction
     from framelets.photo import reduce_photo
-    from .camera import load_camera
-    from .io import OutputSet, resolve_camera
+    from pipeline.geometry.camera import load_camera
+    from pipeline.io.files import OutputSet, resolve_camera
     cam = load_camera(resolve_camera(a.camera or "lo-moderate-80mm"))
     film = FilmFormat.from_camera(cam)
     with OutputSet(a.out, "framelets", inputs=[a.photo_dir]) as stage:
@@ -240,8 +240,8 @@ def _cmd_framelets(a):
 
 
 def _cmd_regression(a):
-    from .io import SAMPLES, OutputSet
-    from .regression import run_regression
+    from pipeline.io.files import SAMPLES, OutputSet
+    from pipeline.commands.regression import run_regression
     if a.accept and "site-packages" in SAMPLES.parts:
         raise InputError(SAMPLES / "regression.json", "--accept records the accepted results in a source "
                          "checkout's samples/regression.json; this is an installed copy's package data. "
@@ -258,8 +258,8 @@ def _cmd_regression(a):
 
 
 def build_parser():
-    from .io import sample_sites
-    from . import __version__
+    from pipeline.io.files import sample_sites
+    from pipeline import __version__
     # -q / -v are accepted before or after the command (default SUPPRESS keeps the earlier one)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
@@ -384,7 +384,7 @@ def build_parser():
     # commands that register themselves: the measuring on scans (measure), the self-calibrating
     # bundle adjustment (calibrate) and Light's constraints (adjust)
     import importlib
-    for mod in ("pipeline.measure", "pipeline.bundle.command", "pipeline.adjust_site"):
+    for mod in ("pipeline.measuring.measure", "pipeline.commands.bundle_command", "pipeline.commands.adjust_site"):
         try:
             m = importlib.import_module(mod)
         except ModuleNotFoundError as e:
@@ -442,7 +442,7 @@ def main(argv=None):
         os.dup2(devnull, sys.stdout.fileno())
         sys.exit(141)
     finally:
-        from .io import abort_unpublished
+        from pipeline.io.files import abort_unpublished
         abort_unpublished()          # a set an interrupt caught before its ``with`` took charge
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.reduce import ReduceOptions, reduce_site
-from pipeline.simulate import SimOptions, simulate
+from pipeline.jones.reduce import ReduceOptions, reduce_site
+from pipeline.synthetic.simulate import SimOptions, simulate
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
@@ -40,7 +40,7 @@ class SiteCache:
         Each photograph is rendered once per session (the renderer is deterministic per
         photograph: its seed does not depend on which others are rendered) and copied from
         there, so the tests that damage scans work on their own copies."""
-        from pipeline.render import RenderOptions, render_site
+        from pipeline.synthetic.render import RenderOptions, render_site
         src = self.root / f"{site}-scans-{scale:g}-{'exact' if exact else 'trunc'}"
         if not src.exists():
             shutil.copytree(self.site_dir(site, exact=exact), src)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from pipeline import cli
-from pipeline.adjust_site import AdjustOptions, bundle_of
-from pipeline.attitude import ANGLES
+from pipeline.commands.adjust_site import AdjustOptions, bundle_of
+from pipeline.jones.attitude import ANGLES
 
 from conftest import SHARED
 
@@ -107,7 +107,7 @@ def test_bundle_sigmas_are_the_error_models_not_scaled_by_sigma0(sites):
     doubles σ_site and every radius σ, and halves σ̂₀ (scaled by σ̂₀ they would not move). Not
     exactly: the priors (stations, ties) keep their σ, so weigh twice as much against the readings —
     σ̂₀ moved by 8e-4 and σ_site by 1.4 % relative from that; the test tells 2 from 1."""
-    from pipeline.adjust_site import site_block_of
+    from pipeline.commands.adjust_site import site_block_of
     from pipeline.bundle.siteblock import adjust_site, site_results
     jones = sites.reduction("IP-5", exact=True)
     out = []
@@ -131,7 +131,7 @@ def test_side_lap_site_mean_is_limited_by_the_sequences_rolls(sites):
     heights by H²/B·δ, H 46 km, B 12 km); held at their
     true values the site mean is within 3 of its σ_site, which falls below 1.5 m, and rolls
     observed to 15″ (a stellar camera) give a σ_site between the two."""
-    from pipeline.adjust_site import site_block_of
+    from pipeline.commands.adjust_site import site_block_of
     from pipeline.bundle.siteblock import adjust_site, site_results
     jones = sites.reduction("IP-9.2", exact=False)
     truth = sites.truth("IP-9.2", exact=False)
@@ -199,8 +199,8 @@ def test_a_short_strip_on_one_camera_cycle_has_an_honest_sigma(tmp_path):
     (the simulation declares constant_cycle) the RMS of error/σ must be within the 99 % bound of
     χ²₈/8 (√(20.09/8) = 1.58)."""
     import json
-    from pipeline.reduce import ReduceOptions, reduce_site
-    from pipeline.simulate import SimOptions, simulate
+    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.synthetic.simulate import SimOptions, simulate
     z = []
     for seed in range(1, 9):
         d = simulate("IP-7", tmp_path / f"s{seed}", SimOptions(seed=seed, truncate_times=True))

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from pipeline.attitude import (Geometry, Observations, attitude_jacobian, build_combinations,
+from pipeline.jones.attitude import (Geometry, Observations, attitude_jacobian, build_combinations,
                                condition_terms, normal_coordinates, reading_jacobian, solve_attitude,
                                time_jacobian)
 
@@ -165,7 +165,7 @@ def test_references_closer_than_the_shortest_base_along_the_track_are_not_used()
     """A reference n of photograph j must lie MIN_REF_BASE_KM or more from j along the track (y):
     eq. 12's H divides by their y-parallax. Photographs at y = 0, 2.9, 3.0 and 6 km (x, across the
     track, is no help: H does not use it), one feature on all four."""
-    from pipeline.attitude import MIN_REF_BASE_KM
+    from pipeline.jones.attitude import MIN_REF_BASE_KM
     assert MIN_REF_BASE_KM == 3.0
     y = np.array([0.0, 2.9, 3.0, 6.0])
     geom = Geometry(np.c_[[0.0, 12.0, 0.0, 0.0], y, np.zeros(4)], np.zeros((4, 3)), np.zeros(4, int), 80.0)

@@ -132,7 +132,7 @@ def test_gross_error_is_screened_and_attitude_unharmed(sites, tmp_path):
         rows[i][3] = str(float(rows[i][3]) + 0.15)   # 150 µm ≈ 100 m on the ground
     with p.open("w", newline="") as fh:
         csv.writer(fh).writerows(rows)
-    from pipeline.reduce import reduce_site
+    from pipeline.jones.reduce import reduce_site
     red = reduce_site(d)
     got = {(s["feature_id"], s["photo_id"]) for s in red.screened}
     assert got == {(rows[i][0], rows[i][1]) for i in bad}
@@ -145,7 +145,7 @@ def test_gross_error_is_screened_and_attitude_unharmed(sites, tmp_path):
 def test_bad_film_covariance_file_is_named(tmp_path):
     import numpy as np
     from pipeline.errors import InputError
-    from pipeline.filmcov import read_film_covariance
+    from pipeline.io.filmcov import read_film_covariance
     np.savez(tmp_path / "film_covariance.npz", feature_id=np.array(["f1"]), photo_id=np.array(["A01"]))
     with pytest.raises(InputError, match="film_covariance.npz.*missing array"):
         read_film_covariance(tmp_path)

@@ -5,7 +5,8 @@ import pickle
 
 import pytest
 
-from pipeline import batch, cli
+from pipeline import cli
+from pipeline.commands import batch
 from pipeline.errors import InputError, SolutionError
 
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from pipeline import cli
-from pipeline.io import SAMPLES
+from pipeline.io.files import SAMPLES
 
 SAMPLE = SAMPLES / "adjust" / "apollo15-strip.toml"
 
@@ -97,8 +97,8 @@ def test_the_strip_from_files_is_the_strip(strip_block, tmp_path, capsys):
     p = json.loads((tmp_path / "o" / "passes.json").read_text())["passes"][0]
     est = np.array([p["x"], p["y"], p["z"]])
     # the orbit's radial error at the epoch, as the study states it: the same estimate within a mm
-    from pipeline.bundle.config import read_strip
-    from pipeline.bundle.apollo import simulated
+    from pipeline.synthetic.config import read_strip
+    from pipeline.synthetic.apollo import simulated
     d = read_strip(block.parent.parent / "strip.toml")
     state = simulated(d)[4]["state"]
     R = orbit_axes(state[:3], state[3:])
@@ -177,8 +177,8 @@ def test_strip_montecarlo_scatter_is_the_stated_sigma():
     scatter of the stations' and sampled ground points' errors, per component, within 15 % of the
     σ the adjustment states (a ratio's own sampling error is about 7 % at 100 trials)."""
     from dataclasses import replace
-    from pipeline.bundle.apollo import montecarlo
-    from pipeline.bundle.config import read_strip
+    from pipeline.synthetic.apollo import montecarlo
+    from pipeline.synthetic.config import read_strip
     d = replace(read_strip(SAMPLE), frames=24, points_per_frame=20)
     r = montecarlo(d, 100, "orbit+altimeter+stellar")
     for c in ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up"):

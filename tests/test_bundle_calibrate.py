@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from pipeline.bundle.calibration import balanced, decentering, report
-from pipeline.bundle.config import read_design
-from pipeline.bundle.simulator import precision
+from pipeline.synthetic.config import read_design
+from pipeline.synthetic.precision import precision
 from pipeline.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -151,7 +151,7 @@ def test_near_vertical_geometry_names_focal_length_and_principal_point():
     """Kenefick eqs. 10–11: near-vertical photographs (tilts of 1°) of flat ground cannot separate c from
     the flying height nor x_p, y_p from the stations; the diagnosis names them and says what to do."""
     from pipeline.bundle.block import Block, free_set
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     from pipeline.bundle.solver import Options, adjust
     rng = np.random.default_rng(3)
     X, Y = np.meshgrid(np.arange(6) * 9.0, np.arange(2) * 20.0)       # two strips, 60 % overlap, 50 km up

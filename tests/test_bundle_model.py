@@ -48,7 +48,7 @@ def _random_case(rng, n_obs=40):
     T = orientation(ext[photo, 0], ext[photo, 1], ext[photo, 2])
     ray = np.einsum("nji,nj->ni", T, np.c_[rng.uniform(-25, 25, (n_obs, 2)), np.full(n_obs, -inner[2])])
     pts = ext[photo, 3:] + ((rng.normal(0, 1, n_obs) - ext[photo, 5]) / ray[:, 2])[:, None] * ray
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     xy = project(inner, ext, pts, photo, point)[0] + rng.normal(0, 0.01, (n_obs, 2))
     return inner, ext, pts, photo, point, xy
 
@@ -87,8 +87,8 @@ def test_forward_residual_is_the_reading_minus_its_prediction():
     """The forward model's F is x − x_p − x̄ₚ, with x̄ₚ the exact inverse of the correction (the
     compiled Newton's method against the simulator's own inversion, :meth:`Distortion.distort`);
     to first order it is G⁻¹ times eq. 1 at the measured coordinates."""
-    from pipeline.bundle.simulator import project
-    from pipeline.camera import Distortion
+    from pipeline.synthetic.precision import project
+    from pipeline.geometry.camera import Distortion
     rng = np.random.default_rng(8)
     inner, ext, pts, photo, point, xy = _random_case(rng)
     exact = project(inner, ext, pts, photo, point)[0]
@@ -119,7 +119,7 @@ def test_forward_residual_is_the_reading_minus_its_prediction():
 
 def test_residual_vanishes_on_exact_projection():
     """Readings made by projecting and distorting (the inverse of eq. 1) satisfy F = 0."""
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     rng = np.random.default_rng(5)
     inner, ext, pts, photo, point, _ = _random_case(rng)
     xy, uz = project(inner, ext, pts, photo, point)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from pipeline.bundle.collinearity import INNER
-from pipeline.bundle.simulator import Design, build_block, monte_carlo, precision
+from pipeline.synthetic.precision import Design, build_block, monte_carlo, precision
 
 TRUE = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
 N = 200

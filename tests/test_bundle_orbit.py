@@ -5,7 +5,7 @@ import pytest
 
 from pipeline.bundle.orbitbound import Ranges, covariance_from_orbit_terms, orbit_axes, range_rows, stations
 from pipeline.moon import GM_KM3_S2
-from pipeline.orbit import propagate, propagate_with_partials
+from pipeline.geometry.orbit import propagate, propagate_with_partials
 
 # a Lunar Orbiter-like state: 1800 km from the centre, inclined, slightly eccentric
 STATE = np.array([1800.0, 120.0, 30.0, -0.1, 1.55, 0.4])
@@ -105,7 +105,7 @@ def _strip(rng, n_photos=10, dt_s=20.0, per_photo=40, sigma_um=5.0, jitter_km=0.
     along ±x, φ = ±90°, where Kenefick's φ, ω, κ lose a degree of freedom (gimbal lock)."""
     from pipeline.bundle.block import Block
     from pipeline.bundle.rotation import angles_of, looking_at, orientation
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     r0 = 1837.4
     vc = np.sqrt(GM_KM3_S2 / r0)
     state = np.array([0, 0, r0, vc * np.cos(0.35), vc * np.sin(0.35), 0])
@@ -286,7 +286,7 @@ def _with_altimeter(b, ext_true, rng, sigma_km=0.002):
     point of its own and the distance fixes nothing else), and its distance observed."""
     from pipeline.bundle.orbitbound import Ranges
     from pipeline.bundle.rotation import orientation
-    from pipeline.bundle.simulator import project
+    from pipeline.synthetic.precision import project
     T = orientation(ext_true[:, 0], ext_true[:, 1], ext_true[:, 2])
     axis = -T[:, 2, :]                                  # −z of the camera, object frame
     o = ext_true[:, 3:]
@@ -469,7 +469,7 @@ def test_altimeter_bias_recovered():
     strip (measured 5.3 m), and it costs the orbit's radius part of the altimeter's help (measured σ
     55 m with the bias against 35 m without)."""
     from dataclasses import replace
-    from pipeline.bundle.apollo import Strip, _case, _start, build
+    from pipeline.synthetic.apollo import Strip, _case, _start, build
     from pipeline.bundle.orbitbound import orbit_axes
     from pipeline.bundle.solver import Options, adjust
     d = Strip(frames=60, points_per_frame=20)

@@ -9,7 +9,7 @@ import pytest
 from pipeline.bundle.block import Prior
 from pipeline.bundle.collinearity import INNER
 from pipeline.bundle.datum import null_space
-from pipeline.bundle.simulator import Design, build_block
+from pipeline.synthetic.precision import Design, build_block
 from pipeline.bundle.solver import Options, adjust
 from pipeline.errors import SolutionError
 
@@ -167,7 +167,7 @@ def test_functional_variance_against_the_dense_inverse():
     """hᵀN⁻¹h of a function of the points (the mean radius's gradient here) through the Schur
     complement equals the dense normal matrix's, built from the Jacobians column by column."""
     from pipeline.bundle.collinearity import evaluate
-    from pipeline.bundle.simulator import Design, build_block
+    from pipeline.synthetic.precision import Design, build_block
     from pipeline.bundle.solver import Options, _Problem, _apply_datum
     from pipeline.bundle.cholesky import Factor
     d = Design(focal_mm=50.0, format_mm=(55.0, 55.0), balance_radius_mm=30.0, count=15, relief_km=2.0,

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from pipeline.camera import Distortion, load_camera, project, rotation, rotation_derivatives
-from pipeline.io import SAMPLES
+from pipeline.geometry.camera import Distortion, load_camera, project, rotation, rotation_derivatives
+from pipeline.io.files import SAMPLES
 from pipeline.errors import InputError
 
 

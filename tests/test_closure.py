@@ -1,4 +1,4 @@
-"""The measuring's consistency check (pipeline.measure.closure / screen) on simulated readings.
+"""The measuring's consistency check (pipeline.measuring.measure.closure / screen) on simulated readings.
 
 Readings are the true projections of a simulated site's features (true stations and attitude,
 lens distortion applied) plus Gaussian noise of known σ; the check runs with the geometry the
@@ -9,10 +9,10 @@ import csv
 import numpy as np
 import pytest
 
-from pipeline.camera import rotation
-from pipeline.io import read_site, read_states
-from pipeline.measure import Feature, Reading, chi2_2_bound, closure, screen
-from pipeline.measure_geometry import SiteGeometry, _exp_so3, photo_corrections, reading_jacobians
+from pipeline.geometry.camera import rotation
+from pipeline.io.files import read_site, read_states
+from pipeline.measuring.measure import Feature, Reading, chi2_2_bound, closure, screen
+from pipeline.geometry.site_geometry import SiteGeometry, _exp_so3, photo_corrections, reading_jacobians
 
 SIGMA_MM = 0.002          # 2 µm, the matching's σ at ¼ scale
 
@@ -211,7 +211,7 @@ def test_intersect_many_against_a_general_least_squares_solver(sites):
     photographs included, with its one-direction test; a feature whose rays are all one ray is
     flagged, and intersect() raises for it. intersect_points gives the same points."""
     from scipy.optimize import least_squares
-    from pipeline.measure_geometry import intersect, intersect_many, intersect_points
+    from pipeline.geometry.site_geometry import intersect, intersect_many, intersect_points
     site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
     geom = SiteGeometry.of(site, states, att)
     feats = feats[:40]
@@ -276,7 +276,7 @@ def test_noncentrality_is_the_statistic_of_a_displacement_alone(sites):
     from pathlib import Path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
     from measure_accuracy import noncentralities
-    from pipeline.measure_geometry import intersect
+    from pipeline.geometry.site_geometry import intersect
     site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
     true = _site_readings.true_geometry
     feats = [f for f in feats if len(f.readings) >= 3][:30]

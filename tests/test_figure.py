@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.figure import SURFACES, fit_surface, mean_radius, surface_residuals
-from pipeline.frames import xyz_from_latlon
-from pipeline.terrain import ldem4_grid
+from pipeline.geometry.figure import SURFACES, fit_surface, mean_radius, surface_residuals
+from pipeline.geometry.frames import xyz_from_latlon
+from pipeline.synthetic.terrain import ldem4_grid
 
 
 def _points(rng, n=3000, axes=(1736.589, 1734.213, 1735.0), centre=(0.0, 0.0, 0.0), noise_km=0.3,
@@ -86,7 +86,7 @@ def test_ldem4_sphere_fit_equals_mean_for_uniform_area():
 
 def test_all_sites_ellipse_agrees_with_truth(sites):
     """Equatorial ellipse over every site's features against the same fit of the true positions."""
-    from pipeline.io import sample_sites
+    from pipeline.io.files import sample_sites
     est, tru = [], []
     for s in sample_sites():
         red, truth = sites.reduction(s, exact=True), sites.truth(s, exact=True)
@@ -102,7 +102,7 @@ def test_all_sites_ellipse_agrees_with_truth(sites):
 
 def test_polar_axis_from_equatorial_data_is_reported_undetermined():
     """Near-equatorial features (|lat| ≤ 5°, as Jones' sites) cannot determine c: say so, not a number."""
-    from pipeline.figure import fit_surface
+    from pipeline.geometry.figure import fit_surface
     rng = np.random.default_rng(3)
     n = 400
     lat, lon = np.radians(rng.uniform(-5, 5, n)), np.radians(rng.uniform(-60, 60, n))

@@ -9,9 +9,9 @@ from framelets.detect import SEGMENT_DIGITS
 from framelets.film import DIGIT_SEGMENTS, FilmFormat
 from framelets.photo import FrameletSolution, reduce_photo
 from framelets.render import RenderOptions, halfplane_coverage
-from pipeline.render import render_site
-from pipeline.camera import load_camera
-from pipeline.io import SAMPLES
+from pipeline.synthetic.render import render_site
+from pipeline.geometry.camera import load_camera
+from pipeline.io.files import SAMPLES
 
 SCALE = 0.25      # small fixtures: 100 µm per pixel at 35 mm scale, 13.9 µm at spacecraft scale
 
@@ -243,7 +243,7 @@ def test_measurements_from_scans(sites, tmp_path):
     (``readings_from_truth``: the film's error model tested alone): the readings scatter about the
     truth as the pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
     import csv
-    from pipeline.fromscans import readings_from_truth
+    from pipeline.measuring.fromscans import readings_from_truth
     d = sites.scans("IP-5", ["A09", "A10", "A11"], tmp_path / "IP-5", SCALE)
     out, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False)
     assert sum("no scans" in p["problem"] for p in problems) == 17
@@ -262,7 +262,7 @@ def test_measurements_from_scans(sites, tmp_path):
     rms = np.sqrt(np.mean(err ** 2))
     assert 0.85 * np.sqrt(np.mean(sigma ** 2)) < rms < 1.15 * np.sqrt(np.mean(sigma ** 2)), (rms, sigma.mean())
     # the film part in full beside it, one entry per reading
-    from pipeline.filmcov import read_film_covariance
+    from pipeline.io.filmcov import read_film_covariance
     fc = read_film_covariance(out)
     assert fc.feature_id.size == len(rows) and set(fc.cov) == {"A09", "A10", "A11"}
     assert np.all(fc.sigma_independent_mm * 1e3 <= sigma + 1e-9)

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.render import RenderOptions, render_site
-from pipeline.io import read_measurements, read_site
+from pipeline.synthetic.render import RenderOptions, render_site
+from pipeline.io.files import read_measurements, read_site
 
 # rendering six photographs takes minutes: run by `make test-full`, not by `make test`
 pytestmark = pytest.mark.slow
@@ -29,7 +29,7 @@ PHOTOS = ["A09", "A10", "A11", "A12"]
 
 @pytest.fixture(scope="module")
 def measured(sites, tmp_path_factory):
-    from pipeline.measure import MeasureOptions, measure_site
+    from pipeline.measuring.measure import MeasureOptions, measure_site
     root = tmp_path_factory.mktemp("measure")
     d = sites.scans("IP-5", PHOTOS, root / "IP-5", SCALE)
     for f in (d / "scans" / "A10").glob("framelet_*.png"):          # another camera's size
@@ -47,7 +47,7 @@ def measured(sites, tmp_path_factory):
         shutil.move(p, away / f"{k}.json")
     try:
         out, problems, summary = measure_site(d, root / "out", SCALE, MeasureOptions(progress=False, chips=6))
-        from pipeline.reduce import ReduceOptions, reduce_site
+        from pipeline.jones.reduce import ReduceOptions, reduce_site
         red = reduce_site(out, ReduceOptions(charts=False, progress=False))
     finally:
         for k, p in enumerate(moved):
@@ -167,7 +167,7 @@ def test_report_of_a_measured_site_in_a_browser(measured, tmp_path):
     """The site report after measuring: its measuring section names the composites, the residual
     plot and the chips; headless Chromium loads it with no console error and every image decodes."""
     from browser import open_page
-    from pipeline.reduce import ReduceOptions, write_outputs
+    from pipeline.jones.reduce import ReduceOptions, write_outputs
     d, out, problems, summary, red = measured
     write_outputs(red, tmp_path / "report", ReduceOptions(progress=False))
     html = (tmp_path / "report" / "report.html").read_text()
@@ -188,7 +188,7 @@ def test_a_scan_handed_over_by_the_film_reduction_equals_one_read(tmp_path):
     and it is float16 within its rounding of the float32 level image."""
     from types import SimpleNamespace
     from framelets.detect import load_scan
-    from pipeline.measure import _Scans
+    from pipeline.measuring.measure import _Scans
     rng = np.random.default_rng(2)
     img = cv2.GaussianBlur(rng.uniform(0, 255, (61, 203)).astype(np.float32), (0, 0), 2.0)
     path = tmp_path / "framelet_03.png"

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
 
-from pipeline.frames import latlon_radius
-from pipeline.io import sample_recipe, sample_sites
+from pipeline.geometry.frames import latlon_radius
+from pipeline.io.files import sample_recipe, sample_sites
 from pipeline.moon import GM_KM3_S2, OMEGA_RAD_S
-from pipeline.orbit import inclination_deg, period_s, propagate
+from pipeline.geometry.orbit import inclination_deg, period_s, propagate
 
 
 def _inertial(st, t):

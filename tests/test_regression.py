@@ -1,6 +1,6 @@
 import copy
 
-from pipeline.regression import compare
+from pipeline.commands.regression import compare
 
 ACCEPTED = {
     "seed": 1,

@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.camera import jones_angles, jones_angles_jacobian, project, rotation, rotation_derivatives
-from pipeline.frames import (latlon_radius, moon_stabilized_matrix, wrap_lon_deg, xyz_from_latlon)
+from pipeline.geometry.camera import jones_angles, jones_angles_jacobian, project, rotation, rotation_derivatives
+from pipeline.geometry.frames import (latlon_radius, moon_stabilized_matrix, wrap_lon_deg, xyz_from_latlon)
 
 F = 80.0
 
@@ -112,7 +112,7 @@ def test_moon_stabilized_rejects_radial_velocity():
 @pytest.mark.parametrize("a, b", [(0.0, 0.0), (-0.0, 0.0), (12.5, -30.0), (-27.5, 32.5)])
 def test_image_vector_is_a_b_minus_focal(a, b):
     """The camera frame's one convention: (a, b, −focal), the positive on the object side."""
-    from pipeline.camera import image_vector, project
+    from pipeline.geometry.camera import image_vector, project
     v = image_vector(a, b, 80.0)
     assert v.shape == (3,) and v[2] == -80.0 and v[0] == a and v[1] == b
     assert np.copysign(1.0, v[0]) == np.copysign(1.0, a)          # −0 stays −0
@@ -176,10 +176,10 @@ def test_jones_angles_jacobian_against_finite_differences():
 
 def test_scan_level_images_convert_to_float16_as_numpy_does():
     """The measuring keeps its level images as float16, converted by OpenCV for speed
-    (pipeline.measure._to_float16 / _to_float32): bit for bit numpy's astype, round to nearest even
+    (pipeline.measuring.measure._to_float16 / _to_float32): bit for bit numpy's astype, round to nearest even
     included, at ±0, a gray level, the halfway cases about 1, the subnormals, the largest float16
     and the first value past it, ±∞ and NaN; and back to float32 exactly."""
-    from pipeline.measure import _to_float16, _to_float32
+    from pipeline.measuring.measure import _to_float16, _to_float32
     x = np.array([[0.0, -0.0, 1.0, 1 / 255, 254 / 255, 1 + 2 ** -12, 1 + 3 * 2 ** -12, 6e-8, 3e-8, 1e-9,
                    65504.0, 65520.0, 1e6, -1e6, np.inf, -np.inf, np.nan]], np.float32)
     with np.errstate(over="ignore"):

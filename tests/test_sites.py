@@ -9,7 +9,7 @@ must make both the site mean and the per-feature RMS better than without it.
 import numpy as np
 import pytest
 
-from pipeline.io import sample_sites
+from pipeline.io.files import sample_sites
 
 from conftest import truth_radii
 
@@ -106,9 +106,9 @@ def test_side_lapping_sequence_is_the_next_revolution_as_table_two_places_it(sit
     ω·P·ϱ (ϱ the distance from the polar axis), of which the part across A's track is about 12 km
     (57 km · sin 12°); B's track departs from parallel by 0.14 km over its length. Table II's B
     points are 0.27° south of its A points, which the recipe does not fit."""
-    from pipeline.frames import latlon_radius
+    from pipeline.geometry.frames import latlon_radius
     from pipeline.moon import OMEGA_RAD_S
-    from pipeline.orbit import period_s
+    from pipeline.geometry.orbit import period_s
     truth = sites.truth("IP-9.2", exact=True)
     st = {s: np.array([p["state_true"] for p in truth["photos"].values() if p["sequence"] == s]) for s in "AB"}
     a_mid, b_mid = st["A"][len(st["A"]) // 2], st["B"][len(st["B"]) // 2]
@@ -135,7 +135,7 @@ def test_side_lapping_sequence_is_the_next_revolution_as_table_two_places_it(sit
 def test_roll_not_solved_on_single_sequences(sites):
     red = sites.reduction("IP-5", exact=True)
     assert not red.attitude.solved[:, 2].any()
-    from pipeline.reduce import attitude_document
+    from pipeline.jones.reduce import attitude_document
     doc = attitude_document(red)
     assert doc["sequences"]["A"]["roll_rad"] is None and doc["sequences"]["A"]["sigma_roll_rad"] is None
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from pipeline.bundle.simulator import Design, build_block
+from pipeline.synthetic.precision import Design, build_block
 from pipeline.bundle.snooping import critical_w, snoop_round, w_tests
 from pipeline.bundle.solver import Options, adjust
 
@@ -59,8 +59,8 @@ def test_hat_blocks_are_the_dense_normal_matrix():
 @pytest.fixture(scope="module")
 def strip():
     """A 12-frame strip with every constraint: passes, stellar attitudes, altimeter with a bias."""
-    from pipeline.bundle import apollo
-    from pipeline.bundle.config import read_strip
+    from pipeline.synthetic import apollo
+    from pipeline.synthetic.config import read_strip
     from pathlib import Path
     d = replace(read_strip(Path(__file__).parents[1] / "samples" / "adjust" / "apollo15-strip.toml"),
                 frames=12, points_per_frame=12)

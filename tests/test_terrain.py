@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from pipeline.terrain import CraterField, intersect_rays, ldem4_radius_km, load_ldem4, surface_radius_km
+from pipeline.synthetic.terrain import CraterField, intersect_rays, ldem4_radius_km, load_ldem4, surface_radius_km
 
 
 def test_ldem4_pixel_centres_and_wrap():
@@ -48,7 +48,7 @@ def test_ray_intersection_lands_on_the_ground():
 def test_ldem4_grid_equals_the_pointwise_interpolation(lat0, lon0):
     """The separable grid form against the pointwise bilinear one, across the 0°/360° seam and at
     the poles (where the rows are clipped)."""
-    from pipeline.terrain import ldem4_radius_grid_km, ldem4_radius_km
+    from pipeline.synthetic.terrain import ldem4_radius_grid_km, ldem4_radius_km
     lat = lat0 - np.arange(0, 0.3, 0.0013)
     lon = lon0 + np.arange(0, 0.5, 0.0017)
     lat = np.clip(lat, -90, 90)
@@ -61,7 +61,7 @@ def test_two_boxes_of_one_site_image_the_same_ground():
     that overlap give the same radius and brightness at every node they share (away from the
     boxes' edges, where the slopes are one-sided and a cast shadow's caster may lie outside),
     and each node's radius is the terrain's own."""
-    from pipeline.scene import build_ground
+    from pipeline.synthetic.scene import build_ground
     craters = CraterField.generate([-0.1, 0.3], [20.0, 20.5], seed=4, density_1km_per_km2=0.05)
     kw = dict(craters=craters, seed=11, step_m=15.0, lat_ref_deg=0.1)
     boxes = [build_ground((0.0, 0.1), (20.10, 20.22), **kw),
@@ -100,7 +100,7 @@ def test_ground_noise_is_the_lattice_interpolated():
     (Keys, a = −0.75) of the same lattice, to the 1/32-cell quantisation of ``cv2.remap``; and it
     does not depend on the extent of the grid asked."""
     import cv2
-    from pipeline.scene import _hash_uniform, ground_noise
+    from pipeline.synthetic.scene import _hash_uniform, ground_noise
     cell, seed = 0.001, 17
     lat = np.arange(40, 10, -1) * cell                 # nodes (lat_ref 0: lon cells = lat cells)
     lon = np.arange(100, 160) * cell
@@ -120,12 +120,12 @@ def test_ground_noise_is_the_lattice_interpolated():
 
 
 def test_drawn_surface_is_the_renderers_lookup():
-    """:func:`pipeline.scene.drawn_radius_km` (float64 bilinear between the lattice's nodes) is the
+    """:func:`pipeline.synthetic.scene.drawn_radius_km` (float64 bilinear between the lattice's nodes) is the
     ground the renderer casts its rays on (``Ground.lookup`` of :func:`build_ground`'s grid): equal
     at the nodes to the terrain itself, and between them to the lookup's float32 (one unit in the
     last place at 1737 km, 0.12 m) plus ``cv2.remap``'s rounding of a position to 1/32 cell (the
     local slope times half of that, along each axis)."""
-    from pipeline.scene import build_ground, drawn_radius_km, lattice_step_deg
+    from pipeline.synthetic.scene import build_ground, drawn_radius_km, lattice_step_deg
     craters = CraterField.generate([-0.1, 0.3], [20.0, 20.5], seed=4, density_1km_per_km2=0.05)
     g = build_ground((0.0, 0.1), (20.10, 20.22), craters=craters, seed=11, step_m=15.0, lat_ref_deg=0.1)
     step = lattice_step_deg(15.0)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = {"pipeline.io", "pipeline.errors"}
+SHARED = {"pipeline.io.files", "pipeline.errors"}
 FACE = {"cli", "batch", "reduce", "fromscans", "measure", "measure_plots", "render", "regression", "sitecheck_cli", "adjust_site"}
 
 
@@ -56,4 +56,4 @@ def test_charts_never_import_face(path):
 
 def test_the_check_sees_an_import():
     # the checker itself: a relative import is resolved to its absolute module
-    assert "pipeline.io" in _imports(ROOT / "framelets" / "render.py")
+    assert "pipeline.io.files" in _imports(ROOT / "framelets" / "render.py")

@@ -26,7 +26,7 @@ Modules, in the order of the computation:
 
 Frames and units. Object space is a right-handed Cartesian frame in km (the simulator's is local
 level: X along the track, Y across it, Z up; with orbit-bound passes it is the Moon's body-fixed
-selenographic frame of :mod:`pipeline.orbit`). Image space: (x, y) in mm on the positive, about the
+selenographic frame of :mod:`pipeline.geometry.orbit`). Image space: (x, y) in mm on the positive, about the
 indicated principal point, as in ``measurements.csv`` (x = a, y = b). The camera frame's z axis
 points from the image through the lens backwards, away from the object, so an object in front of
 the camera has U_z < 0. Angles in radians.

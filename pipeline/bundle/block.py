@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .collinearity import INNER
+from pipeline.bundle.collinearity import INNER
 
 
 @dataclass

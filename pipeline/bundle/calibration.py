@@ -30,7 +30,7 @@ Kenefick, Gyer & Harp (1971), NASA CR-115176, §3.2 eqs. 14–15, §3.4 eq. 16, 
 """
 import numpy as np
 
-from .collinearity import INNER
+from pipeline.bundle.collinearity import INNER
 
 DEFINITIONS = {
     "radial_correction": "K(r) = k1 r^2 + k2 r^4 + k3 r^6 (Kenefick 1971 eq. 1), r the measured radius (mm)",

@@ -29,7 +29,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ..blas import one_blas_thread
+from pipeline.blas import one_blas_thread
 
 log = logging.getLogger(__name__)
 

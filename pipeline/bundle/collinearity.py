@@ -7,7 +7,7 @@ K = k₁r² + k₂r⁴ + k₃r⁶ and U = T_i (X_j − X^c_i) (:mod:`.rotation`)
     F_y = ȳ + ȳK + 2p₁x̄ȳ + p₂(r² + 2ȳ²) + c·U_y/U_z = 0
 
 — the measured coordinate corrected for distortion (the convention of SPEC and ``camera.toml``,
-:meth:`pipeline.camera.Distortion.correction`) equals the central projection −c·U_x/U_z onto the
+:meth:`pipeline.geometry.camera.Distortion.correction`) equals the central projection −c·U_x/U_z onto the
 positive. (The seed's OCR prints the projection without its sign; with the camera's z axis pointing
 away from the object, U_z < 0 in front of the camera, and −c·U/U_z puts a point at +X of a vertical
 photograph at +x on the positive.)
@@ -40,7 +40,7 @@ Brown, D. C. (1965), Decentering distortion of lenses (p₁, p₂).
 """
 import numpy as np
 
-from .rotation import orientation
+from pipeline.bundle.rotation import orientation
 
 INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
 INNER_UNITS = ("mm", "mm", "mm", "mm^-2", "mm^-4", "mm^-6", "mm^-1", "mm^-1")
@@ -102,7 +102,7 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model
     u_z : ndarray (n_obs,)
         U_z (km); positive where the point lies behind the camera.
     """
-    from .kernels import collinearity_rows
+    from pipeline.bundle.kernels import collinearity_rows
     if model not in ("forward", "kenefick"):
         raise ValueError(f"model {model!r}; expected 'forward' or 'kenefick'")
     inner = np.ascontiguousarray(inner, dtype=np.float64)

@@ -23,7 +23,7 @@ Kenefick, Gyer & Harp (1971), NASA CR-115176, §3.2. Brown, D. C. (1958).
 """
 import numpy as np
 
-from .rotation import angles_of, orientation, orientation_derivatives
+from pipeline.bundle.rotation import angles_of, orientation, orientation_derivatives
 
 
 def minimal_constraints(exterior, datum_photo=None):

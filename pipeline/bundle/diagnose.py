@@ -29,7 +29,7 @@ Kenefick, Gyer & Harp (1971), NASA CR-115176, §2.3, eqs. 9–13.
 """
 import numpy as np
 
-from .collinearity import EXTERIOR, INNER
+from pipeline.bundle.collinearity import EXTERIOR, INNER
 
 WEAK_CORRELATION = 0.99999
 

@@ -32,14 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..io import _number, _rows, read_toml, toml_get, toml_line
-from ..moon import GM_KM3_S2, SURFACE_RADIUS_RANGE_KM
-from .block import Prior
-from .orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
-from .readings import read_block
-from .rotation import orientation
-from .stellar import StellarAttitudes
+from pipeline.errors import InputError
+from pipeline.io.files import _number, _rows, read_toml, toml_get, toml_line
+from pipeline.moon import GM_KM3_S2, SURFACE_RADIUS_RANGE_KM
+from pipeline.bundle.block import Prior
+from pipeline.bundle.orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
+from pipeline.bundle.readings import read_block
+from pipeline.bundle.rotation import orientation
+from pipeline.bundle.stellar import StellarAttitudes
 
 RANGE_COLUMNS = ["photo_id", "feature_id", "distance_km", "sigma_km"]
 PASS_KEYS = {"name", "epoch_s", "position_km", "velocity_km_s", "sigma_position_km", "sigma_velocity_km_s",
@@ -276,8 +276,8 @@ def write_mapping_block(out_dir, camera_name, format_mm, block, truth_exterior, 
                         stellar, station_sigma_m, tracking_sigma, calibration_start):
     """A simulated strip as BLOCK_DIR files that :func:`read_mapping_block` reads (the readings as
     simulated, the exposures at their start values)."""
-    from ..io import write_csv, write_json, write_toml
-    from .readings import PHOTO_COLUMNS
+    from pipeline.io.files import write_csv, write_json, write_toml
+    from pipeline.bundle.readings import PHOTO_COLUMNS
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_toml(out / "camera.toml", {

@@ -89,7 +89,7 @@ class Reduced:
     def back_substitute(self, dc, dq=None):
         """δ_p = V⁻¹ (b_p − N_cpᵀ δ_c − N_pq δ_q) for a camera correction dc (8 + 6m,) and the
         groups' dq → (n_points, 3) (:func:`~.kernels.back_substitute_points`)."""
-        from .kernels import back_substitute_points
+        from pipeline.bundle.kernels import back_substitute_points
         di, de = np.ascontiguousarray(dc[:8], float), np.ascontiguousarray(dc[8:], float).reshape(-1, 6)
         dp = back_substitute_points(self.Vinv, self.bp, self.Wi, self.We, self.photo, self.order_point,
                                     self.indptr_point, di, de)
@@ -156,7 +156,7 @@ def _pairs(structure):
     """The blocks of S_ee (photograph pairs a ≤ b sharing a point, and every diagonal) and the slot
     of each pair of readings of a point (:mod:`.kernels`); made once per structure."""
     if structure.pairs is None:
-        from .kernels import pair_keys
+        from pipeline.bundle.kernels import pair_keys
         m = structure.n_photos
         keys = pair_keys(structure.order_point, structure.indptr_point, structure.photo, m)
         diag = np.arange(m, dtype=np.int64) * (m + 1)
@@ -193,7 +193,7 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
     """
     from numba import get_num_threads
 
-    from .kernels import eliminate_points
+    from pipeline.bundle.kernels import eliminate_points
     m, n = structure.n_photos, structure.n_points
     slot, sa, sb = _pairs(structure)
     nobs = F.shape[0]

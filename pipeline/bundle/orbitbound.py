@@ -1,7 +1,7 @@
 """Exposure stations bound to one orbit (Light 1972b eq. 5c) and station covariances in orbit terms.
 
 The stations of a pass are not free: they are the positions at the exposure times of one
-spacecraft on one two-body orbit (:mod:`pipeline.orbit`: body-fixed selenographic frame, the Moon
+spacecraft on one two-body orbit (:mod:`pipeline.geometry.orbit`: body-fixed selenographic frame, the Moon
 rotating under an inertial orbit). The pass is described by its state s = (r, v) at an epoch t₀
 and, optionally, a clock bias β (s) and rate ρ (s/s): the exposure recorded at tᵢ happened at
 
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..orbit import propagate_with_partials
+from pipeline.geometry.orbit import propagate_with_partials
 
 #: parameters of a pass, in order
 PASS = ("x", "y", "z", "vx", "vy", "vz", "time_bias", "time_rate")

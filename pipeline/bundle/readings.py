@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import load_camera
-from ..errors import InputError
-from ..io import _number, _rows, read_measurements, unique_id
-from .block import Block, Prior
-from .normal import segment_sum
-from .rotation import orientation
+from pipeline.geometry.camera import load_camera
+from pipeline.errors import InputError
+from pipeline.io.files import _number, _rows, read_measurements, unique_id
+from pipeline.bundle.block import Block, Prior
+from pipeline.bundle.normal import segment_sum
+from pipeline.bundle.rotation import orientation
 
 PHOTO_COLUMNS = ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km"]
 POINT_COLUMNS = ["feature_id", "x_km", "y_km", "z_km", "sigma_km"]
@@ -66,7 +66,7 @@ def read_points(path):
 
 def intersect(exterior, inner, photo, point, xy_mm, n_points):
     """Least-squares intersection of the rays of every point (vectorised): Σ(I − ddᵀ)X = Σ(I − ddᵀ)S."""
-    from ..camera import Distortion
+    from pipeline.geometry.camera import Distortion
     xb, yb = xy_mm[:, 0] - inner[0], xy_mm[:, 1] - inner[1]
     ux, uy = Distortion(*inner[3:8]).undistort(xb, yb)
     T = orientation(exterior[photo, 0], exterior[photo, 1], exterior[photo, 2])
@@ -82,7 +82,7 @@ def intersect(exterior, inner, photo, point, xy_mm, n_points):
 
 
 def read_block(meas_dir, free):
-    """The block of MEASUREMENTS_DIR and its camera (:class:`~pipeline.camera.Camera`)."""
+    """The block of MEASUREMENTS_DIR and its camera (:class:`~pipeline.geometry.camera.Camera`)."""
     d = Path(meas_dir)
     if not d.is_dir():
         raise InputError(d, "is not a directory; expected one holding camera.toml, photos.csv and measurements.csv")
@@ -149,8 +149,8 @@ def write_block(block, out_dir, camera_name, format_mm, rng, start_sigma=(2e-3, 
     reading the noise carries off the format is left out, as a comparator could not read it).
     The true values stay in ``truth.json`` beside them, for a comparison after calibrating.
     """
-    from ..io import write_csv, write_json, write_toml
-    from .collinearity import INNER
+    from pipeline.io.files import write_csv, write_json, write_toml
+    from pipeline.bundle.collinearity import INNER
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     inner = block.inner

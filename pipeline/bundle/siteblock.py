@@ -37,7 +37,7 @@ Results (:func:`site_results`) come back in Jones' terms: selenographic coordina
 longitude and radius of each feature with its σ (the radial cofactor uᵀQ_pp u of the points'
 posterior covariance, split into the part of its own readings uᵀV⁻¹u and the part common to the
 site through the cameras), σ of the mean radius (√(hᵀN⁻¹h)), and swing, tilt, roll of each
-sequence or photograph (:func:`pipeline.camera.jones_angles`) with σ propagated from the
+sequence or photograph (:func:`pipeline.geometry.camera.jones_angles`) with σ propagated from the
 orientation's covariance. The radii's σ are, as Jones' (``sigma_site_mean_m`` "from the error
 model"), those of the stated reading σ: not scaled by the adjustment's σ̂₀, which is reported
 beside them (its χ² test says whether the stated σ hold). Scaled, the two methods' σ_site would
@@ -53,15 +53,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..camera import jones_angles, jones_angles_jacobian, rotation
-from ..frames import latlon_radius
-from ..orbit import at_exposure
-from .block import Block, Prior
-from .cycle import cycle_posterior
-from .orbitbound import PASS, Pass, covariance_from_orbit_terms
-from .rotation import angles_of, orientation_derivatives
-from .solver import Options, adjust
-from .stellar import StellarAttitudes
+from pipeline.geometry.camera import jones_angles, jones_angles_jacobian, rotation
+from pipeline.geometry.frames import latlon_radius
+from pipeline.geometry.orbit import at_exposure
+from pipeline.bundle.block import Block, Prior
+from pipeline.bundle.cycle import cycle_posterior
+from pipeline.bundle.orbitbound import PASS, Pass, covariance_from_orbit_terms
+from pipeline.bundle.rotation import angles_of, orientation_derivatives
+from pipeline.bundle.solver import Options, adjust
+from pipeline.bundle.stellar import StellarAttitudes
 
 #: how closely each photograph is held to its sequence's attitude with ``per="sequence"`` (rad)
 SEQUENCE_TIE_RAD = 1e-6
@@ -113,9 +113,9 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
 
     Parameters
     ----------
-    site, states : the site (:func:`pipeline.io.read_site`) and its states (``read_states``).
+    site, states : the site (:func:`pipeline.io.files.read_site`) and its states (``read_states``).
     M : ndarray (3, 3)
-        Selenographic → moon-stabilized (:func:`pipeline.frames.moon_stabilized_matrix`).
+        Selenographic → moon-stabilized (:func:`pipeline.geometry.frames.moon_stabilized_matrix`).
     photo, feature : ndarray of int (n,)
         Each reading's photograph (an index into ``photo_ids``, which follow ``states.photo_id``)
         and feature (an index into ``points_km``).

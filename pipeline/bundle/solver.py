@@ -41,15 +41,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..errors import SolutionError
-from .block import Block, Prior
-from .cholesky import DENSE_MAX, Factor, Singular
-from .collinearity import EXTERIOR, INNER, evaluate
-from .datum import minimal_constraints, null_space, to_inner_datum
-from .normal import Structure, reduce_normals, segment_sum
-from .orbitbound import range_bias_partials, range_rows
-from .snooping import SNOOP_MAX, critical_w, hat_blocks, prior_tests, snoop_round, w_tests
-from .stellar import stellar_rows
+from pipeline.errors import SolutionError
+from pipeline.bundle.block import Block, Prior
+from pipeline.bundle.cholesky import DENSE_MAX, Factor, Singular
+from pipeline.bundle.collinearity import EXTERIOR, INNER, evaluate
+from pipeline.bundle.datum import minimal_constraints, null_space, to_inner_datum
+from pipeline.bundle.normal import Structure, reduce_normals, segment_sum
+from pipeline.bundle.orbitbound import range_bias_partials, range_rows
+from pipeline.bundle.snooping import SNOOP_MAX, critical_w, hat_blocks, prior_tests, snoop_round, w_tests
+from pipeline.bundle.stellar import stellar_rows
 
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
 
@@ -437,7 +437,7 @@ class _Problem:
         H = A Q_cc Aᵀ over the exposure's angles and the calibration — no point enters), at the
         solution ``x`` with ``S_inv`` the inverse of its reduced system. Returns per stellar group
         its attitudes' w (k,), None for a group not tested (a site's sequence tie)."""
-        from .snooping import _w_of, quadratic_form
+        from pipeline.bundle.snooping import _w_of, quadratic_form
         inner, ext, pts, q = x
         out = []
         m = self.b.n_photos
@@ -478,7 +478,7 @@ class _Problem:
 
 
 def _param_names(block):
-    from .orbitbound import PASS
+    from pipeline.bundle.orbitbound import PASS
     names = [f"inner {n}" for n in INNER]
     names += [f"photo {p} {e}" for p in block.photo_ids for e in EXTERIOR]
     names += [f"pass {ps.name or k} {n}" for k, ps in enumerate(block.passes) for n in PASS]
@@ -630,7 +630,7 @@ def adjust(block, opts=None):
     ----------
     Kenefick, Gyer & Harp (1971), NASA CR-115176, eqs. 6–8 and §2.2.
     """
-    from ..blas import one_blas_thread
+    from pipeline.blas import one_blas_thread
     with one_blas_thread():
         return _adjust(block, opts)
 
@@ -647,7 +647,7 @@ def _check_options(opts):
 
 
 def _adjust(block, opts=None):
-    from .diagnose import diagnose_singular, diagnose_weak
+    from pipeline.bundle.diagnose import diagnose_singular, diagnose_weak
     opts = opts or Options()
     _check_options(opts)
     original = block
@@ -867,7 +867,7 @@ def _snoop(pb, block, x, opts, history, reason, notes, w_at, controls_out, stell
     worst reading alone; what it could not reject is kept and said (a thinly read photograph or
     point, where the test cannot locate the blunder). ``w_at`` gets each rejected reading's w when
     it was rejected. Returns (x, converged, why, rounds)."""
-    from ..errors import SolutionError
+    from pipeline.errors import SolutionError
     w_crit = critical_w(opts.alpha)
     n_img = block.n_obs
     if block.point_prior is not None:              # its weights may change here: not the caller's arrays

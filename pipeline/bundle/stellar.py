@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .rotation import orientation_derivatives
+from pipeline.bundle.rotation import orientation_derivatives
 
 
 def _vee_asym(A):

@@ -1,0 +1,185 @@
+"""Two-body orbits in the rotating selenographic frame.
+
+States (position km, velocity km/s) are body-fixed. Each state is carried to an inertial frame
+that coincides with the body-fixed frame at the state's epoch, propagated there under two-body
+gravity, and turned back with the Moon (rotation rate :data:`pipeline.moon.OMEGA_RAD_S`), which
+matters at the metre level over a sequence (SPEC "Samples").
+
+Accuracy: the integrator (DOP853, rtol 1e-12, atol 1e-12 km) keeps position errors below 1e-6 km
+over the few minutes of a sequence (tested against Kepler's third law on a circular orbit).
+"""
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from pipeline.moon import GM_KM3_S2, OMEGA_RAD_S
+
+_OMEGA = np.array([0.0, 0.0, OMEGA_RAD_S])
+
+
+def _inertial_velocity(st):
+    """v + ω × r of body-fixed states (..., 6): the velocity in the inertial frame that coincides
+    with the body-fixed one at the states' epoch."""
+    return st[..., 3:] + np.cross(_OMEGA, st[..., :3])
+
+
+def _rot_z(angle_rad):
+    """Rotation matrices about z for an array of angles, shape (n, 3, 3)."""
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def propagate_each(states, dt_s, gm=GM_KM3_S2):
+    """Carry each body-fixed state by its own time step.
+
+    Parameters
+    ----------
+    states : array_like, shape (n, 6)
+        Body-fixed position (km) and velocity (km/s).
+    dt_s : array_like, shape (n,)
+        Time step of each state (s), of any sign.
+
+    Returns
+    -------
+    ndarray, shape (n, 6)
+        Body-fixed states at ``t + dt``.
+
+    Notes
+    -----
+    All n states are integrated in one call, in a normalised time s ∈ [0, 1] with t = s·dt_i, so
+    the work does not loop over states in Python.
+    """
+    st = np.atleast_2d(np.asarray(states, float))
+    dt = np.broadcast_to(np.asarray(dt_s, float), (st.shape[0],)).copy()
+    r = st[:, :3]
+    v_in = _inertial_velocity(st)
+    n = st.shape[0]
+
+    def rhs(_s, y):
+        y = y.reshape(n, 6)
+        rr = y[:, :3]
+        acc = -gm * rr / np.linalg.norm(rr, axis=1, keepdims=True) ** 3
+        return (np.hstack([y[:, 3:], acc]) * dt[:, None]).ravel()
+
+    if np.all(dt == 0.0):
+        out = np.hstack([r, v_in])
+    else:
+        sol = solve_ivp(rhs, (0.0, 1.0), np.hstack([r, v_in]).ravel(), method="DOP853",
+                        rtol=1e-12, atol=1e-12)
+        if not sol.success:
+            raise RuntimeError(f"orbit propagation failed: {sol.message}")
+        out = sol.y[:, -1].reshape(n, 6)
+    rot = _rot_z(-OMEGA_RAD_S * dt)
+    r_bf = np.einsum("nij,nj->ni", rot, out[:, :3])
+    v_bf = np.einsum("nij,nj->ni", rot, out[:, 3:]) - np.cross(_OMEGA, r_bf)
+    return np.hstack([r_bf, v_bf])
+
+
+def at_exposure(states, time_s, truncation_s):
+    """States and times at the exposures, given times recorded truncated to ``truncation_s``.
+
+    A time truncated to a step Δ lies on average Δ/2 before the exposure, so each state is carried
+    forward by Δ/2 along its orbit (Jones 1969, "Timing"; the residual error is uniform in ±Δ/2,
+    σ = Δ/√12). With Δ = 0 the states are returned as they are.
+
+    Returns
+    -------
+    (ndarray (n, 6), ndarray (n,), float) — states, times (s), and the shift applied (s)
+    """
+    shift = float(truncation_s) / 2.0
+    t = np.asarray(time_s, float) + shift
+    st = np.asarray(states, float)
+    if shift:
+        st = propagate_each(st, np.full(len(t), shift))
+    return st, t, shift
+
+
+def propagate(state, dt_s, gm=GM_KM3_S2):
+    """States at several time steps from one body-fixed state, shape (len(dt_s), 6)."""
+    dt = np.atleast_1d(np.asarray(dt_s, float))
+    return propagate_each(np.repeat(np.asarray(state, float)[None, :], dt.size, 0), dt, gm)
+
+
+def inclination_deg(state):
+    """Inclination (degrees) of the orbit of a body-fixed state, from its inertial angular momentum."""
+    st = np.asarray(state, float)
+    h = np.cross(st[:3], _inertial_velocity(st))
+    return float(np.degrees(np.arccos(h[2] / np.linalg.norm(h))))
+
+
+def period_s(state, gm=GM_KM3_S2):
+    """Two-body period (s) of the orbit of a body-fixed state: 2π √(a³/μ), a from the vis-viva
+    energy of the inertial velocity v + ω × r. Raises ValueError for an unbound state."""
+    st = np.asarray(state, float)
+    r = np.linalg.norm(st[:3])
+    v_in = _inertial_velocity(st)
+    energy = 0.5 * v_in @ v_in - gm / r
+    if not energy < 0.0:
+        raise ValueError(f"the state is not on a closed orbit (specific energy {energy:.4g} km²/s² ≥ 0)")
+    a_km = -gm / (2.0 * energy)
+    return float(2.0 * np.pi * np.sqrt(a_km ** 3 / gm))
+
+
+def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
+    """Body-fixed states at several time steps from one body-fixed state, with their partials.
+
+    The orbit model is :func:`propagate_each`'s; the partials come from its variational equations
+    integrated with it (d Φ/dt = A Φ, A = [[0, I], [G, 0]], G = −μ/r³ (I − 3 r̂r̂ᵀ), in the inertial
+    frame coinciding with the body-fixed one at the epoch) and the chain rule through the two frame
+    turns: the epoch's v_in = v_bf + ω × r, and r_bf(t) = R_z(−ωt) r_in(t).
+
+    Parameters
+    ----------
+    state : array_like, shape (6,)
+        Body-fixed position (km) and velocity (km/s) at the epoch.
+    dt_s : array_like, shape (n,)
+        Time steps from the epoch (s), of any sign.
+
+    Returns
+    -------
+    states : ndarray, shape (n, 6)
+        Body-fixed position (km) and velocity (km/s) at each step.
+    partials : ndarray, shape (n, 6, 6)
+        ∂(states)/∂(state at the epoch), body-fixed on both sides.
+
+    Notes
+    -----
+    Accuracy as :func:`propagate_each` (DOP853, rtol 1e-12); the partials agree with central
+    differences to 1e-7 relative (tested). Light 1972b eq. 5c chains these into the exposure
+    stations' partials (:mod:`pipeline.bundle.orbitbound`).
+    """
+    st = np.asarray(state, float).reshape(6)
+    dt = np.atleast_1d(np.asarray(dt_s, float))
+    n = dt.size
+    W = np.array([[0.0, -OMEGA_RAD_S, 0.0], [OMEGA_RAD_S, 0.0, 0.0], [0.0, 0.0, 0.0]])     # [ω×]
+    y0 = np.hstack([st[:3], st[3:] + W @ st[:3]])
+    E = np.eye(6)
+    E[3:, :3] = W                                                   # ∂(r, v)_in/∂(r, v)_bf at the epoch
+
+    def rhs(_s, y):
+        y = y.reshape(n, 42)
+        r = y[:, :3]
+        rn = np.linalg.norm(r, axis=1)
+        acc = -gm * r / rn[:, None] ** 3
+        u = r / rn[:, None]
+        G = -gm / rn[:, None, None] ** 3 * (np.eye(3) - 3.0 * u[:, :, None] * u[:, None, :])
+        P = y[:, 6:].reshape(n, 6, 6)
+        dP = np.concatenate([P[:, 3:], np.einsum("nij,njk->nik", G, P[:, :3])], 1)
+        return (np.hstack([y[:, 3:6], acc, dP.reshape(n, 36)]) * dt[:, None]).ravel()
+
+    y = np.hstack([np.repeat(y0[None], n, 0), np.repeat(np.eye(6).reshape(1, 36), n, 0)])
+    if np.any(dt != 0.0):
+        sol = solve_ivp(rhs, (0.0, 1.0), y.ravel(), method="DOP853", rtol=1e-12, atol=1e-12)
+        if not sol.success:
+            raise RuntimeError(f"orbit propagation failed: {sol.message}")
+        y = sol.y[:, -1].reshape(n, 42)
+    rot = _rot_z(-OMEGA_RAD_S * dt)
+    r_bf = np.einsum("nij,nj->ni", rot, y[:, :3])
+    v_bf = np.einsum("nij,nj->ni", rot, y[:, 3:6]) - np.cross(_OMEGA, r_bf)
+    # out: (r, v)_bf = [[R, 0], [−[ω×]R, R]] (r, v)_in
+    out = np.zeros((n, 6, 6))
+    out[:, :3, :3] = rot
+    out[:, 3:, 3:] = rot
+    out[:, 3:, :3] = -np.einsum("ij,njk->nik", W, rot)
+    partials = np.einsum("nij,njk,kl->nil", out, y[:, 6:].reshape(n, 6, 6), E)
+    return np.hstack([r_bf, v_bf]), partials

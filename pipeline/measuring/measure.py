@@ -1,0 +1,1109 @@
+"""Measuring on the scans: find features, carry them to every photograph, read them (``lunarshape measure``).
+
+What Jones (1969, "Feature selection and size", "Film reading procedures") did by eye at the
+comparator, from the framelet scans of a site alone — no truth file is read:
+
+1. **Film reduction** of every photograph (:func:`framelets.photo.reduce_photo`, or one already
+   done, passed in ``reductions``): each framelet's pixel → photo-mm transform and its covariance.
+   A photograph without scans, whose reduction fails, or whose scans are of another camera (their
+   size does not fit the site's camera), is reported and left out; so are framelets the reduction
+   found unusable.
+2. **Selection** on every photograph but the first and last of a sequence (Jones: none new there):
+   about ``per_photo`` new point-like, well-textured features (:mod:`framelets.features`), denser
+   near the principal line, away from those already carried onto the photograph, never in a
+   shadow, a saturated area, across a framelet seam, in a masked framelet or on the edge data.
+3. **Transfer** to every other photograph the feature falls on, nearest in time first: the
+   position predicted from the states, the attitude and the ground point (first the ray's
+   meeting with a sphere of the guessed terrain radius, then the forward intersection of the
+   readings so far), the window resampled into the target framelet's pixel geometry through both
+   framelets' transforms and the photo-to-photo map, a search by normalised cross-correlation,
+   then least-squares matching (:mod:`framelets.lsm`, Gruen 1985) on the framelet that holds the
+   window whole (a window across a seam on both neighbours is dropped and reported). Each
+   reading's covariance: the matching's own (pixels → mm through the framelet's transform) plus
+   the film reduction's (:meth:`~framelets.photo.PhotoReduction.reading_covariance`).
+4. **Blunders**: every feature's readings are intersected (:func:`closure`) and a reading whose
+   2-D residual statistic exceeds the χ²₂ bound is rejected, worst first, while three or more
+   photographs remain (closure). What the geometry gets wrong for a whole photograph is solved
+   with the ground points, not taken for a blunder: a small rotation of its camera (a start
+   attitude 0.03 rad off turns and tilts the bundle of rays) and a time correction (a truncated
+   exposure time moves the station up to 95 m along the track, a shift with a parallax) — one
+   robust least-squares solution (:func:`pipeline.geometry.site_geometry.photo_corrections`). Then a
+   **second pass** after a first attitude solution (:func:`pipeline.jones.reduce.reduce_site` on the
+   first-pass readings): every reading re-predicted, the rejected and the missed re-matched in a
+   smaller search area, and screened again with the solved attitude. A feature left on fewer
+   than ``min_photos`` photographs is dropped.
+5. **Error model** (:func:`matching_noise`): σ² = k·σ²_LSM + σ²_floor from the closure of the
+   second pass, a variance component estimate — Gruen's covariance follows the window's texture
+   but not what differs between two views — alternated with the screening (a blunder still held
+   inflates the variances that would reject it).
+
+Predictions: from the states centred on the exposure (:func:`pipeline.geometry.orbit.at_exposure`, as the
+reduction does), the start attitude, and a ground point on a sphere of the radius of the features
+intersected so far; each photograph's recent offsets from its predictions (median) re-centre the
+narrow searches, and a failed narrow search is tried once wide.
+
+Pixels: the scans are matched at a pyramid level (``MeasureOptions.level``): the coarsest whose
+blur stays ≥ 2.5 of its pixels — level 0 at ¼ scale (1.5 px), level 1 at 25 µm (6 px of the
+file, 3 at the level), where the blurred scan holds nothing its half-resolution copy does not
+and matching costs a quarter. Every position written (``matching.csv``, the readings) is in the
+file's pixels; level pixel x is file pixel 2^L·x (``cv2.pyrDown``'s sampling).
+
+Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), copies of
+``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
+(every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
+
+Measured the hard way (``bench/measure_sites.py``: scans rendered at scale 0.25, the truth moved
+out of the tree while measuring; truncated times unless said, zero start attitude), matched
+readings against the truth (each coordinate within 3σ):
+
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
+site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
+IP-1    231 (178)       1193      98.8 %      0.59   1.95 m    −21.8 m (31)     +3.5 m (0.4)    60/60
+IP-2    471 (358)       2550      98.6 %      0.53   1.78 m    +3.0 m (12)      +3.9 m (0.3)    128/128
+IP-5    354 (269)       1932      99.1 %      0.45   1.54 m    −4.8 m (18)      +3.0 m (0.3)    97/97
+IP-7    251 (200)       1309      99.3 %      0.50   1.60 m    +35.4 m (28)     +3.6 m (0.3)    65/65
+IP-8.1  229 (184)       1215      99.3 %      0.49   1.62 m    −0.2 m (31)      +3.4 m (0.4)    61/61
+IP-9.2  613 (495)       5341      98.8 %      0.49   1.56 m    −7.5 m (14)      +2.1 m (0.2)    267/267
+======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
+
+(I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
+features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
+readings displaced by 5–50σ, rejected of displaced, 0.06–0.67 % of the clean rejected, the
+screen at α = 1 % (:data:`SCREEN_ALPHA`). A move along the parallax goes mostly into the
+feature's height: what the closure can see of a displacement is its non-centrality λ in the
+feature's intersection (Baarda; ``bench/measure_accuracy.py``). At 0.1 % three of 1,397
+displacements over the twelve runs (six sites, both timings) were kept, 5.0–5.6σ within 27° of
+the parallax at λ 14–22; at 1 % all 1,392 were rejected, where the test's power predicts 1,390.8.
+2 % of the features carried to a look-alike crater on all photographs on one side of the
+reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites agrees
+with the true surface's at the same features: a, b within 0.5 of their standard errors.)
+With exact times every site's mean radius is 2.1–3.9 m high (σ 0.2–0.4 m): see below. The ground's
+texture is tied to the ground (:mod:`pipeline.synthetic.scene`), so the photographs share their detail down
+to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
+centre. The selection's blobs are small craters whose centre lies below their window's mean (4.6 m
+on average on IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1
+µm per photograph of separation on IP-5) and the features came out high (exact times: +4.7 to +7.4
+m with the plane alone). ``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds
+a bump of relief at the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving
+along the parallax of height. Estimated by each match alone it removes the along-track bias but
+adds noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
+scale). The bump belongs to the ground, so after the second pass its height is estimated once per
+feature from all its matches, each seeing it through its own parallax
+(:func:`framelets.lsm.common_bump`), and every match takes the bump as given
+(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼ scale
+with exact times, pointing 1.98 → 1.63 m RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8
+→ 5.6 m (``bench/measure_accuracy.py``).
+
+The window (``MeasureOptions.half_window_px``) is ±16 px at ¼ scale, ±32 px of level 1 at 25 µm
+(the same ground): the larger window averages more texture. IP-5 at 25 µm points 1.09 m RMS at ±12
+(¼-scale pixels), 0.97 m at ±16 and 1.11 m at ±20, where more windows cross a framelet seam (2,022,
+1,940 and 1,838 readings). What ±16 removes is the error besides each feature's height (0.67 → 0.49
+m RMS); the heights stay (4.6 → 4.7 m RMS). Over the six sites at ¼ scale, IP-5, -7, -8.1 and -9.2
+point 0.1–0.2 m better (IP-5 exact 1.63 → 1.53 m), IP-1 and IP-2 the same within 0.05 m, with 2–6 %
+fewer readings and an exact-times mean radius up to 0.8 m higher (IP-8.1 +2.6 → +3.4 m).
+
+References
+----------
+Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985, "Adaptive least
+squares correlation"; Baarda 1968 (data snooping); Förstner 1979, "Ein Verfahren zur Schätzung
+von Varianz- und Kovarianzkomponenten" (variance components).
+"""
+import dataclasses
+import logging
+import math
+import shutil
+import tempfile
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.commands.argtypes import nonneg_float, positive_int, scan_scale, significance
+from pipeline.errors import InputError
+from pipeline.io.filmcov import FILE as FILM_COV_FILE, write_film_covariance
+from pipeline.io.files import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
+from pipeline.geometry.site_geometry import SiteGeometry, intersect_many, intersect_points, photo_corrections
+from pipeline.moon import LOLA_MEAN_RADIUS_KM
+
+log = logging.getLogger("lunarshape.measure")
+
+REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its definition) on its reference
+# A match's error the features' closure cannot see: a bias common to a feature's matches along the
+# parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
+# scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
+# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (MeasureOptions.px scales it with the
+# resolution, so it is the same on the film: 2.8 µm). At 25 µm, 0.2 px of the level matched on
+# (1.4 µm) gave χ²/n 0.68 on A01–A04 of IP-5 but 1.41 on the whole site (features on up to seven
+# photographs: the bias grows with the base), and a swing 5σ off: the floor stays on the film.
+MATCH_FLOOR_PX = 0.2
+# LSM window half side in pixels at ¼ scale (MeasureOptions.px scales it with the resolution): IP-5
+# at 25 µm points 1.09 m RMS at 12, 0.97 m at 16 and 1.11 m at 20 (more windows cross a seam)
+HALF_WINDOW_PX = 16
+# a feature is carried only to the photographs whose format, grown by this, holds its ground point
+# (SiteGeometry.may_see, all at once; match() decides): its readings refine the point by far less
+# than the margin (a 1 km change of height at 50 km shifts a point at the edge of the 80 mm
+# camera's format by ≲ 0.6 mm, of the 610 mm camera's by ≲ 2.2 mm)
+CARRY_MARGIN_MM = 10.0
+MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
+# significance of the closure screen's test of a reading (the false-rejection rate of a good
+# one). At Baarda's classic 0.1 % (bound 13.82) a displacement of 5σ near the parallax, whose
+# non-centrality in its feature's intersection is only λ ≈ 14–22, is rejected with 58–87 %
+# power: 3 of 1,397 planted over the six sites (both timings) were kept. At 1 % (bound 9.21)
+# the power is 82–97 % there, 99 % from λ = 27.4: the six sites measured with it rejected all
+# 1,392 planted, and 0.06–0.67 % of the clean readings (0.04–0.55 % at 0.1 %); pointing was
+# better on all twelve runs, by 0.01–0.07 m (the heavy-tailed readings it now rejects cost it). Readings it rejects in the first pass are
+# re-matched in the second (re-predicted from the first attitude) and tested again.
+SCREEN_ALPHA = 0.01
+MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
+                 "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
+
+
+@dataclass
+class MeasureOptions:
+    """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
+
+    per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
+    half_window_px: int = None       # LSM window half side, file pixels (default HALF_WINDOW_PX at 0.25)
+    blur_px: float = None            # Gaussian σ applied to the scans before matching (default 1.5 px at 0.25: of
+                                     # 1.0–2.5 px on IP-5, 1.3–1.7 point best (1.9–2.0 m RMS); 1.0 loses the first attitude)
+    detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
+    search_first_px: float = None    # NCC search radius on the first transfer (default 40 px at 0.25)
+    search_px: float = None          # once the ground point is intersected (default 10 px at 0.25)
+    search_second_px: float = None   # in the second pass (default 5 px at 0.25)
+    radius_guess_km: float = LOLA_MEAN_RADIUS_KM
+    start_attitude: dict = None      # sequence → (swing, tilt, roll) rad; default the site's or zero
+    min_ncc: float = 0.6
+    min_photos: int = 3
+    sigma_b_mm: float = 0.2 * 65.0   # Jones' concentration about the principal line (b = 0)
+    second_pass: bool = True
+    screen_alpha: float = SCREEN_ALPHA   # significance of the closure screen's test of a reading
+    noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
+    chips: int = 12
+    progress: bool = True
+    relief: float = 1.5              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
+                                     # centre of the LSM window, matched along the parallax (framelets.lsm); 0: none
+    joint_relief: bool = True        # with relief: one bump height per feature, from all its matches (Measurer.joint_relief)
+    weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
+    floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX at 0.25)
+    level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
+                                     # 1 at 25 µm: the blurred scan loses nothing at half its pixels)
+
+    def px(self, scale, base, least=3.0):
+        return max(least, base * scale / 0.25)
+
+
+@dataclass
+class Reading:
+    framelet: int
+    uv_px: np.ndarray
+    ab_mm: np.ndarray
+    cov_mm: np.ndarray               # total: matching + film
+    sigma_match_mm: float
+    status: str = "accepted"         # accepted | rejected | reference
+    reason: str = ""
+    ncc: float = float("nan")
+    ncc_final: float = float("nan")
+    sigma_px: float = float("nan")
+    test: float = float("nan")
+    pass_no: int = 1
+    cov_match_px: np.ndarray = None  # the matching's own covariance (px²), before the error model
+    residual_mm: np.ndarray = None   # its closure residual (reading − model, ideal coordinates)
+    relief: object = None            # _Relief: what the match estimated of the relief bump, when modelled
+
+
+@dataclass
+class _Relief:
+    """A match that estimated the relief bump (level pixels: its move ``match.relief_px`` and
+    variance ``match.relief_var_px2``) and its parallax of height, ``e_px`` (level px per 10 m)."""
+
+    match: object
+    e_px: np.ndarray
+
+    @property
+    def per10(self):
+        return float(np.linalg.norm(self.e_px))
+
+
+@dataclass
+class Feature:
+    fid: str
+    ref_photo: str
+    ref_framelet: int
+    ref_uv: np.ndarray
+    X_km: np.ndarray
+    readings: dict = field(default_factory=dict)     # photo id → Reading
+    tried: dict = field(default_factory=dict)        # photo id → Reading (failed attempts)
+
+    def accepted(self):
+        return {p: r for p, r in self.readings.items() if r.status in ("accepted", "reference")}
+
+
+def _matching_level(opt, scale):
+    """(pyramid level matched on, total Gaussian σ in that level's pixels) at scan ``scale``."""
+    blur_file = opt.blur_px if opt.blur_px is not None else opt.px(scale, 1.5, 0.0)
+    level = opt.level if opt.level is not None else max(0, int(np.floor(np.log2(max(blur_file, 1e-9) / 2.5))))
+    return level, blur_file / 2 ** level
+
+
+def _to_float16(img):
+    """``img`` as float16, rounded to nearest as numpy's ``astype`` rounds (bit for bit), by OpenCV:
+    11× faster on a ¼-scale framelet (numpy converts element by element in software)."""
+    import cv2
+    return cv2.multiply(np.ascontiguousarray(img), 1.0, dtype=cv2.CV_16F)
+
+
+def _to_float32(img):
+    """``img`` (float16) as float32, exactly, by OpenCV (9× faster than numpy's ``astype``)."""
+    import cv2
+    return cv2.multiply(np.ascontiguousarray(img), 1.0, dtype=cv2.CV_32F)
+
+
+class _Scans:
+    """Framelet images of the site at pyramid level ``level``, loaded on demand or handed over by
+    the film reduction that decoded them (:meth:`prime`), the most recent kept. Pixel x of level
+    L is file pixel 2^L·x (``cv2.pyrDown``'s sampling); ``blur_px`` is the total Gaussian σ
+    wanted, in level pixels.
+
+    Kept as float16 in [0, 1]: half the memory of float32, so that a whole site at 25 µm (IP-5:
+    520 framelets of 16 Mpx, 8 MB each at level 1) fits the budget. Its spacing, at most 2⁻¹¹,
+    is a 1.4·10⁻⁴ rms rounding, far below the film grain (about 10⁻²) and the 8-bit scan's own
+    step (1/255). Users convert the crops they work on."""
+
+    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30, file_shape=None):
+        self.site_dir, self.red, self.blur_px, self.level = Path(site_dir), reductions, blur_px, level
+        # as many as fit in the budget: the carrying visits the photographs about each new one in
+        # turn, a window of about ten photographs sliding along the sequence, and a least-recently
+        # used cache smaller than that window misses on nearly every visit (IP-5 at 25 µm with
+        # float32 and room for 262 framelets: each decoded 2.6 times, half the measuring's time)
+        rows, cols = file_shape or (next(iter(reductions.values())).framelets[0].shape if reductions else (1, 1))
+        self.keep = max(30, int(budget_bytes * 4 ** level // (2 * rows * cols)))
+        self.cache = OrderedDict()
+        self.prime_s = 0.0              # time spent making level images of what the film reduction decoded
+
+    def shape(self, file_shape):
+        """Shape of a level image of a file of ``file_shape`` (pyrDown rounds up)."""
+        r, c = file_shape
+        for _ in range(self.level):
+            r, c = (r + 1) // 2, (c + 1) // 2
+        return r, c
+
+    def _read(self, pid, sol):
+        import cv2
+        return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+
+    def cached_uint8(self, pid, sol):
+        """Framelet ``sol`` of ``pid`` as uint8: from the cache if there (at level 0), else read from its file."""
+        import cv2
+        img = self.cache.get((pid, Path(sol.file).name)) if self.level == 0 else None
+        # to the nearest gray level (numpy's float16 arithmetic, which it emulates, is 3× slower)
+        return cv2.convertScaleAbs(img, alpha=255.0) if img is not None else self._read(pid, sol)
+
+    def level_image(self, img01):
+        """The level image (float16) of a decoded scan ``img01`` (float32 in [0, 1], file pixels)."""
+        import cv2
+        img = img01
+        for _ in range(self.level):
+            img = cv2.pyrDown(img)
+        # pyrDown's kernel (1 4 6 4 1)/16 has σ = 1 px of the level it reads: Σ_l 4^-l in level-L px²
+        pyr2 = sum(4.0 ** -l for l in range(1, self.level + 1))
+        blur = np.sqrt(max(self.blur_px ** 2 - pyr2, 0.0))
+        if blur > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur)
+        return _to_float16(img)
+
+    def _put(self, key, img):
+        self.cache[key] = img
+        self.cache.move_to_end(key)
+        if len(self.cache) > self.keep:
+            self.cache.popitem(last=False)
+
+    def prime(self, pid, path, img01):
+        """Keep the level image of the scan ``path`` of ``pid`` that the film reduction has just
+        decoded (``img01`` as :func:`framelets.detect.load_scan` returns it), so it is not decoded twice."""
+        t0 = time.perf_counter()
+        self._put((pid, Path(path).name), self.level_image(img01))
+        self.prime_s += time.perf_counter() - t0
+
+    def image(self, pid, index):
+        sol = self.red[pid].framelet(index)
+        key = (pid, Path(sol.file).name)
+        if key in self.cache:
+            self.cache.move_to_end(key)
+            return self.cache[key]
+        # the film reduction's own conversion (load_scan), so a primed image and a read one are equal
+        img = self.level_image(np.multiply(self._read(pid, sol), np.float32(1.0 / 255.0), dtype=np.float32))
+        self._put(key, img)
+        return img
+
+
+class _AtLevel:
+    """A framelet's pixel → photo map at pyramid level L: level pixel x is file pixel 2^L·x."""
+
+    def __init__(self, sol, lv, shape):
+        self.sol, self.lv, self.shape, self.index = sol, lv, shape, sol.index
+
+    def pixel_to_photo_affine(self):
+        P = self.sol.pixel_to_photo_affine().copy()
+        P[:, :2] *= self.lv
+        return P
+
+    def file_to_photo(self, uv):
+        return self.sol.file_to_photo(np.asarray(uv, float) * self.lv)
+
+
+def _start_attitude(site, given):
+    """Sequence → (swing, tilt, roll): the given one, else the site.toml's nominal values, else zero."""
+    out = {}
+    raw = {s.get("name"): s for s in site.raw.get("sequence", []) if isinstance(s, dict)}
+    for name in site.sequences:
+        if given and name in given:
+            out[name] = tuple(float(x) for x in given[name])
+        else:
+            s = raw.get(name, {})
+            out[name] = tuple(float(s.get(k, 0.0)) for k in ("swing_rad", "tilt_rad", "roll_rad"))
+    return out
+
+
+def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress, on_scan=None):
+    """Film reduction of every photograph with scans; returns photo id → PhotoReduction.
+    ``on_scan(pid, path, image)`` receives each scan the film reduction decodes."""
+    from framelets.film import FilmFormat
+    from framelets.photo import reduce_photo
+    from tqdm import tqdm
+    film = FilmFormat.from_camera(site.camera)
+    out = {}
+    for pid in tqdm(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
+        pdir = Path(site_dir) / "scans" / pid
+        if not pdir.is_dir() or not any(pdir.glob("framelet_*")):
+            problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
+            continue
+        red = reductions.get(pid) if reductions is not None else None
+        if red is None:
+            try:
+                red = reduce_photo(pdir, film, scale, progress=False,
+                                   on_scan=None if on_scan is None else partial(on_scan, pid))
+            except InputError as e:
+                problems.append({"photo": pid, "file": str(e.path), "problem": f"film reduction failed: {e}"})
+                continue
+            if reductions is not None:
+                reductions[pid] = red
+        problems += [{"photo": pid, **p} for p in red.problems]
+        if not red.usable:
+            problems.append({"photo": pid, "file": str(pdir), "problem": "no usable framelet (film reduction "
+                             "failed or scans of another camera): not measured"})
+            continue
+        out[pid] = red
+    return film, out
+
+
+class _Measurer:
+    def __init__(self, site_dir, site, states, film, reds, scale, opt, scans=None):
+        from framelets import lsm
+        self.lsm = lsm
+        self.site, self.states, self.film, self.reds, self.scale, self.opt = site, states, film, reds, scale, opt
+        # pixel sizes are those of the level matched on: scale / 2^level behaves as the scan's scale
+        self.level, self.blur = _matching_level(opt, scale)
+        self.lv = 2 ** self.level
+        self.s = scale / self.lv
+        self.smooth = (opt.detect_smooth_px / self.lv if opt.detect_smooth_px is not None
+                       else opt.px(self.s, 4.0, 1.0))
+        if scans is None or scans.level != self.level or scans.blur_px != self.blur:
+            scans = _Scans(site_dir, reds, self.blur, self.level)
+        scans.red = reds
+        self.scans = scans
+        self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, HALF_WINDOW_PX)))
+        self.px_mm = film.scan_pixel_mm / film.magnification / self.s          # of a level pixel
+        self.time = dict(zip(states.photo_id, states.time_s))
+        self.frs = film.framelets()
+        self.noise = (1.0, 0.0)          # (k, σ²_floor mm²) of the matching, estimated in the second pass
+        self.shifts = {}                 # photo id → offsets of its matches from their predictions (mm)
+
+    # -- pixels ↔ photo mm
+    def at_level(self, pid, index):
+        """Framelet ``index`` of ``pid`` as seen at the matching level (:class:`_AtLevel`)."""
+        sol = self.reds[pid].framelet(index)
+        return _AtLevel(sol, self.lv, self.scans.shape(sol.shape))
+
+    def search_boxes(self, pid, ab, search_px):
+        """Search areas for a window about predicted photo point ``ab``: on each usable framelet
+        near it, the square of ``search_px`` clamped along the sweep's normal to where the window
+        lies whole on the framelet's own film (framelet, centre uv, (radius u, radius v))."""
+        red = self.reds[pid]
+        k = int(np.floor((ab[1] - self.film.first_framelet_b_mm) / self.film.framelet_pitch_mm))
+        out = []
+        need = self.h * 1.05 + 2.5                      # px from the scan line's ends
+        for i in (k - 1, k, k + 1):
+            if i not in red.usable:
+                continue
+            sol = self.at_level(pid, i)
+            P = sol.pixel_to_photo_affine()
+            uv = np.linalg.solve(P[:, :2], ab - P[:, 2])
+            b0 = self.frs[i].b_start_mm
+            # rows of this framelet's own film, as distances (px) from the predicted point along v
+            dv_px = P[1, 1]                             # mm of b per row (v runs along b)
+            lo = (b0 - ab[1]) / dv_px + need            # rows below the point that are allowed
+            hi = (b0 + self.film.scan_length_mm - ab[1]) / dv_px - need
+            v_lo, v_hi = max(-search_px, lo), min(search_px, hi)
+            if v_hi - v_lo < 1.0:
+                continue
+            rows, cols = sol.shape
+            if not (need + search_px <= uv[0] <= cols - need - search_px - 1):
+                continue
+            c = uv + [0.0, 0.5 * (v_lo + v_hi)]
+            out.append((i, c, (search_px, 0.5 * (v_hi - v_lo))))
+        return out
+
+    def reading(self, pid, fr, uv, cov_px, reference=False):
+        """Photo mm and covariance (matching + film) of a reading at file pixel ``uv`` (``cov_px``
+        in file px²): the matching part k·Σ_LSM + σ²_floor·I (:func:`matching_noise`), or Σ as
+        given for a reference."""
+        ab, Cm, Cf = self.reading_parts([(pid, fr, uv, cov_px)])
+        k, floor2 = (1.0, 0.0) if reference else self.noise
+        Cm = Cm[0] * k + floor2 * np.eye(2)
+        return ab[0], Cm + Cf[0], float(np.sqrt(np.trace(Cm) / 2))
+
+    def reading_parts(self, items):
+        """Photo mm of readings and the two parts of their covariance, unscaled: the matching's
+        L Σ Lᵀ (L the framelet's pixel → mm affine) and the film reduction's, (n, 2) and
+        (n, 2, 2) each, for ``items`` (photo id, framelet, file pixel uv, Σ in file px²) — by
+        framelet, each framelet's readings at once."""
+        n = len(items)
+        ab, Cm, Cf = np.empty((n, 2)), np.empty((n, 2, 2)), np.empty((n, 2, 2))
+        groups = {}
+        for i, (pid, fr, _, _) in enumerate(items):
+            groups.setdefault((pid, fr), []).append(i)
+        for (pid, fr), idx in groups.items():
+            red = self.reds[pid]
+            sol = red.framelet(fr)
+            L = sol.pixel_to_photo_affine()[:, :2]
+            uv = np.array([items[i][2] for i in idx], float).reshape(-1, 2)
+            cov = np.array([items[i][3] for i in idx], float).reshape(-1, 2, 2)
+            ab[idx] = sol.file_to_photo(uv)
+            Cm[idx] = L @ cov @ L.T
+            Cf[idx] = red.reading_covariance(fr, uv[:, 0], uv[:, 1])
+        return ab, Cm, Cf
+
+    # -- selection
+    def select(self, pid, n, taken_ab):
+        from framelets.features import candidates, choose, framelet_region, selection_mask
+        red = self.reds[pid]
+        uv_all, ab_all, sc_all, fr_all = [], [], [], []
+        for i in sorted(red.usable):
+            img = _to_float32(self.scans.image(pid, i))
+            sol = self.at_level(pid, i)
+            region = framelet_region(sol, self.film, img.shape, self.h, self.s)
+            mask = selection_mask(img, region, self.h)
+            uv, eig, con = candidates(img, mask, self.h, max_n=60, blob_px=np.sqrt(max(self.smooth ** 2 - self.blur ** 2, 1.0)))
+            if len(uv) == 0:
+                continue
+            uv_all.append(uv * self.lv)                       # file pixels (an integer level pixel)
+            ab_all.append(sol.file_to_photo(uv.astype(float)))
+            sc_all.append(eig)
+            fr_all.append(np.full(len(uv), i))
+        if not uv_all:
+            return []
+        uv, ab, sc, fr = map(np.concatenate, (uv_all, ab_all, sc_all, fr_all))
+        idx = choose(ab, sc, n, self.opt.sigma_b_mm, min_separation_mm=2.0, taken_ab_mm=taken_ab,
+                     min_score=np.percentile(sc, 25))
+        return [(int(fr[i]), uv[i], ab[i]) for i in idx]
+
+    # -- transfer
+    def match(self, f, pid, X, search_px, pass_no):
+        """Predict feature ``f`` on photograph ``pid`` from ground point X and match it there.
+
+        Returns a Reading (status accepted or rejected with a reason) or None when the feature does
+        not fall on the photograph."""
+        ref = self.reds[f.ref_photo].framelet(f.ref_framelet)
+        ab_j = f.readings[f.ref_photo].ab_mm      # the reference pixel in photo mm, converted once
+        # the parallax of height (with relief): how a higher ground point moves on this
+        # photograph, less how its move on the reference maps here (photo mm per 10 m): along the base
+        ab_pred, ahead, Jjk, e_ab = self.geom.transfer(f.ref_photo, pid, ab_j, X,
+                                                       rise_km=0.01 if self.opt.relief else None)
+        if not ahead or not self.site.camera.in_format(ab_pred[0], ab_pred[1], 1.0):
+            return None
+        ab_k = ab_pred + self.photo_shift(pid)
+        boxes = self.search_boxes(pid, ab_k, search_px)
+        if not boxes:
+            return Reading(-1, np.full(2, np.nan), ab_k, np.eye(2), np.nan, "rejected",
+                           "window crosses a framelet seam or a masked framelet: not matched", pass_no=pass_no)
+        Lj = ref.pixel_to_photo_affine()[:, :2]
+        searches, e_pxs = [], []
+        for fr, centre, radius in boxes:
+            Lk = self.reds[pid].framelet(fr).pixel_to_photo_affine()[:, :2]
+            search = (self.scans.image(pid, fr), centre, np.linalg.solve(Lk, Jjk @ Lj), radius)
+            if self.opt.relief:
+                e_pxs.append(np.linalg.solve(Lk, e_ab) / self.lv)          # level pixels per 10 m
+                search += ((e_pxs[-1], self.smooth * self.opt.relief),)
+            searches.append(search)
+        # on the level's pixels (the affine between two scans is the same at every level)
+        k, m = self.lsm.match_any(self.scans.image(f.ref_photo, f.ref_framelet), f.ref_uv / self.lv, searches,
+                                  self.h, min_ncc=self.opt.min_ncc,
+                                  weight_sigma_px=None if not self.opt.weight_sigma else self.opt.weight_sigma * self.h)
+        fr_k = boxes[k][0] if k >= 0 else boxes[0][0]
+        uv_k = (boxes[k][1] if k >= 0 else boxes[0][1]) * self.lv
+        level_match, m = m, self.in_file_px(m)
+        sol_k = self.reds[pid].framelet(fr_k)
+        if not m.ok:
+            return Reading(fr_k, uv_k, ab_k, np.eye(2), np.nan, "rejected", f"matching: {m.reason}",
+                           ncc=m.ncc, pass_no=pass_no)
+        # the matched window must lie on this framelet's own film (never across its seam)
+        b_m = sol_k.file_to_photo(m.uv_px)[1]
+        b0 = self.frs[fr_k].b_start_mm
+        if min(b_m - b0, b0 + self.film.scan_length_mm - b_m) < (self.h + 1) * self.px_mm:
+            return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
+                           "matched window crosses a framelet seam", ncc=m.ncc, pass_no=pass_no)
+        if m.sigma_px > MAX_MATCH_SIGMA_PX * self.lv:
+            return Reading(fr_k, m.uv_px, ab_k, np.eye(2), np.nan, "rejected",
+                           f"matching: σ {m.sigma_px / self.lv:.2f} px above {MAX_MATCH_SIGMA_PX:g} px (too little "
+                           "texture in the window)", ncc=m.ncc, pass_no=pass_no)
+        ab, C, s_match = self.reading(pid, fr_k, m.uv_px, m.cov_px)
+        self.shifts.setdefault(pid, []).append(ab - ab_pred)
+        return Reading(fr_k, m.uv_px, ab, C, s_match, "accepted", "", m.ncc, m.ncc_final, m.sigma_px,
+                       pass_no=pass_no, cov_match_px=m.cov_px,
+                       relief=_Relief(level_match, e_pxs[max(k, 0)]) if self.opt.relief else None)
+
+    def in_file_px(self, m):
+        """A match on the level's pixels as one on the file's (level pixel x is file pixel 2^L·x)."""
+        return dataclasses.replace(m, uv_px=m.uv_px * self.lv, cov_px=m.cov_px * self.lv ** 2)
+
+    def joint_relief(self, f):
+        """One relief bump for the feature, seen by each photograph through its own parallax.
+
+        Each match estimates its bump's move q_k (px) alone, and a photograph near the reference
+        (small parallax c_k, px per 10 m) sees it hardly at all, so its q_k mostly adds noise to
+        the point. The bump is a property of the ground: its height β (in 10 m) is their
+        least-squares common value (:func:`framelets.lsm.common_bump`), and every accepted
+        reading becomes its match with q = β c_k given (:meth:`framelets.lsm.Match.with_relief`,
+        no second matching). Returns β, or None when fewer than two matches estimated it."""
+        est = [(p, r) for p, r in f.readings.items() if r.status == "accepted" and r.relief is not None
+               and r.relief.match.relief_var_px2 > 0 and r.relief.per10 > 0]
+        if len(est) < 2:
+            return None
+        beta, _ = self.lsm.common_bump([r.relief.match.relief_px for _, r in est],
+                                       [r.relief.match.relief_var_px2 for _, r in est],
+                                       [r.relief.per10 for _, r in est])
+        for p, r in est:
+            # the match with the bump given: the linearised solution of its own normal equations
+            # (framelets.lsm.Match.with_relief), on the level's pixels, then the file's
+            m = self.in_file_px(r.relief.match.with_relief(beta * r.relief.per10, r.relief.e_px))
+            r.ab_mm, r.cov_mm, r.sigma_match_mm = self.reading(p, r.framelet, m.uv_px, m.cov_px)
+            r.uv_px, r.cov_match_px, r.sigma_px = m.uv_px, m.cov_px, m.sigma_px
+            r.relief = None                        # given now, not estimated
+        self.refine(f)
+        return beta
+
+    def set_noise(self, k, floor2_mm2, features):
+        """Adopt the matching error model (k, σ²_floor) and recompute every accepted reading's covariance."""
+        self.noise = (k, floor2_mm2)
+        rs = [(p, r) for f in features for p, r in f.readings.items() if r.status == "accepted"]
+        if not rs:
+            return
+        ab, Cm, Cf = self.reading_parts([(p, r.framelet, r.uv_px, r.cov_match_px) for p, r in rs])
+        Cm = Cm * k + floor2_mm2 * np.eye(2)
+        s_match = np.sqrt(np.trace(Cm, axis1=1, axis2=2) / 2)
+        for (_, r), abi, Ci, si in zip(rs, ab, Cm + Cf, s_match):
+            r.ab_mm, r.cov_mm, r.sigma_match_mm = abi, Ci, float(si)
+
+    def photo_shift(self, pid, last=40, least=5):
+        """Median offset (mm) of the recent matches on ``pid`` from their predictions.
+
+        What the start attitude and the states get wrong is nearly common to a photograph's
+        features (a time error moves the whole photograph along the track); removing it keeps
+        the narrow searches centred. Zero until ``least`` matches are known."""
+        d = self.shifts.get(pid, [])[-last:]
+        return np.median(d, axis=0) if len(d) >= least else np.zeros(2)
+
+    def refine(self, f):
+        """Forward intersection of the accepted readings (the ground point for predictions)."""
+        acc = f.accepted()
+        if len(acc) < 2:
+            return
+        pids = list(acc)
+        X, ok = intersect_points(self.geom, pids, np.zeros(len(pids)), np.array([acc[p].ab_mm for p in pids]),
+                                 np.array([acc[p].cov_mm for p in pids]), f.X_km[None])
+        X = X[0]
+        if ok[0] and np.all(np.isfinite(X)) and abs(np.linalg.norm(X) - np.linalg.norm(f.X_km)) < 20.0:
+            f.X_km = X
+
+    def carry(self, f, pids, search_first, search_later, pass_no, only=None):
+        """Match feature ``f`` on photographs ``pids``, nearest in time to its reference first."""
+        t0 = self.time[f.ref_photo]
+        pids = self.geom.may_see(f.X_km, [p for p in pids if p != f.ref_photo and (only is None or p in only)],
+                                 CARRY_MARGIN_MM)
+        for pid in sorted(pids, key=lambda p: abs(self.time[p] - t0)):
+            narrow = len(f.accepted()) >= 2
+            r = self.match(f, pid, f.X_km, search_later if narrow else search_first, pass_no)
+            if narrow and r is not None and r.status == "rejected" and r.reason.startswith(
+                    ("matching: correlation", "matching: ambiguous", "matching: moved")):
+                r = self.match(f, pid, f.X_km, search_first, pass_no)   # the wide search once more
+            if r is None:
+                f.readings.pop(pid, None)
+                continue
+            f.readings[pid] = r
+            if r.status == "accepted":
+                self.refine(f)
+
+    def set_reference_sigma(self, f):
+        """The reference reading's σ: its pixel *is* the feature's point, so its matching part is
+        nil by definition (a floor of :data:`REFERENCE_SIGMA_PX`) and each match carries the
+        relative error of both windows; plus the film reduction's part."""
+        ref = f.readings[f.ref_photo]
+        s_px = REFERENCE_SIGMA_PX * self.lv                   # in file pixels
+        ab, C, sm = self.reading(f.ref_photo, f.ref_framelet, f.ref_uv.astype(float), np.eye(2) * s_px ** 2,
+                                 reference=True)
+        ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
+
+def closure(geom, features, min_photos=3):
+    """Forward intersection of every feature on ≥ ``min_photos`` photographs, and the 2-D test
+    statistic of each accepted reading, with a correction per photograph solved alongside.
+
+    What the attitude and the station get wrong is nearly common to all features of a photograph
+    (a truncated exposure time moves a station up to 95 m along the track; a start attitude 0.03 rad
+    off turns and tilts the whole bundle of rays); it is a base error for the reduction (Jones 1969,
+    step 6), not a bad reading. Each photograph's small rotation and time correction (its station
+    moved along its velocity: a shift of the image with a parallax that follows each feature's
+    height, held to its a-priori size) are therefore solved with the ground points
+    (:func:`pipeline.geometry.site_geometry.photo_corrections`, robust); then every feature is
+    intersected with the corrected geometry and its readings tested. Sets ``f.X_km`` and each
+    reading's ``test`` and ``residual_mm``; returns [(feature, photo ids, statistics, residuals
+    (mm), redundancy numbers)].
+    """
+    return _closure(geom, features, min_photos)[1]
+
+
+def _closure(geom, features, min_photos):
+    """:func:`closure`, also returning the corrected geometry."""
+    feats = [f for f in features if len(f.accepted()) >= min_photos]
+    if not feats:
+        return geom, []
+    pids, fidx, ab, cov = [], [], [], []
+    for i, f in enumerate(feats):
+        for p, r in f.accepted().items():
+            pids.append(p)
+            fidx.append(i)
+            ab.append(r.ab_mm)
+            cov.append(r.cov_mm)
+    X0 = np.array([f.X_km for f in feats], float)
+    dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0)
+    for f, Xf in zip(feats, X):
+        f.X_km = Xf
+    geom = geom.corrected(dt, rot)
+    return geom, _test(geom, feats)
+
+
+def _test(geom, feats):
+    """Intersect each feature with the (corrected) geometry and test its readings (see :func:`closure`),
+    all features at once (:func:`~pipeline.geometry.site_geometry.intersect_many`)."""
+    if not feats:
+        return []
+    accs = [f.accepted() for f in feats]
+    pss = [list(a) for a in accs]
+    pids = [p for ps in pss for p in ps]
+    fidx = np.repeat(np.arange(len(feats)), [len(ps) for ps in pss])
+    ab = np.array([a[p].ab_mm for a, ps in zip(accs, pss) for p in ps])
+    cov = np.array([a[p].cov_mm for a, ps in zip(accs, pss) for p in ps])
+    X, v, T, red, ok = intersect_many(geom, pids, fidx, ab, cov, np.array([f.X_km for f in feats], float))
+    out = []
+    ends = np.cumsum([len(ps) for ps in pss])
+    for i, (f, ps) in enumerate(zip(feats, pss)):
+        if not ok[i]:
+            continue
+        sl = slice(ends[i] - len(ps), ends[i])
+        f.X_km = X[i]
+        tests = [float(np.nan_to_num(t, nan=0.0)) for t in T[sl]]
+        for p, t, vi in zip(ps, tests, v[sl]):
+            f.readings[p].test, f.readings[p].residual_mm = t, vi
+        out.append((f, ps, tests, v[sl], red[sl]))
+    return out
+
+
+def chi2_2_bound(alpha):
+    """The value a χ²₂ variate exceeds with probability ``alpha``: −2 ln α (its survival
+    function is exp(−x/2)); 13.82 at 0.1 %, 9.21 at 1 %."""
+    if not 0.0 < alpha < 1.0:
+        raise ValueError(f"a significance level is in (0, 1), not {alpha!r}")
+    return -2.0 * math.log(alpha)
+
+
+def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02, alpha=SCREEN_ALPHA):
+    """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
+
+    Each feature's accepted readings are intersected and tested (:func:`closure`); the reading
+    with the largest 2-D statistic is rejected when it exceeds the χ²₂ bound at ``alpha``
+    (:data:`SCREEN_ALPHA`; times the median statistic / its expectation when ``robust``, for a
+    start attitude that may be wrong), and the feature is intersected again (data snooping,
+    Baarda 1968). The reference reading defines the feature and is never rejected. Readings get
+    ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
+    The photographs' corrections are solved again once the readings rejected since their last
+    solution exceed ``resolve_fraction`` of all; until then only the features that lost a reading
+    are intersected again (a few blunders barely move a photograph's correction, which rests on
+    all of its readings).
+    """
+    bound = chi2_2_bound(alpha)
+    geom_c, res = _closure(geom, features, min_photos)
+    n_all = sum(len(ps) for _, ps, *_ in res)
+    since = 0
+    # one reading per feature per round, until none is rejected: a feature carried to the wrong
+    # crater on many photographs (a look-alike pair) loses them one by one — a fixed number of
+    # rounds would leave the rest accepted (IP-9.2: features on up to 14 photographs)
+    latest = {id(item[0]): item for item in res}
+    for _ in range(max((len(f.readings) for f in features), default=0)):
+        stats = [t for _, _, ts, _, _ in latest.values() for t in ts]
+        if not stats:
+            return
+        scale = max(1.0, float(np.median(stats)) / 1.386) if robust else 1.0
+        changed = []
+        for f, pids, *_ in latest.values():
+            cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"
+                    and p != f.ref_photo and np.isfinite(f.readings[p].test)]
+            if not cand:
+                continue
+            t, p = max(cand)
+            if t > bound * scale:
+                r = f.readings[p]
+                r.status, r.pass_no = "rejected", pass_no
+                r.reason = (f"forward intersection: residual statistic {t:.1f} > {bound * scale:.1f} "
+                            f"(χ²₂ {alpha * 100:g} %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
+                            f"{len(pids)} photographs")
+                changed.append(f)
+        if not changed:
+            return
+        since += len(changed)
+        if since > resolve_fraction * n_all:
+            geom_c, res = _closure(geom, features, min_photos)
+            latest = {id(item[0]): item for item in res}
+            since = 0
+        else:
+            for f in changed:
+                latest.pop(id(f), None)
+            res = _test(geom_c, [f for f in changed if len(f.accepted()) >= min_photos])
+            latest.update({id(item[0]): item for item in res})
+
+
+def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
+    """The matching's error model from the features' closure: σ² = k·σ²_LSM + σ²_floor (+ film).
+
+    Gruen's covariance σ0²·N⁻¹ (scaled by the residuals' correlation area) follows the texture of
+    the window, but the real error has also a part no window shows — the relief and lighting that
+    differ between two views, the resampling. With the solved attitude, each accepted reading's
+    closure residual (:func:`closure`, photograph offsets removed) has E|v|² = 2·r·σ² (r its
+    redundancy). The readings are binned by their LSM variance; in each bin the robust variance
+    median(|v|²/r)/1.386 less the film's part is fitted, non-negatively, by k·σ²_LSM + σ²_floor
+    (a MINQUE-like variance component estimate, Förstner 1979). Two rounds, since the weights
+    change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
+    """
+    from scipy.optimize import nnls
+    floor_px = me.opt.floor_px if me.opt.floor_px is not None else me.opt.px(me.s, MATCH_FLOOR_PX, 0.0)
+    floor2_min = (floor_px * me.px_mm) ** 2
+    for _ in range(rounds):
+        items, y = [], []
+        for f, pids, _, v, red in closure(me.geom, features, min_photos):
+            for p, vi, ri in zip(pids, v, red):
+                r = f.readings[p]
+                if p == f.ref_photo or ri < 0.2 or r.cov_match_px is None:
+                    continue
+                items.append((p, r.framelet, r.uv_px, r.cov_match_px))
+                y.append(float(vi @ vi) / ri)
+        if len(items) < 20 * bins:        # too few to fit: the a-priori floor alone
+            me.set_noise(me.noise[0], max(me.noise[1], floor2_min), features)
+            break
+        _, Cm, Cf = me.reading_parts(items)
+        x, film = (0.5 * np.trace(C, axis1=1, axis2=2) for C in (Cm, Cf))
+        y = np.array(y)
+        edges = np.quantile(x, np.linspace(0, 1, bins + 1))
+        idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
+        xb = np.array([np.median(x[idx == b]) for b in range(bins)])
+        yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
+        (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
+        log.debug("error model bins: σ²_LSM %s, closure σ² %s (mm²)", np.array2string(xb, precision=3), np.array2string(yb, precision=3))
+        # never below Gruen's own, nor below the floor the closure cannot see (MATCH_FLOOR_PX)
+        me.set_noise(max(float(k), 1.0), max(float(floor2), floor2_min), features)
+    return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
+
+
+def _photos_by_sequence(site, measured):
+    return {s: [p for p in ps if p in measured] for s, ps in site.sequences.items()}
+
+
+def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
+    """Find, carry and read features on the scans of a site; write a site directory for ``reduce``.
+
+    Parameters
+    ----------
+    site_dir : site directory with ``site.toml``, ``states.csv``, the camera and ``scans/<photo>/``
+    out_dir : directory to write (created; the caller publishes it, e.g. through ``OutputSet``)
+    scale : scan resolution relative to 25 µm per pixel; None reads it from the scans' image size
+        (every photograph's; a photograph scanned at another resolution than most is reported and
+        left out)
+    options : :class:`MeasureOptions`
+    reductions : dict photo id → PhotoReduction, reused and filled (film reductions already done)
+
+    Returns
+    -------
+    (out_dir, problems, summary)
+    """
+    opt = options or MeasureOptions()
+    site_dir, out_dir = Path(site_dir), Path(out_dir)
+    site = read_site(site_dir)
+    states = read_states(site_dir / "states.csv", site)
+    pids = [p for ps in site.sequences.values() for p in ps]
+    problems = []
+    # the film reduction hands its decoded scans to the measuring's cache (at the site's scale,
+    # from the first photograph's scan size when not given; a photograph at another is not kept)
+    scans = _primed_scans(site_dir, site, pids, scale, opt)
+    t0 = time.perf_counter()
+    film, reds = _reduce_film(site_dir, site, pids, scale, reductions if reductions is not None else {},
+                              problems, opt.progress, on_scan=None if scans is None else scans.prime)
+    t_film = time.perf_counter() - t0 - (scans.prime_s if scans is not None else 0.0)
+    t0 = time.perf_counter()
+    if scale is None and reds:
+        from collections import Counter
+        scale = Counter(r.scale for r in reds.values()).most_common(1)[0][0]
+        for pid in [p for p, r in reds.items() if r.scale != scale]:
+            problems.append({"photo": pid, "file": str(site_dir / "scans" / pid),
+                             "problem": f"scanned at scale {reds[pid].scale:g}, the site's other photographs at "
+                                        f"{scale:g}: not measured"})
+            del reds[pid]
+        log.info("scan resolution read from the scans: scale %g", scale)
+    if len(reds) < 2:
+        raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least two are "
+                         f"needed ({len(problems)} problem(s): "
+                         + "; ".join(f"{p.get('photo', '?')}: {p['problem']}" for p in problems[:3])
+                         + ("; …" if len(problems) > 3 else "") + ")")
+    me = _Measurer(site_dir, site, states, film, reds, scale, opt, scans)
+    att0 = _start_attitude(site, opt.start_attitude)
+    me.geom = SiteGeometry.of(site, states, att0)
+    # search radii in the matching level's pixels
+    s_first = opt.search_first_px / me.lv if opt.search_first_px else opt.px(me.s, 40)
+    s_later = opt.search_px / me.lv if opt.search_px else opt.px(me.s, 10)
+    s_second = opt.search_second_px / me.lv if opt.search_second_px else opt.px(me.s, 5)
+    seqs = _photos_by_sequence(site, reds)
+    features = []
+    from tqdm import tqdm
+    bar = tqdm(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
+               disable=not opt.progress or quiet())
+    for name, ps in site.sequences.items():
+        for j, pid in enumerate(ps):
+            if pid not in reds:
+                continue
+            bar.update()
+            if j == 0 or j == len(ps) - 1:
+                continue                 # Jones: no new features on the first and last photograph
+            taken = []
+            if features:                 # where the features so far fall here (all at once)
+                a, b, ahead = me.geom.project(pid, np.array([f.X_km for f in features]))
+                taken = list(zip(a[ahead], b[ahead]))     # NaN ones (far off the film) occupy nothing
+            # the terrain radius guessed for a new feature's first prediction: the median of the
+            # features intersected so far (nearest first), since a 1 km error in it moves the
+            # prediction by its parallax, about 100 m per 6 km of base at 50 km height
+            known = [np.linalg.norm(g.X_km) for g in features[::-1] if len(g.accepted()) >= 2][:40]
+            r_guess = float(np.median(known)) if len(known) >= 5 else opt.radius_guess_km
+            for fr, uv, ab in me.select(pid, opt.per_photo, np.array(taken) if taken else None):
+                X = me.geom.on_sphere(pid, ab[0], ab[1], r_guess)
+                if not np.all(np.isfinite(X)):
+                    continue
+                f = Feature(f"P{pid}-{len([g for g in features if g.ref_photo == pid]) + 1:02d}", pid, fr,
+                            uv.astype(float), X)
+                f.readings[pid] = Reading(fr, uv.astype(float), ab, np.eye(2), np.nan, "reference")
+                me.carry(f, list(reds), s_first, s_later, 1)
+                features.append(f)
+    bar.close()
+    for f in features:
+        me.set_reference_sigma(f)
+    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
+    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()},
+               "screen_alpha": opt.screen_alpha}
+    if opt.second_pass:
+        att1 = _first_attitude(site_dir, site, states, features, me, problems)
+        if att1 is not None:
+            summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
+            me.geom = SiteGeometry.of(site, states, att1)
+            me.shifts = {}               # offsets from the start attitude's predictions no longer apply
+            for f in tqdm(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
+                retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
+                for p in retry:
+                    f.readings.pop(p, None)
+                me.refine(f)
+                me.carry(f, retry, s_second * 2, s_second, 2)
+                me.set_reference_sigma(f)
+            if opt.relief and opt.joint_relief:
+                for f in tqdm(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
+                    me.joint_relief(f)
+            # the error model and the screening, alternately: readings the second pass still
+            # holds wrong inflate the model's variances, which let them through the screening
+            for rnd in range(opt.noise_rounds):
+                k, floor_px = matching_noise(me, features, opt.min_photos)
+                log.info("matching error model from the closure (round %d of %d, then screened again): "
+                         "σ² = %.2f·σ²_LSM + (%.3f px)²", rnd + 1, opt.noise_rounds, k, floor_px)
+                screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos,
+                       alpha=opt.screen_alpha)
+            summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
+    for f in features:
+        acc = f.accepted()
+        if len(acc) < opt.min_photos:
+            for r in f.readings.values():
+                if r.status != "rejected":
+                    r.status = "rejected"
+                    r.reason = f"feature on {len(acc)} photograph(s): fewer than {opt.min_photos}, no closure check"
+    # the measuring's share: making level images of the scans the film reduction decoded is its work
+    summary["timing_s"] = {"film_reduction": t_film, "measuring": time.perf_counter() - t0 + me.scans.prime_s,
+                           "photos_reduced": len(reds)}
+    _write(out_dir, site_dir, site, me, features, problems, summary, opt)
+    return out_dir, problems, summary
+
+
+def _primed_scans(site_dir, site, pids, scale, opt):
+    """A :class:`_Scans` for the film reduction to fill, or None when no scan size can be read."""
+    from framelets.detect import scan_scale
+    from framelets.film import FilmFormat
+    film = FilmFormat.from_camera(site.camera)
+    for pid in pids:
+        files = sorted((Path(site_dir) / "scans" / pid).glob("framelet_*"))
+        if not files:
+            continue
+        try:
+            s = scan_scale(files, film, scale)
+        except InputError:
+            return None                    # the film reduction reports it
+        level, blur = _matching_level(opt, s)
+        return _Scans(site_dir, None, blur, level, file_shape=film.framelet_shape_px(s))
+    return None
+
+
+def _first_attitude(site_dir, site, states, features, me, problems):
+    """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts)."""
+    from pipeline.errors import SolutionError
+    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    with tempfile.TemporaryDirectory(prefix="lunarshape-measure-") as tmp:
+        tmp = Path(tmp)
+        _copy_site(site_dir, site, tmp)
+        write_csv(tmp / "measurements.csv", MEASUREMENT_COLUMNS, _rows(features, 3))
+        try:
+            # first-pass readings still hold the blunders a far-off start attitude let through:
+            # features off the surface are screened by the dozen, the reduction not refused for it
+            red = reduce_site(tmp, ReduceOptions(charts=False, progress=False, max_off_surface_fraction=0.5))
+        except (InputError, SolutionError) as e:
+            problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
+                             f"({e}); the second pass is skipped"})
+            return None
+    ang = red.attitude.angles_rad
+    return {s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)}
+
+
+def _rows(features, min_photos):
+    rows = []
+    for f in features:
+        acc = f.accepted()
+        if len(acc) < min_photos:
+            continue
+        for p, r in acc.items():
+            rows.append((f.fid, p, float(r.ab_mm[0]), float(r.ab_mm[1]), float(np.sqrt(np.trace(r.cov_mm) / 2))))
+    return rows
+
+
+def _copy_site(site_dir, site, out):
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(site_dir / "site.toml", out / "site.toml")
+    shutil.copyfile(site_dir / "states.csv", out / "states.csv")
+    cam = find_camera(site_dir, site.raw["camera"])
+    shutil.copyfile(cam, out / (cam.name if cam.parent == site_dir else "camera.toml"))
+
+
+def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _copy_site(site_dir, site, out_dir)
+    rows = _rows(features, opt.min_photos)
+    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    mrows = []
+    fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
+    for f in features:
+        for p, r in f.readings.items():
+            mrows.append((f.fid, p, r.status, r.reason, r.pass_no, r.framelet + 1 if r.framelet >= 0 else "",
+                          *(float(x) for x in r.uv_px), r.ncc, r.ncc_final, r.sigma_px, r.sigma_match_mm, r.test,
+                          float(r.ab_mm[0]), float(r.ab_mm[1])))
+            if r.status in ("accepted", "reference") and len(f.accepted()) >= opt.min_photos:
+                red = me.reds[p]
+                col = [j for j, s in enumerate(red.framelets) if s.index == r.framelet][0]
+                fc["feature_id"].append(f.fid)
+                fc["photo_id"].append(p)
+                fc["column"].append(5 * col)
+                fc["jacobian_mm"].append(red.framelet(r.framelet).photo_jacobian(np.asarray(r.uv_px, float)))
+                fc["sigma_independent_mm"].append(max(r.sigma_match_mm, 1e-7))
+                fc["cov"][p] = red.covariance
+    write_csv(out_dir / "matching.csv", MATCH_COLUMNS, mrows)
+    write_film_covariance(out_dir / FILM_COV_FILE, **fc)
+    write_csv(out_dir / "problems.csv", ["photo", "file", "problem"],
+              [(p.get("photo", ""), p.get("file", ""), p["problem"]) for p in problems])
+    n_feat = len({r[0] for r in rows})
+    status = [r.status for f in features for r in f.readings.values()]
+    summary.update({"scale": me.scale, "n_photos_measured": len(me.reds), "n_features_selected": len(features),
+                    "n_features": n_feat, "n_readings": len(rows),
+                    "n_rejected": status.count("rejected"), "half_window_px": me.h, "level": me.level, "problems": len(problems)})
+    write_json(out_dir / "measure.json", summary)
+    film_stats = {pid: {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
+                        "sigma0": red.sigma0, "usable_framelets": sorted(i + 1 for i in red.usable),
+                        "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
+                  for pid, red in me.reds.items()}
+    write_json(out_dir / "film_reduction.json", {"scale": me.scale, "photos": film_stats, "problems": problems})
+    from contour.measure_plots import write_chips, write_composites, write_residual_plot
+    if opt.chips:
+        write_chips(out_dir / "chips.png", me, features, opt.chips)
+    write_composites(out_dir / "composites", me, features)
+    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm / me.lv)   # file pixels
+
+
+# ----------------------------------------------------------------------------------------- command
+def _cmd_measure(a):
+    from pipeline.io.files import OutputSet, resolve_camera
+    from pipeline.geometry.camera import load_camera
+    site = read_site(a.site_dir)
+    if a.camera:
+        cam = load_camera(resolve_camera(a.camera))
+        if cam.name != site.camera.name:
+            raise InputError(a.camera, f"camera {cam.name!r}, but the site {a.site_dir} was taken with "
+                             f"{site.camera.name!r} (site.toml): its scans would be misread")
+    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass, relief=a.relief,
+                         screen_alpha=a.alpha)
+    with OutputSet(a.out, "measure", inputs=[a.site_dir]) as stage:
+        _, problems, s = measure_site(a.site_dir, stage, a.scale, opt)
+    print(f"{site.name}: {s['n_features']} features, {s['n_readings']} readings on {s['n_photos_measured']} "
+          f"photograph(s); {s['n_rejected']} readings rejected (matching.csv); {len(problems)} problem(s) "
+          f"(problems.csv)")
+    for f in ("measurements.csv", "matching.csv", "chips.png"):
+        print(f"  {Path(a.out) / f}")
+
+
+def register(sub):
+    """Add ``lunarshape measure`` to the command line (called by :func:`pipeline.cli.build_parser`)."""
+    s = sub.add_parser("measure", help="find, carry and read features on the scans of a site",
+                       description="Reduce the film of every photograph under SITE_DIR/scans/<photo>/, select "
+                                   "point-like features on each (about 15 new per photograph, denser near the "
+                                   "principal line), carry each to every photograph it falls on by correlation "
+                                   "and least-squares matching, screen blunders by forward intersection, and "
+                                   "write a site directory ready for `lunarshape reduce`: measurements.csv, "
+                                   "matching.csv, chips.png. Reads no truth file.")
+    s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
+    s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
+    s.add_argument("--scale", type=scan_scale, default=None,
+                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' image size; "
+                        "a stated value that contradicts them is refused)")
+    s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
+                                    "refused when it is not the site's")
+    s.add_argument("--per-photo", type=positive_int, default=MeasureOptions.per_photo,
+                   help="new features selected per photograph (Jones: about 15)")
+    s.add_argument("--relief", type=nonneg_float, default=MeasureOptions.relief, metavar="SCALES",
+                   help="model a bump of relief at each window's centre, of this many blob scales, one height "
+                        "per feature seen through each photograph's parallax (default %(default)s: on IP-5 at "
+                        "¼ scale, exact times, mean radius +6.3 → +2.3 m, pointing 1.98 → 1.63 m RMS); "
+                        "0: the affine plane alone")
+    s.add_argument("--alpha", type=significance, default=SCREEN_ALPHA,
+                   help="significance of the blunder screen's χ²₂ test of each reading by forward intersection "
+                        "(default %(default)g: at 0.001 a 5σ displacement near the parallax escapes up to 4 times "
+                        "in 10; at 0.01 under 2, at 0.2–0.9 %% of the good readings rejected)")
+    s.add_argument("--no-second-pass", action="store_true",
+                   help="skip the second pass after a first attitude solution")
+    s.set_defaults(func=_cmd_measure)
