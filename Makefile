@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -31,8 +31,12 @@ demo: $(STAMP)
 
 ## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests), less
 ## the few marked slow (end-to-end measuring on rendered scans); make test-full runs those too
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest -q -m "not slow"
+
+## make lint: the walls between the rooms (import-linter contracts in pyproject.toml)
+lint: $(STAMP)
+	$(BIN)/lint-imports
 
 test-full: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -20,8 +20,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.commands.adjust_site import AdjustOptions, bundle_of  # noqa: E402
-from pipeline.io.files import sample_sites  # noqa: E402
-from pipeline.jones.reduce import ReduceOptions, reduce_site  # noqa: E402
+from pipeline.io.samples import sample_sites  # noqa: E402
+from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
 from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
 
 

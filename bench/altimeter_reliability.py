@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.synthetic import apollo  # noqa: E402
 from pipeline.synthetic.config import read_strip  # noqa: E402
 from pipeline.bundle.solver import Options, adjust  # noqa: E402
-from pipeline.io.files import SAMPLES  # noqa: E402
+from pipeline.io.samples import SAMPLES  # noqa: E402
 
 
 def main(argv=None):

@@ -26,7 +26,7 @@ def child(scale, repeats, with_baseline):
     from pipeline.jones.attitude import (build_combinations, condition_terms, jones_weights, normal_coordinates,
                                    solve_attitude)
     from pipeline.jones.radii import feature_coordinates
-    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.jones.procedure import ReduceOptions, reduce_site
     from pipeline.synthetic.simulate import SimOptions, simulate
     with tempfile.TemporaryDirectory() as tmp:
         d = simulate("IP-9.2", Path(tmp) / "site", SimOptions(seed=1, truncate_times=False, feature_scale=scale))

@@ -2,7 +2,7 @@
 
     python bench/bench_batch_scans.py [--sites IP-5 IP-7 IP-9.2] [--scale 0.25] [--pairs 1] [--json FILE]
 
-Each run is ``lunarshape batch SITES --from-scans`` (:func:`pipeline.commands.batch.run_batch`): per site a
+Each run is ``lunarshape batch SITES --from-scans`` (:func:`pipeline.commands.batch_tasks.run_batch`): per site a
 simulation, per photograph a render + film reduction task, per site a measuring + reduction task,
 into a fresh temporary directory. Printed: wall time with 1 and with 2 workers and their ratio
 (goal ≥ 1.8 on two cores), and each site's mean radius from every run (they must agree: the
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.commands.batch import run_batch  # noqa: E402
+from pipeline.commands.batch_tasks import run_batch  # noqa: E402
 from pipeline.io.files import write_json  # noqa: E402
 
 

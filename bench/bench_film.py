@@ -18,8 +18,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.geometry.camera import load_camera  # noqa: E402
-from pipeline.io.files import SAMPLES  # noqa: E402
+from pipeline.io.cameras import load_camera  # noqa: E402
+from pipeline.io.samples import SAMPLES  # noqa: E402
 
 
 def main():

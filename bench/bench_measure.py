@@ -17,7 +17,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.io.files import write_json  # noqa: E402
-from pipeline.measuring.measure import MeasureOptions, measure_site  # noqa: E402
+from pipeline.measuring.options import MeasureOptions
+from pipeline.measuring.measure import measure_site  # noqa: E402
 
 
 def main():

@@ -27,8 +27,10 @@ from tqdm import tqdm
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.geometry.camera import load_camera  # noqa: E402
-from pipeline.io.files import SAMPLES, read_site, write_json  # noqa: E402
+from pipeline.io.cameras import load_camera  # noqa: E402
+from pipeline.io.samples import SAMPLES
+from pipeline.io.site import read_site
+from pipeline.io.files import write_json  # noqa: E402
 
 
 def _rms(x):

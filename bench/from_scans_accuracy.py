@@ -3,7 +3,7 @@
 For a simulated site whose scans are rendered (``lunarshape render SITE_DIR``), reduce the site twice
 — from its simulated measurements (the spine's measurement level) and from the scans through the
 film reduction with the features at their true pixels plus pointing noise
-(:func:`pipeline.measuring.fromscans.readings_from_truth`; the measuring itself: bench/measure_accuracy.py) — and compare both with the truth:
+(:func:`pipeline.synthetic.truth_readings.readings_from_truth`; the measuring itself: bench/measure_accuracy.py) — and compare both with the truth:
 angle errors and their z, site-mean radius error, per-feature RMS, χ²/n.
 
     python bench/from_scans_accuracy.py SITE_DIR [--scale 1.0] [--out DIR] [--json FILE]
@@ -22,9 +22,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.measuring.fromscans import POINTING_M, readings_from_truth  # noqa: E402
+from pipeline.moon import POINTING_M
+from pipeline.synthetic.truth_readings import readings_from_truth  # noqa: E402
 from pipeline.io.files import write_json  # noqa: E402
-from pipeline.jones.reduce import ReduceOptions, reduce_site  # noqa: E402
+from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
 from site_accuracy import evaluate  # noqa: E402
 
 

@@ -18,7 +18,7 @@ other photograph with the true states and attitude, lens distortion applied. Rep
 * the reduction of MEASURED_DIR (``reduce_site``): swing, tilt errors and z, the mean radius
   against the truth surface at the measured features;
 * ``--blunders``: 5 % of the readings (not the references) displaced by 5–50σ in a random
-  direction, screened again with the reduced attitude (:func:`pipeline.measuring.measure.screen`): the
+  direction, screened again with the reduced attitude (:func:`pipeline.measuring.closure.screen`): the
   fraction of the displaced rejected and of the clean kept, and the reduction of what is left;
   each displacement's detectability (Baarda's non-centrality in its feature's intersection,
   :func:`noncentralities`), the fraction rejected of those the test detects with 99 % power, the
@@ -38,7 +38,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.geometry.camera import image_vector, project, rotation  # noqa: E402
 from pipeline.geometry.frames import moon_stabilized_matrix  # noqa: E402
-from pipeline.io.files import SAMPLES, read_site, read_states, write_json  # noqa: E402
+from pipeline.io.samples import SAMPLES
+from pipeline.io.site import read_site, read_states
+from pipeline.io.files import write_json  # noqa: E402
 from pipeline.synthetic.terrain import CraterField, intersect_rays  # noqa: E402
 
 CHI2_2_9973 = 11.829
@@ -50,7 +52,7 @@ def lambda_for_power(alpha, power=0.99):
     β₀ = 80 % is at 19.66 and 13.88."""
     from scipy.optimize import brentq
     from scipy.stats import ncx2
-    from pipeline.measuring.measure import chi2_2_bound
+    from pipeline.measuring.closure import chi2_2_bound
     bound = chi2_2_bound(alpha)
     return float(brentq(lambda lam: ncx2.sf(bound, 2, lam) - power, 0.0, 1e3, xtol=1e-10))
 
@@ -165,7 +167,7 @@ def separation_stats(rows, focal_mm):
 
 
 def reduction_stats(measured_dir, X, truth):
-    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.jones.procedure import ReduceOptions, reduce_site
     red = reduce_site(measured_dir, ReduceOptions(charts=False, progress=False))
     sig = red.attitude.sigma_rad()
     angles = {}
@@ -237,9 +239,12 @@ def _screen_and_reduce(measured_dir, red, feats, planted, X, truth, displacement
     predicts rejected (Σ P(χ²₂(λ) > bound), under the stated σ), and every kept one described.
     The screen tests at the significance the measuring used (``measure.json``)."""
     import tempfile
-    from pipeline.measuring.measure import SCREEN_ALPHA, _copy_site, _rows, chi2_2_bound, screen
+    from pipeline.measuring.options import SCREEN_ALPHA
+    from pipeline.measuring.measure import _copy_site, _rows
+    from pipeline.measuring.closure import chi2_2_bound, screen
     from pipeline.geometry.site_geometry import SiteGeometry
-    from pipeline.io.files import MEASUREMENT_COLUMNS, write_csv
+    from pipeline.io.site import MEASUREMENT_COLUMNS
+    from pipeline.io.files import write_csv
     site = read_site(measured_dir)
     states = read_states(Path(measured_dir) / "states.csv", site)
     att = {s: tuple(red.attitude.angles_rad[i]) for i, s in enumerate(red.sequences)}

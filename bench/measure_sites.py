@@ -28,7 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from measure_accuracy import (blunder_stats, lookalike_stats, reading_stats, reduction_stats,  # noqa: E402
                               separation_stats, true_readings)
 from pipeline.geometry.figure import fit_surface  # noqa: E402
-from pipeline.io.files import SAMPLES, read_site, sample_sites, write_json  # noqa: E402
+from pipeline.io.samples import SAMPLES, sample_sites
+from pipeline.io.site import read_site
+from pipeline.io.files import write_json  # noqa: E402
 
 BIN = Path(sys.executable).parent
 

@@ -13,8 +13,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from framelets.film import FilmFormat  # noqa: E402
 from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io.files import read_site  # noqa: E402
-from pipeline.measuring.measure import MeasureOptions, measure_site  # noqa: E402
+from pipeline.io.site import read_site  # noqa: E402
+from pipeline.measuring.options import MeasureOptions
+from pipeline.measuring.measure import measure_site  # noqa: E402
 
 
 def main(argv=None):

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.io.files import sample_sites  # noqa: E402
-from pipeline.jones.reduce import ReduceOptions, reduce_site  # noqa: E402
+from pipeline.io.samples import sample_sites  # noqa: E402
+from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
 from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
 
 CONFIGS = (("exact", True, None), ("truncated, no time correction", False, False),

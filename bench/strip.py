@@ -27,7 +27,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from pipeline.synthetic.apollo import CASES, _adjust_case, _case, _start, build, montecarlo  # noqa: E402
 from pipeline.synthetic.config import read_strip  # noqa: E402
-from pipeline.io.files import SAMPLES  # noqa: E402
+from pipeline.io.samples import SAMPLES  # noqa: E402
 
 SAMPLE = SAMPLES / "adjust" / "apollo15-strip.toml"
 COMPONENTS = ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up")

@@ -8,7 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.jones.reduce import ReduceOptions, reduce_site  # noqa: E402
+from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
 from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
 
 

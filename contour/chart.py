@@ -8,15 +8,15 @@ as black dots. PNG and SVG; the depth matrix also as a GeoTIFF in the IAU 2015 l
 """
 from pathlib import Path
 
+import numpy as np
+from geographiclib.geodesic import Geodesic
+
+from pipeline.io.files import FILE_MODE
+from pipeline.moon import JONES_REFERENCE_SPHERE_KM
 import matplotlib
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-from geographiclib.geodesic import Geodesic  # noqa: E402
-
-from pipeline.io.files import FILE_MODE, save_figure  # noqa: E402
-from contour.depth import depth_matrix  # noqa: E402
+from contour.figures import plt, save_figure
+from contour.depth import depth_matrix
 
 CONTOUR_INTERVAL_M = 100.0
 
@@ -147,7 +147,7 @@ def write_geotiff(dm, path):
             os.unlink(tmp)
 
 
-def chart_figure(red, reference_km=1735.0):
+def chart_figure(red, reference_km=JONES_REFERENCE_SPHERE_KM):
     """The contour chart of a reduced site as a matplotlib figure; returns (figure, depth matrix)."""
     import textwrap
     r = red.radii
@@ -167,7 +167,7 @@ def chart_figure(red, reference_km=1735.0):
     return fig, dm
 
 
-def site_chart(red, out_dir, reference_km=1735.0):
+def site_chart(red, out_dir, reference_km=JONES_REFERENCE_SPHERE_KM):
     """Contour chart (PNG, SVG) and depth matrix (GeoTIFF) of a reduced site."""
     fig, dm = chart_figure(red, reference_km)
     out = Path(out_dir)

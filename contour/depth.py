@@ -12,6 +12,8 @@ import numpy as np
 from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
 
+from pipeline.moon import JONES_REFERENCE_SPHERE_KM
+
 
 @dataclass
 class DepthMatrix:
@@ -23,7 +25,7 @@ class DepthMatrix:
     max_extrapolation_deg: float = 0.15   # cells farther than this from every feature are NaN
 
 
-def depth_matrix(lat_deg, lon_deg, radius_km, sigma_m=None, reference_km=1735.0, spacing_deg=1 / 60,
+def depth_matrix(lat_deg, lon_deg, radius_km, sigma_m=None, reference_km=JONES_REFERENCE_SPHERE_KM, spacing_deg=1 / 60,
                  pad_deg=0.05, max_extrapolation_deg=0.15):
     """Fill the depth matrix from scattered feature radii.
 

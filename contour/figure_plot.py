@@ -1,12 +1,8 @@
 """Picture of the figure fits: radius against longitude with the fitted equatorial ellipse."""
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pipeline.geometry.frames import latlon_radius  # noqa: E402
-from pipeline.io.files import save_figure  # noqa: E402
+from pipeline.geometry.frames import latlon_radius
+from contour.figures import plt, save_figure
 
 
 def figure_plot(points_km, doc, path, title="figure fits"):

@@ -1,5 +1,7 @@
 """Pictures of the measuring for a person to look at: feature chips, composites with the features
 marked, the closure residuals (``chips.png``, ``composites/<photo>.jpg``, ``matching_residuals.png``)."""
+from pathlib import Path
+
 import cv2
 import numpy as np
 
@@ -91,9 +93,7 @@ def write_composites(out_dir, me, features, mm_per_px=0.08):
 def write_residual_plot(path, features, px_mm):
     """The closure residuals of the accepted readings: as vectors on the format (all photographs,
     magnified), and the distribution of their 2-D test statistic against χ²₂."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from contour.figures import plt
     ab, v, T = [], [], []
     for f in features:
         for p, r in f.accepted().items():
@@ -125,3 +125,14 @@ def write_residual_plot(path, features, px_mm):
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def write_pictures(out_dir, me, features, chips):
+    """The measuring's pictures of ``out_dir``: ``chips.png`` (``chips`` features, none at 0),
+    ``composites/`` and ``matching_residuals.png`` (:attr:`MeasureOptions.pictures
+    <pipeline.measuring.options.MeasureOptions.pictures>`)."""
+    out_dir = Path(out_dir)
+    if chips:
+        write_chips(out_dir / "chips.png", me, features, chips)
+    write_composites(out_dir / "composites", me, features)
+    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm / me.lv)   # file pixels

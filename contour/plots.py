@@ -1,15 +1,11 @@
 """Diagnostic pictures of a reduction: convergence (Jones 1969 Fig. 8), σ of the mean (Fig. 9),
 reading residuals over the format."""
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from pipeline.jones.attitude import ANGLES
+from matplotlib.ticker import MaxNLocator
 
-from pipeline.jones.attitude import ANGLES  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from pipeline.io.files import save_figure  # noqa: E402
+from contour.figures import plt, save_figure
 
 #: Jones' Fig. 9 bound: the share of features whose σ of the mean radius is below 45 m.
 JONES_SIGMA_BOUND_M = 45.0

@@ -67,7 +67,7 @@ class FilmFormat:
         with a malformed one, is an :class:`~pipeline.errors.InputError` naming the file and key.
         """
         from pipeline.errors import InputError
-        from pipeline.io.files import toml_get, toml_line
+        from pipeline.io.text import toml_get, toml_line
         r, path = camera.raw, Path(camera.path or camera.name)
 
         def pos(t, k, where, hi=1e4):

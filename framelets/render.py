@@ -20,9 +20,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
+from pipeline.io.progress import bar
 
-from pipeline.io.files import atomic_write, quiet, write_json
+from pipeline.io.files import atomic_write, write_json
+from pipeline.io.progress import quiet
 from framelets.edges import remap_points
 from framelets.scene import cast
 
@@ -250,7 +251,7 @@ def render_film(film, pid, camera_name, ground, rays, features, options, out_dir
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     fr_truth = []
-    for fr in tqdm(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
+    for fr in bar(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
                    disable=not options.progress or quiet()):
         T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)

@@ -25,6 +25,10 @@ LDEM_REFERENCE_KM = 1737.4
 #: Jones' mean radius from about 2000 features (km).
 JONES_MEAN_RADIUS_KM = 1735.7
 
+#: Pointing error of a reading at lunar scale (m): Jones 1969, "Feature selection and size",
+#: about 4 m; the simulation's reading noise and the truth readings' pointing.
+POINTING_M = 4.0
+
 # ---- physical ranges for checking input and results (generous; a value outside is an error) ----
 
 #: Distances of the lunar surface from the centre (km): LOLA's lowest point is about 1727.7 km,

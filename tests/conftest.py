@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.jones.reduce import ReduceOptions, reduce_site
+from pipeline.jones.procedure import ReduceOptions, reduce_site
 from pipeline.synthetic.simulate import SimOptions, simulate
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"

@@ -199,7 +199,7 @@ def test_a_short_strip_on_one_camera_cycle_has_an_honest_sigma(tmp_path):
     (the simulation declares constant_cycle) the RMS of error/σ must be within the 99 % bound of
     χ²₈/8 (√(20.09/8) = 1.58)."""
     import json
-    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.jones.procedure import ReduceOptions, reduce_site
     from pipeline.synthetic.simulate import SimOptions, simulate
     z = []
     for seed in range(1, 9):

@@ -132,7 +132,7 @@ def test_gross_error_is_screened_and_attitude_unharmed(sites, tmp_path):
         rows[i][3] = str(float(rows[i][3]) + 0.15)   # 150 µm ≈ 100 m on the ground
     with p.open("w", newline="") as fh:
         csv.writer(fh).writerows(rows)
-    from pipeline.jones.reduce import reduce_site
+    from pipeline.jones.procedure import reduce_site
     red = reduce_site(d)
     got = {(s["feature_id"], s["photo_id"]) for s in red.screened}
     assert got == {(rows[i][0], rows[i][1]) for i in bad}

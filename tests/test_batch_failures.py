@@ -6,7 +6,7 @@ import pickle
 import pytest
 
 from pipeline import cli
-from pipeline.commands import batch
+from pipeline.commands import batch_tasks as batch
 from pipeline.errors import InputError, SolutionError
 
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from pipeline import cli
-from pipeline.io.files import SAMPLES
+from pipeline.io.samples import SAMPLES
 
 SAMPLE = SAMPLES / "adjust" / "apollo15-strip.toml"
 

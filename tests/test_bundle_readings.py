@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from pipeline.synthetic.precision import Design, build_block
-from pipeline.geometry.camera import load_camera
+from pipeline.io.cameras import load_camera
 
 TRUE = (0.020, -0.015, 50.0, -4e-6, 2e-9, 0.0, 3e-6, -2e-6)
 

@@ -1,8 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.geometry.camera import Distortion, load_camera, project, rotation, rotation_derivatives
-from pipeline.io.files import SAMPLES
+from pipeline.geometry.camera import Distortion, project, rotation, rotation_derivatives
+from pipeline.io.cameras import load_camera
+from pipeline.io.samples import SAMPLES
 from pipeline.errors import InputError
 
 

@@ -1,4 +1,4 @@
-"""The measuring's consistency check (pipeline.measuring.measure.closure / screen) on simulated readings.
+"""The measuring's consistency check (pipeline.measuring.closure.closure / screen) on simulated readings.
 
 Readings are the true projections of a simulated site's features (true stations and attitude,
 lens distortion applied) plus Gaussian noise of known σ; the check runs with the geometry the
@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from pipeline.geometry.camera import rotation
-from pipeline.io.files import read_site, read_states
-from pipeline.measuring.measure import Feature, Reading, chi2_2_bound, closure, screen
+from pipeline.io.site import read_site, read_states
+from pipeline.measuring.measure import Feature, Reading
+from pipeline.measuring.closure import chi2_2_bound, closure, screen
 from pipeline.geometry.site_geometry import SiteGeometry, _exp_so3, photo_corrections, reading_jacobians
 
 SIGMA_MM = 0.002          # 2 µm, the matching's σ at ¼ scale

@@ -81,7 +81,7 @@ def test_photographs_in_site_order_but_the_last_two_sites_taken_in_turn(n_sites)
     """Dask runs the higher priority first: every photograph of a site before the next site's,
     except that the last two sites alternate (their measurings then end the batch side by side);
     a site's measuring outranks every photograph."""
-    from pipeline.commands.batch import _MEASURE_PRIORITY, _photo_priority
+    from pipeline.commands.batch_tasks import _MEASURE_PRIORITY, _photo_priority
     n_photos = 4
     tasks = [(i, k) for i in range(n_sites) for k in range(n_photos)]
     order = sorted(tasks, key=lambda t: -_photo_priority(t[0], t[1], n_sites))

@@ -6,8 +6,8 @@ from framelets.features import (candidates, choose, framelet_region, local_maxim
                                 selection_mask)
 from framelets.film import FilmFormat
 from framelets.photo import FrameletSolution
-from pipeline.geometry.camera import load_camera
-from pipeline.io.files import SAMPLES
+from pipeline.io.cameras import load_camera
+from pipeline.io.samples import SAMPLES
 
 SCALE = 0.25
 

@@ -86,7 +86,7 @@ def test_ldem4_sphere_fit_equals_mean_for_uniform_area():
 
 def test_all_sites_ellipse_agrees_with_truth(sites):
     """Equatorial ellipse over every site's features against the same fit of the true positions."""
-    from pipeline.io.files import sample_sites
+    from pipeline.io.samples import sample_sites
     est, tru = [], []
     for s in sample_sites():
         red, truth = sites.reduction(s, exact=True), sites.truth(s, exact=True)

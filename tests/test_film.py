@@ -10,8 +10,8 @@ from framelets.film import DIGIT_SEGMENTS, FilmFormat
 from framelets.photo import FrameletSolution, reduce_photo
 from framelets.render import RenderOptions, halfplane_coverage
 from pipeline.synthetic.render import render_site
-from pipeline.geometry.camera import load_camera
-from pipeline.io.files import SAMPLES
+from pipeline.io.cameras import load_camera
+from pipeline.io.samples import SAMPLES
 
 SCALE = 0.25      # small fixtures: 100 µm per pixel at 35 mm scale, 13.9 µm at spacecraft scale
 
@@ -243,7 +243,7 @@ def test_measurements_from_scans(sites, tmp_path):
     (``readings_from_truth``: the film's error model tested alone): the readings scatter about the
     truth as the pointing noise and the film reduction's error together, √(σ_p² + σ_f²)."""
     import csv
-    from pipeline.measuring.fromscans import readings_from_truth
+    from pipeline.synthetic.truth_readings import readings_from_truth
     d = sites.scans("IP-5", ["A09", "A10", "A11"], tmp_path / "IP-5", SCALE)
     out, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False)
     assert sum("no scans" in p["problem"] for p in problems) == 17

@@ -26,10 +26,11 @@ from framelets.output import write_photo_reduction
 from framelets.photo import MAX_CORNER_SIGMA_UM, UnusableFramelet, reduce_photo
 from framelets.render import RenderOptions
 from pipeline.synthetic.render import render_photo
-from pipeline.geometry.camera import load_camera
+from pipeline.io.cameras import load_camera
 from pipeline.errors import InputError
 from pipeline.geometry.frames import moon_stabilized_matrix
-from pipeline.io.files import SAMPLES, read_site
+from pipeline.io.samples import SAMPLES
+from pipeline.io.site import read_site
 from pipeline.synthetic.terrain import CraterField
 
 SCALE = 0.25
@@ -238,7 +239,7 @@ def test_composite_masks_unusable_and_missing_framelets(faulty, film):
 
 def test_no_reading_from_a_framelet_that_was_not_reduced(faulty, tmp_path):
     """The chain from scans (readings at the true pixels, the film reduction's transforms) takes readings only on usable framelets and reports each lost one."""
-    from pipeline.measuring.fromscans import readings_from_truth
+    from pipeline.synthetic.truth_readings import readings_from_truth
     red, out, truth, d = faulty
     fs, problems = readings_from_truth(d, tmp_path / "from-scans", SCALE, progress=False, reductions={"A10": red})
     rows = [r for r in csv.DictReader((fs / "measurements.csv").open()) if r["photo_id"] == "A10"]

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from pipeline.synthetic.render import RenderOptions, render_site
-from pipeline.io.files import read_measurements, read_site
+from pipeline.io.site import read_measurements, read_site
 
 # rendering six photographs takes minutes: run by `make test-full`, not by `make test`
 pytestmark = pytest.mark.slow
@@ -29,7 +29,8 @@ PHOTOS = ["A09", "A10", "A11", "A12"]
 
 @pytest.fixture(scope="module")
 def measured(sites, tmp_path_factory):
-    from pipeline.measuring.measure import MeasureOptions, measure_site
+    from pipeline.measuring.options import MeasureOptions
+    from pipeline.measuring.measure import measure_site
     root = tmp_path_factory.mktemp("measure")
     d = sites.scans("IP-5", PHOTOS, root / "IP-5", SCALE)
     for f in (d / "scans" / "A10").glob("framelet_*.png"):          # another camera's size
@@ -47,7 +48,7 @@ def measured(sites, tmp_path_factory):
         shutil.move(p, away / f"{k}.json")
     try:
         out, problems, summary = measure_site(d, root / "out", SCALE, MeasureOptions(progress=False, chips=6))
-        from pipeline.jones.reduce import ReduceOptions, reduce_site
+        from pipeline.jones.procedure import ReduceOptions, reduce_site
         red = reduce_site(out, ReduceOptions(charts=False, progress=False))
     finally:
         for k, p in enumerate(moved):
@@ -167,7 +168,8 @@ def test_report_of_a_measured_site_in_a_browser(measured, tmp_path):
     """The site report after measuring: its measuring section names the composites, the residual
     plot and the chips; headless Chromium loads it with no console error and every image decodes."""
     from browser import open_page
-    from pipeline.jones.reduce import ReduceOptions, write_outputs
+    from pipeline.jones.procedure import ReduceOptions
+    from pipeline.commands.site_outputs import write_outputs
     d, out, problems, summary, red = measured
     write_outputs(red, tmp_path / "report", ReduceOptions(progress=False))
     html = (tmp_path / "report" / "report.html").read_text()

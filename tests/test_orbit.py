@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from pipeline.geometry.frames import latlon_radius
-from pipeline.io.files import sample_recipe, sample_sites
+from pipeline.io.samples import sample_recipe, sample_sites
 from pipeline.moon import GM_KM3_S2, OMEGA_RAD_S
 from pipeline.geometry.orbit import inclination_deg, period_s, propagate
 

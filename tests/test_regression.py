@@ -1,6 +1,6 @@
 import copy
 
-from pipeline.commands.regression import compare
+from pipeline.commands.regression_sites import compare
 
 ACCEPTED = {
     "seed": 1,

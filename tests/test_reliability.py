@@ -389,7 +389,7 @@ def test_out_not_writable(site, capsys):
 
 
 def test_out_in_use_by_another_run(site, out, capsys):
-    from pipeline.io.files import OutputSet
+    from pipeline.io.publish import OutputSet
     holder = OutputSet(out, "reduce")            # this process holds the lock, as a live run would
     try:
         code, err = run(["reduce", str(site), "--out", str(out), "--no-charts"], capsys)
@@ -400,7 +400,7 @@ def test_out_in_use_by_another_run(site, out, capsys):
 
 
 def test_stale_lock_of_a_dead_run_is_taken_over(site, out, capsys):
-    from pipeline.io.files import OutputSet
+    from pipeline.io.publish import OutputSet
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
                           text=True).stdout.strip()
     probe = OutputSet(out, "probe")
@@ -478,7 +478,7 @@ def test_interrupt_before_the_with_takes_charge(site, tmp_path, capsys, monkeypa
     """A signal held over the staging's creation is acted on at the interpreter's next check,
     which can be ``__enter__`` itself, before the ``with`` can clean up (seen once in about 15
     SIGINT runs of the test above): the command line still removes the staging and the lock."""
-    from pipeline.io import files as io
+    from pipeline.io import publish as io
 
     def interrupted(self):
         raise KeyboardInterrupt("signal 2")
@@ -537,7 +537,7 @@ def test_signals_held_defers_a_signal_another_thread_receives():
     """The mask is a thread's: a SIGINT the kernel hands to another thread (one that does not block
     it, started before the region) must still wait for the end of the region, then act."""
     import threading
-    from pipeline.io.files import _signals_held
+    from pipeline.io.publish import _signals_held
     go = threading.Event()
 
     def kill():

@@ -9,7 +9,7 @@ must make both the site mean and the per-feature RMS better than without it.
 import numpy as np
 import pytest
 
-from pipeline.io.files import sample_sites
+from pipeline.io.samples import sample_sites
 
 from conftest import truth_radii
 
@@ -135,7 +135,7 @@ def test_side_lapping_sequence_is_the_next_revolution_as_table_two_places_it(sit
 def test_roll_not_solved_on_single_sequences(sites):
     red = sites.reduction("IP-5", exact=True)
     assert not red.attitude.solved[:, 2].any()
-    from pipeline.jones.reduce import attitude_document
+    from pipeline.commands.site_outputs import attitude_document
     doc = attitude_document(red)
     assert doc["sequences"]["A"]["roll_rad"] is None and doc["sequences"]["A"]["sigma_roll_rad"] is None
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.io.files import _number, _rows, read_toml, toml_get, toml_line
+from pipeline.io.text import csv_number, csv_rows, read_toml, toml_get, toml_line
 from pipeline.moon import GM_KM3_S2, SURFACE_RADIUS_RANGE_KM
 from pipeline.bundle.block import Prior
 from pipeline.bundle.orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
@@ -55,7 +55,7 @@ ROTATION_TOLERANCE = 1e-6
 def _pass_columns(path):
     """(pass name or '', time_s or nan, line) of each photograph of photos.csv; times of a pass increasing."""
     out, last = {}, {}
-    for line, row in _rows(path, ["photo_id"]):
+    for line, row in csv_rows(path, ["photo_id"]):
         name = (row.get("pass") or "").strip()
         if not name:
             out[row["photo_id"].strip()] = ("", np.nan, line)
@@ -63,7 +63,7 @@ def _pass_columns(path):
         if "time_s" not in row:
             raise InputError(path, f"photograph on pass {name!r} without a time_s column; expected the "
                              "recorded exposure time (s) of every exposure on a pass", line)
-        t = _number(path, line, row, "time_s", -1e10, 1e10, "s")
+        t = csv_number(path, line, row, "time_s", -1e10, 1e10, "s")
         if name in last and t <= last[name][0]:
             raise InputError(path, f"time_s = {t!r} is not after the previous exposure of pass {name!r} (line "
                              f"{last[name][1]}, {last[name][0]!r} s); expected the exposures of a pass in "
@@ -179,7 +179,7 @@ def _ranges(path, block):
     photo_of = {p: i for i, p in enumerate(block.photo_ids)}
     point_of = {p: i for i, p in enumerate(block.point_ids)}
     rows, seen = [], {}
-    for line, row in _rows(path, RANGE_COLUMNS):
+    for line, row in csv_rows(path, RANGE_COLUMNS):
         p, f = row["photo_id"].strip(), row["feature_id"].strip()
         if p not in photo_of:
             raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
@@ -189,8 +189,8 @@ def _ranges(path, block):
         if f not in point_of:
             raise InputError(path, f"feature {f!r} is read on no photograph of measurements.csv; expected the "
                              "altimeter's terminus read on the photographs it falls on", line)
-        dist = _number(path, line, row, "distance_km", 1e-3, 1e5, "km")
-        sig = _number(path, line, row, "sigma_km", 1e-9, 10.0, "km")
+        dist = csv_number(path, line, row, "distance_km", 1e-3, 1e5, "km")
+        sig = csv_number(path, line, row, "sigma_km", 1e-9, 10.0, "km")
         j = photo_of[p]
         T = orientation(*block.exterior[j, :3])
         X = terminus_km(block.exterior[j, 3:][None], T[None], [dist])[0]
@@ -212,14 +212,14 @@ def _ranges(path, block):
 def _stellar(path, block, calibration):
     photo_of = {p: i for i, p in enumerate(block.photo_ids)}
     photos, S, sig, seen, lines = [], [], [], {}, []
-    for line, row in _rows(path, STELLAR_COLUMNS):
+    for line, row in csv_rows(path, STELLAR_COLUMNS):
         p = row["photo_id"].strip()
         if p not in photo_of:
             raise InputError(path, f"photograph {p!r} is not in photos.csv", line)
         if p in seen:
             raise InputError(path, f"photograph {p} appears again (first on line {seen[p]})", line)
         seen[p] = line
-        m = np.array([_number(path, line, row, c, -1.0 - ROTATION_TOLERANCE, 1.0 + ROTATION_TOLERANCE)
+        m = np.array([csv_number(path, line, row, c, -1.0 - ROTATION_TOLERANCE, 1.0 + ROTATION_TOLERANCE)
                       for c in STELLAR_COLUMNS[1:10]]).reshape(3, 3)
         off = float(np.abs(m @ m.T - np.eye(3)).max())
         if off > ROTATION_TOLERANCE or np.linalg.det(m) < 0:
@@ -229,7 +229,7 @@ def _stellar(path, block, calibration):
         photos.append(photo_of[p])
         lines.append(line)
         S.append(m)
-        sig.append(_number(path, line, row, "sigma_rad", 1e-9, 0.1, "rad"))
+        sig.append(csv_number(path, line, row, "sigma_rad", 1e-9, 0.1, "rad"))
     if not photos:
         return None
     if calibration is None:

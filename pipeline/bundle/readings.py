@@ -20,9 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.geometry.camera import load_camera
+from pipeline.io.cameras import load_camera
 from pipeline.errors import InputError
-from pipeline.io.files import _number, _rows, read_measurements, unique_id
+from pipeline.io.text import csv_number, csv_rows, unique_id
+from pipeline.io.site import read_measurements
 from pipeline.bundle.block import Block, Prior
 from pipeline.bundle.normal import segment_sum
 from pipeline.bundle.rotation import orientation
@@ -34,16 +35,16 @@ POINT_COLUMNS = ["feature_id", "x_km", "y_km", "z_km", "sigma_km"]
 def _optional(path, line, row, col, lo, hi, unit):
     if col not in row or not row[col].strip():
         return 0.0
-    return _number(path, line, row, col, lo, hi, unit)
+    return csv_number(path, line, row, col, lo, hi, unit)
 
 
 def read_photos(path):
     path = Path(path)
     ids, ext, sig, lines = [], [], [], {}
-    for line, row in _rows(path, PHOTO_COLUMNS):
+    for line, row in csv_rows(path, PHOTO_COLUMNS):
         pid = unique_id(path, line, row, "photo_id", lines)
-        a = [_number(path, line, row, c, -2 * np.pi, 2 * np.pi, "rad") for c in PHOTO_COLUMNS[1:4]]
-        x = [_number(path, line, row, c, -1e6, 1e6, "km") for c in PHOTO_COLUMNS[4:]]
+        a = [csv_number(path, line, row, c, -2 * np.pi, 2 * np.pi, "rad") for c in PHOTO_COLUMNS[1:4]]
+        x = [csv_number(path, line, row, c, -1e6, 1e6, "km") for c in PHOTO_COLUMNS[4:]]
         s = [_optional(path, line, row, "sigma_angle_rad", 0.0, 1.0, "rad"),
              _optional(path, line, row, "sigma_position_km", 0.0, 1e4, "km")]
         ids.append(pid)
@@ -57,9 +58,9 @@ def read_photos(path):
 def read_points(path):
     path = Path(path)
     out, lines = {}, {}
-    for line, row in _rows(path, POINT_COLUMNS):
+    for line, row in csv_rows(path, POINT_COLUMNS):
         fid = unique_id(path, line, row, "feature_id", lines, "feature")
-        xyz = [_number(path, line, row, c, -1e6, 1e6, "km") for c in ("x_km", "y_km", "z_km")]
+        xyz = [csv_number(path, line, row, c, -1e6, 1e6, "km") for c in ("x_km", "y_km", "z_km")]
         out[fid] = (xyz, _optional(path, line, row, "sigma_km", 0.0, 1e4, "km"))
     return out
 

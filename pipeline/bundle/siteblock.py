@@ -113,7 +113,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
 
     Parameters
     ----------
-    site, states : the site (:func:`pipeline.io.files.read_site`) and its states (``read_states``).
+    site, states : the site (:func:`pipeline.io.site.read_site`) and its states (``read_states``).
     M : ndarray (3, 3)
         Selenographic → moon-stabilized (:func:`pipeline.geometry.frames.moon_stabilized_matrix`).
     photo, feature : ndarray of int (n,)

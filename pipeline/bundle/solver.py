@@ -54,6 +54,9 @@ from pipeline.bundle.stellar import stellar_rows
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
 
 
+#: σ₀ beyond which an adjustment is refused, not published: its residuals are that many times their σ
+MAX_SIGMA0 = 10.0
+
 @dataclass
 class Options:
     """Options of :func:`adjust`.

@@ -21,14 +21,15 @@ Kenefick, Gyer & Harp 1971 §2.2 (the bundle's reduced normal equations).
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
-
 import numpy as np
-
 from pipeline.jones.attitude import ANGLES, Observations
-from pipeline.errors import InputError, SolutionError
+from pipeline.errors import SolutionError
+from pipeline.moon import JONES_REFERENCE_SPHERE_KM
 from pipeline.io.files import write_json
 from pipeline.jones.radii import FeatureRadii
-from pipeline.jones.reduce import ReduceOptions, radii_summary, reduce_site, write_outputs, write_pictures, write_tables
+from pipeline.jones.procedure import ReduceOptions, radii_summary, reduce_site
+from pipeline.commands.site_outputs import write_outputs, write_pictures, write_tables
+
 
 log = logging.getLogger("lunarshape.adjust")
 
@@ -37,7 +38,7 @@ log = logging.getLogger("lunarshape.adjust")
 class AdjustOptions:
     per: str = "sequence"           # one attitude per sequence (as Jones) or per photograph
     robust: str = None              # None | "huber" | "cauchy" | "snooping" (solver.Options.robust)
-    reference_km: float = 1735.0
+    reference_km: float = JONES_REFERENCE_SPHERE_KM
     charts: bool = True
     progress: bool = True
     orbit_tolerance_km: float = 1.0
@@ -120,7 +121,7 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
         raise SolutionError(site_dir, f"the bundle adjustment: {e.message}") from None
     if not res.converged:
         raise SolutionError(site_dir, f"the bundle adjustment did not converge ({'; '.join(res.diagnostics[-1:])})")
-    from pipeline.commands.bundle_command import MAX_SIGMA0
+    from pipeline.bundle.solver import MAX_SIGMA0
     if res.sigma0 > MAX_SIGMA0:
         raise SolutionError(site_dir, f"the bundle adjustment's σ₀ is {res.sigma0:.1f}: the readings' residuals are "
                             "that many times their stated sigma_mm, although Jones' reduction accepted them; "
@@ -224,7 +225,7 @@ def _summary(red, jones, sb, res, sr):
 
 def _document(red, sb, res, sr):
     """adjustment.json: the bundle's orientation, stations, passes, iterations and rejections."""
-    from pipeline.commands.bundle_report import with_files
+    from pipeline.commands.calibration_output import with_files
     b = res.block
     photos = {}
     for j, p in enumerate(red.photo_ids):
@@ -295,95 +296,3 @@ def write_adjustment(red, jones, out_dir, options=AdjustOptions()):
         plots.radius_differences(red, jones, out / "bundle_minus_jones.png")
         compare.adjust_report(red, jones, out, dm)
     return out
-
-
-def register(subparsers):
-    from pipeline.commands.argtypes import bounded
-    s = subparsers.add_parser(
-        "adjust", help="bundle adjustment with Light's constraints: a site directory, or a simulated Apollo strip",
-        description="With SITE_DIR: reduce the site by Jones' method and by the bundle adjustment with each "
-                    "sequence's stations bound to its orbit through the Table I state (Light 1972b), the "
-                    "clock bias of each pass adjusted, the attitude per sequence (as Jones) or per photograph, "
-                    "the points free; write the bundle's features.csv, summary.json, attitude.json (with "
-                    "--attitude sequence), adjustment.json, chart and report.html beside Jones' complete set "
-                    "in OUT/jones/. "
-                    "With BLOCK_DIR (camera.toml, photos.csv with pass and time_s columns, measurements.csv, "
-                    "orbit.toml, optionally points.csv, ranges.csv, stellar.csv; documented in "
-                    "pipeline/bundle/lightfiles.py): a mapping block with Light's constraints; writes "
-                    "exterior.csv, points.csv (with latitude, longitude, height), passes.json, termini.csv "
-                    "(the altimeter's ground points through PROJ), residuals.csv and adjust.json. "
-                    "With --simulate CONFIG.toml (or a sample name, e.g. apollo15-strip): simulate a mapping "
-                    "strip — terrain camera, laser altimeter, stellar camera, stations bound to one tracked "
-                    "orbit, ground points on LOLA LDEM_4 — and adjust it five ways (the stations from the "
-                    "tracked ephemeris alone, bound to the orbit, + the altimeter, + the stellar camera, + "
-                    "both); writes adjust.json and the strip as a BLOCK_DIR in OUT/block/.")
-    s.add_argument("site_dir", nargs="?", help="a site directory (site.toml, states.csv, measurements.csv, "
-                                               "camera file) or a BLOCK_DIR; omit with --simulate")
-    s.add_argument("--simulate", metavar="CONFIG",
-                   help="a strip CONFIG.toml or a sample name (samples/adjust/, e.g. apollo15-strip)")
-    s.add_argument("--out", required=True, help="output directory (new, or written by lunarshape; replaced whole)")
-    s.add_argument("--attitude", choices=("sequence", "photograph"), default="sequence",
-                   help="one attitude per sequence, as Jones (default), or one per photograph (weak on a "
-                        "single strip: only the points tie the photographs' rotations)")
-    s.add_argument("--robust", choices=("huber", "cauchy", "snooping"),
-                   help="huber / cauchy: robust weights and a first cut at 4 robust σ, then Baarda's data snooping "
-                        "(the w-test of every reading and altimeter distance at α₀ = 0.001, from its redundancy "
-                        "number; a rejected reading taken back once it passes); snooping: the w-test alone. "
-                        "Every rejection is reported with its line and w (default: none — Jones' screening has "
-                        "already run on a site's readings)")
-    s.add_argument("--timing", choices=("auto", "independent", "cycle"), default="auto",
-                   help="truncated exposure times: independent errors of Δ/√12 each, as Jones; or each "
-                        "sequence on one constant camera interval within the truncation's bounds (the "
-                        "posterior polygon of the cycle, pipeline/bundle/cycle.py); auto (default): cycle "
-                        "where the site's [timing] says constant_cycle = true")
-    s.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=1735.0,
-                   help="reference sphere of the contour charts (default Jones' 1735.000 km)")
-    s.add_argument("--no-charts", action="store_true", help="skip the charts, plots and report")
-    s.set_defaults(func=_cmd_adjust)
-
-
-_DEFAULTS = {"attitude": "sequence", "robust": None, "reference_km": 1735.0, "no_charts": False, "timing": "auto"}
-
-
-def _ignored(a, what, names):
-    """Say which of the options given do not apply to this form of the command."""
-    given = [n for n in names if getattr(a, n, _DEFAULTS[n]) != _DEFAULTS[n]]
-    if given:
-        log.warning("%s %s not apply to %s: ignored", ", ".join("--" + n.replace("_", "-") for n in given),
-                    "does" if len(given) == 1 else "do", what)
-
-
-def _cmd_adjust(a):
-    from pipeline.io.files import OutputSet
-    if a.simulate and a.site_dir:
-        raise InputError(a.site_dir, "give either SITE_DIR or --simulate CONFIG, not both")
-    if a.simulate:
-        from pipeline.commands.bundle_command import simulate_strip
-        _ignored(a, "--simulate", ("attitude", "robust", "reference_km", "no_charts", "timing"))
-        return simulate_strip(a.simulate, a.out)
-    if not a.site_dir:
-        raise InputError("adjust", "expected SITE_DIR or --simulate CONFIG.toml")
-    if not Path(a.site_dir).is_dir():
-        raise InputError(a.site_dir, "not a directory; expected a site directory (site.toml, states.csv, "
-                         "measurements.csv) or a mapping block (camera.toml, photos.csv, measurements.csv, "
-                         "orbit.toml, …)")
-    is_site, is_block = (Path(a.site_dir) / "site.toml").exists(), (Path(a.site_dir) / "photos.csv").exists()
-    if not (is_site or is_block):
-        raise InputError(a.site_dir, "neither site.toml (a site directory) nor photos.csv (a mapping block) is "
-                         "here; expected one of them")
-    if not is_site:
-        from pipeline.commands.bundle_command import adjust_block
-        _ignored(a, "a BLOCK_DIR", ("attitude", "reference_km", "no_charts", "timing"))
-        return adjust_block(a.site_dir, a.out, a.robust)
-    opts = AdjustOptions(per=a.attitude, robust=a.robust, reference_km=a.reference_km, charts=not a.no_charts,
-                         progress=not getattr(a, "quiet", False), timing=a.timing)
-    with OutputSet(a.out, "adjust", inputs=[a.site_dir]) as stage:
-        red, jones = adjust_site_dir(a.site_dir, opts)
-        write_adjustment(red, jones, stage, opts)
-    s, j = red.summary, jones.summary
-    print(f"{s['site']}: {s['n_features']} features, {s['n_readings']} readings; bundle (attitude per "
-          f"{opts.per}, σ₀ {s['sigma0']:.3f}, {s['iterations']} iterations): mean radius {s['mean_radius_km']:.4f} km "
-          f"± {s['sigma_site_mean_m']:.1f} m; Jones: {j['mean_radius_km']:.4f} km ± {j['sigma_site_mean_m']:.1f} m")
-    for p in ("features.csv", "adjustment.json", "report.html", "jones/report.html"):
-        if (Path(a.out) / p).exists():
-            print(f"  {Path(a.out) / p}")

@@ -35,3 +35,10 @@ nonneg_int = bounded(int, 0)
 significance = bounded(float, 0.0, 0.5, low_open=True)
 #: scan resolution relative to 25 µm per pixel: 4 is 6.25 µm, finer than any film grain recorded
 scan_scale = bounded(float, 0.0, 4.0, low_open=True)
+
+
+def add_reference_km(parser, what="contour chart"):
+    """``--reference-km``: the reference sphere of the charts, Jones' 1735.000 km by default."""
+    from pipeline.moon import JONES_REFERENCE_SPHERE_KM
+    parser.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=JONES_REFERENCE_SPHERE_KM,
+                        help=f"reference sphere of the {what} (default Jones' {JONES_REFERENCE_SPHERE_KM:.3f} km)")

@@ -1,99 +1,36 @@
-"""Regression on mean radius: every sample site against ``samples/regression.json``.
+"""``lunarshape regression``: every sample site's mean radius against ``samples/regression.json``
+(:mod:`pipeline.commands.regression_sites`)."""
+import sys
 
-For each site the file keeps the truth (the simulated features' mean radius) and the last accepted
-result with its standard deviation σ — the σ of the site mean radius from the error model
-(``sigma_site_mean_m``: readings, exposure times, attitude, with the correlated parts kept
-together); a change of the site mean larger than σ fails. The all-site figure (mean radius, equatorial ellipse) is compared in
-the same way with its standard errors. ``--accept`` records the current results after an intended
-change.
-"""
-import datetime
-import json
-import logging
-from pathlib import Path
-
-import numpy as np
-from tqdm import tqdm
-
-from pipeline import __version__
-from pipeline.commands.batch import run_site, stack
-from pipeline.geometry.figure import fit_surface, mean_radius
-from pipeline.io.files import SAMPLES, quiet, sample_sites, write_json
-
-log = logging.getLogger("lunarshape.regression")
-REGRESSION_FILE = SAMPLES / "regression.json"
+from pipeline.errors import InputError
 
 
-def current_results(out_root, seed=1, sites=None):
-    results = []
-    for s in tqdm(sites or sample_sites(), desc="regression sites", unit="site", disable=quiet()):
-        results.append(run_site(s, out_root, seed=seed, charts=False))
-    return results
+def register(sub):
+    """Add ``lunarshape regression`` to the command line."""
+    s = sub.add_parser("regression", help="compare each site's mean radius with samples/regression.json",
+                       description="Simulate and reduce every sample site and compare each site's mean radius "
+                                   "and the all-site figure with the accepted results in samples/regression.json "
+                                   "(a change larger than the result's σ fails, exit 1).")
+    s.add_argument("--out", default="out/regression", help="where the sites are reduced (replaced whole; default out/regression)")
+    s.add_argument("--seed", type=int, default=1, help="seed of the simulations (the accepted results use 1)")
+    s.add_argument("--accept", action="store_true", help="record the current results as accepted")
+    s.set_defaults(func=_cmd_regression)
 
 
-def measure(results, out_root):
-    doc = {"sites": {}}
-    for r in results:
-        truth = json.loads((Path(r["out"]) / "input" / "truth.json").read_text())
-        doc["sites"][r["site"]] = {
-            "truth_mean_radius_km": truth["mean_radius_km"],
-            "mean_radius_km": r["summary"]["mean_radius_km"],
-            "sigma_m": r["summary"]["sigma_site_mean_m"],
-            "n_features": r["summary"]["n_features"],
-        }
-    xyz, sig = stack(results)
-    m, sm = mean_radius(np.linalg.norm(xyz, axis=1))
-    e = fit_surface(xyz, "ellipse")
-    doc["all_sites"] = {"mean_radius_km": m, "sigma_mean_m": sm,
-                        "ellipse_a_km": e.axes_km[0], "sigma_ellipse_a_km": e.sigma["a_km"],
-                        "ellipse_b_km": e.axes_km[1], "sigma_ellipse_b_km": e.sigma["b_km"]}
-    return doc
-
-
-def compare(current, accepted):
-    """Lines of the comparison and the list of failures."""
-    lines, failures = [], []
-    for site, c in current["sites"].items():
-        a = accepted["sites"].get(site)
-        vs_truth = (c["mean_radius_km"] - c["truth_mean_radius_km"]) * 1e3
-        if a is None:
-            failures.append(f"{site}: no accepted result in {REGRESSION_FILE.name}")
-            continue
-        d = (c["mean_radius_km"] - a["mean_radius_km"]) * 1e3
-        ok = abs(d) <= a["sigma_m"]
-        lines.append(f"{site:7s} mean {c['mean_radius_km']:.4f} km  accepted {a['mean_radius_km']:.4f} "
-                     f"change {d:+7.2f} m (σ {a['sigma_m']:.1f} m)  vs truth {vs_truth:+7.1f} m  "
-                     f"{'ok' if ok else 'CHANGED'}")
-        if not ok:
-            failures.append(f"{site}: mean radius changed by {d:+.2f} m, more than σ = {a['sigma_m']:.1f} m")
-    ca, aa = current["all_sites"], accepted.get("all_sites", {})
-    for key, skey in (("mean_radius_km", None), ("ellipse_a_km", "sigma_ellipse_a_km"),
-                      ("ellipse_b_km", "sigma_ellipse_b_km")):
-        if key not in aa:
-            failures.append(f"all sites: no accepted {key}")
-            continue
-        sig = aa["sigma_mean_m"] * 1e-3 if skey is None else aa[skey]
-        d = ca[key] - aa[key]
-        ok = abs(d) <= sig
-        lines.append(f"all     {key:15s} {ca[key]:.4f} km  accepted {aa[key]:.4f}  change {d * 1e3:+.2f} m "
-                     f"(σ {sig * 1e3:.1f} m)  {'ok' if ok else 'CHANGED'}")
-        if not ok:
-            failures.append(f"all sites: {key} changed by {d * 1e3:+.2f} m, more than σ = {sig * 1e3:.1f} m")
-    return lines, failures
-
-
-def run_regression(out_root, accept=False, seed=1):
-    results = current_results(out_root, seed)
-    cur = measure(results, out_root)
-    if accept:
-        doc = {"description": "accepted mean radii of the sample sites (lunarshape regression --accept)",
-               "seed": seed, "version": __version__,
-               "accepted_on": datetime.date.today().isoformat(), **cur}
-        write_json(REGRESSION_FILE, doc)
-        return [f"recorded {len(cur['sites'])} sites in {REGRESSION_FILE}"], []
-    if not REGRESSION_FILE.exists():
-        return [], [f"{REGRESSION_FILE}: missing; run `make regression-accept` to record one"]
-    accepted = json.loads(REGRESSION_FILE.read_text())
-    if accepted.get("seed") != seed:
-        return [], [f"{REGRESSION_FILE}: recorded with seed {accepted.get('seed')}, asked for {seed}"]
-    return compare(cur, accepted)
+def _cmd_regression(a):
+    from pipeline.io.samples import SAMPLES
+    from pipeline.io.publish import OutputSet
+    from pipeline.commands.regression_sites import run_regression
+    if a.accept and "site-packages" in SAMPLES.parts:
+        raise InputError(SAMPLES / "regression.json", "--accept records the accepted results in a source "
+                         "checkout's samples/regression.json; this is an installed copy's package data. "
+                         "Expected a checkout (pip install -e .) to accept new results")
+    with OutputSet(a.out, "regression") as stage:
+        lines, failures = run_regression(stage, accept=a.accept, seed=a.seed)
+    for ln in lines:
+        print(ln)
+    for f in failures:
+        print(f"REGRESSION: {f}", file=sys.stderr)
+    if failures:
+        sys.exit(1)
+    print("regression: all sites agree with the accepted results" if not a.accept else "")

@@ -11,11 +11,8 @@ eq. 9 is θ (swing, about the optical axis), then φ (roll, in the Z–X plane),
 Y–Z plane): R = R_τ · R_φ · R_θ.
 """
 from dataclasses import dataclass, field
-from pathlib import Path
-
 import numpy as np
-
-from pipeline.errors import InputError
+from pipeline.geometry.brown import brown_correction
 
 
 def _rotation_factors(theta, tau, phi):
@@ -138,7 +135,7 @@ class Distortion:
 
     def correction(self, x_mm, y_mm):
         """Correction (dx, dy) in mm to add to measured coordinates about the principal point."""
-        return _brown(np.asarray(x_mm, float), np.asarray(y_mm, float), self.k1, self.k2, self.k3, self.p1, self.p2)
+        return brown_correction(np.asarray(x_mm, float), np.asarray(y_mm, float), self.k1, self.k2, self.k3, self.p1, self.p2)
 
     def undistort(self, x_mm, y_mm):
         """Measured → ideal coordinates (mm): x + correction(x)."""
@@ -164,15 +161,6 @@ class Distortion:
         return x.reshape(xi.shape), y.reshape(xi.shape)
 
 
-def _brown(x, y, k1, k2, k3, p1, p2):
-    """The correction (dx, dy) of :class:`Distortion`, arithmetic only: numpy arrays, or
-    scalars in :func:`pipeline.geometry.distort_compiled.distort_points` (one formula for both)."""
-    xx, yy, xy2 = x * x, y * y, 2.0 * x * y
-    r2 = xx + yy
-    radial = r2 * (k1 + r2 * (k2 + r2 * k3))          # Horner: evaluated in every step of distort()
-    return x * radial + p1 * (r2 + 2.0 * xx) + p2 * xy2, y * radial + p1 * xy2 + p2 * (r2 + 2.0 * yy)
-
-
 @dataclass(frozen=True)
 class Camera:
     """A camera file (``samples/cameras/*.toml``): geometry, distortion and the film format keys."""
@@ -195,43 +183,3 @@ class Camera:
 #: Lunar Orbiter and Hasselblad lenses of the seeds stay below 0.1 mm), and beyond that the
 #: fixed-point inverse of :meth:`Distortion.distort` stops converging.
 MAX_DISTORTION_MM = 1.0
-
-
-def load_camera(path):
-    """Read and check a camera file; raises :class:`InputError` naming the key (and its line).
-
-    Checked: ``name``; ``focal_mm`` in (1, 5000] mm; ``format_mm`` two sizes in (1, 1000] mm;
-    ``principal_point_mm`` inside the format; ``[distortion]`` of model ``brown`` with finite
-    coefficients whose correction stays below :data:`MAX_DISTORTION_MM` over the format.
-    """
-    from pipeline.io.files import read_toml, toml_get, toml_line
-    path = Path(path)
-    d = read_toml(path)
-    name = toml_get(d, "name", path, "str")
-    focal = toml_get(d, "focal_mm", path, "number", lo=1.0, hi=5000.0, unit="mm")
-    fmt = toml_get(d, "format_mm", path, 2)
-    if not all(1.0 <= x <= 1000.0 for x in fmt):
-        raise InputError(path, f"key 'format_mm' = {fmt}: expected [width, height] in [1, 1000] mm",
-                         toml_line(path, "format_mm"))
-    pp = toml_get(d, "principal_point_mm", path, 2)
-    if abs(pp[0]) > fmt[0] / 2 or abs(pp[1]) > fmt[1] / 2:
-        raise InputError(path, f"key 'principal_point_mm' = {pp}: expected a point inside the "
-                         f"{fmt[0]:g} × {fmt[1]:g} mm format", toml_line(path, "principal_point_mm"))
-    dist = toml_get(d, "distortion", path, "table")
-    if dist.get("model") != "brown":
-        raise InputError(path, f"[distortion] model = {dist.get('model')!r}: expected 'brown' "
-                         "(Kenefick 1971 eq. 1)", toml_line(path, "model"))
-    coeffs = {k: toml_get(dist, k, path, "number", "distortion.", default=0.0) for k in ("k1", "k2", "k3", "p1", "p2")}
-    distortion = Distortion(**coeffs)
-    # the largest correction over the format: its corners and edge midpoints bound it for these polynomials
-    w, h = fmt[0] / 2, fmt[1] / 2
-    xs = np.array([w, w, -w, -w, w, 0.0, -w, 0.0])
-    ys = np.array([h, -h, h, -h, 0.0, h, 0.0, -h])
-    with np.errstate(over="ignore", invalid="ignore"):
-        dx, dy = distortion.correction(xs, ys)
-        worst = float(np.max(np.hypot(dx, dy)))
-    if not worst <= MAX_DISTORTION_MM:
-        raise InputError(path, f"[distortion] corrects {worst:.3g} mm at the format's edge; expected less "
-                         f"than {MAX_DISTORTION_MM:g} mm (check the coefficients' units: r in mm)",
-                         toml_line(path, "distortion"))
-    return Camera(name, focal, tuple(pp), tuple(fmt), distortion, d, str(path))

@@ -6,9 +6,9 @@ inverted, not by every command that reads a camera file.
 import numpy as np
 from numba import njit
 
-from pipeline.geometry.camera import _brown
+from pipeline.geometry.brown import brown_correction
 
-_brown_compiled = njit(cache=True)(_brown)
+_brown_compiled = njit(cache=True)(brown_correction)
 
 
 @njit(cache=True)

@@ -28,7 +28,7 @@ comparator, from the framelet scans of a site alone — no truth file is read:
    attitude 0.03 rad off turns and tilts the bundle of rays) and a time correction (a truncated
    exposure time moves the station up to 95 m along the track, a shift with a parallax) — one
    robust least-squares solution (:func:`pipeline.geometry.site_geometry.photo_corrections`). Then a
-   **second pass** after a first attitude solution (:func:`pipeline.jones.reduce.reduce_site` on the
+   **second pass** after a first attitude solution (:func:`pipeline.jones.procedure.reduce_site` on the
    first-pass readings): every reading re-predicted, the rejected and the missed re-matched in a
    smaller search area, and screened again with the solved attitude. A feature left on fewer
    than ``min_photos`` photographs is dropped.
@@ -111,7 +111,6 @@ von Varianz- und Kovarianzkomponenten" (variance components).
 """
 import dataclasses
 import logging
-import math
 import shutil
 import tempfile
 import time
@@ -119,81 +118,18 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-
 import numpy as np
-
-from pipeline.commands.argtypes import nonneg_float, positive_int, scan_scale, significance
 from pipeline.errors import InputError
 from pipeline.io.filmcov import FILE as FILM_COV_FILE, write_film_covariance
-from pipeline.io.files import MEASUREMENT_COLUMNS, find_camera, quiet, read_site, read_states, write_csv, write_json
-from pipeline.geometry.site_geometry import SiteGeometry, intersect_many, intersect_points, photo_corrections
-from pipeline.moon import LOLA_MEAN_RADIUS_KM
+from pipeline.io.site import MEASUREMENT_COLUMNS, find_camera, read_site, read_states
+from pipeline.io.files import write_csv, write_json
+from pipeline.io.progress import quiet
+from pipeline.geometry.site_geometry import SiteGeometry, intersect_points
+from pipeline.measuring.options import CARRY_MARGIN_MM, HALF_WINDOW_PX, MATCH_COLUMNS, MAX_MATCH_SIGMA_PX, MeasureOptions, REFERENCE_SIGMA_PX
+from pipeline.measuring.closure import matching_noise, screen
+
 
 log = logging.getLogger("lunarshape.measure")
-
-REFERENCE_SIGMA_PX = 0.05    # the matching σ of a feature's own pixel (its definition) on its reference
-# A match's error the features' closure cannot see: a bias common to a feature's matches along the
-# parallax is taken up by the feature's height. Measured against the renderer's truth on IP-5 at ¼
-# scale (bench/measure_accuracy.py): 2.2 µm along the track between neighbouring photographs,
-# 0.16 px of 13.9 µm; 0.2 px here, in pixels at ¼ scale (MeasureOptions.px scales it with the
-# resolution, so it is the same on the film: 2.8 µm). At 25 µm, 0.2 px of the level matched on
-# (1.4 µm) gave χ²/n 0.68 on A01–A04 of IP-5 but 1.41 on the whole site (features on up to seven
-# photographs: the bias grows with the base), and a swing 5σ off: the floor stays on the film.
-MATCH_FLOOR_PX = 0.2
-# LSM window half side in pixels at ¼ scale (MeasureOptions.px scales it with the resolution): IP-5
-# at 25 µm points 1.09 m RMS at 12, 0.97 m at 16 and 1.11 m at 20 (more windows cross a seam)
-HALF_WINDOW_PX = 16
-# a feature is carried only to the photographs whose format, grown by this, holds its ground point
-# (SiteGeometry.may_see, all at once; match() decides): its readings refine the point by far less
-# than the margin (a 1 km change of height at 50 km shifts a point at the edge of the 80 mm
-# camera's format by ≲ 0.6 mm, of the 610 mm camera's by ≲ 2.2 mm)
-CARRY_MARGIN_MM = 10.0
-MAX_MATCH_SIGMA_PX = 0.5     # a match less certain than this has found no texture to hold on to
-# significance of the closure screen's test of a reading (the false-rejection rate of a good
-# one). At Baarda's classic 0.1 % (bound 13.82) a displacement of 5σ near the parallax, whose
-# non-centrality in its feature's intersection is only λ ≈ 14–22, is rejected with 58–87 %
-# power: 3 of 1,397 planted over the six sites (both timings) were kept. At 1 % (bound 9.21)
-# the power is 82–97 % there, 99 % from λ = 27.4: the six sites measured with it rejected all
-# 1,392 planted, and 0.06–0.67 % of the clean readings (0.04–0.55 % at 0.1 %); pointing was
-# better on all twelve runs, by 0.01–0.07 m (the heavy-tailed readings it now rejects cost it). Readings it rejects in the first pass are
-# re-matched in the second (re-predicted from the first attitude) and tested again.
-SCREEN_ALPHA = 0.01
-MATCH_COLUMNS = ["feature_id", "photo_id", "status", "reason", "pass", "framelet", "u_px", "v_px",
-                 "ncc", "ncc_final", "sigma_px", "sigma_mm", "test_chi2", "a_mm", "b_mm"]
-
-
-@dataclass
-class MeasureOptions:
-    """Options of :func:`measure_site` (pixel sizes at ``scale`` 0.25 grow with the scale)."""
-
-    per_photo: int = 20              # new features per photograph (Jones ≈ 15, + a third for the losses)
-    half_window_px: int = None       # LSM window half side, file pixels (default HALF_WINDOW_PX at 0.25)
-    blur_px: float = None            # Gaussian σ applied to the scans before matching (default 1.5 px at 0.25: of
-                                     # 1.0–2.5 px on IP-5, 1.3–1.7 point best (1.9–2.0 m RMS); 1.0 loses the first attitude)
-    detect_smooth_px: float = None   # σ of the blobs sought (default 4 px at 0.25)
-    search_first_px: float = None    # NCC search radius on the first transfer (default 40 px at 0.25)
-    search_px: float = None          # once the ground point is intersected (default 10 px at 0.25)
-    search_second_px: float = None   # in the second pass (default 5 px at 0.25)
-    radius_guess_km: float = LOLA_MEAN_RADIUS_KM
-    start_attitude: dict = None      # sequence → (swing, tilt, roll) rad; default the site's or zero
-    min_ncc: float = 0.6
-    min_photos: int = 3
-    sigma_b_mm: float = 0.2 * 65.0   # Jones' concentration about the principal line (b = 0)
-    second_pass: bool = True
-    screen_alpha: float = SCREEN_ALPHA   # significance of the closure screen's test of a reading
-    noise_rounds: int = 3            # error model ↔ screening alternations (3: stable to 1 % in k on IP-5, IP-7)
-    chips: int = 12
-    progress: bool = True
-    relief: float = 1.5              # > 0: a bump of relief of this many blob scales (detect_smooth_px) at the
-                                     # centre of the LSM window, matched along the parallax (framelets.lsm); 0: none
-    joint_relief: bool = True        # with relief: one bump height per feature, from all its matches (Measurer.joint_relief)
-    weight_sigma: float = None       # σ of the LSM window's Gaussian weights, in half-window sides (None: uniform)
-    floor_px: float = None           # a-priori floor of the matching σ in level pixels (default MATCH_FLOOR_PX at 0.25)
-    level: int = None                # pyramid level matched on (None: the coarsest whose blur stays ≥ 2.5 px,
-                                     # 1 at 25 µm: the blurred scan loses nothing at half its pixels)
-
-    def px(self, scale, base, least=3.0):
-        return max(least, base * scale / 0.25)
 
 
 @dataclass
@@ -373,10 +309,10 @@ def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress, on
     ``on_scan(pid, path, image)`` receives each scan the film reduction decodes."""
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
-    from tqdm import tqdm
+    from pipeline.io.progress import bar
     film = FilmFormat.from_camera(site.camera)
     out = {}
-    for pid in tqdm(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
+    for pid in bar(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = Path(site_dir) / "scans" / pid
         if not pdir.is_dir() or not any(pdir.glob("framelet_*")):
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
@@ -657,173 +593,6 @@ class _Measurer:
                                  reference=True)
         ref.ab_mm, ref.cov_mm, ref.sigma_match_mm, ref.sigma_px = ab, C, sm, s_px
 
-def closure(geom, features, min_photos=3):
-    """Forward intersection of every feature on ≥ ``min_photos`` photographs, and the 2-D test
-    statistic of each accepted reading, with a correction per photograph solved alongside.
-
-    What the attitude and the station get wrong is nearly common to all features of a photograph
-    (a truncated exposure time moves a station up to 95 m along the track; a start attitude 0.03 rad
-    off turns and tilts the whole bundle of rays); it is a base error for the reduction (Jones 1969,
-    step 6), not a bad reading. Each photograph's small rotation and time correction (its station
-    moved along its velocity: a shift of the image with a parallax that follows each feature's
-    height, held to its a-priori size) are therefore solved with the ground points
-    (:func:`pipeline.geometry.site_geometry.photo_corrections`, robust); then every feature is
-    intersected with the corrected geometry and its readings tested. Sets ``f.X_km`` and each
-    reading's ``test`` and ``residual_mm``; returns [(feature, photo ids, statistics, residuals
-    (mm), redundancy numbers)].
-    """
-    return _closure(geom, features, min_photos)[1]
-
-
-def _closure(geom, features, min_photos):
-    """:func:`closure`, also returning the corrected geometry."""
-    feats = [f for f in features if len(f.accepted()) >= min_photos]
-    if not feats:
-        return geom, []
-    pids, fidx, ab, cov = [], [], [], []
-    for i, f in enumerate(feats):
-        for p, r in f.accepted().items():
-            pids.append(p)
-            fidx.append(i)
-            ab.append(r.ab_mm)
-            cov.append(r.cov_mm)
-    X0 = np.array([f.X_km for f in feats], float)
-    dt, rot, X = photo_corrections(geom, pids, fidx, np.array(ab), np.array(cov), X0)
-    for f, Xf in zip(feats, X):
-        f.X_km = Xf
-    geom = geom.corrected(dt, rot)
-    return geom, _test(geom, feats)
-
-
-def _test(geom, feats):
-    """Intersect each feature with the (corrected) geometry and test its readings (see :func:`closure`),
-    all features at once (:func:`~pipeline.geometry.site_geometry.intersect_many`)."""
-    if not feats:
-        return []
-    accs = [f.accepted() for f in feats]
-    pss = [list(a) for a in accs]
-    pids = [p for ps in pss for p in ps]
-    fidx = np.repeat(np.arange(len(feats)), [len(ps) for ps in pss])
-    ab = np.array([a[p].ab_mm for a, ps in zip(accs, pss) for p in ps])
-    cov = np.array([a[p].cov_mm for a, ps in zip(accs, pss) for p in ps])
-    X, v, T, red, ok = intersect_many(geom, pids, fidx, ab, cov, np.array([f.X_km for f in feats], float))
-    out = []
-    ends = np.cumsum([len(ps) for ps in pss])
-    for i, (f, ps) in enumerate(zip(feats, pss)):
-        if not ok[i]:
-            continue
-        sl = slice(ends[i] - len(ps), ends[i])
-        f.X_km = X[i]
-        tests = [float(np.nan_to_num(t, nan=0.0)) for t in T[sl]]
-        for p, t, vi in zip(ps, tests, v[sl]):
-            f.readings[p].test, f.readings[p].residual_mm = t, vi
-        out.append((f, ps, tests, v[sl], red[sl]))
-    return out
-
-
-def chi2_2_bound(alpha):
-    """The value a χ²₂ variate exceeds with probability ``alpha``: −2 ln α (its survival
-    function is exp(−x/2)); 13.82 at 0.1 %, 9.21 at 1 %."""
-    if not 0.0 < alpha < 1.0:
-        raise ValueError(f"a significance level is in (0, 1), not {alpha!r}")
-    return -2.0 * math.log(alpha)
-
-
-def screen(geom, features, robust, pass_no, min_photos=3, resolve_fraction=0.02, alpha=SCREEN_ALPHA):
-    """Reject readings by forward intersection, worst first, over features on ≥ ``min_photos`` photographs.
-
-    Each feature's accepted readings are intersected and tested (:func:`closure`); the reading
-    with the largest 2-D statistic is rejected when it exceeds the χ²₂ bound at ``alpha``
-    (:data:`SCREEN_ALPHA`; times the median statistic / its expectation when ``robust``, for a
-    start attitude that may be wrong), and the feature is intersected again (data snooping,
-    Baarda 1968). The reference reading defines the feature and is never rejected. Readings get
-    ``test`` (the statistic) and, when rejected, ``status`` and ``reason``.
-    The photographs' corrections are solved again once the readings rejected since their last
-    solution exceed ``resolve_fraction`` of all; until then only the features that lost a reading
-    are intersected again (a few blunders barely move a photograph's correction, which rests on
-    all of its readings).
-    """
-    bound = chi2_2_bound(alpha)
-    geom_c, res = _closure(geom, features, min_photos)
-    n_all = sum(len(ps) for _, ps, *_ in res)
-    since = 0
-    # one reading per feature per round, until none is rejected: a feature carried to the wrong
-    # crater on many photographs (a look-alike pair) loses them one by one — a fixed number of
-    # rounds would leave the rest accepted (IP-9.2: features on up to 14 photographs)
-    latest = {id(item[0]): item for item in res}
-    for _ in range(max((len(f.readings) for f in features), default=0)):
-        stats = [t for _, _, ts, _, _ in latest.values() for t in ts]
-        if not stats:
-            return
-        scale = max(1.0, float(np.median(stats)) / 1.386) if robust else 1.0
-        changed = []
-        for f, pids, *_ in latest.values():
-            cand = [(f.readings[p].test, p) for p in pids if f.readings[p].status == "accepted"
-                    and p != f.ref_photo and np.isfinite(f.readings[p].test)]
-            if not cand:
-                continue
-            t, p = max(cand)
-            if t > bound * scale:
-                r = f.readings[p]
-                r.status, r.pass_no = "rejected", pass_no
-                r.reason = (f"forward intersection: residual statistic {t:.1f} > {bound * scale:.1f} "
-                            f"(χ²₂ {alpha * 100:g} %{f', × {scale:.1f} robust scale' if scale > 1 else ''}) over "
-                            f"{len(pids)} photographs")
-                changed.append(f)
-        if not changed:
-            return
-        since += len(changed)
-        if since > resolve_fraction * n_all:
-            geom_c, res = _closure(geom, features, min_photos)
-            latest = {id(item[0]): item for item in res}
-            since = 0
-        else:
-            for f in changed:
-                latest.pop(id(f), None)
-            res = _test(geom_c, [f for f in changed if len(f.accepted()) >= min_photos])
-            latest.update({id(item[0]): item for item in res})
-
-
-def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
-    """The matching's error model from the features' closure: σ² = k·σ²_LSM + σ²_floor (+ film).
-
-    Gruen's covariance σ0²·N⁻¹ (scaled by the residuals' correlation area) follows the texture of
-    the window, but the real error has also a part no window shows — the relief and lighting that
-    differ between two views, the resampling. With the solved attitude, each accepted reading's
-    closure residual (:func:`closure`, photograph offsets removed) has E|v|² = 2·r·σ² (r its
-    redundancy). The readings are binned by their LSM variance; in each bin the robust variance
-    median(|v|²/r)/1.386 less the film's part is fitted, non-negatively, by k·σ²_LSM + σ²_floor
-    (a MINQUE-like variance component estimate, Förstner 1979). Two rounds, since the weights
-    change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
-    """
-    from scipy.optimize import nnls
-    floor_px = me.opt.floor_px if me.opt.floor_px is not None else me.opt.px(me.s, MATCH_FLOOR_PX, 0.0)
-    floor2_min = (floor_px * me.px_mm) ** 2
-    for _ in range(rounds):
-        items, y = [], []
-        for f, pids, _, v, red in closure(me.geom, features, min_photos):
-            for p, vi, ri in zip(pids, v, red):
-                r = f.readings[p]
-                if p == f.ref_photo or ri < 0.2 or r.cov_match_px is None:
-                    continue
-                items.append((p, r.framelet, r.uv_px, r.cov_match_px))
-                y.append(float(vi @ vi) / ri)
-        if len(items) < 20 * bins:        # too few to fit: the a-priori floor alone
-            me.set_noise(me.noise[0], max(me.noise[1], floor2_min), features)
-            break
-        _, Cm, Cf = me.reading_parts(items)
-        x, film = (0.5 * np.trace(C, axis1=1, axis2=2) for C in (Cm, Cf))
-        y = np.array(y)
-        edges = np.quantile(x, np.linspace(0, 1, bins + 1))
-        idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, bins - 1)
-        xb = np.array([np.median(x[idx == b]) for b in range(bins)])
-        yb = np.array([np.median(y[idx == b]) / 1.386 - np.median(film[idx == b]) for b in range(bins)])
-        (k, floor2), _ = nnls(np.stack([xb, np.ones(bins)], 1), yb)
-        log.debug("error model bins: σ²_LSM %s, closure σ² %s (mm²)", np.array2string(xb, precision=3), np.array2string(yb, precision=3))
-        # never below Gruen's own, nor below the floor the closure cannot see (MATCH_FLOOR_PX)
-        me.set_noise(max(float(k), 1.0), max(float(floor2), floor2_min), features)
-    return me.noise[0], np.sqrt(me.noise[1]) / me.px_mm
-
 
 def _photos_by_sequence(site, measured):
     return {s: [p for p in ps if p in measured] for s, ps in site.sequences.items()}
@@ -883,8 +652,8 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     s_second = opt.search_second_px / me.lv if opt.search_second_px else opt.px(me.s, 5)
     seqs = _photos_by_sequence(site, reds)
     features = []
-    from tqdm import tqdm
-    bar = tqdm(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
+    from pipeline.io.progress import bar
+    bar = bar(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
                disable=not opt.progress or quiet())
     for name, ps in site.sequences.items():
         for j, pid in enumerate(ps):
@@ -923,7 +692,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
             me.geom = SiteGeometry.of(site, states, att1)
             me.shifts = {}               # offsets from the start attitude's predictions no longer apply
-            for f in tqdm(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
+            for f in bar(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
                 retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
                 for p in retry:
                     f.readings.pop(p, None)
@@ -931,7 +700,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.carry(f, retry, s_second * 2, s_second, 2)
                 me.set_reference_sigma(f)
             if opt.relief and opt.joint_relief:
-                for f in tqdm(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
+                for f in bar(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
                     me.joint_relief(f)
             # the error model and the screening, alternately: readings the second pass still
             # holds wrong inflate the model's variances, which let them through the screening
@@ -977,7 +746,7 @@ def _primed_scans(site_dir, site, pids, scale, opt):
 def _first_attitude(site_dir, site, states, features, me, problems):
     """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts)."""
     from pipeline.errors import SolutionError
-    from pipeline.jones.reduce import ReduceOptions, reduce_site
+    from pipeline.jones.procedure import ReduceOptions, reduce_site
     with tempfile.TemporaryDirectory(prefix="lunarshape-measure-") as tmp:
         tmp = Path(tmp)
         _copy_site(site_dir, site, tmp)
@@ -1049,61 +818,5 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
                         "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
                   for pid, red in me.reds.items()}
     write_json(out_dir / "film_reduction.json", {"scale": me.scale, "photos": film_stats, "problems": problems})
-    from contour.measure_plots import write_chips, write_composites, write_residual_plot
-    if opt.chips:
-        write_chips(out_dir / "chips.png", me, features, opt.chips)
-    write_composites(out_dir / "composites", me, features)
-    write_residual_plot(out_dir / "matching_residuals.png", features, me.px_mm / me.lv)   # file pixels
-
-
-# ----------------------------------------------------------------------------------------- command
-def _cmd_measure(a):
-    from pipeline.io.files import OutputSet, resolve_camera
-    from pipeline.geometry.camera import load_camera
-    site = read_site(a.site_dir)
-    if a.camera:
-        cam = load_camera(resolve_camera(a.camera))
-        if cam.name != site.camera.name:
-            raise InputError(a.camera, f"camera {cam.name!r}, but the site {a.site_dir} was taken with "
-                             f"{site.camera.name!r} (site.toml): its scans would be misread")
-    opt = MeasureOptions(per_photo=a.per_photo, second_pass=not a.no_second_pass, relief=a.relief,
-                         screen_alpha=a.alpha)
-    with OutputSet(a.out, "measure", inputs=[a.site_dir]) as stage:
-        _, problems, s = measure_site(a.site_dir, stage, a.scale, opt)
-    print(f"{site.name}: {s['n_features']} features, {s['n_readings']} readings on {s['n_photos_measured']} "
-          f"photograph(s); {s['n_rejected']} readings rejected (matching.csv); {len(problems)} problem(s) "
-          f"(problems.csv)")
-    for f in ("measurements.csv", "matching.csv", "chips.png"):
-        print(f"  {Path(a.out) / f}")
-
-
-def register(sub):
-    """Add ``lunarshape measure`` to the command line (called by :func:`pipeline.cli.build_parser`)."""
-    s = sub.add_parser("measure", help="find, carry and read features on the scans of a site",
-                       description="Reduce the film of every photograph under SITE_DIR/scans/<photo>/, select "
-                                   "point-like features on each (about 15 new per photograph, denser near the "
-                                   "principal line), carry each to every photograph it falls on by correlation "
-                                   "and least-squares matching, screen blunders by forward intersection, and "
-                                   "write a site directory ready for `lunarshape reduce`: measurements.csv, "
-                                   "matching.csv, chips.png. Reads no truth file.")
-    s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
-    s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
-    s.add_argument("--scale", type=scan_scale, default=None,
-                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' image size; "
-                        "a stated value that contradicts them is refused)")
-    s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
-                                    "refused when it is not the site's")
-    s.add_argument("--per-photo", type=positive_int, default=MeasureOptions.per_photo,
-                   help="new features selected per photograph (Jones: about 15)")
-    s.add_argument("--relief", type=nonneg_float, default=MeasureOptions.relief, metavar="SCALES",
-                   help="model a bump of relief at each window's centre, of this many blob scales, one height "
-                        "per feature seen through each photograph's parallax (default %(default)s: on IP-5 at "
-                        "¼ scale, exact times, mean radius +6.3 → +2.3 m, pointing 1.98 → 1.63 m RMS); "
-                        "0: the affine plane alone")
-    s.add_argument("--alpha", type=significance, default=SCREEN_ALPHA,
-                   help="significance of the blunder screen's χ²₂ test of each reading by forward intersection "
-                        "(default %(default)g: at 0.001 a 5σ displacement near the parallax escapes up to 4 times "
-                        "in 10; at 0.01 under 2, at 0.2–0.9 %% of the good readings rejected)")
-    s.add_argument("--no-second-pass", action="store_true",
-                   help="skip the second pass after a first attitude solution")
-    s.set_defaults(func=_cmd_measure)
+    if opt.pictures is not None:
+        opt.pictures(out_dir, me, features, opt.chips)

@@ -30,7 +30,7 @@ Keys (units in the names; every key is checked, an error names the file, the key
 from pathlib import Path
 
 from pipeline.errors import InputError
-from pipeline.io.files import read_toml, toml_get, toml_line
+from pipeline.io.text import read_toml, toml_get, toml_line
 from pipeline.bundle.collinearity import INNER
 from pipeline.synthetic.precision import Design
 

@@ -17,7 +17,7 @@ from framelets.film import FilmFormat
 from framelets.render import Degradation, RenderOptions, render_film  # noqa: F401 (re-exported)
 from pipeline.geometry.camera import image_vector, project, rotation
 from pipeline.geometry.frames import latlon_radius, moon_stabilized_matrix
-from pipeline.io.files import read_site
+from pipeline.io.site import read_site
 from pipeline.synthetic.scene import build_ground, ray_geometry
 from pipeline.synthetic.terrain import CraterField
 

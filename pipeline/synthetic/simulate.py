@@ -17,13 +17,15 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.geometry import camera as cam
+from pipeline.io.cameras import load_camera
 from pipeline.geometry.frames import latlon_radius, moon_stabilized_matrix
-from pipeline.io.files import (SAMPLES, find_camera, sample_recipe, write_csv, write_json, write_toml,
-                 MEASUREMENT_COLUMNS, STATE_COLUMNS)
+from pipeline.io.samples import SAMPLES, sample_recipe
+from pipeline.io.site import find_camera, MEASUREMENT_COLUMNS, STATE_COLUMNS
+from pipeline.io.files import write_csv, write_json, write_toml
 from pipeline.geometry.orbit import period_s, propagate
+from pipeline.moon import POINTING_M
 from pipeline.synthetic.terrain import CraterField, intersect_rays, ldem4_radius_km
 
-POINTING_M = 4.0          # Jones 1969, "Feature selection and size": about 4 m at lunar scale
 TIME_TRUNCATION_S = 0.1   # Jones 1969, "Accuracy of analysis"
 FORMAT_MARGIN_MM = 0.5    # features are not read on the very edge of the format
 
@@ -92,7 +94,7 @@ def simulate(site, out_dir, options=SimOptions()):
     """Write a synthetic site directory (SPEC file contract plus ``truth.json``) and return its path."""
     recipe = sample_recipe(site)
     cam_path = find_camera(SAMPLES, recipe["camera"])
-    camera = cam.load_camera(cam_path)
+    camera = load_camera(cam_path)
     rng = np.random.default_rng([options.seed, sum(map(ord, site))])
     dt, h_km, plan = _sequence_plan(recipe, camera, options.feature_scale)
     r0 = np.array(recipe["datum"]["position_km"], float)

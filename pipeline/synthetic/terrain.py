@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.moon import LDEM_REFERENCE_KM
-from pipeline.io.files import SAMPLES
+from pipeline.io.samples import SAMPLES
 
 LDEM4_PATH = SAMPLES / "terrain" / "ldem_4.img"
 LDEM4_SHA256 = "c04632eba6449af49e3108ed7c25b3b1c450600abd3690df4fc815853a1af476"

@@ -10,10 +10,10 @@ References
 Kenefick, Gyer & Harp (1971), NASA CR-115176, Tables 1–2, 8; Figure 2.
 """
 import numpy as np
-
-from pipeline.io.files import save_figure, write_csv, write_json, write_toml
+from pipeline.io.files import write_csv, write_json, write_toml
 from pipeline.bundle.calibration import report as calibration_report
 from pipeline.bundle.collinearity import EXTERIOR, INNER, MODELS
+from contour.distortion_plot import plot_distortion
 
 
 def table_radii(corner_mm, step_mm=5.0):
@@ -47,15 +47,6 @@ def calibration_document(res, r0_mm, corner_mm):
     return finite(rep)
 
 
-def _pm(q, fmt, unit=""):
-    """"value ± σ" of a {"value", "sigma"} entry; "undetermined" for a missing value (φ₀ without
-    decentering carried), the σ left out where it is missing (a weak parameter)."""
-    v, s = q.get("value"), q.get("sigma")
-    if v is None or not np.isfinite(v):
-        return "undetermined"
-    return f"{v:{fmt}}{unit}" + ("" if s is None or not np.isfinite(s) else f" ± {s:{fmt}}{unit}")
-
-
 def reliability_cells(res, n_readings):
     """Each reading's redundancy number and w (the readings as given, then the distances) as CSV
     cells: empty where there are no tests (no robust estimation) or the reading was dropped, and w
@@ -86,38 +77,6 @@ def rejected_counts(rejected):
     n = {k: sum(r.get("kind", "reading") == k for r in rejected) for k in names}
     parts = [f"{v} {names[k][v != 1]}" for k, v in n.items() if v or k == "reading"]
     return ", ".join(parts) + " rejected"
-
-
-def plot_distortion(doc, path, title):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    t = doc["table"] + [doc["corner"]]
-    r = np.array([x["r_mm"] for x in t])
-    d = np.array([x["delta_um"] for x in t])
-    sd = np.array([x["sigma_delta_um"] for x in t])
-    P = np.array([x["P_um"] for x in t])
-    sP = np.array([x["sigma_P_um"] for x in t])
-    fig, ax = plt.subplots(1, 2, figsize=(10, 4))
-    ax[0].plot(r, d, "k-")
-    ax[0].fill_between(r, d - sd, d + sd, color="0.8", label="±1σ")
-    ax[0].axhline(0, color="0.5", lw=0.5)
-    ax[0].axvline(doc["balance_radius_mm"], color="0.5", lw=0.5, ls=":")
-    ax[0].set_xlabel("r (mm)")
-    ax[0].set_ylabel("δ′ (µm), positive outward")
-    ax[0].set_title(f"balanced radial distortion, c′ = {_pm(doc['c_balanced_mm'], '.3f')} mm", fontsize=9)
-    ax[0].legend(fontsize=8)
-    ax[1].plot(r, P, "k-")
-    ax[1].fill_between(r, np.maximum(P - sP, 0), P + sP, color="0.8", label="±1σ")
-    ax[1].set_xlabel("r (mm)")
-    ax[1].set_ylabel("P(r) (µm)")
-    ph = doc["phase_angle_deg"]
-    ax[1].set_title(f"decentering profile, φ₀ = {_pm(ph, '.0f', '°')}", fontsize=9)
-    ax[1].legend(fontsize=8)
-    fig.suptitle(f"{title} — δ′ zero at r₀ = {doc['balance_radius_mm']:g} mm; c′ = c/(1 + K(r₀))", fontsize=10)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
 
 
 def write_calibration(stage, res, camera, r0_mm):

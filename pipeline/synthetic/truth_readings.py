@@ -1,17 +1,13 @@
-"""Photographic coordinates from scans: the chain scans → film reduction → measurements.csv.
+"""The benchmark's reference chain (``bench/from_scans_accuracy.py``): readings from the truth.
 
-:func:`measure_from_scans` (``lunarshape run SITE --from-scans``) measures the scans themselves
-(:func:`pipeline.measuring.measure.measure_site`): features found, carried and read by image matching, the
-framelets' transforms from the film reduction. It reads no truth file.
-
-:func:`readings_from_truth` is the benchmark's reference chain (``bench/from_scans_accuracy.py``),
-*not* a measurement: each feature's reading is its true pixel on the framelet (from the renderer's
-``scan_truth.json``) plus pointing noise of 4 m at lunar scale, everything else from the film
-reduction of the rendered scans. Each reading's σ is the pointing noise with the film reduction's
-error added (its marginal σ); ``film_covariance.npz`` carries the film part in full, correlated
-within each photograph (:mod:`pipeline.io.filmcov`). No reading is taken from a framelet the film
-reduction did not reduce or flagged unusable: each feature that could only have been read there is
-reported in the returned problems (and ``film_reduction.json``) with the reason.
+*Not* a measurement (that is :func:`pipeline.measuring.measure.measure_site`): each feature's
+reading is its true pixel on the framelet (from the renderer's ``scan_truth.json``) plus pointing
+noise of 4 m at lunar scale, everything else from the film reduction of the rendered scans. Each
+reading's σ is the pointing noise with the film reduction's error added (its marginal σ);
+``film_covariance.npz`` carries the film part in full, correlated within each photograph
+(:mod:`pipeline.io.filmcov`). No reading is taken from a framelet the film reduction did not
+reduce or flagged unusable: each feature that could only have been read there is reported in the
+returned problems (and ``film_reduction.json``) with the reason.
 """
 import json
 import shutil
@@ -20,23 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.io.filmcov import FILE as FILM_COV_FILE, write_film_covariance
-from pipeline.io.files import MEASUREMENT_COLUMNS, quiet, read_site, write_csv, write_json
-
-POINTING_M = 4.0
-
-
-def measure_from_scans(site_dir, out_dir, scale, seed=1, progress=True, reductions=None, options=None):
-    """Measure the scans of a site (no truth read): a site directory ready for ``reduce``.
-
-    ``seed`` is accepted for the command line's sake and unused: the measuring is deterministic.
-    ``reductions`` (photo id → :class:`framelets.photo.PhotoReduction`) reuses film reductions
-    already done and keeps the new ones. Returns (out_dir, problems).
-    """
-    from pipeline.measuring.measure import MeasureOptions, measure_site
-    opt = options or MeasureOptions(progress=progress)
-    out, problems, _ = measure_site(site_dir, out_dir, scale, opt, reductions=reductions)
-    return out, problems
-
+from pipeline.io.site import MEASUREMENT_COLUMNS, read_site
+from pipeline.io.files import write_csv, write_json
+from pipeline.io.progress import quiet
+from pipeline.moon import POINTING_M
 
 def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M, progress=True, reductions=None):
     """The benchmark's reference: true feature pixels + pointing noise through the film reduction.
@@ -47,7 +30,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     """
     from framelets.film import FilmFormat
     from framelets.photo import UnusableFramelet, reduce_photo
-    from tqdm import tqdm
+    from pipeline.io.progress import bar
     site_dir, out_dir = Path(site_dir), Path(out_dir)
     site = read_site(site_dir)
     film = FilmFormat.from_camera(site.camera)
@@ -59,7 +42,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     rows, problems, film_stats = [], [], {}
     fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
     photos = [p for ps in site.sequences.values() for p in ps]
-    for pid in tqdm(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
+    for pid in bar(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = site_dir / "scans" / pid
         if not (pdir / "scan_truth.json").exists():
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
