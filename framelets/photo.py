@@ -448,7 +448,7 @@ def reduce_photo(photo_dir, film, scale=None, progress=True, on_scan=None):
         ``photo_dir`` is missing, not a directory, unreadable, holds no framelet files, or no
         framelet in it could be reduced.
     """
-    from pipeline.io.progress import bar
+    from pipeline.io.progress import bar as progress_bar
     photo_dir = Path(photo_dir)
     if not photo_dir.exists():
         raise InputError(photo_dir, "photograph directory not found")
@@ -480,7 +480,7 @@ def reduce_photo(photo_dir, film, scale=None, progress=True, on_scan=None):
                 problems.append({"file": p.name, "problem": f"duplicate name: {names} all name framelet {i + 1}; "
                                  "which is used is decided by their gray-scale numbers (below)"})
     cands = []
-    for i, ps in bar(sorted(named.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
+    for i, ps in progress_bar(sorted(named.items()), desc=f"framelets {photo_dir.name}", unit="framelet", leave=False,
                       disable=not progress or quiet()):
         for p in ps:
             try:

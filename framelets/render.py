@@ -20,7 +20,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from pipeline.io.progress import bar
+from pipeline.io.progress import bar as progress_bar
 
 from pipeline.io.files import atomic_write, write_json
 from pipeline.io.progress import quiet
@@ -251,7 +251,7 @@ def render_film(film, pid, camera_name, ground, rays, features, options, out_dir
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     fr_truth = []
-    for fr in bar(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
+    for fr in progress_bar(film.framelets(), desc=f"render {pid}", unit="framelet", leave=False,
                    disable=not options.progress or quiet()):
         T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)

@@ -63,7 +63,7 @@ def main(argv=None):
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     from pipeline.commands.progress import tqdm_bar
     from pipeline.io import progress
-    progress.use(tqdm_bar)                             # the estimators' progress, drawn here
+    drawn_before = progress.use(tqdm_bar)              # the estimators' progress, drawn here
     logging.getLogger("distributed").setLevel(logging.WARNING)
     logging.getLogger("matplotlib").setLevel(logging.WARNING)
     for noisy in ("rasterio", "PIL", "fiona", "numba", "asyncio"):     # their DEBUG is not our steps
@@ -89,6 +89,7 @@ def main(argv=None):
     finally:
         from pipeline.io.publish import abort_unpublished
         abort_unpublished()          # a set an interrupt caught before its ``with`` took charge
+        progress.use(drawn_before)
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return 0

@@ -444,10 +444,10 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
             N, gvec = acc["Naa"], acc["ga"]
         return N, gvec, acc
 
-    from pipeline.io.progress import bar
+    from pipeline.io.progress import bar as progress_bar
     from pipeline.io.progress import quiet
     # no total: the number of iterations is not known in advance (max_iter is only a limit)
-    bar = bar(desc=progress if isinstance(progress, str) else "attitude", unit="it",
+    bar = progress_bar(desc=progress if isinstance(progress, str) else "attitude", unit="it",
                leave=False, disable=not progress or quiet())
     for it in range(1, max_iter + 1):
         bar.update()

@@ -52,56 +52,8 @@ Writes a site directory for ``reduce``: ``measurements.csv`` (SPEC contract), co
 ``site.toml``, ``states.csv`` and the camera file, ``film_covariance.npz``, ``matching.csv``
 (every reading tried, with status and reason), ``problems.csv`` and ``chips.png``.
 
-Measured the hard way (``bench/measure_sites.py``: scans rendered at scale 0.25, the truth moved
-out of the tree while measuring; truncated times unless said, zero start attitude), matched
-readings against the truth (each coordinate within 3σ):
-
-======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
-site    features (I)    readings  within 3σ   χ²/n   pointing  mean radius      exact times     blunders
-======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
-IP-1    231 (178)       1193      98.8 %      0.59   1.95 m    −21.8 m (31)     +3.5 m (0.4)    60/60
-IP-2    471 (358)       2550      98.6 %      0.53   1.78 m    +3.0 m (12)      +3.9 m (0.3)    128/128
-IP-5    354 (269)       1932      99.1 %      0.45   1.54 m    −4.8 m (18)      +3.0 m (0.3)    97/97
-IP-7    251 (200)       1309      99.3 %      0.50   1.60 m    +35.4 m (28)     +3.6 m (0.3)    65/65
-IP-8.1  229 (184)       1215      99.3 %      0.49   1.62 m    −0.2 m (31)      +3.4 m (0.4)    61/61
-IP-9.2  613 (495)       5341      98.8 %      0.49   1.56 m    −7.5 m (14)      +2.1 m (0.2)    267/267
-======  ==============  ========  ==========  =====  ========  ===============  ==============  ========
-
-(I: Jones' Table I; pointing RMS at lunar scale; mean radius against the truth surface at the
-features, σ_site in brackets, with truncated times and with exact times; blunders: 5 % of the
-readings displaced by 5–50σ, rejected of displaced, 0.06–0.67 % of the clean rejected, the
-screen at α = 1 % (:data:`SCREEN_ALPHA`). A move along the parallax goes mostly into the
-feature's height: what the closure can see of a displacement is its non-centrality λ in the
-feature's intersection (Baarda; ``bench/measure_accuracy.py``). At 0.1 % three of 1,397
-displacements over the twelve runs (six sites, both timings) were kept, 5.0–5.6σ within 27° of
-the parallax at λ 14–22; at 1 % all 1,392 were rejected, where the test's power predicts 1,390.8.
-2 % of the features carried to a look-alike crater on all photographs on one side of the
-reference: all rejected. Swing and tilt |z| < 2 everywhere. The ellipse over the six sites agrees
-with the true surface's at the same features: a, b within 0.5 of their standard errors.)
-With exact times every site's mean radius is 2.1–3.9 m high (σ 0.2–0.4 m): see below. The ground's
-texture is tied to the ground (:mod:`pipeline.synthetic.scene`), so the photographs share their detail down
-to the 15 m scene cells. Not yet right: area matching measures a window's mean plane, not its
-centre. The selection's blobs are small craters whose centre lies below their window's mean (4.6 m
-on average on IP-5), so a reading carries a bias along the parallax that grows with the base (−1.1
-µm per photograph of separation on IP-5) and the features came out high (exact times: +4.7 to +7.4
-m with the plane alone). ``MeasureOptions.relief`` (``--relief``, 1.5 blob scales by default) adds
-a bump of relief at the window's centre to the matching's model (:func:`framelets.lsm.lsm`), moving
-along the parallax of height. Estimated by each match alone it removes the along-track bias but
-adds noise along the base, most where the parallax is small (pointing 1.98 → 2.06 m RMS at ¼
-scale). The bump belongs to the ground, so after the second pass its height is estimated once per
-feature from all its matches, each seeing it through its own parallax
-(:func:`framelets.lsm.common_bump`), and every match takes the bump as given
-(:meth:`_Measurer.joint_relief`, the linearised solution with the bump given): on IP-5 at ¼ scale
-with exact times, pointing 1.98 → 1.63 m RMS, mean radius +6.3 → +2.3 m, per-feature radius RMS 7.8
-→ 5.6 m (``bench/measure_accuracy.py``).
-
-The window (``MeasureOptions.half_window_px``) is ±16 px at ¼ scale, ±32 px of level 1 at 25 µm
-(the same ground): the larger window averages more texture. IP-5 at 25 µm points 1.09 m RMS at ±12
-(¼-scale pixels), 0.97 m at ±16 and 1.11 m at ±20, where more windows cross a framelet seam (2,022,
-1,940 and 1,838 readings). What ±16 removes is the error besides each feature's height (0.67 → 0.49
-m RMS); the heights stay (4.6 → 4.7 m RMS). Over the six sites at ¼ scale, IP-5, -7, -8.1 and -9.2
-point 0.1–0.2 m better (IP-5 exact 1.63 → 1.53 m), IP-1 and IP-2 the same within 0.05 m, with 2–6 %
-fewer readings and an exact-times mean radius up to 0.8 m higher (IP-8.1 +2.6 → +3.4 m).
+What it achieves on the six sample sites, and how each choice above was measured, is in
+``bench/RESULTS.md`` ("Measuring on the scans").
 
 References
 ----------
@@ -309,10 +261,10 @@ def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress, on
     ``on_scan(pid, path, image)`` receives each scan the film reduction decodes."""
     from framelets.film import FilmFormat
     from framelets.photo import reduce_photo
-    from pipeline.io.progress import bar
+    from pipeline.io.progress import bar as progress_bar
     film = FilmFormat.from_camera(site.camera)
     out = {}
-    for pid in bar(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
+    for pid in progress_bar(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = Path(site_dir) / "scans" / pid
         if not pdir.is_dir() or not any(pdir.glob("framelet_*")):
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
@@ -652,8 +604,8 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     s_second = opt.search_second_px / me.lv if opt.search_second_px else opt.px(me.s, 5)
     seqs = _photos_by_sequence(site, reds)
     features = []
-    from pipeline.io.progress import bar
-    bar = bar(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
+    from pipeline.io.progress import bar as progress_bar
+    bar = progress_bar(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
                disable=not opt.progress or quiet())
     for name, ps in site.sequences.items():
         for j, pid in enumerate(ps):
@@ -692,7 +644,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
             me.geom = SiteGeometry.of(site, states, att1)
             me.shifts = {}               # offsets from the start attitude's predictions no longer apply
-            for f in bar(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
+            for f in progress_bar(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
                 retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
                 for p in retry:
                     f.readings.pop(p, None)
@@ -700,7 +652,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                 me.carry(f, retry, s_second * 2, s_second, 2)
                 me.set_reference_sigma(f)
             if opt.relief and opt.joint_relief:
-                for f in bar(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
+                for f in progress_bar(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
                     me.joint_relief(f)
             # the error model and the screening, alternately: readings the second pass still
             # holds wrong inflate the model's variances, which let them through the screening

@@ -279,8 +279,8 @@ def montecarlo(d, trials, case="orbit+altimeter+stellar", n_sample=40, progress=
     sigma0 = []
     it = range(trials)
     if progress:
-        from pipeline.io.progress import bar
-        it = bar(it, desc=f"strip Monte Carlo ({case})", unit="trial")
+        from pipeline.io.progress import bar as progress_bar
+        it = progress_bar(it, desc=f"strip Monte Carlo ({case})", unit="trial")
     for t in it:
         noise = np.random.default_rng([d.seed, t])
         # the same seed draws the same geometry every trial; the errors come from the trial's own stream

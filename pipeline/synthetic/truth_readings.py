@@ -30,7 +30,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     """
     from framelets.film import FilmFormat
     from framelets.photo import UnusableFramelet, reduce_photo
-    from pipeline.io.progress import bar
+    from pipeline.io.progress import bar as progress_bar
     site_dir, out_dir = Path(site_dir), Path(out_dir)
     site = read_site(site_dir)
     film = FilmFormat.from_camera(site.camera)
@@ -42,7 +42,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     rows, problems, film_stats = [], [], {}
     fc = dict(feature_id=[], photo_id=[], column=[], jacobian_mm=[], sigma_independent_mm=[], cov={})
     photos = [p for ps in site.sequences.values() for p in ps]
-    for pid in bar(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
+    for pid in progress_bar(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = site_dir / "scans" / pid
         if not (pdir / "scan_truth.json").exists():
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
