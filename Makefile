@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: docs lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 $(STAMP): pyproject.toml
 	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
@@ -33,6 +33,18 @@ demo: $(STAMP)
 ## the few marked slow (end-to-end measuring on rendered scans); make test-full runs those too
 test: lint
 	$(BIN)/python -m pytest -q -m "not slow"
+
+DOCS_STAMP := $(VENV)/.docs-installed
+
+$(DOCS_STAMP): pyproject.toml $(STAMP)
+	$(BIN)/pip install --quiet -e '.[docs]'
+	touch $(DOCS_STAMP)
+
+## make docs: the documentation (Sphinx, numpydoc, pydata-sphinx-theme) into docs/_build/html, from
+## clean (autosummary never deletes a removed module's page); every warning is an error
+docs: $(DOCS_STAMP)
+	rm -rf docs/_build docs/api/generated
+	$(BIN)/sphinx-build -W --keep-going -q -b html docs docs/_build/html
 
 ## make lint: the walls between the rooms (import-linter contracts in pyproject.toml)
 lint: $(STAMP)

@@ -12,17 +12,15 @@ method's full covariance (1 when the error model holds).
 """
 import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.commands.adjust_site import AdjustOptions, bundle_of  # noqa: E402
-from pipeline.io.samples import sample_sites  # noqa: E402
-from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
+from pipeline.commands.adjust_site import AdjustOptions, bundle_of
+from pipeline.io.samples import sample_sites
+from pipeline.jones.procedure import ReduceOptions, reduce_site
+from pipeline.synthetic.simulate import SimOptions, simulate
 
 
 def _scores(radii, true_r):

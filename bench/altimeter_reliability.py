@@ -8,17 +8,14 @@ stellar camera) is adjusted with data snooping (``robust="snooping"``): first cl
 rejections against α₀·n), then with three distances moved by k σ each.
 """
 import argparse
-import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.synthetic import apollo  # noqa: E402
-from pipeline.synthetic.config import read_strip  # noqa: E402
-from pipeline.bundle.solver import Options, adjust  # noqa: E402
-from pipeline.io.samples import SAMPLES  # noqa: E402
+from pipeline.synthetic import apollo
+from pipeline.synthetic.config import read_strip
+from pipeline.bundle.solver import Options, adjust
+from pipeline.io.samples import SAMPLES
 
 
 def main(argv=None):

@@ -18,9 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
 
 def child(scale, repeats, with_baseline):
     from pipeline.jones.attitude import (build_combinations, condition_terms, jones_weights, normal_coordinates,

@@ -13,16 +13,13 @@ that a machine slowing down or speeding up over the runs moves the pairs' ratios
 directions; their median is the figure to quote.
 """
 import argparse
-import sys
 import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.commands.batch_tasks import run_batch  # noqa: E402
-from pipeline.io.files import write_json  # noqa: E402
+from pipeline.commands.batch_tasks import run_batch
+from pipeline.io.files import write_json
 
 
 def main():

@@ -37,8 +37,6 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
 PIXEL_MM = 0.005
 FOCAL_MM = 80.0
 FORMAT_MM = 55.0

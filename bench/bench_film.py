@@ -8,18 +8,16 @@ framelet at full resolution at a time, plus the overlap strips of all).
 import argparse
 import json
 import resource
-import sys
 import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from framelets.film import FilmFormat  # noqa: E402
-from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io.cameras import load_camera  # noqa: E402
-from pipeline.io.samples import SAMPLES  # noqa: E402
+from framelets.film import FilmFormat
+from framelets.photo import reduce_photo
+from pipeline.io.cameras import load_camera
+from pipeline.io.samples import SAMPLES
 
 
 def main():

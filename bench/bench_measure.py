@@ -11,14 +11,12 @@ the handed scans are counted as measuring. Printed: seconds per photograph of ea
 ratio (goal ≤ 1×).
 """
 import argparse
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.io.files import write_json  # noqa: E402
+from pipeline.io.files import write_json
 from pipeline.measuring.options import MeasureOptions
-from pipeline.measuring.measure import measure_site  # noqa: E402
+from pipeline.measuring.measure import measure_site
 
 
 def main():

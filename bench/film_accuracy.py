@@ -24,13 +24,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from framelets.film import FilmFormat  # noqa: E402
-from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io.cameras import load_camera  # noqa: E402
+from framelets.film import FilmFormat
+from framelets.photo import reduce_photo
+from pipeline.io.cameras import load_camera
 from pipeline.io.samples import SAMPLES
 from pipeline.io.site import read_site
-from pipeline.io.files import write_json  # noqa: E402
+from pipeline.io.files import write_json
 
 
 def _rms(x):

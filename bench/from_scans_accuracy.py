@@ -15,18 +15,15 @@ reports the RMS of each quantity's z (1 for honest σ).
 """
 import argparse
 import json
-import sys
 
 import numpy as np
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 from pipeline.moon import POINTING_M
-from pipeline.synthetic.truth_readings import readings_from_truth  # noqa: E402
-from pipeline.io.files import write_json  # noqa: E402
-from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
-from site_accuracy import evaluate  # noqa: E402
+from pipeline.synthetic.truth_readings import readings_from_truth
+from pipeline.io.files import write_json
+from pipeline.jones.procedure import ReduceOptions, reduce_site
+from site_accuracy import evaluate
 
 
 def main():

@@ -29,19 +29,17 @@ other photograph with the true states and attitude, lens distortion applied. Rep
 import argparse
 import csv
 import json
-import sys
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.geometry.camera import image_vector, project, rotation  # noqa: E402
-from pipeline.geometry.frames import moon_stabilized_matrix  # noqa: E402
+from pipeline.geometry.camera import image_vector, project, rotation
+from pipeline.geometry.frames import moon_stabilized_matrix
 from pipeline.io.samples import SAMPLES
 from pipeline.io.site import read_site, read_states
-from pipeline.io.files import write_json  # noqa: E402
-from pipeline.synthetic.terrain import CraterField, intersect_rays  # noqa: E402
+from pipeline.io.files import write_json
+from pipeline.synthetic.terrain import CraterField, intersect_rays
 
 CHI2_2_9973 = 11.829
 

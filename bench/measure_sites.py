@@ -23,14 +23,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from measure_accuracy import (blunder_stats, lookalike_stats, reading_stats, reduction_stats,  # noqa: E402
+from measure_accuracy import (blunder_stats, lookalike_stats, reading_stats, reduction_stats,
                               separation_stats, true_readings)
-from pipeline.geometry.figure import fit_surface  # noqa: E402
+from pipeline.geometry.figure import fit_surface
 from pipeline.io.samples import SAMPLES, sample_sites
 from pipeline.io.site import read_site
-from pipeline.io.files import write_json  # noqa: E402
+from pipeline.io.files import write_json
 
 BIN = Path(sys.executable).parent
 

@@ -6,16 +6,14 @@ site, the film reductions done first (so the profile is the measuring's alone).
 import argparse
 import cProfile
 import pstats
-import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from framelets.film import FilmFormat  # noqa: E402
-from framelets.photo import reduce_photo  # noqa: E402
-from pipeline.io.site import read_site  # noqa: E402
+from framelets.film import FilmFormat
+from framelets.photo import reduce_photo
+from pipeline.io.site import read_site
 from pipeline.measuring.options import MeasureOptions
-from pipeline.measuring.measure import measure_site  # noqa: E402
+from pipeline.measuring.measure import measure_site
 
 
 def main(argv=None):

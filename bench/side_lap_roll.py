@@ -12,16 +12,11 @@ Printed: the features on both sequences, and for each case the site mean's error
 truth surface at the features, its σ_site and the per-feature radius RMS (m). A relative roll δ of
 two sequences a base B apart at height H moves the intersected heights by about H²/B·δ.
 """
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.commands.adjust_site import site_block_of  # noqa: E402
-from pipeline.bundle.siteblock import adjust_site, site_results  # noqa: E402
-from truncated_site import arguments, reduced_site  # noqa: E402
+from pipeline.commands.adjust_site import site_block_of
+from pipeline.bundle.siteblock import adjust_site, site_results
+from truncated_site import arguments, reduced_site
 
 ARCSEC_RAD = np.pi / (180 * 3600)
 

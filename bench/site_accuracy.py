@@ -8,16 +8,14 @@ correction), the angle errors with their z-scores, the site-mean radius error wi
 """
 import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.io.samples import sample_sites  # noqa: E402
-from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
+from pipeline.io.samples import sample_sites
+from pipeline.jones.procedure import ReduceOptions, reduce_site
+from pipeline.synthetic.simulate import SimOptions, simulate
 
 CONFIGS = (("exact", True, None), ("truncated, no time correction", False, False),
            ("truncated, time correction", False, True))

@@ -24,10 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.synthetic.apollo import CASES, _adjust_case, _case, _start, build, montecarlo  # noqa: E402
-from pipeline.synthetic.config import read_strip  # noqa: E402
-from pipeline.io.samples import SAMPLES  # noqa: E402
+from pipeline.synthetic.apollo import CASES, _adjust_case, _case, _start, build, montecarlo
+from pipeline.synthetic.config import read_strip
+from pipeline.io.samples import SAMPLES
 
 SAMPLE = SAMPLES / "adjust" / "apollo15-strip.toml"
 COMPONENTS = ("station_in_track", "station_cross_track", "station_radial", "point_east", "point_north", "point_up")

@@ -8,16 +8,11 @@ speed. The truth is the true exposure time less the centred recorded one. A tren
 along a sequence is a scale error of its bases; it is what separates the two reductions' site
 means on IP-9.2 (issue 11's note).
 """
-import sys
-from pathlib import Path
-
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline.commands.adjust_site import AdjustOptions, bundle_of  # noqa: E402
-from pipeline.geometry.orbit import at_exposure  # noqa: E402
-from truncated_site import arguments, reduced_site  # noqa: E402
+from pipeline.commands.adjust_site import AdjustOptions, bundle_of
+from pipeline.geometry.orbit import at_exposure
+from truncated_site import arguments, reduced_site
 
 
 def main(argv=None):

@@ -2,14 +2,12 @@
 that study the time corrections (``time_corrections.py``, ``side_lap_roll.py``)."""
 import argparse
 import json
-import sys
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from pipeline.jones.procedure import ReduceOptions, reduce_site  # noqa: E402
-from pipeline.synthetic.simulate import SimOptions, simulate  # noqa: E402
+from pipeline.jones.procedure import ReduceOptions, reduce_site
+from pipeline.synthetic.simulate import SimOptions, simulate
 
 
 def arguments(doc, argv=None):

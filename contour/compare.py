@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.jones.attitude import ANGLES
+from pipeline.geometry.camera import JONES_ANGLES
 from pipeline.io.files import atomic_write
 from contour.accuracy import accuracy_statement
 from contour.chart import CONTOUR_INTERVAL_M
@@ -37,7 +37,7 @@ def _attitude_rows(bundle, jones, truth):
     rows = []
     for i, name in enumerate(jones.sequences):
         b = doc.get("sequences", {}).get(name)
-        for k, ang in enumerate(ANGLES):
+        for k, ang in enumerate(JONES_ANGLES):
             tv = truth["attitude"][name][f"{ang}_rad"] if truth else None
             jv = jones.attitude.angles_rad[i, k] if jones.attitude.solved[i, k] else None
             bv, bs = (b[f"{ang}_rad"], b[f"sigma_{ang}_rad"]) if b else (None, None)
@@ -56,7 +56,7 @@ def _attitude_rows(bundle, jones, truth):
 def _photo_rows(bundle):
     rows = []
     for p, d in bundle.document["photographs"].items():
-        ang = " / ".join(f"{d[f'{a}_rad']:.6f}" for a in ANGLES) if f"{ANGLES[0]}_rad" in d else ""
+        ang = " / ".join(f"{d[f'{a}_rad']:.6f}" for a in JONES_ANGLES) if f"{JONES_ANGLES[0]}_rad" in d else ""
         rows.append((p, ang, " / ".join(f"{x:.1f}" for x in d["sigma_station_local_m"]),
                      " / ".join(f"{x:.2e}" for x in d["sigma_phi_omega_kappa_rad"])))
     return rows

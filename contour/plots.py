@@ -2,7 +2,7 @@
 reading residuals over the format."""
 import numpy as np
 
-from pipeline.jones.attitude import ANGLES
+from pipeline.geometry.camera import JONES_ANGLES
 from matplotlib.ticker import MaxNLocator
 
 from contour.figures import plt, save_figure
@@ -18,7 +18,7 @@ def convergence(red, path):
     corr = np.array([x["corrections_rad"] for x in h])     # (iters, n_seq, 3)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for s, name in enumerate(red.sequences):
-        for k, ang in enumerate(ANGLES):
+        for k, ang in enumerate(JONES_ANGLES):
             if red.attitude.solved[s, k]:
                 axes[0].plot(it, corr[:, s, k], marker="o", label=f"{name} {ang}")
                 axes[1].semilogy(it, np.abs(corr[:, s, k]) + 1e-16, marker="o", label=f"{name} {ang}")

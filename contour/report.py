@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.jones.attitude import ANGLES
+from pipeline.geometry.camera import JONES_ANGLES
 from pipeline.io.files import atomic_write
 from contour.accuracy import accuracy_statement
 from contour.chart import CONTOUR_INTERVAL_M
@@ -120,7 +120,7 @@ def site_report(red, out_dir, dm=None, manifest=".lunarshape.json"):
     sig = red.attitude.sigma_rad()
     att_rows = []
     for i, name in enumerate(red.sequences):
-        for k, ang in enumerate(ANGLES):
+        for k, ang in enumerate(JONES_ANGLES):
             if not red.attitude.solved[i, k]:
                 att_rows.append((name, ang, "not solved (held at 0)", "", "", ""))
                 continue

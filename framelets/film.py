@@ -169,7 +169,7 @@ class FilmFormat:
     def digit_rectangles(self, digit, a_top, b_left):
         """Rectangles (a0, b0, a1, b1) in mm of a seven-segment numeral with its top-left at (a_top, b_left).
 
-        The numeral reads along +b with its top toward the format (smaller |a|).
+        The numeral reads along +b with its top toward the format (smaller ``|a|``).
         """
         h, w = self.ed["digit_size_mm"]
         t = self.ed["digit_stroke_mm"]
@@ -183,7 +183,7 @@ class FilmFormat:
     def unit_elements(self, number, unit_b_mm):
         """Every bright element of one edge-data unit: list of (rectangle, transmittance).
 
-        Rectangles are (a0, b0, a1, b1) in mm on the edge-data side (a0 < a1 in |a|).
+        Rectangles are (a0, b0, a1, b1) in mm on the edge-data side (a0 < a1 in ``|a|``).
         """
         e = self.ed
         out = []
@@ -209,7 +209,7 @@ class FilmFormat:
         return [((a0, kk * p, a1, kk * p + L), 0.95) for kk in k]
 
     def signed(self, rect):
-        """A rectangle (in |a|) put on the edge-data side: returns (a_min, b0, a_max, b1)."""
+        """A rectangle (in ``|a|``) put on the edge-data side: returns (a_min, b0, a_max, b1)."""
         a0, b0, a1, b1 = rect
         if self.edge_side > 0:
             return (a0, b0, a1, b1)

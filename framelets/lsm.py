@@ -29,9 +29,6 @@ import cv2
 import numpy as np
 from scipy.interpolate import RectBivariateSpline
 
-#: parameters of the least-squares matching, in order
-PARAMS = ("t_u", "t_v", "a_uu", "a_uv", "a_vu", "a_vv", "r0", "r1")
-
 
 @dataclass
 class Match:
@@ -362,7 +359,7 @@ def correlation_factor(resid, max_lag=3):
 
     Gruen's σ0² N⁻¹ assumes independent pixels; residuals correlated over a few pixels (blur,
     texture the model does not carry) leave fewer independent observations. The factor is the
-    sum of the residuals' normalised autocorrelation over lags |du|, |dv| ≤ ``max_lag`` (the
+    sum of the residuals' normalised autocorrelation over lags ``|du|``, ``|dv|`` ≤ ``max_lag`` (the
     effective correlation area in pixels), at least 1: for white residuals it is ≈ 1. Each lag's
     autocorrelation is the mean product over the pixels both windows share; all lags at once
     from one FFT of the zero-padded window (equal to the sums over the overlaps, to rounding).

@@ -180,6 +180,16 @@ class PhotoReduction:
         """0-based places of the framelets readings may be taken from."""
         return {f.index for f in self.framelets if f.usable}
 
+    def statistics(self):
+        """The photograph's film reduction in numbers, as ``film_reduction.json`` lists each:
+        adjustment RMS, marks, overlap ties, edge-data offset, σ₀, the σ of each kind of mark, the
+        usable framelets (1-based) and why the others are not."""
+        return {"adjustment_rms_um": self.rms_um, "n_marks": len(self.marks), "n_ties": self.n_ties,
+                "edge_data_offset_mm": self.edge_offset_mm, "sigma0": self.sigma0,
+                "sigma_of_marks_um": self.sigma_um,
+                "usable_framelets": sorted(i + 1 for i in self.usable),
+                "unusable_framelets": {f.file: f.reason for f in self.framelets if not f.usable}}
+
     def reading_covariance(self, framelet_index, u_px, v_px):
         """Covariance (mm²) of the photo coordinates of readings on one framelet, from the errors
         of its adjusted transform: shape (n, 2, 2) for n readings (u_px, v_px arrays).
@@ -424,6 +434,16 @@ def _sequence_base(c):
     k = int(np.argmax((np.abs(D) <= FIT_UNITS).sum(1)))
     near = D[k][np.abs(D[k]) <= FIT_UNITS]
     return float((c[k] + np.median(near)) % 1000)
+
+
+def framelet_files(photo_dir):
+    """The framelet scans of a photograph's directory: its files named as framelets
+    (:data:`FRAMELET_NAME`), sorted; none for a directory that is missing or holds none. What
+    "has scans" means everywhere (the film reduction reads exactly these)."""
+    photo_dir = Path(photo_dir)
+    if not photo_dir.is_dir():
+        return []
+    return sorted(p for p in photo_dir.iterdir() if FRAMELET_NAME.search(p.name))
 
 
 def reduce_photo(photo_dir, film, scale=None, progress=True, on_scan=None):

@@ -1,7 +1,15 @@
-"""lunarshape.pipeline — geometry and estimation.
+"""lunarshape: Lunar Orbiter film to the shape of the Moon.
 
-Frames, orbits and cameras; Jones' (1969) attitude reduction from the condition equations; the
-selenocentric radius of every feature; figure fits; simulation of the Lunar Orbiter I sites; batch
-execution on Dask; the ``lunarshape`` command line.
+The rooms: :mod:`pipeline.geometry` (frames, orbit, camera, rays, figure), :mod:`pipeline.io`
+(files, publication, progress), :mod:`pipeline.jones` (Jones' 1969 reduction),
+:mod:`pipeline.bundle` (the self-calibrating bundle adjustment with Light's constraints),
+:mod:`pipeline.measuring` (measuring on the scans), :mod:`pipeline.synthetic` (simulated sites and
+film) and :mod:`pipeline.commands` (the ``lunarshape`` subcommands); the film in :mod:`framelets`,
+the pictures in :mod:`contour`.
 """
-__version__ = "0.1.0"
+from importlib.metadata import PackageNotFoundError, version as _version
+
+try:
+    __version__ = _version("lunarshape")    # one source: pyproject.toml's [project] version
+except PackageNotFoundError:                # a source tree that was never installed
+    __version__ = "0+unknown"

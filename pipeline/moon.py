@@ -22,9 +22,6 @@ LOLA_MEAN_RADIUS_KM = 1737.151
 #: Reference radius of the LDEM products (km); DN are half-metres above it.
 LDEM_REFERENCE_KM = 1737.4
 
-#: Jones' mean radius from about 2000 features (km).
-JONES_MEAN_RADIUS_KM = 1735.7
-
 #: Pointing error of a reading at lunar scale (m): Jones 1969, "Feature selection and size",
 #: about 4 m; the simulation's reading noise and the truth readings' pointing.
 POINTING_M = 4.0

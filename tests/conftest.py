@@ -8,6 +8,8 @@ import pytest
 from pipeline.jones.procedure import ReduceOptions, reduce_site
 from pipeline.synthetic.simulate import SimOptions, simulate
 
+pytest.register_assert_rewrite("helpers")     # its asserts report their values, as in a test file
+
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from pipeline import cli
 from pipeline.commands.adjust_site import AdjustOptions, bundle_of
-from pipeline.jones.attitude import ANGLES
+from pipeline.geometry.camera import JONES_ANGLES
 
 from conftest import SHARED
 
@@ -94,7 +94,7 @@ def test_bundle_radii_follow_their_covariance(sites, site, exact, per):
         # adjustment's σ_site is at most Jones' (Gauss–Markov); 1 % for the bundle's 0.1 m station priors
         assert red.radii.sigma_site_mean_m <= 1.01 * jones.radii.sigma_site_mean_m
         for i, name in enumerate(red.sequences):
-            for k, ang in enumerate(ANGLES[:2]):
+            for k, ang in enumerate(JONES_ANGLES[:2]):
                 seq = red.document["sequences"][name]
                 z = (seq[f"{ang}_rad"] - truth["attitude"][name][f"{ang}_rad"]) / seq[f"sigma_{ang}_rad"]
                 assert abs(z) < 3.5, (name, ang, z)

@@ -4,9 +4,11 @@ import shutil
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import assert_untouched
+from helpers import reduce_fails, rows_of, write_rows
 from pipeline.cli import main
 
 
@@ -157,3 +159,69 @@ def test_bad_film_covariance_file_is_named(tmp_path):
     with pytest.raises(InputError, match="cannot read"):
         read_film_covariance(tmp_path)
     assert read_film_covariance(tmp_path / "nothing") is None
+
+
+# ------------------------------------------------------------- CSV shape, values out of range
+def test_field_too_long(site, out, capsys):
+    p = site / "measurements.csv"
+    r = rows_of(p)
+    r[3][0] = "F" * 140_000
+    write_rows(p, r)
+    reduce_fails(site, out, capsys, "measurements.csv:4", "not valid CSV")
+
+
+@pytest.mark.parametrize("name,value", [("measurements.csv", "F9999"), ("states.csv", "A15")])
+def test_row_with_one_field(site, out, capsys, name, value):
+    p = site / name
+    p.write_text(p.read_text() + value + "\n")
+    n = len(p.read_text().splitlines())
+    reduce_fails(site, out, capsys, f"{name}:{n}", "1 field(s); expected")
+
+
+def test_empty_file_and_header_only(site, out, capsys):
+    (site / "measurements.csv").write_text("")
+    reduce_fails(site, out, capsys, "measurements.csv:1", "empty file")
+    (site / "measurements.csv").write_text("feature_id,photo_id,a_mm,b_mm,sigma_mm\n")
+    reduce_fails(site, out, capsys, "measurements.csv", "no measurements")
+
+
+def test_measurements_is_a_directory(site, out, capsys):
+    (site / "measurements.csv").unlink()
+    (site / "measurements.csv").mkdir()
+    reduce_fails(site, out, capsys, "measurements.csv", "is a directory")
+
+
+@pytest.mark.parametrize("col,value,needle", [
+    ("sigma_mm", "1e300", "sigma_mm = 1e+300: expected a number in [1e-06, 1]"),
+    ("sigma_mm", "0", "sigma_mm = 0.0"),
+])
+def test_measurement_value(site, out, capsys, col, value, needle):
+    p = site / "measurements.csv"
+    r = rows_of(p)
+    r[2][r[0].index(col)] = value
+    write_rows(p, r)
+    reduce_fails(site, out, capsys, "measurements.csv:3", needle)
+
+
+def test_state_above_escape_speed(site, out, capsys):
+    p = site / "states.csv"
+    r = rows_of(p)
+    c = [r[0].index(k) for k in ("vx_km_s", "vy_km_s", "vz_km_s")]
+    v = np.array([float(r[3][i]) for i in c])
+    for i, x in zip(c, v * 2.45 / np.linalg.norm(v)):    # 2.45 km/s: above escape at ~1800 km, below 2.5
+        r[3][i] = repr(float(x))
+    write_rows(p, r)
+    reduce_fails(site, out, capsys, "states.csv:4", "above the escape speed")
+
+
+@pytest.mark.parametrize("col,value,needle", [
+    ("x_km", "1e300", "expected a lunar orbit"),
+    ("time_s", "-1e308", "time_s = -1e+308: expected a number in [-1e+09, 1e+09] s"),
+    ("vx_km_s", "3.5", "expected a lunar orbit, 0.05–2.5 km/s"),
+])
+def test_state_value(site, out, capsys, col, value, needle):
+    p = site / "states.csv"
+    r = rows_of(p)
+    r[3][r[0].index(col)] = value
+    write_rows(p, r)
+    reduce_fails(site, out, capsys, "states.csv:4", needle)

@@ -1,21 +1,65 @@
 import json
+import re
 import subprocess
 import sys
 
 import pytest
 
-from pipeline.cli import main
+from pipeline.cli import COMMANDS, main
 
 from conftest import SHARED
 
 CONTRACT = SHARED / "checks" / "contract.py"
 
+#: what ``--help`` must not pull in: it answers at once, on a machine without the numerical stack
+HEAVY = ("numpy", "scipy", "numba", "matplotlib", "dask", "distributed", "pyvista", "cv2", "skimage")
 
-def test_help_lists_every_stage():
+
+def test_help_lists_every_command():
     p = subprocess.run([sys.executable, "-m", "pipeline.cli", "--help"], capture_output=True, text=True)
     assert p.returncode == 0
-    for cmd in ("simulate", "reduce", "run", "batch", "figure", "regression"):
-        assert cmd in p.stdout
+    assert re.findall(r"^    (\S+)\s", p.stdout, re.M) == list(COMMANDS), p.stdout   # the listing, in order
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_every_command_answers_help(cmd):
+    p = subprocess.run([sys.executable, "-m", "pipeline.cli", cmd, "--help"], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith(f"usage: lunarshape {cmd} "), p.stdout.splitlines()[:1]
+
+
+_PROBE = """\
+import json, runpy, sys
+{before}
+sys.argv = {argv!r}
+try:
+    runpy.run_module("pipeline.cli", run_name="__main__", alter_sys=True)
+    code = "returned"
+except SystemExit as e:
+    code = e.code
+print("PROBE", json.dumps([code, sorted({{m.partition(".")[0] for m in sys.modules}})]))
+"""
+
+
+def _imported_by(argv, before=""):
+    """(exit code, the top-level modules in sys.modules) after ``lunarshape *argv`` in a fresh interpreter."""
+    p = subprocess.run([sys.executable, "-c", _PROBE.format(argv=["lunarshape", *argv], before=before)],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    code, modules = json.loads(p.stdout.rpartition("PROBE ")[2])
+    return code, set(modules)
+
+
+@pytest.mark.parametrize("cmd", [None, *COMMANDS])
+def test_help_imports_no_numerical_library(cmd):
+    code, modules = _imported_by(["--help"] if cmd is None else [cmd, "--help"])
+    assert code == 0
+    assert "pipeline" in modules and not modules & set(HEAVY), sorted(modules & set(HEAVY))
+
+
+def test_the_import_probe_sees_an_import():
+    code, modules = _imported_by(["--help"], before="import numpy")
+    assert code == 0 and "numpy" in modules
 
 
 @pytest.fixture(scope="module")

@@ -273,10 +273,8 @@ def test_noncentrality_is_the_statistic_of_a_displacement_alone(sites):
     when nothing else is wrong: readings at their true projections, one moved by 10σ along a or
     along b. A move along b (the along-track base: the parallax, which the feature's height
     takes) leaves less in the residuals than one along a, and never more than |d|²/σ²."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-    from measure_accuracy import noncentralities
+    from helpers import bench_module
+    noncentralities = bench_module("measure_accuracy").noncentralities
     from pipeline.geometry.site_geometry import intersect
     site, states, att, feats = _site_readings(sites, "IP-5", exact=True)
     true = _site_readings.true_geometry

@@ -7,21 +7,21 @@ the tree while the site is measured and reduced, then put back to evaluate the r
 """
 import csv
 import shutil
-import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from helpers import bench_module
 from pipeline.synthetic.render import RenderOptions, render_site
 from pipeline.io.site import read_measurements, read_site
 
 # rendering six photographs takes minutes: run by `make test-full`, not by `make test`
 pytestmark = pytest.mark.slow
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
-from measure_accuracy import blunder_stats, lookalike_stats, reading_stats, reduction_stats, true_readings  # noqa: E402
+_bench = bench_module("measure_accuracy")
+blunder_stats, lookalike_stats, reading_stats, reduction_stats, true_readings = (
+    _bench.blunder_stats, _bench.lookalike_stats, _bench.reading_stats, _bench.reduction_stats, _bench.true_readings)
 
 SCALE = 0.25
 PHOTOS = ["A09", "A10", "A11", "A12"]

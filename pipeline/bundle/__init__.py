@@ -20,9 +20,9 @@ Modules, in the order of the computation:
 - :mod:`.datum` — minimal constraints and inner constraints (S-transformation).
 - :mod:`.diagnose` — weak geometry found in the reduced system (Kenefick 1971 §2.3).
 - :mod:`.calibration` — balanced radial distortion, c′, decentering profile, phase angle, with σ.
-- :mod:`.simulator` — the convergent-photography precision simulator (Kenefick 1971 §4).
+- :mod:`pipeline.synthetic.precision` — the convergent-photography precision simulator (Kenefick 1971 §4).
 - :mod:`.readings` — a block from files (a-priori exterior orientation, camera file, measurements).
-- :mod:`.command` — ``lunarshape calibrate``.
+- :mod:`pipeline.commands.calibrate` — ``lunarshape calibrate``.
 
 Frames and units. Object space is a right-handed Cartesian frame in km (the simulator's is local
 level: X along the track, Y across it, Z up; with orbit-bound passes it is the Moon's body-fixed

@@ -20,8 +20,8 @@ Definitions used (stated in every report this package writes, :data:`DEFINITIONS
   measured from +x toward +y, taken in (−180°, 180°] as atan2(−p₁, p₂).
 - Standard deviations by linear propagation from the full covariance of the inner cone. For P,
   whose gradient is undefined at p₁ = p₂ = 0 (every simulated design), σ_P(r) is r² times the σ of
-  (p₁, p₂) along the estimated direction (p₁, p₂)/|p|, or along the worst direction (the largest
-  eigenvalue of their 2 × 2 covariance) when |p| is below its own σ — the definition that does not
+  (p₁, p₂) along the estimated direction (p₁, p₂)/``|p|``, or along the worst direction (the largest
+  eigenvalue of their 2 × 2 covariance) when ``|p|`` is below its own σ — the definition that does not
   depend on an unknown direction.
 
 References

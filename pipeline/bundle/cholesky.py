@@ -51,10 +51,6 @@ class Singular(Exception):
         super().__init__(message)
 
 
-def have_cholmod():
-    return _cholmod is not None
-
-
 class Factor:
     """A factored, Jacobi-scaled symmetric positive-definite matrix; :meth:`solve` solves the original."""
 

@@ -1,7 +1,7 @@
 """Observation equations of the self-calibrating bundle (Kenefick 1971 eq. 1) and their Jacobians.
 
 For the reading (x, y) of point j on photograph i, with x̄ = x − x_p, ȳ = y − y_p, r² = x̄² + ȳ²,
-K = k₁r² + k₂r⁴ + k₃r⁶ and U = T_i (X_j − X^c_i) (:mod:`.rotation`), the two equations are
+K = k₁r² + k₂r⁴ + k₃r⁶ and U = T_i (X_j − X^c_i) (:mod:`~pipeline.bundle.rotation`), the two equations are
 
     F_x = x̄ + x̄K + p₁(r² + 2x̄²) + 2p₂x̄ȳ + c·U_x/U_z = 0
     F_y = ȳ + ȳK + 2p₁x̄ȳ + p₂(r² + 2ȳ²) + c·U_y/U_z = 0
@@ -43,9 +43,7 @@ import numpy as np
 from pipeline.bundle.rotation import orientation
 
 INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
-INNER_UNITS = ("mm", "mm", "mm", "mm^-2", "mm^-4", "mm^-6", "mm^-1", "mm^-1")
 EXTERIOR = ("phi", "omega", "kappa", "X", "Y", "Z")
-POINT = ("X", "Y", "Z")
 #: What each ``model`` means, as the reports state it.
 MODELS = {"forward": "forward: each reading predicted by inverting eq. 1's correction at the ideal projection "
                      "(Newton), residual = measured - predicted (mm)",
@@ -63,11 +61,6 @@ def _photo_frames(exterior):
     a_phi = np.stack([sk, ck, np.zeros_like(ck)], -1)                 # R₃ e_y
     a_omega = -np.stack([ck * cp, -sk * cp, -sp], -1)                 # −R₃ R₂ e_x
     return T, np.stack([a_phi, a_omega], 1)
-
-
-def residuals(inner, exterior, points, photo, point, xy_mm, model="forward"):
-    """F of the observation equations (mm), shape (n_obs, 2); see the module docstring."""
-    return evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=False, model=model)[0]
 
 
 def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model="forward"):

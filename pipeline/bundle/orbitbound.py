@@ -66,7 +66,7 @@ def stations(state_km, epoch_s, times_s, time_bias_s=0.0, time_rate=0.0):
 def orbit_axes(position_km, velocity_km_s):
     """Rows: the in-track, cross-track and radial unit vectors (body-fixed) of a state, shape (…, 3, 3).
 
-    Radial r̂ = r/|r|; cross-track ĉ = (r × v)/|r × v|; in-track î = ĉ × r̂ (along v for a circular
+    Radial r̂ = r/``|r|``; cross-track ĉ = (r × v)/``|r × v|``; in-track î = ĉ × r̂ (along v for a circular
     orbit, and always in the orbit plane, normal to r̂)."""
     r = np.asarray(position_km, float)
     v = np.asarray(velocity_km_s, float)
@@ -153,13 +153,13 @@ class Ranges:
     at the principal point: give that point a reading (x_p, y_p) on the photograph (σ the
     boresight's) and its distance here. Each distance is the observation
 
-        D_k = |X_j − X^c_i| ± σ_k,
+        D_k = ``|X_j − X^c_i|`` ± σ_k,
 
     entered in the adjustment as a one-row reading of point j on photograph i (:func:`range_rows`),
     so the points' elimination carries it unchanged.
 
     With a bias dD (Light 1972b: the altimeter's zero error, one per pass), the observation is
-    D_k = |X_j − X^c_i| + dD ± σ_k, and each bias is a parameter of the adjustment, free or
+    D_k = ``|X_j − X^c_i|`` + dD ± σ_k, and each bias is a parameter of the adjustment, free or
     observed a priori about 0.
 
     Attributes
@@ -207,7 +207,7 @@ class Ranges:
 def range_rows(ranges, exterior, points, bias_km=None):
     """Whitened residuals and Jacobians of the distances, shaped as readings (two rows, the second 0).
 
-    Returns F (n, 2), J_exterior (n, 2, 6), J_point (n, 2, 3): F = (|X_j − X^c_i| + dD − D)/σ,
+    Returns F (n, 2), J_exterior (n, 2, 6), J_point (n, 2, 3): F = (``|X_j − X^c_i|`` + dD − D)/σ,
     ∂F/∂X_j = uᵀ/σ and ∂F/∂X^c_i = −uᵀ/σ, u the unit vector from the station to the point; the
     partial with respect to a distance's bias is 1/σ (:func:`range_bias_partials`). ``bias_km``:
     the biases' values (default ``ranges.bias_km``)."""
@@ -237,7 +237,7 @@ def range_bias_partials(ranges):
 def terminus_km(stations_km, rotations, distance_km, axis_camera=(0.0, 0.0, -1.0)):
     """Where the altimeter's beam meets the ground (Light 1972b eq. 6): X^c + D·u, body-fixed km.
 
-    ``rotations`` (n, 3, 3) are the terrain cameras' T (object → camera, :mod:`.rotation`); the beam
+    ``rotations`` (n, 3, 3) are the terrain cameras' T (object → camera, :mod:`~pipeline.bundle.rotation`); the beam
     leaves along ``axis_camera`` in the camera frame (−z: the optical axis towards the object, or a
     calibrated boresight), so u = Tᵀ·axis."""
     u = np.einsum("nji,j->ni", np.asarray(rotations, float), np.asarray(axis_camera, float))

@@ -5,7 +5,7 @@ MEASUREMENTS_DIR holds
 - ``camera.toml`` — the camera file of the SPEC contract (``focal_mm``, ``principal_point_mm``,
   ``format_mm``, ``[distortion]`` in Kenefick's eq. 1 convention): the a-priori inner cone;
 - ``photos.csv`` — ``photo_id, phi_rad, omega_rad, kappa_rad, x_km, y_km, z_km`` (Kenefick's
-  angles, :mod:`.rotation`; station in the object frame, km), the a-priori exterior orientation,
+  angles, :mod:`~pipeline.bundle.rotation`; station in the object frame, km), the a-priori exterior orientation,
   optionally with ``sigma_angle_rad, sigma_position_km`` (> 0: the exposure is observed a priori
   with that σ; empty or 0: an approximation only);
 - ``measurements.csv`` — ``feature_id, photo_id, a_mm, b_mm, sigma_mm`` (SPEC: on the positive,
@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.geometry.rays import ray_normals
 from pipeline.io.cameras import load_camera
 from pipeline.errors import InputError
 from pipeline.io.text import csv_number, csv_rows, unique_id
@@ -66,16 +67,15 @@ def read_points(path):
 
 
 def intersect(exterior, inner, photo, point, xy_mm, n_points):
-    """Least-squares intersection of the rays of every point (vectorised): Σ(I − ddᵀ)X = Σ(I − ddᵀ)S."""
+    """Least-squares intersection of the rays of every point (vectorised, :func:`~pipeline.geometry.rays.ray_normals`)."""
     from pipeline.geometry.camera import Distortion
     xb, yb = xy_mm[:, 0] - inner[0], xy_mm[:, 1] - inner[1]
     ux, uy = Distortion(*inner[3:8]).undistort(xb, yb)
     T = orientation(exterior[photo, 0], exterior[photo, 1], exterior[photo, 2])
-    d = np.einsum("nji,nj->ni", T, np.stack([ux, uy, np.full(ux.size, -inner[2])], -1))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    P = np.eye(3) - d[:, :, None] * d[:, None, :]
+    P, PS = ray_normals(np.einsum("nji,nj->ni", T, np.stack([ux, uy, np.full(ux.size, -inner[2])], -1)),
+                        exterior[photo, 3:])
     A = segment_sum(point, P, n_points)
-    b = segment_sum(point, np.einsum("nij,nj->ni", P, exterior[photo, 3:]), n_points)
+    b = segment_sum(point, PS, n_points)
     ok = np.linalg.cond(A) < 1e12
     X = np.full((n_points, 3), np.nan)
     X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]

@@ -19,24 +19,17 @@ Hasselblad camera, NASA CR-115176, eq. 1 (the matrix T_i).
 """
 import numpy as np
 
-ANGLES = ("phi", "omega", "kappa")
+from pipeline.geometry.rotation import elementary
+
+#: Kenefick's orientation angles, in the order listed everywhere in the bundle
+KENEFICK_ANGLES = ("phi", "omega", "kappa")
 
 
 def _factors(phi, omega, kappa):
-    cp, sp = np.cos(phi), np.sin(phi)
-    cw, sw = np.cos(omega), np.sin(omega)
-    ck, sk = np.cos(kappa), np.sin(kappa)
-    o, z = np.ones_like(cp), np.zeros_like(cp)
-
-    def m(rows):
-        return np.stack([np.stack(r, -1) for r in rows], -2)
-
-    r1 = m([[o, z, z], [z, cw, sw], [z, -sw, cw]])
-    r2 = m([[cp, z, sp], [z, o, z], [-sp, z, cp]])
-    r3 = m([[ck, sk, z], [-sk, ck, z], [z, z, o]])
-    d1 = m([[z, z, z], [z, -sw, cw], [z, -cw, -sw]])
-    d2 = m([[-sp, z, cp], [z, z, z], [-cp, z, -sp]])
-    d3 = m([[-sk, ck, z], [-ck, -sk, z], [z, z, z]])
+    """R₁(ω) = R_x(ω), R₂(φ) = R_y(φ), R₃(κ) = R_z(κ) and their derivatives."""
+    r1, d1 = elementary("x", omega)
+    r2, d2 = elementary("y", phi)
+    r3, d3 = elementary("z", kappa)
     return r1, r2, r3, d1, d2, d3
 
 
@@ -53,7 +46,7 @@ def orientation_derivatives(phi, omega, kappa):
     -------
     T : ndarray, shape (..., 3, 3)
     dT : ndarray, shape (..., 3, 3, 3)
-        ∂T/∂φ, ∂T/∂ω, ∂T/∂κ along the last axis (the order of :data:`ANGLES`).
+        ∂T/∂φ, ∂T/∂ω, ∂T/∂κ along the last axis (the order of :data:`KENEFICK_ANGLES`).
     """
     r1, r2, r3, d1, d2, d3 = _factors(*(np.asarray(a, float) for a in (phi, omega, kappa)))
     T = r3 @ r2 @ r1

@@ -69,7 +69,7 @@ class Tests:
     dof : ndarray of int (n,)
         1 or 2; 0 where the reading cannot be tested (r_i ≈ 0).
     w : ndarray (n,)
-        The equivalent normal deviate, |N(0, 1)| with the same p-value.
+        The equivalent normal deviate, ``|N(0, 1)|`` with the same p-value.
     p : ndarray (n,)
         The p-value of T.
     """

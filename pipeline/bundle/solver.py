@@ -11,7 +11,7 @@ one that does not. The iteration stops when the relative change of σ₀ falls b
     redundancy = observations (2 per reading + the observed parameters) − unknowns.
 
 Robust estimation (``robust = "huber" | "cauchy" | "snooping"``). Huber / Cauchy: iteratively
-reweighted, each reading weighted by ψ(e)/e of its normalised residual e = |v|/(σ·ŝ), ŝ the robust
+reweighted, each reading weighted by ψ(e)/e of its normalised residual e = ``|v|``/(σ·ŝ), ŝ the robust
 scale of the normalised residuals (median of the 2-D norm / 1.1774, the median of a χ₂ variable);
 then every reading with e above ``reject_k`` is left out (weight 0) and the block re-adjusted by
 ordinary least squares. Then — and alone with "snooping" — Baarda's data snooping

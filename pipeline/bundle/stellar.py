@@ -8,7 +8,7 @@ orientation is observed as
 
     T_i = C · S_i  ± σ_i   (each axis, rad),
 
-and C itself — three angles φ, ω, κ as Kenefick writes an orientation (:mod:`.rotation`) — is a
+and C itself — three angles φ, ω, κ as Kenefick writes an orientation (:mod:`~pipeline.bundle.rotation`) — is a
 parameter group of the adjustment, solvable from the photographs (or observed a priori). The
 residual of an exposure is the rotation vector of T_i (C S_i)ᵀ, to first order
 r_i = vee((A − Aᵀ)/2) with A = T_i S_iᵀ Cᵀ (zero when the observation holds), and its partials

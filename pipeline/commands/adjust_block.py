@@ -12,7 +12,8 @@ log = logging.getLogger("lunarshape.calibrate")
 
 def simulate_strip(config, out):
     """``lunarshape adjust --simulate CONFIG --out DIR`` (registered by :mod:`pipeline.commands.adjust_site`):
-    the simulated Apollo strip adjusted four ways, into ``DIR/adjust.json``."""
+    the simulated Apollo strip adjusted five ways (:data:`pipeline.synthetic.apollo.CASES`), into
+    ``DIR/adjust.json``."""
     from pipeline.io.publish import OutputSet
     from pipeline.io.samples import resolve_sample
     from pipeline.io.files import write_json

@@ -22,7 +22,8 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 import numpy as np
-from pipeline.jones.attitude import ANGLES, Observations
+from pipeline.jones.attitude import Observations
+from pipeline.geometry.camera import JONES_ANGLES
 from pipeline.errors import SolutionError
 from pipeline.moon import JONES_REFERENCE_SPHERE_KM
 from pipeline.io.files import write_json
@@ -236,8 +237,8 @@ def _document(red, sb, res, sr):
                      "station_selenographic_km": st_sel.tolist(),
                      "sigma_station_local_m": (sig[3:] * 1e3).tolist()}
         if sb.per == "photograph":
-            photos[p].update({f"{a}_rad": float(sr.angles_rad[j, k]) for k, a in enumerate(ANGLES)})
-            photos[p].update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[j, k]) for k, a in enumerate(ANGLES)})
+            photos[p].update({f"{a}_rad": float(sr.angles_rad[j, k]) for k, a in enumerate(JONES_ANGLES)})
+            photos[p].update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[j, k]) for k, a in enumerate(JONES_ANGLES)})
     def rate(x):                                   # the clock rate is adjusted only on a camera cycle
         return None if np.isnan(x) else float(x)
     passes = [{"sequence": ps.name, "photos": [red.photo_ids[k] for k in ps.photos], "timing": sb.timing[n],
@@ -265,8 +266,8 @@ def _sequences(red, sr, held_roll):
     Jones' 0 has no σ: null, and ``roll_held``)."""
     seqs = {}
     for i, name in enumerate(red.sequences):
-        d = {f"{a}_rad": float(sr.angles_rad[i, k]) for k, a in enumerate(ANGLES)}
-        d.update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[i, k]) for k, a in enumerate(ANGLES)})
+        d = {f"{a}_rad": float(sr.angles_rad[i, k]) for k, a in enumerate(JONES_ANGLES)}
+        d.update({f"sigma_{a}_rad": float(sr.sigma_angles_rad[i, k]) for k, a in enumerate(JONES_ANGLES)})
         d["roll_held"] = bool(held_roll[i])
         if held_roll[i]:
             d["sigma_roll_rad"] = None

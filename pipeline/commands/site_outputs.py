@@ -2,7 +2,7 @@
 ``features.csv``, ``screening.csv``, ``summary.json``, the plots, the contour chart and the report."""
 from pathlib import Path
 import numpy as np
-from pipeline.jones.attitude import ANGLES
+from pipeline.geometry.camera import JONES_ANGLES
 from pipeline.io.site import FEATURE_COLUMNS
 from pipeline.io.files import write_csv, write_json
 from pipeline.jones.procedure import ReduceOptions, log
@@ -15,16 +15,16 @@ def attitude_document(red):
     seqs = {}
     for i, name in enumerate(red.sequences):
         d = {}
-        for k, ang in enumerate(ANGLES):
+        for k, ang in enumerate(JONES_ANGLES):
             solved = bool(res.solved[i, k])
             d[f"{ang}_rad"] = float(res.angles_rad[i, k]) if solved else None
             d[f"sigma_{ang}_rad"] = float(sig[i, k]) if solved else None
         d["iterations"] = [{"iteration": h["iteration"], "weighted_rms_m": h["weighted_rms_m"],
-                            **{f"d{ang}_rad": h["corrections_rad"][i][k] for k, ang in enumerate(ANGLES)}}
+                            **{f"d{ang}_rad": h["corrections_rad"][i][k] for k, ang in enumerate(JONES_ANGLES)}}
                            for h in res.history]
         d["photos"] = red.site.sequences[name]
         seqs[name] = d
-    cov_names = [f"{s}.{a}" for s in red.sequences for a in ANGLES]
+    cov_names = [f"{s}.{a}" for s in red.sequences for a in JONES_ANGLES]
     return {"site": red.site.name, "sequences": seqs, "converged": res.converged,
             "n_condition_equations": res.n_equations, "weighted_rms_m": res.weighted_rms_km * 1e3,
             "covariance_rad2": {"parameters": cov_names, "matrix": res.covariance.tolist()},

@@ -13,23 +13,18 @@ Y–Z plane): R = R_τ · R_φ · R_θ.
 from dataclasses import dataclass, field
 import numpy as np
 from pipeline.geometry.brown import brown_correction
+from pipeline.geometry.rotation import elementary
+
+#: Jones' attitude angles in the order they are listed everywhere (not the order applied: eq. 9
+#: applies swing, then roll, then tilt)
+JONES_ANGLES = ("swing", "tilt", "roll")
 
 
 def _rotation_factors(theta, tau, phi):
-    ct, st = np.cos(theta), np.sin(theta)
-    cp, sp = np.cos(phi), np.sin(phi)
-    cu, su = np.cos(tau), np.sin(tau)
-    o, z = np.ones_like(ct), np.zeros_like(ct)
-
-    def m(rows):
-        return np.stack([np.stack(r, -1) for r in rows], -2)
-
-    r_theta = m([[ct, st, z], [-st, ct, z], [z, z, o]])
-    r_phi = m([[cp, z, -sp], [z, o, z], [sp, z, cp]])
-    r_tau = m([[o, z, z], [z, cu, su], [z, -su, cu]])
-    d_theta = m([[-st, ct, z], [-ct, -st, z], [z, z, z]])
-    d_phi = m([[-sp, z, -cp], [z, z, z], [cp, z, -sp]])
-    d_tau = m([[z, z, z], [z, -su, cu], [z, -cu, -su]])
+    """R_θ, R_φ, R_τ of eq. 9 and their derivatives: R_θ = R_z(θ), R_φ = R_y(−φ), R_τ = R_x(τ)."""
+    r_theta, d_theta = elementary("z", theta)
+    r_phi, d_phi = elementary("y", phi, sense=-1)
+    r_tau, d_tau = elementary("x", tau)
     return r_theta, r_phi, r_tau, d_theta, d_phi, d_tau
 
 
@@ -65,7 +60,7 @@ def jones_angles(R):
 
     From R = R_τ R_φ R_θ: R₀₂ = −sin φ, (R₀₀, R₀₁) = cos φ (cos θ, sin θ), (R₂₂, R₁₂) = cos φ (cos τ,
     sin τ). So θ = atan2(R₀₁, R₀₀) and τ = atan2(R₁₂, R₂₂) in (−π, π], φ = −asin R₀₂ in [−π/2, π/2];
-    exact to rounding for |φ| < π/2 (at φ = ±π/2, θ and τ are not separable and θ takes it all).
+    exact to rounding for ``|φ|`` < π/2 (at φ = ±π/2, θ and τ are not separable and θ takes it all).
     """
     R = np.asarray(R, float)
     phi = -np.arcsin(np.clip(R[..., 0, 2], -1.0, 1.0))

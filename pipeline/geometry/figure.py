@@ -3,13 +3,13 @@
 Surfaces X²/a² + Y²/b² + Z²/c² = 1 about a centre (fixed at the centre of mass, or free: centre of
 figure vs centre of mass), fitted by Gauss–Newton on the radial residual
 
-    ε_i = |p_i − c| − ρ(u_i),   ρ(u) = (u_x²/a² + u_y²/b² + u_z²/c²)^(−1/2),  u = (p − c)/|p − c|,
+    ε_i = ``|p_i − c|`` − ρ(u_i),   ρ(u) = (u_x²/a² + u_y²/b² + u_z²/c²)^(−1/2),  u = (p − c)/``|p − c|``,
 
 with analytic partials (checked against finite differences in the tests):
 
 * ``sphere``   a = b = c = R;
 * ``ellipse``  the equatorial ellipse Jones fitted (semi-axis a toward 0°, b toward 90° longitude);
-  its polar semi-axis is tied to (a + b)/2, which for near-equatorial data (|lat| ≤ 5°) changes the
+  its polar semi-axis is tied to (a + b)/2, which for near-equatorial data (``|lat|`` ≤ 5°) changes the
   fit by less than a metre, and is reported but not independent;
 * ``spheroid`` a = b (equatorial), c (polar);
 * ``triaxial`` a, b, c free.

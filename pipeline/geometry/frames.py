@@ -45,16 +45,6 @@ def moon_stabilized_matrix(r0_km, v0_km_s):
     return np.vstack([x, y, z])
 
 
-def to_moon_stabilized(r_km, r0_km, M):
-    """Moon-stabilized coordinates of selenographic points, origin at the datum station R0."""
-    return (np.asarray(r_km, float) - np.asarray(r0_km, float)) @ M.T
-
-
-def from_moon_stabilized(p_km, r0_km, M):
-    """Selenographic coordinates of points given in the moon-stabilized frame about R0."""
-    return np.asarray(p_km, float) @ M + np.asarray(r0_km, float)
-
-
 def latlon_radius(xyz_km):
     """Planetocentric latitude, east longitude (degrees) and radius (km) of selenographic points.
 

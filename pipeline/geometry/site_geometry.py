@@ -129,7 +129,7 @@ class SiteGeometry:
         -------
         ab_k_mm : (2,) ``X_km`` projected on ``pk`` (distortion applied)
         ahead : whether ``X_km`` is in front of ``pk``'s camera
-        J : (2, 2) ∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere of radius |X|
+        J : (2, 2) ∂(a_k, b_k)/∂(a_j, b_j) of the map photograph j → ground sphere of radius ``|X|``
             → photograph k, by central differences
         e_mm : (2,) with ``rise_km``: how the point raised by ``rise_km`` moves on ``pk``, less
             how its move on ``pj`` maps there through J (the parallax of height); else None

@@ -236,7 +236,7 @@ def read_features(path):
     Returns (keys, xyz_km (n, 3), sigma_mean_m (n,), lines) where a key is (site, feature_id) — the
     ``site`` column when the file has one, else the file itself. Errors name file and line: a
     coordinate that is not finite, a point whose distance from the centre is outside
-    :data:`~pipeline.moon.SURFACE_RADIUS_RANGE_KM`, or a ``radius_km`` that disagrees with |x, y, z|
+    :data:`~pipeline.moon.SURFACE_RADIUS_RANGE_KM`, or a ``radius_km`` that disagrees with ``|x, y, z|``
     by more than 50 m (a corrupted row).
     """
     path = Path(path)

@@ -34,8 +34,6 @@ import scipy.sparse as sp
 
 from pipeline.geometry.camera import image_vector, rotation_derivatives
 
-ANGLES = ("swing", "tilt", "roll")
-
 #: shortest base along the track between a combination's photographs j and its reference n (km).
 #: Eq. 12's H divides by the reference pair's y-parallax, so its relative error is that of the base:
 #: with times truncated to 0.1 s (±95 m on a base, SPEC "Error budget") a 1 km base gives H to 10 %,

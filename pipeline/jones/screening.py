@@ -11,6 +11,7 @@ feature per pass, and the attitude solved again. Every rejection is reported wit
 import numpy as np
 
 from pipeline.geometry.camera import image_vector, project, rotation
+from pipeline.geometry.rays import ray_normals
 
 RAYLEIGH_MEDIAN = 1.1774100225154747   # median of |N(0, I₂)|
 
@@ -19,11 +20,8 @@ def _rays(obs, geom, angles):
     s = geom.sequence[obs.photo]
     R = rotation(angles[s, 0], angles[s, 1], angles[s, 2])
     v = image_vector(obs.a_mm, obs.b_mm, geom.focal_mm)
-    d = np.einsum("nij,nj->ni", R, v)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    P = np.eye(3)[None] - d[:, :, None] * d[:, None, :]
-    S = geom.position_km[obs.photo]
-    return R, P, np.einsum("nij,nj->ni", P, S)
+    P, PS = ray_normals(np.einsum("nij,nj->ni", R, v), geom.position_km[obs.photo])
+    return R, P, PS
 
 
 def intersect(obs, geom, angles, leave_one_out=False):

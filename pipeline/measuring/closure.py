@@ -146,7 +146,7 @@ def matching_noise(me, features, min_photos=3, bins=6, rounds=2):
     differ between two views, the resampling. With the solved attitude, each accepted reading's
     closure residual (:func:`closure`, photograph offsets removed) has E|v|² = 2·r·σ² (r its
     redundancy). The readings are binned by their LSM variance; in each bin the robust variance
-    median(|v|²/r)/1.386 less the film's part is fitted, non-negatively, by k·σ²_LSM + σ²_floor
+    median(``|v|²/r``)/1.386 less the film's part is fitted, non-negatively, by k·σ²_LSM + σ²_floor
     (a MINQUE-like variance component estimate, Förstner 1979). Two rounds, since the weights
     change the redundancies. Sets ``me.noise`` = (k, σ²_floor mm²); returns (k, σ_floor in px).
     """

@@ -260,13 +260,13 @@ def _reduce_film(site_dir, site, pids, scale, reductions, problems, progress, on
     """Film reduction of every photograph with scans; returns photo id → PhotoReduction.
     ``on_scan(pid, path, image)`` receives each scan the film reduction decodes."""
     from framelets.film import FilmFormat
-    from framelets.photo import reduce_photo
+    from framelets.photo import framelet_files, reduce_photo
     from pipeline.io.progress import bar as progress_bar
     film = FilmFormat.from_camera(site.camera)
     out = {}
     for pid in progress_bar(pids, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = Path(site_dir) / "scans" / pid
-        if not pdir.is_dir() or not any(pdir.glob("framelet_*")):
+        if not framelet_files(pdir):
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
             continue
         red = reductions.get(pid) if reductions is not None else None
@@ -681,9 +681,10 @@ def _primed_scans(site_dir, site, pids, scale, opt):
     """A :class:`_Scans` for the film reduction to fill, or None when no scan size can be read."""
     from framelets.detect import scan_scale
     from framelets.film import FilmFormat
+    from framelets.photo import framelet_files
     film = FilmFormat.from_camera(site.camera)
     for pid in pids:
-        files = sorted((Path(site_dir) / "scans" / pid).glob("framelet_*"))
+        files = framelet_files(Path(site_dir) / "scans" / pid)
         if not files:
             continue
         try:
@@ -765,10 +766,7 @@ def _write(out_dir, site_dir, site, me, features, problems, summary, opt):
                     "n_features": n_feat, "n_readings": len(rows),
                     "n_rejected": status.count("rejected"), "half_window_px": me.h, "level": me.level, "problems": len(problems)})
     write_json(out_dir / "measure.json", summary)
-    film_stats = {pid: {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
-                        "sigma0": red.sigma0, "usable_framelets": sorted(i + 1 for i in red.usable),
-                        "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
-                  for pid, red in me.reds.items()}
+    film_stats = {pid: red.statistics() for pid, red in me.reds.items()}
     write_json(out_dir / "film_reduction.json", {"scale": me.scale, "photos": film_stats, "problems": problems})
     if opt.pictures is not None:
         opt.pictures(out_dir, me, features, opt.chips)

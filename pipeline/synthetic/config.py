@@ -78,7 +78,7 @@ def _tables(path, required, optional, keys):
 
 
 def read_design(path):
-    """A :class:`~.simulator.Design` from a CONFIG file; :class:`InputError` on any bad key."""
+    """A :class:`~pipeline.synthetic.precision.Design` from a CONFIG file; :class:`InputError` on any bad key."""
     path = Path(path)
     cam, orb, pts, err, dat, mc, tr = _tables(path, ("camera", "orbit", "points", "errors"),
                                               {"datum": {"kind": "minimal"}, "montecarlo": {}, "truth": {}},

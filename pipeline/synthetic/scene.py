@@ -21,7 +21,6 @@ The film half (:mod:`framelets.render`) images the result: it gets the :class:`f
 arrays and a function of film points giving their rays (:func:`ray_geometry` bound to a station
 and attitude), never this module.
 """
-import cv2
 import numpy as np
 
 from framelets.scene import Ground
@@ -200,7 +199,7 @@ def build_ground(lat_range, lon_range, craters, seed, step_m=15.0, sun_elevation
 def ray_geometry(station_km, rot_ms, M, camera, a_mm, b_mm, r0_km):
     """What the ground height does not change about the rays of film points (a, b):
 
-    q = |o|² − (o·d)² (squared distance of the ray from the Moon's centre) and the latitude,
+    q = ``|o|²`` − (o·d)² (squared distance of the ray from the Moon's centre) and the latitude,
     longitude of the ray's point at radius r0 with their rates per km along the ray. Along a
     near-radial ray latitude and longitude change linearly with distance over the few kilometres
     of relief (second-order error about Δt²/2R < 2 m). All are smooth over the film, so a framelet

@@ -29,7 +29,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     reductions for another call — a Monte Carlo over the pointing noise reduces the film once.
     """
     from framelets.film import FilmFormat
-    from framelets.photo import UnusableFramelet, reduce_photo
+    from framelets.photo import UnusableFramelet, framelet_files, reduce_photo
     from pipeline.io.progress import bar as progress_bar
     site_dir, out_dir = Path(site_dir), Path(out_dir)
     site = read_site(site_dir)
@@ -44,7 +44,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
     photos = [p for ps in site.sequences.values() for p in ps]
     for pid in progress_bar(photos, desc="film reduction", unit="photo", disable=not progress or quiet()):
         pdir = site_dir / "scans" / pid
-        if not (pdir / "scan_truth.json").exists():
+        if not framelet_files(pdir) or not (pdir / "scan_truth.json").exists():
             problems.append({"photo": pid, "file": str(pdir), "problem": "no scans of this photograph: not measured"})
             continue
         red = reductions.get(pid) if reductions is not None else None
@@ -54,11 +54,7 @@ def readings_from_truth(site_dir, out_dir, scale, seed=1, pointing_m=POINTING_M,
                 reductions[pid] = red
         problems += [{"photo": pid, **p} for p in red.problems]
         st = json.loads((pdir / "scan_truth.json").read_text())
-        film_stats[pid] = {"adjustment_rms_um": red.rms_um, "n_marks": len(red.marks), "n_ties": red.n_ties,
-                           "edge_data_offset_mm": red.edge_offset_mm, "sigma0": red.sigma0,
-                           "sigma_of_marks_um": red.sigma_um,
-                           "usable_framelets": sorted(i + 1 for i in red.usable),
-                           "unusable_framelets": {f.file: f.reason for f in red.framelets if not f.usable}}
+        film_stats[pid] = red.statistics()
         fc["cov"][pid] = red.covariance
         station = np.array(truth["photos"][pid]["state_true"][:3])
         px_mm = film.scan_pixel_mm / film.magnification / scale
