@@ -37,6 +37,7 @@ Jones 1969, "Film reading procedures" and "Lunar Orbiter photographic data chara
 import logging
 import re
 from dataclasses import dataclass, field
+from typing import NamedTuple
 from pathlib import Path
 
 import cv2
@@ -809,84 +810,83 @@ def overlap_ties(sols, film, scale, n=16, half=12, search_u=4, search_v=3, stats
             # the template's centre q in g matches this point of f (canonical pixels)
             pf = np.array([pi[0] - half - search_u + x + dx + half, r0 + rr - h - search_v + y + dy + h])
             qg = np.array([qi[0], qi[1]], float)
-            out.append(("tie", j, 0, pf, np.nan, (j2, qg)))
+            out.append(Observation("tie", j, 0, pf, np.nan, np.nan, j2, qg))
         if stats is not None:
             stats[(j, j2)] = (tried, matched)
     return out
 
 
-def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
-    """Least squares over all marks: each framelet's (x, y, skew, t_a, t_b) and the edge-data offset."""
-    e = film.ed
-    s = film.edge_side
-    pitch = e["unit_pitch_mm"]
-    sols, obs = [], []
-    # unwrap the numbers into one running count along the photograph
-    nums = [(i, g) for i, (m, _) in sorted(detected.items()) for g in m.gray_scales if g.number_ok]
-    if nums:
-        ref = np.median([g.number for _, g in nums])
-    for i, (marks, approx) in sorted(detected.items()):
-        c = np.array([(marks.shape[1] - 1) / 2, (marks.shape[0] - 1) / 2])
-        # initial transform from the first map (approx): invert its linear part
-        p0, p1, p2 = approx(0.0, 0.0), approx(1.0, 0.0), approx(0.0, 1.0)
-        A = np.linalg.inv(np.stack([p1 - p0, p2 - p0], 1))
-        t = A @ (c - p0)
-        x0 = np.array([A[0, 0], A[1, 0], 0.0, t[0], t[1]])
-        sol = FrameletSolution(marks.index, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks)
-        sols.append(sol)
-        for tooth in marks.teeth:
-            row = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
-            obs.append(("tooth", len(sols) - 1, tooth.number, tooth.apex_px, row[1], row[2]))
-        for g in marks.gray_scales:
-            if g.number_ok:
-                n = g.number + 1000 * np.round((ref - g.number) / 1000)
-                obs.append(("ref", len(sols) - 1, int(g.number), g.reference_px, s * e["gray_a_mm"], float(n)))
-        # the format edges are platen edges at a = ∓27.5 mm: two points of each fitted line, a only
-        for line, a_edge in zip(marks.format_edges, (-film.format_edge_a_mm, film.format_edge_a_mm)):
-            for vv in (0.15 * marks.shape[0], 0.85 * marks.shape[0]):
-                obs.append(("edge", len(sols) - 1, 0, np.array([line.u_at(vv), vv]), a_edge, np.nan))
-    if not sols:
-        raise InputError(photo_dir, "no framelet could be reduced")
-    # the edge-data offset: b of the reference point of number 0 (running count)
-    b0 = []
-    for kind, j, num, px, a, val in obs:
-        if kind == "ref":
-            b0.append(sols[j].canonical_to_photo(px)[1] - val * pitch)
-    off0 = float(np.median(b0)) if b0 else 0.0
-    nf = len(sols)
+class Observation(NamedTuple):
+    """One observation of a photograph's framelet adjustment (:func:`adjust`).
 
-    def unpack(x):
-        return x[:5 * nf].reshape(nf, 5), x[5 * nf]
+    A mark on framelet ``framelet`` (its position in the solutions) at canonical pixel ``px``: a
+    sawtooth apex (``"tooth"``, at photo mm (a_mm, b)), a gray-scale reference point (``"ref"``,
+    at a_mm, ``b`` its number as a running count along the photograph: b = offset + b·pitch), a
+    point of a format edge (``"edge"``, a_mm only; ``b`` NaN); or a tie (``"tie"``) between the
+    framelet's ``px`` and pixel ``other_px`` of framelet ``other`` across their overlap.
+    """
 
-    # σ of each kind of observation (µm at spacecraft scale): 1 µm to start with, then estimated
-    # from the residuals (variance components), so that ties across a narrow overlap and sharp
-    # marks each count for what they are worth
-    sig = {"tooth": 1.0, "ref": 1.0, "edge": 1.0, "tie": 1.0}
+    kind: str
+    framelet: int
+    number: int                 # the sawtooth's or the gray scale's number; 0 for edges and ties
+    px: np.ndarray
+    a_mm: float                 # NaN for a tie
+    b: float                    # b (mm) of a tooth, the running count of a ref; NaN otherwise
+    other: int = 0              # a tie's other framelet
+    other_px: np.ndarray = None  # and its pixel there
 
-    def arrays():
+
+#: the kinds of observation, each with its own σ (the variance components)
+_KINDS = ("tooth", "ref", "edge", "tie")
+
+
+class _Adjustment:
+    """The least-squares problem of one photograph: every framelet's (x, y, skew, t_a, t_b) and the
+    edge-data offset, from its observations, each kind weighted by its own σ (``sigma_um``: 1 µm to
+    start with, then estimated from the residuals, so that ties across a narrow overlap and sharp
+    marks each count for what they are worth)."""
+
+    def __init__(self, sols, obs, film, pitch_mm):
+        self.sols, self.obs, self.film, self.pitch = sols, obs, film, pitch_mm
+        self.nf = len(sols)
+        self.sigma_um = {k: 1.0 for k in _KINDS}
+        self.tb_first = np.array([f.params[4] for f in sols])     # the first maps' places along b
+        self._last = {}
+
+    def unpack(self, x):
+        return x[:5 * self.nf].reshape(self.nf, 5), x[5 * self.nf]
+
+    def set_observations(self, obs):
+        """Replace the observations (the residuals' cache with them)."""
+        self.obs[:] = obs
+        self._last.clear()
+
+    def arrays(self):
         """The observations as arrays (rebuilt when the list changes)."""
-        kinds = np.array([o[0] for o in obs])
-        j = np.array([o[1] for o in obs])
-        d = np.array([o[3] for o in obs], float) - np.array([sols[i].centre_px for i in j])
+        obs, sols, sig = self.obs, self.sols, self.sigma_um
+        kinds = np.array([o.kind for o in obs])
+        j = np.array([o.framelet for o in obs])
+        d = np.array([o.px for o in obs], float) - np.array([sols[i].centre_px for i in j])
         tie = kinds == "tie"
-        j2 = np.where(tie, [o[5][0] if o[0] == "tie" else 0 for o in obs], 0)
-        d2 = np.array([o[5][1] - sols[o[5][0]].centre_px if o[0] == "tie" else (0.0, 0.0) for o in obs], float)
-        ta = np.array([o[4] if o[0] != "tie" else 0.0 for o in obs], float)
-        tb = np.array([o[5] if o[0] in ("tooth", "ref") else 0.0 for o in obs], float)
+        j2 = np.where(tie, [o.other if o.kind == "tie" else 0 for o in obs], 0)
+        d2 = np.array([o.other_px - sols[o.other].centre_px if o.kind == "tie" else (0.0, 0.0) for o in obs], float)
+        ta = np.array([o.a_mm if o.kind != "tie" else 0.0 for o in obs], float)
+        tb = np.array([o.b if o.kind in ("tooth", "ref") else 0.0 for o in obs], float)
         is_ref = kinds == "ref"
-        tb = np.where(is_ref, tb * pitch, tb)                 # refs: b = offset + number · pitch
+        tb = np.where(is_ref, tb * self.pitch, tb)           # refs: b = offset + number · pitch
         w = 1e3 / np.array([sig[k] for k in kinds])           # mm → normalised
         return dict(j=j, d=d, tie=tie, j2=j2, d2=d2, ta=ta, tb=tb, is_ref=is_ref, w=w, edge=kinds == "edge")
 
-    def resid_jac(x):
-        c = arrays()
-        P, off = unpack(x)
+    def resid_jac(self, x):
+        c = self.arrays()
+        nf, film = self.nf, self.film
+        P, off = self.unpack(x)
         pa, pb, Ja, Jb = affine_point(P[c["j"]], c["d"])
         qa, qb, Qa, Qb = affine_point(P[c["j2"]], c["d2"])
         t = c["tie"]
         ra = np.where(t, pa - qa, pa - c["ta"])
         rb = np.where(t, pb - qb, np.where(c["edge"], 0.0, pb - c["tb"] - np.where(c["is_ref"], off, 0.0)))
-        n = len(obs)
+        n = len(self.obs)
         J = np.zeros((2 * n + 3 * nf, 5 * nf + 1))
         rows = np.arange(n)
         cols = 5 * c["j"][:, None] + np.arange(5)
@@ -915,79 +915,38 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         r = np.empty(2 * n + 3 * nf)
         r[0:2 * n:2], r[1:2 * n:2] = ra * c["w"], rb * c["w"]
         r[2 * n::3], r[2 * n + 1::3] = sk / 1e-3, yy / h / 5e-3
-        r[2 * n + 2::3] = (P[:, 4] - tb_first) / film.scan_length_mm
+        r[2 * n + 2::3] = (P[:, 4] - self.tb_first) / film.scan_length_mm
         return r, J
 
-    last = {}
-
-    def evaluated(x):
+    def _evaluated(self, x):
         """resid_jac at x, once: the solver asks for the residuals and the Jacobian at the same x
-        (``last`` is cleared whenever the observations change)."""
-        if last.get("x") is None or not np.array_equal(last["x"], x) or last.get("sig") != tuple(sig.values()):
-            last.update(x=np.array(x), sig=tuple(sig.values()), rj=resid_jac(x))
+        (the cache is cleared whenever the observations change)."""
+        last = self._last
+        if last.get("x") is None or not np.array_equal(last["x"], x) or last.get("sig") != tuple(self.sigma_um.values()):
+            last.update(x=np.array(x), sig=tuple(self.sigma_um.values()), rj=self.resid_jac(x))
         return last["rj"]
 
-    def resid(x):
-        return evaluated(x)[0]
+    def resid(self, x):
+        return self._evaluated(x)[0]
 
-    def jac(x):
-        return evaluated(x)[1]
+    def jac(self, x):
+        return self._evaluated(x)[1]
 
-    def residuals_um(sol):
-        """(n_obs, 2) residuals in µm of the current observations."""
-        return sol.fun[:2 * len(obs)].reshape(-1, 2) * np.array([sig[o[0]] for o in obs])[:, None]
+    def solve(self, x0):
+        return least_squares(self.resid, x0, jac=self.jac, method="lm", x_scale="jac")
 
-    x0 = np.r_[np.concatenate([f.params for f in sols]), off0]
-    tb_first = np.array([f.params[4] for f in sols])     # the first maps' places along b
-    ties = []
-    # each framelet needs marks enough for its 5 parameters; the rest keep their first map
-    sol = least_squares(resid, x0, jac=jac, method="lm", x_scale="jac")
-    # neighbours registered through their overlap, then solved again with the tie points
-    P, _ = unpack(sol.x)
-    for f, p in zip(sols, P):
-        f.params = p
-    # first a wide search (a framelet with few marks may be several pixels off), then a close one
-    n_marks = len(obs)
-    for su, sv in ((16, 8), (4, 3)):
-        tie_stats = {}       # of the last (close) search: patches tried and matched per neighbour pair
-        ties = overlap_ties(sols, film, scale, search_u=su, search_v=sv, stats=tie_stats)
-        obs[n_marks:] = ties
-        last.clear()
-        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
-        P, _ = unpack(sol.x)
-        for f, p in zip(sols, P):
+    def apply(self, sol):
+        """Put the solution's transforms into the framelets; returns the edge-data offset (mm)."""
+        P, off = self.unpack(sol.x)
+        for f, p in zip(self.sols, P):
             f.params = p
-    # marks that disagree with the rest (a notch leg over a shadow, a speck of dust) are dropped
-    # — beyond 4 robust σ — and reported; then the adjustment is solved again without them
-    rr = residuals_um(sol)
-    kinds = np.array([o[0] for o in obs])
-    mag = np.hypot(rr[:, 0], rr[:, 1])
-    sigma = 1.4826 * np.median(mag[kinds != "edge"]) / 1.1774 + 1e-3
-    drop = (mag > 4 * sigma * 1.1774) & (kinds != "edge") & (kinds != "tie")
-    dropped = [obs[i] for i in np.flatnonzero(drop)]
-    if dropped:
-        obs[:] = [o for i, o in enumerate(obs) if not drop[i]]
-        last.clear()
-        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
-    # variance components: each kind's σ from its residuals, the redundancy shared out evenly
-    # (Helmert's estimate, simplified); three rounds converge to a few per cent
-    for _ in range(3):
-        kinds = np.array([o[0] for o in obs])
-        rr = sol.fun[:2 * len(obs)].reshape(-1, 2)
-        share = max(sol.fun.size - sol.x.size, 1) / sol.fun.size
-        for kind in sig:
-            m = kinds == kind
-            if m.sum() >= 5:
-                r2 = rr[m, 0] ** 2 if kind == "edge" else rr[m].ravel() ** 2
-                sig[kind] = float(np.clip(sig[kind] * np.sqrt(r2.mean() / share), 0.05, 50.0))
-        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
-    P, off = unpack(sol.x)
-    for f, p in zip(sols, P):
-        f.params = p
-    if _check_jacobian is not None:            # tests: the analytic Jacobian against differences
-        _check_jacobian(resid, jac, sol.x, [o[0] for o in obs])
+        return off
 
-    def covariance(sol):
+    def residuals_um(self, sol):
+        """(n_obs, 2) residuals in µm of the current observations."""
+        return sol.fun[:2 * len(self.obs)].reshape(-1, 2) * np.array([self.sigma_um[o.kind] for o in self.obs])[:, None]
+
+    def covariance(self, sol):
         """The parameters' covariance, scaled by the unit-weight variance (≈ 1 after the components).
 
         With the priors on t_b, skew and rotation the normal matrix is regular: its inverse, not a
@@ -1000,54 +959,161 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
         except np.linalg.LinAlgError:
             return s0, s0 ** 2 * np.linalg.pinv(N)
 
-    verdict = _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch)
+
+def _first_solutions(detected, film):
+    """Each framelet's first transform (from its first map) and its marks as observations."""
+    e, s = film.ed, film.edge_side
+    sols, obs = [], []
+    # unwrap the numbers into one running count along the photograph
+    nums = [(i, g) for i, (m, _) in sorted(detected.items()) for g in m.gray_scales if g.number_ok]
+    if nums:
+        ref = np.median([g.number for _, g in nums])
+    for i, (marks, approx) in sorted(detected.items()):
+        c = np.array([(marks.shape[1] - 1) / 2, (marks.shape[0] - 1) / 2])
+        # initial transform from the first map (approx): invert its linear part
+        p0, p1, p2 = approx(0.0, 0.0), approx(1.0, 0.0), approx(0.0, 1.0)
+        A = np.linalg.inv(np.stack([p1 - p0, p2 - p0], 1))
+        t = A @ (c - p0)
+        x0 = np.array([A[0, 0], A[1, 0], 0.0, t[0], t[1]])
+        sols.append(FrameletSolution(marks.index, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks))
+        j = len(sols) - 1
+        for tooth in marks.teeth:
+            row = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
+            obs.append(Observation("tooth", j, tooth.number, tooth.apex_px, row[1], row[2]))
+        for g in marks.gray_scales:
+            if g.number_ok:
+                n = g.number + 1000 * np.round((ref - g.number) / 1000)
+                obs.append(Observation("ref", j, int(g.number), g.reference_px, s * e["gray_a_mm"], float(n)))
+        # the format edges are platen edges at a = ∓27.5 mm: two points of each fitted line, a only
+        for line, a_edge in zip(marks.format_edges, (-film.format_edge_a_mm, film.format_edge_a_mm)):
+            for vv in (0.15 * marks.shape[0], 0.85 * marks.shape[0]):
+                obs.append(Observation("edge", j, 0, np.array([line.u_at(vv), vv]), a_edge, np.nan))
+    return sols, obs
+
+
+def _with_overlap_ties(problem, sol, film, scale):
+    """Neighbours registered through their overlap (a wide search — a framelet with few marks may
+    be several pixels off — then a close one), solved again with the tie points after each."""
+    n_marks = len(problem.obs)
+    for su, sv in ((16, 8), (4, 3)):
+        tie_stats = {}       # of the last (close) search: patches tried and matched per neighbour pair
+        ties = overlap_ties(problem.sols, film, scale, search_u=su, search_v=sv, stats=tie_stats)
+        problem.set_observations(problem.obs[:n_marks] + ties)
+        sol = problem.solve(sol.x)
+        problem.apply(sol)
+    return sol, tie_stats
+
+
+def _without_outliers(problem, sol):
+    """Marks that disagree with the rest (a notch leg over a shadow, a speck of dust), beyond 4
+    robust σ, dropped and the adjustment solved again; returns (solution, dropped, robust σ µm)."""
+    rr = problem.residuals_um(sol)
+    kinds = np.array([o.kind for o in problem.obs])
+    mag = np.hypot(rr[:, 0], rr[:, 1])
+    sigma = 1.4826 * np.median(mag[kinds != "edge"]) / 1.1774 + 1e-3
+    drop = (mag > 4 * sigma * 1.1774) & (kinds != "edge") & (kinds != "tie")
+    dropped = [problem.obs[i] for i in np.flatnonzero(drop)]
+    if dropped:
+        problem.set_observations([o for i, o in enumerate(problem.obs) if not drop[i]])
+        sol = problem.solve(sol.x)
+    return sol, dropped, sigma
+
+
+def _variance_components(problem, sol, rounds=3):
+    """Each kind's σ from its residuals, the redundancy shared out evenly (Helmert's estimate,
+    simplified); three rounds converge to a few per cent."""
+    sig = problem.sigma_um
+    for _ in range(rounds):
+        kinds = np.array([o.kind for o in problem.obs])
+        rr = sol.fun[:2 * len(problem.obs)].reshape(-1, 2)
+        share = max(sol.fun.size - sol.x.size, 1) / sol.fun.size
+        for kind in sig:
+            m = kinds == kind
+            if m.sum() >= 5:
+                r2 = rr[m, 0] ** 2 if kind == "edge" else rr[m].ravel() ** 2
+                sig[kind] = float(np.clip(sig[kind] * np.sqrt(r2.mean() / share), 0.05, 50.0))
+        sol = problem.solve(sol.x)
+    return sol
+
+
+def _touches(o, bad):
+    """A ref or tie of a refuted framelet: what it says is not to be believed."""
+    return o.kind in ("ref", "tie") and (o.framelet in bad or (o.kind == "tie" and o.other in bad))
+
+
+def _mark_row(o, sols, off, pitch, res_um):
+    """A mark's row of ``marks.csv``: its file pixel, photo mm and residual (µm)."""
+    fpx = sols[o.framelet].marks.to_file_px(o.px)
+    return {"file": sols[o.framelet].file, "kind": "sawtooth" if o.kind == "tooth" else "gray-scale reference",
+            "number": o.number, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
+            "a_mm": float(o.a_mm), "b_mm": float(o.b if o.kind == "tooth" else off + o.b * pitch),
+            "residual_a_um": float(res_um[0]), "residual_b_um": float(res_um[1])}
+
+
+def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
+    """Least squares over all marks: each framelet's (x, y, skew, t_a, t_b) and the edge-data offset.
+
+    The stages: first transforms from the framelets' first maps (:func:`_first_solutions`);
+    solved on the marks; overlap ties with the neighbours (:func:`_with_overlap_ties`); outlying
+    marks dropped (:func:`_without_outliers`); each kind's σ estimated (:func:`_variance_components`);
+    framelets whose own observations refute them solved again without their refs and ties
+    (:func:`_refuted_framelets`); the covariance, and a framelet whose corners it does not hold to
+    :data:`MAX_CORNER_SIGMA_UM` marked unusable.
+    """
+    pitch = film.ed["unit_pitch_mm"]
+    sols, obs = _first_solutions(detected, film)
+    if not sols:
+        raise InputError(photo_dir, "no framelet could be reduced")
+    # the edge-data offset: b of the reference point of number 0 (running count)
+    b0 = [sols[o.framelet].canonical_to_photo(o.px)[1] - o.b * pitch for o in obs if o.kind == "ref"]
+    off0 = float(np.median(b0)) if b0 else 0.0
+    problem = _Adjustment(sols, obs, film, pitch)
+    # each framelet needs marks enough for its 5 parameters; the rest keep their first map
+    sol = problem.solve(np.r_[np.concatenate([f.params for f in sols]), off0])
+    problem.apply(sol)
+    sol, tie_stats = _with_overlap_ties(problem, sol, film, scale)
+    sol, dropped, sigma = _without_outliers(problem, sol)
+    sol = _variance_components(problem, sol)
+    off = problem.apply(sol)
+    if _check_jacobian is not None:            # tests: the analytic Jacobian against differences
+        _check_jacobian(problem.resid, problem.jac, sol.x, [o.kind for o in problem.obs])
+    verdict = _refuted_framelets(sols, problem.obs, dropped, tie_stats, film, scale, off, pitch)
     # what a refuted framelet's refs and ties say is not to be believed: they would pull the
     # photograph's edge-data offset and its neighbours; solved again without them, the framelet
     # keeps its own sawteeth and edges, and its covariance says how little that determines
     bad = {j for j, why in verdict.items() if why}
-    if bad and any(o[0] in ("ref", "tie") and (o[1] in bad or (o[0] == "tie" and o[5][0] in bad)) for o in obs):
-        obs[:] = [o for o in obs if not (o[0] in ("ref", "tie") and (o[1] in bad or (o[0] == "tie" and o[5][0] in bad)))]
-        last.clear()
-        sol = least_squares(resid, sol.x, jac=jac, method="lm", x_scale="jac")
-        P, off = unpack(sol.x)
-        for f, p in zip(sols, P):
-            f.params = p
-    sigma0, cov = covariance(sol)
+    if bad and any(_touches(o, bad) for o in problem.obs):
+        problem.set_observations([o for o in problem.obs if not _touches(o, bad)])
+        sol = problem.solve(sol.x)
+        off = problem.apply(sol)
+    sigma0, cov = problem.covariance(sol)
     corner = _corner_sigma_um(sols, cov)
+    obs = problem.obs
     for j, f in enumerate(sols):
-        f.n_marks = sum(1 for o in obs if o[1] == j and o[0] in ("tooth", "ref"))
-        f.n_ties = sum(1 for o in obs if o[0] == "tie" and j in (o[1], o[5][0]))
+        f.n_marks = sum(1 for o in obs if o.framelet == j and o.kind in ("tooth", "ref"))
+        f.n_ties = sum(1 for o in obs if o.kind == "tie" and j in (o.framelet, o.other))
         f.sigma_corner_um = float(corner[j])
         if not verdict[j] and corner[j] > MAX_CORNER_SIGMA_UM:
             verdict[j] = (f"σ at its corners {corner[j]:.1f} µm, above {MAX_CORNER_SIGMA_UM:g} µm: not determined "
                           f"by its {f.n_marks} marks and {f.n_ties} overlap ties")
         f.usable, f.reason = not verdict[j], verdict[j]
-    r = residuals_um(sol)
-
-    def mark_row(o, res_um):
-        kind, j, num, px, a, val = o
-        fpx = sols[j].marks.to_file_px(px)
-        return {"file": sols[j].file, "kind": "sawtooth" if kind == "tooth" else "gray-scale reference",
-                "number": num, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
-                "a_mm": float(a), "b_mm": float(val if kind == "tooth" else off + val * pitch),
-                "residual_a_um": float(res_um[0]), "residual_b_um": float(res_um[1])}
-
-    rows = [mark_row(o, rr) for o, rr in zip(obs, r) if o[0] not in ("edge", "tie")]
+    rows = [_mark_row(o, sols, off, pitch, rr) for o, rr in zip(obs, problem.residuals_um(sol))
+            if o.kind not in ("edge", "tie")]
     rejected = []
     for o in dropped:              # their residuals against the final transforms
-        kind, j, num, px, a, val = o
-        pa, pb, _, _ = affine_point(sols[j].params[None, :], (np.asarray(px, float) - sols[j].centre_px)[None, :])
-        b_true = val if kind == "tooth" else off + val * pitch
-        rejected.append(mark_row(o, ((pa[0] - a) * 1e3, (pb[0] - b_true) * 1e3)))
+        f = sols[o.framelet]
+        pa, pb, _, _ = affine_point(f.params[None, :], (np.asarray(o.px, float) - f.centre_px)[None, :])
+        b_true = o.b if o.kind == "tooth" else off + o.b * pitch
+        rejected.append(_mark_row(o, sols, off, pitch, ((pa[0] - o.a_mm) * 1e3, (pb[0] - b_true) * 1e3)))
     good = [m for m in rows if sols[[f.file for f in sols].index(m["file"])].usable]
     mark_r = np.array([[m["residual_a_um"], m["residual_b_um"]] for m in good]).reshape(-1, 2)
     red = PhotoReduction(Path(photo_dir), sols, [], rows, float(off),
                          float(np.sqrt(np.mean(mark_r ** 2))) if mark_r.size else float("nan"),
-                         covariance=cov, sigma0=sigma0, sigma_um=dict(sig), rejected_marks=rejected)
-    for kind, j, num, px, a, val in dropped:
-        red.problems.append({"file": sols[j].file, "problem": f"{'sawtooth' if kind == 'tooth' else 'gray scale'} "
-                             f"{num} disagrees with the other marks by more than 4 σ ({4 * sigma:.1f} µm): not used"})
-    red.n_ties = sum(1 for o in obs if o[0] == "tie")
+                         covariance=cov, sigma0=sigma0, sigma_um=dict(problem.sigma_um), rejected_marks=rejected)
+    for o in dropped:
+        red.problems.append({"file": sols[o.framelet].file, "problem": f"{'sawtooth' if o.kind == 'tooth' else 'gray scale'} "
+                             f"{o.number} disagrees with the other marks by more than 4 σ ({4 * sigma:.1f} µm): not used"})
+    red.n_ties = sum(1 for o in obs if o.kind == "tie")
     for f in sols:
         if not f.usable:
             red.problems.append({"file": f.file, "problem": f"unusable: {f.reason}; its area is masked in the "
@@ -1099,14 +1165,14 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     ties = np.zeros(nf, int)
     tie_u = [[] for _ in range(nf)]          # where along the scan line each framelet's ties lie (px)
     for o in obs:
-        if o[0] in ("tooth", "ref"):
-            marks[o[1]] += 1
-            refs[o[1]] += o[0] == "ref"
-        elif o[0] == "tie":
-            ties[o[1]] += 1
-            ties[o[5][0]] += 1
-            tie_u[o[1]].append(float(o[3][0]))
-            tie_u[o[5][0]].append(float(o[5][1][0]))
+        if o.kind in ("tooth", "ref"):
+            marks[o.framelet] += 1
+            refs[o.framelet] += o.kind == "ref"
+        elif o.kind == "tie":
+            ties[o.framelet] += 1
+            ties[o.other] += 1
+            tie_u[o.framelet].append(float(o.px[0]))
+            tie_u[o.other].append(float(o.other_px[0]))
     # an overlap that is textured but matches nowhere: patches searched ≥ 4, none alike. A
     # framelet whose every overlap fails so, beside a neighbour that ties elsewhere (so it is the
     # neighbour that is in place), is not this ground: another photograph's, or a wrong place
@@ -1118,17 +1184,17 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
             failed.setdefault(j2, []).append(j)
     n_dropped = np.zeros(nf, int)
     for o in dropped:
-        n_dropped[o[1]] += o[0] in ("tooth", "ref")
+        n_dropped[o.framelet] += o.kind in ("tooth", "ref")
     out = {}
     for j, f in enumerate(sols):
         why = ""
         tie_span = np.ptp(tie_u[j]) / f.shape[1] if ties[j] else 0.0      # of its scan line
         held_by_ties = ties[j] >= MIN_TIES_ALONE and tie_span >= 0.5
-        d_refs = [o for o in dropped if o[0] == "ref" and o[1] == j]
+        d_refs = [o for o in dropped if o.kind == "ref" and o.framelet == j]
         x, y, sk = f.params[:3]
         mag_err = f.magnification(film, scale) / film.magnification - 1
         if d_refs and refs[j] == 0 and (marks[j] > 0 or ties[j] > 0):
-            db = [(sols[j].canonical_to_photo(o[3])[1] - off - o[5] * pitch) * 1e3 for o in d_refs]
+            db = [(sols[j].canonical_to_photo(o.px)[1] - off - o.b * pitch) * 1e3 for o in d_refs]
             why = (f"its gray scales lie {np.median(db):+.0f} µm off this photograph's edge-data sequence where its "
                    f"{'sawteeth' if marks[j] else 'overlap ties'} place it: a framelet of another photograph (foreign)?")
         elif j in failed and j not in tied and any(k in tied for k in failed[j]):
