@@ -1,4 +1,4 @@
-"""Measuring on the scans (pipeline/measure.py) on a rendered IP-5 subset, the hard way.
+"""Measuring on the scans (pipeline/measuring/measure.py) on a rendered IP-5 subset, the hard way.
 
 One rendering is shared by every test here: four photographs of IP-5 (A09–A12) at scale 0.25,
 plus two bad photographs — A13 holds A10's scans at another size (scans of another camera or

@@ -24,7 +24,7 @@ def register(subparsers):
     s = subparsers.add_parser(
         "calibrate", help="self-calibrating bundle adjustment (Kenefick 1971) and its precision simulator",
         description="With --simulate CONFIG.toml: the precision with which a convergent photographic design "
-                    "calibrates the inner cone (precision.json; keys documented in pipeline/bundle/config.py). "
+                    "calibrates the inner cone (precision.json; keys documented in pipeline/synthetic/config.py). "
                     "With MEASUREMENTS_DIR (camera.toml, photos.csv, measurements.csv[, points.csv]): the "
                     "self-calibrating bundle adjustment of the block; writes the calibrated camera.toml, "
                     "calibration.json (σ₀, constants, balanced distortion, c′, P(r), φ₀ with σ), distortion.csv, "

@@ -344,6 +344,104 @@ class AttitudeResult:
         return np.sqrt(np.clip(np.diag(self.covariance), 0, None)).reshape(-1, 3)
 
 
+@dataclass
+class _AttitudeProblem:
+    """What stays fixed over the iterations of :func:`solve_attitude`: the readings, the
+    geometry, the combinations, the free angles and the time-correction basis."""
+
+    obs: Observations
+    geom: Geometry
+    comb: Combinations
+    n_seq: int
+    free: np.ndarray              # indices of the solved angles in the (n_seq · 3) vector
+    time_correction: bool
+    sigma_time_s: float
+    chunk: int
+    Z: np.ndarray = None          # time corrections = Z @ the solved ones (common shift and scale held)
+    P_held: np.ndarray = None
+
+    def chunks(self):
+        comb = self.comb
+        for a in range(0, len(comb), self.chunk):
+            yield Combinations(comb.j[a:a + self.chunk], comb.k[a:a + self.chunk], comb.n[a:a + self.chunk])
+
+
+def _linearise(pr, angles, dt, covariance=False):
+    """Normal equations at (angles, time corrections) (and, with ``covariance``, the sandwich
+    terms), summed over chunks of condition equations (Jones 1969 eqs. 12–16)."""
+    obs, geom, free, n_seq = pr.obs, pr.geom, pr.free, pr.n_seq
+    n_ph, n_obs = geom.position_km.shape[0], obs.a_mm.size
+    g = Geometry(geom.position_km + geom.velocity_km_s * dt[:, None], geom.velocity_km_s, geom.sequence,
+                 geom.focal_mm, geom.time_s)
+    q, dq_da, dq_dab = normal_coordinates(obs, angles, g)
+    p = free.size
+    acc = dict(Naa=np.zeros((p, p)), ga=np.zeros(p), Nta=np.zeros((n_ph, p)), Ntt=np.zeros((n_ph, n_ph)),
+               gt=np.zeros(n_ph), wee=0.0, w=0.0)
+    if covariance:
+        acc.update(JWEo=np.zeros((2 * n_obs, p)), TWEo=np.zeros((n_ph, 2 * n_obs)),
+                   JWEt=np.zeros((n_ph, p)))
+    for c in pr.chunks():
+        terms = condition_terms(q, c, obs, g.position_km)
+        W = np.broadcast_to(jones_weights(obs, c, g, terms.H), terms.e.shape)
+        Ja = attitude_jacobian(terms, dq_da, c, obs, g, n_seq)[:, :, free]     # (2, n, p)
+        WJa = Ja * W[..., None]
+        acc["Naa"] += np.einsum("rnp,rnq->pq", Ja, WJa)
+        acc["ga"] += np.einsum("rnp,rn->p", WJa, terms.e)
+        acc["wee"] += float(np.sum(W * terms.e ** 2))
+        acc["w"] += float(np.sum(W))
+        need_t = pr.time_correction or (covariance and pr.sigma_time_s > 0)
+        ts = _time_slots(terms, c, obs, g) if need_t else None
+        if pr.time_correction:
+            acc["Nta"] += _scatter_T(ts, WJa, n_ph)
+            acc["Ntt"] += _cross_T(ts, ts, W, n_ph, n_ph)
+            acc["gt"] += _scatter_T(ts, (W * terms.e)[..., None], n_ph)[:, 0]
+        if covariance:
+            rs = _reading_slots(terms, dq_dab, c)
+            acc["JWEo"] += _scatter_T(rs, WJa, 2 * n_obs)
+            if pr.time_correction:
+                acc["TWEo"] += _cross_T(ts, rs, W, n_ph, 2 * n_obs)
+            if pr.sigma_time_s > 0:
+                acc["JWEt"] += _scatter_T(ts, WJa, n_ph)
+    if pr.time_correction:
+        Z = pr.Z
+        N = np.block([[acc["Naa"], acc["Nta"].T @ Z], [Z.T @ acc["Nta"], Z.T @ acc["Ntt"] @ Z]])
+        gvec = np.r_[acc["ga"], Z.T @ acc["gt"]]
+    else:
+        N, gvec = acc["Naa"], acc["ga"]
+    return N, gvec, acc
+
+
+def _sandwich(pr, N, acc, reading_cov):
+    """The covariance of the solved parameters at the solution and their sensitivities to the
+    readings and the times: x̂ moves by −N⁻¹ JᵀW (∂e/∂readings) δreadings. Returns (cov, Go, Gt)."""
+    obs, Z = pr.obs, pr.Z
+    n_ph = pr.geom.position_km.shape[0]
+    Ninv = np.linalg.inv(N)
+    JWEo = acc["JWEo"].T                                               # (p, 2·n_obs)
+    if pr.time_correction:
+        JWEo = np.vstack([JWEo, Z.T @ acc["TWEo"]])
+    Go = -(Ninv @ JWEo)
+    if reading_cov is None:
+        s2 = np.repeat(obs.sigma_mm ** 2, 2)
+        cov = (Go * s2) @ Go.T
+    else:
+        sigma_ind, blocks = reading_cov
+        cov = (Go * np.repeat(np.asarray(sigma_ind) ** 2, 2)) @ Go.T
+        for idx, F, C in blocks:                 # readings interleaved (a, b) in Go's columns
+            cols = (2 * np.asarray(idx)[:, None] + np.arange(2)).ravel()
+            GF = Go[:, cols] @ F
+            cov = cov + GF @ C @ GF.T
+    Gt = None
+    if pr.sigma_time_s > 0:
+        JWEt = acc["JWEt"].T                                           # (p, n_ph)
+        if pr.time_correction:
+            JWEt = np.vstack([JWEt, Z.T @ acc["Ntt"]])
+        Gt = -(Ninv @ JWEt)
+        St = pr.sigma_time_s ** 2 * (pr.P_held if pr.time_correction else np.eye(n_ph))
+        cov = cov + Gt @ St @ Gt.T
+    return cov, Go, Gt
+
+
 def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20, tol_rad=1e-10,
                    time_correction=False, sigma_time_s=0.0, min_ref_base_km=MIN_REF_BASE_KM, chunk=131072,
                    progress=False, reading_cov=None):
@@ -390,66 +488,22 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
     comb = build_combinations(obs, geom, min_ref_base_km)
     if len(comb) == 0:
         raise ValueError("no condition equations: no feature is on two photographs of the sequence(s)")
-    pos0 = geom.position_km.copy()
-    n_ph = pos0.shape[0]
+    n_ph = geom.position_km.shape[0]
     n_obs = obs.a_mm.size
     dt = np.zeros(n_ph)
     Z, P_held = time_constraint_basis(geom) if time_correction else (None, None)
+    pr = _AttitudeProblem(obs, geom, comb, n_seq, free, time_correction, sigma_time_s, chunk, Z, P_held)
     history = []
     converged = False
-
-    def chunks():
-        for a in range(0, len(comb), chunk):
-            yield Combinations(comb.j[a:a + chunk], comb.k[a:a + chunk], comb.n[a:a + chunk])
-
-    def linearise(covariance=False):
-        """Normal equations (and, at the end, the sandwich terms), summed over chunks of rows."""
-        g = Geometry(pos0 + geom.velocity_km_s * dt[:, None], geom.velocity_km_s, geom.sequence,
-                     geom.focal_mm, geom.time_s)
-        q, dq_da, dq_dab = normal_coordinates(obs, angles, g)
-        p = free.size
-        acc = dict(Naa=np.zeros((p, p)), ga=np.zeros(p), Nta=np.zeros((n_ph, p)), Ntt=np.zeros((n_ph, n_ph)),
-                   gt=np.zeros(n_ph), wee=0.0, w=0.0)
-        if covariance:
-            acc.update(JWEo=np.zeros((2 * n_obs, p)), TWEo=np.zeros((n_ph, 2 * n_obs)),
-                       JWEt=np.zeros((n_ph, p)))
-        for c in chunks():
-            terms = condition_terms(q, c, obs, g.position_km)
-            W = np.broadcast_to(jones_weights(obs, c, g, terms.H), terms.e.shape)
-            Ja = attitude_jacobian(terms, dq_da, c, obs, g, n_seq)[:, :, free]     # (2, n, p)
-            WJa = Ja * W[..., None]
-            acc["Naa"] += np.einsum("rnp,rnq->pq", Ja, WJa)
-            acc["ga"] += np.einsum("rnp,rn->p", WJa, terms.e)
-            acc["wee"] += float(np.sum(W * terms.e ** 2))
-            acc["w"] += float(np.sum(W))
-            need_t = time_correction or (covariance and sigma_time_s > 0)
-            ts = _time_slots(terms, c, obs, g) if need_t else None
-            if time_correction:
-                acc["Nta"] += _scatter_T(ts, WJa, n_ph)
-                acc["Ntt"] += _cross_T(ts, ts, W, n_ph, n_ph)
-                acc["gt"] += _scatter_T(ts, (W * terms.e)[..., None], n_ph)[:, 0]
-            if covariance:
-                rs = _reading_slots(terms, dq_dab, c)
-                acc["JWEo"] += _scatter_T(rs, WJa, 2 * n_obs)
-                if time_correction:
-                    acc["TWEo"] += _cross_T(ts, rs, W, n_ph, 2 * n_obs)
-                if sigma_time_s > 0:
-                    acc["JWEt"] += _scatter_T(ts, WJa, n_ph)
-        if time_correction:
-            N = np.block([[acc["Naa"], acc["Nta"].T @ Z], [Z.T @ acc["Nta"], Z.T @ acc["Ntt"] @ Z]])
-            gvec = np.r_[acc["ga"], Z.T @ acc["gt"]]
-        else:
-            N, gvec = acc["Naa"], acc["ga"]
-        return N, gvec, acc
 
     from pipeline.io.progress import bar as progress_bar
     from pipeline.io.progress import quiet
     # no total: the number of iterations is not known in advance (max_iter is only a limit)
     bar = progress_bar(desc=progress if isinstance(progress, str) else "attitude", unit="it",
-               leave=False, disable=not progress or quiet())
+                       leave=False, disable=not progress or quiet())
     for it in range(1, max_iter + 1):
         bar.update()
-        N, gvec, acc = linearise()
+        N, gvec, acc = _linearise(pr, angles, dt)
         step = -np.linalg.solve(N, gvec)
         da = np.zeros(3 * n_seq)
         da[free] = step[:free.size]
@@ -466,30 +520,8 @@ def solve_attitude(obs, geom, n_seq, solve_roll=False, initial=None, max_iter=20
             break
     bar.close()
 
-    # the sandwich covariance at the solution: x̂ moves by −N⁻¹ JᵀW (∂e/∂readings) δreadings
-    N, _, acc = linearise(covariance=True)
-    Ninv = np.linalg.inv(N)
-    JWEo = acc["JWEo"].T                                               # (p, 2·n_obs)
-    if time_correction:
-        JWEo = np.vstack([JWEo, Z.T @ acc["TWEo"]])
-    Go = -(Ninv @ JWEo)
-    if reading_cov is None:
-        s2 = np.repeat(obs.sigma_mm ** 2, 2)
-        cov = (Go * s2) @ Go.T
-    else:
-        sigma_ind, blocks = reading_cov
-        cov = (Go * np.repeat(np.asarray(sigma_ind) ** 2, 2)) @ Go.T
-        for idx, F, C in blocks:                 # readings interleaved (a, b) in Go's columns
-            cols = (2 * np.asarray(idx)[:, None] + np.arange(2)).ravel()
-            GF = Go[:, cols] @ F
-            cov = cov + GF @ C @ GF.T
-    if sigma_time_s > 0:
-        JWEt = acc["JWEt"].T                                           # (p, n_ph)
-        if time_correction:
-            JWEt = np.vstack([JWEt, Z.T @ acc["Ntt"]])
-        Gt = -(Ninv @ JWEt)
-        St = sigma_time_s ** 2 * (P_held if time_correction else np.eye(n_ph))
-        cov = cov + Gt @ St @ Gt.T
+    N, _, acc = _linearise(pr, angles, dt, covariance=True)
+    cov, Go, Gt = _sandwich(pr, N, acc, reading_cov)
     full = np.zeros((3 * n_seq, 3 * n_seq))
     full[np.ix_(free, free)] = cov[:free.size, :free.size]
     rms = float(np.sqrt(acc["wee"] / acc["w"]))

@@ -102,6 +102,51 @@ def reduce_site(site_dir, options=ReduceOptions()):
                             "are spread over photographs taken from distinct stations") from None
 
 
+def _screened(meas, i, reason):
+    """The screening record of reading ``i`` of ``measurements.csv`` (its line named)."""
+    return {"feature_id": meas.feature_id[i], "photo_id": meas.photo_id[i], "line": int(meas.line[i]),
+            "reason": reason}
+
+
+def _exposure_geometry(site, states):
+    """Jones' step 2: the stations in the moon-stabilized frame at the exposure times (+0.05 s for
+    truncated times). Returns (M, selenographic states, the time shift added, Geometry)."""
+    seq_names = list(site.sequences)
+    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
+    st, t, shift = at_exposure(states.state, states.time_s, site.time_truncation_s)
+    if shift:
+        log.info("exposure times truncated to %.2f s: added %.3f s to each (Jones 1969)",
+                 site.time_truncation_s, shift)
+    geom = Geometry((st[:, :3] - site.datum_position_km) @ M.T, st[:, 3:] @ M.T,
+                    np.array([seq_names.index(s) for s in states.sequence]), site.camera.focal_mm, t)
+    return M, st, shift, geom
+
+
+def _roll_observable(meas, rows, geom, photo_index, n_seq):
+    """Roll is solved where three or more features are common to more than one sequence."""
+    if n_seq == 1:
+        return False
+    seq_of_reading = geom.sequence[photo_index]
+    pairs = np.unique(np.stack([meas.feature_id[rows], seq_of_reading[rows].astype(str)], 1), axis=0)
+    f_of_pair, n_seq_of_f = np.unique(pairs[:, 0], return_counts=True)
+    shared = f_of_pair[n_seq_of_f > 1]
+    solve_roll = len(shared) >= 3
+    log.info("%d sequences solved together; %d features common to more than one: roll %s",
+             n_seq, len(shared), "solved" if solve_roll else "not observable, held at 0")
+    return solve_roll
+
+
+def _check_chi2(chi2, meas, options):
+    """Residuals 100× their stated σ are refused; 2× is warned of."""
+    if chi2 > options.max_chi2:
+        raise SolutionError(meas.path, f"the readings' residuals are {np.sqrt(chi2):.1f}× their stated sigma_mm "
+                            f"(χ²/n = {chi2:.3g}); expected about 1 — the σ understate the errors by that "
+                            "factor, or the readings, states or camera do not belong together")
+    if chi2 > 4.0:
+        log.warning("χ²/n of the readings is %.2f: their sigma_mm understate the errors by about %.1f×", chi2,
+                    np.sqrt(chi2))
+
+
 def _reduce(site_dir, site, states, meas, duplicates, options):
     film_cov = read_film_covariance(site_dir)
     if film_cov is not None:
@@ -109,39 +154,21 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
                  "readings correlated within each photograph", len(film_cov.cov))
     screened = [dict(d, reason="duplicated reading: " + d["reason"]) for d in duplicates]
     seq_names = list(site.sequences)
-    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
-
-    # step 2: states in the moon-stabilized frame, at the exposure times (+0.05 s for truncated times)
-    st, t, shift = at_exposure(states.state, states.time_s, site.time_truncation_s)
-    if shift:
-        log.info("exposure times truncated to %.2f s: added %.3f s to each (Jones 1969)",
-                 site.time_truncation_s, shift)
-    geom = Geometry((st[:, :3] - site.datum_position_km) @ M.T, st[:, 3:] @ M.T,
-                    np.array([seq_names.index(s) for s in states.sequence]), site.camera.focal_mm, t)
+    M, st, shift, geom = _exposure_geometry(site, states)
 
     # step 3: screening — features on one photograph, lens distortion
     pidx = states.index()
     photo_index = np.array([pidx[p] for p in meas.photo_id])
     fid, counts = np.unique(meas.feature_id, return_counts=True)
     keep = ~np.isin(meas.feature_id, fid[counts < 2])
-    for i in np.flatnonzero(~keep):
-        screened.append({"feature_id": meas.feature_id[i], "photo_id": meas.photo_id[i],
-                         "line": int(meas.line[i]), "reason": "feature on one photograph only"})
+    screened += [_screened(meas, i, "feature on one photograph only") for i in np.flatnonzero(~keep)]
     a, b = site.camera.distortion.undistort(meas.a_mm, meas.b_mm)
     dmax = float(np.max(np.hypot(a - meas.a_mm, b - meas.b_mm)))
     log.info("lens distortion removed from %d readings (largest correction %.1f µm)", a.size, dmax * 1e3)
     rows = np.flatnonzero(keep)
 
     n_seq = len(seq_names)
-    solve_roll = False
-    if n_seq > 1:
-        seq_of_reading = geom.sequence[photo_index]
-        pairs = np.unique(np.stack([meas.feature_id[rows], seq_of_reading[rows].astype(str)], 1), axis=0)
-        f_of_pair, n_seq_of_f = np.unique(pairs[:, 0], return_counts=True)
-        shared = f_of_pair[n_seq_of_f > 1]
-        solve_roll = len(shared) >= 3
-        log.info("%d sequences solved together; %d features common to more than one: roll %s",
-                 n_seq, len(shared), "solved" if solve_roll else "not observable, held at 0")
+    solve_roll = _roll_observable(meas, rows, geom, photo_index, n_seq)
     tc = options.time_correction if options.time_correction is not None else site.time_truncation_s > 0
     sigma_t = site.time_truncation_s / np.sqrt(12.0)
 
@@ -172,14 +199,10 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
         far = _outside_the_moon(radii, obs, st, site_dir, options.max_off_surface_fraction)
         if far.size:
             # a feature off the Moon or above its stations: its readings screened, the attitude redone
-            for f in far:
-                for r in np.flatnonzero(obs.feature == f):
-                    i = src[r]
-                    screened.append({"feature_id": meas.feature_id[i], "photo_id": meas.photo_id[i],
-                                     "line": int(meas.line[i]),
-                                     "reason": f"feature's radius {radii.radius_km[f]:.3f} km is outside the "
-                                               f"lunar surface's range {SURFACE_RADIUS_RANGE_KM[0]:g}–"
-                                               f"{SURFACE_RADIUS_RANGE_KM[1]:g} km or above its stations"})
+            lo, hi = SURFACE_RADIUS_RANGE_KM
+            screened += [_screened(meas, src[r], f"feature's radius {radii.radius_km[f]:.3f} km is outside the "
+                                                 f"lunar surface's range {lo:g}–{hi:g} km or above its stations")
+                         for f in far for r in np.flatnonzero(obs.feature == f)]
             log.info("screening pass %d: %d features off the lunar surface rejected", pass_no + 1, far.size)
             rows = rows[~np.isin(rows, src[np.isin(obs.feature, far)])]
             continue
@@ -190,34 +213,22 @@ def _reduce(site_dir, site, states, meas, duplicates, options):
         reject, score = flag_inconsistent(studentized_residuals(obs, g, res.angles_rad), obs, options.screen_k)
         if reject.size == 0 or pass_no == options.screen_passes:
             break
-        for r in reject:
-            i = src[r]
-            screened.append({"feature_id": meas.feature_id[i], "photo_id": meas.photo_id[i],
-                             "line": int(meas.line[i]),
-                             "reason": f"inconsistent reading: reprojection residual "
-                                       f"{np.linalg.norm(resid[r]) * 1e3:.1f} µm = {score[r]:.1f} robust σ"})
+        screened += [_screened(meas, src[r], f"inconsistent reading: reprojection residual "
+                                             f"{np.linalg.norm(resid[r]) * 1e3:.1f} µm = {score[r]:.1f} robust σ")
+                     for r in reject]
         log.info("screening pass %d: %d inconsistent readings rejected", pass_no + 1, reject.size)
         rows = rows[~np.isin(rows, src[reject])]
         # a feature left on one photograph is screened too
         fid, counts = np.unique(meas.feature_id[rows], return_counts=True)
         alone = np.isin(meas.feature_id[rows], fid[counts < 2])
-        for r in rows[alone]:
-            screened.append({"feature_id": meas.feature_id[r], "photo_id": meas.photo_id[r],
-                             "line": int(meas.line[r]),
-                             "reason": "feature on one photograph only after screening"})
+        screened += [_screened(meas, r, "feature on one photograph only after screening") for r in rows[alone]]
         rows = rows[~alone]
 
     if far.size:
         raise SolutionError(site_dir, f"after {options.screen_passes + 1} passes, {far.size} features still lie "
                             "off the lunar surface; check focal_mm and the units of the readings and states")
     chi2 = _chi2_per_dof(resid, obs, res)
-    if chi2 > options.max_chi2:
-        raise SolutionError(meas.path, f"the readings' residuals are {np.sqrt(chi2):.1f}× their stated sigma_mm "
-                            f"(χ²/n = {chi2:.3g}); expected about 1 — the σ understate the errors by that "
-                            "factor, or the readings, states or camera do not belong together")
-    if chi2 > 4.0:
-        log.warning("χ²/n of the readings is %.2f: their sigma_mm understate the errors by about %.1f×", chi2,
-                    np.sqrt(chi2))
+    _check_chi2(chi2, meas, options)
     red = Reduction(site, fu, radii, res, seq_names, screened, g, obs, M, resid, states.photo_id, shift,
                     states=states, observation_line=meas.line[src])
     red.summary = summarise(red, tc, dmax)
