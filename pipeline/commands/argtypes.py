@@ -42,3 +42,10 @@ def add_reference_km(parser, what="contour chart"):
     from pipeline.moon import JONES_REFERENCE_SPHERE_KM
     parser.add_argument("--reference-km", type=bounded(float, 1700.0, 1780.0), default=JONES_REFERENCE_SPHERE_KM,
                         help=f"reference sphere of the {what} (default Jones' {JONES_REFERENCE_SPHERE_KM:.3f} km)")
+
+
+def add_scan_scale(parser):
+    """``--scale`` of a command that reads scans: confirmed against the scans' size, never assumed."""
+    parser.add_argument("--scale", type=scan_scale, default=None,
+                        help="scan resolution relative to 25 µm per pixel (default: read from the scans' image "
+                             "size; a stated value that contradicts them is refused)")

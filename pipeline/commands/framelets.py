@@ -2,7 +2,7 @@
 (:func:`framelets.photo.reduce_photo`)."""
 from pathlib import Path
 
-from pipeline.commands.argtypes import scan_scale
+from pipeline.commands.argtypes import add_scan_scale
 
 
 def register(sub):
@@ -13,9 +13,7 @@ def register(sub):
                                    "write transforms.json, marks.csv (with residuals), problems and a composite.")
     s.add_argument("photo_dir", help="directory of one photograph's framelet_NN.png scans")
     s.add_argument("--out", required=True, help="output directory (replaced whole)")
-    s.add_argument("--scale", type=scan_scale, default=None,
-                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' size; a "
-                        "stated one must agree with it)")
+    add_scan_scale(s)
     s.add_argument("--camera", help="camera file or name in samples/cameras (default lo-moderate-80mm; "
                                     "e.g. lo-high-610mm)")
     s.set_defaults(func=_cmd_framelets)

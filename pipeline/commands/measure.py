@@ -1,7 +1,7 @@
 """``lunarshape measure``: find, carry and read features on the scans of a site
 (:func:`pipeline.measuring.measure.measure_site`)."""
 from pathlib import Path
-from pipeline.commands.argtypes import nonneg_float, positive_int, scan_scale, significance
+from pipeline.commands.argtypes import add_scan_scale, nonneg_float, positive_int, significance
 from pipeline.errors import InputError
 from pipeline.measuring.options import MeasureOptions, SCREEN_ALPHA
 
@@ -42,9 +42,7 @@ def register(sub):
                                    "matching.csv, chips.png. Reads no truth file.")
     s.add_argument("site_dir", help="site directory: site.toml, states.csv, camera file, scans/<photo>/")
     s.add_argument("--out", required=True, help="output site directory (new, or written by lunarshape; replaced whole)")
-    s.add_argument("--scale", type=scan_scale, default=None,
-                   help="scan resolution relative to 25 µm per pixel (default: read from the scans' image size; "
-                        "a stated value that contradicts them is refused)")
+    add_scan_scale(s)
     s.add_argument("--camera", help="the camera the scans were taken with (a file or a name in samples/cameras); "
                                     "refused when it is not the site's")
     s.add_argument("--per-photo", type=positive_int, default=MeasureOptions.per_photo,
