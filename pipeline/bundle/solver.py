@@ -680,24 +680,7 @@ def _adjust(block, opts=None):
         raise SolutionError("robust", f"data snooping needs the inverse of the reduced system, of order {n_tot} "
                             f"here (at most {SNOOP_MAX}); expected robust 'huber' or 'cauchy' for a block this large")
     if opts.robust and opts.robust != "snooping":
-        for _ in range(8):
-            cost, F = pb.cost(*x)
-            norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
-            w, _ = _robust_weights(norm, opts.robust, opts.robust_k)
-            pb.weight = w
-            x, converged, why = _iterate(pb, x, opts, history)
-        cost, F = pb.cost(*x)
-        norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
-        _, e = _robust_weights(norm, opts.robust, opts.robust_k)
-        # each point keeps its two best readings here: which of them is wrong is the w-test's to say
-        order = np.lexsort((e, block.point))
-        rank = np.empty(block.n_obs, int)
-        start = np.searchsorted(block.point[order], block.point[order], side="left")
-        rank[order] = np.arange(block.n_obs) - start
-        bad = (e > opts.reject_k) & (rank >= 2)
-        reason[:block.n_obs][bad] = "robust"
-        _set_used(pb, block, ~bad, pb.range_weight > 0, reason, notes)
-        x, converged, why = _iterate(pb, x, opts, history)
+        x, converged, why = _robust_rounds(pb, block, x, opts, history, reason, notes)
     if opts.robust and not snoop:
         notes.append(f"the w-test needs the inverse of the reduced system, of order {n_tot} here (at most "
                      f"{SNOOP_MAX}): readings rejected by their normalised residual alone (> {opts.reject_k:g})")
@@ -726,35 +709,10 @@ def _adjust(block, opts=None):
         tests.w[gone], tests.T[gone], tests.p[gone], tests.redundancy[gone] = np.nan, np.nan, np.nan, np.nan
         tests.dof[gone] = -1
     if tests is not None:
-        dims = np.r_[np.full(block.n_obs, 2.0), np.ones(pb.range_weight.size)]
-        low = (tests.dof > 0) & (tests.redundancy / dims < 0.1) & pb.in_use()
-        n_img, n_rng = int(low[:block.n_obs].sum()), int(low[block.n_obs:].sum())
-        if n_img or n_rng:
-            notes.append(f"{n_img} reading(s) and {n_rng} distance(s) have redundancy numbers below 0.1 per "
-                         f"coordinate: a blunder there shows little in its residual and is found only above about "
-                         f"{4.13 / np.sqrt(0.1):.0f} σ (δ₀/√r, 80 % power at α₀ = {opts.alpha:g}; a photograph read "
-                         f"on few points, an altimeter distance to its own terminus) ({_named(block, pb, low, 8)})")
-        un = np.flatnonzero((tests.dof == 0) & pb.in_use())
-        if un.size:
-            notes.append(f"{un.size} reading(s) cannot be tested: their redundancy number is 0, nothing else "
-                         f"checks them, so a blunder in them passes unseen ({_named(block, pb, un, 8)})")
+        notes += _reliability_notes(tests, pb, block, opts)
     Fr = None if pb.ranges is None else pb.range_rows(ext, pts, pb.biases(q), weighted=False)[0][:, 0]
     rejected = _rejections(block, pb, keep, reason, F, Fr, tests, opts, w_at)
-    w_crit = critical_w(opts.alpha)
-    for p, wp in sorted(controls_out.items()):
-        rejected.append({"kind": "control", "point_id": block.point_ids[p], "w": wp, "w_final": None,
-                         "reason": f"w-test of its a-priori coordinates: w > {w_crit:.2f} (α₀ = {opts.alpha:g}), worse "
-                                   "than any of its readings: the control value is wrong, not the readings; the "
-                                   "point is kept as a pass point"})
-        notes.append(f"control point {block.point_ids[p]}: its a-priori coordinates rejected by their w-test "
-                     f"(w = {wp:.1f}); its readings kept")
-    for so in stellar_out:
-        rejected.append({"kind": "stellar", "photo_id": block.photo_ids[so["photo"]], "line": so["line"], "w": so["w"],
-                         "w_final": None, "reason": f"w-test of the stellar attitude: w > {w_crit:.2f} (α₀ = "
-                                                    f"{opts.alpha:g}), worse than any reading of its photograph"})
-        notes.append(f"stellar attitude of {block.photo_ids[so['photo']]}"
-                     + ("" if so["line"] is None else f" (line {so['line']})")
-                     + f" rejected by its w-test (w = {so['w']:.1f}), not the photograph's readings")
+    _prior_rejections(block, controls_out, stellar_out, opts, rejected, notes)
     free_i = np.flatnonzero(block.inner_free)
     Q = np.zeros((8, 8))
     if free_i.size:
@@ -808,6 +766,66 @@ def _adjust(block, opts=None):
                                   else cal_cov[0])
     res.diagnostics += diagnose_weak(res, pb)
     return res
+
+
+def _robust_rounds(pb, block, x, opts, history, reason, notes):
+    """Huber or Cauchy weights over eight rounds, then a first cut of the readings beyond
+    ``opts.reject_k`` robust σ (each point keeping its two best), solved again."""
+    for _ in range(8):
+        cost, F = pb.cost(*x)
+        norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
+        w, _ = _robust_weights(norm, opts.robust, opts.robust_k)
+        pb.weight = w
+        x, converged, why = _iterate(pb, x, opts, history)
+    cost, F = pb.cost(*x)
+    norm = np.hypot(F[:, 0], F[:, 1]) / block.sigma_mm
+    _, e = _robust_weights(norm, opts.robust, opts.robust_k)
+    # each point keeps its two best readings here: which of them is wrong is the w-test's to say
+    order = np.lexsort((e, block.point))
+    rank = np.empty(block.n_obs, int)
+    start = np.searchsorted(block.point[order], block.point[order], side="left")
+    rank[order] = np.arange(block.n_obs) - start
+    bad = (e > opts.reject_k) & (rank >= 2)
+    reason[:block.n_obs][bad] = "robust"
+    _set_used(pb, block, ~bad, pb.range_weight > 0, reason, notes)
+    return _iterate(pb, x, opts, history)
+
+
+def _reliability_notes(tests, pb, block, opts):
+    """What the tests cannot see: readings and distances of low redundancy, and untestable ones."""
+    notes = []
+    dims = np.r_[np.full(block.n_obs, 2.0), np.ones(pb.range_weight.size)]
+    low = (tests.dof > 0) & (tests.redundancy / dims < 0.1) & pb.in_use()
+    n_img, n_rng = int(low[:block.n_obs].sum()), int(low[block.n_obs:].sum())
+    if n_img or n_rng:
+        notes.append(f"{n_img} reading(s) and {n_rng} distance(s) have redundancy numbers below 0.1 per "
+                     f"coordinate: a blunder there shows little in its residual and is found only above about "
+                     f"{4.13 / np.sqrt(0.1):.0f} σ (δ₀/√r, 80 % power at α₀ = {opts.alpha:g}; a photograph read "
+                     f"on few points, an altimeter distance to its own terminus) ({_named(block, pb, low, 8)})")
+    un = np.flatnonzero((tests.dof == 0) & pb.in_use())
+    if un.size:
+        notes.append(f"{un.size} reading(s) cannot be tested: their redundancy number is 0, nothing else "
+                     f"checks them, so a blunder in them passes unseen ({_named(block, pb, un, 8)})")
+    return notes
+
+
+def _prior_rejections(block, controls_out, stellar_out, opts, rejected, notes):
+    """The control points' coordinates and stellar attitudes the w-test rejected, listed and noted."""
+    w_crit = critical_w(opts.alpha)
+    for p, wp in sorted(controls_out.items()):
+        rejected.append({"kind": "control", "point_id": block.point_ids[p], "w": wp, "w_final": None,
+                         "reason": f"w-test of its a-priori coordinates: w > {w_crit:.2f} (α₀ = {opts.alpha:g}), worse "
+                                   "than any of its readings: the control value is wrong, not the readings; the "
+                                   "point is kept as a pass point"})
+        notes.append(f"control point {block.point_ids[p]}: its a-priori coordinates rejected by their w-test "
+                     f"(w = {wp:.1f}); its readings kept")
+    for so in stellar_out:
+        rejected.append({"kind": "stellar", "photo_id": block.photo_ids[so["photo"]], "line": so["line"], "w": so["w"],
+                         "w_final": None, "reason": f"w-test of the stellar attitude: w > {w_crit:.2f} (α₀ = "
+                                                    f"{opts.alpha:g}), worse than any reading of its photograph"})
+        notes.append(f"stellar attitude of {block.photo_ids[so['photo']]}"
+                     + ("" if so["line"] is None else f" (line {so['line']})")
+                     + f" rejected by its w-test (w = {so['w']:.1f}), not the photograph's readings")
 
 
 def _set_used(pb, block, img_used, rng_used, reason, notes, revive=None):

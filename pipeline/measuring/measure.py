@@ -581,6 +581,31 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                               problems, opt.progress, on_scan=None if scans is None else scans.prime)
     t_film = time.perf_counter() - t0 - (scans.prime_s if scans is not None else 0.0)
     t0 = time.perf_counter()
+    scale = _one_scale(site_dir, reds, scale, problems)
+    me = _Measurer(site_dir, site, states, film, reds, scale, opt, scans)
+    att0 = _start_attitude(site, opt.start_attitude)
+    me.geom = SiteGeometry.of(site, states, att0)
+    features = _first_pass(me, site, reds, opt)
+    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
+    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()},
+               "screen_alpha": opt.screen_alpha}
+    if opt.second_pass:
+        att1 = _first_attitude(site_dir, site, states, features, me, problems)
+        if att1 is not None:
+            summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
+            me.geom = SiteGeometry.of(site, states, att1)
+            summary["matching_noise"] = _second_pass(me, features, reds, opt)
+    _drop_short(features, opt.min_photos)
+    # the measuring's share: making level images of the scans the film reduction decoded is its work
+    summary["timing_s"] = {"film_reduction": t_film, "measuring": time.perf_counter() - t0 + me.scans.prime_s,
+                           "photos_reduced": len(reds)}
+    _write(out_dir, site_dir, site, me, features, problems, summary, opt)
+    return out_dir, problems, summary
+
+
+def _one_scale(site_dir, reds, scale, problems):
+    """The site's scan resolution: the one given, or the most common of the photographs' (one
+    scanned at another is reported and left out); at least two photographs must remain."""
     if scale is None and reds:
         from collections import Counter
         scale = Counter(r.scale for r in reds.values()).most_common(1)[0][0]
@@ -595,18 +620,26 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                          f"needed ({len(problems)} problem(s): "
                          + "; ".join(f"{p.get('photo', '?')}: {p['problem']}" for p in problems[:3])
                          + ("; …" if len(problems) > 3 else "") + ")")
-    me = _Measurer(site_dir, site, states, film, reds, scale, opt, scans)
-    att0 = _start_attitude(site, opt.start_attitude)
-    me.geom = SiteGeometry.of(site, states, att0)
-    # search radii in the matching level's pixels
+    return scale
+
+
+def _search_px(me, opt):
+    """The searches' radii in the matching level's pixels: first transfer, later ones, second pass."""
     s_first = opt.search_first_px / me.lv if opt.search_first_px else opt.px(me.s, 40)
     s_later = opt.search_px / me.lv if opt.search_px else opt.px(me.s, 10)
     s_second = opt.search_second_px / me.lv if opt.search_second_px else opt.px(me.s, 5)
+    return s_first, s_later, s_second
+
+
+def _first_pass(me, site, reds, opt):
+    """Features selected on every photograph but a sequence's first and last, each carried to every
+    photograph it falls on; returns them with their references' σ set."""
+    from pipeline.io.progress import bar as progress_bar
+    s_first, s_later, _ = _search_px(me, opt)
     seqs = _photos_by_sequence(site, reds)
     features = []
-    from pipeline.io.progress import bar as progress_bar
     bar = progress_bar(total=sum(len(v) for v in seqs.values()), desc="features", unit="photo",
-               disable=not opt.progress or quiet())
+                       disable=not opt.progress or quiet())
     for name, ps in site.sequences.items():
         for j, pid in enumerate(ps):
             if pid not in reds:
@@ -635,46 +668,47 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     bar.close()
     for f in features:
         me.set_reference_sigma(f)
-    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
-    summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()},
-               "screen_alpha": opt.screen_alpha}
-    if opt.second_pass:
-        att1 = _first_attitude(site_dir, site, states, features, me, problems)
-        if att1 is not None:
-            summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
-            me.geom = SiteGeometry.of(site, states, att1)
-            me.shifts = {}               # offsets from the start attitude's predictions no longer apply
-            for f in progress_bar(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
-                retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
-                for p in retry:
-                    f.readings.pop(p, None)
-                me.refine(f)
-                me.carry(f, retry, s_second * 2, s_second, 2)
-                me.set_reference_sigma(f)
-            if opt.relief and opt.joint_relief:
-                for f in progress_bar(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
-                    me.joint_relief(f)
-            # the error model and the screening, alternately: readings the second pass still
-            # holds wrong inflate the model's variances, which let them through the screening
-            for rnd in range(opt.noise_rounds):
-                k, floor_px = matching_noise(me, features, opt.min_photos)
-                log.info("matching error model from the closure (round %d of %d, then screened again): "
-                         "σ² = %.2f·σ²_LSM + (%.3f px)²", rnd + 1, opt.noise_rounds, k, floor_px)
-                screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos,
-                       alpha=opt.screen_alpha)
-            summary["matching_noise"] = {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
+    return features
+
+
+def _second_pass(me, features, reds, opt):
+    """After a first attitude: every reading re-predicted, the rejected and the missed re-matched
+    in a smaller search, the relief estimated per feature, then the error model and the screening
+    alternately. Returns the error model (k, floor) for the summary."""
+    from pipeline.io.progress import bar as progress_bar
+    _, _, s_second = _search_px(me, opt)
+    me.shifts = {}               # offsets from the start attitude's predictions no longer apply
+    for f in progress_bar(features, desc="second pass", unit="feature", disable=not opt.progress or quiet()):
+        retry = [p for p in reds if p not in f.readings or f.readings[p].status == "rejected"]
+        for p in retry:
+            f.readings.pop(p, None)
+        me.refine(f)
+        me.carry(f, retry, s_second * 2, s_second, 2)
+        me.set_reference_sigma(f)
+    if opt.relief and opt.joint_relief:
+        for f in progress_bar(features, desc="relief", unit="feature", disable=not opt.progress or quiet()):
+            me.joint_relief(f)
+    # the error model and the screening, alternately: readings the second pass still
+    # holds wrong inflate the model's variances, which let them through the screening
+    for rnd in range(opt.noise_rounds):
+        k, floor_px = matching_noise(me, features, opt.min_photos)
+        log.info("matching error model from the closure (round %d of %d, then screened again): "
+                 "σ² = %.2f·σ²_LSM + (%.3f px)²", rnd + 1, opt.noise_rounds, k, floor_px)
+        screen(me.geom, features, robust=False, pass_no=2, min_photos=opt.min_photos,
+               alpha=opt.screen_alpha)
+    return {"k": k, "floor_px": floor_px, "floor_um": floor_px * me.px_mm * 1e3}
+
+
+def _drop_short(features, min_photos):
+    """A feature left on fewer than ``min_photos`` photographs has no closure check: its readings
+    are rejected, with the reason."""
     for f in features:
         acc = f.accepted()
-        if len(acc) < opt.min_photos:
+        if len(acc) < min_photos:
             for r in f.readings.values():
                 if r.status != "rejected":
                     r.status = "rejected"
-                    r.reason = f"feature on {len(acc)} photograph(s): fewer than {opt.min_photos}, no closure check"
-    # the measuring's share: making level images of the scans the film reduction decoded is its work
-    summary["timing_s"] = {"film_reduction": t_film, "measuring": time.perf_counter() - t0 + me.scans.prime_s,
-                           "photos_reduced": len(reds)}
-    _write(out_dir, site_dir, site, me, features, problems, summary, opt)
-    return out_dir, problems, summary
+                    r.reason = f"feature on {len(acc)} photograph(s): fewer than {min_photos}, no closure check"
 
 
 def _primed_scans(site_dir, site, pids, scale, opt):
