@@ -100,6 +100,11 @@ def image_size(path):
     return img.shape[:2]
 
 
+#: scan resolutions of the products (relative to 25 µm per pixel): the USGS 25 and 50 µm scans,
+#: and the renderer's usual ones
+PRODUCT_SCALES = (1.0, 0.5, 0.25, 2.0, 0.125)
+
+
 def scan_scale(paths, film, stated=None):
     """The scan resolution (relative to 25 µm per pixel) read from the framelets' image size.
 
@@ -118,12 +123,14 @@ def scan_scale(paths, film, stated=None):
     if not sizes:
         return stated if stated is not None else 1.0
     (rows, cols), _ = sizes.most_common(1)[0]
-    rows1 = film.framelet_shape_px(1.0)[0]
-    found = None
-    for s in (round(rows / rows1, 4), round(rows / rows1, 3), rows / rows1):
-        if film.framelet_shape_px(s) == (rows, cols):
-            found = float(s)
-            break
+    rows1, cols1 = film.framelet_shape_px(1.0)
+    # the size is rounded to whole pixels from each of rows and columns: a product's scale (0.5:
+    # 486 rows, 486/973 = 0.4995) is found from either, or from the products' usual scales
+    candidates = [stated] if stated is not None else []
+    for n, n1 in ((rows, rows1), (cols, cols1)):
+        candidates += [round(n / n1, 4), round(n / n1, 3), round(n / n1, 2), n / n1]
+    candidates += list(PRODUCT_SCALES)
+    found = next((float(s) for s in candidates if s > 0 and film.framelet_shape_px(s) == (rows, cols)), None)
     if found is None:
         raise InputError(Path(paths[0]).parent, f"framelet scans of {cols} × {rows} pixels fit no resolution of "
                          f"this film format (at 25 µm per pixel a framelet is {film.framelet_shape_px(1.0)[1]} × "
