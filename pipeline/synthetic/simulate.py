@@ -101,9 +101,39 @@ def simulate(site, out_dir, options=SimOptions()):
     v0 = np.array(recipe["datum"]["velocity_km_s"], float)
     M = moon_stabilized_matrix(r0, v0)
     t_datum = 1000.0 + rng.uniform(0.0, 1.0)   # any fraction of a second: truncation matters
-    sidelap = recipe.get("sidelap", {})
+    photos = _photographs(recipe, plan, dt, r0, v0, t_datum)
+    craters, crater_args = _crater_field(photos, camera, h_km, rng, options)
+    f_xyz, f_origin = _features(plan, photos, camera, M, craters, rng)
+    fids = np.array([f"F{i + 1:04d}" for i in range(len(f_xyz))])
+    rows = _readings(photos, f_xyz, fids, camera, M, rng, options)
+    state_rows = _recorded_states(photos, options)
 
-    photos = []   # dicts: id, seq, t_true, state_true, rot
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(cam_path, out_dir / "camera.toml")
+    site_doc = {
+        "site": site, "mission": recipe["mission"], "camera": recipe["camera"],
+        "datum": {"photo": photos[plan[0][1] // 2]["id"], "time_s": float(t_datum),
+                  "position_km": [float(x) for x in r0], "velocity_km_s": [float(x) for x in v0]},
+        "sequence": [{"name": n, "photos": [p["id"] for p in photos if p["seq"] == n]} for n, _, _ in plan],
+        "comparison": recipe.get("comparison", []),
+    }
+    if options.truncate_times:
+        # the exposures of a sequence are on one constant interval (offsets k·dt above)
+        site_doc["timing"] = {"truncation_s": TIME_TRUNCATION_S, "constant_cycle": True}
+    write_toml(out_dir / "site.toml", site_doc,
+               header=f"# synthetic site {site} written by `lunarshape simulate --seed {options.seed}`\n")
+    write_csv(out_dir / "states.csv", STATE_COLUMNS, state_rows)
+    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+    write_json(out_dir / "truth.json", _truth(site, recipe, options, dt, photos, fids, f_xyz, f_origin, crater_args))
+    return out_dir
+
+
+def _photographs(recipe, plan, dt, r0, v0, t_datum):
+    """Every photograph's true time and state on the two-body orbit through the datum state, and
+    its attitude: dicts id, seq, seq_index, k, n, t_true, state, rot, st0, t0."""
+    sidelap = recipe.get("sidelap", {})
+    photos = []
     for si, (name, n_ph, _) in enumerate(plan):
         mid = n_ph // 2
         if si == 0:
@@ -118,18 +148,23 @@ def simulate(site, out_dir, options=SimOptions()):
         for k in range(n_ph):
             photos.append(dict(id=f"{name}{k + 1:02d}", seq=name, seq_index=si, k=k, n=n_ph,
                                t_true=t0 + offsets[k], state=states[k], rot=rot, st0=st0, t0=t0))
-    datum_photo = photos[plan[0][1] // 2]["id"]
-    pos = np.array([p["state"][:3] for p in photos])
+    return photos
 
-    # crater field over the whole site, with a margin beyond the footprints
+
+def _crater_field(photos, camera, h_km, rng, options):
+    """The crater field over the whole site, with a margin beyond the footprints, and its recipe."""
+    pos = np.array([p["state"][:3] for p in photos])
     lat_c, lon_c, _ = latlon_radius(pos)
     half_w = np.degrees(h_km * camera.format_mm[0] / camera.focal_mm / 1737.0)
     crater_args = {"lat_range_deg": [float(lat_c.min() - 2 * half_w), float(lat_c.max() + 2 * half_w)],
                    "lon_range_deg": [float(lon_c.min() - 2 * half_w), float(lon_c.max() + 2 * half_w)],
                    "seed": int(rng.integers(2 ** 31)), "density_1km_per_km2": options.crater_density}
-    craters = CraterField.generate(**crater_args)
+    return CraterField.generate(**crater_args), crater_args
 
-    # features: new ones on every photograph but the first and last of its sequence
+
+def _features(plan, photos, camera, M, craters, rng):
+    """New features on every photograph but the first and last of its sequence, denser near the
+    principal line: their ground points (selenographic km) and the photograph each was picked on."""
     f_xyz, f_origin = [], []
     w, h = camera.format_mm
     for si, (name, n_ph, n_feat) in enumerate(plan):
@@ -143,10 +178,12 @@ def simulate(site, out_dir, options=SimOptions()):
             xyz, _ = intersect_rays(np.broadcast_to(p["state"][:3], (n, 3)), ray_ms @ M, craters)
             f_xyz.append(xyz)
             f_origin += [p["id"]] * n
-    f_xyz = np.vstack(f_xyz)
-    fids = np.array([f"F{i + 1:04d}" for i in range(len(f_xyz))])
+    return np.vstack(f_xyz), f_origin
 
-    # carry every feature to every photograph it falls on
+
+def _readings(photos, f_xyz, fids, camera, M, rng, options):
+    """Every feature carried to every photograph it falls on: the reading through the lens's
+    distortion with pointing noise, and the σ a reader would state (rows of measurements.csv)."""
     rows = []
     for p in photos:                  # a few ms a photograph: no progress bar (one drawn at 0/n stayed in logs)
         rho_ms = (f_xyz - p["state"][:3]) @ M.T
@@ -166,8 +203,12 @@ def simulate(site, out_dir, options=SimOptions()):
         vis = near & camera.in_format(am, bm, FORMAT_MARGIN_MM)
         for i in np.flatnonzero(vis):
             rows.append((fids[i], p["id"], float(am[i]), float(bm[i]), float(sigma[i])))
+    return rows
 
-    # recorded times (truncated) and the orbit's state at each recorded time
+
+def _recorded_states(photos, options):
+    """The recorded (truncated) time of each photograph and the orbit's state at it (rows of
+    states.csv); the recorded time is kept in each photograph's dict for the truth."""
     state_rows = []
     for p in photos:
         t_rec = np.floor(p["t_true"] / TIME_TRUNCATION_S + 1e-9) * TIME_TRUNCATION_S \
@@ -175,26 +216,14 @@ def simulate(site, out_dir, options=SimOptions()):
         st = propagate(p["st0"], [t_rec - p["t0"]])[0]
         p["t_rec"] = float(t_rec)
         state_rows.append((p["id"], p["seq"], float(t_rec), *map(float, st)))
+    return state_rows
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(cam_path, out_dir / "camera.toml")
-    site_doc = {
-        "site": site, "mission": recipe["mission"], "camera": recipe["camera"],
-        "datum": {"photo": datum_photo, "time_s": float(t_datum),
-                  "position_km": [float(x) for x in r0], "velocity_km_s": [float(x) for x in v0]},
-        "sequence": [{"name": n, "photos": [p["id"] for p in photos if p["seq"] == n]} for n, _, _ in plan],
-        "comparison": recipe.get("comparison", []),
-    }
-    if options.truncate_times:
-        # the exposures of a sequence are on one constant interval (offsets k·dt above)
-        site_doc["timing"] = {"truncation_s": TIME_TRUNCATION_S, "constant_cycle": True}
-    write_toml(out_dir / "site.toml", site_doc,
-               header=f"# synthetic site {site} written by `lunarshape simulate --seed {options.seed}`\n")
-    write_csv(out_dir / "states.csv", STATE_COLUMNS, state_rows)
-    write_csv(out_dir / "measurements.csv", MEASUREMENT_COLUMNS, rows)
+
+def _truth(site, recipe, options, dt, photos, fids, f_xyz, f_origin, crater_args):
+    """``truth.json``: the attitude, the photographs' true times and states, the features' true
+    ground points and the crater field's recipe (the renderer rebuilds the relief from it)."""
     lat, lon, rad = latlon_radius(f_xyz)
-    truth = {
+    return {
         "site": site, "seed": options.seed, "pointing_m": options.pointing_m,
         "times_truncated": options.truncate_times, "photo_interval_s": dt,
         "attitude": {s["name"]: {"swing_rad": s["swing_rad"], "tilt_rad": s["tilt_rad"],
@@ -209,6 +238,4 @@ def simulate(site, out_dir, options=SimOptions()):
         "mean_radius_km": float(rad.mean()),
         "craters": crater_args,     # CraterField.generate(**craters) rebuilds the relief (renderer)
     }
-    write_json(out_dir / "truth.json", truth)
-    return out_dir
 
