@@ -19,8 +19,8 @@ selenocentric radius of every feature, fit the figure over any set of features, 
 """
 
 #: the subcommands in the order ``--help`` lists them: each a module of pipeline.commands
-COMMANDS = ("simulate", "reduce", "run", "batch", "figure", "render", "framelets", "measure", "calibrate",
-            "adjust", "regression")
+COMMANDS = ("simulate", "reduce", "run", "batch", "figure", "render", "framelets", "marks", "measure",
+            "calibrate", "adjust", "regression")
 
 
 def build_parser():
