@@ -92,9 +92,14 @@ def image_size(path):
     """(rows, cols) of a scan from its header (PNG: the IHDR chunk, no decoding), else by decoding."""
     with open(path, "rb") as fh:
         head = fh.read(32)
+    if not head:
+        raise InputError(path, "empty file (0 bytes): expected a framelet scan (PNG or TIFF)")
     if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
         return int.from_bytes(head[20:24], "big"), int.from_bytes(head[16:20], "big")
-    img = cv2.imdecode(np.fromfile(str(path), np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.fromfile(str(path), np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     if img is None:
         raise InputError(path, "cannot decode the image (truncated or corrupt PNG/TIFF)")
     return img.shape[:2]

@@ -38,7 +38,10 @@ def test_unknown_photograph(site, out, capsys):
 
 
 @pytest.mark.parametrize("value,what", [("nan", "finite"), ("inf", "finite"), ("abc", "not a number"),
-                                        ("40.0", "outside the 55.0 × 65.0 mm format")])
+                                        ("40.0", "outside the 55.0 × 65.0 mm format"),
+                                        # Python's float takes these; a CSV field must not
+                                        ("１２", "ASCII decimal"), ("1_0", "ASCII decimal"),
+                                        ("0x1", "ASCII decimal")])
 def test_bad_coordinate(site, out, capsys, value, what):
     _edit_measurements(site, lambda r: r[:3] + [[*r[3][:2], value, *r[3][3:]]] + r[4:])
     code, err = _reduce(site, out, capsys)

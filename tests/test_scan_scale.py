@@ -39,3 +39,18 @@ def test_a_size_of_no_scale_is_refused(tmp_path, film):
     r, c = film.framelet_shape_px(0.5)
     with pytest.raises(InputError, match="fit no resolution"):
         scan_scale(_scan(tmp_path, (r + 7, c)), film)
+
+
+def test_a_zero_byte_scan_is_named_not_a_traceback(tmp_path, film):
+    from framelets.detect import image_size
+    empty = tmp_path / "framelet_02.png"
+    empty.write_bytes(b"")
+    with pytest.raises(InputError, match="empty file"):
+        image_size(empty)
+    junk = tmp_path / "framelet_03.png"
+    junk.write_bytes(b"\x00" * 40)                     # not an image at all: no cv2.error either
+    with pytest.raises(InputError, match="cannot decode"):
+        image_size(junk)
+    # among good scans the scale is still read (the bad files are reported when they are loaded)
+    good = _scan(tmp_path, film.framelet_shape_px(0.25))
+    assert scan_scale(good + [empty, junk], film) == 0.25

@@ -166,13 +166,19 @@ def csv_rows(path, columns):
         raise InputError(path, f"not valid CSV: {e}", reader.line_num) from None
 
 
+#: a number in a CSV field: ASCII decimal with an optional exponent, or a non-finite spelling
+#: (refused below with its own message)
+_DECIMAL = re.compile(r"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|inf|infinity|nan)", re.IGNORECASE | re.ASCII)
+
+
 def csv_number(path, line, row, col, lo=None, hi=None, unit=""):
     """A finite number from a CSV field, optionally within [lo, hi] (its unit named in the error)."""
     text = row[col].strip()
-    try:
-        v = float(text)
-    except ValueError:
-        raise InputError(path, f"{col} = {_short(text)} is not a number", line) from None
+    # ASCII decimal only: Python's float also takes "１２" (full-width digits) and "1_000"
+    if not _DECIMAL.fullmatch(text):
+        raise InputError(path, f"{col} = {_short(text)} is not a number (expected ASCII decimal digits, "
+                         "e.g. -12.5 or 1.2e-3)", line)
+    v = float(text)
     if not math.isfinite(v):
         raise InputError(path, f"{col} = {_short(text)}: expected a finite number", line)
     if (lo is not None and v < lo) or (hi is not None and v > hi):

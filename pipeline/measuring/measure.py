@@ -581,7 +581,7 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                               problems, opt.progress, on_scan=None if scans is None else scans.prime)
     t_film = time.perf_counter() - t0 - (scans.prime_s if scans is not None else 0.0)
     t0 = time.perf_counter()
-    scale = _one_scale(site_dir, reds, scale, problems)
+    scale = _one_scale(site_dir, reds, scale, problems, opt.min_photos)
     me = _Measurer(site_dir, site, states, film, reds, scale, opt, scans)
     att0 = _start_attitude(site, opt.start_attitude)
     me.geom = SiteGeometry.of(site, states, att0)
@@ -596,6 +596,10 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
             me.geom = SiteGeometry.of(site, states, att1)
             summary["matching_noise"] = _second_pass(me, features, reds, opt)
     _drop_short(features, opt.min_photos)
+    if not any(len(f.accepted()) >= opt.min_photos for f in features):
+        raise InputError(site_dir / "scans", f"no feature was measured on {opt.min_photos} or more photographs "
+                         f"({len(features)} selected on {len(reds)} photographs, {len(problems)} problem(s)): the "
+                         "scans hold no texture to match, or do not belong to this site's states and camera")
     # the measuring's share: making level images of the scans the film reduction decoded is its work
     summary["timing_s"] = {"film_reduction": t_film, "measuring": time.perf_counter() - t0 + me.scans.prime_s,
                            "photos_reduced": len(reds)}
@@ -603,9 +607,10 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     return out_dir, problems, summary
 
 
-def _one_scale(site_dir, reds, scale, problems):
+def _one_scale(site_dir, reds, scale, problems, min_photos):
     """The site's scan resolution: the one given, or the most common of the photographs' (one
-    scanned at another is reported and left out); at least two photographs must remain."""
+    scanned at another is reported and left out); ``min_photos`` photographs must remain (a
+    feature is kept only on that many: fewer could give no reading)."""
     if scale is None and reds:
         from collections import Counter
         scale = Counter(r.scale for r in reds.values()).most_common(1)[0][0]
@@ -615,9 +620,9 @@ def _one_scale(site_dir, reds, scale, problems):
                                         f"{scale:g}: not measured"})
             del reds[pid]
         log.info("scan resolution read from the scans: scale %g", scale)
-    if len(reds) < 2:
-        raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least two are "
-                         f"needed ({len(problems)} problem(s): "
+    if len(reds) < min_photos:
+        raise InputError(site_dir / "scans", f"{len(reds)} photograph(s) could be measured: at least {min_photos} "
+                         f"are needed, a feature being kept only on {min_photos} ({len(problems)} problem(s): "
                          + "; ".join(f"{p.get('photo', '?')}: {p['problem']}" for p in problems[:3])
                          + ("; …" if len(problems) > 3 else "") + ")")
     return scale
