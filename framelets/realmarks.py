@@ -1,8 +1,8 @@
 """Marks of real Lunar Orbiter film: :func:`find_marks`.
 
-The detectors are written for the real film as measured on a USGS scan of it (``bench/real_film/FINDINGS.md``,
-; the data are ISIS3's ``lo.crp.jpg``, public domain): a piece of a framelet with
-the format edge and, outside it, the edge data — the gray wedge, the printed number, the sawtooth
+The detectors are written for the real film as measured on a USGS scan of it
+(``bench/real_film/FINDINGS.md``; the data are ISIS3's ``lo.crp.jpg``, public domain): a piece of a
+framelet with the format edge and, outside it, the edge data — the gray wedge, the printed number, the sawtooth
 notches, the row of white rectangles, the dashed framelet-edge lines. The piece may come in any of
 the eight orientations (edge data above, below, left or right; film running either way): it is
 turned to the canonical one — edge data above the format, film along the columns with the wedge
