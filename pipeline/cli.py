@@ -61,7 +61,7 @@ def main(argv=None):
         os.environ.pop("LUNARSHAPE_QUIET", None)
     level = logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
-    from pipeline.commands.progress import tqdm_bar
+    from pipeline.commands.progress import close_bars, tqdm_bar
     from pipeline.io import progress
     drawn_before = progress.use(tqdm_bar)              # the estimators' progress, drawn here
     logging.getLogger("distributed").setLevel(logging.WARNING)
@@ -75,9 +75,11 @@ def main(argv=None):
     try:
         args.func(args)
     except InputError as e:
+        close_bars()
         print(f"lunarshape: error: {e}", file=sys.stderr)
         sys.exit(2)
     except KeyboardInterrupt:
+        close_bars()
         print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
         sys.exit(130)
     except BrokenPipeError:

@@ -298,13 +298,13 @@ def _longer(row, km):
 
 
 def test_an_altimeter_blunder_is_named(strip_block, tmp_path, capsys):
-    """One distance 5 km long (at ±2 m): without ``--robust`` the block is published with σ₀ ≈ 5 and
-    a note naming ranges.csv's line among the largest residuals, not silently; with data snooping
-    the distance is rejected by its w-test."""
+    """One distance 5 km long (at ±2 m): without ``--robust`` the block is refused (σ₀ ≈ 5 > 2), the
+    message naming ranges.csv's line among the largest residuals and suggesting data snooping, and
+    nothing is written; with data snooping the distance is rejected by its w-test."""
     d = _edit(strip_block[0], tmp_path, "ranges.csv", _longer(3, 5.0))
     code, out = _run(["adjust", d, "--out", tmp_path / "plain"], capsys)
-    doc = json.loads((tmp_path / "plain" / "adjust.json").read_text())
-    assert code == 0 and doc["sigma0"] > 2 and any("ranges.csv:4 (F003)" in n for n in doc["notes"]), doc["notes"]
+    assert code == 2 and "σ₀ = " in out.err and "ranges.csv:4 (F003)" in out.err, out.err
+    assert "--robust snooping" in out.err and not (tmp_path / "plain").exists()
     # with data snooping the distance is rejected by its w-test, named by file and line, and the
     # block's σ₀ is back to 1; the other files say it too (termini.csv used = 0, w over 3.29)
     code, out = _run(["adjust", d, "--out", tmp_path / "snoop", "--robust", "snooping"], capsys)
@@ -344,15 +344,88 @@ def test_a_directory_of_neither_kind_is_named(tmp_path, capsys):
     assert code == 2 and "neither site.toml" in out.err and "photos.csv" in out.err, out.err
 
 
-def test_a_blunder_that_barely_moves_sigma0_is_warned_of(strip_block, tmp_path, capsys):
+def test_a_blunder_that_barely_moves_sigma0_is_refused(strip_block, tmp_path, capsys):
     """A distance 1.65 km long (at ±2 m) leaves σ₀ below 2 among the strip's thousands of readings
-    (the hostile pass: 1.61) but a residual of tens of σ: without ``--robust`` the note names it
-    (ranges.csv, line 3) and suggests data snooping; the unedited strip has no such note."""
+    (the hostile pass: 1.61) but a residual of tens of σ: without ``--robust`` the block is refused,
+    the message naming it (ranges.csv, line 3) and suggesting data snooping, which rejects it; the
+    unedited strip is published without a note of σ₀."""
     d = _edit(strip_block[0], tmp_path, "ranges.csv", _longer(2, 1.65))
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
-    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
-    assert code == 0 and doc["sigma0"] < 2, doc["sigma0"]
-    assert any("ranges.csv:3" in n and "--robust snooping" in n for n in doc["notes"]), doc["notes"]
+    assert code == 2 and "a blunder" in out.err and "ranges.csv:3" in out.err, out.err
+    assert "--robust snooping" in out.err and not (tmp_path / "o").exists()
+    code, out = _run(["adjust", d, "--out", tmp_path / "snoop", "--robust", "snooping"], capsys)
+    doc = json.loads((tmp_path / "snoop" / "adjust.json").read_text())
+    assert code == 0 and [r["line"] for r in doc["rejected"] if r["kind"] == "distance"] == [3], doc["rejected"]
     code, out = _run(["adjust", strip_block[0], "--out", tmp_path / "clean"], capsys)
     doc = json.loads((tmp_path / "clean" / "adjust.json").read_text())
-    assert code == 0 and not any("a blunder?" in n for n in doc["notes"]), doc["notes"]
+    assert code == 0 and not any("σ₀ = " in n for n in doc["notes"]), doc["notes"]
+
+
+# ---------------------------------------------------------------- issue 28: refused, not absorbed
+@pytest.mark.parametrize("key, value, floor", [("sigma_position_km", "1e-200", "1e-06 km"),
+                                               ("sigma_velocity_km_s", "1e-300", "1e-09 km/s"),
+                                               ("time_bias_sigma_s", "1e-300", "1e-06 s"),
+                                               ("altimeter_bias_sigma_m", "1e-300", "0.001 m")])
+def test_an_a_priori_sigma_double_precision_cannot_carry_is_refused_where_read(strip_block, tmp_path, capsys, key,
+                                                                               value, floor):
+    """A vanishing positive σ passed the range check and ended in ``LinAlgError: Singular matrix``
+    (or "+nan·photo F043 phi"): now orbit.toml's key is named with its line and the floor."""
+    def fn(lines):
+        k = next((i for i, ln in enumerate(lines) if ln.startswith(key)), None)
+        if k is None:
+            k = next(i for i, ln in enumerate(lines) if ln.startswith("sigma_velocity_km_s"))
+            lines.insert(k + 1, f"{key} = {value}")
+        else:
+            lines[k] = f"{key} = {value}"
+    d = _edit(strip_block[0], tmp_path, "orbit.toml", fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"{d}/orbit.toml:" in out.err and f"pass[0].{key} = {value} " in out.err, out.err
+    assert f"at least {floor}" in out.err and "Traceback" not in out.err and not (tmp_path / "o").exists()
+
+
+def test_a_retrograde_velocity_is_named_not_a_zero_division(strip_block, tmp_path, capsys):
+    """velocity_km_s negated: the orbit runs the other way, its stations ≈ 2,000 km from photos.csv's
+    (a ZeroDivisionError in the compiled elimination before): named at orbit.toml's line."""
+    import re
+
+    def fn(lines):
+        k = next(i for i, ln in enumerate(lines) if ln.startswith("velocity_km_s"))
+        for j in range(k + 1, k + 4):
+            lines[j] = re.sub(r"(-?)([0-9.]+(e-?\d+)?)", lambda m: ("" if m.group(1) else "-") + m.group(2), lines[j],
+                              count=1)
+    d = _edit(strip_block[0], tmp_path, "orbit.toml", fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"{d}/orbit.toml:" in out.err and "velocity_km_s" in out.err, out.err
+    m = re.search(r"the station of F\d+ ([\d.]+) km from its position in photos.csv", out.err)
+    assert m and float(m.group(1)) > 500, out.err
+
+
+def test_two_distances_from_one_station_are_refused_or_rejected(strip_block, tmp_path, capsys):
+    """Line 4's distance given to line 3's station (σ₀ 6.0 was published with a warning): refused,
+    ranges.csv's line named; with --robust snooping that distance is rejected by its w-test."""
+    def fn(lines):
+        c3, c4 = lines[2].split(","), lines[3].split(",")
+        c4[0] = c3[0]
+        lines[3] = ",".join(c4)
+    d = _edit(strip_block[0], tmp_path, "ranges.csv", fn)
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "σ₀ = " in out.err and "ranges.csv:4" in out.err, out.err
+    assert not (tmp_path / "o").exists()
+    code, out = _run(["adjust", d, "--out", tmp_path / "s", "--robust", "snooping"], capsys)
+    doc = json.loads((tmp_path / "s" / "adjust.json").read_text())
+    assert code == 0 and [r["line"] for r in doc["rejected"] if r["kind"] == "distance"] == [4], doc["rejected"]
+    assert doc["sigma0"] < 1.2
+
+
+def test_an_exposure_time_a_second_late_is_refused_naming_its_station(strip_block, tmp_path, capsys):
+    """One exposure's time_s + 1 s (σ₀ 3.35 was published with a warning): the station 1.6 km along
+    its orbit is refused, named as the station of that photograph off the pass's orbit."""
+    def fn(lines):
+        c = lines[20].split(",")
+        c[-1] = repr(float(c[-1]) + 1.0)
+        lines[20] = ",".join(c)
+    d = _edit(strip_block[0], tmp_path, "photos.csv", fn)
+    pid = (d / "photos.csv").read_text().splitlines()[20].split(",")[0]
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"the station of {pid} off pass" in out.err and "time_s" in out.err, out.err
+    assert not (tmp_path / "o").exists()

@@ -112,7 +112,11 @@ def test_calibrate_with_focal_length_alone_and_rejections_named(calibrated, tmp_
     import csv
     from pipeline.cli import main
     root, b, bad = calibrated
-    main(["-q", "calibrate", str(root / "block"), "--out", str(tmp_path / "c"), "--free", "c"])
+    # the block holds four blunders: without --robust it is refused (σ₀ 2.5, the blunders named)
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "calibrate", str(root / "block"), "--out", str(tmp_path / "c"), "--free", "c"])
+    assert e.value.code == 2 and not (tmp_path / "c").exists()
+    main(["-q", "calibrate", str(root / "block"), "--out", str(tmp_path / "c"), "--free", "c", "--robust", "huber"])
     assert (tmp_path / "c" / "distortion.png").stat().st_size > 0
     doc = json.loads((root / "out" / "calibration.json").read_text())
     lines = {r["line"] for r in doc["rejected"]}
@@ -123,3 +127,92 @@ def test_calibrate_with_focal_length_alone_and_rejections_named(calibrated, tmp_
     used = [r for r in rows if r["used"] == "1"]
     assert all(0.0 <= float(r["redundancy"]) <= 2.0 for r in used)
     assert sum(float(r["redundancy"]) for r in used) == pytest.approx(doc["redundancy"], rel=1e-3)
+
+
+# ---------------------------------------------------------------- issue 28: refused, not absorbed
+@pytest.fixture(scope="module")
+def clean_block(tmp_path_factory):
+    """A block without blunders, its points as calibrated (for control points)."""
+    from pipeline.cli import main
+    root = tmp_path_factory.mktemp("clean")
+    _write_dir(root / "block", np.random.default_rng(5))
+    main(["-q", "calibrate", str(root / "block"), "--out", str(root / "out")])
+    return root
+
+
+def _copy(clean_block, tmp_path):
+    import shutil
+    d = tmp_path / "blk"
+    shutil.copytree(clean_block / "block", d)
+    return d
+
+
+def _calibrate(d, out, capsys, *extra):
+    from pipeline.cli import main
+    try:
+        main(["-q", "calibrate", str(d), "--out", str(out), *extra])
+        code = 0
+    except SystemExit as e:
+        code = e.code
+    return code, capsys.readouterr().err
+
+
+def _edit_column(path, col, fn):
+    import csv
+    rows = list(csv.DictReader(path.open()))
+    for r in rows:
+        r[col] = repr(fn(float(r[col])))
+    with path.open("w", newline="") as fh:
+        w = csv.DictWriter(fh, list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+
+
+def test_sigma_a_thousand_times_too_small_is_refused(clean_block, tmp_path, capsys):
+    """Every sigma_mm ÷ 1000 (10 nm: inside the accepted range) published σ₀ ≈ 1000 with exit 0; now
+    refused as adjust refuses it, the largest normalised residuals named with their lines."""
+    d = _copy(clean_block, tmp_path)
+    _edit_column(d / "measurements.csv", "sigma_mm", lambda s: s / 1000)
+    code, err = _calibrate(d, tmp_path / "o", capsys)
+    assert code == 2 and "σ₀ = " in err and "σ far too small" in err and str(d) in err, err
+    import re
+    s0 = float(re.search(r"σ₀ = ([\d.e+]+)", err).group(1))
+    assert 500 < s0 < 2000 and re.search(r"measurements\.csv:\d+ \(", err), err
+    assert not (tmp_path / "o").exists()
+
+
+def test_every_b_negated_is_named_not_a_zero_division(clean_block, tmp_path, capsys):
+    """b_mm negated at full precision (a ZeroDivisionError inside the compiled elimination before, as
+    ``SystemError``): the readings whose points fall behind their camera are named."""
+    d = _copy(clean_block, tmp_path)
+    _edit_column(d / "measurements.csv", "b_mm", lambda b: -b)
+    code, err = _calibrate(d, tmp_path / "o", capsys)
+    assert code == 2 and f"{d}/measurements.csv:" in err and "behind the camera" in err, err
+    assert "Traceback" not in err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("off_km, sigma_km, why", [(170.0, 1e-6, "σ₀ = "), (1.0, 0.01, "a blunder")])
+def test_a_control_point_off_is_refused_and_rejected_by_snooping(clean_block, tmp_path, capsys, off_km, sigma_km,
+                                                                 why):
+    """A control point (points.csv) 170 km off trusted to 1 mm published σ₀ 604 and c′ = 1.36 mm
+    (truth 50); 1 km off at ±10 m barely moves σ₀. Both refused without --robust, the control point
+    among those named; with --robust snooping its a-priori coordinates are rejected by their w-test
+    and c′ is the clean block's."""
+    import csv
+    d = _copy(clean_block, tmp_path)
+    pts = list(csv.DictReader((clean_block / "out" / "points.csv").open()))[:6]
+    lines = ["feature_id,x_km,y_km,z_km,sigma_km"]
+    for k, r in enumerate(pts):
+        x = float(r["x_km"]) + (off_km if k == 2 else 0.0)
+        lines.append(f"{r['feature_id']},{x!r},{r['y_km']},{r['z_km']},{sigma_km if k == 2 else 0.05!r}")
+    (d / "points.csv").write_text("\n".join(lines) + "\n")
+    code, err = _calibrate(d, tmp_path / "o", capsys)
+    assert code == 2 and why in err and "--robust snooping" in err and not (tmp_path / "o").exists(), err
+    if off_km < 10:
+        assert f"points.csv (control point {pts[2]['feature_id']})" in err, err
+    code, err = _calibrate(d, tmp_path / "s", capsys, "--robust", "snooping")
+    doc = json.loads((tmp_path / "s" / "calibration.json").read_text())
+    clean = json.loads((clean_block / "out" / "calibration.json").read_text())
+    assert code == 0 and [r["point_id"] for r in doc["rejected"] if r["kind"] == "control"] == [pts[2]["feature_id"]]
+    c, c0 = doc["c_balanced_mm"], clean["c_balanced_mm"]
+    assert abs(c["value"] - c0["value"]) < 3 * c0["sigma"], (c, c0)

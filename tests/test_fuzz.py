@@ -10,8 +10,10 @@ table, a boolean), a column scaled — and runs the command in-process. The prop
 * exit 2 with ``lunarshape: error: FILE…`` naming a file of the input, and the previous output set
   untouched —
 
-never a traceback, never a partial set. The number of examples is bounded for CI
-(``LUNARSHAPE_FUZZ_EXAMPLES``, default 30 per command); the counts per file and class are written
+never a traceback, never a partial set. The commands: ``reduce``, ``figure``, ``calibrate``, ``adjust`` of a mapping block and of a site,
+``measure`` on rendered scans. The number of examples is bounded for CI
+(``LUNARSHAPE_FUZZ_EXAMPLES``, default 30 per command; a tenth of that for the two ``adjust``, a
+thirtieth for ``measure``, whose runs take seconds); the counts per file and class are written
 to ``LUNARSHAPE_FUZZ_REPORT`` when that is set (``make fuzz`` runs 500 and prints them).
 """
 import csv
@@ -260,6 +262,119 @@ def test_figure_survives_mutated_features(base_features, data):
             assert not o.exists()
     finally:
         shutil.rmtree(root, ignore_errors=True)
+
+
+# ------------------------------------------------- calibrate, adjust (block and site), measure
+#: examples of the commands that take seconds a run (the bundle of a strip or a site; measuring
+#: rendered scans), as a fraction of EXAMPLES: make test runs a few, make fuzz tens
+HEAVY = settings(FUZZ, max_examples=max(3, EXAMPLES // 10))
+MEASURE = settings(FUZZ, max_examples=max(2, EXAMPLES // 30))
+
+
+@pytest.fixture(scope="module")
+def base_block(tmp_path_factory):
+    """A small calibration block (50 mm camera, 100 points on 9 photographs) with six control points."""
+    import numpy as np
+    from test_bundle_readings import _write_dir
+    root = tmp_path_factory.mktemp("fuzz-block")
+    _write_dir(root / "block", np.random.default_rng(5))
+    code, err = _run(["calibrate", str(root / "block"), "--out", str(root / "cal")])
+    assert code == 0, err
+    pts = list(csv.DictReader((root / "cal" / "points.csv").open()))[:6]
+    (root / "block" / "points.csv").write_text("feature_id,x_km,y_km,z_km,sigma_km\n" + "".join(
+        f"{r['feature_id']},{r['x_km']},{r['y_km']},{r['z_km']},0.05\n" for r in pts))
+    return root / "block"
+
+
+@pytest.fixture(scope="module")
+def base_strip(tmp_path_factory):
+    """A 12-frame Apollo strip as a mapping block (orbit, altimeter, stellar attitudes)."""
+    from pipeline.io.samples import resolve_sample
+    root = tmp_path_factory.mktemp("fuzz-strip")
+    cfg = root / "strip.toml"
+    cfg.write_text(resolve_sample("apollo15-strip", "adjust").read_text().replace("frames = 60", "frames = 12"))
+    code, err = _run(["adjust", "--simulate", str(cfg), "--out", str(root / "sim")])
+    assert code == 0, err
+    (root / "sim" / "block" / "truth.json").unlink()
+    return root / "sim" / "block"
+
+
+@pytest.fixture(scope="module")
+def base_scans(sites, tmp_path_factory):
+    """IP-1 with scans of three photographs at ¼ scale (the fewest a feature needs)."""
+    from pipeline.io.site import read_site
+    site = read_site(sites.site_dir("IP-1", exact=False))
+    photos = [p for ps in site.sequences.values() for p in ps][:3]
+    return sites.scans("IP-1", photos, tmp_path_factory.mktemp("fuzz-scans") / "IP-1", 0.25, exact=False)
+
+
+def _fuzz_command(label, src, target, draw, argv, plausible):
+    root = Path(tempfile.mkdtemp(prefix="fuzz-"))
+    try:
+        d = root / "in"
+        shutil.copytree(src, d, symlinks=True)
+        kind = mutate(d / target, draw)
+        o = previous_output_set(root)
+        code, err = _run([label.split()[0], str(d), "--out", str(o), *argv])
+        _record(label, target, kind, code, err, [str(d)])
+        if code == 0:
+            _complete(o)
+            plausible(o)
+        else:
+            assert_untouched(o)
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
+def _plausible_calibration(o):
+    doc = json.loads((o / "calibration.json").read_text())
+    assert doc["converged"] if "converged" in doc else True
+    assert 0 < doc["sigma0"] <= 2.0
+    c = doc["c_balanced_mm"]
+    assert 10 < c["value"] < 1000 and 0 < c["sigma"] < 1.0, c
+
+
+def _plausible_adjustment(o):
+    doc = json.loads((o / "adjust.json").read_text())
+    assert doc["converged"] and 0 < doc["sigma0"] <= 2.0
+    lo, hi = SURFACE_RADIUS_RANGE_KM
+    for r in csv.DictReader((o / "points.csv").open()):
+        assert lo <= math.hypot(float(r["x_km"]), float(r["y_km"]), float(r["z_km"])) <= hi
+
+
+def _plausible_site_adjustment(o):
+    _plausible_reduction(o)
+
+
+def _plausible_measurement(o):
+    rows = list(csv.DictReader((o / "measurements.csv").open()))
+    assert rows and all(math.isfinite(float(r["a_mm"])) and math.isfinite(float(r["b_mm"])) for r in rows)
+    assert len({r["feature_id"] for r in rows}) >= 1
+
+
+@FUZZ
+@given(target=st.sampled_from(["camera.toml", "photos.csv", "measurements.csv", "points.csv"]), data=st.data())
+def test_calibrate_survives_mutated_block(base_block, target, data):
+    _fuzz_command("calibrate", base_block, target, data.draw, [], _plausible_calibration)
+
+
+@HEAVY
+@given(target=st.sampled_from(["camera.toml", "photos.csv", "measurements.csv", "orbit.toml", "ranges.csv",
+                               "stellar.csv"]), data=st.data())
+def test_adjust_block_survives_mutated_block(base_strip, target, data):
+    _fuzz_command("adjust block", base_strip, target, data.draw, [], _plausible_adjustment)
+
+
+@HEAVY
+@given(target=st.sampled_from(SITE_FILES), data=st.data())
+def test_adjust_site_survives_mutated_site(base_site, target, data):
+    _fuzz_command("adjust site", base_site, target, data.draw, ["--no-charts"], _plausible_site_adjustment)
+
+
+@MEASURE
+@given(target=st.sampled_from(["site.toml", "states.csv", "camera.toml"]), data=st.data())
+def test_measure_survives_mutated_site(base_scans, target, data):
+    _fuzz_command("measure", base_scans, target, data.draw, [], _plausible_measurement)
 
 
 def teardown_module():

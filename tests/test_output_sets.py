@@ -93,3 +93,96 @@ def _umask():
     m = os.umask(0)
     os.umask(m)
     return m
+
+
+# ----------------------------------------------------------------------- issue 28: as promised
+def test_a_set_holding_a_file_lunarshape_did_not_write_is_refused(site, tmp_path, capsys):
+    """A published set with a file the user added: replacing the set would delete it, so the run is
+    refused naming it (the manifest knows the set's files), and nothing is touched."""
+    o = tmp_path / "o"
+    assert run(["reduce", str(site), "--out", str(o), "--no-charts"], capsys)[0] == 0
+    (o / "notes.txt").write_text("mine")
+    (o / "sub").mkdir()
+    (o / "sub" / "draft.md").write_text("mine too")
+    before = sorted(p.name for p in o.rglob("*"))
+    code, err = run(["reduce", str(site), "--out", str(o), "--no-charts"], capsys)
+    assert code == 2 and "holds 2 file(s) lunarshape did not write" in err and "notes.txt" in err, err
+    assert "sub/draft.md" in err and sorted(p.name for p in o.rglob("*")) == before
+    (o / "notes.txt").unlink()
+    (o / "sub" / "draft.md").unlink()
+    assert run(["reduce", str(site), "--out", str(o), "--no-charts"], capsys)[0] == 0
+
+
+def test_scans_rendered_into_a_simulated_set_are_lunarshapes(tmp_path, capsys):
+    """``render`` writes SITE/scans/ into a set ``simulate`` published, and records them in
+    scans/.lunarshape.json: a later ``simulate`` into SITE replaces the whole set, scans and all
+    (they were of the old simulation), while a file the user put among the scans is refused."""
+    from pipeline.io.publish import foreign_files
+    s = tmp_path / "IP-5"
+    assert run(["simulate", "IP-5", "--out", str(s)], capsys)[0] == 0
+    assert run(["render", str(s), "--photos", "A10", "--scale", "0.1"], capsys)[0] == 0
+    assert (s / "scans" / ".lunarshape.json").is_file() and foreign_files(s) == []
+    (s / "scans" / "A10" / "my-notes.txt").write_text("x")
+    code, err = run(["simulate", "IP-5", "--out", str(s)], capsys)
+    assert code == 2 and "scans/A10/my-notes.txt" in err, err
+    (s / "scans" / "A10" / "my-notes.txt").unlink()
+    assert run(["simulate", "IP-5", "--out", str(s)], capsys)[0] == 0
+    assert not (s / "scans").exists()
+
+
+def test_a_symlinked_out_is_published_where_it_points(site, tmp_path, capsys):
+    """--out a symbolic link to a directory: the set is published in the directory it points to,
+    the link kept, and no staging left beside either (swapping the link itself left it behind as a
+    staging directory rmtree would not remove)."""
+    real = tmp_path / "real"
+    link = tmp_path / "link"
+    for _ in range(2):                                   # new, then replaced
+        if not link.exists():
+            real.mkdir()
+            link.symlink_to(real)
+        assert run(["reduce", str(site), "--out", str(link), "--no-charts"], capsys)[0] == 0
+        assert link.is_symlink() and (real / "summary.json").is_file()
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".lunarshape-")]
+
+
+def test_a_killed_runs_temporary_directories_are_swept(tmp_path):
+    """What a SIGKILL leaves in the temporary directory (measure's scratch site) is removed by the next
+    run; a live process's is kept."""
+    from pipeline.io.publish import sweep_temporary
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    dead = tmp_path / f"lunarshape-measure-{p.pid}-abc"
+    live = tmp_path / f"lunarshape-measure-{os.getpid()}-def"
+    for d in (dead, live):
+        d.mkdir()
+        (d / "measurements.csv").write_text("x")
+    assert sweep_temporary("lunarshape-measure-", tmp_path) == 1
+    assert not dead.exists() and live.exists()
+
+
+def test_an_error_after_a_progress_bar_begins_a_line(site, tmp_path, capsys, monkeypatch):
+    """An error raised while a bar is drawn: the bar is closed first, so the message is on a line of
+    its own (it followed the half-drawn bar)."""
+    import argparse
+    from tqdm import tqdm
+    from pipeline import cli
+    from pipeline.errors import InputError
+
+    def failing(a):
+        bar = tqdm(total=10, file=sys.stderr, disable=False)
+        bar.update(3)
+        raise InputError(site, "the error")
+    args = argparse.Namespace(func=failing, quiet=False, verbose=False)
+    monkeypatch.setattr(cli, "build_parser", lambda: _Fixed(args))
+    code, err = run(["reduce", str(site), "--out", str(tmp_path / "o")], capsys)
+    assert code == 2
+    line = next(ln for ln in err.replace("\r", "\n").split("\n") if "the error" in ln)
+    assert line.startswith("lunarshape: error: "), repr(err)
+
+
+class _Fixed:
+    def __init__(self, args):
+        self.args = args
+
+    def parse_args(self, argv=None):
+        return self.args

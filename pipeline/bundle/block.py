@@ -14,6 +14,24 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from pipeline.bundle.collinearity import INNER
+from pipeline.errors import InputError
+
+#: the smallest a-priori σ a block's files may give, per unit (0, where a key allows it, means fixed or
+#: free). A tighter σ puts a weight 1/σ² into the normal equations beside the readings' that double
+#: precision cannot carry: 1e-300 s made the prior's covariance singular, 1e-300 m the altimeter bias
+#: a NaN (issue 28). Each floor is ≥ 1e3 × finer than the block's readings resolve (5 µm at 100 km:
+#: 5e-8 rad, a few cm on the ground; 1 µs of time is 1.6 mm along the orbit).
+SIGMA_FLOOR = {"km": 1e-6, "km/s": 1e-9, "s": 1e-6, "m": 1e-3, "rad": 1e-9}
+
+
+def check_prior_sigma(sigma, path, key, unit, line=None, zero="the parameter fixed"):
+    """``sigma`` itself if it is 0 or at least :data:`SIGMA_FLOOR` [unit], else an :class:`InputError`
+    naming ``path``, ``key`` and ``line`` (``zero``: what a σ of 0 means for this key)."""
+    floor = SIGMA_FLOOR[unit]
+    if sigma is not None and 0 < sigma < floor:
+        raise InputError(path, f"{key} = {sigma!r} {unit} is below what double precision can carry beside the "
+                         f"readings; expected 0 ({zero}) or at least {floor:g} {unit}", line)
+    return sigma
 
 
 @dataclass

@@ -41,6 +41,7 @@ Brown, D. C. (1965), Decentering distortion of lenses (p₁, p₂).
 import numpy as np
 
 from pipeline.bundle.rotation import orientation
+from pipeline.interrupts import compiled
 
 INNER = ("xp", "yp", "c", "k1", "k2", "k3", "p1", "p2")
 EXTERIOR = ("phi", "omega", "kappa", "X", "Y", "Z")
@@ -101,12 +102,11 @@ def evaluate(inner, exterior, points, photo, point, xy_mm, jacobians=True, model
     inner = np.ascontiguousarray(inner, dtype=np.float64)
     exterior = np.ascontiguousarray(exterior, dtype=np.float64)
     T, axes = _photo_frames(exterior)                        # once per photograph
-    F, Ji, Je, Jp, uz = collinearity_rows(inner, np.ascontiguousarray(T), np.ascontiguousarray(axes), exterior,
-                                          np.ascontiguousarray(points, dtype=np.float64),
-                                          np.ascontiguousarray(photo, dtype=np.int64),
-                                          np.ascontiguousarray(point, dtype=np.int64),
-                                          np.ascontiguousarray(xy_mm, dtype=np.float64), model == "forward",
-                                          bool(jacobians))
+    F, Ji, Je, Jp, uz = compiled(collinearity_rows, inner, np.ascontiguousarray(T), np.ascontiguousarray(axes),
+                                 exterior, np.ascontiguousarray(points, dtype=np.float64),
+                                 np.ascontiguousarray(photo, dtype=np.int64),
+                                 np.ascontiguousarray(point, dtype=np.int64),
+                                 np.ascontiguousarray(xy_mm, dtype=np.float64), model == "forward", bool(jacobians))
     if not jacobians:
         return F, None, None, None, uz
     return F, Ji, Je, Jp, uz

@@ -13,13 +13,16 @@ The pairs' blocks are addressed through ``pair_slot``: for each point, its readi
 in the point's order) in loop order, each the index of the block (photograph a ≤ photograph b) it
 adds to (:func:`pair_keys` gives the keys, :class:`~.normal.Structure` the slots, once per block).
 
-Compiled on first use and cached on disk (``cache=True``), so a new process loads them.
+Compiled on first use and cached on disk (``cache=True``), so a new process loads them. Compiled
+with numpy's error model: a division by zero (a singular V, a point at the projection centre) gives
+inf / NaN, which the callers diagnose, never a ``ZeroDivisionError`` raised out of compiled code
+(issue 28: a retrograde orbit's velocity made the dispatcher return ``SystemError``).
 """
 import numpy as np
 from numba import njit, prange
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pair_keys(order, ptr, photo, n_photos):
     """The key a·m + b (a ≤ b the photographs) of every pair of readings (t ≤ u) of each point, in
     the order :func:`eliminate_points` visits them."""
@@ -40,7 +43,7 @@ def pair_keys(order, ptr, photo, n_photos):
     return keys
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def eliminate_points(Ji, Je, Jp, F, w, fi, fe, fp, photo, order, ptr, V0, gp0, lam, pair_slot, n_slots, n_photos,
                      n_spans):
     """One pass over the points: the normal equations' blocks and the points' elimination.
@@ -107,7 +110,7 @@ def eliminate_points(Ji, Je, Jp, F, w, fi, fe, fp, photo, order, ptr, V0, gp0, l
     return C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _eliminate_span(p0, p1, cum, Ji, Je, Jp, F, w, fi, fe, fp, photo, order, ptr, V0, gp0, lam, pair_slot,
                     C, gi, U, ge, H, Sii, Sei, P, ri, re, Vinv, gp, Wi, We):
     """:func:`eliminate_points` over the points p0 … p1 − 1 into this span's sums."""
@@ -220,7 +223,7 @@ def _eliminate_span(p0, p1, cum, Ji, Je, Jp, F, w, fi, fe, fp, photo, order, ptr
                             P[slot, r, c] += y[r, 0] * We[kt, c, 0] + y[r, 1] * We[kt, c, 1] + y[r, 2] * We[kt, c, 2]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def back_substitute_points(Vinv, bp, Wi, We, photo, order, ptr, di, de):
     """δ_p = V⁻¹ (b_p − W_iᵀ δ_i − Σ W_eᵀ δ_e) of every point, in parallel over points (the points'
     own terms; a term of groups tied to points is the caller's)."""
@@ -247,7 +250,7 @@ def back_substitute_points(Vinv, bp, Wi, We, photo, order, ptr, di, de):
     return dp
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def collinearity_rows(inner, T, axes, exterior, points, photo, point, xy_mm, forward, jacobians):
     """Kenefick's eq. 1 for every reading, in parallel over readings (:mod:`.collinearity`, whose
     module docstring states the equations, the two models and the fall-back of a prediction that

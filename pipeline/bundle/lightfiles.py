@@ -35,7 +35,7 @@ import numpy as np
 from pipeline.errors import InputError
 from pipeline.io.text import csv_number, csv_rows, read_toml, toml_get, toml_line
 from pipeline.moon import GM_KM3_S2, SURFACE_RADIUS_RANGE_KM
-from pipeline.bundle.block import Prior
+from pipeline.bundle.block import Prior, check_prior_sigma
 from pipeline.bundle.orbitbound import Pass, Ranges, covariance_from_orbit_terms, terminus_km
 from pipeline.bundle.readings import read_block
 from pipeline.bundle.rotation import orientation
@@ -48,6 +48,9 @@ PASS_KEYS = {"name", "epoch_s", "position_km", "velocity_km_s", "sigma_position_
 SPEED_RANGE_KM_S = (0.3, 3.0)
 #: a station's σ off its orbit (m): below a centimetre the normal equations lose their precision
 STATION_SIGMA_RANGE_M = (0.01, 1e5)
+#: how far a pass's tracked state may put a station from its position in photos.csv (km): those are
+#: the adjustment's start, within a few km; a retrograde velocity put them 2,000 km apart (issue 28)
+STATION_START_TOLERANCE_KM = 50.0
 STELLAR_COLUMNS = ["photo_id"] + [f"s{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3)] + ["sigma_rad"]
 ROTATION_TOLERANCE = 1e-6
 
@@ -110,14 +113,18 @@ def _passes(d, block, on_pass):
         if not SPEED_RANGE_KM_S[0] <= np.linalg.norm(v) <= SPEED_RANGE_KM_S[1]:
             raise bad("velocity_km_s", f"is a speed of {np.linalg.norm(v):.4g} km/s; expected a lunar orbit's, "
                       f"{SPEED_RANGE_KM_S[0]:g}–{SPEED_RANGE_KM_S[1]:g} km/s (body-fixed, km/s)")
-        sp = get("sigma_position_km", "number", lo=0.0, hi=1e4, unit="km")
-        sv = get("sigma_velocity_km_s", "number", lo=0.0, hi=10.0, unit="km/s")
+        def sigma(key, unit, zero="the parameter fixed", **kw):
+            return check_prior_sigma(get(key, "number", lo=0.0, unit=unit, **kw), path, f"{w}{key}", unit,
+                                     _pass_line(path, k, key), zero)
+
+        sp = sigma("sigma_position_km", "km", hi=1e4)
+        sv = sigma("sigma_velocity_km_s", "km/s", hi=10.0)
         st = np.array(get("station_sigma_m", 3))
         if np.any(st < STATION_SIGMA_RANGE_M[0]) or np.any(st > STATION_SIGMA_RANGE_M[1]):
             raise bad("station_sigma_m", f"= {st.tolist()}: expected three σ (in track, across, radially) within "
                       f"{STATION_SIGMA_RANGE_M[0]:g}–{STATION_SIGMA_RANGE_M[1]:g} m")
-        sb = get("time_bias_sigma_s", "number", default=0.0, lo=0.0, hi=1e4, unit="s")
-        ab = get("altimeter_bias_sigma_m", "number", default=None, lo=0.0, hi=1e4, unit="m")
+        sb = sigma("time_bias_sigma_s", "s", "no clock bias", default=0.0, hi=1e4)
+        ab = sigma("altimeter_bias_sigma_m", "m", "the bias free", default=None, hi=1e4)
         if ab is not None:
             bias_sigma[name] = ab * 1e-3
         photos = [j for j, p in enumerate(block.photo_ids) if on_pass.get(p, ("",))[0] == name]
@@ -142,7 +149,16 @@ def _passes(d, block, on_pass):
         prior = Prior.from_covariance(value, cov)
         prior.weight[np.ix_(~free, ~free)] = 0.0           # a fixed parameter is not observed
         scov = covariance_from_orbit_terms(np.diag((st * 1e-3) ** 2), r, v)
-        passes.append(Pass(photos, times, epoch, value, free=free, prior=prior, station_cov_km2=scov, name=name))
+        ps = Pass(photos, times, epoch, value, free=free, prior=prior, station_cov_km2=scov, name=name)
+        off = np.linalg.norm(ps.stations()[0] - block.exterior[photos, 3:], axis=1)
+        if off.max() > STATION_START_TOLERANCE_KM:
+            j = photos[int(np.argmax(off))]
+            raise bad("velocity_km_s", f"with the rest of the pass's tracked state puts the station of "
+                      f"{block.photo_ids[j]} {off.max():.1f} km from its position in photos.csv (line "
+                      f"{on_pass[block.photo_ids[j]][2]}); expected the orbit through the exposures' stations, "
+                      f"within {STATION_START_TOLERANCE_KM:g} km (a velocity of the wrong sign, another epoch "
+                      "or time unit, or another body-fixed frame?)")
+        passes.append(ps)
     for p, (name, _, line) in on_pass.items():
         if name and name not in names:
             raise InputError(d / "photos.csv", f"pass {name!r} of photograph {p} is not in orbit.toml", line)

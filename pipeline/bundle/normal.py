@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from pipeline.interrupts import compiled
+
 
 def segment_sum(index, values, n):
     """Σ of ``values`` (n_obs, …) grouped by ``index`` into ``n`` groups → (n, …); one bincount per element."""
@@ -91,8 +93,8 @@ class Reduced:
         groups' dq → (n_points, 3) (:func:`~.kernels.back_substitute_points`)."""
         from pipeline.bundle.kernels import back_substitute_points
         di, de = np.ascontiguousarray(dc[:8], float), np.ascontiguousarray(dc[8:], float).reshape(-1, 6)
-        dp = back_substitute_points(self.Vinv, self.bp, self.Wi, self.We, self.photo, self.order_point,
-                                    self.indptr_point, di, de)
+        dp = compiled(back_substitute_points, self.Vinv, self.bp, self.Wi, self.We, self.photo, self.order_point,
+                      self.indptr_point, di, de)
         if self.Wq is not None and dq is not None:
             dp -= matvec3(self.Vinv, np.einsum("pag,g->pa", self.Wq, dq[self._q_index(dq)]))
         return dp
@@ -204,8 +206,8 @@ def reduce_normals(F, Ji, Je, Jp, photo, point, structure, priors, lam=0.0, dens
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)            # noqa: E731
     if spans is None:
         spans = get_num_threads() if nobs > 20000 else 1
-    C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re = eliminate_points(
-        f64(Ji), f64(Je), f64(Jp), f64(F), f64(w), f64(fi), f64(fe), f64(fp), structure.photo,
+    C, gi, U, ge, H, Vinv, gp, Wi, We, Sii, Sei, P, ri, re = compiled(
+        eliminate_points, f64(Ji), f64(Je), f64(Jp), f64(F), f64(w), f64(fi), f64(fe), f64(fp), structure.photo,
         structure.order_point, structure.indptr_point, f64(priors["V0"]), f64(priors["gp"]), float(lam), slot,
         sa.size, m, spans)
     if spans > 1:

@@ -25,7 +25,7 @@ from pipeline.io.cameras import load_camera
 from pipeline.errors import InputError
 from pipeline.io.text import csv_number, csv_rows, unique_id
 from pipeline.io.site import read_measurements
-from pipeline.bundle.block import Block, Prior
+from pipeline.bundle.block import Block, Prior, check_prior_sigma
 from pipeline.bundle.normal import segment_sum
 from pipeline.bundle.rotation import orientation
 
@@ -34,9 +34,11 @@ POINT_COLUMNS = ["feature_id", "x_km", "y_km", "z_km", "sigma_km"]
 
 
 def _optional(path, line, row, col, lo, hi, unit):
+    """An optional a-priori σ: 0 where the column or cell is empty (not observed)."""
     if col not in row or not row[col].strip():
         return 0.0
-    return csv_number(path, line, row, col, lo, hi, unit)
+    return check_prior_sigma(csv_number(path, line, row, col, lo, hi, unit), path, col, unit, line,
+                             "not observed")
 
 
 def read_photos(path):
@@ -80,6 +82,23 @@ def intersect(exterior, inner, photo, point, xy_mm, n_points):
     X = np.full((n_points, 3), np.nan)
     X[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
     return X, ok
+
+
+def _in_front(block, path):
+    """Refuse a block whose readings put their (intersected) points behind the camera that reads them,
+    from photos.csv's a-priori orientations: mirrored coordinates or angles of another convention
+    (every b_mm negated put 7 of 1,687 behind and made the adjustment singular, issue 28)."""
+    from pipeline.bundle.collinearity import evaluate
+    _, _, _, _, uz = evaluate(block.inner, block.exterior, block.points, block.photo, block.point, block.xy_mm,
+                              jacobians=False)
+    behind = np.flatnonzero(uz > 0)
+    if behind.size:
+        k = behind[0]
+        raise InputError(path, f"{behind.size} reading(s) put their point behind the camera, from photos.csv's "
+                         f"a-priori orientations (first: {block.point_ids[block.point[k]]} on "
+                         f"{block.photo_ids[block.photo[k]]}); expected a_mm, b_mm on the positive (SPEC) and "
+                         "photos.csv's φ, ω, κ in the block's convention — a coordinate of the wrong sign?",
+                         None if block.line is None else int(block.line[k]))
 
 
 def read_block(meas_dir, free):
@@ -133,6 +152,7 @@ def read_block(meas_dir, free):
     block = Block(photo, point, xy, m.sigma_mm, inner, ext, pts, inner_free=free,
                   exterior_prior=Prior(ext.copy(), w) if has.any() else None, point_prior=point_prior,
                   photo_ids=list(ids), point_ids=[str(f) for f in fids], line=m.line)
+    _in_front(block, d / "measurements.csv")
     if note:
         block.notes.append(note)
     if duplicates:

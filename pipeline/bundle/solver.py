@@ -54,9 +54,6 @@ from pipeline.bundle.stellar import stellar_rows
 CHI2_MEDIAN_2DOF = 1.1774100225154747   # √(2 ln 2)
 
 
-#: σ₀ beyond which an adjustment is refused, not published: its residuals are that many times their σ
-MAX_SIGMA0 = 10.0
-
 @dataclass
 class Options:
     """Options of :func:`adjust`.
@@ -496,8 +493,13 @@ def check_block(block):
     error unless fixed or observed a priori. Non-finite readings are an error.
     """
     notes = []
-    if not np.all(np.isfinite(block.xy_mm)) or not np.all(block.sigma_mm > 0):
+    if not np.all(np.isfinite(block.xy_mm)) or not np.all(block.sigma_mm > 0) \
+            or not np.all(np.isfinite(block.sigma_mm)):
         raise SolutionError("block", "readings must be finite with a positive σ")
+    # what the compiled kernels take: finite, or they would carry NaN through every sum (issue 28)
+    for name, v in (("inner cone", block.inner), ("exposures", block.exterior), ("points", block.points)):
+        if not np.all(np.isfinite(v)):
+            raise SolutionError("block", f"the starting {name} are not all finite; expected finite approximations")
     n = block.n_points
     pairs = np.unique(block.point * block.n_photos + block.photo)
     n_photos_of = np.bincount(pairs // block.n_photos, minlength=n)

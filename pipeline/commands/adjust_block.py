@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import logging
 
-from pipeline.bundle.solver import MAX_SIGMA0
+from pipeline.commands.solution_checks import check_solution
 
 log = logging.getLogger("lunarshape.calibrate")
 
@@ -39,41 +39,6 @@ def simulate_strip(config, out):
                   f"{r['point_planimetric_error_rms_m']:8.1f}")
     print(f"  {Path(out) / 'adjust.json'}\n  {Path(out) / 'block'}/ (the strip as files: lunarshape adjust "
           f"{Path(out) / 'block'} --out DIR)")
-#: a residual this many of its σ is warned of without --robust: Gaussian errors reach it with
-#: probability e^(−18) ≈ 1.5e-8 per reading (its two coordinates), 2e-9 per distance
-BLUNDER_SIGMA = 6.0
-
-
-def worst_observations(res, n=3):
-    """The largest normalised residuals of each kind of observation — readings, altimeter distances,
-    stellar attitudes, stations off their orbit — as (residual / σ, text naming the file and line
-    where known), largest first."""
-    from pipeline.bundle.orbitbound import range_rows
-    from pipeline.bundle.stellar import stellar_rows
-    b, o = res.block, res.original
-
-    def at(lines, k):
-        return "" if lines is None else f":{int(lines[k])}"
-    out = []                                                     # (normalised residual, text)
-    e = np.where(res.used, np.hypot(res.residuals_mm[:, 0], res.residuals_mm[:, 1]) / o.sigma_mm, 0.0)
-    out += [(e[k], f"measurements.csv{at(o.line, k)} ({o.point_ids[o.point[k]]} on {o.photo_ids[o.photo[k]]})")
-            for k in np.argsort(-e)[:n]]
-    if b.ranges is not None:
-        F = np.abs(range_rows(b.ranges, b.exterior, b.points)[0][:, 0])
-        out += [(F[k], f"ranges.csv{at(b.ranges.line, k)} ({b.photo_ids[b.ranges.photo[k]]})")
-                for k in np.argsort(-F)[:n]]
-    for g in b.stellar_groups():
-        F = np.linalg.norm(stellar_rows(g, b.exterior, g.calibration)[0], axis=1)
-        out += [(F[k], f"stellar.csv{at(g.line, k)} ({b.photo_ids[g.photos[k]]})") for k in np.argsort(-F)[:n]]
-    for ps in b.passes:
-        X, _, _ = ps.stations()
-        L = np.linalg.cholesky(np.linalg.inv(ps.station_cov_km2))
-        F = np.linalg.norm(np.einsum("nba,nb->na", L, b.exterior[ps.photos, 3:] - X), axis=1)
-        k = int(np.argmax(F))
-        out.append((F[k], f"the station of {b.photo_ids[ps.photos[k]]} off pass {ps.name}'s orbit"))
-    return [(float(score), f"{text} {score:.1f}σ") for score, text in sorted(out, key=lambda x: -x[0])[:2 * n]]
-
-
 def write_strip_block(d, out_dir):
     """The simulated strip's readings and constraints as BLOCK_DIR files (:mod:`.lightfiles`)."""
     from pipeline.synthetic.apollo import CALIBRATION_START_OFF_DEG, simulated
@@ -113,26 +78,12 @@ def adjust_block(block_dir, out, robust=None):
                                         covariance_points=tuple(range(block.n_points))))    # a strip's few thousand
         except SolutionError as e:                 # the solver names "block": here it is a directory
             raise SolutionError(block_dir, e.message) from None
-        scored = worst_observations(res)
-        worst = [t for _, t in scored]
-        if not res.converged:
-            raise SolutionError(block_dir, "the adjustment did not converge: " + "; ".join(res.diagnostics[-1:])
-                                + "; largest normalised residuals: " + "; ".join(worst))
-        b = res.block
-        if res.sigma0 > MAX_SIGMA0:
-            raise SolutionError(block_dir, f"σ₀ = {res.sigma0:.1f}: the observations' residuals are {res.sigma0:.0f}× "
-                                "their stated σ — a blunder, a wrong unit or convention, or σ far too small; "
-                                "largest normalised residuals: " + "; ".join(worst))
-        if res.sigma0 > 2.0:
-            log.warning("σ₀ = %.2f: the residuals exceed their stated σ; largest: %s", res.sigma0, "; ".join(worst))
-            res.diagnostics.append(f"σ₀ = {res.sigma0:.2f}; largest normalised residuals: " + "; ".join(worst))
-        elif robust is None and scored and scored[0][0] > BLUNDER_SIGMA:
-            # one blunder among many good observations barely moves σ₀ (a 25σ distance gave 1.6)
-            note = (f"a residual of {scored[0][0]:.1f}σ although σ₀ is {res.sigma0:.2f}: a blunder? Adjust again "
-                    "with --robust snooping to test and reject it (a blunder also pulls the readings of its "
-                    "points); largest normalised residuals: " + "; ".join(worst))
+        scored = check_solution(res, block_dir, robust)
+        if res.sigma0 > 1.5:                       # accepted, but the stated σ look optimistic
+            note = f"σ₀ = {res.sigma0:.2f}; largest normalised residuals: " + "; ".join(t for _, t in scored)
             log.warning("%s", note)
             res.diagnostics.append(note)
+        b = res.block
         sig_e = np.sqrt(np.array([np.diag(res.exterior_covariance[j]) for j in range(b.n_photos)]))
         write_csv(stage / "exterior.csv", ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km",
                                            "sigma_phi_rad", "sigma_omega_rad", "sigma_kappa_rad", "sigma_x_m",

@@ -120,13 +120,8 @@ def bundle_of(jones, site_dir, options=AdjustOptions()):
         res = adjust_site(sb, robust=options.robust)
     except SolutionError as e:                     # the solver names "block": here it is the site
         raise SolutionError(site_dir, f"the bundle adjustment: {e.message}") from None
-    if not res.converged:
-        raise SolutionError(site_dir, f"the bundle adjustment did not converge ({'; '.join(res.diagnostics[-1:])})")
-    from pipeline.bundle.solver import MAX_SIGMA0
-    if res.sigma0 > MAX_SIGMA0:
-        raise SolutionError(site_dir, f"the bundle adjustment's σ₀ is {res.sigma0:.1f}: the readings' residuals are "
-                            "that many times their stated sigma_mm, although Jones' reduction accepted them; "
-                            "check the states and the exposure times")
+    from pipeline.commands.solution_checks import check_solution
+    check_solution(res, site_dir, options.robust, "the bundle adjustment")
     sr = site_results(sb, res)
     rolls_known = _sigma_site_rolls_known(jones, sb, sr, options)
     n = sr.radius_km.size

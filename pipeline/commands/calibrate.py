@@ -139,6 +139,7 @@ def _from_readings(a):
     from pipeline.io.publish import OutputSet
     from pipeline.bundle.block import free_set
     from pipeline.commands.calibration_output import rejected_counts, write_calibration
+    from pipeline.commands.solution_checks import check_solution
     from pipeline.bundle.solver import Options, adjust
     try:
         free = free_set(a.free)
@@ -153,9 +154,11 @@ def _from_readings(a):
         r0 = a.balance_radius_mm if a.balance_radius_mm is not None else round(0.77 * corner, 1)
         if not 0 < r0 <= corner:
             raise InputError("--balance-radius-mm", f"= {r0}: expected a radius in (0, {corner:.1f}] mm (the corner)")
-        res = adjust(block, Options(datum=a.datum, robust=a.robust, model=a.model))
-        if not res.converged:
-            raise SolutionError(meas, "the adjustment did not converge: " + "; ".join(res.diagnostics))
+        try:
+            res = adjust(block, Options(datum=a.datum, robust=a.robust, model=a.model))
+        except SolutionError as e:                 # the solver names "block": here it is a directory
+            raise SolutionError(meas, e.message) from None
+        check_solution(res, meas, a.robust)
         doc = write_calibration(out.stage, res, camera, r0)
     except BaseException:
         out.abort()

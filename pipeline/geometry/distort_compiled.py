@@ -8,10 +8,10 @@ from numba import njit
 
 from pipeline.geometry.brown import brown_correction
 
-_brown_compiled = njit(cache=True)(brown_correction)
+_brown_compiled = njit(cache=True, error_model="numpy")(brown_correction)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def distort_points(xi, yi, k1, k2, k3, p1, p2, iterations):
     """:meth:`Distortion.distort` on flat arrays: the same correction as :meth:`Distortion.correction`."""
     n = xi.size

@@ -5,14 +5,61 @@ import json
 import logging
 import os
 import tempfile
-from contextlib import contextmanager
 from pathlib import Path
 from pipeline.errors import InputError
+from pipeline.interrupts import signals_deferred as _signals_held
 from pipeline.io.files import FILE_MODE, _umask, write_json
 
 
 # ---------------------------------------------------------------------------------- output sets
 MANIFEST = ".lunarshape.json"
+
+
+def foreign_files(root):
+    """The files under ``root`` (relative paths, sorted) that no lunarshape manifest lists: neither
+    ``root``'s own nor that of a directory below it written in place (``render``'s scans inside a
+    simulated site, :func:`record_files`). An unreadable manifest lists nothing."""
+    root = Path(root)
+    known = set()
+    for man in root.rglob(MANIFEST):
+        try:
+            listed = json.loads(man.read_text())["files"]
+            rel = man.parent.relative_to(root)
+            known |= {str(rel / f) for f in listed} | {str(man.relative_to(root))}
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*")
+                  if (p.is_file() or p.is_symlink()) and str(p.relative_to(root)) not in known)
+
+
+def sweep_temporary(prefix, tmp_dir=None):
+    """Remove ``<tmp>/<prefix><pid>-*`` directories whose process is gone (a run killed by SIGKILL
+    cannot clean up after itself); those of live processes are kept. Returns how many it removed."""
+    import shutil
+    root = Path(tmp_dir or tempfile.gettempdir())
+    gone = 0
+    for p in root.glob(f"{prefix}*"):
+        pid = p.name[len(prefix):].split("-", 1)[0]
+        if pid.isdigit() and p.is_dir() and not _alive(int(pid)):
+            shutil.rmtree(p, ignore_errors=True)
+            gone += 1
+    return gone
+
+
+def record_files(directory, command, written):
+    """Record files a command wrote in place (not as a published set) in ``directory``'s own
+    manifest, with those it lists already that still exist: ``render`` writes SITE/scans/<photo>/
+    into a simulated site, and a later ``simulate`` into SITE knows them as lunarshape's
+    (:func:`foreign_files`). ``written``: paths of the files, under ``directory``."""
+    directory = Path(directory)
+    man = directory / MANIFEST
+    try:
+        files = json.loads(man.read_text())["files"] if man.exists() else {}
+    except (OSError, ValueError, KeyError):
+        files = {}
+    files = {f: (directory / f).stat().st_size for f in files if (directory / f).is_file()}
+    files.update({str(Path(p).relative_to(directory)): Path(p).stat().st_size for p in written})
+    write_json(man, {"command": command, "written": _now(), "files": dict(sorted(files.items()))})
 _STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
 _LIVE = set()   # the OutputSets holding a lock: what :func:`abort_unpublished` cleans up
 
@@ -62,7 +109,9 @@ class OutputSet:
     """
 
     def __init__(self, out_dir, command, inputs=()):
-        self.out = Path(os.path.abspath(out_dir))
+        # a symbolic link is followed: the set is published where it points (swapping the link itself
+        # in and out left it behind as a staging directory that rmtree will not remove)
+        self.out = Path(os.path.realpath(out_dir))
         self.command = command
         self.parent = self.out.parent
         self.stage = None
@@ -87,10 +136,16 @@ class OutputSet:
                              f"{', …' if len(entries) > 3 else ''}); expected a new directory or one lunarshape "
                              "wrote, which is replaced whole")
         for i in inputs:
-            ip = Path(os.path.abspath(i))
+            ip = Path(os.path.realpath(i))
             if ip == self.out or self.out in ip.parents:
                 raise InputError(out_dir, f"contains the input {i}; the output directory is replaced whole, "
                                  "so choose one outside the input")
+        if entries:
+            foreign = foreign_files(self.out)
+            if foreign:
+                raise InputError(out_dir, f"holds {len(foreign)} file(s) lunarshape did not write, which replacing "
+                                 f"the set would delete ({', '.join(foreign[:3])}{', …' if len(foreign) > 3 else ''}"
+                                 "); move them out, or choose another --out")
         try:
             self.parent.mkdir(parents=True, exist_ok=True)
             name_max = os.pathconf(self.parent, "PC_NAME_MAX")
@@ -232,38 +287,6 @@ def abort_unpublished():
     for o in live:
         o.abort()
     return len(live)
-
-
-@contextmanager
-def _signals_held():
-    """Defer SIGINT and SIGTERM over a few system calls whose result must be recorded before an
-    interrupt can act on it.
-
-    Two layers, because the mask is a thread's: ``pthread_sigmask`` blocks them in this thread, but
-    the kernel may hand a process's signal to another thread (BLAS, a progress bar's monitor), and
-    Python then runs the handler in the main thread at once — inside the region (seen: a SIGINT
-    acted on inside ``publish``'s removal of the old set left a staging directory, 1 in ~100
-    interrupt tests). So in the main thread the handlers are also replaced by a recorder for the
-    region, and a signal it caught is raised again after it."""
-    import signal
-    import threading
-    wanted = (signal.SIGINT, signal.SIGTERM)
-    held = hasattr(signal, "pthread_sigmask")
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, set(wanted)) if held else None
-    caught, saved = [], {}
-    if threading.current_thread() is threading.main_thread():
-        for s in wanted:
-            if signal.getsignal(s) is not None:          # None: a handler not set from Python, kept
-                saved[s] = signal.signal(s, lambda n, frame: caught.append(n))
-    try:
-        yield
-    finally:
-        for s, h in saved.items():
-            signal.signal(s, h)
-        if held:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)     # a blocked one is acted on here
-        if caught:
-            signal.raise_signal(caught[0])
 
 
 def _now():

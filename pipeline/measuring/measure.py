@@ -63,6 +63,7 @@ von Varianz- und Kovarianzkomponenten" (variance components).
 """
 import dataclasses
 import logging
+import os
 import shutil
 import tempfile
 import time
@@ -79,6 +80,9 @@ from pipeline.io.progress import quiet
 from pipeline.geometry.site_geometry import SiteGeometry, intersect_points
 from pipeline.measuring.options import CARRY_MARGIN_MM, HALF_WINDOW_PX, MATCH_COLUMNS, MAX_MATCH_SIGMA_PX, MeasureOptions, REFERENCE_SIGMA_PX
 from pipeline.measuring.closure import matching_noise, screen
+
+#: the first pass's scratch site in the temporary directory, named by the process (swept when it died)
+TEMPORARY_PREFIX = "lunarshape-measure-"
 
 
 log = logging.getLogger("lunarshape.measure")
@@ -739,7 +743,9 @@ def _first_attitude(site_dir, site, states, features, me, problems):
     """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts)."""
     from pipeline.errors import SolutionError
     from pipeline.jones.procedure import ReduceOptions, reduce_site
-    with tempfile.TemporaryDirectory(prefix="lunarshape-measure-") as tmp:
+    from pipeline.io.publish import sweep_temporary
+    sweep_temporary(TEMPORARY_PREFIX)                  # what a killed run left
+    with tempfile.TemporaryDirectory(prefix=f"{TEMPORARY_PREFIX}{os.getpid()}-") as tmp:
         tmp = Path(tmp)
         _copy_site(site_dir, site, tmp)
         write_csv(tmp / "measurements.csv", MEASUREMENT_COLUMNS, _rows(features, 3))

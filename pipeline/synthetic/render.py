@@ -43,7 +43,12 @@ def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
     f_ids = list(truth["features"])
     craters = CraterField.generate(**truth["craters"])
     ids = photos or [p for ps in site.sequences.values() for p in ps]
-    return [render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans) for pid in ids]
+    out = [render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans) for pid in ids]
+    # the scans are written into the simulated site's set, in place: its manifest learns them
+    from pipeline.io.publish import record_files
+    record_files(site_dir / scans, "render", [p for pid in ids for p in (site_dir / scans / pid).rglob("*")
+                                             if p.is_file()])
+    return out
 
 
 def photo_ground(site, truth, film, M, craters, pid, options):
