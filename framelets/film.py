@@ -94,10 +94,21 @@ class FilmFormat:
         for k in ("first_sweep", "edge_data_side"):
             if f.get(k) not in ("+a", "-a"):
                 raise InputError(path, f"key 'film.{k}' = {f.get(k)!r}: expected '+a' or '-a'", toml_line(path, k))
-        for k in ("unit_pitch_mm", "gray_a_mm", "gray_offset_b_mm"):
-            toml_get(ed, k, path, "number", "edge_data.")
-        for k in ("band_a_mm", "digit_size_mm", "step_size_mm"):
-            toml_get(ed, k, path, 2, "edge_data.")
+        # every key the renderer and the detectors read (a dropped one was a KeyError deep in the
+        # number reader, issue 28's fuzzing): positions, then sizes (> 0), then [a, b] pairs
+        ed = dict(ed)
+        for k in ("gray_a_mm", "gray_offset_b_mm", "number_a_mm", "lines_offset_b_mm"):
+            ed[k] = toml_get(ed, k, path, "number", "edge_data.", lo=-1e4, hi=1e4, unit="mm")
+        for k in ("unit_pitch_mm", "digit_stroke_mm", "line_width_mm", "line_spacing_mm", "rectangle_pitch_mm",
+                  "rectangle_length_mm"):
+            ed[k] = pos(ed, k, "edge_data.", hi=100.0)
+        ed["digit_gap_mm"] = toml_get(ed, "digit_gap_mm", path, "number", "edge_data.", lo=0.0, hi=100.0, unit="mm")
+        for k in ("band_a_mm", "digit_size_mm", "step_size_mm", "rectangles_a_mm"):
+            ed[k] = toml_get(ed, k, path, 2, "edge_data.")
+        for k in ("digit_size_mm", "step_size_mm"):
+            if not all(x > 0 for x in ed[k]):
+                raise InputError(path, f"key 'edge_data.{k}' = {ed[k]}: expected two sizes > 0 mm",
+                                 toml_line(path, k))
         steps = ed.get("gray_steps")
         if not (isinstance(steps, list) and len(steps) >= 2
                 and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in steps)):
@@ -109,7 +120,7 @@ class FilmFormat:
                    toml_get(f, "framelet_margin_mm", path, "number", "film.", lo=0.0, hi=100.0, unit="mm"),
                    pos(f, "scan_pixel_mm", "film.", 10.0),
                    +1 if f["edge_data_side"] == "+a" else -1, teeth, pos(st, "depth_mm", "sawtooth_shape."),
-                   pos(st, "format_edge_a_mm", "sawtooth_shape."), dict(ed), int(sub))
+                   pos(st, "format_edge_a_mm", "sawtooth_shape."), ed, int(sub))
 
     # ------------------------------------------------------------------ readout
     def framelets(self):

@@ -164,6 +164,23 @@ def test_command_refuses_another_camera(measured, tmp_path):
     assert not (tmp_path / "m").exists()
 
 
+def test_scans_of_another_focal_length_are_no_empty_success(measured, tmp_path, capsys):
+    """The site's camera.toml says 610 mm, its scans are the 80 mm camera's: no feature can be found
+    where the camera predicts it; "0 features, 0 readings" was published with exit 0 (issue 28), now
+    exit 2 naming the site's scans and the likely cause, nothing written."""
+    import re
+    from pipeline.cli import main
+    d = tmp_path / "IP-5"
+    shutil.copytree(measured[0], d)
+    cam = d / "camera.toml"
+    cam.write_text(re.sub(r"(?m)^focal_mm = .*$", "focal_mm = 610.0", cam.read_text()))
+    with pytest.raises(SystemExit) as e:
+        main(["-q", "measure", str(d), "--out", str(tmp_path / "m")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and not (tmp_path / "m").exists(), err
+    assert err.startswith(f"lunarshape: error: {d}") and "lunarshape-measure-" not in err, err
+
+
 def test_report_of_a_measured_site_in_a_browser(measured, tmp_path):
     """The site report after measuring: its measuring section names the composites, the residual
     plot and the chips; headless Chromium loads it with no console error and every image decodes."""

@@ -754,8 +754,10 @@ def _first_attitude(site_dir, site, states, features, me, problems):
             # features off the surface are screened by the dozen, the reduction not refused for it
             red = reduce_site(tmp, ReduceOptions(charts=False, progress=False, max_off_surface_fraction=0.5))
         except (InputError, SolutionError) as e:
+            # the scratch site's paths are no file of the user's: name the site's own
+            why = str(e).replace(str(tmp), str(Path(site_dir)))
             problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
-                             f"({e}); the second pass is skipped"})
+                             f"({why}); the second pass is skipped"})
             return None
     ang = red.attitude.angles_rad
     return {s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)}
