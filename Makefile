@@ -7,20 +7,53 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: docs lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: system-packages install-cholmod test-cholmod wheel-check docs lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
+# Python packages only, from wheels: no root, no compiler (the optional CHOLMOD is make install-cholmod)
 $(STAMP): pyproject.toml
-	@# scikit-sparse (CHOLMOD, the bundle adjustment's sparse Cholesky) builds against SuiteSparse
-	@test -f /usr/include/suitesparse/cholmod.h || (apt-get update && apt-get install -y libsuitesparse-dev)
-	@# CHOLMOD's supernodal factorisation runs on the system BLAS: OpenBLAS, not the reference BLAS
-	@# (4× faster on the 1,000-photograph benchmark's reduced system; bench/bench_bundle.py)
-	@dpkg -s libopenblas0-pthread >/dev/null 2>&1 || (apt-get update && apt-get install -y --no-install-recommends libopenblas0-pthread)
-	@# headless Chromium: the report's page is tested in a browser (tests/browser.py)
-	@command -v chromium >/dev/null || (apt-get update && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends chromium)
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $(STAMP)
+
+## make system-packages: what no wheel brings, for the tests alone — headless Chromium, which opens the
+## reports' pages (tests/browser.py). Installed when run as root (CI); otherwise named, and those
+## tests skip saying so. make demo needs nothing of it.
+system-packages:
+	@if command -v chromium >/dev/null || command -v chromium-browser >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends chromium; \
+	else echo "lunarshape: the report's browser tests need Chromium, which is not installed: sudo apt-get install chromium (they are skipped without it)"; fi
+
+## make install-cholmod: the optional extra lunarshape[cholmod] (scikit-sparse: CHOLMOD's supernodal
+## Cholesky for the bundle's large sparse systems), compiled against SuiteSparse; the headers from
+## apt when run as root, otherwise named
+install-cholmod: $(STAMP)
+	@test -f /usr/include/suitesparse/cholmod.h || if [ "$$(id -u)" = 0 ]; then \
+		apt-get update -q && apt-get install -y -q libsuitesparse-dev libopenblas0-pthread; \
+	else echo "lunarshape: CHOLMOD needs SuiteSparse's headers: sudo apt-get install libsuitesparse-dev libopenblas0-pthread"; exit 2; fi
+	$(BIN)/pip install --quiet -e '.[test,cholmod]'
+
+## make wheel-check: the sdist and the wheel (python -m build, no warning of ours), the wheel installed
+## into a fresh venv outside the checkout and with pipx, and `lunarshape --version` and
+## `lunarshape run IP-5` run from them, in another directory (CI)
+WHEEL_DIR ?= $(OUT)/wheel
+wheel-check: $(STAMP)
+	$(BIN)/pip install --quiet build==1.6.1 pipx==1.21.8
+	rm -rf $(WHEEL_DIR) && mkdir -p $(WHEEL_DIR)
+	$(BIN)/python -m build --outdir $(WHEEL_DIR) . > $(WHEEL_DIR)/build.log 2>&1 || (cat $(WHEEL_DIR)/build.log; exit 1)
+	@# setuptools' own "byte-compiling is disabled" follows PYTHONDONTWRITEBYTECODE; any other warning is ours
+	@! grep -i "warning" $(WHEEL_DIR)/build.log | grep -v "byte-compiling is disabled"
+	@ls -l $(WHEEL_DIR)/*.whl $(WHEEL_DIR)/*.tar.gz
+	set -e; W=$$(realpath $(WHEEL_DIR)/*.whl); T=$$(mktemp -d); trap 'rm -rf $$T' EXIT; cd $$T; \
+		$(PY) -m venv venv; venv/bin/pip install --quiet "$$W"; \
+		venv/bin/lunarshape --version; venv/bin/lunarshape -q run IP-5 --out IP-5; test -s IP-5/summary.json; \
+		PIPX_HOME=$$T/pipx PIPX_BIN_DIR=$$T/bin $(CURDIR)/$(BIN)/pipx install --quiet "$$W"; bin/lunarshape --version; \
+		echo "wheel-check: installed, ran lunarshape run IP-5 from $$W"
+
+## make test-cholmod: the sparse factorisation's and the bundle's tests with CHOLMOD (CI)
+test-cholmod: install-cholmod
+	LUNARSHAPE_SPARSE=cholmod $(BIN)/python -m pytest -q tests/test_cholesky.py tests/test_bundle_solver.py tests/test_bundle_orbit.py
 
 install: $(STAMP)
 
@@ -31,7 +64,7 @@ demo: $(STAMP)
 
 ## make test: the test suite (unit, estimator-on-synthetic-truth, CLI and Dask cluster tests), less
 ## the few marked slow (end-to-end measuring on rendered scans); make test-full runs those too
-test: lint
+test: lint system-packages
 	$(BIN)/python -m pytest -q -m "not slow"
 
 DOCS_STAMP := $(VENV)/.docs-installed
@@ -54,7 +87,7 @@ test-full: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 ## make test-slow: only the tests marked slow (CI runs make test, then these)
-test-slow: $(STAMP)
+test-slow: $(STAMP) system-packages
 	$(BIN)/python -m pytest -q -m slow
 
 ## make fuzz: the mutation fuzz suite at length (FUZZ_EXAMPLES per command, default 500), its counts

@@ -22,8 +22,10 @@ same readings, the same camera model, the same start and the same stopping rule:
 
 Each solver runs in its own child process (the block read from a temporary .npz), which reports
 its wall time (the adjustment alone, not building the problem), the RMS of the final reprojection
-residuals in pixels and its peak resident memory. Written as
-``{"photos", "points", "observations", "ours": {"wall_s", "rms_px", "peak_rss_mb"}, "pycolmap": {…}}``.
+residuals in pixels and its peak resident memory. Ours runs once per sparse factorisation
+(``ours-superlu``, the default that needs no compiler; ``ours-cholmod`` where the extra is
+installed). Written as ``{"photos", "points", "observations", "ours-superlu": {"wall_s", "rms_px",
+"peak_rss_mb", "solver"}, "ours-cholmod": {…}, "pycolmap": {…}}``.
 """
 import argparse
 import json
@@ -106,7 +108,7 @@ def run_ours(d):
     v = res.residuals_mm[res.used]
     return {"wall_s": wall, "rms_px": float(np.sqrt(np.mean(v ** 2)) / PIXEL_MM), "iterations": len(res.history),
             "converged": bool(res.converged), "sigma0": res.sigma0,
-            "c_mm": float(res.block.inner[2]), "solver": "dense" if res.factor.dense_scaled() is not None else "CHOLMOD"}
+            "c_mm": float(res.block.inner[2]), "solver": res.factor.backend}
 
 
 def run_pycolmap(d):
@@ -197,13 +199,19 @@ def _child(which, path):
 
 
 def bench(n_photos, n_points, which=("ours", "pycolmap"), seed=1):
+    """Each solver of ``which`` on one block, in its own process: ``ours`` with the default sparse
+    factorisation, ``ours-superlu`` / ``ours-cholmod`` with that one (LUNARSHAPE_SPARSE)."""
     d = make_block(n_photos, n_points, seed)
     doc = {"photos": int(n_photos), "points": int(d["pts0"].shape[0]), "observations": int(d["photo"].size)}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "block.npz"
         np.savez(path, **d)
         for w in which:
-            p = subprocess.run([sys.executable, __file__, "--child", w, str(path)], capture_output=True, text=True)
+            env = dict(os.environ)
+            if w.startswith("ours-"):
+                env["LUNARSHAPE_SPARSE"] = w.split("-", 1)[1]
+            p = subprocess.run([sys.executable, __file__, "--child", w.split("-")[0], str(path)], capture_output=True,
+                               text=True, env=env)
             if p.returncode != 0:
                 doc[w] = {"error": p.stderr.strip().splitlines()[-1] if p.stderr.strip() else f"exit {p.returncode}"}
             else:
@@ -217,7 +225,9 @@ def main(argv=None):
     ap.add_argument("--photos", type=int, default=1000)
     ap.add_argument("--points", type=int, default=100000)
     ap.add_argument("--json", help="write the result here")
-    ap.add_argument("--only", choices=["ours", "pycolmap"], help="run one solver")
+    ap.add_argument("--only", nargs="+", choices=["ours", "ours-superlu", "ours-cholmod", "pycolmap"],
+                    help="run these solvers (default: ours with SuperLU, with CHOLMOD where scikit-sparse is "
+                         "installed, and pycolmap)")
     ap.add_argument("--scaling", type=int, nargs="+", help="our solver alone at these numbers of photographs "
                     "(--points-per-photo points per photograph)")
     ap.add_argument("--points-per-photo", type=int, default=100,
@@ -230,7 +240,9 @@ def main(argv=None):
         doc = {"points_per_photo": a.points_per_photo,
                "scaling": [bench(n, a.points_per_photo * n, ("ours",)) for n in a.scaling]}
     else:
-        doc = bench(a.photos, a.points, (a.only,) if a.only else ("ours", "pycolmap"))
+        import importlib.util
+        default = ("ours-superlu",) + (("ours-cholmod",) if importlib.util.find_spec("sksparse") else ()) + ("pycolmap",)
+        doc = bench(a.photos, a.points, tuple(a.only) if a.only else default)
     text = json.dumps(doc, indent=2)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)

@@ -17,12 +17,20 @@ PROBE = """<script>window.addEventListener('load', () => {
 
 
 def chromium():
-    """The Chromium executable (Debian's ``chromium``; ``make install`` installs it)."""
+    """The Chromium executable (Debian's ``chromium``; ``make system-packages`` installs it as root).
+
+    Without one the calling test is skipped, saying what to install — unless
+    ``LUNARSHAPE_BROWSER=required`` (CI, which has root and installs it), where it fails."""
+    import os
+    import pytest
     for name in ("chromium", "chromium-browser", "google-chrome"):
         p = shutil.which(name)
         if p:
             return p
-    raise FileNotFoundError("no chromium on PATH: `make install` installs Debian's chromium")
+    why = "no Chromium on PATH for the report's browser test: sudo apt-get install chromium (make system-packages)"
+    if os.environ.get("LUNARSHAPE_BROWSER") == "required":
+        pytest.fail(why)
+    pytest.skip(why)
 
 
 def open_page(page):

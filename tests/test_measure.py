@@ -47,7 +47,9 @@ def measured(sites, tmp_path_factory):
     for k, p in enumerate(moved):
         shutil.move(p, away / f"{k}.json")
     try:
-        out, problems, summary = measure_site(d, root / "out", SCALE, MeasureOptions(progress=False, chips=6))
+        from contour.measure_plots import write_pictures          # drawn by the charts, as the command does
+        out, problems, summary = measure_site(d, root / "out", SCALE, MeasureOptions(progress=False, chips=6,
+                                                                                     pictures=write_pictures))
         from pipeline.jones.procedure import ReduceOptions, reduce_site
         red = reduce_site(out, ReduceOptions(charts=False, progress=False))
     finally:

@@ -1,4 +1,4 @@
-"""Cholesky factorisation of the reduced camera system: dense (LAPACK) or sparse (CHOLMOD).
+"""Cholesky factorisation of the reduced camera system: dense (LAPACK) or sparse (SuperLU, or CHOLMOD).
 
 The system is first scaled to a unit diagonal (Jacobi), which makes the pivots comparable across
 parameters of different units (k₃ multiplies r⁶ ≈ 10⁹ mm⁶) and makes "pivot / diagonal" the
@@ -9,11 +9,15 @@ parameter keeps less than 1e-8 of its information, its σ inflated 10⁴ times) 
 pivots an exactly singular reduced system shows after rounding (about 1e-9) and those of the
 weakest real design here (Apollo 14 at one κ: 3e-7).
 
-The sparse path uses CHOLMOD (SuiteSparse, through scikit-sparse) with its fill-reducing ordering;
-where scikit-sparse is not installed the sparse system is factored densely (a warning in the log).
-CHOLMOD's supernodal factorisation calls the system's BLAS (``libblas.so.3``): with the reference
-BLAS the 6,008-order system of the 1,000-photograph benchmark took 0.70 s, with OpenBLAS 0.17 s,
-so the Makefile installs Debian's OpenBLAS.
+The sparse path (:func:`sparse_backend`) is SciPy's SuperLU by default — it ships in SciPy's
+wheel, so nothing is compiled at installation — run as a symmetric LDLᵀ: the minimum-degree
+ordering of A + Aᵀ, no row pivoting (``diag_pivot_thresh=0``, ``SymmetricMode``), so that U's
+diagonal holds the Cholesky pivots D in the permuted order, tested as the dense ones are. Where the
+optional extra ``lunarshape[cholmod]`` (scikit-sparse, which compiles against SuiteSparse) is
+installed, CHOLMOD's supernodal Cholesky is used instead; ``LUNARSHAPE_SPARSE=superlu`` or
+``cholmod`` forces one (the benchmark runs both). CHOLMOD calls the system's BLAS
+(``libblas.so.3``): with the reference BLAS the 6,008-order system of the 1,000-photograph
+benchmark took 0.70 s, with OpenBLAS 0.17 s; SuperLU calls the OpenBLAS of SciPy's wheel.
 Dense factorisations (order ≤ :data:`DENSE_MAX`) run on one BLAS thread: LAPACK's blocked Cholesky
 of a small matrix issues many short BLAS calls, and on a busy machine waking a second BLAS
 thread for each made a 188 × 188 factorisation take a second instead of half a millisecond
@@ -33,14 +37,35 @@ from pipeline.blas import one_blas_thread
 
 log = logging.getLogger(__name__)
 
-try:
-    from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky as _cholmod
-except ImportError:          # pragma: no cover - exercised only where scikit-sparse is missing
-    _cholmod = None
-    CholmodNotPositiveDefiniteError = None
-
-#: the reduced system is factored densely up to this order, sparsely (CHOLMOD) beyond
+#: the reduced system is factored densely up to this order, sparsely (:func:`sparse_backend`) beyond
 DENSE_MAX = 400
+#: the sparse factorisations, the preferred first
+SPARSE_BACKENDS = ("cholmod", "superlu")
+
+
+def sparse_backend():
+    """The sparse factorisation in use: ``LUNARSHAPE_SPARSE`` if set (``cholmod`` or ``superlu``),
+    else CHOLMOD where scikit-sparse is installed, else SuperLU."""
+    import os
+    want = os.environ.get("LUNARSHAPE_SPARSE", "").strip().lower()
+    if want and want not in SPARSE_BACKENDS:
+        raise ValueError(f"LUNARSHAPE_SPARSE={want!r}: expected one of {SPARSE_BACKENDS}")
+    if want == "superlu":
+        return "superlu"
+    if _cholmod_module() is not None:
+        return "cholmod"
+    if want == "cholmod":
+        raise ValueError("LUNARSHAPE_SPARSE=cholmod, but scikit-sparse is not installed "
+                         "(pip install 'lunarshape[cholmod]', which compiles against SuiteSparse)")
+    return "superlu"
+
+
+def _cholmod_module():
+    try:
+        from sksparse import cholmod
+    except ImportError:
+        return None
+    return cholmod
 
 
 class Singular(Exception):
@@ -62,22 +87,17 @@ class Factor:
             raise Singular(int(bad[0]), f"parameter {int(bad[0])} has no information (zero diagonal)")
         self.scale = 1.0 / np.sqrt(d)
         self.n = d.size
-        if self.sparse and _cholmod is not None:
+        self.backend = sparse_backend() if self.sparse else "dense"
+        if self.sparse:
             D = sp.diags(self.scale)
             A = (D @ S @ D).tocsc()
-            try:
-                self._f = _cholmod(A)
-            except CholmodNotPositiveDefiniteError as e:
-                col = _column_of(str(e))
-                raise Singular(col, f"not positive definite (CHOLMOD: {e})") from None
-            piv = self._f.D()
-            p = self._f.P()
+            piv, order = (self._cholmod if self.backend == "cholmod" else self._superlu)(A)
             bad = np.flatnonzero(~(piv > tiny))
             if bad.size:
-                raise Singular(int(p[bad[0]]), "numerically singular (pivot "
+                raise Singular(int(order[bad[0]]), "numerically singular (pivot "
                                f"{piv[bad[0]]:.3g} of a unit diagonal)")
             self.pivots = np.empty_like(piv)
-            self.pivots[p] = piv
+            self.pivots[order] = piv
             self._dense = None
         else:
             A = S.toarray() if self.sparse else S
@@ -95,6 +115,36 @@ class Factor:
             self.pivots = piv
             self._dense = L
             self._A = A
+
+    def _cholmod(self, A):
+        """CHOLMOD's LDLᵀ of A: (pivots, the parameter of each) in its fill-reducing order."""
+        cm = _cholmod_module()
+        try:
+            self._f = cm.cholesky(A)
+        except cm.CholmodNotPositiveDefiniteError as e:
+            col = _column_of(str(e))
+            if col >= 0:
+                raise Singular(col, f"not positive definite (CHOLMOD: {e})") from None
+        else:
+            return self._f.D(), self._f.P()
+        # CHOLMOD's supernodal failure names no column: SuperLU's elimination finds the parameter
+        self.backend = "superlu"
+        return self._superlu(A)
+
+    def _superlu(self, A):
+        """SuperLU's LU of A without row pivoting: U's diagonal is LDLᵀ's D of A[q][:, q], q the
+        inverse of its column permutation. Returns (pivots, q)."""
+        from scipy.sparse.linalg import splu
+        try:
+            lu = splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        except RuntimeError as e:                     # "Factor is exactly singular"
+            raise Singular(-1, f"not positive definite (SuperLU: {e})") from None
+        q = np.argsort(lu.perm_c)
+        if not np.array_equal(lu.perm_r, lu.perm_c):  # it pivoted: A is not positive definite
+            k = int(np.flatnonzero(lu.perm_r != lu.perm_c)[0])
+            raise Singular(int(q[k]), "not positive definite (SuperLU pivoted off the diagonal)")
+        self._f = lu.solve
+        return lu.U.diagonal(), q
 
     def solve(self, B):
         """S⁻¹ B for a vector or a matrix of right-hand sides."""
