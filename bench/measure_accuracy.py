@@ -34,14 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.geometry.camera import image_vector, project, rotation
+from pipeline.geometry.camera import project, rotation
 from pipeline.geometry.frames import moon_stabilized_matrix
 from pipeline.io.samples import SAMPLES
 from pipeline.io.site import read_site, read_states
 from pipeline.io.files import write_json
-from pipeline.synthetic.terrain import CraterField, intersect_rays
+from pipeline.synthetic.truth_check import (CHI2_2_9973, reading_stats, reduction_stats,  # noqa: F401 (re-exported)
+                                            true_readings)
 
-CHI2_2_9973 = 11.829
 
 
 def lambda_for_power(alpha, power=0.99):
@@ -60,93 +60,6 @@ def _csv(path):
         return list(csv.DictReader(fh))
 
 
-def true_readings(site_dir, measured_dir, surfaces=("terrain",)):
-    """Per reading of measurements.csv: measured (a, b), σ, true (a, b), range (km), is-reference.
-
-    Returns (rows, X, truth): X the features' true ground points (selenographic, km). With
-    ``surfaces`` = ("terrain", "drawn") the files are read once and rows and X are dicts by
-    surface: "drawn" puts the reference rays on the ground as the renderer draws it (the terrain
-    at the lattice's nodes, bilinear between them: :func:`pipeline.synthetic.scene.drawn_radius_km`) rather
-    than on the terrain itself — how much of an error is the truth's own definition."""
-    site_dir, measured_dir = Path(site_dir), Path(measured_dir)
-    site = read_site(site_dir)
-    truth = json.loads((site_dir / "truth.json").read_text())
-    cam = site.camera
-    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
-    craters = CraterField.generate(**truth["craters"])
-    seq = {p: s for s, ps in site.sequences.items() for p in ps}
-    rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
-    station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}
-    st_cache = {}
-
-    def scan_truth(p):
-        if p not in st_cache:
-            st_cache[p] = json.loads((site_dir / "scans" / p / "scan_truth.json").read_text())
-        return st_cache[p]
-
-    def radius_fn(surface):
-        if surface == "terrain":
-            return None
-        if surface == "drawn":
-            from framelets.render import RenderOptions
-            from pipeline.synthetic.scene import drawn_radius_km
-            return lambda lat, lon: drawn_radius_km(lat, lon, craters, RenderOptions().ground_step_m)
-        raise ValueError(f"surface {surface!r}: 'terrain' or 'drawn'")
-
-    refs = {r["feature_id"]: r for r in _csv(measured_dir / "matching.csv") if r["status"] == "reference"}
-    fids = list(refs)
-    origins, dirs = [], []
-    for fid in fids:
-        r = refs[fid]
-        fr = scan_truth(r["photo_id"])["framelets"][int(r["framelet"]) - 1]
-        T = np.array(fr["pixel_to_photo"])
-        a, b = T @ [float(r["u_px"]), float(r["v_px"]), 1.0]
-        ai, bi = cam.distortion.undistort(a, b)
-        dirs.append((image_vector(ai, bi, cam.focal_mm) @ rot[r["photo_id"]].T) @ M)
-        origins.append(station[r["photo_id"]])
-    meas = _csv(measured_dir / "measurements.csv")
-    rows, Xs = {}, {}
-    for surface in surfaces:
-        fn = radius_fn(surface)
-        P = intersect_rays(np.array(origins), np.array(dirs), craters, radius_fn=fn)[0] if fids else np.zeros((0, 3))
-        X = dict(zip(fids, P))
-        out = []
-        for r in meas:
-            fid, p = r["feature_id"], r["photo_id"]
-            rho = (X[fid] - station[p]) @ M.T
-            a, b = project(rho, rot[p], cam.focal_mm)
-            a, b = cam.distortion.distort(a, b)
-            out.append((fid, p, float(r["a_mm"]), float(r["b_mm"]), float(r["sigma_mm"]), float(a), float(b),
-                        float(np.linalg.norm(rho)), refs[fid]["photo_id"] == p))
-        rows[surface], Xs[surface] = out, X
-    if tuple(surfaces) == ("terrain",):
-        return rows["terrain"], Xs["terrain"], truth
-    return rows, Xs, truth
-
-
-def reading_stats(rows, focal_mm):
-    e = np.array([[r[2] - r[5], r[3] - r[6]] for r in rows])
-    s = np.array([r[4] for r in rows])
-    rng = np.array([r[7] for r in rows])
-    ref = np.array([r[8] for r in rows])
-    m_per_mm = rng / focal_mm * 1e3
-    out = {}
-    for name, sel in (("all", np.ones(len(rows), bool)), ("matched", ~ref), ("reference", ref)):
-        if not sel.any():
-            continue
-        es, ss = e[sel], s[sel]
-        z2 = (es ** 2).sum(1) / ss ** 2
-        out[name] = {"n": int(sel.sum()),
-                     "within_3sigma_each": float(np.mean(np.all(np.abs(es) <= 3 * ss[:, None], 1))),
-                     "within_3sigma_2d": float(np.mean(z2 <= CHI2_2_9973)),
-                     "chi2_per_coordinate": float(np.mean(z2) / 2),
-                     "pointing_rms_m": float(np.sqrt(np.mean((es * m_per_mm[sel, None]) ** 2))),
-                     "pointing_median_m": float(np.median(np.hypot(*es.T) * m_per_mm[sel] / np.sqrt(2))),
-                     "sigma_median_m": float(np.median(ss * m_per_mm[sel])),
-                     "max_error_sigma": float(np.sqrt(z2.max() / 2))}
-    return out
-
-
 def separation_stats(rows, focal_mm):
     """Matched readings' errors (m at lunar scale) by the number of photographs between the reading
     and its feature's reference (photo ids ending in their number): RMS across (a) and along (b)
@@ -162,23 +75,6 @@ def separation_stats(rows, focal_mm):
     return {k: {"n": len(v), "rms_a_m": float(np.sqrt(np.mean(np.array(v)[:, 0] ** 2))),
                 "rms_b_m": float(np.sqrt(np.mean(np.array(v)[:, 1] ** 2))), "mean_b_m": float(np.mean(np.array(v)[:, 1]))}
             for k, v in sorted(out.items())}
-
-
-def reduction_stats(measured_dir, X, truth):
-    from pipeline.jones.procedure import ReduceOptions, reduce_site
-    red = reduce_site(measured_dir, ReduceOptions(charts=False, progress=False))
-    sig = red.attitude.sigma_rad()
-    angles = {}
-    for i, s in enumerate(red.sequences):
-        for k, a in enumerate(("swing", "tilt", "roll")):
-            if red.attitude.solved[i, k]:
-                e = float(red.attitude.angles_rad[i, k] - truth["attitude"][s][f"{a}_rad"])
-                angles[f"{s}.{a}"] = {"error_rad": e, "sigma_rad": float(sig[i, k]), "z": e / float(sig[i, k])}
-    rt = np.array([np.linalg.norm(X[f]) for f in red.feature_ids])
-    err_m = (red.radii.radius_km - rt) * 1e3
-    return red, {"angles": angles, "n_features": int(len(red.feature_ids)),
-                 "mean_radius_error_m": float(err_m.mean()), "sigma_site_mean_m": float(red.radii.sigma_site_mean_m),
-                 "radius_rms_m": float(np.sqrt(np.mean(err_m ** 2))), "screened": len(red.screened)}
 
 
 def _measured_features(measured_dir):

@@ -109,14 +109,39 @@ def _measure_section(red, out):
             + pictures)
 
 
-def site_report(red, out_dir, dm=None, manifest=".lunarshape.json"):
-    """Write ``report.html`` beside the outputs; compares with ``truth.json`` when the site has one.
-    ``manifest``: where the published set's ``.lunarshape.json`` is, relative to the report (a set
-    inside another, as ``adjust``'s ``jones/``, points to its parent's)."""
+def _truth_section(t):
+    """How right the reduction was, against the simulation's truth (read after the reduction)."""
+    m, f = t["mean_radius"], t["features"]
+    zs = [abs(a["z"]) for a in t["attitude"].values()]
+    rows = [("truth of the features", t["surface"]),
+            ("mean radius: estimate − truth", f"{m['error_m']:+.1f} m, σ of the site mean {m['sigma_site_mean_m']:.1f} m "
+             f"({m['error_over_sigma']:+.2f} σ)"),
+            ("per-feature radius error RMS", f"{f['radius_error_rms_m']:.1f} m over {f['n']} features "
+             f"(mean {f['radius_error_mean_m']:+.1f} m)"),
+            ("χ²/n of the radius errors against each feature's σ of the mean",
+             f"{f['chi2_per_feature']:.2f} (each feature alone: the part common to the site is realised once, so "
+             "this may lie far from 1)")]
+    if f.get("chi2_full_covariance") is not None:
+        rows.append(("χ²/n against the full covariance", f"{f['chi2_full_covariance']:.2f} (own readings and the "
+                     f"common part together; 1 ± {3 * np.sqrt(2 / max(f['n'], 1)):.2f} when the error model holds)"))
+    if zs:
+        rows.append(("attitude: largest |z| = |error| / σ", f"{max(zs):.2f} of {len(zs)} angles"))
+    r = (t.get("readings") or {}).get("matched")
+    if r:
+        rows.append(("measured readings against their truth", f"{100 * r['within_3sigma_2d']:.1f} % within 3σ, "
+                     f"χ² per coordinate {r['chi2_per_coordinate']:.2f}, pointing RMS {r['pointing_rms_m']:.2f} m "
+                     f"on the Moon ({r['n']} matched readings)"))
+    return ("<h2>Against the truth</h2><p>The simulation's truth, read only after the reduction (measuring and "
+            "reducing never see it): how right this reduction was.</p>" + _table(rows, ["quantity", "value"]))
+
+
+def site_report(red, out_dir, dm=None, manifest=".lunarshape.json", truth=None):
+    """Write ``report.html`` beside the outputs. ``truth``: the reduction against a simulation's
+    truth (:func:`pipeline.synthetic.truth_check.compare`), shown in the attitude table and a
+    section of its own; ``manifest``: where the published set's ``.lunarshape.json`` is, relative to
+    the report (a set inside another, as ``adjust``'s ``jones/``, points to its parent's)."""
     out = Path(out_dir)
     s = red.summary
-    truth_path = Path(red.site.directory) / "truth.json"
-    truth = json.loads(truth_path.read_text()) if truth_path.exists() else None
     sig = red.attitude.sigma_rad()
     att_rows = []
     for i, name in enumerate(red.sequences):
@@ -125,10 +150,10 @@ def site_report(red, out_dir, dm=None, manifest=".lunarshape.json"):
                 att_rows.append((name, ang, "not solved (held at 0)", "", "", ""))
                 continue
             val, sg = red.attitude.angles_rad[i, k], sig[i, k]
-            tv = truth["attitude"][name][f"{ang}_rad"] if truth else None
+            tv = truth["attitude"].get(f"{name}.{ang}") if truth else None
             att_rows.append((name, ang, f"{val:.8f}", f"{sg:.2e}",
-                             "" if tv is None else f"{tv:.8f}",
-                             "" if tv is None else f"{(val - tv) / sg:+.2f}"))
+                             "" if tv is None else f"{tv['truth_rad']:.8f}",
+                             "" if tv is None else f"{tv['z']:+.2f}"))
     rad = red.radii
     summary_rows = [
         ("features", s["n_features"]), ("readings used", s["n_readings"]),
@@ -151,17 +176,7 @@ def site_report(red, out_dir, dm=None, manifest=".lunarshape.json"):
         ("largest lens-distortion correction", f"{s['max_distortion_correction_um']:.1f} µm"),
         ("readings screened", s["n_screened"]),
     ]
-    if truth:
-        tr = np.array([truth["features"][f]["radius_km"] for f in red.feature_ids])
-        err = (rad.radius_km - tr) * 1e3
-        summary_rows += [
-            ("truth: mean radius", f"{tr.mean():.4f} km (error of the estimate {(rad.radius_km.mean() - tr.mean()) * 1e3:+.1f} m)"),
-            ("truth: per-feature radius error RMS", f"{np.sqrt(np.mean(err ** 2)):.1f} m"),
-            ("truth: χ²/n of the errors against sigma_mean_m", f"{np.mean((err / rad.sigma_mean_m) ** 2):.2f} (each "
-             "feature alone: the part common to the site is realised once, so this may lie far from 1)"),
-            ("truth: χ²/n against the full covariance", f"{rad.chi2(err) / err.size:.2f} (own readings and the "
-             f"common part together; 1 ± {3 * np.sqrt(2 / err.size):.2f} when the error model holds)"),
-        ]
+    truth_html = _truth_section(truth) if truth else ""
     tc_rows = [(p, f"{s['time_corrections_s'][p]:+.4f}") for p in red.photo_ids] if s["time_correction"] else []
     prov = s.get("provenance", {})
     prov_rows = [("lunarshape", prov.get("lunarshape", "")), ("python", prov.get("python", "")),
@@ -186,6 +201,7 @@ td,th{{border:1px solid #999;padding:2px 8px;font-size:90%}}img{{max-width:100%}
 <p>Files of this reduction: {links}</p>
 <h2>Summary</h2>{_table(summary_rows, ["quantity", "value"])}
 <h2>Attitude</h2>{_table(att_rows, ["sequence", "angle", "estimate (rad)", "σ (rad)", "truth (rad)", "z"])}
+{truth_html}
 <h2>Contour chart</h2><img src="contour.png" alt="contour chart">
 <p>Map accuracy: {html.escape(accuracy_statement(float(np.median(rad.sigma_mean_m)), CONTOUR_INTERVAL_M))}.</p>
 <h2>Jones' Table II points</h2>{_table(t2, ["point", "sequence", "lat (°)", "lon (°)", "Jones: photogrammetric radius (km)",

@@ -129,6 +129,34 @@ def test_run_command(tmp_path, capsys):
     assert prov["site_dir"] == str((tmp_path / "IP-1" / "input").resolve())
 
 
+def test_run_shows_how_right_it_was(tmp_path, capsys):
+    """``run`` on a simulated site compares with the truth once the reduction is done: its last line,
+    truth_comparison.json and the report's section. Checked against features.csv and truth.json
+    directly; the error model's own tolerances: the mean within 4 σ_site, χ²/n against the full
+    covariance within 1 ± 5 √(2/n), every attitude z within 4."""
+    import csv
+    import numpy as np
+    o = tmp_path / "IP-1"
+    main(["-q", "run", "IP-1", "--out", str(o)])
+    out = capsys.readouterr().out
+    assert "against the truth: mean radius" in out, out
+    t = json.loads((o / "truth_comparison.json").read_text())
+    truth = json.loads((o / "input" / "truth.json").read_text())
+    rows = list(csv.DictReader((o / "features.csv").open()))
+    est = np.array([float(r["radius_km"]) for r in rows])
+    tru = np.array([truth["features"][r["feature_id"]]["radius_km"] for r in rows])
+    assert t["mean_radius"]["error_m"] == pytest.approx((est.mean() - tru.mean()) * 1e3, abs=1e-6)
+    assert t["features"]["radius_error_rms_m"] == pytest.approx(np.sqrt(np.mean(((est - tru) * 1e3) ** 2)), rel=1e-6)
+    assert t["features"]["n"] == len(rows)
+    assert abs(t["mean_radius"]["error_over_sigma"]) < 4
+    assert abs(t["features"]["chi2_full_covariance"] - 1) < 5 * np.sqrt(2 / len(rows))
+    for key, a in t["attitude"].items():
+        seq, ang = key.rsplit(".", 1)
+        assert a["truth_rad"] == truth["attitude"][seq][f"{ang}_rad"] and abs(a["z"]) < 4
+    html = (o / "report.html").read_text()
+    assert "Against the truth" in html and f"{t['mean_radius']['error_m']:+.1f} m" in html
+
+
 def test_figure_command_rejects_bad_csv(tmp_path, capsys):
     f = tmp_path / "f.csv"
     f.write_text("feature_id,n_photos,lat_deg,lon_deg,radius_km,sigma_mean_m,x_km,y_km\n")

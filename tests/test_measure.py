@@ -127,6 +127,23 @@ def test_reduction_from_the_measured_site(measured):
     assert abs(r["mean_radius_error_m"]) < max(25.0, 3 * r["sigma_site_mean_m"]), r
 
 
+def test_the_truth_comparison_of_a_run_from_scans(measured):
+    """What ``run --from-scans`` shows (:func:`pipeline.synthetic.truth_check.compare_site`): the truth
+    of the features measured on the scans, the mean radius within 4 σ_site of it, the readings' own
+    truth within 3σ at the rate the RESULTS table measured (≥ 95 %), every attitude |z| < 4; the
+    benchmark's reduction_stats gives the same numbers (one comparison, two callers)."""
+    from pipeline.synthetic.truth_check import compare_site
+    d, out, problems, summary, red = measured
+    t = compare_site(red, d, out)
+    assert t["features"]["n"] == len(red.feature_ids) and "measured features" in t["surface"]
+    assert abs(t["mean_radius"]["error_over_sigma"]) < 4, t["mean_radius"]
+    assert t["readings"]["matched"]["within_3sigma_2d"] >= 0.95, t["readings"]
+    assert all(abs(a["z"]) < 4 for a in t["attitude"].values()), t["attitude"]
+    rows, X, truth = true_readings(d, out)
+    _, r = reduction_stats(out, X, truth)
+    assert r["mean_radius_error_m"] == pytest.approx(t["mean_radius"]["error_m"], abs=1e-6)
+
+
 def test_blunders_are_rejected(measured):
     """5 % of the readings displaced by 5–50σ: screened by forward intersection."""
     d, out, problems, summary, red = measured

@@ -81,7 +81,10 @@ def _cmd_batch(a):
         fail_csv.unlink()                  # a stale list from an earlier batch into the same OUT
     for r in results:
         s = r["summary"]
-        print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km  "
+        t = r.get("truth")
+        vs = "" if not t else (f"  truth {t['mean_radius']['error_m']:+.1f} m "
+                               f"({t['mean_radius']['error_over_sigma']:+.2f} σ), RMS {t['features']['radius_error_rms_m']:.1f} m")
+        print(f"{r['site']:8s} {s['n_features']:4d} features  mean radius {s['mean_radius_km']:.4f} km{vs}  "
               f"(worker {r['worker']})")
     for r in failures:
         print(f"{r['site']:8s} FAILED: {r['error_type']}: {r['error']}")

@@ -31,13 +31,16 @@ def run_site(site, out_root, seed=1, exact_times=False, charts=True, out_dir=Non
     # no progress bars inside the tasks: the batch shows one bar over the sites
     inp = simulate(site, out / "input", SimOptions(seed=seed, truncate_times=not exact_times))
     red = reduce_site(inp, ReduceOptions(progress=False))
+    from pipeline.synthetic.truth_check import compare_site
+    truth = compare_site(red, inp)                       # after the reduction, never read by it
     published_input(red, out, Path(out_root) / site)
-    write_outputs(red, out, ReduceOptions(charts=charts))
-    return _site_result(site, red, out)
+    write_outputs(red, out, ReduceOptions(charts=charts), truth=truth)
+    return _site_result(site, red, out, truth)
 
 
-def _site_result(site, red, out):
-    """What a site task returns to the client: its summary and features as data."""
+def _site_result(site, red, out, truth=None):
+    """What a site task returns to the client: its summary and features as data, and its
+    comparison with the truth (:func:`pipeline.synthetic.truth_check.compare`)."""
     r = red.radii
     try:
         from distributed import get_worker
@@ -48,7 +51,7 @@ def _site_result(site, red, out):
             "feature_id": [str(f) for f in red.feature_ids], "xyz_km": r.xyz_km.tolist(),
             "sigma_mean_m": r.sigma_mean_m.tolist(), "lat_deg": r.lat_deg.tolist(),
             "lon_deg": r.lon_deg.tolist(), "radius_km": r.radius_km.tolist(),
-            "n_photos": r.n_photos.tolist()}
+            "n_photos": r.n_photos.tolist(), "truth": truth}
 
 
 def simulate_site(site, out, seed=1, exact_times=False):
@@ -92,9 +95,11 @@ def measure_reduce_site(site, site_dir, out, final, charts, *photos):
                               MeasureOptions(progress=False, pictures=write_pictures),
                               reductions=reductions)
     red = reduce_site(meas, ReduceOptions(progress=False))
+    from pipeline.synthetic.truth_check import compare_site
+    truth = compare_site(red, site_dir, meas)            # after the reduction: the truth of what it measured
     published_input(red, out, final)
-    write_outputs(red, out, ReduceOptions(charts=charts))
-    return _site_result(site, red, out)
+    write_outputs(red, out, ReduceOptions(charts=charts), truth=truth)
+    return _site_result(site, red, out, truth)
 
 
 def check_scheduler(scheduler, timeout_s=10.0):

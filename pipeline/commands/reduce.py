@@ -47,12 +47,24 @@ def reduce_options(a):
                          orbit_tolerance_km=a.orbit_tolerance_km)
 
 
-def print_result(red, out):
+def print_result(red, out, truth=None):
+    """The reduction's last lines: its result, against the truth where there is one
+    (:func:`pipeline.synthetic.truth_check.compare`), and its main files."""
     s = red.summary
     print(f"{s['site']}: {s['n_features']} features, {s['n_condition_equations']} condition equations, "
           f"{s['iterations']} iterations; mean radius {s['mean_radius_km']:.4f} km "
           f"(σ {s['sigma_site_mean_m']:.1f} m from the error model; scatter of the radii / √n "
           f"{s['sigma_mean_m']:.1f} m); {s['n_screened']} readings screened")
-    for p in ("attitude.json", "features.csv", "contour.png", "report.html"):
+    if truth:
+        m, f = truth["mean_radius"], truth["features"]
+        zs = [abs(v["z"]) for v in truth["attitude"].values()]
+        line = (f"  against the truth: mean radius {m['error_m']:+.1f} m ({m['error_over_sigma']:+.2f} σ), "
+                f"per-feature RMS {f['radius_error_rms_m']:.1f} m, χ²/n {f['chi2_per_feature']:.2f}"
+                + (f", attitude |z| ≤ {max(zs):.2f}" if zs else ""))
+        r = (truth.get("readings") or {}).get("matched")
+        if r:
+            line += f"; readings {100 * r['within_3sigma_2d']:.1f} % within 3σ, pointing {r['pointing_rms_m']:.2f} m"
+        print(line)
+    for p in ("attitude.json", "features.csv", "contour.png", "report.html", "truth_comparison.json"):
         if (Path(out) / p).exists():
             print(f"  {Path(out) / p}")

@@ -40,6 +40,7 @@ def _cmd_run(a):
     with OutputSet(out, "run") as stage:
         inp = simulate(a.site, stage / "input", SimOptions(seed=a.seed, truncate_times=not a.exact_times))
         log.info("simulated %s into %s", a.site, out / "input")
+        site_dir, measured = inp, None
         if a.from_scans:
             from contour.measure_plots import write_pictures
             from pipeline.measuring.measure import measure_site
@@ -47,10 +48,14 @@ def _cmd_run(a):
             from pipeline.synthetic.render import RenderOptions, render_site
             render_site(inp, RenderOptions(scale=a.scale, seed=a.seed))
             inp, problems, _ = measure_site(inp, stage / "from-scans", a.scale, MeasureOptions(pictures=write_pictures))
+            measured = inp
             log.info("film reduction of the scans: %d problem(s) reported in %s", len(problems),
                      out / "from-scans" / "film_reduction.json")
         opts = reduce_options(a)
         red = reduce_site(inp, opts)
+        # the reduction is done: now, and only now, the truth of what it measured
+        from pipeline.synthetic.truth_check import compare_site
+        truth = compare_site(red, site_dir, measured)
         published_input(red, stage, out)      # the input as found in the published set
-        write_outputs(red, stage, opts)
-    print_result(red, out)
+        write_outputs(red, stage, opts, truth=truth)
+    print_result(red, out, truth)

@@ -43,19 +43,30 @@ def published_input(red, stage_dir, final_dir):
     red.summary["provenance"]["site_dir"] = str(Path(final_dir).resolve() / rel)
 
 
-def write_outputs(red, out_dir, options=ReduceOptions(), manifest=".lunarshape.json"):
+def write_outputs(red, out_dir, options=ReduceOptions(), manifest=".lunarshape.json", truth=None):
     """Write attitude.json, features.csv, screening.csv, summary.json, plots, chart and report
-    (``manifest``: the set's ``.lunarshape.json`` relative to ``out_dir``, for the report's link)."""
+    (``manifest``: the set's ``.lunarshape.json`` relative to ``out_dir``, for the report's link).
+
+    ``truth``: the reduction against the simulation's truth
+    (:func:`pipeline.synthetic.truth_check.compare`), written as ``truth_comparison.json`` and shown
+    in the report; by default that of a simulated site's own features where its ``truth.json`` is
+    beside the readings (a run from scans passes the truth of the features it measured)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if truth is None and (Path(red.site.directory) / "truth.json").is_file():
+        from pipeline.synthetic.truth_check import compare_site
+        truth = compare_site(red, red.site.directory)       # read after the reduction, never by it
     write_json(out / "attitude.json", attitude_document(red))
     write_tables(red, out)
+    if truth is not None:
+        from pipeline.commands.calibration_output import finite
+        write_json(out / "truth_comparison.json", finite(truth))
     if options.charts:
         from contour import plots
         from contour import report
         plots.convergence(red, out / "convergence.png")
         dm = write_pictures(red, out, options.reference_km)
-        report.site_report(red, out, dm, manifest)
+        report.site_report(red, out, dm, manifest, truth)
     log.debug("wrote %s", out)           # the staging directory: the command logs where it is published
     return out
 
@@ -91,3 +102,4 @@ def write_pictures(red, out, reference_km):
     except Exception as e:       # no OpenGL here: the reduction stands, the report says what is missing
         log.warning("no 3-D view of %s (off-screen rendering failed: %s: %s)", red.site.name, type(e).__name__, e)
     return dm
+
