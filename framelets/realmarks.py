@@ -139,14 +139,10 @@ class FilmMarks:
 
 
 def load_image(path):
-    """An 8-bit grey image from a file, or :class:`~pipeline.errors.InputError`."""
-    import cv2
-    p = Path(path)
-    if not p.is_file():
-        raise InputError(path, "no such file; expected an image of film (JPEG, PNG, TIFF)")
-    img = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError(path, "cannot be read as an image; expected an image of film (JPEG, PNG, TIFF)")
+    """An 8-bit grey image from a file — JPEG, PNG, TIFF, or a PDS3 ``.IMG`` / ISIS ``.cub``
+    (:func:`framelets.scanfile.read_pixels`) — or :class:`~pipeline.errors.InputError`."""
+    from framelets.scanfile import read_pixels
+    img = read_pixels(path)
     if min(img.shape) < 32:
         raise InputError(path, f"is {img.shape[1]} × {img.shape[0]} px; a piece of film needs ≥ 32 px a side")
     return img

@@ -225,21 +225,7 @@ SITE_FILES = ["site.toml", "states.csv", "measurements.csv", "camera.toml"]
 @FUZZ
 @given(target=st.sampled_from(SITE_FILES), data=st.data())
 def test_reduce_survives_mutated_site(base_site, target, data):
-    root = Path(tempfile.mkdtemp(prefix="fuzz-"))
-    try:
-        site = root / "site"
-        shutil.copytree(base_site, site)
-        kind = mutate(site / target, data.draw)
-        o = previous_output_set(root)
-        code, err = _run(["reduce", str(site), "--out", str(o), "--no-charts"])
-        _record("reduce", target, kind, code, err, [str(site)])
-        if code == 0:
-            _complete(o)
-            _plausible_reduction(o)
-        else:
-            assert_untouched(o)
-    finally:
-        shutil.rmtree(root, ignore_errors=True)
+    _fuzz_command("reduce", base_site, target, data.draw, ["--no-charts"], _plausible_reduction)
 
 
 @FUZZ
@@ -309,6 +295,8 @@ def base_scans(sites, tmp_path_factory):
 
 
 def _fuzz_command(label, src, target, draw, argv, plausible):
+    """One mutated copy of ``src`` (its ``target`` file) through ``label``'s command: exit 0 with a
+    whole, ``plausible`` set, or exit 2 naming a file of the copy with the previous set untouched."""
     root = Path(tempfile.mkdtemp(prefix="fuzz-"))
     try:
         d = root / "in"
@@ -342,10 +330,6 @@ def _plausible_adjustment(o):
         assert lo <= math.hypot(float(r["x_km"]), float(r["y_km"]), float(r["z_km"])) <= hi
 
 
-def _plausible_site_adjustment(o):
-    _plausible_reduction(o)
-
-
 def _plausible_measurement(o):
     rows = list(csv.DictReader((o / "measurements.csv").open()))
     assert rows and all(math.isfinite(float(r["a_mm"])) and math.isfinite(float(r["b_mm"])) for r in rows)
@@ -368,7 +352,7 @@ def test_adjust_block_survives_mutated_block(base_strip, target, data):
 @HEAVY
 @given(target=st.sampled_from(SITE_FILES), data=st.data())
 def test_adjust_site_survives_mutated_site(base_site, target, data):
-    _fuzz_command("adjust site", base_site, target, data.draw, ["--no-charts"], _plausible_site_adjustment)
+    _fuzz_command("adjust site", base_site, target, data.draw, ["--no-charts"], _plausible_reduction)
 
 
 @MEASURE
