@@ -32,16 +32,41 @@ def foreign_files(root):
                   if (p.is_file() or p.is_symlink()) and str(p.relative_to(root)) not in known)
 
 
+def remove_tree(path):
+    """Remove a directory tree as far as it can be removed, making a read-only directory of it
+    writable first: an old set the user made read-only (``chmod -R a-w OUT``) was swapped out
+    whole but could not be emptied, and stayed beside OUT as a staging directory."""
+    import shutil
+    import stat
+    import sys
+
+    def retry(func, p, _exc):
+        try:
+            os.chmod(os.path.dirname(p), stat.S_IRWXU)
+            func(p)
+        except OSError:
+            pass                      # what cannot be removed even so is left, as before
+    if sys.version_info >= (3, 12):
+        shutil.rmtree(path, onexc=retry)
+    else:
+        shutil.rmtree(path, onerror=retry)
+    if os.path.lexists(path):
+        try:
+            os.chmod(path, stat.S_IRWXU)
+            shutil.rmtree(path, ignore_errors=True)
+        except OSError:
+            pass
+
+
 def sweep_temporary(prefix, tmp_dir=None):
     """Remove ``<tmp>/<prefix><pid>-*`` directories whose process is gone (a run killed by SIGKILL
     cannot clean up after itself); those of live processes are kept. Returns how many it removed."""
-    import shutil
     root = Path(tmp_dir or tempfile.gettempdir())
     gone = 0
     for p in root.glob(f"{prefix}*"):
         pid = p.name[len(prefix):].split("-", 1)[0]
         if pid.isdigit() and p.is_dir() and not _alive(int(pid)):
-            shutil.rmtree(p, ignore_errors=True)
+            remove_tree(p)
             gone += 1
     return gone
 
@@ -210,15 +235,14 @@ class OutputSet:
 
     def _recover(self, pid):
         """After a run that died (SIGKILL): restore a set it had moved aside, remove its staging."""
-        import shutil
         if isinstance(pid, int):
             old = self.parent / f"{_OLD}{pid}-{self.out.name[:40]}"
             if old.exists() and not self.out.exists():
                 os.rename(old, self.out)
             for p in self.parent.glob(f"{_STAGE}{pid}-*"):
-                shutil.rmtree(p, ignore_errors=True)
+                remove_tree(p)
             if old.exists():
-                shutil.rmtree(old, ignore_errors=True)
+                remove_tree(old)
 
     def _release(self):
         if self._lock is not None:
@@ -232,7 +256,6 @@ class OutputSet:
     # -- publishing
     def publish(self):
         """Write the manifest and swap the staging directory in as OUT."""
-        import shutil
         files = {str(p.relative_to(self.stage)): p.stat().st_size
                  for p in sorted(self.stage.rglob("*")) if p.is_file()}
         write_json(self.stage / MANIFEST, {"command": self.command, "written": _now(), "files": files})
@@ -249,7 +272,7 @@ class OutputSet:
                     os.rename(self.stage, self.out)
                     os.rename(old, self.stage)
                 if self.stage.exists():
-                    shutil.rmtree(self.stage, ignore_errors=True)
+                    remove_tree(self.stage)
         finally:
             self.stage = None
             self._release()
@@ -258,9 +281,8 @@ class OutputSet:
 
     def abort(self):
         """Remove the staging directory; OUT stays as it was."""
-        import shutil
         if self.stage is not None:
-            shutil.rmtree(self.stage, ignore_errors=True)
+            remove_tree(self.stage)
             self.stage = None
         self._release()
 
