@@ -74,7 +74,7 @@ def _simulate(a):
     from pipeline.io.files import write_csv, write_json
     from pipeline.bundle.calibration import DEFINITIONS
     from pipeline.synthetic.config import read_design
-    from pipeline.commands.calibration_output import finite
+    from pipeline.io.files import finite
     from pipeline.bundle.collinearity import INNER
     from pipeline.synthetic.precision import KEYS, monte_carlo, precision
     a.simulate = str(resolve_sample(a.simulate, "calibrate"))

@@ -10,7 +10,7 @@ References
 Kenefick, Gyer & Harp (1971), NASA CR-115176, Tables 1–2, 8; Figure 2.
 """
 import numpy as np
-from pipeline.io.files import write_csv, write_json, write_toml
+from pipeline.io.files import finite, write_csv, write_json, write_toml  # noqa: F401 (finite: callers')
 from pipeline.bundle.calibration import report as calibration_report
 from pipeline.bundle.collinearity import EXTERIOR, INNER, MODELS
 from contour.distortion_plot import plot_distortion
@@ -117,15 +117,3 @@ def write_calibration(stage, res, camera, r0_mm):
                   red_num, w))
     return doc
 
-
-def finite(obj):
-    """A JSON-safe copy: non-finite numbers become None (σ of an undetermined phase angle, …)."""
-    if isinstance(obj, dict):
-        return {k: finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj

@@ -59,7 +59,7 @@ def write_outputs(red, out_dir, options=ReduceOptions(), manifest=".lunarshape.j
     write_json(out / "attitude.json", attitude_document(red))
     write_tables(red, out)
     if truth is not None:
-        from pipeline.commands.calibration_output import finite
+        from pipeline.io.files import finite
         write_json(out / "truth_comparison.json", finite(truth))
     if options.charts:
         from contour import plots

@@ -57,3 +57,16 @@ def write_csv(path, columns, rows):
     for r in rows:
         w.writerow([repr(float(x)) if isinstance(x, (float, np.floating)) else x for x in r])
     atomic_write(path, buf.getvalue())
+
+
+def finite(obj):
+    """A JSON-safe copy: non-finite numbers become None (σ of an undetermined phase angle, …)."""
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
