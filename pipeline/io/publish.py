@@ -13,6 +13,8 @@ from pipeline.io.files import FILE_MODE, _umask, write_json
 
 # ---------------------------------------------------------------------------------- output sets
 MANIFEST = ".lunarshape.json"
+_STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
+_LIVE = set()   # the OutputSets holding a lock: what :func:`abort_unpublished` cleans up
 
 
 def foreign_files(root):
@@ -85,8 +87,6 @@ def record_files(directory, command, written):
     files = {f: (directory / f).stat().st_size for f in files if (directory / f).is_file()}
     files.update({str(Path(p).relative_to(directory)): Path(p).stat().st_size for p in written})
     write_json(man, {"command": command, "written": _now(), "files": dict(sorted(files.items()))})
-_STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
-_LIVE = set()   # the OutputSets holding a lock: what :func:`abort_unpublished` cleans up
 
 
 def _rename_exchange(a, b):
