@@ -82,6 +82,14 @@ def main(argv=None):
         close_bars()
         print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
         sys.exit(130)
+    except SystemError as e:
+        # a Ctrl-C acted on inside a short compiled call the deferral does not wrap (numba's
+        # dispatcher then reports "returned a result with an exception set", caused by it)
+        if not isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
+            raise
+        close_bars()
+        print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
+        sys.exit(130)
     except BrokenPipeError:
         # the reader of our output went away (``lunarshape … | head``): the outputs are published
         # before anything is printed, so stop quietly, as a Unix tool does

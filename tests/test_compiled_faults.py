@@ -129,3 +129,34 @@ def test_interrupting_the_bundle_ends_as_interrupted(strip, tmp_path, sig):
         assert not [x for x in tmp_path.iterdir() if x.name.startswith(".lunarshape-")]
     assert 130 in codes, codes
     json.loads((o / "adjust.json").read_text())
+
+
+def test_a_systemerror_caused_by_an_interrupt_is_interrupted(monkeypatch, capsys):
+    """The safety net for compiled calls the deferral does not wrap: numba's ``SystemError`` whose
+    cause is a KeyboardInterrupt ends as "interrupted", exit 130; any other SystemError stays one."""
+    import argparse
+    from pipeline import cli
+
+    def interrupted_inside(a):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as k:
+            raise SystemError("CPUDispatcher(<function f>) returned a result with an exception set") from k
+
+    class Fixed:
+        def __init__(self, func):
+            self.func = func
+
+        def parse_args(self, argv=None):
+            return argparse.Namespace(func=self.func, quiet=True, verbose=False)
+
+    monkeypatch.setattr(cli, "build_parser", lambda: Fixed(interrupted_inside))
+    with pytest.raises(SystemExit) as e:
+        cli.main([])
+    assert e.value.code == 130 and "interrupted" in capsys.readouterr().err
+
+    def other(a):
+        raise SystemError("something else")
+    monkeypatch.setattr(cli, "build_parser", lambda: Fixed(other))
+    with pytest.raises(SystemError, match="something else"):
+        cli.main([])
