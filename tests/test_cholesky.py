@@ -8,6 +8,7 @@ import scipy.sparse as sp
 
 from pipeline.bundle import cholesky
 from pipeline.bundle.cholesky import Factor, Singular
+from pipeline.errors import InputError
 
 BACKENDS = ["superlu"] + (["cholmod"] if cholesky._cholmod_module() is not None else [])
 
@@ -52,7 +53,7 @@ def test_a_singular_sparse_system_is_named_at_one_of_its_parameters(backend, mon
 
 def test_an_unknown_backend_is_refused(monkeypatch):
     monkeypatch.setenv("LUNARSHAPE_SPARSE", "mumps")
-    with pytest.raises(ValueError, match="LUNARSHAPE_SPARSE"):
+    with pytest.raises(InputError, match="LUNARSHAPE_SPARSE"):
         cholesky.sparse_backend()
 
 
@@ -62,5 +63,5 @@ def test_the_default_needs_no_compiled_extra(monkeypatch):
     monkeypatch.setattr(cholesky, "_cholmod_module", lambda: None)
     assert cholesky.sparse_backend() == "superlu"
     monkeypatch.setenv("LUNARSHAPE_SPARSE", "cholmod")
-    with pytest.raises(ValueError, match="lunarshape\\[cholmod\\]"):
+    with pytest.raises(InputError, match="lunarshape\\[cholmod\\]"):
         cholesky.sparse_backend()

@@ -34,6 +34,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from pipeline.blas import one_blas_thread
+from pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -49,13 +50,13 @@ def sparse_backend():
     import os
     want = os.environ.get("LUNARSHAPE_SPARSE", "").strip().lower()
     if want and want not in SPARSE_BACKENDS:
-        raise ValueError(f"LUNARSHAPE_SPARSE={want!r}: expected one of {SPARSE_BACKENDS}")
+        raise InputError("LUNARSHAPE_SPARSE", f"= {want!r} (the environment): expected one of {SPARSE_BACKENDS}")
     if want == "superlu":
         return "superlu"
     if _cholmod_module() is not None:
         return "cholmod"
     if want == "cholmod":
-        raise ValueError("LUNARSHAPE_SPARSE=cholmod, but scikit-sparse is not installed "
+        raise InputError("LUNARSHAPE_SPARSE", "= 'cholmod' (the environment), but scikit-sparse is not installed "
                          "(pip install 'lunarshape[cholmod]', which compiles against SuiteSparse)")
     return "superlu"
 
