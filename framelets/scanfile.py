@@ -63,6 +63,13 @@ def read_label(path):
     p = Path(path)
     if p.suffix.lower() not in LABELLED_SUFFIXES:
         return None
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(4)
+    except OSError as e:
+        raise InputError(p, f"cannot be read: {e.strerror or e}") from None
+    if head.startswith((b"\x89PNG", b"\xff\xd8", b"II*\x00", b"MM\x00*")):   # a PNG, JPEG or TIFF so named
+        return None
     import warnings
     with warnings.catch_warnings():                    # pvl 1.3 warns of its own deprecated Units class
         warnings.simplefilter("ignore", PendingDeprecationWarning)
@@ -88,6 +95,8 @@ def read_label(path):
                     l="FIDUCIAL_LINES", x="FIDUCIAL_X_COORDINATES", y="FIDUCIAL_Y_COORDINATES")
         return _label(p, "ISIS2", ins, keys, q.get("ISIS_INGESTION", {}).get("SCAN_RESOLUTION"),
                       ins.get("FIDUCIAL_COORD_MICRON", q.get("OUTPUT_MICRON")))
+    if "PDS_VERSION_ID" not in lab:                                   # no label we know (a PNG named .cub)
+        return None
     keys = dict(frame="FRAME_NUMBER", instrument="INSTRUMENT_ID", ids="LO:FIDUCIAL_ID", s="LO:FIDUCIAL_SAMPLES",
                 l="LO:FIDUCIAL_LINES", x="LO:FIDUCIAL_X_COORDINATES", y="LO:FIDUCIAL_Y_COORDINATES")
     return _label(p, "PDS3", lab, keys, lab.get("LO:FILMSTRIP_SCAN_RESOLUTION"),
@@ -122,9 +131,17 @@ def _label(path, kind, group, keys, scan_um, product_um):
         raise InputError(path, f"the label's fiducials disagree in number ({len(ids)} ids, {s.size} samples, "
                          f"{ln.size} lines, {x.size} x, {y.size} y); expected one of each per fiducial")
     frame = _number(group.get(keys["frame"]))
+    if frame is not None and not (0 <= frame <= 99999 and float(frame).is_integer()):
+        raise InputError(path, f"key {keys['frame']} = {group.get(keys['frame'])!r}: expected a frame number, a "
+                         "whole number 0–99999")
+    um = [_number(scan_um), _number(product_um)]
+    for v, what in zip(um, ("scan resolution", "product pixel (the fiducials' pixel)")):
+        if v is not None and not (0 < v <= 200):
+            raise InputError(path, f"its {what} is {v!r} µm; expected a pixel of 0–200 µm on the film (USGS: 25 "
+                             "or 50)")
     return FrameLabel(Path(path), kind, None if frame is None else int(frame),
                       None if group.get(keys["instrument"]) is None else str(group.get(keys["instrument"])),
-                      _number(scan_um), _number(product_um), ids, s, ln, x, y)
+                      um[0], um[1], ids, s, ln, x, y)
 
 
 def read_pixels(path):

@@ -429,3 +429,27 @@ def test_an_exposure_time_a_second_late_is_refused_naming_its_station(strip_bloc
     code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
     assert code == 2 and f"the station of {pid} off pass" in out.err and "time_s" in out.err, out.err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_mirrored_strip_without_attitude_observations_is_noted(strip_block, tmp_path, capsys):
+    """Every b_mm negated and no stellar attitudes or distances: nothing a priori observes the
+    attitude, and the mirrored block adjusts to σ₀ ≈ 1 with its terrain mirrored across the track
+    (the hostile review: points 80 km off). The adjustment cannot tell; the notes say that the
+    photographs turned from photos.csv's attitudes; the block as simulated has no such note."""
+    def negate_b(lines):
+        h = lines[0].split(",")
+        ib = h.index("b_mm")
+        for k in range(1, len(lines)):
+            c = lines[k].split(",")
+            if len(c) > ib:
+                c[ib] = repr(-float(c[ib]))
+                lines[k] = ",".join(c)
+    d = _edit(strip_block[0], tmp_path, "measurements.csv", negate_b)
+    (d / "stellar.csv").unlink()
+    (d / "ranges.csv").unlink()
+    code, out = _run(["adjust", d, "--out", tmp_path / "o"], capsys)
+    doc = json.loads((tmp_path / "o" / "adjust.json").read_text())
+    assert code == 0 and any("turned more than 2°" in n and "mirrored" in n for n in doc["notes"]), doc["notes"]
+    code, out = _run(["adjust", strip_block[0], "--out", tmp_path / "clean"], capsys)
+    doc = json.loads((tmp_path / "clean" / "adjust.json").read_text())
+    assert code == 0 and not any("turned more than" in n for n in doc["notes"]), doc["notes"]

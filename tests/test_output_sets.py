@@ -128,6 +128,32 @@ def test_scans_rendered_into_a_simulated_set_are_lunarshapes(tmp_path, capsys):
     (s / "scans" / "A10" / "my-notes.txt").unlink()
     assert run(["simulate", "IP-5", "--out", str(s)], capsys)[0] == 0
     assert not (s / "scans").exists()
+    # a file the user put in a photograph's directory before render: render records only its own
+    (s / "scans" / "A10").mkdir(parents=True)
+    (s / "scans" / "A10" / "my-notes.txt").write_text("x")
+    assert run(["render", str(s), "--photos", "A10", "--scale", "0.1"], capsys)[0] == 0
+    code, err = run(["simulate", "IP-5", "--out", str(s)], capsys)
+    assert code == 2 and "scans/A10/my-notes.txt" in err, err
+
+
+def test_a_copy_of_another_set_inside_out_is_the_users(tmp_path, capsys):
+    """Another set copied into OUT carries its own manifest; only what is written in place (render's
+    scans) is trusted below OUT's own, so the copy is named, not deleted."""
+    import shutil
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert run(["simulate", "IP-1", "--out", str(a)], capsys)[0] == 0
+    assert run(["simulate", "IP-2", "--out", str(b)], capsys)[0] == 0
+    shutil.copytree(b, a / "my_backup_of_ip2")
+    code, err = run(["simulate", "IP-1", "--out", str(a)], capsys)
+    assert code == 2 and "my_backup_of_ip2/" in err and (a / "my_backup_of_ip2" / "site.toml").exists(), err
+
+
+def test_a_loop_of_links_as_out_is_refused_before_any_work(tmp_path, capsys):
+    (tmp_path / "la").symlink_to(tmp_path / "lb")
+    (tmp_path / "lb").symlink_to(tmp_path / "la")
+    code, err = run(["simulate", "IP-1", "--out", str(tmp_path / "la")], capsys)
+    assert code == 2 and "loop of symbolic links" in err, err
+    assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".lunarshape-")]
 
 
 def test_a_symlinked_out_is_published_where_it_points(site, tmp_path, capsys):

@@ -122,3 +122,29 @@ def test_marks_on_a_cube_of_the_real_crop(tmp_path, capsys):
     assert a == b and len(a) > 20
     doc = json.loads((tmp_path / "cub" / "marks.json").read_text())
     assert doc["number"]["text"] == "846" and doc["label"]["kind"] == "ISIS3"
+
+
+@pytest.mark.parametrize("edit, key", [(("LO:FIDUCIAL_COORDINATE_MICRON = 50 <um>", "LO:FIDUCIAL_COORDINATE_MICRON = -50 <um>"),
+                                        "product pixel"),
+                                       (("LO:FIDUCIAL_COORDINATE_MICRON = 50 <um>", "LO:FIDUCIAL_COORDINATE_MICRON = 0 <um>"),
+                                        "product pixel"),
+                                       (("FRAME_NUMBER = 3133", "FRAME_NUMBER = 1e999"), "FRAME_NUMBER"),
+                                       (("FRAME_NUMBER = 3133", "FRAME_NUMBER = 31.5"), "FRAME_NUMBER")])
+def test_a_label_value_out_of_its_range_is_named(tmp_path, edit, key):
+    """A negative product pixel crashed marks deep in the pixel-size search, an infinite frame
+    number in int(): both named where read (the hostile review)."""
+    b = (LO2ISIS / "3133_h1.pds_cropped.img").read_bytes()
+    assert edit[0].encode() in b
+    f = tmp_path / "x.img"
+    f.write_bytes(b.replace(edit[0].encode(), edit[1].encode()))
+    with pytest.raises(InputError, match=key):
+        read_label(f)
+
+
+def test_an_image_so_named_has_no_label(tmp_path):
+    """A PNG named .cub is read through GDAL and has no label (it was "PDS3" with every field None)."""
+    img = cv2.imread(str(DATA / "lo.crp.jpg"), cv2.IMREAD_GRAYSCALE)
+    f = tmp_path / "crp.cub"
+    cv2.imwrite(str(tmp_path / "crp.png"), img)
+    f.write_bytes((tmp_path / "crp.png").read_bytes())
+    assert read_label(f) is None and np.array_equal(read_pixels(f), img)

@@ -8,6 +8,8 @@ import logging
 from pipeline.commands.solution_checks import check_solution
 
 log = logging.getLogger("lunarshape.calibrate")
+#: how far (°) an adjusted attitude may turn from photos.csv's before the notes say so
+ATTITUDE_MOVE_DEG = 2.0
 
 
 def simulate_strip(config, out):
@@ -84,6 +86,16 @@ def adjust_block(block_dir, out, robust=None):
             log.warning("%s", note)
             res.diagnostics.append(note)
         b = res.block
+        turned = np.degrees(np.abs(np.angle(np.exp(1j * (b.exterior[:, :3] - block.exterior[:, :3]))))).max(1)
+        if turned.max() > ATTITUDE_MOVE_DEG:
+            # a block mirrored across its track (b_mm negated) adjusts to σ₀ 1 with its points mirrored
+            # too when nothing a priori observes the attitude; the start in photos.csv is the witness
+            j = int(np.argmax(turned))
+            note = (f"{int((turned > ATTITUDE_MOVE_DEG).sum())} photograph(s) turned more than {ATTITUDE_MOVE_DEG:g}° "
+                    f"from their attitude in photos.csv (most: {b.photo_ids[j]}, {turned[j]:.1f}°): a rough start, "
+                    "or readings mirrored (a coordinate's sign) or another angle convention? The points move with them")
+            log.warning("%s", note)
+            res.diagnostics.append(note)
         sig_e = np.sqrt(np.array([np.diag(res.exterior_covariance[j]) for j in range(b.n_photos)]))
         write_csv(stage / "exterior.csv", ["photo_id", "phi_rad", "omega_rad", "kappa_rad", "x_km", "y_km", "z_km",
                                            "sigma_phi_rad", "sigma_omega_rad", "sigma_kappa_rad", "sigma_x_m",

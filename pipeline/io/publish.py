@@ -15,6 +15,8 @@ from pipeline.io.files import FILE_MODE, _umask, write_json
 MANIFEST = ".lunarshape.json"
 _STAGE, _OLD, _LOCK = ".lunarshape-stage-", ".lunarshape-old-", ".lunarshape-lock-"
 _LIVE = set()   # the OutputSets holding a lock: what :func:`abort_unpublished` cleans up
+#: the commands that write into another's set in place, recording their files (:func:`record_files`)
+IN_PLACE_WRITERS = ("render",)
 
 
 def foreign_files(root):
@@ -25,10 +27,14 @@ def foreign_files(root):
     known = set()
     for man in root.rglob(MANIFEST):
         try:
-            listed = json.loads(man.read_text())["files"]
+            doc = json.loads(man.read_text())
+            # below the set's own, only the manifests of what is written in place: a copy of
+            # another set put inside OUT is the user's, and would be deleted with the set
+            if man.parent != root and doc.get("command") not in IN_PLACE_WRITERS:
+                continue
             rel = man.parent.relative_to(root)
-            known |= {str(rel / f) for f in listed} | {str(man.relative_to(root))}
-        except (OSError, ValueError, KeyError, TypeError):
+            known |= {str(rel / f) for f in doc["files"]} | {str(man.relative_to(root))}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
             continue
     return sorted(str(p.relative_to(root)) for p in root.rglob("*")
                   if (p.is_file() or p.is_symlink()) and str(p.relative_to(root)) not in known)
@@ -137,6 +143,8 @@ class OutputSet:
         # a symbolic link is followed: the set is published where it points (swapping the link itself
         # in and out left it behind as a staging directory that rmtree will not remove)
         self.out = Path(os.path.realpath(out_dir))
+        if os.path.islink(self.out):          # realpath stops where links go round in a loop
+            raise InputError(out_dir, "is a loop of symbolic links; expected a directory path")
         self.command = command
         self.parent = self.out.parent
         self.stage = None

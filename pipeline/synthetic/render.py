@@ -45,9 +45,10 @@ def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
     ids = photos or [p for ps in site.sequences.values() for p in ps]
     out = [render_photo(site, truth, film, M, craters, pid, f_ids, f_xyz, options, scans) for pid in ids]
     # the scans are written into the simulated site's set, in place: its manifest learns them
+    from framelets.photo import FRAMELET_NAME
     from pipeline.io.publish import record_files
-    record_files(site_dir / scans, "render", [p for pid in ids for p in (site_dir / scans / pid).rglob("*")
-                                             if p.is_file()])
+    record_files(site_dir / scans, "render", [p for pid in ids for p in (site_dir / scans / pid).iterdir()
+                                             if FRAMELET_NAME.search(p.name) or p.name == "scan_truth.json"])
     return out
 
 
