@@ -45,6 +45,7 @@ class FrameLabel:
     fiducial_line_px: np.ndarray = None
     fiducial_x_mm: np.ndarray = None
     fiducial_y_mm: np.ndarray = None
+    stated_range: tuple = None      # a PDS3 image's MINIMUM, MAXIMUM (None where not stated)
 
     @property
     def camera(self):
@@ -99,8 +100,13 @@ def read_label(path):
         return None
     keys = dict(frame="FRAME_NUMBER", instrument="INSTRUMENT_ID", ids="LO:FIDUCIAL_ID", s="LO:FIDUCIAL_SAMPLES",
                 l="LO:FIDUCIAL_LINES", x="LO:FIDUCIAL_X_COORDINATES", y="LO:FIDUCIAL_Y_COORDINATES")
-    return _label(p, "PDS3", lab, keys, lab.get("LO:FILMSTRIP_SCAN_RESOLUTION"),
-                  lab.get("LO:FIDUCIAL_COORDINATE_MICRON", lab.get("LO:FILMSTRIP_SCAN_PROCESSING_RESOLUTION")))
+    out = _label(p, "PDS3", lab, keys, lab.get("LO:FILMSTRIP_SCAN_RESOLUTION"),
+                 lab.get("LO:FIDUCIAL_COORDINATE_MICRON", lab.get("LO:FILMSTRIP_SCAN_PROCESSING_RESOLUTION")))
+    img = lab.get("IMAGE", {})
+    lo, hi = _number(img.get("MINIMUM")), _number(img.get("MAXIMUM"))
+    if lo is not None and hi is not None:
+        out.stated_range = (lo, hi)
+    return out
 
 
 def _number(v):
@@ -196,15 +202,10 @@ def _gdal_pixels(p):
 def _check_range(p, good, label):
     """A product's pixels far outside the range its label states mean they were not read where they
     are (a pointer to the data moved by an edited label, a wrong type): refused, not shown."""
-    if label is None or label.kind != "PDS3":
+    if label is None or label.stated_range is None:
         return
-    import warnings
-    import pvl
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", PendingDeprecationWarning)
-        img = pvl.load(str(p)).get("IMAGE", {})
-    lo, hi = _number(img.get("MINIMUM")), _number(img.get("MAXIMUM"))
-    if lo is not None and hi is not None and (good.min() < lo - 1 or good.max() > hi + 1):
+    lo, hi = label.stated_range
+    if good.min() < lo - 1 or good.max() > hi + 1:
         raise InputError(p, f"its pixels range over {good.min():.4g}…{good.max():.4g}, outside the label's "
                          f"MINIMUM…MAXIMUM {lo:g}…{hi:g}: the ^IMAGE pointer or SAMPLE_TYPE does not match the "
                          "data (a label edited after the product was made?)")

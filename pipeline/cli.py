@@ -78,14 +78,10 @@ def main(argv=None):
         close_bars()
         print(f"lunarshape: error: {e}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
-        close_bars()
-        print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)
-        sys.exit(130)
-    except SystemError as e:
-        # a Ctrl-C acted on inside a short compiled call the deferral does not wrap (numba's
-        # dispatcher then reports "returned a result with an exception set", caused by it)
-        if not isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
+    except (KeyboardInterrupt, SystemError) as e:
+        # a SystemError caused by Ctrl-C: acted on inside a short compiled call the deferral does not
+        # wrap (numba's dispatcher reports "returned a result with an exception set")
+        if isinstance(e, SystemError) and not isinstance(e.__cause__ or e.__context__, KeyboardInterrupt):
             raise
         close_bars()
         print("lunarshape: interrupted; the output directory is left as it was", file=sys.stderr)

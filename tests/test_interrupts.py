@@ -1,6 +1,6 @@
 """Interrupts: SIGINT, SIGTERM or SIGKILL at any moment of a run leave the old output set or the new
 one, never part of either, and a later run recovers what a SIGKILL left; a signal that arrives
-before the ``with`` takes charge, or in another thread during ``_signals_held``, is still acted on
+before the ``with`` takes charge, or in another thread during ``signals_deferred``, is still acted on
 only after the region, with the staging and lock removed."""
 import json
 import os
@@ -70,11 +70,11 @@ def test_interrupt_before_the_with_takes_charge(site, tmp_path, capsys, monkeypa
     assert not (tmp_path / "o").exists() and not io._LIVE
 
 
-def test_signals_held_defers_a_signal_another_thread_receives():
+def test_signals_deferred_defers_a_signal_another_thread_receives():
     """The mask is a thread's: a SIGINT the kernel hands to another thread (one that does not block
     it, started before the region) must still wait for the end of the region, then act."""
     import threading
-    from pipeline.io.publish import _signals_held
+    from pipeline.interrupts import signals_deferred
     go = threading.Event()
 
     def kill():
@@ -85,7 +85,7 @@ def test_signals_held_defers_a_signal_another_thread_receives():
     t.start()
     done = []
     with pytest.raises(KeyboardInterrupt):
-        with _signals_held():
+        with signals_deferred():
             go.set()
             t.join()
             time.sleep(0.05)                 # the interpreter checks for signals many times here

@@ -7,7 +7,7 @@ import os
 import tempfile
 from pathlib import Path
 from pipeline.errors import InputError
-from pipeline.interrupts import signals_deferred as _signals_held
+from pipeline.interrupts import signals_deferred
 from pipeline.io.files import FILE_MODE, _umask, write_json
 
 
@@ -189,7 +189,7 @@ class OutputSet:
                              f"allows {name_max}")
         self._take_lock()
         try:
-            with _signals_held():       # an interrupt between making it and knowing it would leave it behind
+            with signals_deferred():       # an interrupt between making it and knowing it would leave it behind
                 self.stage = Path(tempfile.mkdtemp(prefix=f"{_STAGE}{os.getpid()}-", dir=self.parent))
         except OSError as e:
             self._release()
@@ -210,7 +210,7 @@ class OutputSet:
               "out": str(self.out), "since": _now()}
         for _ in range(3):
             try:
-                with _signals_held():   # made and owned at once: an interrupt must not leave it unowned
+                with signals_deferred():   # made and owned at once: an interrupt must not leave it unowned
                     fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, FILE_MODE)
                     self._lock = lock
                     _LIVE.add(self)
@@ -271,7 +271,7 @@ class OutputSet:
         try:
             # the swap and the removal of the set it put aside, as one step: an interrupt acted on
             # inside the removal left the old set's remains behind (seen once, a SIGTERM interrupt test)
-            with _signals_held():
+            with signals_deferred():
                 if not self.out.exists():
                     os.rename(self.stage, self.out)
                 elif not _rename_exchange(self.stage, self.out):
@@ -309,7 +309,7 @@ def abort_unpublished():
     """Abort every output set of this process that holds its lock and was not published.
 
     A ``with OutputSet(...)`` cleans up after itself, except when an interrupt lands where the
-    ``with`` cannot see it: a signal deferred over the staging's creation (:func:`_signals_held`)
+    ``with`` cannot see it: a signal deferred over the staging's creation (:func:`~pipeline.interrupts.signals_deferred`)
     is acted on at the interpreter's next check, which can fall in the constructor's return or in
     ``__enter__``, before the ``with`` has taken charge. The command line calls this on every way
     out (:func:`pipeline.cli.main`). Returns how many sets it aborted."""
