@@ -27,6 +27,7 @@ References
 ----------
 Kenefick, Gyer & Harp (1971), NASA CR-115176, §2.2 ("the reduced normal equations").
 """
+import functools
 import logging
 
 import numpy as np
@@ -61,7 +62,10 @@ def sparse_backend():
     return "superlu"
 
 
+@functools.lru_cache(maxsize=1)
 def _cholmod_module():
+    """scikit-sparse's cholmod module, or None; looked for once (a failed import is not cached by
+    Python, and a factorisation is made at every iteration)."""
     try:
         from sksparse import cholmod
     except ImportError:
