@@ -4,7 +4,7 @@ Measures what issue 3 asks, against ``scan_truth.json``:
 
 * gray-scale numbers read correctly / flagged / wrong (separately those whose numerals are cut
   off by the framelet edge, whose number is carried from the neighbouring gray scale);
-* sawtooth apexes and gray-scale reference points, pixel error of each mark the adjustment used
+* sawtooth corners (on the frame edge, as the USGS measured them) and gray-scale reference points, pixel error of each mark the adjustment used
   (``marks``); the marks it rejected as outliers are counted apart with their errors
   (``rejected_marks``), and so are marks on framelets it found unusable;
 * photographic coordinates of random test points on every usable framelet, inside the format (µm
@@ -60,7 +60,7 @@ def photo_accuracy(pdir, film, scale, n_test=50, red=None):
             t = truth["framelets"][f.index]
             px = np.array([m["u_px"], m["v_px"]])
             if m["kind"] == "sawtooth":
-                s = [s for s in t["sawteeth"] if s["number"] == m["number"]]
+                s = [s for s in t["sawteeth"] if s["number"] == m["number"] and s["corner"] == m["corner"]]
                 if s:
                     te.append(px - [s[0]["u_px"], s[0]["v_px"]])
             else:
@@ -149,7 +149,7 @@ def main():
     print(f"{doc['photos']} photographs, {doc['framelets']} framelets, {doc['unusable_framelets']} unusable")
     print(f"numbers on the framelet read correctly: {tot['correct']}/{tot['on_framelet']}; flagged "
           f"{tot['flagged']}; wrong: {tot['wrong']}; cut off, carried correctly: {tot['cut_off_right']}/{tot['cut_off']}")
-    print(f"sawteeth: {len(teeth)} apexes, RMS u {doc['sawteeth_rms_px'][0]:.3f} v {doc['sawteeth_rms_px'][1]:.3f} px "
+    print(f"sawteeth: {len(teeth)} corners, RMS u {doc['sawteeth_rms_px'][0]:.3f} v {doc['sawteeth_rms_px'][1]:.3f} px "
           f"(p99 {doc['sawteeth_p99_px']:.3f}); gray-scale references: {len(refs)}, RMS u "
           f"{doc['references_rms_px'][0]:.3f} v {doc['references_rms_px'][1]:.3f} px (marks the adjustment used)")
     rms_uv = lambda x: f" (RMS u {_rms(x[:, 0]):.2f} v {_rms(x[:, 1]):.2f} px)" if len(x) else ""

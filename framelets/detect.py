@@ -10,6 +10,7 @@ Jones 1969, "Film reading procedures": the gray-scale reference point (upper-lef
 scale), gray-scale separation → magnification, the numbers carry readings from framelet to
 framelet; the sawteeth, calibrated relative to the principal point.
 """
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,9 +19,6 @@ import numpy as np
 
 from pipeline.errors import InputError
 from framelets.edges import fit_edge, sample
-from framelets.film import DIGIT_SEGMENTS, _SEG
-
-SEGMENT_DIGITS = {frozenset(v): k for k, v in DIGIT_SEGMENTS.items()}
 
 
 @dataclass
@@ -28,17 +26,17 @@ class GrayScale:
     number: int            # −1 when not read
     number_ok: bool
     reference_px: np.ndarray   # (u, v) canonical pixels
-    step_levels: np.ndarray    # scan levels of the six steps (0..1)
+    step_levels: np.ndarray    # scan levels of the wedge's steps (0..1), darkest first
     background: float
     note: str = ""
-    tentative: tuple = ()      # readings with one unclear segment, used only if the sequence confirms one
+    tentative: tuple = ()      # readings with one unclear digit, used only if the sequence confirms one
     cut_off: bool = False      # its numerals are not (wholly) on this framelet
 
 
 @dataclass
 class Tooth:
     number: int
-    apex_px: np.ndarray
+    corners_px: np.ndarray     # (2, 2): corners "a" and "b" on the frame edge, canonical (u, v)
     rms_px: float
 
 
@@ -155,45 +153,107 @@ def _runs(mask):
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def find_gray_scales(img, film, scale, u_of_a):
-    """Locate the gray scales of a canonical framelet and their reference points to sub-pixel.
+def _along(approx, a, b_lo, b_hi, step_px, k):
+    """Points (N, 2) of the canonical image along the line |a| fixed, b from b_lo to b_hi, and their b."""
+    b = np.arange(b_lo, b_hi, step_px / k)
+    p0, p1 = approx(a, 0.0), approx(a, 1.0)
+    return p0[None, :] + b[:, None] * (p1 - p0)[None, :], b
 
-    ``u_of_a(a)`` is the first map of film a to canonical columns (from the format edges).
+
+def find_gray_scales(img, film, scale, approx, rows_b=None, blur_px=(0.5, 0.5)):
+    """The gray wedges of a canonical framelet: reference points to sub-pixel, numbers, step levels.
+
+    ``approx(a, b)`` is the first map of film mm to canonical pixels (format edges and the
+    framelet's place); ``blur_px`` the scan's Gaussian σ (rows, columns). A wedge is found by its
+    end — its brightest steps against the dark that follows, the strongest edge of the edge data —
+    on the band's profile along b (a bright run of about three steps: steps 6–8 above half the
+    brightest); the end and the wedge's outer side are then fitted, their course fixed by the first
+    map (the band is 15 px high at ¼ scale: its offset is well determined, its angle not), and
+    their intersection is the reference point (:meth:`framelets.film.FilmFormat.reference_point`).
+    Its number is read from the unit's typeset digits (:func:`read_number`).
     """
     k = _px_per_mm(film, scale)
-    e = film.ed
-    s = film.edge_side
-    a0, a1 = e["gray_a_mm"], e["gray_a_mm"] + e["step_size_mm"][0]
-    u0, u1 = sorted((u_of_a(s * a0), u_of_a(s * a1)))
-    band = img[:, int(u0 + 0.25 * (u1 - u0)):int(u1 - 0.25 * (u1 - u0))]
-    prof = band.mean(1)
-    bg = float(np.percentile(img[:, int(u_of_a(s * (film.format_edge_a_mm + 0.3)))], 20))
-    img = _repair_scratches(img, film, u_of_a, bg)
-    thr = bg + 0.5 * (np.percentile(prof, 95) - bg) * 0.25
+    e, s = film.ed, film.edge_side
+    rows, cols = img.shape
+    o_lo, o_hi = e["wedge_out_mm"]
+    hgt = o_hi - o_lo
+    L, n = e["step_length_mm"], len(e["gray_steps"])
+    # b over the framelet's rows, from the first map
+    vb = lambda b: approx(s * film.out_abs_a(o_lo), b)[1]
+    b0 = -(vb(0.0)) / (vb(1.0) - vb(0.0))
+    b_lo, b_hi = sorted((b0, b0 + (rows - 1) / (vb(1.0) - vb(0.0))))
+    prof = None
+    for f in np.linspace(0.25, 0.75, 5):                 # the inner half of the band, across it
+        pts, bs = _along(approx, s * float(film.out_abs_a(o_lo + f * hgt)), b_lo, b_hi, 0.5, k)
+        q = sample(img, pts[:, 0], pts[:, 1])
+        prof = q if prof is None else prof + q
+    prof /= 5
+    inside = (pts[:, 1] >= 1) & (pts[:, 1] <= rows - 2)
+    if inside.sum() < 10:
+        return []
+    dark = float(np.percentile(prof[inside], 5))
+    bright = float(np.percentile(prof[inside], 98))
+    if bright - dark < 0.1:
+        return []
+    on = (prof > dark + 0.5 * (bright - dark)) & inside
     out = []
-    block_px = len(e["gray_steps"]) * e["step_size_mm"][1] * k
-    for r0, r1 in _runs(prof > thr):
-        if not (0.6 * block_px < r1 - r0 < 1.3 * block_px):
-            continue                       # a line pattern, or a block cut by the framelet edge
-        if r0 < 3 or r1 > img.shape[0] - 3:
+    for r0, r1 in _runs(on):
+        run_mm = (bs[r1 - 1] - bs[r0])
+        if not (2.3 * L < run_mm < 3.7 * L) or r0 == 0 or r1 >= len(bs) or not inside[r1]:
+            continue                       # not steps 6–8 whole (a bar, a glyph, a scratch, cut off)
+        b_end = 0.5 * (bs[r1 - 1] + bs[r1])
+        ref = _wedge_corner(img, film, k, approx, b_end)
+        if ref is None:
             continue
-        hw = max(4.0, 0.03 * k)
-        lead = fit_edge(img, (u0 + 0.15 * (u1 - u0), r0), (u1 - 0.15 * (u1 - u0), r0), half_width_px=hw)
-        side = fit_edge(img, (u0, r0 + 0.1 * block_px), (u0, r1 - 0.1 * block_px), half_width_px=hw)
-        if lead is None or side is None:
-            continue
-        ref = lead.intersect(side)
-        steps = []
-        for i in range(len(e["gray_steps"])):
-            vv = ref[1] + (i + 0.5) * e["step_size_mm"][1] * k
-            patch = img[max(int(vv) - 1, 0):int(vv) + 2, int(u0 + 0.3 * (u1 - u0)):int(u1 - 0.3 * (u1 - u0))]
-            # a step beyond the scan's edge (the gray scale cut off) has no level: NaN, not a warning
-            steps.append(float(patch.mean()) if patch.size else float("nan"))
-        gs = GrayScale(-1, False, ref, np.array(steps), bg)
-        read_number(img, film, scale, gs)
+        # the steps' levels at their centres (b from the first map, relative to the end found)
+        d_b = np.linalg.solve(np.stack([approx(1, 0) - approx(0, 0), approx(0, 1) - approx(0, 0)], 1),
+                              ref - approx(s * float(film.out_abs_a(o_hi)), b_end))[1]
+        b_end += d_b
+        levels = []
+        for i in range(n):
+            bc = b_end - (n - i - 0.5) * L
+            pts, _ = _along(approx, s * float(film.out_abs_a(o_lo + 0.5 * hgt)), bc - 0.3 * L, bc + 0.3 * L, 1.0, k)
+            acc = []
+            for f in (0.25, 0.5, 0.75):
+                q = pts + (approx(s * float(film.out_abs_a(o_lo + f * hgt)), 0) - approx(s * float(film.out_abs_a(o_lo + 0.5 * hgt)), 0))
+                ok = (q[:, 0] >= 0) & (q[:, 0] <= cols - 1) & (q[:, 1] >= 0) & (q[:, 1] <= rows - 1)
+                if ok.all():
+                    acc.append(sample(img, q[:, 0], q[:, 1]))
+            # across the band the mean, along it the median: a scratch runs along the sweep, across
+            # the band, and lifts one or two of the step's positions along b (a step beyond the
+            # scan's edge, the wedge cut off, has no level: NaN, not a warning)
+            levels.append(float(np.median(np.mean(acc, axis=0))) if len(acc) == 3 else float("nan"))
+        gs = GrayScale(-1, False, ref, np.array(levels), dark)
+        read_number(img, film, scale, gs, approx, b_end, blur_px)
         out.append(gs)
     carry_cut_off(out, film, scale)
     return out
+
+
+def _wedge_corner(img, film, k, approx, b_end):
+    """Reference point of the wedge ending near ``b_end``: its end ∩ its outer side, or None."""
+    e, s = film.ed, film.edge_side
+    o_lo, o_hi = e["wedge_out_mm"]
+    hgt, L = o_hi - o_lo, e["step_length_mm"]
+    A = lambda o, b: approx(s * float(film.out_abs_a(o)), b)
+    # the end: across the band's inner part (the next number's glyphs stand 0.065 mm beyond it,
+    # beside the band's inner edge: profiles of ±0.045 mm, on the band's outer 70 %)
+    hw_end = float(np.clip(0.045 * k, 2.5, 12.0))
+    d_a = A(o_hi, b_end) - A(o_lo, b_end)
+    end = fit_edge(img, A(o_lo + 0.3 * hgt, b_end), A(o_hi - 0.1 * hgt, b_end), half_width_px=hw_end,
+                   end_margin=0.0, n_profiles=max(8, int(0.6 * hgt * k)), direction=d_a / np.linalg.norm(d_a),
+                   refine_half_width_px=hw_end)
+    if end is None or end.rms_px > 0.6:
+        return None
+    # the outer side, along the bright steps 6–8 (the dark beyond it reaches to the rectangles, 0.3 mm)
+    d_b = A(o_hi, b_end + 1.0) - A(o_hi, b_end)
+    hw_side = float(np.clip(0.06 * k, 2.5, 16.0))
+    side = fit_edge(img, A(o_hi, b_end - 2.8 * L), A(o_hi, b_end - 0.15 * L), half_width_px=hw_side, end_margin=0.0,
+                    n_profiles=max(8, int(2.6 * L * k)), direction=d_b / np.linalg.norm(d_b),
+                    refine_half_width_px=hw_side)
+    if side is None or side.rms_px > 0.6:
+        return None
+    return end.intersect(side)
 
 
 def carry_cut_off(gray_scales, film, scale):
@@ -210,151 +270,152 @@ def carry_cut_off(gray_scales, film, scale):
                     break
 
 
-def _repair_scratches(img, film, u_of_a, bg):
-    """Rows crossed by a scratch, repaired over the gray scales.
+def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
+    """Read the typeset number of a wedge's unit, digit by digit, against font-rendered templates.
 
-    Scratches run along the sweep — parallel to the gray scales' leading edges, which a bright line
-    beside them would move by tenths of a pixel. A scratch shows as a bright row in the dark gap
-    between the notches' apexes and the strip; such rows take the mean of their nearest clean
-    neighbours, over the gray scales' columns only — in place: nothing else is read there.
+    The unit's own number stands 1.995 mm before its wedge's end; when it is off the framelet the
+    next unit's, 0.065 mm after it, less one. Each glyph's window (its box from the first map, the
+    reference point fixing b) is turned to reading orientation — top toward +b, right side outward:
+    the scan shows it mirror-imaged — and scored against templates of every digit
+    (:func:`framelets.realmarks_digits.read_glyph`, fonts other than the one it is printed in). A
+    digit below the score or margin leaves the number unread (−1), flagged, with its two best
+    readings kept as tentative; never guessed.
     """
-    s = film.edge_side
-    apex_a = np.abs(film.sawteeth[:, 1]).max()
-    g0, g1 = sorted((u_of_a(s * (apex_a + 0.05)), u_of_a(s * (film.ed["band_a_mm"][0] - 0.05))))
-    if g1 - g0 < 2:
-        return img
-    gap = np.median(img[:, int(np.ceil(g0)):int(g1)], axis=1)
-    bad = gap > bg + 0.15
-    if not bad.any() or bad.mean() > 0.2:
-        return img
-    # over the gray scales' columns only: a row repaired through the numerals could erase a thin
-    # stroke along it (their reading copes with scratches by itself)
-    ga = film.ed["gray_a_mm"]
-    c0, c1 = sorted((int(u_of_a(s * (ga - 0.05))), int(u_of_a(s * (ga + film.ed["step_size_mm"][0] + 0.05)))))
-    c0, c1 = max(c0, 0), min(c1 + 1, img.shape[1])
-    good = np.flatnonzero(~bad)
-    for r in np.flatnonzero(bad):
-        k = np.searchsorted(good, r)
-        nb = [good[i] for i in (k - 1, k) if 0 <= i < good.size]
-        img[r, c0:c1] = np.mean([img[q, c0:c1] for q in nb], axis=0)
-    return img
-
-
-def read_number(img, film, scale, gs):
-    """Read the three-digit number before a gray scale from its seven segments.
-
-    Each segment's mean level is compared with the halfway level between the strip's background and
-    the gray scale's brightest step; a pattern that is no numeral leaves the number unread (−1),
-    flagged, never guessed.
-    """
+    from framelets.realmarks_digits import read_glyph
     k = _px_per_mm(film, scale)
-    e = film.ed
-    s = film.edge_side
+    e, s = film.ed, film.edge_side
+    rows, cols = img.shape
     h, w = e["digit_size_mm"]
-    t = e["digit_stroke_mm"]
-    thr = gs.background + 0.5 * (gs.step_levels[0] - gs.background)
-    # the numerals' positions relative to the reference point (film mm), mapped with the local scale
-    ref_a, ref_b = e["gray_a_mm"], e["gray_offset_b_mm"]
-    v_first = gs.reference_px[1] - ref_b * k
-    v_last = v_first + (3 * w + 2 * e["digit_gap_mm"]) * k
-    if v_first < 2 or v_last > img.shape[0] - 3:
+    unit_b = b_end - (e["wedge_b_mm"] + len(e["gray_steps"]) * e["step_length_mm"])
+    noise = max(float(np.std(img[:, :8])), 0.004)        # the platen's dark beyond the format: noise only
+    found = []                                           # (shift, reads) of each number on the framelet
+    for start, shift in ((unit_b, 0), (unit_b + e["unit_pitch_mm"], 1)):
+        foot = start + e["number_b_mm"][0]
+        boxes = []
+        for o in e["digit_out_mm"]:
+            c = approx(s * float(film.out_abs_a(o)), foot + h / 2)
+            hh, ww = 0.8 * h * k, 0.8 * w * k
+            boxes.append((int(np.floor(c[1] - hh)), int(np.ceil(c[1] + hh)) + 1,
+                          int(np.floor(c[0] - ww)), int(np.ceil(c[0] + ww)) + 1))
+        if min(b[0] for b in boxes) < 0 or max(b[1] for b in boxes) > rows or min(b[2] for b in boxes) < 0 \
+                or max(b[3] for b in boxes) > cols:
+            continue                       # this number is (partly) off the framelet
+        reads = []
+        for r0, r1, c0, c1 in boxes:
+            view = img[r0:r1, c0:c1][::-1, ::s] * 255.0   # top toward +b (rows run toward +b), right outward
+            r, _ = read_glyph(np.ascontiguousarray(view, dtype=np.float32), h * k, w * k, e["digit_stroke_mm"] * k,
+                              (blur_px[0], blur_px[1]), noise * 255.0)
+            reads.append(r)
+        found.append((shift, reads))
+    if not found:
         gs.cut_off = True
         gs.note = "numerals cut off by the framelet's edge"
         return
-    digits = []
-    for i in range(3):
-        b_left = -ref_b + i * (w + e["digit_gap_mm"])
-        on = set()
-        for seg, (sa0, sb0, sa1, sb1) in _SEG.items():
-            ca = e["number_a_mm"] + (sa0 + sa1) / 2 * (h - t) + t / 2 - ref_a
-            cb = b_left + (sb0 + sb1) / 2 * (w - t) + t / 2
-            u = gs.reference_px[0] + s * ca * k
-            v = gs.reference_px[1] + cb * k
-            # five samples along the segment's length, on its centre line
-            la = (sa1 - sa0) * (h - t) * k * 0.3
-            lb = (sb1 - sb0) * (w - t) * k * 0.3
-            f = np.linspace(-1, 1, 5)
-            # three lines across the stroke (±30 % of its width), five samples along each: the median
-            # along a line ignores a speck, the least of the lines ignores a scratch thinner than the stroke
-            across = 0.3 * t * k
-            horiz = abs(sa1 - sa0) < 1e-9           # segment runs along b: "across" is along a
-            levels = []
-            for o in (-across, 0.0, across):
-                du, dv = (s * o, 0.0) if horiz else (0.0, o)
-                levels.append(np.median(sample(img, u + s * f * la + du, v + f * lb + dv)))
-            if min(levels) > thr:
-                on.add(seg)
-        digits.append(SEGMENT_DIGITS.get(frozenset(on)))
-        if digits[-1] is None:
-            # one segment unclear (a speck of dust, noise): the numerals one segment away
-            near = [d for d, segs in DIGIT_SEGMENTS.items() if len(set(segs) ^ on) == 1]
-            digits[-1] = ("?", near)
-    if any(isinstance(d, tuple) for d in digits):
-        k = [i for i, d in enumerate(digits) if isinstance(d, tuple)]
-        gs.note = f"number unreadable (segments of digit {k[0] + 1} form no numeral)"
-        if len(k) == 1:
-            cands = []
-            for c in digits[k[0]][1]:
-                dd = [d if not isinstance(d, tuple) else c for d in digits]
-                cands.append(dd[0] * 100 + dd[1] * 10 + dd[2])
-            gs.tentative = tuple(cands)
+    value = lambda digits, shift: (digits[0] * 100 + digits[1] * 10 + digits[2] - shift) % 1000
+    whole = {value([r.digit for r in reads], shift) for shift, reads in found if all(r.ok for r in reads)}
+    if len(whole) == 1:
+        gs.number, gs.number_ok = whole.pop(), True
+        if not any(sh == 0 and all(r.ok for r in rr) for sh, rr in found):
+            gs.note = "number read from the next unit's, less one"
         return
-    gs.number = digits[0] * 100 + digits[1] * 10 + digits[2]
-    gs.number_ok = True
+    if len(whole) > 1:
+        gs.note = f"the unit's number and the next one's disagree ({', '.join(f'{n:03d}' for n in sorted(whole))})"
+        return
+    # no number read whole: each unclear digit's two best readings, for the sequence to confirm one
+    shift, reads = found[0]
+    bad = [i for i, r in enumerate(reads) if not r.ok]
+    gs.note = (f"number unreadable (digit {bad[0] + 1}: best {reads[bad[0]].digit} score "
+               f"{reads[bad[0]].score:.2f}, margin {reads[bad[0]].margin:.2f})")
+    options = [(r.digit,) if r.ok else (r.digit, r.second_digit) for r in reads]
+    gs.tentative = tuple(sorted({value(d, shift) for d in itertools.product(*options)}))
 
 
-def find_teeth(img, film, scale, approx_px_of_ab, b_axis_px=(0.0, 1.0), edge_width_px=0.0):
-    """Sub-pixel apexes of the sawteeth inside a canonical framelet.
+def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.0):
+    """Sub-pixel frame-edge corners of the sawteeth inside a canonical framelet, as the USGS measured them.
 
-    ``approx_px_of_ab(a, b)`` gives approximate canonical pixels (from the gray scales and format
-    edges); ``b_axis_px`` is the direction of +b in the image, and ``edge_width_px`` the width of
-    an edge's ramp, both from the long format edges. Each
-    notch's legs are first fitted freely, to check they are notch legs (45° to the format edge,
-    straight); then each leg's offset is fitted with its course fixed at the notch's known shape
-    carried by the framelet's rotation (legs of 0.7 mm beside textured terrain fix their offset to a
-    few hundredths of a pixel but their angle only to a few mrad, which would move the apex by
-    0.2 px), and the apex is where they meet.
+    ``approx_px_of_ab(a, b)`` gives approximate canonical pixels (the first map: format edges and the
+    framelet's place); ``format_edges`` are the two long format edges fitted (left at −a, right at
+    +a), ``edge_width_px`` the width of their ramp. A notch is lit scene reaching ``tooth_height_mm``
+    out of the frame edge, one side square to it (``square_corner``), the other slanted back to the
+    other corner (``bench/real_film/FINDINGS.md`` §5). It is first found along the edge — the lit
+    run on a line half its height outside the edge, within ±0.25 mm of where the first map puts it —
+    then each side's offset is fitted with its course fixed at the notch's known shape turned with
+    the framelet (a side of 0.13–0.25 mm fixes its offset to hundredths of a pixel but its angle
+    only to degrees), and the corners are where the sides meet the fitted format edge.
+
+    Returns a list of :class:`Tooth`, one per notch found whole: its corners "a" and "b" (canonical
+    pixels) and the sides' scatter.
     """
     k = _px_per_mm(film, scale)
     out = []
     rows, cols = img.shape
-    e_b = np.asarray(b_axis_px, float) / np.linalg.norm(b_axis_px)
-    e_a = np.array([e_b[1], -e_b[0]])          # canonical columns run toward +a
+    h = film.tooth_height_mm
     for i in range(len(film.sawteeth)):
-        n = int(film.sawteeth[i, 0])
-        tri = film.tooth_polygon(i)
-        P = np.array([approx_px_of_ab(*p) for p in tri])
-        if P[:, 1].min() < 4 or P[:, 1].max() > rows - 5 or P[:, 0].min() < 4 or P[:, 0].max() > cols - 5:
+        n, a_edge, b_a, b_b = film.sawteeth[i]
+        poly = film.tooth_polygon(i)
+        P = np.array([approx_px_of_ab(*p) for p in poly])
+        if P[:, 1].min() < 0.3 * k + 4 or P[:, 1].max() > rows - 5 - 0.3 * k or P[:, 0].min() < 4 \
+                or P[:, 0].max() > cols - 5:
             continue
-        # wide enough for the first map's error in v (a few pixels); the legs' other ends are
-        # 20 % of their length away, so the profiles never reach the opposite leg
-        hw = max(4.0, 0.07 * k)
-        ends = ((P[0], P[1]), (P[1], P[2]))
-        legs = [fit_edge(img, q0, q1, half_width_px=hw, end_margin=0.2) for q0, q1 in ends]
-        if None in legs:
+        side = int(np.sign(a_edge))
+        edge = format_edges[0 if side < 0 else 1]
+        shift = _notch_shift(img, film, k, approx_px_of_ab, a_edge, b_a, b_b)
+        if shift is None:
             continue
-        # a leg that locked onto something else (a crater's edge inside the notch) is not at 45°
-        # to the format edge (1° allowed: true legs come within a few mrad), or scatters: such a tooth is not used
-        expect = []
-        for j0, j1 in ((0, 1), (1, 2)):
-            d_ab = tri[j1] - tri[j0]
-            d = d_ab[0] * e_a + d_ab[1] * e_b
-            expect.append(d / np.linalg.norm(d))
-        if any(abs(l.direction[0] * e_[1] - l.direction[1] * e_[0]) > np.sin(np.radians(1.0))
-               for l, e_ in zip(legs, expect)):
+        P = P + shift
+        sq = 0 if film.square_corner == 2 else 2          # which vertex of the polygon is the square corner
+        sl = 2 - sq
+        lines = []
+        for corner, lo, hi in ((sq, 0.15, 0.65), (sl, 0.15, 0.7)):
+            course = P[1] - P[corner]
+            L = np.linalg.norm(course)
+            course = course / L
+            # profiles reach into the notch no further than it is wide halfway up the side
+            d1, d2 = P[1] - P[corner], P[sq] - P[corner]
+            inner = np.linalg.norm(P[2] - P[0]) if corner == sq else abs(d1[0] * d2[1] - d1[1] * d2[0]) / L
+            hw = float(np.clip(0.45 * inner, 2.0, 0.05 * k))
+            line = fit_edge(img, P[corner] + lo * L * course, P[corner] + hi * L * course, half_width_px=hw,
+                            end_margin=0.0, n_profiles=max(12, int(L)), direction=course,
+                            refine_half_width_px=hw)
+            if line is None or line.rms_px > 0.6:
+                break
+            lines.append(line)
+        if len(lines) < 2:
             continue
-        # a leg over a shadow inside the notch follows the shadow's ragged edge: it scatters, and
-        # its ramp is not the blur's (the format edges' width)
-        if max(l.rms_px for l in legs) > 0.6 or min(l.width_px for l in legs) < 0.5 * edge_width_px:
+        corners = {}
+        for line, corner in zip(lines, (sq, sl)):
+            c = edge.intersect(line)
+            if np.linalg.norm(c - P[corner]) > max(2.0, 0.03 * k):     # not the notch the table says
+                break
+            corners["a" if corner == 0 else "b"] = c
+        if len(corners) < 2:
             continue
-        # the same stretch of leg, on the free line, with the known course
-        fixed = [fit_edge(img, l.point + ((q0 - l.point) @ e_) * e_, l.point + ((q1 - l.point) @ e_) * e_,
-                          half_width_px=4.0, end_margin=0.2, direction=e_)
-                 for l, e_, (q0, q1) in zip(legs, expect, ends)]
-        if None in fixed:
-            continue
-        apex = fixed[0].intersect(fixed[1])
-        if np.linalg.norm(apex - P[1]) > 0.1 * k:
-            continue
-        out.append(Tooth(n, apex, max(fixed[0].rms_px, fixed[1].rms_px)))
+        out.append(Tooth(int(n), np.array([corners["a"], corners["b"]]), max(l.rms_px for l in lines)))
     return out
+
+
+def _notch_shift(img, film, k, approx, a_edge, b_a, b_b, search_mm=0.25):
+    """Pixel shift of a notch from where the first map puts it, along the frame edge, or None.
+
+    The lit run on a line ``tooth_height_mm``/2 outside the edge, over ±``search_mm`` of its place:
+    its square end (sharp, FINDINGS §5) against the predicted one. None when no single run of about
+    the notch's width is there (the notch is dark: a shadow inside the format behind it).
+    """
+    out = np.sign(a_edge) * 0.5 * film.tooth_height_mm
+    b = np.arange(b_a - search_mm, b_b + search_mm, 0.25 / k)
+    pts = np.array([approx(a_edge + out, bb) for bb in b])
+    prof = sample(img, pts[:, 0], pts[:, 1])
+    dark = np.percentile(prof, 10)
+    lit = np.percentile(prof, 90)
+    if lit - dark < 0.05:
+        return None
+    on = prof > dark + 0.5 * (lit - dark)
+    runs = _runs(on)
+    half_width = 0.5 * (b_b - b_a)                    # the run's length halfway up the notch
+    runs = [(r0, r1) for r0, r1 in runs if 0.5 * half_width < (r1 - r0) * 0.25 / k < 1.6 * half_width]
+    if len(runs) != 1:
+        return None
+    r0, r1 = runs[0]
+    b_sq_seen = b[r1 - 1] + 0.125 / k if film.square_corner == 3 else b[r0] - 0.125 / k
+    b_sq = b_b if film.square_corner == 3 else b_a
+    return approx(a_edge, b_sq_seen) - approx(a_edge, b_sq)

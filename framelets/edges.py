@@ -48,7 +48,7 @@ def remap_points(field, col, row, interpolation=cv2.INTER_LINEAR):
 
 def sample(img, u, v):
     """Bilinear samples of ``img`` at float pixel positions (any shape)."""
-    return remap_points(img, u, v)
+    return remap_points(img, u, v, cv2.INTER_CUBIC)
 
 
 def fit_edge(img, p0, p1, half_width_px=6.0, step_px=0.25, n_profiles=None, end_margin=0.15,

@@ -8,11 +8,15 @@ photo frame (a across the film, b along it, origin at the principal point):
 * the readout: framelet k (0-based) scans b ∈ [b₀ + k·p, b₀ + k·p + L] (p = 2.54 mm advance,
   L = 2.677 mm scan line), sweeping across a over ``sweep_a_mm``, toward +a for even k (when the
   first sweep is +a) and toward −a for odd k — neighbours overlap by L − p ≈ 0.14 mm;
-* the sawteeth: 45° right-triangle notches, apex at the calibrated position, legs meeting the
-  format edge ``depth`` either side;
-* the edge data: units of pitch ``unit_pitch_mm`` along b, each a three-digit number, a gray scale
-  whose reference point is the corner of its first step nearest the format at lowest b, and a line
-  pattern; and a continuous row of small rectangles.
+* the sawteeth: notches in the frame edge as they are on the film (``bench/real_film/FINDINGS.md``
+  §5, §7): each is tabulated by its two corners on the frame edge, "a" and "b", as the USGS measured
+  them (PDS Lunar Orbiter local data dictionary, ``LO:FIDUCIAL_ID``); one side stands square to the
+  edge on the ``square_corner``, ``height_mm`` out, the other slants back to the other corner;
+* the edge data, as on real film (lo.crp.jpg, ``bench/real_film/FINDINGS.md`` §§2–4): units of
+  pitch ``unit_pitch_mm`` along b, each a typeset three-digit number stacked across the film and a
+  gray wedge of square steps brightening along +b, whose reference point is the outer corner of its
+  brightest step's end; resolving-bar groups between the format and the wedge; beyond the wedge a
+  continuous row of rectangles and 45° lines.
 
 A framelet on the 35 mm re-recording is an image whose column axis u runs along the sweep and whose
 row axis v runs along b; :func:`framelet_transform` gives the nominal pixel → photo affine map.
@@ -21,14 +25,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-# seven-segment numerals: segments a–g as (a0, b0, a1, b1) in units of the glyph, a down the glyph
-# (0 top → 1 bottom), b across it (0 left → 1 right); the stroke width is added when drawn
-_SEG = {"a": (0, 0, 0, 1), "b": (0, 1, 0.5, 1), "c": (0.5, 1, 1, 1), "d": (1, 0, 1, 1),
-        "e": (0.5, 0, 1, 0), "f": (0, 0, 0.5, 0), "g": (0.5, 0, 0.5, 1)}
-DIGIT_SEGMENTS = {0: "abcdef", 1: "bc", 2: "abdeg", 3: "abcdg", 4: "bcfg", 5: "acdfg", 6: "acdefg",
-                  7: "abc", 8: "abcdefg", 9: "abcdfg"}
-
 
 @dataclass(frozen=True)
 class Framelet:
@@ -53,8 +49,9 @@ class FilmFormat:
     margin_mm: float
     scan_pixel_mm: float
     edge_side: int
-    sawteeth: np.ndarray       # (n, 3): number, apex a, apex b
-    tooth_depth_mm: float
+    sawteeth: np.ndarray       # (n, 4): number, a of the frame edge, b of corner "a", b of corner "b"
+    tooth_height_mm: float     # the square side, frame edge to apex
+    square_corner: int         # 2 (corner "a") or 3 (corner "b"): the table's column the square side stands on
     format_edge_a_mm: float
     ed: dict                   # the [edge_data] table
     subframes: int = 1         # re-recorded in this many subframes of consecutive framelets
@@ -79,12 +76,20 @@ class FilmFormat:
         saw = toml_get(r, "sawteeth", path, "table")
         table = saw.get("table")
         if (not isinstance(table, list) or len(table) < 4
-                or not all(isinstance(row, list) and len(row) == 3 and all(
+                or not all(isinstance(row, list) and len(row) == 4 and all(
                     isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in row)
                     for row in table)):
-            raise InputError(path, "key 'sawteeth.table': expected at least four [number, x_mm, y_mm] rows of "
-                             "finite numbers", toml_line(path, "table"))
+            raise InputError(path, "key 'sawteeth.table': expected at least four [number, a_mm, b_a_mm, b_b_mm] "
+                             "rows of finite numbers", toml_line(path, "table"))
         teeth = np.array(table, float)
+        bad = np.flatnonzero(~(teeth[:, 2] < teeth[:, 3]))
+        if bad.size:
+            raise InputError(path, f"key 'sawteeth.table', notch {int(teeth[bad[0], 0])}: corner \"a\" "
+                             f"(b {teeth[bad[0], 2]:g} mm) must lie at smaller b than corner \"b\" "
+                             f"({teeth[bad[0], 3]:g} mm)", toml_line(path, "table"))
+        if st.get("square_corner") not in ("a", "b"):
+            raise InputError(path, f"key 'sawtooth_shape.square_corner' = {st.get('square_corner')!r}: expected "
+                             "'a' or 'b'", toml_line(path, "square_corner"))
         sweep = toml_get(f, "sweep_a_mm", path, 2, "film.")
         if not sweep[0] < sweep[1]:
             raise InputError(path, f"key 'film.sweep_a_mm' = {sweep}: expected [from, to] with from < to",
@@ -95,32 +100,37 @@ class FilmFormat:
             if f.get(k) not in ("+a", "-a"):
                 raise InputError(path, f"key 'film.{k}' = {f.get(k)!r}: expected '+a' or '-a'", toml_line(path, k))
         # every key the renderer and the detectors read (a dropped one was a KeyError deep in the
-        # number reader, issue 28's fuzzing): positions, then sizes (> 0), then [a, b] pairs
+        # number reader, issue 28's fuzzing): sizes (> 0), levels (0, 1], [from, to] distances out
         ed = dict(ed)
-        for k in ("gray_a_mm", "gray_offset_b_mm", "number_a_mm", "lines_offset_b_mm"):
-            ed[k] = toml_get(ed, k, path, "number", "edge_data.", lo=-1e4, hi=1e4, unit="mm")
-        for k in ("unit_pitch_mm", "digit_stroke_mm", "line_width_mm", "line_spacing_mm", "rectangle_pitch_mm",
-                  "rectangle_length_mm"):
+        for k in ("unit_pitch_mm", "wedge_b_mm", "step_length_mm", "digit_stroke_mm", "rectangle_pitch_mm",
+                  "rectangle_length_mm", "diagonal_spacing_mm", "diagonal_width_mm", "bar_group_mm", "bar_gap_mm"):
             ed[k] = pos(ed, k, "edge_data.", hi=100.0)
-        ed["digit_gap_mm"] = toml_get(ed, "digit_gap_mm", path, "number", "edge_data.", lo=0.0, hi=100.0, unit="mm")
-        for k in ("band_a_mm", "digit_size_mm", "step_size_mm", "rectangles_a_mm"):
+        for k in ("mark_level", "diagonal_level"):
+            ed[k] = toml_get(ed, k, path, "number", "edge_data.", lo=1e-6, hi=1.0)
+        for k in ("number_b_mm", "digit_size_mm", "wedge_out_mm", "rectangles_out_mm", "diagonals_out_mm", "bars_out_mm"):
             ed[k] = toml_get(ed, k, path, 2, "edge_data.")
-        for k in ("digit_size_mm", "step_size_mm"):
-            if not all(x > 0 for x in ed[k]):
-                raise InputError(path, f"key 'edge_data.{k}' = {ed[k]}: expected two sizes > 0 mm",
+            if not (0 <= ed[k][0] < ed[k][1] if k != "digit_size_mm" else min(ed[k]) > 0):
+                raise InputError(path, f"key 'edge_data.{k}' = {ed[k]}: expected "
+                                 f"{'two sizes > 0 mm' if k == 'digit_size_mm' else '[from, to] mm with 0 ≤ from < to'}",
                                  toml_line(path, k))
-        steps = ed.get("gray_steps")
-        if not (isinstance(steps, list) and len(steps) >= 2
-                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in steps)):
-            raise InputError(path, "key 'edge_data.gray_steps': expected two or more transmittances in (0, 1]",
-                             toml_line(path, "gray_steps"))
+        ed["digit_out_mm"] = toml_get(ed, "digit_out_mm", path, 3, "edge_data.")
+        for k, n_min in (("gray_steps", 4), ("bar_pitches_mm", 1)):
+            v = ed.get(k)
+            if not (isinstance(v, list) and len(v) >= n_min
+                    and all(isinstance(x, (int, float)) and not isinstance(x, bool) and 0 < x <= 1 for x in v)):
+                raise InputError(path, f"key 'edge_data.{k}': expected {n_min} or more "
+                                 f"{'levels in (0, 1]' if k == 'gray_steps' else 'pitches in (0, 1] mm'}",
+                                 toml_line(path, k))
+        if not all(x < y for x, y in zip(ed["gray_steps"], ed["gray_steps"][1:])):
+            raise InputError(path, f"key 'edge_data.gray_steps' = {ed['gray_steps']}: expected levels rising along "
+                             "the wedge (darkest first)", toml_line(path, "gray_steps"))
         return cls(tuple(camera.format_mm), pos(f, "framelet_pitch_mm", "film."), pos(f, "scan_length_mm", "film."),
                    tuple(sweep), toml_get(f, "first_framelet_b_mm", path, "number", "film."), int(n),
                    +1 if f["first_sweep"] == "+a" else -1, pos(f, "nominal_magnification", "film.", 1e3),
                    toml_get(f, "framelet_margin_mm", path, "number", "film.", lo=0.0, hi=100.0, unit="mm"),
                    pos(f, "scan_pixel_mm", "film.", 10.0),
-                   +1 if f["edge_data_side"] == "+a" else -1, teeth, pos(st, "depth_mm", "sawtooth_shape."),
-                   pos(st, "format_edge_a_mm", "sawtooth_shape."), ed, int(sub))
+                   +1 if f["edge_data_side"] == "+a" else -1, teeth, pos(st, "height_mm", "sawtooth_shape.", 10.0),
+                   2 if st["square_corner"] == "a" else 3, pos(st, "format_edge_a_mm", "sawtooth_shape."), ed, int(sub))
 
     # ------------------------------------------------------------------ readout
     def framelets(self):
@@ -150,21 +160,47 @@ class FilmFormat:
                          [0.0, px, b0 + px / 2]])
 
     # ------------------------------------------------------------------ sawteeth
+    def tooth_corners(self, i):
+        """Corners "a" and "b" of notch ``i`` of the table: (2, 2) array of (a, b) mm on the frame edge."""
+        _, a, b_a, b_b = self.sawteeth[i]
+        return np.array([[a, b_a], [a, b_b]])
+
+    def tooth_apex(self, i):
+        """(a, b) of notch ``i``'s apex: ``tooth_height_mm`` outward from the frame edge, above the square corner."""
+        a = self.sawteeth[i, 1]
+        return np.array([a + np.sign(a) * self.tooth_height_mm, self.sawteeth[i, self.square_corner]])
+
     def tooth_polygon(self, i):
-        """Vertices (a, b) of notch ``i`` of the table: the apex and where its legs meet the format edge."""
-        n, a, b = self.sawteeth[i]
-        s = np.sign(a)
-        edge = s * self.format_edge_a_mm
-        d = abs(a - edge)
-        return np.array([[edge, b - d], [a, b], [edge, b + d]])
+        """Vertices (a, b) of notch ``i``: corner "a", the apex, corner "b" — the lit notch outside the frame edge."""
+        ca, cb = self.tooth_corners(i)
+        return np.array([ca, self.tooth_apex(i), cb])
+
+    def corner_table(self):
+        """Every tabulated corner: (number, corner ('a' or 'b'), a_mm, b_mm), notch by notch."""
+        return [(int(n), c, float(a), float(b)) for n, a, b_a, b_b in self.sawteeth for c, b in (("a", b_a), ("b", b_b))]
 
     # ------------------------------------------------------------------ edge data
+    # Distances across the film are "out" of the frame edge (mm beyond ``format_edge_a_mm`` on the
+    # edge-data side); rectangles are (|a|₀, b₀, |a|₁, b₁) with |a| = format edge + out, put on the
+    # edge-data side by :meth:`signed`.
     def unit_number(self, n):
         return int(n) % 1000
 
+    def out_abs_a(self, out_mm):
+        """|a| of a distance ``out_mm`` beyond the frame edge."""
+        return self.format_edge_a_mm + np.asarray(out_mm, float)
+
+    def wedge_end_b(self, unit_b_mm):
+        """b where the unit's wedge ends (its brightest step meets the dark)."""
+        e = self.ed
+        return unit_b_mm + e["wedge_b_mm"] + len(e["gray_steps"]) * e["step_length_mm"]
+
     def reference_point(self, unit_b_mm):
-        """(a, b) of a gray scale's reference point, for a unit starting at ``unit_b_mm``."""
-        return np.array([self.ed["gray_a_mm"] * self.edge_side, unit_b_mm + self.ed["gray_offset_b_mm"]])
+        """(a, b) of a unit's reference point: the corner of its wedge's brightest step on the wedge's
+        outer side — where the two strongest, cleanest edges of the edge data meet (the step's end
+        against the dark gap before the next number, its side against the dark beyond the wedge)."""
+        return np.array([self.edge_side * float(self.out_abs_a(self.ed["wedge_out_mm"][1])),
+                         self.wedge_end_b(unit_b_mm)])
 
     def units_in(self, b_lo, b_hi, film_offset_mm, first_number):
         """Edge-data units whose extent meets [b_lo, b_hi]: (number, unit start b) pairs.
@@ -177,47 +213,62 @@ class FilmFormat:
         k1 = int(np.ceil((b_hi - film_offset_mm) / p)) + 1
         return [(self.unit_number(first_number + k), film_offset_mm + k * p) for k in range(k0, k1 + 1)]
 
-    def digit_rectangles(self, digit, a_top, b_left):
-        """Rectangles (a0, b0, a1, b1) in mm of a seven-segment numeral with its top-left at (a_top, b_left).
+    def wedge_steps(self, unit_b_mm):
+        """The unit's gray wedge: (rectangle, level) of each step, darkest first, along +b."""
+        e = self.ed
+        o0, o1 = self.out_abs_a(e["wedge_out_mm"])
+        L, b0 = e["step_length_mm"], unit_b_mm + e["wedge_b_mm"]
+        return [((float(o0), b0 + i * L, float(o1), b0 + (i + 1) * L), float(t)) for i, t in enumerate(e["gray_steps"])]
 
-        The numeral reads along +b with its top toward the format (smaller ``|a|``).
-        """
-        h, w = self.ed["digit_size_mm"]
-        t = self.ed["digit_stroke_mm"]
-        out = []
-        for seg in DIGIT_SEGMENTS[int(digit)]:
-            a0, b0, a1, b1 = _SEG[seg]
-            r = (a_top + a0 * (h - t), b_left + b0 * (w - t), a_top + a1 * (h - t) + t, b_left + b1 * (w - t) + t)
-            out.append(r)
-        return out
+    def glyph_boxes(self, number, unit_b_mm):
+        """The unit's printed number: (digit, centre |a|, b of its foot) of each glyph.
 
-    def unit_elements(self, number, unit_b_mm):
-        """Every bright element of one edge-data unit: list of (rectangle, transmittance).
-
-        Rectangles are (a0, b0, a1, b1) in mm on the edge-data side (a0 < a1 in ``|a|``).
+        Typeset, ``digit_size_mm`` = [height along b, width across], its top toward +b and its right
+        side outward, most significant digit nearest the format — as a reader sees them in the photo
+        frame, mirror-imaged in the scan's pixels (FINDINGS §3).
         """
         e = self.ed
+        foot, top = e["number_b_mm"]
+        return [(int(ch), float(self.out_abs_a(o)), (unit_b_mm + foot, unit_b_mm + top))
+                for ch, o in zip(f"{int(number):03d}", e["digit_out_mm"])]
+
+    def bars(self, unit_b_mm):
+        """The unit's resolving-bar groups (FINDINGS §4d: three-bar groups of 31 → 14 µm pitch,
+        0.22–0.53 mm out, along and across the film): list of (rectangle, level)."""
+        e = self.ed
+        o0, o1 = e["bars_out_mm"]
         out = []
-        w = e["digit_size_mm"][1]
-        for i, ch in enumerate(f"{int(number):03d}"):
-            for r in self.digit_rectangles(int(ch), e["number_a_mm"], unit_b_mm + i * (w + e["digit_gap_mm"])):
-                out.append((r, 0.95))
-        sa, sb = e["step_size_mm"]
-        b0 = unit_b_mm + e["gray_offset_b_mm"]
-        for i, t in enumerate(e["gray_steps"]):
-            out.append(((e["gray_a_mm"], b0 + i * sb, e["gray_a_mm"] + sa, b0 + (i + 1) * sb), t))
-        for i in range(3):
-            bl = unit_b_mm + e["lines_offset_b_mm"] + i * e["line_spacing_mm"]
-            out.append(((e["gray_a_mm"], bl, e["gray_a_mm"] + sa, bl + e["line_width_mm"]), 0.95))
+        b = unit_b_mm + e["wedge_b_mm"]
+        for g, pitch in enumerate(e["bar_pitches_mm"]):
+            length = e["bar_group_mm"]
+            w = pitch / 2
+            for j in range(3):
+                if g % 2 == 0:       # bars along the film, stacked outward
+                    a0 = self.format_edge_a_mm + o0 + j * pitch
+                    out.append(((a0, b, a0 + w, b + length), e["mark_level"]))
+                else:                # bars across the film, side by side along b
+                    out.append(((self.format_edge_a_mm + o0, b + j * pitch, self.format_edge_a_mm + o1, b + j * pitch + w),
+                                e["mark_level"]))
+            b += length + e["bar_gap_mm"]
         return out
 
     def rectangles_in(self, b_lo, b_hi):
-        """The continuous row of small rectangles over [b_lo, b_hi] (fixed to the master's origin)."""
+        """The continuous row of rectangles over [b_lo, b_hi] (fixed to the master's origin)."""
         e = self.ed
         p, L = e["rectangle_pitch_mm"], e["rectangle_length_mm"]
         k = np.arange(np.floor(b_lo / p) - 1, np.ceil(b_hi / p) + 1)
-        a0, a1 = e["rectangles_a_mm"]
-        return [((a0, kk * p, a1, kk * p + L), 0.95) for kk in k]
+        a0, a1 = self.out_abs_a(e["rectangles_out_mm"])
+        return [((float(a0), kk * p, float(a1), kk * p + L), e["mark_level"]) for kk in k]
+
+    def diagonals_in(self, b_lo, b_hi):
+        """The 45° lines over [b_lo, b_hi]: (polygon in (|a|, b), level) each, rising toward +b outward."""
+        e = self.ed
+        o0, o1 = e["diagonals_out_mm"]
+        sp, w = e["diagonal_spacing_mm"], e["diagonal_width_mm"] * np.sqrt(2)    # width across → along b
+        a0, a1 = float(self.out_abs_a(o0)), float(self.out_abs_a(o1))
+        k = np.arange(np.floor((b_lo - (o1 - o0)) / sp) - 1, np.ceil(b_hi / sp) + 1)
+        return [(np.array([(a0, kk * sp), (a1, kk * sp + (a1 - a0)), (a1, kk * sp + (a1 - a0) + w), (a0, kk * sp + w)]),
+                 e["diagonal_level"]) for kk in k]
 
     def signed(self, rect):
         """A rectangle (in ``|a|``) put on the edge-data side: returns (a_min, b0, a_max, b1)."""

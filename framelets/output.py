@@ -71,9 +71,9 @@ def write_photo_reduction(red, film, out_dir):
         "framelets": [_entry(f, red, film) for f in red.framelets],
         "refused": list(red.refused),
         "problems": red.problems})
-    write_csv(out / "marks.csv", ["file", "kind", "number", "u_px", "v_px", "a_mm", "b_mm", "residual_a_um",
+    write_csv(out / "marks.csv", ["file", "kind", "number", "corner", "u_px", "v_px", "a_mm", "b_mm", "residual_a_um",
                                   "residual_b_um", "used"],
-              [(m["file"], m["kind"], m["number"], m["u_px"], m["v_px"], m["a_mm"], m["b_mm"],
+              [(m["file"], m["kind"], m["number"], m["corner"], m["u_px"], m["v_px"], m["a_mm"], m["b_mm"],
                 m["residual_a_um"], m["residual_b_um"], used)
                for ms, used in ((red.marks, 1), (red.rejected_marks, 0)) for m in ms])
     write_csv(out / "problems.csv", ["file", "problem"], [(p["file"], p["problem"]) for p in red.problems])
@@ -89,7 +89,7 @@ def write_photo_reduction(red, film, out_dir):
 def marks_overview(red, film, mm_per_px=0.08):
     """A small composite (0.08 mm per pixel: about 700 × 800) with the marks the film reduction
     found drawn where its adjustment put them: green the used, red the rejected ones (circles
-    sawteeth, squares gray-scale references), unusable framelets' bands hatched in red, a key."""
+    sawtooth corners, squares gray-scale references), unusable framelets' bands hatched in red, a key."""
     img, C = composite(red, film, mm_per_px)
     out = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     rows, cols = img.shape
@@ -112,7 +112,7 @@ def marks_overview(red, film, mm_per_px=0.08):
             else:
                 cv2.rectangle(out, (x - 3, y - 3), (x + 3, y + 3), colour, 1)
     cv2.rectangle(out, (0, 0), (cols, 34), (0, 0, 0), -1)
-    cv2.putText(out, "marks used (green) / rejected (red): o sawtooth apex, [] gray-scale reference",
+    cv2.putText(out, "marks used (green) / rejected (red): o sawtooth corner, [] gray-scale reference",
                 (6, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
     cv2.putText(out, "red hatching: framelet unusable (see transforms.json)", (6, 28),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.38, (255, 255, 255), 1, cv2.LINE_AA)

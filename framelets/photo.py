@@ -2,7 +2,7 @@
 
 For every framelet: read and check the file, recognise its sweep direction, find the format edges
 (a first map of pixels to film), the gray scales (sub-pixel reference points, numbers, levels) and
-the sawteeth (sub-pixel apexes). Then one least-squares adjustment over all marks of all framelets
+the sawteeth (sub-pixel corners on the frame edge, as the USGS measured them). Then one least-squares adjustment over all marks of all framelets
 solves each framelet's transform — magnification, rotation, skew and shift, the model of the
 35 mm re-recording — together with where the photograph lies on the edge-data master (the b of the
 gray scales, common to the photograph), with tie points between neighbours from their overlap;
@@ -26,9 +26,10 @@ place nothing determines (a NaN would travel further than an exception). Its cov
 honest: a prior of one scan line on its place along b stands where marks are missing, so an
 undetermined framelet shows σ of mm, not the 0.01 µm a pseudo-inverse gave its null direction.
 
-Measured on a rendered 20-photograph site at 25 µm (bench/film_accuracy.py): sawtooth apexes
-0.06 px RMS, gray-scale references 0.04 px, test-point photo coordinates 0.13 µm RMS,
-magnification 3·10⁻⁶.
+Measured at ¼ scale (13.9 µm a pixel at spacecraft scale) on five rendered photographs of IP-5
+(bench/film_accuracy.py, framelets askew by up to ±20 mrad): sawtooth corners 0.024 px RMS across
+the frame edge, 0.095 px along it; gray-scale references 0.07–0.10 px; test-point photo
+coordinates 0.42 µm RMS; magnification 8·10⁻⁶.
 
 References
 ----------
@@ -261,7 +262,9 @@ def _format_edges(img, film, scale):
         if found is None:
             return None
         uL, uR = found
-        off = 0.25 * k       # just outside the format, inside the notches' reach
+        # just outside the format, inside the notches' reach (half their height), clear of the
+        # edge's blur and its course across the rows (20 mrad over a framelet's rows)
+        off = 0.5 * film.tooth_height_mm * k + 0.01 * rows + 1.0
         outside = np.minimum(img[:, max(int(uL - off), 0)], img[:, min(int(uR + off), cols - 1)])
         inside = np.median(img[:, [min(int(uL + off), cols - 1), max(int(uR - off), 0)]], axis=1)
         mid = lo_level + 0.5 * (mid_level - lo_level)
@@ -285,21 +288,20 @@ def _format_edges(img, film, scale):
 def _refit_format_edges(img, film, scale, approx, lines, margin_mm=0.05):
     """The two long format edges fitted on the rows clear of their own side's notches.
 
-    The first fit takes rows where both sides look dark just outside the format; near a notch's
-    base its leg runs off at 45° within the profiles' reach and tilts the line by mrad. Here the
-    notches' rows come from the tooth table through the first map (``approx``), widened by
-    ``margin_mm`` for its error. A side with too few clear rows keeps its first fit.
+    The first fit takes rows where both sides look dark just outside the format; beside a notch
+    its lit side runs off within the profiles' reach and tilts the line by mrad. Here the notches'
+    rows (corner "a" to corner "b") come from the tooth table through the first map (``approx``),
+    widened by ``margin_mm`` for its error. A side with too few clear rows keeps its first fit.
     """
     k = _px_per_mm(film, scale)
     rows = img.shape[0]
     v = np.arange(2.0, rows - 2.0)
-    d = film.tooth_depth_mm + margin_mm
     out = []
     for side, line in zip((-1.0, 1.0), lines):
         teeth = film.sawteeth[np.sign(film.sawteeth[:, 1]) == side]
         a_edge = side * film.format_edge_a_mm
-        lo = np.array([approx(a_edge, b - d)[1] for b in teeth[:, 2]])
-        hi = np.array([approx(a_edge, b + d)[1] for b in teeth[:, 2]])
+        lo = np.array([approx(a_edge, b - margin_mm)[1] for b in teeth[:, 2]])
+        hi = np.array([approx(a_edge, b + margin_mm)[1] for b in teeth[:, 3]])
         notch = ((v[:, None] >= lo[None, :]) & (v[:, None] <= hi[None, :])).any(1)
         if (~notch).sum() < max(20, 0.05 * k):
             out.append(line)
@@ -380,25 +382,43 @@ def detect_framelet(path, index, film, scale, position=None, on_scan=None):
     b_mid = film.first_framelet_b_mm + pos * film.framelet_pitch_mm + film.scan_length_mm / 2
 
     def first_map(left, right):
-        """Film (a, b) → canonical pixels, from the format edges and the framelet's place."""
+        """Film (a, b) → canonical pixels, from the format edges and the framelet's place.
+
+        Turned with the edges: real film lies up to ~20 mrad askew to the scan lines (16 mrad on
+        lo.crp.jpg, FINDINGS §1), which moves a notch 0.45 mm along b at the format edge."""
         uL, uR = left.u_at(v0), right.u_at(v0)
-        kk = (uR - uL) / (2 * film.format_edge_a_mm)
-        return lambda a, b: np.array([(uL + uR) / 2 + a * kk, v0 + (b - b_mid) * kk])
+        e_b = sum(l.direction * np.sign(l.direction[1]) for l in (left, right))
+        e_b = e_b / np.linalg.norm(e_b)
+        e_a = np.array([e_b[1], -e_b[0]])          # canonical columns run toward +a
+        kk = (uR - uL) * e_a[0] / (2 * film.format_edge_a_mm)
+        c = np.array([(uL + uR) / 2, v0])
+        return lambda a, b: c + kk * (a * e_a + (b - b_mid) * e_b)
 
     # with rows and b now related, the format edges again on rows clear of each side's notches
     left, right = _refit_format_edges(img, film, scale, first_map(left, right), (left, right))
     marks.format_edges = (left, right)
     approx = first_map(left, right)
-    marks.gray_scales = find_gray_scales(img, film, scale, lambda a: approx(a, b_mid)[0])
+    marks.gray_scales = find_gray_scales(img, film, scale, approx)
+    k = _px_per_mm(film, scale)
     if marks.gray_scales:
-        marks.tone = fit_tone([g.step_levels for g in marks.gray_scales], film.ed["gray_steps"])
-    # +b in the image: the long format edges' common course (both run along b)
-    e_b = sum(l.n * l.direction * np.sign(l.direction[1]) for l in (left, right))
-    marks.teeth = find_teeth(img, film, scale, approx, b_axis_px=e_b,
+        # the tone from gray scales clear of the scan line's dimmed ends (the re-recording loses
+        # brightness within ~0.15 mm of them): on film askew by 20 mrad the edge data, 28 mm from the
+        # framelet's centre, moves 0.56 mm along b, and a gray scale there reads a γ 0.04 off
+        # the wedge's darkest steps lie in the strip's noise (4–12 DN on real film): the tone from
+        # the steps of transmittance ≥ 0.1
+        lo, hi = (film.margin_mm + 0.2) * k, img.shape[0] - 1 - (film.margin_mm + 0.2) * k
+        T = np.asarray(film.ed["gray_steps"])
+        use = T >= 0.1
+        L = film.ed["step_length_mm"] * k
+        levels = []
+        for g in marks.gray_scales:              # each step's centre row: a step in a dimmed end is left out
+            centre = g.reference_px[1] - (T.size - np.arange(T.size) - 0.5) * L
+            levels.append(np.where((centre >= lo) & (centre <= hi), g.step_levels, np.nan)[use])
+        marks.tone = fit_tone(levels, T[use])
+    marks.teeth = find_teeth(img, film, scale, approx, (left, right),
                              edge_width_px=min(left.width_px, right.width_px))
     # keep only the overlap strips (rows of the scan line's ends) for the registration with the
     # neighbours, so that no more than this framelet is held at full resolution
-    k = _px_per_mm(film, scale)
     band = int(np.ceil((film.margin_mm + 1.6 * (film.scan_length_mm - film.framelet_pitch_mm)) * k))
     q = lambda x: np.round(x * 255).astype(np.uint8)   # 8 bits, as scanned: a quarter of the memory
     # with each row's mean: the re-recording dims each framelet toward its long edges — in the
@@ -580,8 +600,9 @@ def place_framelets(cands, film):
 
     Each candidate's read numbers, placed by its first map, are compared with the photograph's
     running count (:func:`_sequence_base`): they fit its named place, or all agree on another
-    place a whole number of framelets away (out of order, swapped), or are off by a fraction of a
-    unit — no misread does that — and the file is another photograph's (foreign). A single number
+    place a whole number of framelets away (out of order, swapped: m framelets move the numbers by
+    m · 2.54 / 2.06 units), or are off by an amount neither a place nor a misread (whole units)
+    gives, and the file is another photograph's (foreign). A single number
     off by whole units may be a misread: it moves the file only to a place no file's numbers
     confirm. A file with no number read whose named place a moved file takes, while that file's
     own named place is left to no one, is the other half of a swap and takes that place. Then each
@@ -599,7 +620,9 @@ def place_framelets(cands, film):
     """
     problems, refused = [], []
     rows = _number_offsets({k: (c.marks, c.approx) for k, c in enumerate(cands)}, film)
-    per_unit = film.ed["unit_pitch_mm"] / film.framelet_pitch_mm
+    # units of the edge data a framelet's advance moves its numbers: 2.54 / 2.06 = 1.233 on real
+    # film, so a moved framelet's numbers are off by no whole number of units (no misread does that)
+    per_framelet = film.framelet_pitch_mm / film.ed["unit_pitch_mm"]
     base = _sequence_base([r[2] for r in rows]) if rows else 0.0
     for k, c in enumerate(cands):
         d = _wrap(np.array([r[2] for r in rows if r[0] == k]) - base)
@@ -613,15 +636,13 @@ def place_framelets(cands, film):
         off = d[~fit]
         common = float(np.median(off))
         agree = np.abs(off - common) <= FIT_UNITS
-        units = round(common)
-        if abs(common - units) > FIT_UNITS and agree.all():
-            c.kind = "foreign"
-        elif (agree.all() and abs(units * per_unit - round(units * per_unit)) < 1e-6
-              and 0 <= c.named - round(units * per_unit) < film.n_framelets):
-            c.kind, c.place = "moved", c.named - round(units * per_unit)
+        m = int(round(common / per_framelet))           # framelets it would have moved
+        if (agree.all() and m != 0 and abs(common - m * per_framelet) <= FIT_UNITS
+                and 0 <= c.named - m < film.n_framelets):
+            c.kind, c.place = "moved", c.named - m
             c.single = off.size == 1
-        elif agree.all() and off.size >= 2:
-            c.kind = "foreign"         # agreeing numbers, yet no place of this photograph's film
+        elif agree.all() and (abs(common - round(common)) > FIT_UNITS or off.size >= 2):
+            c.kind = "foreign"         # no misread (whole units) and no place of this photograph's film
     confirmed = {c.named for c in cands if c.kind == "fits"}
     for c in cands:
         if c.kind == "moved" and c.single and c.place in confirmed:
@@ -820,7 +841,7 @@ class Observation(NamedTuple):
     """One observation of a photograph's framelet adjustment (:func:`adjust`).
 
     A mark on framelet ``framelet`` (its position in the solutions) at canonical pixel ``px``: a
-    sawtooth apex (``"tooth"``, at photo mm (a_mm, b)), a gray-scale reference point (``"ref"``,
+    sawtooth's corner on the frame edge (``"tooth"``, corner ``corner``, at photo mm (a_mm, b)), a gray-scale reference point (``"ref"``,
     at a_mm, ``b`` its number as a running count along the photograph: b = offset + b·pitch), a
     point of a format edge (``"edge"``, a_mm only; ``b`` NaN); or a tie (``"tie"``) between the
     framelet's ``px`` and pixel ``other_px`` of framelet ``other`` across their overlap.
@@ -834,6 +855,7 @@ class Observation(NamedTuple):
     b: float                    # b (mm) of a tooth, the running count of a ref; NaN otherwise
     other: int = 0              # a tie's other framelet
     other_px: np.ndarray = None  # and its pixel there
+    corner: str = ""            # a tooth's corner on the frame edge, "a" or "b" (the USGS fiducial's letter)
 
 
 #: the kinds of observation, each with its own σ (the variance components)
@@ -962,7 +984,7 @@ class _Adjustment:
 
 def _first_solutions(detected, film):
     """Each framelet's first transform (from its first map) and its marks as observations."""
-    e, s = film.ed, film.edge_side
+    ref_a = float(film.reference_point(0.0)[0])
     sols, obs = [], []
     # unwrap the numbers into one running count along the photograph
     nums = [(i, g) for i, (m, _) in sorted(detected.items()) for g in m.gray_scales if g.number_ok]
@@ -978,12 +1000,13 @@ def _first_solutions(detected, film):
         sols.append(FrameletSolution(marks.index, Path(marks.path).name, marks.direction, marks.shape, x0, c, marks))
         j = len(sols) - 1
         for tooth in marks.teeth:
-            row = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
-            obs.append(Observation("tooth", j, tooth.number, tooth.apex_px, row[1], row[2]))
+            _, a_edge, b_a, b_b = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
+            for px, b, corner in zip(tooth.corners_px, (b_a, b_b), "ab"):
+                obs.append(Observation("tooth", j, tooth.number, px, a_edge, b, corner=corner))
         for g in marks.gray_scales:
             if g.number_ok:
                 n = g.number + 1000 * np.round((ref - g.number) / 1000)
-                obs.append(Observation("ref", j, int(g.number), g.reference_px, s * e["gray_a_mm"], float(n)))
+                obs.append(Observation("ref", j, int(g.number), g.reference_px, ref_a, float(n)))
         # the format edges are platen edges at a = ∓27.5 mm: two points of each fitted line, a only
         for line, a_edge in zip(marks.format_edges, (-film.format_edge_a_mm, film.format_edge_a_mm)):
             for vv in (0.15 * marks.shape[0], 0.85 * marks.shape[0]):
@@ -1045,7 +1068,7 @@ def _mark_row(o, sols, off, pitch, res_um):
     """A mark's row of ``marks.csv``: its file pixel, photo mm and residual (µm)."""
     fpx = sols[o.framelet].marks.to_file_px(o.px)
     return {"file": sols[o.framelet].file, "kind": "sawtooth" if o.kind == "tooth" else "gray-scale reference",
-            "number": o.number, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
+            "number": o.number, "corner": o.corner, "u_px": float(fpx[0]), "v_px": float(fpx[1]),
             "a_mm": float(o.a_mm), "b_mm": float(o.b if o.kind == "tooth" else off + o.b * pitch),
             "residual_a_um": float(res_um[0]), "residual_b_um": float(res_um[1])}
 

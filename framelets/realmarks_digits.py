@@ -284,9 +284,13 @@ def _ncc(view, t):
 
 def _scores(view, height_px, width_px, stroke_px, blur):
     """Best correlation of each digit with one glyph view (reading orientation), over the fonts and
-    the two proportions (the font's own, the glyph's), with the template that gave it."""
-    v = cv2.GaussianBlur(view.astype(np.float32), (0, 0), TOLERANCE_PX)
-    b = (round(float(np.hypot(blur[0], TOLERANCE_PX)), 2), round(float(np.hypot(blur[1], TOLERANCE_PX)), 2))
+    the two proportions (the font's own, the glyph's), with the template that gave it.
+
+    The tolerance blur scales with the glyph (:data:`TOLERANCE_PX` at 22 px, the 50 µm product's):
+    on a coarser scan the same blur would erase the strokes that tell an 8 from a 0."""
+    tol = TOLERANCE_PX * min(1.0, float(height_px) / 22.0) ** 2
+    v = cv2.GaussianBlur(view.astype(np.float32), (0, 0), tol)
+    b = (round(float(np.hypot(blur[0], tol)), 2), round(float(np.hypot(blur[1], tol)), 2))
     best = np.full(10, -1.0)
     which = [None] * 10
     for font in _FONTS:
@@ -297,6 +301,24 @@ def _scores(view, height_px, width_px, stroke_px, blur):
                 if s > best[d]:
                     best[d], which[d] = s, (font, t)
     return best, which
+
+
+def read_glyph(view, height_px, width_px, stroke_px, blur, noise):
+    """One glyph in reading orientation, read against every digit's templates.
+
+    Returns ``(DigitRead, best score)``: the best digit, accepted (``ok``) when its score is at
+    least :data:`MIN_SCORE` and beats the next digit's by the larger of :data:`MIN_MARGIN` and 5 σ of
+    the margin from the image's ``noise`` (in the view's units); its position fields left at 0.
+    """
+    sm, wm = _scores(view, height_px, width_px, stroke_px, blur)
+    order = np.argsort(-sm)
+    d1, d2 = int(order[0]), int(order[1])
+    need = max(MIN_MARGIN, 5 * _margin_sigma(view, noise, wm[d1][1], wm[d2][1]))
+    margin = float(sm[d1] - sm[d2])
+    return DigitRead(digit=d1, score=float(sm[d1]), second_digit=d2, second_score=float(sm[d2]), margin=margin,
+                     needed_margin=float(need), ok=bool(sm[d1] >= MIN_SCORE and margin >= need),
+                     centre_px=(0.0, 0.0), height_px=float(height_px), width_px=float(width_px),
+                     font=wm[d1][0]), float(sm[d1])
 
 
 def _margin_sigma(view, noise_dn, t1, t2):
@@ -385,20 +407,13 @@ def read_number(frame, noise, skip_cols, blur_px=(0.5, 0.9), occupied=None):
         nz = float(noise.at(0.5 * (g["bg"] + g["stroke"])))
         blur = (round(float(blur_px[0]), 2), round(float(blur_px[1]), 2))   # reading rows = film, cols = across
         wid = g["y1"] - g["y0"]
-        view = _view(g["crop"], True)
-        sm, wm = _scores(view, h_px, wid, stroke, blur)
+        r, best = read_glyph(_view(g["crop"], True), h_px, wid, stroke, blur, nz)
         su, _ = _scores(_view(g["crop"], False), h_px, wid, stroke, blur)
-        mean_m.append(sm.max())
+        mean_m.append(best)
         mean_u.append(su.max())
-        order = np.argsort(-sm)
-        d1, d2 = int(order[0]), int(order[1])
-        need = max(MIN_MARGIN, 5 * _margin_sigma(view, nz, wm[d1][1], wm[d2][1]))
-        margin = float(sm[d1] - sm[d2])
-        ok = bool(sm[d1] >= MIN_SCORE and margin >= need)
-        reads.append(DigitRead(digit=d1, score=float(sm[d1]), second_digit=d2, second_score=float(sm[d2]),
-                               margin=margin, needed_margin=float(need), ok=ok,
-                               centre_px=((g["x0"] + g["x1"]) / 2 - 0.5, (g["y0"] + g["y1"]) / 2 - 0.5),
-                               height_px=g["x1"] - g["x0"], width_px=g["y1"] - g["y0"], font=wm[d1][0]))
+        r.centre_px = ((g["x0"] + g["x1"]) / 2 - 0.5, (g["y0"] + g["y1"]) / 2 - 0.5)
+        r.height_px, r.width_px = g["x1"] - g["x0"], g["y1"] - g["y0"]
+        reads.append(r)
     # a glyph after a missing one (far-side order) puts the hole on its far side in reading order
     text = ""
     for k, r in enumerate(reads):

@@ -35,7 +35,7 @@ class Degradation:
     """What the readout and the 35 mm re-recording do to a framelet (defaults: a typical scan)."""
 
     magnification_range: float = 0.005    # relative, uniform ±
-    rotation_sigma_rad: float = 1.0e-3
+    rotation_range_rad: float = 0.020     # uniform ±: real film lies 14–17 mrad askew to the scan lines (FINDINGS §1)
     skew_sigma: float = 3.0e-4
     shift_sigma_mm: float = 0.010         # registration error at spacecraft scale
     gamma_sigma: float = 0.05             # gray-level non-linearity: I^γ, γ ~ N(1, σ)
@@ -44,7 +44,11 @@ class Degradation:
     scanline_period_px: float = 4.0
     edge_ramp: float = 0.10               # brightness loss at the framelet's long edges
     edge_ramp_mm: float = 0.15
-    blur_px: float = 0.8                  # Gaussian σ
+    # Gaussian σ (px at 25 µm) along the sweep (columns: across the film) and along the scan line
+    # (rows: along it): the real scan is soft across the film, sharp along it — edge rise 10–90 %
+    # 14.4 µm against 7 µm at spacecraft scale on lo.crp.jpg (FINDINGS §1)
+    blur_px: float = 1.6
+    blur_along_px: float = 0.8
     noise: float = 0.010                  # additive Gaussian, fraction of full scale
     dust: int = 12                        # dark specks per framelet
     scratches: int = 2                    # thin bright lines along the sweep
@@ -52,7 +56,7 @@ class Degradation:
     @classmethod
     def heavy(cls):
         """The documented worse setting for robustness tests: 5× noise, 3× banding, more dust."""
-        return cls(noise=0.05, banding=0.09, scanline=0.08, blur_px=1.2, dust=60, scratches=8,
+        return cls(noise=0.05, banding=0.09, scanline=0.08, blur_px=2.4, blur_along_px=1.2, dust=60, scratches=8,
                    gamma_sigma=0.12)
 
 
@@ -105,7 +109,7 @@ def true_transform(film, fr, rng, deg, scale):
     rows, cols = film.framelet_shape_px(scale)
     c = _apply(T0, [(cols - 1) / 2, (rows - 1) / 2])
     m = 1.0 + rng.uniform(-deg.magnification_range, deg.magnification_range)
-    rot = rng.normal(0, deg.rotation_sigma_rad)
+    rot = rng.uniform(-deg.rotation_range_rad, deg.rotation_range_rad)
     skew = rng.normal(0, deg.skew_sigma)
     R = np.array([[np.cos(rot), -np.sin(rot)], [np.sin(rot), np.cos(rot)]])
     S = np.array([[1.0, skew], [0.0, 1.0]])
@@ -125,7 +129,8 @@ def _film_image(film, rays, ground, T, shape, units, b_range):
     rows, cols = shape
     Ti = _affine_inv(T)
     # aperture: the format rectangle (clipped to what the framelet sees) and the notches
-    w, h = film.format_mm
+    # across the film the aperture ends at the frame edges the notches' corners lie on
+    w, h = 2 * film.format_edge_a_mm, film.format_mm[1]
     cov = np.zeros(shape)
     rect = [(-w / 2, -h / 2), (w / 2, -h / 2), (w / 2, h / 2), (-w / 2, h / 2)]
     pieces = [rect]
@@ -134,8 +139,8 @@ def _film_image(film, rays, ground, T, shape, units, b_range):
         if tri[0, 1] > b_range[1] + 1 or tri[2, 1] < b_range[0] - 1:
             continue
         tri = tri.copy()
-        # overlap into the format so the union has no seam: extend the legs beyond their base
-        # along their own direction, so the visible legs stay at exactly 45°
+        # overlap into the format so the union has no seam: extend the sides beyond the frame edge
+        # along their own direction, so the visible sides keep their course (square and slanted)
         for i_ in (0, 2):
             leg = tri[i_] - tri[1]
             tri[i_] = tri[1] + leg * (1 + 0.05 / np.linalg.norm(leg))
@@ -172,18 +177,78 @@ def _film_image(film, rays, ground, T, shape, units, b_range):
         g[key] = ref + remap_points(arr - ref, mu, mv).astype(np.float64)
     bright = cast(ground, g, r0)
     img[lit] = (BACKGROUND + (bright - BACKGROUND) * cov[lit]).astype(np.float32)
-    # edge data: bright marks on the dark strip
-    elems = []
-    for num, ub in units:
-        elems += film.unit_elements(num, ub)
-    elems += film.rectangles_in(b_range[0] - 0.2, b_range[1] + 0.2)
-    for rect_ed, t in elems:
-        a0, b0, a1, b1 = film.signed(rect_ed)
-        r = polygon_coverage(_ccw(_apply(Ti, [(a0, b0), (a1, b0), (a1, b1), (a0, b1)])), shape)
+    # edge data: the wedges (their dark steps darker than the strip: drawn over it), then the bright
+    # marks — bars, rectangles, 45° lines, the typeset numbers
+    def put(poly_ab, level, replace=False):
+        r = polygon_coverage(_ccw(_apply(Ti, poly_ab)), shape)
         if r is not None:
             rs, cs, c = r
-            img[rs, cs] = np.maximum(img[rs, cs], BACKGROUND + (t - BACKGROUND) * c).astype(np.float32)
+            if replace:
+                img[rs, cs] = (img[rs, cs] * (1 - c) + level * c).astype(np.float32)
+            else:
+                img[rs, cs] = np.maximum(img[rs, cs], BACKGROUND + (level - BACKGROUND) * c).astype(np.float32)
+
+    def box(rect):
+        a0, b0, a1, b1 = film.signed(rect)
+        return [(a0, b0), (a1, b0), (a1, b1), (a0, b1)]
+
+    for num, ub in units:
+        for rect, t in film.wedge_steps(ub):
+            put(box(rect), t, replace=True)
+    marks = [m for _, ub in units for m in film.bars(ub)] + film.rectangles_in(b_range[0] - 0.3, b_range[1] + 0.3)
+    for rect, t in marks:
+        put(box(rect), t)
+    for poly, t in film.diagonals_in(b_range[0] - 0.3, b_range[1] + 0.3):
+        put(np.stack([film.edge_side * poly[:, 0], poly[:, 1]], 1), t)
+    for num, ub in units:
+        for digit, abs_a, (b0, b1) in film.glyph_boxes(num, ub):
+            _draw_glyph(img, T, Ti, film, digit, abs_a, b0, b1)
     return img
+
+
+#: the typeface the renderer prints the numbers in: OpenCV's Hershey complex (serifed), not one of
+#: the fonts the number reader's templates are drawn from (framelets.realmarks_digits)
+GLYPH_FONT = cv2.FONT_HERSHEY_COMPLEX
+_GLYPH_OVER = 240                  # master glyphs rasterised this many px tall
+
+
+def _glyph_master(digit, _cache={}):
+    """Digit ``digit`` rasterised ``_GLYPH_OVER`` px tall in :data:`GLYPH_FONT`, cropped to its ink (0..1)."""
+    if digit not in _cache:
+        size = _GLYPH_OVER
+        im = np.zeros((size * 2, size * 2), np.uint8)
+        cv2.putText(im, str(digit), (size // 2, int(size * 1.5)), GLYPH_FONT, size / 22.0, 255,
+                    max(int(round(size * 0.14)), 1), cv2.LINE_AA)
+        ys, xs = np.nonzero(im > 127)
+        _cache[digit] = im[ys.min():ys.max() + 1, xs.min():xs.max() + 1].astype(np.float32) / 255.0
+    return _cache[digit]
+
+
+def _draw_glyph(img, T, Ti, film, digit, abs_a, b0, b1):
+    """Print one digit: its box ``digit_size_mm`` centred at |a| = ``abs_a`` over b₀…b₁, top toward +b,
+    right side outward; the master glyph resampled through the framelet's transform (area-averaged)."""
+    h, w = film.ed["digit_size_mm"]
+    a_in, a_out = abs_a - w / 2, abs_a + w / 2
+    corners = [(film.edge_side * a, b) for a in (a_in, a_out) for b in (b0, b1)]
+    P = _apply(Ti, corners)
+    rows, cols = img.shape
+    u0, u1 = max(int(np.floor(P[:, 0].min())) - 1, 0), min(int(np.ceil(P[:, 0].max())) + 2, cols)
+    v0, v1 = max(int(np.floor(P[:, 1].min())) - 1, 0), min(int(np.ceil(P[:, 1].max())) + 2, rows)
+    if u1 <= u0 or v1 <= v0:
+        return
+    m = _glyph_master(digit)
+    U, V = np.meshgrid(np.arange(u0, u1, dtype=float), np.arange(v0, v1, dtype=float))
+    ab = _apply(T, np.stack([U.ravel(), V.ravel()], 1))
+    out = (film.edge_side * ab[:, 0] - a_in) / w            # 0 at the glyph's left (inner) side
+    up = (ab[:, 1] - b0) / (b1 - b0)                        # 0 at its foot
+    px_mm = np.hypot(*T[:, 0])
+    # the master, blurred to the pixel's footprint, sampled at the pixel centres
+    sig = 0.5 * px_mm / h * m.shape[0]
+    mb = cv2.GaussianBlur(m, (0, 0), sig) if sig > 0.5 else m
+    c = remap_points(mb, out * (m.shape[1] - 1), (1 - up) * (m.shape[0] - 1))
+    c = np.where((out >= 0) & (out <= 1) & (up >= 0) & (up <= 1), c, 0.0).reshape(U.shape)
+    level = film.ed["mark_level"]
+    img[v0:v1, u0:u1] = np.maximum(img[v0:v1, u0:u1], BACKGROUND + (level - BACKGROUND) * c).astype(np.float32)
 
 
 def degrade(img, rng, deg, film, scale, info=None):
@@ -204,8 +269,9 @@ def degrade(img, rng, deg, film, scale, info=None):
     half = film.scan_length_mm / 2
     ramp = 1 - deg.edge_ramp * np.clip((np.abs(v_mm) - (half - deg.edge_ramp_mm)) / deg.edge_ramp_mm, 0, 1)
     out = out * band * lines[None, :].astype(np.float32) * ramp[:, None].astype(np.float32)
-    if deg.blur_px > 0:
-        out = cv2.GaussianBlur(out, (0, 0), deg.blur_px * scale if scale < 1 else deg.blur_px)
+    if deg.blur_px > 0 or deg.blur_along_px > 0:
+        f = scale if scale < 1 else 1.0
+        out = cv2.GaussianBlur(out, (0, 0), sigmaX=max(deg.blur_px * f, 1e-3), sigmaY=max(deg.blur_along_px * f, 1e-3))
     out = out + rng.normal(0, deg.noise, out.shape).astype(np.float32)
     for _ in range(deg.dust):
         c = (int(rng.uniform(0, cols)), int(rng.uniform(0, rows)))
@@ -255,7 +321,7 @@ def render_film(film, pid, camera_name, ground, rays, features, options, out_dir
                    disable=not options.progress or quiet()):
         T, pert = true_transform(film, fr, rng, options.degradation, options.scale)
         b_range = (fr.b_start_mm - film.margin_mm, fr.b_start_mm + film.scan_length_mm + film.margin_mm)
-        units = film.units_in(b_range[0] - 1.3, b_range[1], offset, first_number)
+        units = film.units_in(b_range[0] - film.ed["unit_pitch_mm"], b_range[1], offset, first_number)
         img = _film_image(film, rays, ground, T, shape, units, b_range)
         tone = {}
         scan = degrade(img, rng, options.degradation, film, options.scale, tone)
@@ -264,10 +330,10 @@ def render_film(film, pid, camera_name, ground, rays, features, options, out_dir
         atomic_write(out_dir / name, buf.tobytes())
         Ti = _affine_inv(T)
         marks = {"sawteeth": [], "reference_points": [], "features": []}
-        for n, a, b in film.sawteeth:
+        for n, corner, a, b in film.corner_table():
             u, vv = _apply(Ti, [a, b])
             if 0 <= u < shape[1] and 0 <= vv < shape[0]:
-                marks["sawteeth"].append({"number": int(n), "a_mm": a, "b_mm": b, "u_px": u, "v_px": vv})
+                marks["sawteeth"].append({"number": n, "corner": corner, "a_mm": a, "b_mm": b, "u_px": u, "v_px": vv})
         for num, ub in units:
             a, b = film.reference_point(ub)
             u, vv = _apply(Ti, [a, b])

@@ -84,9 +84,9 @@ def test_camera_file_keys():
     assert cam.focal_mm == 80.0 and cam.format_mm == (55.0, 65.0)
     table = cam.raw["sawteeth"]["table"]
     assert len(table) == 84
-    nums = {int(n): (x, y) for n, x, y in table}
-    near = min(nums, key=lambda n: np.hypot(*nums[n]))
-    assert near in (43, 44)
+    nums = {int(n): (a, (b_a + b_b) / 2) for n, a, b_a, b_b in table}
+    near = min(nums, key=lambda n: abs(nums[n][1]))
+    assert near in (41, 42, 43, 44)
     assert all(nums[n][0] > 0 for n in nums if n % 2 == 0)   # even on the edge-data side (+a)
 
 

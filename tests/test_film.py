@@ -2,11 +2,11 @@
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
-from framelets.detect import SEGMENT_DIGITS
-from framelets.film import DIGIT_SEGMENTS, FilmFormat
+from framelets.film import FilmFormat
 from framelets.photo import FrameletSolution, reduce_photo
 from framelets.render import RenderOptions, halfplane_coverage
 from pipeline.synthetic.render import render_site
@@ -36,21 +36,67 @@ def test_full_resolution_framelet_is_like_the_usgs_strips(film):
 
 
 def test_sawteeth(film):
+    """The notches as the USGS measured them on LO III's medium camera (frame 3083M): 84, 42 along
+    each edge, even on the edge-data side, 1.524 mm apart (0.060 in), corner "a" 0.216 mm before "b",
+    the square side 0.128 mm high over corner "b"."""
     t = film.sawteeth
-    assert len(t) == 84
-    near = t[np.argsort(np.hypot(t[:, 1], t[:, 2]))[:2], 0]
-    assert set(near) == {43, 44}
+    assert len(t) == 84 and t.shape[1] == 4
+    centre = (t[:, 2] + t[:, 3]) / 2
+    # the principal point lies between the 21st and 22nd positions along b (3083M: 0.69 and 0.83 mm
+    # from their centres), so notches 41–44 are the nearest: Jones' "43rd" is one of the two
+    near = t[np.argsort(np.abs(centre))[:4], 0]
+    assert set(near) == {41, 42, 43, 44} and np.abs(centre[near.astype(int) - 1]).max() < 1.0
     assert np.all(np.sign(t[t[:, 0] % 2 == 0, 1]) == film.edge_side)   # even on the edge-data side
-    pitch = np.diff(np.unique(t[:, 2]))
-    assert np.allclose(pitch, 1.53)
-    tri = film.tooth_polygon(43)
-    legs = np.diff(tri, axis=0)
-    assert np.allclose(np.abs(legs[:, 0]), np.abs(legs[:, 1]))           # 45° legs
+    assert np.allclose(np.abs(t[:, 1]), film.format_edge_a_mm)
+    for side in (1, 0):
+        b = t[t[:, 0] % 2 == side, 3]
+        assert np.allclose(np.diff(b), 1.52405, atol=0.0011)             # rounded to the µm
+    assert np.allclose(t[:, 3] - t[:, 2], 0.216, atol=0.0011)
+    tri = film.tooth_polygon(42)                                         # notch 43: a, apex, b
+    assert tri[1, 1] == tri[2, 1]                                        # square over corner "b"
+    assert np.isclose(abs(tri[1, 0]) - abs(tri[2, 0]), 0.128)            # apex outward
+    assert [c for _, c, _, _ in film.corner_table()[:2]] == ["a", "b"]
 
 
-def test_seven_segment_table_is_a_bijection():
-    assert len(SEGMENT_DIGITS) == 10
-    assert all(SEGMENT_DIGITS[frozenset(s)] == d for d, s in DIGIT_SEGMENTS.items())
+def test_sawtooth_tables_are_the_fit_to_the_labels():
+    """The camera files' tables are what bench/real_film/sawtooth_tables.py fits to the USGS labels
+    (to the table's µm rounding), and they reproduce each borrowed frame's fiducials to the scatter
+    of that frame about its own line (16 µm for 3083M, 15 µm for 3133H): the layout is the labels'."""
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "sawtooth_tables", Path(__file__).parents[1] / "bench" / "real_film" / "sawtooth_tables.py")
+    st = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(st)
+    rows = st.read_fiducials()
+    for name, (frame, count) in st.SOURCES.items():
+        f = FilmFormat.from_camera(load_camera(SAMPLES / "cameras" / f"{name}.toml"))
+        assert f.sawteeth.shape == (count, 4)
+        assert np.abs(f.sawteeth - st.table_for(name, rows)).max() <= 0.0005 + 1e-9
+        by_n = {int(r[0]): r for r in f.sawteeth}
+        d = np.array([(-y - by_n[n][1], x - by_n[n][2 if c == "a" else 3]) for fr, n, c, x, y in rows if fr == frame])
+        fit = st.fit_frame(rows, frame)
+        assert np.sqrt(np.mean(d[:, 1] ** 2)) <= fit["rms_um"] / 1e3 + 0.001
+        # across the film: the labels' edges less the half of their asymmetry we chose to centre
+        assert np.abs(d[:, 0]).max() <= abs(sum(fit["edges_y_mm"])) / 2 + 0.02
+
+
+def test_edge_data_layout(film):
+    """One unit as on real film (FINDINGS §§2–3): the number at its start, the wedge of eight
+    0.2046 mm steps brightening along +b from 0.358 mm, its end 0.065 mm before the next number,
+    the reference point at the end's outer corner; everything outside the format on the edge-data side."""
+    steps = film.wedge_steps(10.0)
+    assert len(steps) == 8 and [t for _, t in steps] == sorted(t for _, t in steps)
+    assert np.isclose(steps[0][0][1], 10.358) and np.allclose([r[3] - r[1] for r, _ in steps], 0.2046)
+    ref = film.reference_point(10.0)
+    assert np.isclose(ref[1], steps[-1][0][3]) and np.isclose(ref[0], film.edge_side * steps[-1][0][2])
+    assert np.isclose(10.0 + film.ed["unit_pitch_mm"] - ref[1], 0.065, atol=1e-3)
+    glyphs = film.glyph_boxes(846, 10.0)
+    assert [d for d, _, _ in glyphs] == [8, 4, 6]
+    assert glyphs[0][1] < glyphs[1][1] < glyphs[2][1]                  # most significant nearest the format
+    every = ([r for r, _ in steps] + [r for r, _ in film.bars(10.0)] + [r for r, _ in film.rectangles_in(9, 12)])
+    assert min(r[0] for r in every) > film.format_edge_a_mm + film.tooth_height_mm     # beyond the notches
+    assert max(r[2] for r in every) < film.sweep_a_mm[1] if film.edge_side > 0 else True
 
 
 def test_halfplane_coverage_is_symmetric_about_the_edge():
@@ -103,15 +149,17 @@ def test_mark_positions_against_truth(reduced):
             px = f.marks.to_file_px(g.reference_px)
             r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
             ref.append(px - [r["u_px"], r["v_px"]])
+        true_corners = {(s["number"], s["corner"]): (s["u_px"], s["v_px"]) for s in t["sawteeth"]}
         for tooth in f.marks.teeth:
-            s = [s for s in t["sawteeth"] if s["number"] == tooth.number][0]
-            teeth.append(f.marks.to_file_px(tooth.apex_px) - [s["u_px"], s["v_px"]])
+            teeth += list(f.marks.to_file_px(tooth.corners_px) - [true_corners[(tooth.number, c)] for c in "ab"])
     ref, teeth = np.array(ref), np.array(teeth)
-    # at this ¼ scale the blur and the notch legs are 4× shorter in pixels with the same noise:
-    # measured over three photographs 0.07–0.1 px for both (0.06 px at full scale); asserted with
-    # room for a photograph's scatter
+    # at this ¼ scale the blur is 4× shorter in pixels with the same noise: references measured over
+    # three photographs 0.07–0.1 px; the notches' corners (sides of 9 and 18 px: the real notch,
+    # 0.128 × 0.216 mm) 0.03 px across the edge, 0.11 px along it on IP-5 A01; asserted with room
+    # for a photograph's scatter
     assert np.sqrt(np.mean(ref ** 2)) < 0.15
-    assert np.sqrt(np.mean(teeth ** 2)) < 0.2
+    assert np.sqrt(np.mean(teeth[:, 0] ** 2)) < 0.08
+    assert np.sqrt(np.mean(teeth[:, 1] ** 2)) < 0.25
 
 
 def test_photo_coordinates_and_magnification(reduced, film):
@@ -298,9 +346,9 @@ def test_high_resolution_format(high_resolution):
     rng = np.random.default_rng(0)
     for f in red.framelets:
         t = truth["framelets"][f.index]
-        true_teeth = {s["number"]: s for s in t["sawteeth"]}
-        teeth += [f.marks.to_file_px(x.apex_px) - [true_teeth[x.number]["u_px"], true_teeth[x.number]["v_px"]]
-                  for x in f.marks.teeth]
+        true_corners = {(s["number"], s["corner"]): (s["u_px"], s["v_px"]) for s in t["sawteeth"]}
+        for x in f.marks.teeth:
+            teeth += list(f.marks.to_file_px(x.corners_px) - [true_corners[(x.number, c)] for c in "ab"])
         for g in f.marks.gray_scales:
             px = f.marks.to_file_px(g.reference_px)
             r = min(t["reference_points"], key=lambda r: np.hypot(r["u_px"] - px[0], r["v_px"] - px[1]))
@@ -339,3 +387,48 @@ def test_tone_from_the_gray_scales_against_truth(reduced, film):
     err = [f.marks.tone.gamma - truth["framelets"][f.index]["gamma"] for f in red.framelets if f.marks.tone]
     assert len(err) >= 24
     assert np.sqrt(np.mean(np.square(err))) < 0.01
+
+
+def _as_the_crop_lies(path, film, px_mm, edge_row=140.0, start_col=10):
+    """A rendered framelet's edge data resampled onto a grid laid as lo.crp.jpg lies (edge data
+    above, the format below, the film along the columns, 2.66 mm of its scan line), through its
+    true transform: what the real-film detectors are given."""
+    from framelets.edges import remap_points
+    truth = json.loads((path.parent / "scan_truth.json").read_text())
+    fr = next(f for f in truth["framelets"] if f["file"] == path.name)
+    Ti = np.linalg.inv(np.vstack([np.array(fr["pixel_to_photo"]), [0, 0, 1]]))[:2]
+    n_cols = int(2.66 / px_mm)
+    y, x = np.mgrid[0:220, 0:n_cols + 2 * start_col].astype(float)
+    a = film.edge_side * (film.format_edge_a_mm + (edge_row - y) * px_mm)
+    b = film.first_framelet_b_mm + fr["index"] * film.framelet_pitch_mm + (x - start_col) * px_mm
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+    view = remap_points(img, Ti[0, 0] * a + Ti[0, 1] * b + Ti[0, 2], Ti[1, 0] * a + Ti[1, 1] * b + Ti[1, 2])
+    inside = (x >= start_col) & (x < start_col + n_cols)
+    return np.where(inside, view, 255.0), fr, truth
+
+
+def test_real_film_detectors_read_the_rendered_edge_data(rendered, film):
+    """The detectors written for real film (framelets.realmarks, checked on lo.crp.jpg) find on the
+    renderer's film what they find on the real: the format edge, the wedge's steps, the notches'
+    corners, the row of rectangles at its measured pitch — and never a wrong number. Measured at this
+    ¼ scale (13.9 µm a pixel, twice the 50 µm product's) on IP-5 A10's first ten framelets: the
+    edge and the rectangles on all, 4–8 wedge steps, the notch in every window that holds one,
+    numbers mostly unread (the glyphs are 11 px tall) and none wrong."""
+    from framelets.realmarks import find_marks
+    px_mm = film.scan_pixel_mm / film.magnification / SCALE
+    n_edge = n_wedge = n_rect = 0
+    for i in range(1, 11):
+        view, fr, truth = _as_the_crop_lies(rendered / f"framelet_{i:02d}.png", film, px_mm)
+        res = find_marks(view, pixel_um=px_mm * 1e3)
+        kinds = [m.kind for m in res.marks]
+        n_edge += "format-edge" in kinds
+        n_wedge += kinds.count("wedge-step") >= 4
+        if res.rectangles is not None and len(res.rectangles.index) >= 5:
+            n_rect += abs(res.rectangles.pitch_mm / film.ed["rectangle_pitch_mm"] - 1) <= 0.04
+        b0 = film.first_framelet_b_mm + fr["index"] * film.framelet_pitch_mm
+        true = {n for n, ub in film.units_in(b0, b0 + 2.66, truth["edge_data_offset_mm"],
+                                             truth["edge_data_first_number"]) if b0 - 0.2 < ub < b0 + 2.66}
+        for m in res.marks:
+            if m.kind == "number" and m.number >= 0:
+                assert m.number in true                         # read, it is right
+    assert n_edge >= 9 and n_wedge >= 9 and n_rect >= 9, (n_edge, n_wedge, n_rect)

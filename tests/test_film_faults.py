@@ -92,8 +92,9 @@ def faulty(site, film, tmp_path_factory):
     (p / "framelet_15.png").rename(p / "framelet_14.png")
     (p / "x.png").rename(p / "framelet_15.png")
     T = np.array(json.loads((p / "scan_truth.json").read_text())["framelets"][17]["pixel_to_photo"])
-    img = rd(18)                                                # gray scales wiped out (dark as the gap)
-    u0, u1 = sorted([(28.5 - T[0, 2]) / T[0, 0], (29.55 - T[0, 2]) / T[0, 0]])
+    img = rd(18)                                                # the wedges and numbers wiped out (dark as the gap)
+    a0, a1 = film.out_abs_a([0.2, 0.9])
+    u0, u1 = sorted([(a0 - T[0, 2]) / T[0, 0], (a1 - T[0, 2]) / T[0, 0]])
     img[:, int(u0):int(np.ceil(u1))] = 8
     wr(18, img)
     wr(23, cv2.GaussianBlur(rd(23), (0, 0), 6))                 # blurred

@@ -74,7 +74,8 @@ def test_comparison_point(site, out, capsys, value, needle):
     (lambda d: d["film"].__setitem__("framelet_pitch_mm", -2.54), "key 'film.framelet_pitch_mm' = -2.54"),
     (lambda d: d["film"].__setitem__("first_sweep", "up"), "expected '+a' or '-a'"),
     (lambda d: d["sawteeth"].__setitem__("table", [[1, 2]]), "key 'sawteeth.table'"),
-    (lambda d: d["edge_data"].__setitem__("gray_steps", [2.0, 0.5]), "transmittances in (0, 1]"),
+    (lambda d: d["edge_data"].__setitem__("gray_steps", [2.0, 0.5, 0.6, 0.7]), "levels in (0, 1]"),
+    (lambda d: d["edge_data"].__setitem__("gray_steps", [0.9, 0.5, 0.6, 0.7]), "rising along the wedge"),
 ])
 def test_film_format_keys(tmp_path, capsys, edit, needle):
     cam = tmp_path / "cam.toml"

@@ -8,9 +8,10 @@ from pipeline.commands.argtypes import add_scan_scale
 def register(sub):
     """Add ``lunarshape framelets`` to the command line."""
     s = sub.add_parser("framelets", help="reduce a photograph's framelet scans to photographic coordinates",
-                       description="Find gray scales (numbers, reference points), sawteeth and format edges on "
-                                   "every framelet of PHOTO_DIR, adjust every framelet's transform together, and "
-                                   "write transforms.json, marks.csv (with residuals), problems and a composite.")
+                       description="Find the edge data's wedges (reference points, typeset numbers, levels), "
+                                   "the sawteeth's corners and the format edges on every framelet of PHOTO_DIR, adjust "
+                                   "every framelet's transform together, and write transforms.json, marks.csv (with "
+                                   "residuals), problems and a composite.")
     s.add_argument("photo_dir", help="directory of one photograph's framelet_NN.png scans")
     s.add_argument("--out", required=True, help="output directory (replaced whole)")
     add_scan_scale(s)
