@@ -154,7 +154,7 @@ def _runs(mask):
 
 
 def _along(approx, a, b_lo, b_hi, step_px, k):
-    """Points (N, 2) of the canonical image along the line |a| fixed, b from b_lo to b_hi, and their b."""
+    """Points (N, 2) of the canonical image along the line of film a = ``a``, b from b_lo to b_hi, and their b."""
     b = np.arange(b_lo, b_hi, step_px / k)
     p0, p1 = approx(a, 0.0), approx(a, 1.0)
     return p0[None, :] + b[:, None] * (p1 - p0)[None, :], b

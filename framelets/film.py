@@ -187,7 +187,7 @@ class FilmFormat:
         return int(n) % 1000
 
     def out_abs_a(self, out_mm):
-        """|a| of a distance ``out_mm`` beyond the frame edge."""
+        """``|a|`` of a distance ``out_mm`` beyond the frame edge."""
         return self.format_edge_a_mm + np.asarray(out_mm, float)
 
     def wedge_end_b(self, unit_b_mm):
@@ -221,7 +221,7 @@ class FilmFormat:
         return [((float(o0), b0 + i * L, float(o1), b0 + (i + 1) * L), float(t)) for i, t in enumerate(e["gray_steps"])]
 
     def glyph_boxes(self, number, unit_b_mm):
-        """The unit's printed number: (digit, centre |a|, b of its foot) of each glyph.
+        """The unit's printed number: (digit, centre ``|a|``, (b of its foot, b of its top)) of each glyph.
 
         Typeset, ``digit_size_mm`` = [height along b, width across], its top toward +b and its right
         side outward, most significant digit nearest the format — as a reader sees them in the photo
@@ -261,7 +261,7 @@ class FilmFormat:
         return [((float(a0), kk * p, float(a1), kk * p + L), e["mark_level"]) for kk in k]
 
     def diagonals_in(self, b_lo, b_hi):
-        """The 45° lines over [b_lo, b_hi]: (polygon in (|a|, b), level) each, rising toward +b outward."""
+        """The 45° lines over [b_lo, b_hi]: (polygon in (``|a|``, b), level) each, rising toward +b outward."""
         e = self.ed
         o0, o1 = e["diagonals_out_mm"]
         sp, w = e["diagonal_spacing_mm"], e["diagonal_width_mm"] * np.sqrt(2)    # width across → along b
