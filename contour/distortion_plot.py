@@ -5,12 +5,14 @@ from contour.figures import plt, save_figure
 
 
 def _pm(q, fmt, unit=""):
-    """"value ± σ" of a {"value", "sigma"} entry; "undetermined" for a missing value (φ₀ without
-    decentering carried), the σ left out where it is missing (a weak parameter)."""
+    """"value ± σ" of a {"value", "sigma"} entry ("weak (± σ)" when flagged weak); "undetermined" for
+    a missing value (φ₀ without decentering carried), the σ left out where it is missing."""
     v, s = q.get("value"), q.get("sigma")
     if v is None or not np.isfinite(v):
         return "undetermined"
-    return f"{v:{fmt}}{unit}" + ("" if s is None or not np.isfinite(s) else f" ± {s:{fmt}}{unit}")
+    if s is None or not np.isfinite(s):
+        return f"{v:{fmt}}{unit}"
+    return f"{v:{fmt}}{unit}" + (f", weak (σ {s:{fmt}}{unit})" if q.get("weak") else f" ± {s:{fmt}}{unit}")
 
 
 def plot_distortion(doc, path, title):

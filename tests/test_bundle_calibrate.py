@@ -7,7 +7,7 @@ import pytest
 
 from pipeline.bundle.calibration import balanced, decentering, report
 from pipeline.synthetic.config import read_design
-from pipeline.synthetic.precision import precision
+from pipeline.synthetic.precision import precision, weak_parameters, weak_quantities
 from pipeline.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,9 +88,25 @@ def test_apollo14_geometry_reports_principal_point_weak():
     d = read_design(SAMPLES / "apollo14-hasselblad-500mm.toml")
     sig, res, _ = precision(d)
     assert {"xp", "yp"} <= set(res.weak)
-    assert sig["xp"] is None and sig["yp"] is None
+    # weak, yet measured: their σ is the cofactor's, large, never a silent null (issue 31)
+    sd = np.sqrt(np.diag(res.inner_cofactor)) * 1e3
+    assert sig["xp"] == pytest.approx(sd[0], rel=1e-9) and sig["yp"] == pytest.approx(sd[1], rel=1e-9)
+    assert sig["xp"] > 100 and sig["yp"] > 100
+    assert weak_quantities(res) == {"xp": ["xp"], "yp": ["yp"]}
+    wp = weak_parameters(res)
+    assert wp["xp"]["R"] > 0.99999 and wp["xp"]["sigma_um"] == pytest.approx(sig["xp"])
     assert sig["P_corner"] is not None
     assert any("different κ" in d["advice"] for d in res.weak_details)
+
+
+def test_kenefick_500mm_design_gives_the_weak_principal_point_its_sigma():
+    """Kenefick's convergent design with a 500 mm lens (one κ step of 90°): x_p and y_p are weak
+    (R > 0.99999) and keep their σ — an independent reproduction of the design puts them at 1.05 and
+    1.09 mm (issue 31); the block's random points move it by a few per cent: 10 % allowed."""
+    d = read_design(SAMPLES / "kenefick-hasselblad-500mm.toml")
+    sig, res, _ = precision(d)
+    assert {"xp", "yp"} <= set(res.weak)
+    assert sig["xp"] == pytest.approx(1050.0, rel=0.10) and sig["yp"] == pytest.approx(1090.0, rel=0.10)
 
 
 def test_kenefick_80mm_design_recovers_principal_point():
@@ -111,7 +127,9 @@ def test_calibrate_simulate_cli(tmp_path, capsys):
     assert r.returncode == 0, r.stderr
     doc = json.loads((out / "precision.json").read_text())
     assert set(doc["sigma_um"]) == {"xp", "yp", "c_balanced", "delta_balanced_corner", "P_corner"}
-    assert doc["sigma_um"]["xp"] is None and "xp" in doc["weak"]
+    assert doc["sigma_um"]["xp"] > 100 and "xp" in doc["weak"] and doc["weak_quantities"]["xp"] == ["xp"]
+    assert doc["weak_parameters"]["xp"]["R"] > 0.99999
+    assert "xp weak (σ" in r.stdout
     assert doc["montecarlo"]["trials"] == 0
     assert (out / "precision_profile.csv").exists()
     # the design's block as files, which calibrate reads: a newcomer's first calibration

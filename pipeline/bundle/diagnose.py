@@ -11,8 +11,9 @@ eliminated, S = (Q_inner)⁻¹ (what is left of it). The correlations of the inn
 among themselves (k₁, k₂, k₃ are always correlated above 0.99: they are terms of one polynomial)
 do not enter. A parameter with R_i above :data:`WEAK_CORRELATION` (0.99999: less than 0.002 %
 of its information survives the compensation; the Apollo 14 c of Kenefick's Table 1, recovered
-to ±2 mm, has 0.99990 in our simulation of that geometry, its x_p and y_p 0.99999998) is *weak*: its σ is reported as ``None``, it is named,
-and the user is told what the geometry lacks — the projective compensations of Kenefick eqs. 9–13:
+to ±2 mm, has 0.99990 in our simulation of that geometry, its x_p and y_p 0.99999998) is *weak*:
+it is named with its multiple correlation, its σ is still reported (large: what a designer asks is
+how badly it would be determined), and the user is told what the geometry lacks — the projective compensations of Kenefick eqs. 9–13:
 
 - x_p, y_p with the station's X^c, Y^c for near-vertical photographs (eqs. 10–11) and with the
   attitude φ, ω when every frame has the same κ (eqs. 12–13), worst for narrow fields;

@@ -76,7 +76,7 @@ def _simulate(a):
     from pipeline.synthetic.config import read_design
     from pipeline.io.files import finite
     from pipeline.bundle.collinearity import INNER
-    from pipeline.synthetic.precision import KEYS, monte_carlo, precision
+    from pipeline.synthetic.precision import KEYS, monte_carlo, precision, weak_parameters, weak_quantities
     a.simulate = str(resolve_sample(a.simulate, "calibrate"))
     d = read_design(a.simulate)
     if d.passes * d.exposures_per_pass < 2:
@@ -85,7 +85,9 @@ def _simulate(a):
     with OutputSet(a.out, "calibrate", inputs=[a.simulate]) as stage:
         sig, res, block = precision(d)
         raw = _raw_sigmas(res, d)
+        weak_q = weak_quantities(res)
         doc = {"config": str(a.simulate), "sigma_um": sig, "sigma_um_unscreened": raw, "weak": res.weak,
+               "weak_parameters": weak_parameters(res), "weak_quantities": weak_q,
                "weak_details": res.weak_details, "multiple_correlation": res.inner_multiple_correlation,
                "design": {"photos": block.n_photos, "points": block.n_points, "readings": block.n_obs,
                           "corner_mm": d.corner_mm, "balance_radius_mm": d.balance_radius_mm,
@@ -121,9 +123,11 @@ def _simulate(a):
         write_csv(stage / "precision_profile.csv", ["r_mm", "sigma_delta_um", "sigma_P_um"],
                   zip(r, sd, sP * 1e3))
     print(f"precision of {Path(a.simulate).name}: " + ", ".join(
-        f"σ {k} {'weak' if v is None else f'{v:.2f} µm'}" for k, v in sig.items()))
+        f"σ {k} " + ("not recovered (fixed)" if v is None else f"weak (σ {v:.2f} µm)" if k in weak_q else f"{v:.2f} µm")
+        for k, v in sig.items()))
     if res.weak:
-        print(f"  weak: {', '.join(res.weak)}")
+        print("  weak: " + ", ".join(f"{n} (R {p['R']:.7f}, σ {p['sigma_um']:.1f} µm)"
+                                     for n, p in weak_parameters(res).items()))
     print(f"  {Path(a.out) / 'precision.json'}\n  {Path(a.out) / 'block'}/ (its block as files: "
           f"lunarshape calibrate {Path(a.out) / 'block'} --out CAL)")
 

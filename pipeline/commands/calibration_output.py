@@ -24,8 +24,10 @@ def table_radii(corner_mm, step_mm=5.0):
 def calibration_document(res, r0_mm, corner_mm):
     rep = calibration_report(res.block.inner, res.inner_covariance, r0_mm, table_radii(corner_mm), corner_mm)
     weak = list(getattr(res, "weak", []))
-    for n in weak:
-        rep["constants"][n]["sigma"] = None
+    R = getattr(res, "inner_multiple_correlation", {})
+    for n in weak:                    # a weak constant keeps its σ, flagged with its multiple correlation
+        rep["constants"][n]["weak"] = True
+        rep["constants"][n]["multiple_correlation"] = R.get(n)
     rep.update({
         "sigma0": res.sigma0,
         "mean_error_um": res.mean_error_um,

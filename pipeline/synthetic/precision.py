@@ -144,21 +144,39 @@ def precision(d, block=None):
 
     The exact readings give σ₀ = 0; the a-priori covariance is the cofactor matrix Q of the reduced
     system built with the readings' σ (σ₀ = 1), Kenefick's "posteriori standard deviations" of a
-    simulation.
+    simulation. A quantity resting on a weak parameter (``res.weak``, :func:`weak_quantities`)
+    keeps its σ; None only for one whose parameters are all fixed.
     """
     if block is None:
         block = build_block(d, np.random.default_rng(d.seed))
     res = adjust(block, Options(datum=d.datum, max_iterations=0))
     Q = res.inner_cofactor
     s = design_sigmas_um(block.inner, Q, d.balance_radius_mm, d.corner_mm)
-    weak = set(res.weak)
-    dep = {"xp": {"xp"}, "yp": {"yp"}, "c_balanced": {"c", "k1", "k2", "k3"},
-           "delta_balanced_corner": {"c", "k1", "k2", "k3"}, "P_corner": {"p1", "p2"}}
-    sig = {k: (None if dep[k] & weak else s[k]) for k in KEYS}
+    # a quantity resting on a weak parameter keeps its σ — what a designer asks is how well it would
+    # be determined, and a weak one's answer is "badly", in numbers — and is named in res.weak
+    sig = {k: float(s[k]) for k in KEYS}
     for k in KEYS:                         # a quantity whose parameters are all fixed is not recovered
-        if not any(block.inner_free[INNER.index(p)] for p in dep[k]):
+        if not any(block.inner_free[INNER.index(p)] for p in DEPENDS[k]):
             sig[k] = None
     return sig, res, block
+
+
+#: the inner-cone parameters each quantity of the design rests on
+DEPENDS = {"xp": {"xp"}, "yp": {"yp"}, "c_balanced": {"c", "k1", "k2", "k3"},
+           "delta_balanced_corner": {"c", "k1", "k2", "k3"}, "P_corner": {"p1", "p2"}}
+
+
+def weak_quantities(res):
+    """The design's quantities resting on a weak parameter: {quantity: [its weak parameters]}."""
+    weak = set(res.weak)
+    return {k: sorted(DEPENDS[k] & weak) for k in KEYS if DEPENDS[k] & weak}
+
+
+def weak_parameters(res):
+    """Each weak parameter's multiple correlation and σ (µm; σ₀ = 1): {"xp": {"R": …, "sigma_um": …}}."""
+    sd = np.sqrt(np.maximum(np.diag(res.inner_cofactor), 0.0)) * 1e3
+    R = getattr(res, "inner_multiple_correlation", {})
+    return {n: {"R": R.get(n), "sigma_um": float(sd[INNER.index(n)])} for n in res.weak}
 
 
 def monte_carlo(d, trials, seed, block=None, model="forward"):
