@@ -86,3 +86,52 @@ def test_ip1_datum_position():
     assert lat == pytest.approx(-0.86, abs=0.01)
     assert lon == pytest.approx(41.88, abs=0.01)
     assert r - 1735.7 == pytest.approx(57.0, abs=0.5)
+
+
+def _integrated(st_bf, dt):
+    """The reference: two-body motion integrated by DOP853 at rtol 1e-12 (the model's former code)."""
+    from scipy.integrate import solve_ivp
+    r0, v0 = _inertial(st_bf, 0.0)
+
+    def rhs(_t, y):
+        return np.r_[y[3:], -GM_KM3_S2 * y[:3] / np.linalg.norm(y[:3]) ** 3]
+    y = solve_ivp(rhs, (0.0, dt), np.r_[r0, v0], method="DOP853", rtol=1e-13, atol=1e-13).y[:, -1]
+    return y[:3], y[3:]
+
+
+@pytest.mark.parametrize("dt", [-3600.0, -120.0, -0.5, 1e-6, 0.5, 37.0, 600.0, 5000.0])
+def test_kepler_agrees_with_integration(dt):
+    """Over a sequence and beyond (a period is 3.48 h), on Lunar Orbiter I's eccentric orbit, the
+    closed form and the integration agree to 1e-7 km and 1e-10 km/s (the integration's own error)."""
+    d = sample_recipe("IP-9.2")["datum"]
+    st = np.array(d["position_km"] + d["velocity_km_s"])
+    r_in, v_in = _inertial(propagate(st, [dt])[0], dt)
+    r_ref, v_ref = _integrated(st, dt)
+    np.testing.assert_allclose(r_in, r_ref, atol=1e-7)
+    np.testing.assert_allclose(v_in, v_ref, atol=1e-10)
+
+
+def test_kepler_at_zero_and_across_conics():
+    """dt = 0 returns the state; a hyperbolic state (α < 0) and a near-parabolic one propagate with
+    energy and angular momentum conserved to 1e-12 relative."""
+    from pipeline.geometry.orbit import kepler_universal
+    r0 = np.array([[1790.0, 0, 0], [1790.0, 0, 0], [1790.0, 0, 0]])
+    v_c = np.sqrt(GM_KM3_S2 / 1790.0)
+    v0 = np.array([[0, 1.0 * v_c, 0.1], [0, 1.5 * v_c, 0.1], [0, np.sqrt(2) * v_c * (1 - 1e-9), 0]])
+    r, v = kepler_universal(r0, v0, np.array([0.0, 900.0, 900.0]))
+    np.testing.assert_array_equal(r[0], r0[0])
+    np.testing.assert_array_equal(v[0], v0[0])
+    energy = lambda r, v: 0.5 * np.sum(v ** 2, 1) - GM_KM3_S2 / np.linalg.norm(r, axis=1)
+    np.testing.assert_allclose(energy(r, v), energy(r0, v0), rtol=1e-12)
+    np.testing.assert_allclose(np.cross(r, v), np.cross(r0, v0), rtol=1e-12, atol=1e-9)
+
+
+def test_reduce_does_not_import_scipy_integrate():
+    """The orbits of a reduction are closed-form: SciPy's integrators (0.5 s to import) stay out."""
+    import subprocess
+    import sys
+    code = ("import sys; from pipeline.geometry.orbit import propagate; import numpy as np; "
+            "propagate(np.array([1790.0, 0, 0, 0, 1.6, 0.2]), [30.0]); "
+            "print('scipy.integrate' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

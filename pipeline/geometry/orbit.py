@@ -5,11 +5,13 @@ that coincides with the body-fixed frame at the state's epoch, propagated there 
 gravity, and turned back with the Moon (rotation rate :data:`pipeline.moon.OMEGA_RAD_S`), which
 matters at the metre level over a sequence (SPEC "Samples").
 
-Accuracy: the integrator (DOP853, rtol 1e-12, atol 1e-12 km) keeps position errors below 1e-6 km
-over the few minutes of a sequence (tested against Kepler's third law on a circular orbit).
+Accuracy: :func:`propagate_each` solves Kepler's equation in universal variables (exact two-body
+motion; Newton to 1e-13 in the universal anomaly), a few 1e-9 km from an integration at rtol 1e-12
+over the minutes of a sequence (tested). :func:`propagate_with_partials` integrates the
+variational equations (DOP853, rtol 1e-12, atol 1e-12 km), imported only when needed: SciPy's
+integrators take half a second to import, longer than a site's reduction needs its orbits.
 """
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from pipeline.moon import GM_KM3_S2, OMEGA_RAD_S
 
@@ -29,6 +31,70 @@ def _rot_z(angle_rad):
     return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
 
 
+def _stumpff(z):
+    """Stumpff's C(z) and S(z) for an array of z (series near 0, where the closed forms cancel)."""
+    z = np.asarray(z, float)
+    C, S = np.empty_like(z), np.empty_like(z)
+    small = np.abs(z) < 1e-3
+    zs = z[small]
+    C[small] = 1 / 2 - zs / 24 + zs ** 2 / 720 - zs ** 3 / 40320 + zs ** 4 / 3628800
+    S[small] = 1 / 6 - zs / 120 + zs ** 2 / 5040 - zs ** 3 / 362880 + zs ** 4 / 39916800
+    pos, neg = (z >= 1e-3), (z <= -1e-3)
+    sq = np.sqrt(z[pos])
+    C[pos] = (1 - np.cos(sq)) / z[pos]
+    S[pos] = (sq - np.sin(sq)) / sq ** 3
+    sq = np.sqrt(-z[neg])
+    C[neg] = (np.cosh(sq) - 1) / (-z[neg])
+    S[neg] = (np.sinh(sq) - sq) / sq ** 3
+    return C, S
+
+
+def kepler_universal(r0, v0, dt_s, gm=GM_KM3_S2, tol=1e-13, max_iter=60):
+    """Two-body states after ``dt_s`` from inertial (r0, v0), by Kepler's equation in universal
+    variables (Curtis 2014, Algorithms 3.3–3.4; Vallado 2013, Algorithm 8), vectorised over states.
+
+    Parameters
+    ----------
+    r0, v0 : ndarray, shape (n, 3)
+        Inertial position (km) and velocity (km/s).
+    dt_s : ndarray, shape (n,)
+        Time steps (s), of any sign.
+
+    Returns
+    -------
+    (ndarray (n, 3), ndarray (n, 3)) — position and velocity at t + dt. Any conic (α = 1/a of
+    either sign); Newton on the universal anomaly χ from χ₀ = √μ |α| dt, to |Δχ| ≤ tol·(1 + |χ|).
+    """
+    r0 = np.asarray(r0, float)
+    v0 = np.asarray(v0, float)
+    dt = np.asarray(dt_s, float)
+    sqmu = np.sqrt(gm)
+    rn0 = np.linalg.norm(r0, axis=1)
+    vr0 = np.einsum("ni,ni->n", r0, v0) / rn0
+    alpha = 2.0 / rn0 - np.einsum("ni,ni->n", v0, v0) / gm
+    chi = sqmu * np.abs(alpha) * dt
+    for _ in range(max_iter):
+        z = alpha * chi ** 2
+        C, S = _stumpff(z)
+        F = rn0 * vr0 / sqmu * chi ** 2 * C + (1 - alpha * rn0) * chi ** 3 * S + rn0 * chi - sqmu * dt
+        dF = rn0 * vr0 / sqmu * chi * (1 - z * S) + (1 - alpha * rn0) * chi ** 2 * C + rn0
+        step = F / dF
+        chi = chi - step
+        if np.all(np.abs(step) <= tol * (1 + np.abs(chi))):
+            break
+    else:
+        raise RuntimeError("Kepler's equation did not converge (universal anomaly)")
+    z = alpha * chi ** 2
+    C, S = _stumpff(z)
+    f = 1 - chi ** 2 / rn0 * C
+    g = dt - chi ** 3 / sqmu * S
+    r = f[:, None] * r0 + g[:, None] * v0
+    rn = np.linalg.norm(r, axis=1)
+    fdot = sqmu / (rn * rn0) * (alpha * chi ** 3 * S - chi)
+    gdot = 1 - chi ** 2 / rn * C
+    return r, fdot[:, None] * r0 + gdot[:, None] * v0
+
+
 def propagate_each(states, dt_s, gm=GM_KM3_S2):
     """Carry each body-fixed state by its own time step.
 
@@ -46,29 +112,17 @@ def propagate_each(states, dt_s, gm=GM_KM3_S2):
 
     Notes
     -----
-    All n states are integrated in one call, in a normalised time s ∈ [0, 1] with t = s·dt_i, so
-    the work does not loop over states in Python.
+    Exact two-body motion in the inertial frame coinciding with the body-fixed one at each state's
+    epoch (:func:`kepler_universal`), turned back with the Moon.
     """
     st = np.atleast_2d(np.asarray(states, float))
     dt = np.broadcast_to(np.asarray(dt_s, float), (st.shape[0],)).copy()
     r = st[:, :3]
     v_in = _inertial_velocity(st)
-    n = st.shape[0]
-
-    def rhs(_s, y):
-        y = y.reshape(n, 6)
-        rr = y[:, :3]
-        acc = -gm * rr / np.linalg.norm(rr, axis=1, keepdims=True) ** 3
-        return (np.hstack([y[:, 3:], acc]) * dt[:, None]).ravel()
-
     if np.all(dt == 0.0):
         out = np.hstack([r, v_in])
     else:
-        sol = solve_ivp(rhs, (0.0, 1.0), np.hstack([r, v_in]).ravel(), method="DOP853",
-                        rtol=1e-12, atol=1e-12)
-        if not sol.success:
-            raise RuntimeError(f"orbit propagation failed: {sol.message}")
-        out = sol.y[:, -1].reshape(n, 6)
+        out = np.hstack(kepler_universal(r, v_in, dt, gm))
     rot = _rot_z(-OMEGA_RAD_S * dt)
     r_bf = np.einsum("nij,nj->ni", rot, out[:, :3])
     v_bf = np.einsum("nij,nj->ni", rot, out[:, 3:]) - np.cross(_OMEGA, r_bf)
@@ -123,7 +177,8 @@ def period_s(state, gm=GM_KM3_S2):
 def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
     """Body-fixed states at several time steps from one body-fixed state, with their partials.
 
-    The orbit model is :func:`propagate_each`'s; the partials come from its variational equations
+    The orbit model is :func:`propagate_each`'s (two-body); states and partials come from the
+    variational equations
     integrated with it (d Φ/dt = A Φ, A = [[0, I], [G, 0]], G = −μ/r³ (I − 3 r̂r̂ᵀ), in the inertial
     frame coinciding with the body-fixed one at the epoch) and the chain rule through the two frame
     turns: the epoch's v_in = v_bf + ω × r, and r_bf(t) = R_z(−ωt) r_in(t).
@@ -144,7 +199,7 @@ def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
 
     Notes
     -----
-    Accuracy as :func:`propagate_each` (DOP853, rtol 1e-12); the partials agree with central
+    DOP853 at rtol 1e-12 (a few 1e-9 km from :func:`propagate_each`); the partials agree with central
     differences to 1e-7 relative (tested). Light 1972b eq. 5c chains these into the exposure
     stations' partials (:mod:`pipeline.bundle.orbitbound`).
     """
@@ -169,6 +224,7 @@ def propagate_with_partials(state, dt_s, gm=GM_KM3_S2):
 
     y = np.hstack([np.repeat(y0[None], n, 0), np.repeat(np.eye(6).reshape(1, 36), n, 0)])
     if np.any(dt != 0.0):
+        from scipy.integrate import solve_ivp
         sol = solve_ivp(rhs, (0.0, 1.0), y.ravel(), method="DOP853", rtol=1e-12, atol=1e-12)
         if not sol.success:
             raise RuntimeError(f"orbit propagation failed: {sol.message}")

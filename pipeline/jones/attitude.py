@@ -224,9 +224,11 @@ def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
     rows = np.arange(n) * n_seq
     Jf[:, rows[same] + seqs[0][same]] = (ds[0] + ds[1] + ds[2])[:, same]
     if not same.all():
-        mixed = ~same
+        # within one slot every combination is a different row, so its targets never repeat: a
+        # plain fancy-indexed += is exact (np.add.at is for repeated targets)
+        mixed = np.flatnonzero(~same)
         for d, seq in zip(ds, seqs):
-            np.add.at(Jf, (slice(None), rows[mixed] + seq[mixed]), d[:, mixed])
+            Jf[:, rows[mixed] + seq[mixed]] += d[:, mixed]
     return J.reshape(2, n, 3 * n_seq)
 
 
