@@ -83,7 +83,37 @@ def load_scan(path, film, scale):
     spread = float(img[::4, ::4].std())
     if spread < 2.0:
         raise InputError(path, f"blank framelet (gray-level standard deviation {spread:.2f})")
+    erase_readout_dashes(img, film, scale)
     return np.multiply(img, np.float32(1.0 / 255.0), dtype=np.float32)     # one pass, no temporary
+
+
+def erase_readout_dashes(img, film, scale, blur_px=0.8):
+    """The readout's two dashed lines (``FilmFormat.dash_rows_px``) erased from an 8-bit framelet
+    scan, in place: their rows, widened by the scan's blur along the scan line (``blur_px`` σ at 25
+    µm), are interpolated linearly between the clean rows either side.
+
+    They stand in the raster, not on the film, 0.058 mm inside the scan line's ends — in the
+    overlap with the neighbouring framelet, whose own lines lie elsewhere on the film — so a tie or
+    a matching window across them would register the readout, not the ground (FINDINGS §4c).
+    Returns the rows erased.
+    """
+    if not getattr(film, "dashes", None):
+        return []
+    px = film.scan_pixel_mm / film.magnification / scale
+    f = scale if scale < 1 else 1.0
+    reach = 0.5 * film.dashes["width_mm"] / px + 2.0 * blur_px * f + 0.5
+    rows = img.shape[0]
+    done = []
+    for v in film.dash_rows_px(scale):
+        r0, r1 = int(np.floor(v - reach)), int(np.ceil(v + reach))
+        lo, hi = r0 - 1, r1 + 1
+        if lo < 0 or hi >= rows:
+            continue
+        t = (np.arange(r0, r1 + 1) - lo) / (hi - lo)
+        a, b = img[lo].astype(np.float32), img[hi].astype(np.float32)
+        img[r0:r1 + 1] = np.round(a[None, :] * (1 - t[:, None]) + b[None, :] * t[:, None]).astype(img.dtype)
+        done += list(range(r0, r1 + 1))
+    return done
 
 
 def image_size(path):

@@ -55,6 +55,7 @@ class FilmFormat:
     format_edge_a_mm: float
     ed: dict                   # the [edge_data] table
     subframes: int = 1         # re-recorded in this many subframes of consecutive framelets
+    dashes: dict = None        # the readout's dashed lines: inset_mm, period_mm, duty, width_mm
 
     @classmethod
     def from_camera(cls, camera):
@@ -124,13 +125,18 @@ class FilmFormat:
         if not all(x < y for x, y in zip(ed["gray_steps"], ed["gray_steps"][1:])):
             raise InputError(path, f"key 'edge_data.gray_steps' = {ed['gray_steps']}: expected levels rising along "
                              "the wedge (darkest first)", toml_line(path, "gray_steps"))
+        dashes = {k: pos(f, f"dash_{k}", "film.", hi=1.0) for k in ("inset_mm", "period_mm", "duty", "width_mm")}
+        if not dashes["duty"] < 1.0:
+            raise InputError(path, f"key 'film.dash_duty' = {dashes['duty']}: expected a fraction in (0, 1)",
+                             toml_line(path, "dash_duty"))
         return cls(tuple(camera.format_mm), pos(f, "framelet_pitch_mm", "film."), pos(f, "scan_length_mm", "film."),
                    tuple(sweep), toml_get(f, "first_framelet_b_mm", path, "number", "film."), int(n),
                    +1 if f["first_sweep"] == "+a" else -1, pos(f, "nominal_magnification", "film.", 1e3),
                    toml_get(f, "framelet_margin_mm", path, "number", "film.", lo=0.0, hi=100.0, unit="mm"),
                    pos(f, "scan_pixel_mm", "film.", 10.0),
                    +1 if f["edge_data_side"] == "+a" else -1, teeth, pos(st, "height_mm", "sawtooth_shape.", 10.0),
-                   2 if st["square_corner"] == "a" else 3, pos(st, "format_edge_a_mm", "sawtooth_shape."), ed, int(sub))
+                   2 if st["square_corner"] == "a" else 3, pos(st, "format_edge_a_mm", "sawtooth_shape."), ed, int(sub),
+                   dashes)
 
     # ------------------------------------------------------------------ readout
     def framelets(self):
@@ -158,6 +164,13 @@ class FilmFormat:
         b0 = fr.b_start_mm - self.margin_mm
         return np.array([[fr.direction * px, 0.0, a0 + fr.direction * px / 2],
                          [0.0, px, b0 + px / 2]])
+
+    def dash_rows_px(self, scale=1.0):
+        """Rows (pixel-centre coordinates) of the readout's two dashed lines on a framelet scan: the
+        lines stand ``dash_inset_mm`` inside the scan line's ends, in the scan's own raster."""
+        px = self.scan_pixel_mm / self.magnification / scale
+        d = self.dashes["inset_mm"]
+        return np.array([self.margin_mm + d, self.margin_mm + self.scan_length_mm - d]) / px - 0.5
 
     # ------------------------------------------------------------------ sawteeth
     def tooth_corners(self, i):

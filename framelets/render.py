@@ -50,6 +50,7 @@ class Degradation:
     blur_px: float = 1.6
     blur_along_px: float = 0.8
     noise: float = 0.010                  # additive Gaussian, fraction of full scale
+    dash_level: float = 0.18              # the readout's dashed lines: +46…+49 DN (FINDINGS §4c)
     dust: int = 12                        # dark specks per framelet
     scratches: int = 2                    # thin bright lines along the sweep
 
@@ -269,6 +270,8 @@ def degrade(img, rng, deg, film, scale, info=None):
     half = film.scan_length_mm / 2
     ramp = 1 - deg.edge_ramp * np.clip((np.abs(v_mm) - (half - deg.edge_ramp_mm)) / deg.edge_ramp_mm, 0, 1)
     out = out * band * lines[None, :].astype(np.float32) * ramp[:, None].astype(np.float32)
+    if deg.dash_level > 0 and film.dashes:
+        out += deg.dash_level * readout_dashes(film, scale, rows, cols)
     if deg.blur_px > 0 or deg.blur_along_px > 0:
         f = scale if scale < 1 else 1.0
         out = cv2.GaussianBlur(out, (0, 0), sigmaX=max(deg.blur_px * f, 1e-3), sigmaY=max(deg.blur_along_px * f, 1e-3))
@@ -281,6 +284,24 @@ def degrade(img, rng, deg, film, scale, info=None):
         v = int(rng.uniform(0, rows))
         cv2.line(out, (0, v), (cols - 1, v + int(rng.normal(0, 3))), float(rng.uniform(0.6, 0.9)), 1)
     return np.clip(np.round(out * 255), 0, 255).astype(np.uint8)
+
+
+def readout_dashes(film, scale, rows, cols):
+    """Coverage (rows, cols) of the readout's two dashed lines: rows ``dash_rows_px``, ``dash_width_mm``
+    wide, dashes of ``dash_duty`` × ``dash_period_mm`` along the sweep (area-exact per pixel)."""
+    d = film.dashes
+    px = film.scan_pixel_mm / film.magnification / scale
+    r = np.arange(rows, dtype=float)
+    half = 0.5 * d["width_mm"] / px
+    across = np.zeros(rows)
+    for v in film.dash_rows_px(scale):
+        across += np.clip(np.minimum(r + 0.5, v + half) - np.maximum(r - 0.5, v - half), 0.0, 1.0)
+    # along the sweep: the fraction of each pixel [u, u+1) lit by dashes [kP, kP + duty·P)
+    P, on = d["period_mm"] / px, d["duty"] * d["period_mm"] / px
+    lit = lambda x: np.floor(x / P) * on + np.minimum(np.mod(x, P), on)       # lit length in [0, x)
+    u = np.arange(cols + 1, dtype=float)
+    along = np.diff(lit(u))
+    return (across[:, None] * along[None, :]).astype(np.float32)
 
 
 @dataclass

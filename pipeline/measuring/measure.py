@@ -165,8 +165,10 @@ class _Scans:
     is a 1.4·10⁻⁴ rms rounding, far below the film grain (about 10⁻²) and the 8-bit scan's own
     step (1/255). Users convert the crops they work on."""
 
-    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30, file_shape=None):
+    def __init__(self, site_dir, reductions, blur_px=0.0, level=0, budget_bytes=4 << 30, file_shape=None, film=None,
+                 scale=1.0):
         self.site_dir, self.red, self.blur_px, self.level = Path(site_dir), reductions, blur_px, level
+        self.film, self.scale = film, scale            # to read a scan as the film reduction does
         # as many as fit in the budget: the carrying visits the photographs about each new one in
         # turn, a window of about ten photographs sliding along the sequence, and a least-recently
         # used cache smaller than that window misses on nearly every visit (IP-5 at 25 µm with
@@ -184,8 +186,14 @@ class _Scans:
         return r, c
 
     def _read(self, pid, sol):
+        """The scan as the film reduction reads it (:func:`framelets.detect.load_scan`: 8 bits, the
+        readout's dashed lines erased), so that a primed image and a read one are equal."""
         import cv2
-        return cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+        from framelets.detect import erase_readout_dashes
+        img = cv2.imread(str(self.red[pid].photo_dir / sol.file), cv2.IMREAD_GRAYSCALE)
+        if self.film is not None:
+            erase_readout_dashes(img, self.film, self.scale)
+        return img
 
     def cached_uint8(self, pid, sol):
         """Framelet ``sol`` of ``pid`` as uint8: from the cache if there (at level 0), else read from its file."""
@@ -304,7 +312,7 @@ class _Measurer:
         self.smooth = (opt.detect_smooth_px / self.lv if opt.detect_smooth_px is not None
                        else opt.px(self.s, 4.0, 1.0))
         if scans is None or scans.level != self.level or scans.blur_px != self.blur:
-            scans = _Scans(site_dir, reds, self.blur, self.level)
+            scans = _Scans(site_dir, reds, self.blur, self.level, film=film, scale=scale)
         scans.red = reds
         self.scans = scans
         self.h = int(round(opt.half_window_px / self.lv if opt.half_window_px else opt.px(self.s, HALF_WINDOW_PX)))
@@ -735,7 +743,7 @@ def _primed_scans(site_dir, site, pids, scale, opt):
         except InputError:
             return None                    # the film reduction reports it
         level, blur = _matching_level(opt, s)
-        return _Scans(site_dir, None, blur, level, file_shape=film.framelet_shape_px(s))
+        return _Scans(site_dir, None, blur, level, file_shape=film.framelet_shape_px(s), film=film, scale=s)
     return None
 
 
