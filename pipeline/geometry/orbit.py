@@ -63,7 +63,7 @@ def kepler_universal(r0, v0, dt_s, gm=GM_KM3_S2, tol=1e-13, max_iter=60):
     Returns
     -------
     (ndarray (n, 3), ndarray (n, 3)) — position and velocity at t + dt. Any conic (α = 1/a of
-    either sign); Newton on the universal anomaly χ from χ₀ = √μ |α| dt, to |Δχ| ≤ tol·(1 + |χ|).
+    either sign); Newton on the universal anomaly χ from χ₀ = √μ ``|α|`` dt, to ``|Δχ| ≤ tol·(1 + |χ|)``.
     """
     r0 = np.asarray(r0, float)
     v0 = np.asarray(v0, float)
