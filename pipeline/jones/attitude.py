@@ -216,19 +216,17 @@ def attitude_jacobian(terms, dq_dangle, comb, obs, geom, n_seq):
         dqs = dq_dangle[idx]                                 # (n, 2 q, 3 angles)
         ds.append(T[:, 0, :, None] * dqs[None, :, 0, :] + T[:, 1, :, None] * dqs[None, :, 1, :])
         seqs.append(geom.sequence[obs.photo[idx]])
-    J = np.zeros((2, n, n_seq, 3))
-    # each slot adds to its photograph's sequence; the three slots of a combination mostly share
-    # one, where their sum is written at once (a fancy-indexed += per slot copies J: 5× the time)
-    same = (seqs[0] == seqs[1]) & (seqs[1] == seqs[2])
-    Jf = J.reshape(2, n * n_seq, 3)
-    rows = np.arange(n) * n_seq
-    Jf[:, rows[same] + seqs[0][same]] = (ds[0] + ds[1] + ds[2])[:, same]
-    if not same.all():
-        # within one slot every combination is a different row, so its targets never repeat: a
-        # plain fancy-indexed += is exact (np.add.at is for repeated targets)
-        mixed = np.flatnonzero(~same)
+    # each slot adds to its photograph's sequence: per sequence, the slots' derivatives masked to
+    # it, summed in slot order (the order a scattered += would add them: the same floating-point
+    # sum). A combination's three slots share one sequence in a quarter of IP-9.2's 0.57 M
+    # equations; fancy-indexed scatter of the rest took 1.1 s of its 3.3 s reduction.
+    J = np.empty((2, n, n_seq, 3))
+    for s_ in range(n_seq):
+        acc = None
         for d, seq in zip(ds, seqs):
-            Jf[:, rows[mixed] + seq[mixed]] += d[:, mixed]
+            term = d * (seq == s_)[None, :, None]
+            acc = term if acc is None else acc + term
+        J[:, :, s_, :] = acc
     return J.reshape(2, n, 3 * n_seq)
 
 
@@ -387,8 +385,10 @@ def _linearise(pr, angles, dt, covariance=False):
         W = np.broadcast_to(jones_weights(obs, c, g, terms.H), terms.e.shape)
         Ja = attitude_jacobian(terms, dq_da, c, obs, g, n_seq)[:, :, free]     # (2, n, p)
         WJa = Ja * W[..., None]
-        acc["Naa"] += np.einsum("rnp,rnq->pq", Ja, WJa)
-        acc["ga"] += np.einsum("rnp,rn->p", WJa, terms.e)
+        # as matrix products (BLAS), not einsum: 5× faster on IP-9.2's chunks
+        WJa2 = WJa.reshape(-1, WJa.shape[2])
+        acc["Naa"] += Ja.reshape(-1, Ja.shape[2]).T @ WJa2
+        acc["ga"] += WJa2.T @ terms.e.reshape(-1)
         acc["wee"] += float(np.sum(W * terms.e ** 2))
         acc["w"] += float(np.sum(W))
         need_t = pr.time_correction or (covariance and pr.sigma_time_s > 0)
