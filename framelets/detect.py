@@ -6,9 +6,11 @@ from :class:`framelets.film.FilmFormat` (the camera file).
 
 References
 ----------
-Jones 1969, "Film reading procedures": the gray-scale reference point (upper-left corner of a gray
-scale), gray-scale separation → magnification, the numbers carry readings from framelet to
-framelet; the sawteeth, calibrated relative to the principal point.
+Jones 1969, "Film reading procedures": the gray-scale reference point (there the upper-left corner
+of a gray scale; here, on the real film's wedge, the outer corner of its brightest step's end),
+gray-scale separation → magnification, the numbers carry readings from framelet to framelet; the
+sawteeth, calibrated relative to the principal point (as the USGS measured them: two corners on the
+frame edge).
 """
 import itertools
 from dataclasses import dataclass, field
@@ -29,7 +31,7 @@ class GrayScale:
     step_levels: np.ndarray    # scan levels of the wedge's steps (0..1), darkest first
     background: float
     note: str = ""
-    tentative: tuple = ()      # readings with one unclear digit, used only if the sequence confirms one
+    tentative: tuple = ()      # readings with one or two unclear digits, used only if the sequence confirms one
     cut_off: bool = False      # its numerals are not (wholly) on this framelet
 
 
@@ -190,14 +192,15 @@ def _along(approx, a, b_lo, b_hi, step_px, k):
     return p0[None, :] + b[:, None] * (p1 - p0)[None, :], b
 
 
-def find_gray_scales(img, film, scale, approx, rows_b=None, blur_px=(0.5, 0.5)):
+def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
     """The gray wedges of a canonical framelet: reference points to sub-pixel, numbers, step levels.
 
     ``approx(a, b)`` is the first map of film mm to canonical pixels (format edges and the
-    framelet's place); ``blur_px`` the scan's Gaussian σ (rows, columns). A wedge is found by its
-    end — its brightest steps against the dark that follows, the strongest edge of the edge data —
-    on the band's profile along b (a bright run of about three steps: steps 6–8 above half the
-    brightest); the end and the wedge's outer side are then fitted, their course fixed by the first
+    framelet's place); ``blur_px`` the Gaussian σ (rows, columns) the digit templates are blurred
+    with (default 0.5 px: the ¼-scale renders'; a full-resolution scan is softer across the film).
+    A wedge is found by its end — its brightest steps against the dark that follows, the strongest
+    edge of the edge data — on the band's profile along b (a bright run of the steps above half the
+    brightest, three on real film: steps 6–8); the end and the wedge's outer side are then fitted, their course fixed by the first
     map (the band is 15 px high at ¼ scale: its offset is well determined, its angle not), and
     their intersection is the reference point (:meth:`framelets.film.FilmFormat.reference_point`).
     Its number is read from the unit's typeset digits (:func:`read_number`).
@@ -226,11 +229,13 @@ def find_gray_scales(img, film, scale, approx, rows_b=None, blur_px=(0.5, 0.5)):
     if bright - dark < 0.1:
         return []
     on = (prof > dark + 0.5 * (bright - dark)) & inside
+    T = np.asarray(e["gray_steps"])
+    n_bright = int(np.sum(T > 0.5 * T.max()))             # the steps above half the brightest
     out = []
     for r0, r1 in _runs(on):
         run_mm = (bs[r1 - 1] - bs[r0])
-        if not (2.3 * L < run_mm < 3.7 * L) or r0 == 0 or r1 >= len(bs) or not inside[r1]:
-            continue                       # not steps 6–8 whole (a bar, a glyph, a scratch, cut off)
+        if not ((n_bright - 0.7) * L < run_mm < (n_bright + 0.7) * L) or r0 == 0 or r1 >= len(bs) or not inside[r1]:
+            continue                       # not the bright steps whole (a bar, a glyph, a scratch, cut off)
         b_end = 0.5 * (bs[r1 - 1] + bs[r1])
         ref = _wedge_corner(img, film, k, approx, b_end)
         if ref is None:
@@ -317,7 +322,10 @@ def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
     rows, cols = img.shape
     h, w = e["digit_size_mm"]
     unit_b = b_end - (e["wedge_b_mm"] + len(e["gray_steps"]) * e["step_length_mm"])
-    noise = max(float(np.std(img[:, :8])), 0.004)        # the platen's dark beyond the format: noise only
+    # the platen's dark beyond the format: noise only, but for the scratches that cross it (a
+    # standard deviation read them as 5× the noise): the median absolute deviation
+    strip = img[:, :8]
+    noise = max(1.4826 * float(np.median(np.abs(strip - np.median(strip)))), 0.004)
     found = []                                           # (shift, reads) of each number on the framelet
     for start, shift in ((unit_b, 0), (unit_b + e["unit_pitch_mm"], 1)):
         foot = start + e["number_b_mm"][0]
@@ -352,12 +360,14 @@ def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
         gs.note = f"the unit's number and the next one's disagree ({', '.join(f'{n:03d}' for n in sorted(whole))})"
         return
     # no number read whole: each unclear digit's two best readings, for the sequence to confirm one
+    # — one or two unclear digits at most: with all three, the "reading" would be the position's
     shift, reads = found[0]
     bad = [i for i, r in enumerate(reads) if not r.ok]
     gs.note = (f"number unreadable (digit {bad[0] + 1}: best {reads[bad[0]].digit} score "
                f"{reads[bad[0]].score:.2f}, margin {reads[bad[0]].margin:.2f})")
-    options = [(r.digit,) if r.ok else (r.digit, r.second_digit) for r in reads]
-    gs.tentative = tuple(sorted({value(d, shift) for d in itertools.product(*options)}))
+    if len(bad) <= 2:
+        options = [(r.digit,) if r.ok else (r.digit, r.second_digit) for r in reads]
+        gs.tentative = tuple(sorted({value(d, shift) for d in itertools.product(*options)}))
 
 
 def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.0):

@@ -47,7 +47,9 @@ def remap_points(field, col, row, interpolation=cv2.INTER_LINEAR):
 
 
 def sample(img, u, v):
-    """Bilinear samples of ``img`` at float pixel positions (any shape)."""
+    """Bicubic samples of ``img`` at float pixel positions (any shape): on an edge a few tenths of a
+    pixel wide bilinear interpolation locks a sub-pixel crossing toward the pixel grid (rotated
+    edges' offsets then scatter with their phase: 0.13 against 0.08 px on ¼-scale wedges)."""
     return remap_points(img, u, v, cv2.INTER_CUBIC)
 
 

@@ -83,6 +83,10 @@ class FilmFormat:
             raise InputError(path, "key 'sawteeth.table': expected at least four [number, a_mm, b_a_mm, b_b_mm] "
                              "rows of finite numbers", toml_line(path, "table"))
         teeth = np.array(table, float)
+        n_ok = (teeth[:, 0] == np.round(teeth[:, 0])) & (teeth[:, 0] >= 1)
+        if not n_ok.all() or len(np.unique(teeth[:, 0])) != len(teeth):
+            raise InputError(path, "key 'sawteeth.table': expected each notch's number once, a whole number ≥ 1",
+                             toml_line(path, "table"))
         bad = np.flatnonzero(~(teeth[:, 2] < teeth[:, 3]))
         if bad.size:
             raise InputError(path, f"key 'sawteeth.table', notch {int(teeth[bad[0], 0])}: corner \"a\" "
@@ -125,10 +129,32 @@ class FilmFormat:
         if not all(x < y for x, y in zip(ed["gray_steps"], ed["gray_steps"][1:])):
             raise InputError(path, f"key 'edge_data.gray_steps' = {ed['gray_steps']}: expected levels rising along "
                              "the wedge (darkest first)", toml_line(path, "gray_steps"))
-        dashes = {k: pos(f, f"dash_{k}", "film.", hi=1.0) for k in ("inset_mm", "period_mm", "duty", "width_mm")}
-        if not dashes["duty"] < 1.0:
-            raise InputError(path, f"key 'film.dash_duty' = {dashes['duty']}: expected a fraction in (0, 1)",
-                             toml_line(path, "dash_duty"))
+        dashes = {k: pos(f, f"dash_{k}", "film.", hi=1.0) for k in ("inset_mm", "period_mm", "width_mm")}
+        dashes["duty"] = toml_get(f, "dash_duty", path, "number", "film.", lo=1e-6, hi=1.0 - 1e-6)
+        if not dashes["inset_mm"] < pos(f, "scan_length_mm", "film.") / 2:
+            raise InputError(path, f"key 'film.dash_inset_mm' = {dashes['inset_mm']}: expected less than half the "
+                             "scan line", toml_line(path, "dash_inset_mm"))
+        edge = pos(st, "format_edge_a_mm", "sawtooth_shape.")
+        off = np.flatnonzero(np.abs(np.abs(teeth[:, 1]) - edge) > 1e-6)
+        if off.size:
+            raise InputError(path, f"key 'sawteeth.table', notch {int(teeth[off[0], 0])}: a = {teeth[off[0], 1]:g} mm, "
+                             f"expected ±format_edge_a_mm ({edge:g}): the corners lie on the frame edge",
+                             toml_line(path, "table"))
+        d_out = ed["digit_out_mm"]
+        if not (0 <= d_out[0] < d_out[1] < d_out[2]):
+            raise InputError(path, f"key 'edge_data.digit_out_mm' = {d_out}: expected three distances ≥ 0 mm, rising "
+                             "outward (the most significant digit nearest the format)", toml_line(path, "digit_out_mm"))
+        if not ed["number_b_mm"][1] - ed["number_b_mm"][0] >= ed["digit_size_mm"][0] - 1e-9:
+            raise InputError(path, f"key 'edge_data.number_b_mm' = {ed['number_b_mm']}: expected it to hold a glyph's "
+                             f"height ({ed['digit_size_mm'][0]:g} mm)", toml_line(path, "number_b_mm"))
+        wedge_end = ed["wedge_b_mm"] + len(ed["gray_steps"]) * ed["step_length_mm"]
+        if not wedge_end < ed["unit_pitch_mm"] + ed["number_b_mm"][0]:
+            raise InputError(path, f"key 'edge_data.unit_pitch_mm' = {ed['unit_pitch_mm']}: the wedge ends at "
+                             f"{wedge_end:g} mm, expected before the next unit's number", toml_line(path, "unit_pitch_mm"))
+        T = np.asarray(ed["gray_steps"])
+        if int(np.sum(T > 0.5 * T.max())) < 2:
+            raise InputError(path, "key 'edge_data.gray_steps': expected two or more steps above half the brightest "
+                             "(the wedge is found by its bright end)", toml_line(path, "gray_steps"))
         return cls(tuple(camera.format_mm), pos(f, "framelet_pitch_mm", "film."), pos(f, "scan_length_mm", "film."),
                    tuple(sweep), toml_get(f, "first_framelet_b_mm", path, "number", "film."), int(n),
                    +1 if f["first_sweep"] == "+a" else -1, pos(f, "nominal_magnification", "film.", 1e3),

@@ -236,6 +236,11 @@ class PhotoReduction:
         return f.file_to_photo(np.stack([np.asarray(u_px, float), np.asarray(v_px, float)], -1))
 
 
+#: the largest turn of a framelet's scan against the film a re-recording makes: real film lies
+#: 14–17 mrad askew (lo.crp.jpg, FINDINGS §1), the renderer draws up to ±20 mrad
+MAX_ROTATION_RAD = 0.035
+
+
 class UnusableFramelet(LookupError):
     """A reading was asked of a framelet that was not reduced or whose transform is not determined."""
 
@@ -403,8 +408,8 @@ def detect_framelet(path, index, film, scale, position=None, on_scan=None):
     if marks.gray_scales:
         # the tone from gray scales clear of the scan line's dimmed ends (the re-recording loses
         # brightness within ~0.15 mm of them): on film askew by 20 mrad the edge data, 28 mm from the
-        # framelet's centre, moves 0.56 mm along b, and a gray scale there reads a γ 0.04 off
-        # the wedge's darkest steps lie in the strip's noise (4–12 DN on real film): the tone from
+        # framelet's centre, moves 0.56 mm along b, and a gray scale there reads a γ 0.04 off.
+        # The wedge's darkest steps lie in the strip's noise (4–12 DN on real film): the tone from
         # the steps of transmittance ≥ 0.1
         lo, hi = (film.margin_mm + 0.2) * k, img.shape[0] - 1 - (film.margin_mm + 0.2) * k
         T = np.asarray(film.ed["gray_steps"])
@@ -750,7 +755,7 @@ def check_numbers(detected, film, scale=1.0):
     if len(rows) < 2:
         return out
     base = _sequence_base([r[2] for r in rows])
-    # a tentative reading (one unclear segment) is accepted only where the sequence confirms it
+    # a tentative reading (one or two unclear digits) is accepted only where the sequence confirms it
     pitch = film.ed["unit_pitch_mm"]
     for i, (m, approx) in sorted(detected.items()):
         A = np.stack([approx(1.0, 0.0) - approx(0.0, 0.0), approx(0.0, 1.0) - approx(0.0, 0.0)], 1)
@@ -760,10 +765,10 @@ def check_numbers(detected, film, scale=1.0):
                 fits = [n for n in g.tentative if abs((b / pitch - n - base + 500) % 1000 - 500) <= 0.4]
                 if len(fits) == 1:
                     g.number, g.number_ok = fits[0], True
-                    g.note = f"number {fits[0]:03d} read with one segment unclear, confirmed by the sequence"
+                    g.note = f"number {fits[0]:03d} read with a digit unclear, confirmed by the sequence"
                     carry_cut_off(m.gray_scales, film, scale)
                 else:
-                    g.note += f"; of the numerals one segment away ({', '.join(f'{n:03d}' for n in g.tentative)}) " \
+                    g.note += f"; of its possible readings ({', '.join(f'{n:03d}' for n in g.tentative)}) " \
                               f"{'none fits' if not fits else 'several fit'} the sequence"
     for m, g, ci in rows:
         d = (ci - base + 500) % 1000 - 500
@@ -1113,7 +1118,8 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     corner = _corner_sigma_um(sols, cov)
     obs = problem.obs
     for j, f in enumerate(sols):
-        f.n_marks = sum(1 for o in obs if o.framelet == j and o.kind in ("tooth", "ref"))
+        # marks, not observations: a notch's two corners, 0.216 mm apart, are one mark
+        f.n_marks = len({(o.kind, o.number) for o in obs if o.framelet == j and o.kind in ("tooth", "ref")})
         f.n_ties = sum(1 for o in obs if o.kind == "tie" and j in (o.framelet, o.other))
         f.sigma_corner_um = float(corner[j])
         if not verdict[j] and corner[j] > MAX_CORNER_SIGMA_UM:
@@ -1183,14 +1189,17 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     afterwards (:data:`MAX_CORNER_SIGMA_UM`), once these are out of the adjustment.
     """
     nf = len(sols)
-    marks = np.zeros(nf, int)
+    marks = np.zeros(nf, int)                # marks, not observations: a notch's two corners are one
     refs = np.zeros(nf, int)
+    seen = set()
     ties = np.zeros(nf, int)
     tie_u = [[] for _ in range(nf)]          # where along the scan line each framelet's ties lie (px)
     for o in obs:
         if o.kind in ("tooth", "ref"):
-            marks[o.framelet] += 1
-            refs[o.framelet] += o.kind == "ref"
+            if (o.framelet, o.kind, o.number) not in seen:
+                seen.add((o.framelet, o.kind, o.number))
+                marks[o.framelet] += 1
+                refs[o.framelet] += o.kind == "ref"
         elif o.kind == "tie":
             ties[o.framelet] += 1
             ties[o.other] += 1
@@ -1206,8 +1215,9 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
             failed.setdefault(j, []).append(j2)
             failed.setdefault(j2, []).append(j)
     n_dropped = np.zeros(nf, int)
-    for o in dropped:
-        n_dropped[o.framelet] += o.kind in ("tooth", "ref")
+    # marks with an observation rejected (one corner of a notch is enough: its corners disagree)
+    for key in {(o.framelet, o.kind, o.number) for o in dropped if o.kind in ("tooth", "ref")}:
+        n_dropped[key[0]] += 1
     out = {}
     for j, f in enumerate(sols):
         why = ""
@@ -1239,7 +1249,7 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
             why = (f"no sawtooth or gray-scale reference kept, and its {ties[j]} overlap ties span "
                    f"{tie_span:.0%} of its scan line (≥ {MIN_TIES_ALONE} over half needed): "
                    "its rotation and scale along the line are not determined")
-        elif abs(mag_err) > 0.05 or abs(np.arctan2(y, x)) > 0.02 or abs(sk) > 0.01:
+        elif abs(mag_err) > 0.05 or abs(np.arctan2(y, x)) > MAX_ROTATION_RAD or abs(sk) > 0.01:
             why = (f"transform out of what a re-recording does (magnification {mag_err:+.1%} from nominal, rotation "
                    f"{np.arctan2(y, x):+.3f} rad, skew {sk:+.4f})")
         out[j] = why

@@ -286,8 +286,9 @@ def _scores(view, height_px, width_px, stroke_px, blur):
     """Best correlation of each digit with one glyph view (reading orientation), over the fonts and
     the two proportions (the font's own, the glyph's), with the template that gave it.
 
-    The tolerance blur scales with the glyph (:data:`TOLERANCE_PX` at 22 px, the 50 µm product's):
-    on a coarser scan the same blur would erase the strokes that tell an 8 from a 0."""
+    The tolerance blur falls with the square of the glyph's height below 22 px (:data:`TOLERANCE_PX`
+    at 22 px, the 50 µm product's; a quarter of it at the ¼-scale renders' 11 px): on a coarser scan
+    the same blur would erase the strokes that tell an 8 from a 0."""
     tol = TOLERANCE_PX * min(1.0, float(height_px) / 22.0) ** 2
     v = cv2.GaussianBlur(view.astype(np.float32), (0, 0), tol)
     b = (round(float(np.hypot(blur[0], tol)), 2), round(float(np.hypot(blur[1], tol)), 2))

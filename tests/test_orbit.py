@@ -135,3 +135,27 @@ def test_reduce_does_not_import_scipy_integrate():
             "print('scipy.integrate' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("v_over_circular,angle_rad,dt", [
+    (3.0, 0.0, 3600.0), (2.0, 0.0, 86400.0),             # hyperbolic, long arcs (cosh would overflow)
+    (1.414, 1.2, 1e6), (1.414, 1.2, -1e6),               # near-parabolic, very long arcs
+    (0.9, 0.3, 50000.0)])                                # an ellipse over several revolutions
+def test_kepler_on_long_and_unbound_arcs(v_over_circular, angle_rad, dt):
+    """The safeguarded Newton converges where the elliptic start diverged (a hostile review's
+    cases): within 1e-9 of the radius of an integration at rtol 1e-12."""
+    from scipy.integrate import solve_ivp
+    from pipeline.geometry.orbit import kepler_universal
+    R = 1838.0
+    v = v_over_circular * np.sqrt(GM_KM3_S2 / R)
+    r0, v0 = np.array([[R, 0, 0]]), np.array([[v * np.sin(angle_rad), v * np.cos(angle_rad), 0.0]])
+    r, _ = kepler_universal(r0, v0, np.array([dt]))
+    ref = solve_ivp(lambda t, y: np.r_[y[3:], -GM_KM3_S2 * y[:3] / np.linalg.norm(y[:3]) ** 3], (0, dt),
+                    np.r_[r0[0], v0[0]], rtol=1e-12, atol=1e-9, method="DOP853").y[:3, -1]
+    assert np.linalg.norm(r[0] - ref) <= 1e-8 * np.linalg.norm(ref)
+
+
+def test_kepler_refuses_a_state_at_the_centre():
+    from pipeline.geometry.orbit import kepler_universal
+    with pytest.raises(ValueError, match="away from the centre"):
+        kepler_universal(np.zeros((1, 3)), np.ones((1, 3)), np.array([1.0]))

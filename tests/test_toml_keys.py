@@ -76,6 +76,11 @@ def test_comparison_point(site, out, capsys, value, needle):
     (lambda d: d["sawteeth"].__setitem__("table", [[1, 2]]), "key 'sawteeth.table'"),
     (lambda d: d["edge_data"].__setitem__("gray_steps", [2.0, 0.5, 0.6, 0.7]), "levels in (0, 1]"),
     (lambda d: d["edge_data"].__setitem__("gray_steps", [0.9, 0.5, 0.6, 0.7]), "rising along the wedge"),
+    (lambda d: d["edge_data"].__setitem__("digit_out_mm", [0.8, 0.5, 0.3]), "rising outward"),
+    (lambda d: d["edge_data"].__setitem__("unit_pitch_mm", 1.27), "before the next unit's number"),
+    (lambda d: d["sawteeth"]["table"][3].__setitem__(1, 28.0), "the corners lie on the frame edge"),
+    (lambda d: d["sawteeth"]["table"][3].__setitem__(0, 1), "each notch's number once"),
+    (lambda d: d["film"].__setitem__("dash_duty", 1.5), "key 'film.dash_duty'"),
 ])
 def test_film_format_keys(tmp_path, capsys, edit, needle):
     cam = tmp_path / "cam.toml"

@@ -34,7 +34,7 @@ def _rot_z(angle_rad):
 def _stumpff(z):
     """Stumpff's C(z) and S(z) for an array of z (series near 0, where the closed forms cancel)."""
     z = np.asarray(z, float)
-    C, S = np.empty_like(z), np.empty_like(z)
+    C, S = np.full_like(z, np.nan), np.full_like(z, np.nan)        # NaN stays NaN
     small = np.abs(z) < 1e-3
     zs = z[small]
     C[small] = 1 / 2 - zs / 24 + zs ** 2 / 720 - zs ** 3 / 40320 + zs ** 4 / 3628800
@@ -63,27 +63,62 @@ def kepler_universal(r0, v0, dt_s, gm=GM_KM3_S2, tol=1e-13, max_iter=60):
     Returns
     -------
     (ndarray (n, 3), ndarray (n, 3)) — position and velocity at t + dt. Any conic (α = 1/a of
-    either sign); Newton on the universal anomaly χ from χ₀ = √μ ``|α|`` dt, to ``|Δχ| ≤ tol·(1 + |χ|)``.
+    either sign: Vallado's starting values for ellipse, parabola and hyperbola); Newton on the
+    universal anomaly χ, to ``|Δχ| ≤ tol·(1 + |χ|)``. ValueError for a state at the centre or not finite.
     """
     r0 = np.asarray(r0, float)
     v0 = np.asarray(v0, float)
     dt = np.asarray(dt_s, float)
     sqmu = np.sqrt(gm)
     rn0 = np.linalg.norm(r0, axis=1)
-    vr0 = np.einsum("ni,ni->n", r0, v0) / rn0
+    if not np.all(rn0 > 0) or not np.all(np.isfinite(r0)) or not np.all(np.isfinite(v0)):
+        raise ValueError("kepler_universal: expected finite states away from the centre (|r| > 0)")
+    rv = np.einsum("ni,ni->n", r0, v0)
+    vr0 = rv / rn0
     alpha = 2.0 / rn0 - np.einsum("ni,ni->n", v0, v0) / gm
-    chi = sqmu * np.abs(alpha) * dt
-    for _ in range(max_iter):
-        z = alpha * chi ** 2
-        C, S = _stumpff(z)
-        F = rn0 * vr0 / sqmu * chi ** 2 * C + (1 - alpha * rn0) * chi ** 3 * S + rn0 * chi - sqmu * dt
-        dF = rn0 * vr0 / sqmu * chi * (1 - z * S) + (1 - alpha * rn0) * chi ** 2 * C + rn0
-        step = F / dF
-        chi = chi - step
-        if np.all(np.abs(step) <= tol * (1 + np.abs(chi))):
-            break
-    else:
-        raise RuntimeError("Kepler's equation did not converge (universal anomaly)")
+    # the start (Vallado 2013, Algorithm 8): an ellipse's χ grows as √μ α dt; a hyperbola's
+    # logarithmically (the elliptic start overflows cosh there on long arcs); a parabola's from
+    # Barker's equation
+    chi = sqmu * alpha * dt
+    hyp = alpha < -1e-9
+    if hyp.any():
+        a = 1.0 / alpha[hyp]
+        sg = np.sign(dt[hyp])
+        arg = (-2.0 * gm * alpha[hyp] * dt[hyp]) / (rv[hyp] + sg * np.sqrt(-gm * a) * (1.0 - rn0[hyp] * alpha[hyp]))
+        chi[hyp] = np.where(arg > 0, sg * np.sqrt(-a) * np.log(np.abs(arg)), 0.0)
+    par = np.abs(alpha) <= 1e-9
+    if par.any():
+        h = np.linalg.norm(np.cross(r0[par], v0[par]), axis=1)
+        p = h ** 2 / gm
+        s = 0.5 * np.arctan2(1.0, 3.0 * np.sqrt(gm / p ** 3) * dt[par])
+        w = np.arctan(np.cbrt(np.tan(s)))
+        chi[par] = np.sqrt(p) * 2.0 / np.tan(2.0 * w)
+    # Newton, safeguarded: F(χ) rises monotonically (F′ = r > 0), so every evaluation narrows a
+    # bracket, and a step leaving it (or overflowing, as cosh does on a long hyperbolic arc) is
+    # replaced by bisection, or by doubling while the bracket is open on that side
+    lo, hi = np.full(chi.shape, -np.inf), np.full(chi.shape, np.inf)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(max_iter):
+            z = alpha * chi ** 2
+            C, S = _stumpff(z)
+            F = rn0 * vr0 / sqmu * chi ** 2 * C + (1 - alpha * rn0) * chi ** 3 * S + rn0 * chi - sqmu * dt
+            dF = rn0 * vr0 / sqmu * chi * (1 - z * S) + (1 - alpha * rn0) * chi ** 2 * C + rn0
+            above = np.where(np.isfinite(F), F > 0, chi > 0)
+            below = np.where(np.isfinite(F), F < 0, chi < 0)
+            hi = np.where(above, np.minimum(hi, chi), hi)
+            lo = np.where(below, np.maximum(lo, chi), lo)
+            new = chi - F / dF
+            wild = ~np.isfinite(new) | (new < lo) | (new > hi) | ((new == lo) & below) | ((new == hi) & above)
+            grow = np.maximum(1.0, np.abs(chi))
+            fallback = np.where(np.isfinite(lo) & np.isfinite(hi), 0.5 * (lo + hi),
+                                np.where(np.isfinite(lo), chi + grow, chi - grow))
+            new = np.where(wild, fallback, new)
+            done = np.isfinite(F) & ~wild & (np.abs(new - chi) <= tol * (1 + np.abs(new)))
+            chi = new
+            if np.all(done | (hi - lo <= tol * (1 + np.abs(chi)))):
+                break
+        else:
+            raise RuntimeError("Kepler's equation did not converge (universal anomaly)")
     z = alpha * chi ** 2
     C, S = _stumpff(z)
     f = 1 - chi ** 2 / rn0 * C
