@@ -38,7 +38,7 @@ class GrayScale:
 @dataclass
 class Tooth:
     number: int
-    corners_px: np.ndarray     # (2, 2): corners "a" and "b" on the frame edge, canonical (u, v)
+    corners_px: np.ndarray     # (2, 2): corners "a" and "b" on the frame edge, canonical (u, v); NaN if not found
     rms_px: float
 
 
@@ -192,7 +192,7 @@ def _along(approx, a, b_lo, b_hi, step_px, k):
     return p0[None, :] + b[:, None] * (p1 - p0)[None, :], b
 
 
-def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
+def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5), valid=None):
     """The gray wedges of a canonical framelet: reference points to sub-pixel, numbers, step levels.
 
     ``approx(a, b)`` is the first map of film mm to canonical pixels (format edges and the
@@ -204,6 +204,11 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
     map (the band is 15 px high at ¼ scale: its offset is well determined, its angle not), and
     their intersection is the reference point (:meth:`framelets.film.FilmFormat.reference_point`).
     Its number is read from the unit's typeset digits (:func:`read_number`).
+
+    ``valid`` (bool, the image's shape) marks the scanned pixels of a piece of film whose scan ends
+    inside the image (ISIS3's crops: flat 255 beside it); a bright run cut there keeps its end when
+    two of its bright steps are scanned, its side fitted on them only. A framelet is scanned whole
+    (None): a run reaching the image's end is cut off and left.
     """
     k = _px_per_mm(film, scale)
     e, s = film.ed, film.edge_side
@@ -222,8 +227,12 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
         prof = q if prof is None else prof + q
     prof /= 5
     inside = (pts[:, 1] >= 1) & (pts[:, 1] <= rows - 2)
+    scanned = lambda q: np.ones(len(q), bool) if valid is None else valid[
+        np.clip(np.round(q[:, 1]).astype(int), 0, rows - 1), np.clip(np.round(q[:, 0]).astype(int), 0, cols - 1)]
+    inside &= scanned(pts)
     if inside.sum() < 10:
         return []
+    noise = strip_noise(img, film, approx, b_lo, b_hi, scanned)
     dark = float(np.percentile(prof[inside], 5))
     bright = float(np.percentile(prof[inside], 98))
     if bright - dark < 0.1:
@@ -234,10 +243,17 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
     out = []
     for r0, r1 in _runs(on):
         run_mm = (bs[r1 - 1] - bs[r0])
-        if not ((n_bright - 0.7) * L < run_mm < (n_bright + 0.7) * L) or r0 == 0 or r1 >= len(bs) or not inside[r1]:
+        if r1 >= len(bs) or not inside[r1]:
+            continue                       # its end off the scan
+        # cut at its start by the end of the scanned area (not by the image's: see ``valid``)
+        cut = valid is not None and r0 > 0 and not inside[r0 - 1] and 0 <= pts[r0 - 1, 1] <= rows - 1
+        if cut:
+            if not (n_bright - 1) * L <= run_mm < (n_bright + 0.7) * L:
+                continue
+        elif not ((n_bright - 0.7) * L < run_mm < (n_bright + 0.7) * L) or r0 == 0:
             continue                       # not the bright steps whole (a bar, a glyph, a scratch, cut off)
         b_end = 0.5 * (bs[r1 - 1] + bs[r1])
-        ref = _wedge_corner(img, film, k, approx, b_end)
+        ref = _wedge_corner(img, film, k, approx, b_end, b_from=bs[r0] if cut else None)
         if ref is None:
             continue
         # the steps' levels at their centres (b from the first map, relative to the end found)
@@ -252,21 +268,22 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5)):
             for f in (0.25, 0.5, 0.75):
                 q = pts + (approx(s * float(film.out_abs_a(o_lo + f * hgt)), 0) - approx(s * float(film.out_abs_a(o_lo + 0.5 * hgt)), 0))
                 ok = (q[:, 0] >= 0) & (q[:, 0] <= cols - 1) & (q[:, 1] >= 0) & (q[:, 1] <= rows - 1)
-                if ok.all():
+                if ok.all() and scanned(q).all():
                     acc.append(sample(img, q[:, 0], q[:, 1]))
             # across the band the mean, along it the median: a scratch runs along the sweep, across
             # the band, and lifts one or two of the step's positions along b (a step beyond the
             # scan's edge, the wedge cut off, has no level: NaN, not a warning)
             levels.append(float(np.median(np.mean(acc, axis=0))) if len(acc) == 3 else float("nan"))
         gs = GrayScale(-1, False, ref, np.array(levels), dark)
-        read_number(img, film, scale, gs, approx, b_end, blur_px)
+        read_number(img, film, scale, gs, approx, b_end, blur_px, noise)
         out.append(gs)
     carry_cut_off(out, film, scale)
     return out
 
 
-def _wedge_corner(img, film, k, approx, b_end):
-    """Reference point of the wedge ending near ``b_end``: its end ∩ its outer side, or None."""
+def _wedge_corner(img, film, k, approx, b_end, b_from=None):
+    """Reference point of the wedge ending near ``b_end``: its end ∩ its outer side, or None (the
+    side fitted from ``b_from`` on when the wedge's scan starts there)."""
     e, s = film.ed, film.edge_side
     o_lo, o_hi = e["wedge_out_mm"]
     hgt, L = o_hi - o_lo, e["step_length_mm"]
@@ -283,8 +300,9 @@ def _wedge_corner(img, film, k, approx, b_end):
     # the outer side, along the bright steps 6–8 (the dark beyond it reaches to the rectangles, 0.3 mm)
     d_b = A(o_hi, b_end + 1.0) - A(o_hi, b_end)
     hw_side = float(np.clip(0.06 * k, 2.5, 16.0))
-    side = fit_edge(img, A(o_hi, b_end - 2.8 * L), A(o_hi, b_end - 0.15 * L), half_width_px=hw_side, end_margin=0.0,
-                    n_profiles=max(8, int(2.6 * L * k)), direction=d_b / np.linalg.norm(d_b),
+    start = b_end - 2.8 * L if b_from is None else max(b_end - 2.8 * L, b_from + 0.1 * L)
+    side = fit_edge(img, A(o_hi, start), A(o_hi, b_end - 0.15 * L), half_width_px=hw_side, end_margin=0.0,
+                    n_profiles=max(8, int((b_end - 0.15 * L - start) * k)), direction=d_b / np.linalg.norm(d_b),
                     refine_half_width_px=hw_side)
     if side is None or side.rms_px > 0.6:
         return None
@@ -305,7 +323,26 @@ def carry_cut_off(gray_scales, film, scale):
                     break
 
 
-def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
+def strip_noise(img, film, approx, b_lo, b_hi, scanned):
+    """The scan's noise in the dark strip between the frame edge and the edge data (0.15–0.21 mm
+    out: beyond the notches, before the bars and glyphs; 4–6 DN on lo.crp.jpg, FINDINGS §6), as
+    the median absolute deviation — a scratch across it is no noise. ``scanned(points)`` masks
+    points off the scan."""
+    k = np.linalg.norm(approx(0.0, 1.0) - approx(0.0, 0.0))       # px per mm along b
+    rows, cols = img.shape
+    vals = []
+    for out in (0.15, 0.18, 0.21):
+        pts, _ = _along(approx, film.edge_side * float(film.out_abs_a(out)), b_lo, b_hi, 1.0, k)
+        ok = (pts[:, 0] >= 0) & (pts[:, 0] <= cols - 1) & (pts[:, 1] >= 0) & (pts[:, 1] <= rows - 1)
+        ok[ok] &= scanned(pts[ok])
+        vals.append(sample(img, pts[ok, 0], pts[ok, 1]))
+    v = np.concatenate(vals)
+    if v.size < 20:
+        return 0.004
+    return max(1.4826 * float(np.median(np.abs(v - np.median(v)))), 0.004)
+
+
+def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5), noise=0.004):
     """Read the typeset number of a wedge's unit, digit by digit, against font-rendered templates.
 
     The unit's own number stands 1.995 mm before its wedge's end; when it is off the framelet the
@@ -322,10 +359,6 @@ def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
     rows, cols = img.shape
     h, w = e["digit_size_mm"]
     unit_b = b_end - (e["wedge_b_mm"] + len(e["gray_steps"]) * e["step_length_mm"])
-    # the platen's dark beyond the format: noise only, but for the scratches that cross it (a
-    # standard deviation read them as 5× the noise): the median absolute deviation
-    strip = img[:, :8]
-    noise = max(1.4826 * float(np.median(np.abs(strip - np.median(strip)))), 0.004)
     found = []                                           # (shift, reads) of each number on the framelet
     for start, shift in ((unit_b, 0), (unit_b + e["unit_pitch_mm"], 1)):
         foot = start + e["number_b_mm"][0]
@@ -370,7 +403,7 @@ def read_number(img, film, scale, gs, approx, b_end, blur_px=(0.5, 0.5)):
         gs.tentative = tuple(sorted({value(d, shift) for d in itertools.product(*options)}))
 
 
-def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.0):
+def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.0, valid=None):
     """Sub-pixel frame-edge corners of the sawteeth inside a canonical framelet, as the USGS measured them.
 
     ``approx_px_of_ab(a, b)`` gives approximate canonical pixels (the first map: format edges and the
@@ -383,8 +416,9 @@ def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.
     the framelet (a side of 0.13–0.25 mm fixes its offset to hundredths of a pixel but its angle
     only to degrees), and the corners are where the sides meet the fitted format edge.
 
-    Returns a list of :class:`Tooth`, one per notch found whole: its corners "a" and "b" (canonical
-    pixels) and the sides' scatter.
+    Returns a list of :class:`Tooth`, one per notch whose square side is found: its corners "a" and
+    "b" (canonical pixels; the slanted side's NaN when that side is not a clean edge) and the sides'
+    scatter.
     """
     k = _px_per_mm(film, scale)
     out = []
@@ -397,6 +431,11 @@ def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.
         if P[:, 1].min() < 0.3 * k + 4 or P[:, 1].max() > rows - 5 - 0.3 * k or P[:, 0].min() < 4 \
                 or P[:, 0].max() > cols - 5:
             continue
+        if valid is not None:              # the notch and its search along the edge wholly scanned
+            v0, v1 = int(P[:, 1].min() - 0.3 * k), int(np.ceil(P[:, 1].max() + 0.3 * k))
+            u0, u1 = int(P[:, 0].min()) - 2, int(np.ceil(P[:, 0].max())) + 2
+            if not valid[max(v0, 0):v1 + 1, max(u0, 0):u1 + 1].all():
+                continue
         side = int(np.sign(a_edge))
         edge = format_edges[0 if side < 0 else 1]
         shift = _notch_shift(img, film, k, approx_px_of_ab, a_edge, b_a, b_b)
@@ -420,15 +459,16 @@ def find_teeth(img, film, scale, approx_px_of_ab, format_edges, edge_width_px=0.
             if line is None or line.rms_px > 0.6:
                 break
             lines.append(line)
-        if len(lines) < 2:
-            continue
-        corners = {}
+        # the square side is the notch's sharp one; the slanted side of real film is soft (its light
+        # falls off, FINDINGS §5: rms 1.0 px about a line on lo.crp.jpg), and without it the
+        # notch still gives its square corner
+        corners = {"a": np.full(2, np.nan), "b": np.full(2, np.nan)}
         for line, corner in zip(lines, (sq, sl)):
             c = edge.intersect(line)
             if np.linalg.norm(c - P[corner]) > max(2.0, 0.03 * k):     # not the notch the table says
                 break
             corners["a" if corner == 0 else "b"] = c
-        if len(corners) < 2:
+        if not np.isfinite(corners["a" if sq == 0 else "b"]).all():
             continue
         out.append(Tooth(int(n), np.array([corners["a"], corners["b"]]), max(l.rms_px for l in lines)))
     return out

@@ -1007,7 +1007,8 @@ def _first_solutions(detected, film):
         for tooth in marks.teeth:
             _, a_edge, b_a, b_b = film.sawteeth[film.sawteeth[:, 0] == tooth.number][0]
             for px, b, corner in zip(tooth.corners_px, (b_a, b_b), "ab"):
-                obs.append(Observation("tooth", j, tooth.number, px, a_edge, b, corner=corner))
+                if np.isfinite(px).all():
+                    obs.append(Observation("tooth", j, tooth.number, px, a_edge, b, corner=corner))
         for g in marks.gray_scales:
             if g.number_ok:
                 n = g.number + 1000 * np.round((ref - g.number) / 1000)

@@ -153,6 +153,7 @@ def test_mark_positions_against_truth(reduced):
         for tooth in f.marks.teeth:
             teeth += list(f.marks.to_file_px(tooth.corners_px) - [true_corners[(tooth.number, c)] for c in "ab"])
     ref, teeth = np.array(ref), np.array(teeth)
+    teeth = teeth[np.isfinite(teeth).all(1)]                 # a slanted corner not found is NaN
     # at this ¼ scale the blur is 4× shorter in pixels with the same noise: references measured over
     # three photographs 0.07–0.1 px; the notches' corners (sides of 9 and 18 px: the real notch,
     # 0.128 × 0.216 mm) 0.03 px across the edge, 0.11 px along it on IP-5 A01; asserted with room
@@ -363,6 +364,8 @@ def test_high_resolution_format(high_resolution):
         inside = (np.abs(true) <= np.array(hr.format_mm) / 2).all(1)
         errs.append(f.file_to_photo(P[inside]) - true[inside])
     assert n_ok / n_read > 0.9
+    teeth = np.array(teeth)
+    teeth = teeth[np.isfinite(teeth).all(1)]
     assert np.sqrt(np.mean(np.square(teeth))) < 0.2                  # as the 80 mm format at this scale
     assert np.sqrt(np.mean(np.vstack(errs) ** 2)) * 1e3 < 3.0
 

@@ -288,3 +288,35 @@ def test_fiducial_affine_of_the_labels():
         det = cx[0] * cy[1] - cx[1] * cy[0]
         assert 6.944 <= 1000 * np.sqrt(abs(det)) <= 6.951, name
         assert (det > 0) == name.endswith("M")
+
+
+def test_the_film_reductions_detectors_read_the_real_crop():
+    """The film reduction's own detectors (framelets.detect, written for whole framelets), given a
+    first map from the crop's format edge, find on lo.crp.jpg what was measured by hand (FINDINGS):
+    the white block — the previous unit's wedge end — with its outer corner at (126.55, 133) px (§2:
+    block end x 126.55, band top y 133; its levels 205 and 216 DN on the two steps wholly scanned),
+    the number after it, 846, as that wedge's unit's successor (so 845), and the notch's square
+    corner at (203.3, 242.1) px (§5). Hand measurements are 50 % crossings good to about half a
+    pixel; the fitted lines are the detector's: one pixel allowed."""
+    import importlib.util
+    from framelets.detect import find_gray_scales, find_teeth
+    from framelets.film import FilmFormat
+    from pipeline.io.cameras import load_camera
+    from pipeline.io.samples import SAMPLES
+    spec = importlib.util.spec_from_file_location("pipeline_on_crop", DATA.parents[2] / "bench" / "real_film" / "pipeline_on_crop.py")
+    pc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pc)
+    film = FilmFormat.from_camera(load_camera(SAMPLES / "cameras" / "lo-moderate-80mm.toml"))
+    canon, valid, approx, edge, to_crop = pc.read_crop(CRP, film)
+    wedges = find_gray_scales(canon, film, pc.SCALE, approx, valid=valid)
+    assert len(wedges) == 1
+    g = wedges[0]
+    assert np.hypot(*(np.array(to_crop(*g.reference_px)) - (126.55, 133.0))) < 1.0
+    assert g.number_ok and g.number == 845
+    assert np.allclose(g.step_levels[-2:] * 255, (205, 216), atol=6)      # the block's noise 9.5 DN
+    found = []
+    for off in np.arange(0.0, 1.524, 0.15):
+        found += find_teeth(canon, film, pc.SCALE, lambda a, b, off=off: approx(a, b - off), (edge, edge),
+                            edge_width_px=edge.width_px, valid=valid)
+    square = [np.array(to_crop(*t.corners_px[film.square_corner - 2])) for t in found]
+    assert square and all(np.hypot(*(c - (203.3, 242.1))) < 1.0 for c in square)
