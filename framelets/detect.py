@@ -200,9 +200,9 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5), valid=None):
     with (default 0.5 px: the ¼-scale renders'; a full-resolution scan is softer across the film).
     A wedge is found by its end — its brightest steps against the dark that follows, the strongest
     edge of the edge data — on the band's profile along b (a bright run of the steps above half the
-    brightest, three on real film: steps 6–8); the end and the wedge's outer side are then fitted, their course fixed by the first
-    map (the band is 15 px high at ¼ scale: its offset is well determined, its angle not), and
-    their intersection is the reference point (:meth:`framelets.film.FilmFormat.reference_point`).
+    brightest, three on real film: steps 6–8); the end and the wedge's outer side are then fitted,
+    their course fixed by the first map (the band is 15 px high at ¼ scale: its offset is well
+    determined, its angle not), and their intersection is the reference point (:meth:`framelets.film.FilmFormat.reference_point`).
     Its number is read from the unit's typeset digits (:func:`read_number`).
 
     ``valid`` (bool, the image's shape) marks the scanned pixels of a piece of film whose scan ends
@@ -213,16 +213,17 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5), valid=None):
     k = _px_per_mm(film, scale)
     e, s = film.ed, film.edge_side
     rows, cols = img.shape
+    a_out = lambda o: s * float(film.out_abs_a(o))      # film a of a distance out of the frame edge
     o_lo, o_hi = e["wedge_out_mm"]
     hgt = o_hi - o_lo
     L, n = e["step_length_mm"], len(e["gray_steps"])
     # b over the framelet's rows, from the first map
-    vb = lambda b: approx(s * film.out_abs_a(o_lo), b)[1]
+    vb = lambda b: approx(a_out(o_lo), b)[1]
     b0 = -(vb(0.0)) / (vb(1.0) - vb(0.0))
     b_lo, b_hi = sorted((b0, b0 + (rows - 1) / (vb(1.0) - vb(0.0))))
     prof = None
     for f in np.linspace(0.25, 0.75, 5):                 # the inner half of the band, across it
-        pts, bs = _along(approx, s * float(film.out_abs_a(o_lo + f * hgt)), b_lo, b_hi, 0.5, k)
+        pts, bs = _along(approx, a_out(o_lo + f * hgt), b_lo, b_hi, 0.5, k)
         q = sample(img, pts[:, 0], pts[:, 1])
         prof = q if prof is None else prof + q
     prof /= 5
@@ -258,15 +259,15 @@ def find_gray_scales(img, film, scale, approx, blur_px=(0.5, 0.5), valid=None):
             continue
         # the steps' levels at their centres (b from the first map, relative to the end found)
         d_b = np.linalg.solve(np.stack([approx(1, 0) - approx(0, 0), approx(0, 1) - approx(0, 0)], 1),
-                              ref - approx(s * float(film.out_abs_a(o_hi)), b_end))[1]
+                              ref - approx(a_out(o_hi), b_end))[1]
         b_end += d_b
         levels = []
         for i in range(n):
             bc = b_end - (n - i - 0.5) * L
-            pts, _ = _along(approx, s * float(film.out_abs_a(o_lo + 0.5 * hgt)), bc - 0.3 * L, bc + 0.3 * L, 1.0, k)
+            pts, _ = _along(approx, a_out(o_lo + 0.5 * hgt), bc - 0.3 * L, bc + 0.3 * L, 1.0, k)
             acc = []
             for f in (0.25, 0.5, 0.75):
-                q = pts + (approx(s * float(film.out_abs_a(o_lo + f * hgt)), 0) - approx(s * float(film.out_abs_a(o_lo + 0.5 * hgt)), 0))
+                q = pts + (approx(a_out(o_lo + f * hgt), 0) - approx(a_out(o_lo + 0.5 * hgt), 0))
                 ok = (q[:, 0] >= 0) & (q[:, 0] <= cols - 1) & (q[:, 1] >= 0) & (q[:, 1] <= rows - 1)
                 if ok.all() and scanned(q).all():
                     acc.append(sample(img, q[:, 0], q[:, 1]))

@@ -16,6 +16,7 @@ the signed distance over the pixel's projected width (symmetric, so edges stay u
 convex polygon's coverage is the least of its edges'.
 """
 from dataclasses import dataclass, asdict, field
+from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -213,16 +214,15 @@ GLYPH_FONT = cv2.FONT_HERSHEY_COMPLEX
 _GLYPH_OVER = 240                  # master glyphs rasterised this many px tall
 
 
-def _glyph_master(digit, _cache={}):
+@lru_cache(maxsize=None)
+def _glyph_master(digit):
     """Digit ``digit`` rasterised ``_GLYPH_OVER`` px tall in :data:`GLYPH_FONT`, cropped to its ink (0..1)."""
-    if digit not in _cache:
-        size = _GLYPH_OVER
-        im = np.zeros((size * 2, size * 2), np.uint8)
-        cv2.putText(im, str(digit), (size // 2, int(size * 1.5)), GLYPH_FONT, size / 22.0, 255,
-                    max(int(round(size * 0.14)), 1), cv2.LINE_AA)
-        ys, xs = np.nonzero(im > 127)
-        _cache[digit] = im[ys.min():ys.max() + 1, xs.min():xs.max() + 1].astype(np.float32) / 255.0
-    return _cache[digit]
+    size = _GLYPH_OVER
+    im = np.zeros((size * 2, size * 2), np.uint8)
+    cv2.putText(im, str(digit), (size // 2, int(size * 1.5)), GLYPH_FONT, size / 22.0, 255,
+                max(int(round(size * 0.14)), 1), cv2.LINE_AA)
+    ys, xs = np.nonzero(im > 127)
+    return im[ys.min():ys.max() + 1, xs.min():xs.max() + 1].astype(np.float32) / 255.0
 
 
 def _draw_glyph(img, T, Ti, film, digit, abs_a, b0, b1):

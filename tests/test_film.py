@@ -393,21 +393,22 @@ def test_tone_from_the_gray_scales_against_truth(reduced, film):
 
 
 def _as_the_crop_lies(path, film, px_mm, edge_row=140.0, start_col=10):
-    """A rendered framelet's edge data resampled onto a grid laid as lo.crp.jpg lies (edge data
-    above, the format below, the film along the columns, 2.66 mm of its scan line), through its
-    true transform: what the real-film detectors are given."""
-    from framelets.edges import remap_points
+    """A rendered framelet's edge data laid as lo.crp.jpg lies (edge data above, the format below,
+    2.66 mm of its scan line along the columns): ``bench/real_film/side_by_side.py``'s view, what the
+    real-film detectors are given."""
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location(
+        "side_by_side", Path(__file__).parents[1] / "bench" / "real_film" / "side_by_side.py")
+    sbs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sbs)
     truth = json.loads((path.parent / "scan_truth.json").read_text())
-    fr = next(f for f in truth["framelets"] if f["file"] == path.name)
-    Ti = np.linalg.inv(np.vstack([np.array(fr["pixel_to_photo"]), [0, 0, 1]]))[:2]
+    index = next(f["index"] for f in truth["framelets"] if f["file"] == path.name)
     n_cols = int(2.66 / px_mm)
-    y, x = np.mgrid[0:220, 0:n_cols + 2 * start_col].astype(float)
-    a = film.edge_side * (film.format_edge_a_mm + (edge_row - y) * px_mm)
-    b = film.first_framelet_b_mm + fr["index"] * film.framelet_pitch_mm + (x - start_col) * px_mm
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE).astype(np.float32)
-    view = remap_points(img, Ti[0, 0] * a + Ti[0, 1] * b + Ti[0, 2], Ti[1, 0] * a + Ti[1, 1] * b + Ti[1, 2])
-    inside = (x >= start_col) & (x < start_col + n_cols)
-    return np.where(inside, view, 255.0), fr, truth
+    view, fr = sbs.rendered_view(path, film, (220, n_cols + 2 * start_col), px_mm,
+                                 film.first_framelet_b_mm + index * film.framelet_pitch_mm, edge_row,
+                                 (start_col, start_col + n_cols - 1))
+    return view, fr, truth
 
 
 def test_real_film_detectors_read_the_rendered_edge_data(rendered, film):

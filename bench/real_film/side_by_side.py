@@ -27,8 +27,10 @@ REAL = Path(__file__).resolve().parents[2] / "tests" / "data" / "real" / "lo.crp
 CROP_EDGE_ROW, CROP_SCAN = 240.0, (53, 436)
 
 
-def rendered_view(path, film, shape, px_mm, b0_mm):
-    """The rendered framelet resampled onto the crop's grid: row y ↔ out = (edge row − y)·px, column x ↔ b."""
+def rendered_view(path, film, shape, px_mm, b0_mm, edge_row=CROP_EDGE_ROW, scan=CROP_SCAN):
+    """A rendered framelet resampled, through its true transform, onto a grid laid as the crop lies:
+    row y ↔ out = (``edge_row`` − y)·px, column x ↔ b = ``b0_mm`` + (x − ``scan[0]``)·px; 255 beyond
+    columns ``scan`` and the framelet, as beside the crop's scan. Returns (uint8 view, its scan truth)."""
     truth = json.loads((Path(path).parent / "scan_truth.json").read_text())
     fr = next(f for f in truth["framelets"] if f["file"] == Path(path).name)
     T = np.array(fr["pixel_to_photo"])
@@ -36,13 +38,13 @@ def rendered_view(path, film, shape, px_mm, b0_mm):
     Ti = np.linalg.inv(A)[:2]
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE).astype(np.float32)
     y, x = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
-    out = (CROP_EDGE_ROW - y) * px_mm
+    out = (edge_row - y) * px_mm
     a = film.edge_side * (film.format_edge_a_mm + out)
-    b = b0_mm + (x - CROP_SCAN[0]) * px_mm
+    b = b0_mm + (x - scan[0]) * px_mm
     u = Ti[0, 0] * a + Ti[0, 1] * b + Ti[0, 2]
     v = Ti[1, 0] * a + Ti[1, 1] * b + Ti[1, 2]
     view = remap_points(img, u, v)
-    inside = (x >= CROP_SCAN[0]) & (x <= CROP_SCAN[1]) & (v >= 0) & (v <= img.shape[0] - 1)
+    inside = (x >= scan[0]) & (x <= scan[1]) & (v >= 0) & (v <= img.shape[0] - 1)
     return np.where(inside, view, 255.0).astype(np.uint8), fr
 
 
