@@ -26,7 +26,7 @@ extensions = [
 # No intersphinx: the build must not need the network.
 
 templates_path = ["_templates"]
-exclude_patterns = ["_build", "MAKE_AND_PYPROJECT.txt", "Thumbs.db", ".DS_Store"]
+exclude_patterns = ["_build", "guide/jones_offset_table.rst", "MAKE_AND_PYPROJECT.txt", "Thumbs.db", ".DS_Store"]
 root_doc = "index"
 language = "en"
 

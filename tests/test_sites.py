@@ -150,3 +150,47 @@ def test_radius_covariance_in_low_rank_form_is_the_dense_one(sites):
     assert np.all(np.linalg.eigvalsh(S) > 0)
     e = np.random.default_rng(3).normal(0, 20, r.sigma_mean_m.size)
     assert r.chi2(e) == pytest.approx(float(e @ np.linalg.solve(S, e)), rel=1e-8)
+
+
+def _readings(d):
+    import csv
+    with open(d / "measurements.csv", newline="") as f:
+        return {(r["feature_id"], r["photo_id"]): (float(r["a_mm"]), float(r["b_mm"])) for r in csv.DictReader(f)}
+
+
+def test_a_drifting_attitude_moves_the_readings_by_f_times_the_angle_turned(tmp_path):
+    """SimOptions' attitude drift (for studies of Jones' fixed attitude, bench/jones_offset.py): a
+    tilt rate turns the camera about its a axis by rate·Δt. A feature is picked at the same film
+    point of its first photograph in both simulations (so on a different ground point); on every
+    other photograph its reading moves along b by +f·rate·(t − t_picked) to first order (f = 80 mm;
+    the second-order factor 1 + b²/f² is at most 1.17 at the format's ends, so the median ratio is
+    tested to 5 %; the ground points differ, so their relief parallax spreads the ratio 0.8–1.3) and
+    along a by nothing beyond the second order; a roll offset enters the truth."""
+    import json
+    from pipeline.synthetic.simulate import SimOptions, simulate
+    rate = 2e-5   # rad/s
+    base = simulate("IP-5", tmp_path / "fixed", SimOptions(seed=3, pointing_m=0.0, truncate_times=False))
+    drift = simulate("IP-5", tmp_path / "drift", SimOptions(seed=3, pointing_m=0.0, truncate_times=False,
+                                                            attitude_rate_rad_s=(0.0, rate, 0.0)))
+    truth = json.loads((drift / "truth.json").read_text())
+    assert truth["attitude_rate_rad_s"] == [0.0, rate, 0.0]
+    assert "attitude_rate_rad_s" not in json.loads((base / "truth.json").read_text())
+    t = {p: v["time_true_s"] for p, v in truth["photos"].items()}
+    picked = {f: v["picked_on"] for f, v in truth["features"].items()}
+    r0, r1 = _readings(base), _readings(drift)
+    keys = [k for k in r0 if k in r1]
+    dt = np.array([t[p] - t[picked[f]] for f, p in keys])
+    da = np.array([r1[k][0] - r0[k][0] for k in keys])
+    db = np.array([r1[k][1] - r0[k][1] for k in keys])
+    on_own = dt == 0
+    assert on_own.sum() > 100 and np.all(np.abs(db[on_own]) < 1e-9) and np.all(np.abs(da[on_own]) < 1e-9)
+    ratio = db[~on_own] / (80.0 * rate * dt[~on_own])
+    assert abs(np.median(ratio) - 1.0) < 0.05, np.median(ratio)
+    assert np.median(np.abs(da[~on_own])) < 0.1 * np.median(np.abs(db[~on_own]))
+    # an offset enters the truth's attitude (the renderer refuses a drift: it draws a fixed one)
+    off = simulate("IP-5", tmp_path / "off", SimOptions(seed=3, attitude_offset_rad=(0.0, 0.0, 1e-3)))
+    assert json.loads((off / "truth.json").read_text())["attitude"]["A"]["roll_rad"] == 1e-3
+    from pipeline.errors import InputError
+    from pipeline.synthetic.render import render_site
+    with pytest.raises(InputError, match="attitude_rate_rad_s"):
+        render_site(drift)

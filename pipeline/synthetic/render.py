@@ -17,6 +17,7 @@ from framelets.film import FilmFormat
 from framelets.render import Degradation, RenderOptions, render_film  # noqa: F401 (re-exported)
 from pipeline.geometry.camera import image_vector, project, rotation
 from pipeline.geometry.frames import latlon_radius, moon_stabilized_matrix
+from pipeline.errors import InputError
 from pipeline.io.site import read_site
 from pipeline.synthetic.scene import build_ground, ray_geometry
 from pipeline.synthetic.terrain import CraterField
@@ -32,6 +33,9 @@ def render_site(site_dir, options=RenderOptions(), photos=None, camera=None):
     site_dir = Path(site_dir)
     site = read_site(site_dir)
     truth = json.loads((site_dir / "truth.json").read_text())
+    if "attitude_rate_rad_s" in truth:   # a study's site (SimOptions.attitude_rate_rad_s)
+        raise InputError(site_dir / "truth.json", "the simulated attitude drifts (attitude_rate_rad_s); "
+                         "the renderer draws a fixed attitude per sequence only")
     if camera is not None and camera.name != site.camera.name:
         site = replace(site, camera=camera)
         scans = f"scans-{camera.name}"

@@ -37,6 +37,12 @@ class SimOptions:
     pointing_m: float = POINTING_M
     feature_scale: float = 1.0       # multiply the feature count (benchmarks)
     crater_density: float = 0.01     # N(D > 1 km) per km²
+    # the true attitude off the recipe's (Jones' estimate) and drifting: (swing, tilt, roll) added
+    # to every photograph of a sequence, and a rate times the time from the sequence's middle
+    # photograph. Zero for the sample sites (Jones assumes it fixed); non-zero for studies of that
+    # assumption (bench/jones_offset.py). The renderer draws only a fixed attitude.
+    attitude_offset_rad: tuple = (0.0, 0.0, 0.0)
+    attitude_rate_rad_s: tuple = (0.0, 0.0, 0.0)
 
 
 def _later_pass(state, revolutions, lon_offset_deg):
@@ -101,7 +107,7 @@ def simulate(site, out_dir, options=SimOptions()):
     v0 = np.array(recipe["datum"]["velocity_km_s"], float)
     M = moon_stabilized_matrix(r0, v0)
     t_datum = 1000.0 + rng.uniform(0.0, 1.0)   # any fraction of a second: truncation matters
-    photos = _photographs(recipe, plan, dt, r0, v0, t_datum)
+    photos = _photographs(recipe, plan, dt, r0, v0, t_datum, options)
     craters, crater_args = _crater_field(photos, camera, h_km, rng, options)
     f_xyz, f_origin = _features(plan, photos, camera, M, craters, rng)
     fids = np.array([f"F{i + 1:04d}" for i in range(len(f_xyz))])
@@ -129,9 +135,12 @@ def simulate(site, out_dir, options=SimOptions()):
     return out_dir
 
 
-def _photographs(recipe, plan, dt, r0, v0, t_datum):
+def _photographs(recipe, plan, dt, r0, v0, t_datum, options=SimOptions()):
     """Every photograph's true time and state on the two-body orbit through the datum state, and
-    its attitude: dicts id, seq, seq_index, k, n, t_true, state, rot, st0, t0."""
+    its attitude (the recipe's, with the options' offset and drift): dicts id, seq, seq_index, k,
+    n, t_true, state, rot, st0, t0."""
+    offset = np.asarray(options.attitude_offset_rad, float)
+    rate = np.asarray(options.attitude_rate_rad_s, float)
     sidelap = recipe.get("sidelap", {})
     photos = []
     for si, (name, n_ph, _) in enumerate(plan):
@@ -144,8 +153,9 @@ def _photographs(recipe, plan, dt, r0, v0, t_datum):
         offsets = (np.arange(n_ph) - mid) * dt
         states = propagate(st0, offsets)
         s_rec = recipe["sequence"][si]
-        rot = cam.rotation(s_rec["swing_rad"], s_rec["tilt_rad"], s_rec["roll_rad"])
+        mid_angles = np.array([s_rec["swing_rad"], s_rec["tilt_rad"], s_rec["roll_rad"]]) + offset
         for k in range(n_ph):
+            rot = cam.rotation(*(mid_angles + rate * offsets[k]))
             photos.append(dict(id=f"{name}{k + 1:02d}", seq=name, seq_index=si, k=k, n=n_ph,
                                t_true=t0 + offsets[k], state=states[k], rot=rot, st0=st0, t0=t0))
     return photos
@@ -226,8 +236,9 @@ def _truth(site, recipe, options, dt, photos, fids, f_xyz, f_origin, crater_args
     return {
         "site": site, "seed": options.seed, "pointing_m": options.pointing_m,
         "times_truncated": options.truncate_times, "photo_interval_s": dt,
-        "attitude": {s["name"]: {"swing_rad": s["swing_rad"], "tilt_rad": s["tilt_rad"],
-                                 "roll_rad": s["roll_rad"]} for s in recipe["sequence"]},
+        "attitude": {s["name"]: {a: s[a] + off for a, off in zip(("swing_rad", "tilt_rad", "roll_rad"),
+                                                                    options.attitude_offset_rad)}
+                     for s in recipe["sequence"]},
         "photos": {p["id"]: {"sequence": p["seq"], "time_true_s": float(p["t_true"]),
                              "time_recorded_s": p["t_rec"], "state_true": [float(x) for x in p["state"]]}
                    for p in photos},
@@ -237,5 +248,8 @@ def _truth(site, recipe, options, dt, photos, fids, f_xyz, f_origin, crater_args
                      for f, x, la, lo, r, o in zip(fids, f_xyz, lat, lon, rad, f_origin)},
         "mean_radius_km": float(rad.mean()),
         "craters": crater_args,     # CraterField.generate(**craters) rebuilds the relief (renderer)
+        # the attitude above is each sequence's middle photograph's; it drifts at this rate
+        **({"attitude_rate_rad_s": [float(x) for x in options.attitude_rate_rad_s]}
+           if any(options.attitude_rate_rad_s) else {}),
     }
 
