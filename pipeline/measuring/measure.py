@@ -602,7 +602,22 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
     summary = {"first_pass_attitude": None, "start_attitude": {k: list(v) for k, v in att0.items()},
                "screen_alpha": opt.screen_alpha}
     if opt.second_pass:
-        att1 = _first_attitude(site_dir, site, states, features, me, problems)
+        att1, roll_solved = _first_attitude(site_dir, site, states, features, me, problems)
+        if att1 is not None and len(site.sequences) > 1 and not roll_solved:
+            # side-lapping sequences, yet roll held at 0: from the start attitude too few features
+            # were carried across them (a feature's ground point and the other sequence's
+            # prediction are each off by the start's error, up to 50 px at ¼ in tilt and swing).
+            # From the first attitude only the rolls are off: carry across once more, widely,
+            # and solve again, so that roll is observed before the second pass narrows the search
+            me.geom = SiteGeometry.of(site, states, att1)
+            n_cross = _cross_sequence_pass(me, features, reds, opt)
+            screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
+            again, roll_solved = _first_attitude(site_dir, site, states, features, me, problems)
+            log.info("roll not observable from the first pass: %d features carried across the sequences again "
+                     "from the first attitude; roll %s", n_cross, "now solved" if roll_solved else "still held at 0")
+            summary["cross_sequence_pass"] = {"features_carried": n_cross, "roll_solved": bool(roll_solved),
+                                              "attitude_before": {k: list(v) for k, v in att1.items()}}
+            att1 = again if again is not None else att1
         if att1 is not None:
             summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
             me.geom = SiteGeometry.of(site, states, att1)
@@ -688,6 +703,27 @@ def _first_pass(me, site, reds, opt):
     return features
 
 
+def _cross_sequence_pass(me, features, reds, opt):
+    """Every feature carried, with the first transfer's wide search, to the photographs of the other
+    sequences it is not yet read on; returns how many features gained a reading there."""
+    s_first, _, _ = _search_px(me, opt)
+    seq_of = {p: s for s, ps in me.site.sequences.items() for p in ps}
+    me.shifts = {}               # the offsets learnt on a photograph are its own sequence's features'
+    gained = 0
+    for f in features:
+        own = seq_of[f.ref_photo]
+        other = [p for p in reds if seq_of[p] != own
+                 and (p not in f.readings or f.readings[p].status == "rejected")]
+        if not other:
+            continue
+        for p in other:
+            f.readings.pop(p, None)
+        me.refine(f)
+        me.carry(f, other, s_first, s_first, 1)
+        gained += any(p in f.readings and f.readings[p].status == "accepted" for p in other)
+    return gained
+
+
 def _second_pass(me, features, reds, opt):
     """After a first attitude: every reading re-predicted, the rejected and the missed re-matched
     in a smaller search, the relief estimated per feature, then the error model and the screening
@@ -748,7 +784,8 @@ def _primed_scans(site_dir, site, pids, scale, opt):
 
 
 def _first_attitude(site_dir, site, states, features, me, problems):
-    """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts)."""
+    """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts), and
+    whether roll was solved; (None, False) when the solution fails (reported in ``problems``)."""
     from pipeline.errors import SolutionError
     from pipeline.jones.procedure import ReduceOptions, reduce_site
     from pipeline.io.publish import sweep_temporary
@@ -766,9 +803,10 @@ def _first_attitude(site_dir, site, states, features, me, problems):
             why = str(e).replace(str(tmp), str(Path(site_dir)))
             problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
                              f"({why}); the second pass is skipped"})
-            return None
+            return None, False
     ang = red.attitude.angles_rad
-    return {s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)}
+    return ({s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)},
+            bool(np.all(red.attitude.solved[:, 2])))
 
 
 def _rows(features, min_photos):
