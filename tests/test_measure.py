@@ -249,3 +249,47 @@ def test_a_scan_handed_over_by_the_film_reduction_equals_one_read(tmp_path):
         lv = cv2.GaussianBlur(lv, (0, 0), extra) if extra > 0 else lv
         assert a.shape == primed.shape((61, 203)) == lv.shape
         np.testing.assert_allclose(a.astype(np.float32), lv, rtol=0, atol=2 ** -11)
+
+
+def test_the_cross_sequence_pass_carries_each_feature_to_the_other_sequences_only():
+    """After a first attitude that held roll at 0 on side-lapping sequences, every feature is
+    carried — with the first transfer's wide search — to the photographs of the other sequences
+    it is not read on (or was rejected on), never again to its own; it counts the features that
+    gained an accepted reading there, and the offsets learnt per photograph start afresh."""
+    from types import SimpleNamespace
+    from pipeline.measuring.measure import Feature, Reading, _cross_sequence_pass, _search_px
+    from pipeline.measuring.options import MeasureOptions
+
+    def reading(status):
+        return Reading(0, np.zeros(2), np.zeros(2), np.eye(2), 0.0, status)
+
+    calls = []
+
+    class FakeMeasurer:
+        site = SimpleNamespace(sequences={"A": ["A1", "A2"], "B": ["B1", "B2"]})
+        shifts = {"B1": [np.ones(2)]}
+        s, lv = 0.25, 1
+
+        def refine(self, f):
+            calls.append(("refine", f.fid))
+
+        def carry(self, f, pids, search_first, search_later, pass_no):
+            calls.append(("carry", f.fid, tuple(sorted(pids)), search_first, search_later, pass_no))
+            for p in pids:
+                f.readings[p] = reading("accepted" if p == "B2" else "rejected")
+
+    me = FakeMeasurer()
+    opt = MeasureOptions()
+    f1 = Feature("F1", "A1", 0, np.zeros(2), np.zeros(3), {"A1": reading("reference"), "A2": reading("accepted"),
+                                                            "B1": reading("rejected")})
+    f2 = Feature("F2", "B1", 0, np.zeros(2), np.zeros(3), {"B1": reading("reference"), "B2": reading("accepted"),
+                                                            "A1": reading("accepted"), "A2": reading("accepted")})
+    f3 = Feature("F3", "A2", 0, np.zeros(2), np.zeros(3), {"A2": reading("reference"), "A1": reading("rejected")})
+    gained = _cross_sequence_pass(me, [f1, f2, f3], {"A1": 0, "A2": 0, "B1": 0, "B2": 0}, opt)
+    wide = _search_px(me, opt)[0]
+    carried = [c for c in calls if c[0] == "carry"]
+    # F1: B1 (rejected) and B2 (missing) retried; F2: read on all of A already; F3: B1, B2, not A1
+    assert carried == [("carry", "F1", ("B1", "B2"), wide, wide, 1), ("carry", "F3", ("B1", "B2"), wide, wide, 1)]
+    assert ("refine", "F1") in calls and ("refine", "F2") not in calls
+    assert gained == 2 and me.shifts == {}
+    assert f3.readings["A1"].status == "rejected"        # its own sequence is left as it was
