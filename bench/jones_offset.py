@@ -16,12 +16,12 @@ b(m) − b(0) = −309 m on that quadratic (the root nearest zero). Truncation a
 on/off sources (against exact times; against no noise). Site means are combined weighted by the
 site's Table II points (2, 3, 2, 2, 1, 4), since those are what is compared with LOLA.
 
-Check at the needed magnitude: every scalable source is applied at that magnitude under Jones' full
-conditions (4 m pointing noise as well), and the reduction's internal figures are set beside Jones'
-own: χ²/n of the readings (≈ 1 if the readings agree to their 4 m), and on IP-9.2 the distribution
-of the standard deviations of the mean radii (Jones 1969 Fig. 9: better than 30 % at ≤ 25 m, 10 %
-above 85 m). A source whose needed magnitude would have shown in those figures is ruled out by
-Jones' own data, whatever its a-priori plausibility.
+Check at the needed magnitude: every source is applied at that magnitude under Jones' full
+conditions (4 m pointing noise as well): the change it makes there (against the same run without
+it) and χ²/n of the readings, ≈ 1 if they agree to their 4 m. That χ² speaks for readings good to
+4 m only: Jones' own were noisier (his Fig. 9 puts about 30 % of IP-9.2's features at a standard
+deviation of the mean ≤ 25 m; our simulation puts nearly all there, so the distribution, also
+kept in the JSON, does not discriminate), and he reported no reading residuals.
 
 What the V/H sensor shares: its radius is the spacecraft's radius less the V/H height, so an
 orbit radial error moves it one for one; the camera's focal length, the film's magnification, the
@@ -30,7 +30,7 @@ lens distortion and the camera attitude do not enter it (Compton & Wells 1969, J
     python bench/jones_offset.py --seeds 1 2 --out out/jones-offset [--docs]
 
 ``--docs`` also writes the documentation's table and figure (``docs/guide/jones_offset_table.rst``,
-``docs/guide/jones_offset.png``). About 12 minutes on two cores with two seeds.
+``docs/guide/jones_offset.png``). About 7 minutes on two cores with two seeds.
 
 References
 ----------
@@ -60,6 +60,7 @@ from pipeline.synthetic.terrain import ldem4_radius_km
 
 TARGET_M = -309.0            # Jones' Table II photogrammetric radii − LOLA LDEM_4 (table_ii below)
 DEG_PER_H = np.radians(1.0) / 3600.0   # 1°/h in rad/s: the unit of a gyro's drift
+NEGLIGIBLE_M = 1e-3          # a source moving no site by this much per unit needs no magnitude
 
 
 # --- the reduction's inputs changed (the site directory edited in place) -------------------------
@@ -90,12 +91,34 @@ def distortion_left(site_dir, fraction):
     _camera_edit(site_dir, r"^(k1|k2|k3|p1|p2) = ([-+0-9.eE]+)", lambda k: k * (1.0 - fraction))
 
 
-def magnification_off(site_dir, relative):
-    """The readings scaled by 1 + ``relative``: the film's magnification (Jones' mission-averaged
-    gray-scale separation) in error by −``relative``."""
+def image_scale_off(site_dir, relative):
+    """The readings scaled by 1 + ``relative`` about the principal point: the photograph's image
+    larger than the reduction takes it (e.g. the film changing size between the edge data's
+    pre-exposure and the photograph). To the rays the same as a focal length f/(1 + relative)."""
     p = Path(site_dir) / "measurements.csv"
-    rows = [(r["feature_id"], r["photo_id"], *(float(r[k]) * (1.0 + relative) for k in ("a_mm", "b_mm", "sigma_mm")))
-            for r in _rows(p)]
+    rows = [(r["feature_id"], r["photo_id"], *(float(r[k]) * (1.0 + relative) for k in ("a_mm", "b_mm")),
+             float(r["sigma_mm"])) for r in _rows(p)]
+    write_csv(p, MEASUREMENT_COLUMNS, rows)
+
+
+def magnification_off(site_dir, relative):
+    """Jones' magnification factor (the mission-averaged gray-scale separation) too small by
+    ``relative`` (to first order), applied as he applied it ("Film reading procedures"): a feature's
+    comparator coordinates, measured from its framelet's gray-scale reference and divided by the
+    factor, come out 1 + ``relative`` too large; across the film (a) from the 44th sawtooth, whose
+    mission-average comparator value fixes the principal point's, along it (b) only within the
+    edge-data unit, since the gray scales' numbers carry b from unit to unit at the master's pitch."""
+    cam = tomllib.loads((Path(site_dir) / "camera.toml").read_text())
+    tooth = {int(r[0]): r for r in cam["sawteeth"]["table"]}[44]
+    a44, b44 = float(tooth[1]), float(tooth[3])
+    unit = float(cam["edge_data"]["unit_pitch_mm"])
+    p = Path(site_dir) / "measurements.csv"
+    rows = []
+    for r in _rows(p):
+        a, b = float(r["a_mm"]), float(r["b_mm"])
+        b_ref = b44 + unit * np.floor((b - b44) / unit)
+        rows.append((r["feature_id"], r["photo_id"], a44 + (a - a44) * (1.0 + relative),
+                     b_ref + (b - b_ref) * (1.0 + relative), float(r["sigma_mm"])))
     write_csv(p, MEASUREMENT_COLUMNS, rows)
 
 
@@ -150,12 +173,17 @@ class Source:
 
 SOURCES = (
     Source("focal", "focal length used too long", 0.1, "0.1 mm", edit=focal_off,
-           plausible="+0.10 … +0.17 mm if Jones used the nominal 80 mm: LO III–V moderate cameras "
-                     "79.833 / 79.895 / 79.842 mm (ALE lunarOrbiterAddendum002.ti); LO I's is unpublished",
+           plausible="Jones used 'the calibrated camera focal length' (not given). Only if he had used the "
+                     "nominal 80 mm: +0.10 … +0.17 mm against LO III–V's calibrated 79.833 / 79.895 / 79.842 mm "
+                     "(ALE lunarOrbiterAddendum002.ti); LO I's is unpublished",
            plausible_units=1.67),
-    Source("magnification", "readings scaled up (magnification factor too small)", 1e-3, "0.1 %", edit=magnification_off,
-           plausible="no source gives its error; one gray-scale separation (2.06 mm on the spacecraft film) "
-                     "averaged over the mission (Jones, 'Edge data')", sign_free=True),
+    Source("magnification", "magnification factor too small, as Jones applied it", 1e-3, "0.1 %",
+           edit=magnification_off,
+           plausible="no source gives its error; the gray-scale separation averaged over the mission "
+                     "(Jones, 'Film reading procedures')", sign_free=True),
+    Source("image_scale", "image scale about the principal point (e.g. the film's size changing)", 1e-3, "0.1 %",
+           edit=image_scale_off, plausible="no source at hand; to the rays the same as the focal length",
+           sign_free=True),
     Source("distortion", "lens distortion left in", 1.0, "the lens model", edit=distortion_left,
            plausible="Jones removed it (step 3); the model's size is ours (a few tens of µm at the corners)",
            plausible_units=1.0, sign_free=True),
@@ -285,9 +313,14 @@ def combine(results, weights):
         by_site = {}
         for r, sl in zip(results, slope):
             by_site.setdefault(r["site"], []).append(float(sl))
+        per_site = {k: float(np.mean(v)) for k, v in by_site.items()}
+        # nothing at all at ±1 unit: no magnitude is sought (a small effect is extrapolated, and the
+        # check at the magnitude found says whether it holds there)
+        negligible = max(abs(x) for x in per_site.values()) < NEGLIGIBLE_M and abs(w @ curv) < NEGLIGIBLE_M
         summary[s.key] = {"slope_m": float(w @ slope), "curvature_m": float(w @ curv),
-                          "slope_by_site_m": {k: float(np.mean(v)) for k, v in by_site.items()},
-                          "needed_units": needed_magnitude(float(w @ slope), float(w @ curv))}
+                          "slope_by_site_m": per_site, "negligible": bool(negligible),
+                          "sign_differs_by_site": bool(min(per_site.values()) < 0 < max(per_site.values())),
+                          "needed_units": np.nan if negligible else needed_magnitude(float(w @ slope), float(w @ curv))}
     for k in ("truncation_m", "pointing_m"):
         v = np.array([r[k] for r in results])
         summary[k] = {"mean": float(w @ v), "sd": float(v.std(ddof=1)) if v.size > 1 else None, "n": int(v.size)}
@@ -301,31 +334,69 @@ def _fit(A, y):
     return x, np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A))), np.sqrt(s2)
 
 
+def site_means(t2):
+    """Table II by site: {site: (n points, photo − LOLA, V/H − LOLA, photo − V/H)} (m, site means)."""
+    out = {}
+    for site in dict.fromkeys(r[0] for r in t2):
+        rows = [r for r in t2 if r[0] == site]
+        d, v = np.mean([r[2] for r in rows]), np.mean([r[3] for r in rows])
+        out[site] = (len(rows), float(d), float(v), float(d - v))
+    return out
+
+
+def table_ii_stats(t2):
+    """The offsets' means with two standard errors: over the 14 points as if independent, and over
+    the six site means (points on one site share its attitude, its times and its chart: the honest
+    one). Per column: mean, sd, se and Student's t and two-sided p over the sites."""
+    from scipy.stats import t as student
+    sm = site_means(t2)
+    cols = {"photo": ([r[2] for r in t2], [v[1] for v in sm.values()]),
+            "vh": ([r[3] for r in t2], [v[2] for v in sm.values()]),
+            "photo_minus_vh": ([r[2] - r[3] for r in t2], [v[3] for v in sm.values()])}
+    out = {}
+    for k, (pts, sites) in cols.items():
+        pts, sites = np.array(pts), np.array(sites)
+        se_s = sites.std(ddof=1) / np.sqrt(sites.size)
+        tv = sites.mean() / se_s
+        out[k] = {"points_mean_m": float(pts.mean()), "points_sd_m": float(pts.std(ddof=1)),
+                  "points_se_m": float(pts.std(ddof=1) / np.sqrt(pts.size)), "n_points": int(pts.size),
+                  "sites_mean_m": float(sites.mean()), "sites_sd_m": float(sites.std(ddof=1)),
+                  "sites_se_m": float(se_s), "n_sites": int(sites.size), "t": float(tv),
+                  "p_two_sided": float(2 * student.sf(abs(tv), sites.size - 1))}
+    return out
+
+
+def _fit(A, y):
+    x, *_ = np.linalg.lstsq(A, y, rcond=None)
+    r = y - A @ x
+    s2 = float(r @ r / (y.size - A.shape[1]))
+    return x, np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A))), np.sqrt(s2)
+
+
 def pattern_fit(summary, t2):
-    """Each source's site pattern fitted to Table II: the 14 points' offsets from LOLA,
-    d_j = m · s(site_j) (s: the source's slope on the point's site), alone and beside a constant
-    c (only where the pattern varies over the sites: a uniform one is the constant). For the
-    photogrammetric radii, the V/H radii and their difference. Returns per source and column
-    {units, sigma_units, rms_m, and with a constant: units_c, sigma_units_c, constant_m,
-    sigma_constant_m, rms_c_m} (σ from the fit's residual scatter); ``"mean"`` per column."""
-    cols = {"photo": np.array([r[2] for r in t2]), "vh": np.array([r[3] for r in t2])}
-    cols["photo_minus_vh"] = cols["photo"] - cols["vh"]
+    """The site pattern of each source whose effect varies over the sites (the clock's: the
+    spacecraft's radial velocity), fitted beside a constant to Table II's six site means, for the
+    photogrammetric radii, the V/H radii and their difference: d_site = m · s(site) + c. σ from the
+    residual scatter (4 degrees of freedom). Not tested here: a time error also moves the points
+    along the track, where LOLA differs (the relocation term), and several patterns were tried.
+    Returns per source and column {units, sigma_units, constant_m, sigma_constant_m, rms_m} and,
+    under ``"mean"``, each column's mean and rms over the sites."""
+    sm = site_means(t2)
+    sites = list(sm)
+    cols = {k: np.array([sm[q][i] for q in sites]) for i, k in ((1, "photo"), (2, "vh"), (3, "photo_minus_vh"))}
     out = {"mean": {k: {"mean_m": float(y.mean()), "rms_m": float(y.std(ddof=1))} for k, y in cols.items()}}
     for src in SOURCES:
-        by = summary[src.key]["slope_by_site_m"]
-        sv = np.array([by.get(r[0], np.nan) for r in t2])
-        if not np.all(np.isfinite(sv)) or not np.any(sv):
+        x = summary[src.key]
+        if x["negligible"]:
             continue
-        varies = np.std(list(by.values())) > 0.2 * abs(np.mean(list(by.values())))
-        out[src.key] = {"varies_over_sites": bool(varies)}
+        sv = np.array([x["slope_by_site_m"].get(q, np.nan) for q in sites])
+        if not np.all(np.isfinite(sv)) or np.std(sv) <= 0.2 * abs(np.mean(sv)):
+            continue             # uniform over the sites: it is the constant
+        out[src.key] = {}
         for k, y in cols.items():
-            x, sx, rms = _fit(sv[:, None], y)
-            f = {"units": float(x[0]), "sigma_units": float(sx[0]), "rms_m": float(rms)}
-            if varies:
-                x, sx, rms = _fit(np.column_stack([sv, np.ones_like(sv)]), y)
-                f |= {"units_c": float(x[0]), "sigma_units_c": float(sx[0]), "constant_m": float(x[1]),
-                      "sigma_constant_m": float(sx[1]), "rms_c_m": float(rms)}
-            out[src.key][k] = f
+            m, sm_, rms = _fit(np.column_stack([sv, np.ones_like(sv)]), y)
+            out[src.key][k] = {"units": float(m[0]), "sigma_units": float(sm_[0]), "constant_m": float(m[1]),
+                               "sigma_constant_m": float(sm_[1]), "rms_m": float(rms)}
     return out
 
 
@@ -335,71 +406,73 @@ def _fmt_units(x, s):
     return "—" if not np.isfinite(x) else f"{x:+.3g} × {s.unit_label}"
 
 
-def _fit_cell(pat, key, col="photo"):
-    f = pat.get(key, {}).get(col)
-    if not f:
-        return "—"
-    text = f"{f['units']:+.3g} ± {f['sigma_units']:.2g} (rms {f['rms_m']:.0f} m)"
-    if "units_c" in f:
-        text += (f"; beside a constant {f['constant_m']:+.0f} ± {f['sigma_constant_m']:.0f} m: "
-                 f"{f['units_c']:+.3g} ± {f['sigma_units_c']:.2g} (rms {f['rms_c_m']:.0f} m)")
-    return text
+def _slope_cell(x):
+    by = x["slope_by_site_m"].values()
+    if x["negligible"]:
+        return f"{x['slope_m']:+.2f} (nothing on any site)"
+    text = f"{x['slope_m']:+.2f} ({min(by):+.1f} … {max(by):+.1f})"
+    return text + ("; **sign differs by site**" if x["sign_differs_by_site"] else "")
 
 
-def rst_table(summary, checks, t2, pat):
-    """The documentation's table (reStructuredText list-table)."""
-    d = np.array([r[2] for r in t2])
-    v = np.array([r[3] for r in t2])
-    lines = [f".. Written by `python bench/jones_offset.py --docs`; do not edit.", "",
-             f"Table II against LOLA LDEM_4 ({len(t2)} points): photogrammetric {d.mean():+.0f} m (sd {d.std(ddof=1):.0f} m, "
-             f"standard error {d.std(ddof=1) / np.sqrt(d.size):.0f} m); V/H sensor {v.mean():+.0f} m (sd {v.std(ddof=1):.0f} m); "
-             f"photogrammetric − V/H {(d - v).mean():+.0f} m.", "",
-             ".. list-table:: Site-mean radius change per unit of each source (Table II weights), the "
-             "magnitude that gives −309 m, and what Jones' own figures would have shown at it",
-             "   :header-rows: 1", "   :widths: 20 8 11 11 14 9 20 24", "",
-             "   * - source", "     - unit", "     - ∂r̄/∂source (m per unit)", "     - curvature (m per unit²)",
-             "     - magnitude for −309 m", "     - χ²/n there",
-             "     - its site pattern fitted to Table II (units)",
-             "     - 1967 magnitude (source)"]
+def rst_table(summary, checks, t2, pat, stats):
+    """The documentation's tables (reStructuredText list-tables)."""
+    ph, vh, dv = stats["photo"], stats["vh"], stats["photo_minus_vh"]
+
+    def line(label, c):
+        return (f"{label} {c['points_mean_m']:+.0f} m over the {c['n_points']} points (sd {c['points_sd_m']:.0f} m, "
+                f"standard error {c['points_se_m']:.0f} m as if independent); {c['sites_mean_m']:+.0f} ± "
+                f"{c['sites_se_m']:.0f} m over the {c['n_sites']} site means (t = {c['t']:+.2f}, p = {c['p_two_sided']:.2f})")
+    lines = [".. Written by `python bench/jones_offset.py --docs`; do not edit.", "",
+             f"Table II against LOLA LDEM_4: {line('photogrammetric', ph)}; {line('V/H sensor', vh)}; "
+             f"{line('photogrammetric − V/H', dv)}.", "",
+             ".. list-table:: The site-mean radius's change per unit of each source (Table II weights; by site in "
+             "brackets), the magnitude that would give −309 m, the change found there under Jones' full conditions "
+             "and χ²/n of the readings there (simulated at 4 m)",
+             "   :header-rows: 1", "   :widths: 20 8 20 12 9 9 30", "",
+             "   * - source", "     - unit", "     - ∂r̄/∂source (m per unit)", "     - magnitude for −309 m",
+             "     - change there (m)", "     - χ²/n there", "     - 1967 magnitude (source)"]
     none = checks["none"]
     lines += ["   * - none (Jones' conditions: truncated times, 4 m)", "     - —", "     - —", "     - —",
-              "     - —", f"     - {none['chi2']:.2f}",
-              f"     - the mean alone: rms {pat['mean']['photo']['rms_m']:.0f} m", "     - —"]
+              f"     - {none['bias_m']:+.1f} (site mean − truth)", f"     - {none['chi2']:.2f}", "     - —"]
     for k, label, plaus in (("truncation_m", "times truncated to 0.1 s (+0.05 s, step 6)",
-                             "0.1 s (Jones, 'Accuracy of analysis')"),
-                            ("pointing_m", "pointing noise 4 m", "4 m (SPEC error budget)")):
+                             "0.1 s (Jones, 'Accuracy of analysis'); the two seeds barely change the truncation's phase"),
+                            ("pointing_m", "pointing noise 4 m", "4 m (Jones, 'Feature selection and size')")):
         t = summary[k]
-        lines += [f"   * - {label}", "     - on", f"     - {t['mean']:+.1f} (sd {t['sd'] or float('nan'):.1f}, {t['n']} runs)",
-                  "     - —", "     - —", "     - —", "     - —", f"     - {plaus}"]
+        lines += [f"   * - {label}", "     - on", f"     - {t['mean']:+.1f} (sd {t['sd'] or float('nan'):.1f} over {t['n']} runs)",
+                  "     - —", "     - —", "     - —", f"     - {plaus}"]
     for s in SOURCES:
         x = summary[s.key]
         c = checks.get(s.key, {})
-        lines += [f"   * - {s.label}", f"     - {s.unit_label}", f"     - {x['slope_m']:+.2f}",
-                  f"     - {x['curvature_m']:+.2f}", f"     - {_fmt_units(x['needed_units'], s)}",
-                  (f"     - {c['chi2']:.2f}" if "chi2" in c else "     - —")
-                  + (f" (refused on {len(c['refused'])} sites)" if c.get("refused") else ""),
-                  f"     - {_fit_cell(pat, s.key)}",
-                  f"     - {s.plausible}"]
+        refused = f" (refused on {len(c['refused'])} sites)" if c.get("refused") else ""
+        far = abs(x["needed_units"]) > 10 if np.isfinite(x["needed_units"]) else False
+        reached = "change_m" in c and abs(c["change_m"] - TARGET_M) < 0.2 * abs(TARGET_M)
+        lines += [f"   * - {s.label}", f"     - {s.unit_label}", f"     - {_slope_cell(x)}",
+                  f"     - {_fmt_units(x['needed_units'], s)}" + (" (extrapolated from ±1)" if far else ""),
+                  (f"     - {c['change_m']:+.0f}" + ("" if reached else ": **not reached**") if "change_m" in c
+                   else "     - —") + refused,
+                  f"     - {c['chi2']:.2f}" if "chi2" in c else "     - —", f"     - {s.plausible}"]
     c = pat.get("clock")
     if c:
-        lines += ["", ".. list-table:: Table II's offsets from LOLA fitted by the clock's site pattern (the spacecraft's "
-                  "radial velocity) beside a constant", "   :header-rows: 1", "",
-                  "   * - radii", "     - mean alone (m)", "     - clock pattern: s per unit (s)", "     - constant (m)",
-                  "     - rms (m), mean alone → with the pattern"]
+        lines += ["", ".. list-table:: Table II's six site means fitted by the clock's site pattern (the spacecraft's "
+                  "radial velocity) beside a constant; the relocation of the points along the track is not modelled",
+                  "   :header-rows: 1", "",
+                  "   * - radii", "     - mean of the site means (m)", "     - clock (s)", "     - constant (m)",
+                  "     - rms over the sites (m): mean alone → with the pattern"]
         for col, label in (("photo", "photogrammetric − LOLA"), ("vh", "V/H sensor − LOLA"),
                            ("photo_minus_vh", "photogrammetric − V/H")):
             f, m = c[col], pat["mean"][col]
-            lines += [f"   * - {label}", f"     - {m['mean_m']:+.0f}", f"     - {f['units_c']:+.2f} ± {f['sigma_units_c']:.2f}",
-                      f"     - {f['constant_m']:+.0f} ± {f['sigma_constant_m']:.0f}", f"     - {m['rms_m']:.0f} → {f['rms_c_m']:.0f}"]
+            lines += [f"   * - {label}", f"     - {m['mean_m']:+.0f}", f"     - {f['units']:+.1f} ± {f['sigma_units']:.1f}",
+                      f"     - {f['constant_m']:+.0f} ± {f['sigma_constant_m']:.0f}", f"     - {m['rms_m']:.0f} → {f['rms_m']:.0f}"]
     return "\n".join(lines) + "\n"
 
 
 def figure(summary, t2, path):
-    """Left: Table II against LOLA; right: the magnitude each source needs, in units of its 1967 one."""
+    """Left: Table II against LOLA; right: the magnitude each source with a known 1967 magnitude
+    would need, in units of that magnitude."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.6), layout="constrained", width_ratios=(1.2, 1))
     x = np.arange(len(t2))
     a1.axhline(0, color="0.6", lw=0.8)
     a1.plot(x, [r[2] for r in t2], "o", label="photogrammetric (Jones) − LOLA")
@@ -408,21 +481,20 @@ def figure(summary, t2, path):
     a1.axhline(np.mean([r[3] for r in t2]), color="C1", ls="--", lw=1)
     a1.set_xticks(x, [f"{r[0]}·{r[1]}" for r in t2], rotation=70, fontsize=7)
     a1.set_ylabel("radius − LOLA LDEM_4 (m)")
-    a1.set_title("Jones 1969 Table II against LOLA")
-    a1.legend(fontsize=8)
+    a1.set_title("Jones 1969 Table II against LOLA (dashed: means)", fontsize=10)
+    a1.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 1.0), ncol=2, framealpha=0.9)
+    a1.set_ylim(-1250, 1100)
     rows = [(s.label, abs(summary[s.key]["needed_units"]) / s.plausible_units) for s in SOURCES
             if s.plausible_units and np.isfinite(summary[s.key]["needed_units"])]
-    rows += [(f"{s.label} [{s.unit_label}]", abs(summary[s.key]["needed_units"])) for s in SOURCES
-             if not s.plausible_units and np.isfinite(summary[s.key]["needed_units"])]
     y = np.arange(len(rows))
-    a2.barh(y, [r[1] for r in rows], color=["C2" if i < sum(1 for s in SOURCES if s.plausible_units) else "0.6"
-                                              for i in range(len(rows))])
+    a2.barh(y, [r[1] for r in rows], color="C2")
     a2.set_xscale("log")
     a2.axvline(1.0, color="k", lw=0.8)
     a2.set_yticks(y, [r[0] for r in rows], fontsize=8)
     a2.invert_yaxis()
-    a2.set_xlabel("magnitude for −309 m")
-    a2.set_title("What each source would need\n(green: × its 1967 magnitude; gray: in the unit named)", fontsize=10)
+    a2.set_xlabel("magnitude for −309 m ÷ its 1967 magnitude")
+    a2.set_title("Sources with a known 1967 magnitude\n(focal length: if Jones used 80.0 mm)", fontsize=10)
+    a2.set_xlim(0.5, 2 * max(r[1] for r in rows))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
@@ -481,24 +553,28 @@ def main(argv=None):
     for s in SOURCES:
         x = summary[s.key]
         c = combined.get(s.key, {})
-        print(f"{s.key:14s} slope {x['slope_m']:+8.2f} m/({s.unit_label})  curvature {x['curvature_m']:+7.2f}  "
+        print(f"{s.key:14s} slope {_slope_cell(x)} m/({s.unit_label})  curvature {x['curvature_m']:+7.2f}  "
               f"needed {_fmt_units(x['needed_units'], s):>18s}  at it: change {c.get('change_m', np.nan):+7.1f} m, "
-              f"χ²/n {c.get('chi2', np.nan):.2f}, IP-9.2 σ≤25 m {c.get('sd25', np.nan):.0f} %, >85 m {c.get('sd85', np.nan):.0f} %"
+              f"χ²/n {c.get('chi2', np.nan):.2f}"
               + (f"; refused on {', '.join(c['refused'])}" if c.get("refused") else ""))
     n = combined["none"]
-    print(f"none (Jones' conditions): bias {n['bias_m']:+.1f} m, χ²/n {n['chi2']:.2f}, "
-          f"IP-9.2 σ≤25 m {n.get('sd25', np.nan):.0f} %, >85 m {n.get('sd85', np.nan):.0f} %")
+    print(f"none (Jones' conditions): bias {n['bias_m']:+.1f} m, χ²/n {n['chi2']:.2f}")
     pat = pattern_fit(summary, t2)
+    stats = table_ii_stats(t2)
+    for k, c in stats.items():
+        print(f"Table II {k:15s} points {c['points_mean_m']:+.0f} ± {c['points_se_m']:.0f} m; sites "
+              f"{c['sites_mean_m']:+.0f} ± {c['sites_se_m']:.0f} m (t {c['t']:+.2f}, p {c['p_two_sided']:.3f})")
     for k in pat:
         if k != "mean":
-            for col in ("photo", "vh", "photo_minus_vh"):
-                print(f"{k:14s} {col:15s} Table II fitted by its site pattern: {_fit_cell(pat, k, col)}  "
-                      f"(the mean alone: {pat['mean'][col]['mean_m']:+.0f} m, rms {pat['mean'][col]['rms_m']:.0f} m)")
-    doc = {"pattern_fit": pat, "table_ii": t2, "weights": weights, "runs": results, "summary": summary, "checks": checks,
+            for col, f in pat[k].items():
+                print(f"{k:14s} {col:15s} Table II's site means fitted by its site pattern: {f['units']:+.2f} ± "
+                      f"{f['sigma_units']:.2f} units beside {f['constant_m']:+.0f} ± {f['sigma_constant_m']:.0f} m; rms "
+                      f"{pat['mean'][col]['rms_m']:.0f} → {f['rms_m']:.0f} m")
+    doc = {"table_ii_stats": stats, "pattern_fit": pat, "table_ii": t2, "weights": weights, "runs": results, "summary": summary, "checks": checks,
            "checks_combined": combined}
     (out / "jones_offset.json").write_text(json.dumps(doc, indent=1, default=float) + "\n")
     figure(summary, t2, out / "jones_offset.png")
-    (out / "jones_offset_table.rst").write_text(rst_table(summary, combined, t2, pat))
+    (out / "jones_offset_table.rst").write_text(rst_table(summary, combined, t2, pat, stats))
     if a.docs:
         guide = Path(__file__).resolve().parents[1] / "docs" / "guide"
         shutil.copyfile(out / "jones_offset.png", guide / "jones_offset.png")
