@@ -7,7 +7,7 @@ SITES   := IP-1 IP-2 IP-5 IP-7 IP-8.1 IP-9.2
 OUT     ?= out
 SEED    ?= 1
 
-.PHONY: system-packages install-cholmod test-cholmod wheel-check docs lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
+.PHONY: test-parallel system-packages install-cholmod test-cholmod wheel-check docs lint adjust-sites bench-strip test-slow test-full measure-sites bench-scans bench-bundle fuzz film-site demo test sites regression regression-accept bench accuracy install clean $(SITES)
 
 # Python packages only, from wheels: no root, no compiler (the optional CHOLMOD is make install-cholmod)
 $(STAMP): pyproject.toml
@@ -82,6 +82,12 @@ docs: $(DOCS_STAMP)
 ## make lint: the walls between the rooms (import-linter contracts in pyproject.toml)
 lint: $(STAMP)
 	$(BIN)/lint-imports
+
+## make test-parallel: make test's suite on two processes (pytest-xdist, one file to a process):
+## 239–255 s against 316 s in one (the same sitting, 2 cores); make test stays in one until it has
+## run so in CI long enough to show it is not flaky
+test-parallel: lint system-packages
+	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist loadfile
 
 test-full: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -327,13 +327,6 @@ def combine(results, weights):
     return summary
 
 
-def _fit(A, y):
-    x, *_ = np.linalg.lstsq(A, y, rcond=None)
-    r = y - A @ x
-    s2 = float(r @ r / (y.size - A.shape[1]))
-    return x, np.sqrt(np.diag(s2 * np.linalg.inv(A.T @ A))), np.sqrt(s2)
-
-
 def site_means(t2):
     """Table II by site: {site: (n points, photo − LOLA, V/H − LOLA, photo − V/H)} (m, site means)."""
     out = {}
