@@ -1,0 +1,86 @@
+"""Where a from-scans height bias comes from: the readings' errors against the truth, as a scale.
+
+A site mean biased by δr with every film transform right is a parallax error: with stations at
+height H, a matched reading displaced along the flight by k·(b − b_ref) (b_ref: the feature's
+reading on its reference photograph) puts the feature k·H high. This prints, for a measured
+simulated site, the least-squares scales of the readings' errors (measured − true, µm) in a and b,
+for the references (their error is the film transform's alone) and the matched readings (the film's
+and the matching's), the matched readings' scale against b − b_ref, the height bias it predicts
+and the reduction's own; then the per-feature height error against the relief of the matching
+window's footprint (the terrain's mean over a square of ±w about the point, less the point): the
+part of the error a window's relief explains.
+
+    python bench/reading_bias.py SITE_DIR MEASURED_DIR
+
+(SITE_DIR: the simulated site with its scans and truth; MEASURED_DIR: what ``lunarshape measure``
+wrote from them.)
+"""
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.geometry.frames import latlon_radius
+from pipeline.jones.procedure import ReduceOptions, reduce_site
+from pipeline.synthetic.terrain import CraterField, surface_radius_km
+from pipeline.synthetic.truth_check import true_readings
+
+
+def scale_fit(coord_mm, err_um):
+    """err = k·coord + c by least squares: (k, σ_k, c µm)."""
+    A = np.column_stack([coord_mm, np.ones_like(coord_mm)])
+    x, *_ = np.linalg.lstsq(A, err_um, rcond=None)
+    r = err_um - A @ x
+    s2 = r @ r / (r.size - 2)
+    sk = np.sqrt(s2 / ((coord_mm - coord_mm.mean()) ** 2).sum())
+    return x[0] * 1e-3, sk * 1e-3, x[1]
+
+
+def window_relief_m(X_km, craters, half_m, n=9):
+    """The terrain's mean over a square of ±``half_m`` about each point, less the point's (m)."""
+    lat, lon, _ = latlon_radius(X_km)
+    g = np.linspace(-1.0, 1.0, n)
+    d = np.degrees(half_m / 1737e3)
+    L = lat[:, None, None] + d * g[None, :, None]
+    O = lon[:, None, None] + d * g[None, None, :] / np.cos(np.radians(lat))[:, None, None]
+    mean = surface_radius_km(L.ravel(), O.ravel(), craters).reshape(L.shape).mean((1, 2))
+    return (mean - surface_radius_km(lat, lon, craters)) * 1e3
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("site_dir", type=Path)
+    ap.add_argument("measured_dir", type=Path)
+    a = ap.parse_args(argv)
+    rows, X, truth = true_readings(a.site_dir, a.measured_dir)
+    r = np.array([[x[2], x[3], x[5], x[6], x[8]] for x in rows])
+    am, bm, at, bt, ref = r.T
+    ref = ref.astype(bool)
+    ea, eb = (am - at) * 1e3, (bm - bt) * 1e3
+    for name, sel in (("references", ref), ("matched", ~ref)):
+        for lab, e, c in (("a", ea, at), ("b", eb, bt)):
+            k, sk, c0 = scale_fit(c[sel], e[sel])
+            print(f"{name:10s} error in {lab} = {k:+.2e} (± {sk:.1e}) · {lab} {c0:+.3f} µm   ({sel.sum()} readings)")
+    b_ref = {x[0]: x[6] for x in rows if x[8]}
+    dp = np.array([x[6] - b_ref.get(x[0], np.nan) for x in rows])
+    sel = ~ref & np.isfinite(dp)
+    k, sk, _ = scale_fit(dp[sel], eb[sel])
+    red = reduce_site(a.measured_dir, ReduceOptions(charts=False, progress=False))
+    ids = red.feature_ids
+    Xf = np.array([X[f] for f in ids])
+    rt = np.linalg.norm(Xf, axis=1)
+    err = (red.radii.radius_km - rt) * 1e3
+    h_km = np.mean([np.linalg.norm(p["state_true"][:3]) for p in truth["photos"].values()]) - rt.mean()
+    print(f"matched    error in b = {k:+.2e} (± {sk:.1e}) · (b − b_ref): predicts the site {k * h_km * 1e3:+.2f} m "
+          f"high (H {h_km:.1f} km); the reduction's mean radius error {err.mean():+.2f} m over {len(ids)} features")
+    craters = CraterField.generate(**truth["craters"])
+    for half_m in (50.0, 100.0, 150.0, 250.0):
+        d = window_relief_m(Xf, craters, half_m)
+        A = np.column_stack([d, np.ones_like(d)])
+        x, *_ = np.linalg.lstsq(A, err, rcond=None)
+        print(f"window ±{half_m:3.0f} m: relief {d.mean():+.2f} m (sd {d.std():.1f}); height error = {x[0]:+.3f}·relief "
+              f"{x[1]:+.2f} m, correlation {np.corrcoef(d, err)[0, 1]:+.3f}")
+
+
+if __name__ == "__main__":
+    main()
