@@ -8,7 +8,10 @@ for the references (their error is the film transform's alone) and the matched r
 and the matching's), the matched readings' scale against b − b_ref, the height bias it predicts
 and the reduction's own; then the per-feature height error against the relief of the matching
 window's footprint (the terrain's mean over a square of ±w about the point, less the point): the
-part of the error a window's relief explains.
+part of the error a window's relief explains. Last, the renderer's own geometry, which the
+references cannot see (their truth is defined through their pixel): its ray cast
+(:func:`pipeline.synthetic.scene.ray_geometry`, heights linearised along the ray) from each true
+feature's film position on a few photographs, against the feature's true ground point.
 
     python bench/reading_bias.py SITE_DIR MEASURED_DIR
 
@@ -21,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.geometry.frames import latlon_radius
+from pipeline.io.site import read_site
 from pipeline.jones.procedure import ReduceOptions, reduce_site
 from pipeline.synthetic.terrain import CraterField, surface_radius_km
 from pipeline.synthetic.truth_check import true_readings
@@ -45,6 +49,46 @@ def window_relief_m(X_km, craters, half_m, n=9):
     O = lon[:, None, None] + d * g[None, None, :] / np.cos(np.radians(lat))[:, None, None]
     mean = surface_radius_km(L.ravel(), O.ravel(), craters).reshape(L.shape).mean((1, 2))
     return (mean - surface_radius_km(lat, lon, craters)) * 1e3
+
+
+def renderer_miss_m(site_dir, photos):
+    """Per photograph: how far (m, horizontally) the renderer's ray cast from each true feature's
+    film position (camera model, distortion applied) meets the true terrain from the feature:
+    (photo, n, rms, max)."""
+    import json
+    from pipeline.geometry.camera import project, rotation
+    from pipeline.geometry.frames import moon_stabilized_matrix
+    from pipeline.synthetic.scene import ray_geometry
+    site = read_site(site_dir)
+    truth = json.loads((Path(site_dir) / "truth.json").read_text())
+    cam = site.camera
+    M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
+    craters = CraterField.generate(**truth["craters"])
+    X = np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in truth["features"].values()])
+    lat_t, lon_t, r_t = latlon_radius(X)
+    out = []
+    for pid in photos:
+        ph = truth["photos"][pid]
+        att = truth["attitude"][ph["sequence"]]
+        R = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
+        st = np.array(ph["state_true"][:3])
+        rho = (X - st) @ M.T
+        a, b = project(rho, R, cam.focal_mm)
+        ok = cam.in_format(a, b, 0.0) & ((rho @ R[:, 2]) < 0)
+        ad, bd = cam.distortion.distort(a[ok], b[ok])
+        r0 = float(np.median(r_t[ok]))
+        g = ray_geometry(st, R, M, cam, ad, bd, r0)
+        s0 = np.sqrt(np.maximum(r0 ** 2 - g["q"], 0.0))
+        r = np.full(g["q"].shape, r0)
+        for _ in range(8):           # as framelets.scene.cast, on the terrain itself
+            dt = s0 - np.sqrt(np.maximum(r ** 2 - g["q"], 0.0))
+            lat, lon = g["lat0"] + g["dlat"] * dt, g["lon0"] + g["dlon"] * dt
+            r = surface_radius_km(lat, lon, craters)
+        dn = np.radians(lat - lat_t[ok]) * 1737e3
+        de = np.radians(lon - lon_t[ok]) * 1737e3 * np.cos(np.radians(lat_t[ok]))
+        miss = np.hypot(dn, de)
+        out.append((pid, int(ok.sum()), float(np.sqrt(np.mean(miss ** 2))), float(miss.max())))
+    return out
 
 
 def main(argv=None):
@@ -80,6 +124,9 @@ def main(argv=None):
         x, *_ = np.linalg.lstsq(A, err, rcond=None)
         print(f"window ±{half_m:3.0f} m: relief {d.mean():+.2f} m (sd {d.std():.1f}); height error = {x[0]:+.3f}·relief "
               f"{x[1]:+.2f} m, correlation {np.corrcoef(d, err)[0, 1]:+.3f}")
+    photos = [p for ps in read_site(a.site_dir).sequences.values() for p in ps[2::5]]
+    for pid, n, rms, mx in renderer_miss_m(a.site_dir, photos):
+        print(f"renderer's ray cast on {pid}: {n} features, miss {rms:.3f} m rms, {mx:.3f} m at most")
 
 
 if __name__ == "__main__":
