@@ -108,14 +108,31 @@ def main(argv=None):
     b_ref = {x[0]: x[6] for x in rows if x[8]}
     dp = np.array([x[6] - b_ref.get(x[0], np.nan) for x in rows])
     sel = ~ref & np.isfinite(dp)
-    k, sk, _ = scale_fit(dp[sel], eb[sel])
+    k_all, sk_all, _ = scale_fit(dp[sel], eb[sel])
+    # by the pass that made the reading and by its matching σ: where in the measuring it arises
+    import csv
+    with open(a.measured_dir / "matching.csv", newline="") as fh:
+        info = {(m["feature_id"], m["photo_id"]): m for m in csv.DictReader(fh) if m["status"] == "accepted"}
+    pas = np.array([info.get((x[0], x[1]), {}).get("pass", "") for x in rows])
+    for v in ("1", "2"):
+        s = sel & (pas == v)
+        if s.sum() > 10:
+            k, sk, _ = scale_fit(dp[s], eb[s])
+            print(f"  pass {v}: {s.sum()} matched readings, {k:+.2e} (± {sk:.1e}) · (b − b_ref)")
+    sig = np.array([float(info[(x[0], x[1])]["sigma_px"]) if (x[0], x[1]) in info else np.nan for x in rows])
+    ok = sel & np.isfinite(sig)
+    q = np.quantile(sig[ok], [0.0, 0.25, 0.5, 0.75, 1.0])
+    for lo, hi in zip(q[:-1], q[1:]):
+        s = ok & (sig >= lo) & (sig <= hi)
+        k, sk, _ = scale_fit(dp[s], eb[s])
+        print(f"  matching σ {lo:.3f}–{hi:.3f} px: {s.sum()} readings, {k:+.2e} (± {sk:.1e}) · (b − b_ref)")
     red = reduce_site(a.measured_dir, ReduceOptions(charts=False, progress=False))
     ids = red.feature_ids
     Xf = np.array([X[f] for f in ids])
     rt = np.linalg.norm(Xf, axis=1)
     err = (red.radii.radius_km - rt) * 1e3
     h_km = np.mean([np.linalg.norm(p["state_true"][:3]) for p in truth["photos"].values()]) - rt.mean()
-    print(f"matched    error in b = {k:+.2e} (± {sk:.1e}) · (b − b_ref): predicts the site {k * h_km * 1e3:+.2f} m "
+    print(f"matched    error in b = {k_all:+.2e} (± {sk_all:.1e}) · (b − b_ref): predicts the site {k_all * h_km * 1e3:+.2f} m "
           f"high (H {h_km:.1f} km); the reduction's mean radius error {err.mean():+.2f} m over {len(ids)} features")
     craters = CraterField.generate(**truth["craters"])
     for half_m in (50.0, 100.0, 150.0, 250.0):
