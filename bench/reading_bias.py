@@ -91,6 +91,32 @@ def renderer_miss_m(site_dir, photos):
     return out
 
 
+def lsm_affine_check(scan_png, trials=60, blur_px=1.5, half_px=16, seed=0):
+    """The matching's least squares against a window of a rendered scan seen through a known
+    affine map (scales ±3 %, shifts ±0.5 px, resampled at 5th order): the error of the matched
+    point, mean and rms (px, u and v). Zero bias here means the model is exact where the scene
+    is a plane, and what the matched readings carry comes from the scene's relief."""
+    import cv2
+    from scipy.ndimage import gaussian_filter, map_coordinates
+    from framelets.lsm import lsm
+    img = gaussian_filter(cv2.imread(str(scan_png), cv2.IMREAD_UNCHANGED).astype(np.float64), blur_px)
+    rng = np.random.default_rng(seed)
+    H, W = img.shape
+    vv, uu = np.mgrid[0:H, 0:W].astype(float)
+    errs = []
+    for _ in range(trials):
+        ref = np.array([rng.integers(60, W - 60), rng.integers(60, H - 60)])
+        Ai = np.linalg.inv(np.diag(1.0 + rng.uniform(-0.03, 0.03, 2)))
+        t = ref + rng.uniform(-0.5, 0.5, 2)
+        su = ref[0] + Ai[0, 0] * (uu - t[0]) + Ai[0, 1] * (vv - t[1])
+        sv = ref[1] + Ai[1, 0] * (uu - t[0]) + Ai[1, 1] * (vv - t[1])
+        m = lsm(img, ref, map_coordinates(img, [sv, su], order=5, mode="nearest"), ref.astype(float), np.eye(2), half_px)
+        if m.ok:
+            errs.append(m.uv_px - t)
+    e = np.array(errs)
+    return len(e), e.mean(0), e.std(0)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("site_dir", type=Path)
@@ -144,6 +170,10 @@ def main(argv=None):
     photos = [p for ps in read_site(a.site_dir).sequences.values() for p in ps[2::5]]
     for pid, n, rms, mx in renderer_miss_m(a.site_dir, photos):
         print(f"renderer's ray cast on {pid}: {n} features, miss {rms:.3f} m rms, {mx:.3f} m at most")
+    scan = sorted((a.site_dir / "scans" / photos[len(photos) // 2]).glob("framelet_*.png"))[12]
+    n, mean, rms = lsm_affine_check(scan)
+    print(f"least squares on {scan.parent.name}/{scan.name} seen through known affine maps: {n} matches, error "
+          f"mean ({mean[0]:+.5f}, {mean[1]:+.5f}) px, rms ({rms[0]:.5f}, {rms[1]:.5f}) px")
 
 
 if __name__ == "__main__":
