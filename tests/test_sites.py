@@ -187,9 +187,18 @@ def test_a_drifting_attitude_moves_the_readings_by_f_times_the_angle_turned(tmp_
     ratio = db[~on_own] / (80.0 * rate * dt[~on_own])
     assert abs(np.median(ratio) - 1.0) < 0.05, np.median(ratio)
     assert np.median(np.abs(da[~on_own])) < 0.1 * np.median(np.abs(db[~on_own]))
-    # an offset enters the truth's attitude (the renderer refuses a drift: it draws a fixed one)
-    off = simulate("IP-5", tmp_path / "off", SimOptions(seed=3, attitude_offset_rad=(0.0, 0.0, 1e-3)))
-    assert json.loads((off / "truth.json").read_text())["attitude"]["A"]["roll_rad"] == 1e-3
+    # an offset enters the truth's attitude and the geometry: a roll of δ turns every ray picking a
+    # feature sideways, so the features lie H·δ (to first order; H ≈ 53 km over IP-5) across the track
+    # from where the fixed camera picked them (the relief moves them by its slope times that: 10 %)
+    off = simulate("IP-5", tmp_path / "off", SimOptions(seed=3, pointing_m=0.0, truncate_times=False,
+                                                        attitude_offset_rad=(0.0, 0.0, 1e-3)))
+    t_off = json.loads((off / "truth.json").read_text())
+    t_base = json.loads((base / "truth.json").read_text())
+    assert t_off["attitude"]["A"]["roll_rad"] == 1e-3
+    xyz = lambda t: np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in t["features"].values()])
+    moved_m = np.linalg.norm(xyz(t_off) - xyz(t_base), axis=1) * 1e3
+    h_km = np.mean([np.linalg.norm(p["state_true"][:3]) for p in t_base["photos"].values()]) - t_base["mean_radius_km"]
+    assert abs(np.median(moved_m) - h_km * 1e-3 * 1e3) < 0.1 * h_km, (np.median(moved_m), h_km)
     from pipeline.errors import InputError
     from pipeline.synthetic.render import render_site
     with pytest.raises(InputError, match="attitude_rate_rad_s"):
