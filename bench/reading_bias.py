@@ -7,8 +7,9 @@ simulated site, the least-squares scales of the readings' errors (measured − t
 for the references (their error is the film transform's alone) and the matched readings (the film's
 and the matching's), the matched readings' scale against b − b_ref, the height bias it predicts
 and the reduction's own; then the per-feature height error against the relief of the matching
-window's footprint (the terrain's mean over a square of ±w about the point, less the point): the
-part of the error a window's relief explains. Last, the renderer's own geometry, which the
+window's footprint: the terrain's mean over a square of ±w about the point, less the point, and
+the plane an area matcher sees (fitted with the shading's gradient along the flight as weight, at
+the centre, less the point): the part of the error the window's relief explains. Last, the renderer's own geometry, which the
 references cannot see (their truth is defined through their pixel): its ray cast
 (:func:`pipeline.synthetic.scene.ray_geometry`, heights linearised along the ray) from each true
 feature's film position on a few photographs, against the feature's true ground point.
@@ -30,14 +31,49 @@ from pipeline.synthetic.terrain import CraterField, surface_radius_km
 from pipeline.synthetic.truth_check import true_readings
 
 
-def scale_fit(coord_mm, err_um):
-    """err = k·coord + c by least squares: (k, σ_k, c µm)."""
+def scale_fit(coord_mm, err_um, groups=None):
+    """err = k·coord + c by least squares: (k, σ_k, c µm). With ``groups`` (a feature id per
+    reading) σ_k is clustered by group (the sandwich estimator): a feature's readings share its
+    error, so they are not independent."""
     A = np.column_stack([coord_mm, np.ones_like(coord_mm)])
     x, *_ = np.linalg.lstsq(A, err_um, rcond=None)
     r = err_um - A @ x
-    s2 = r @ r / (r.size - 2)
-    sk = np.sqrt(s2 / ((coord_mm - coord_mm.mean()) ** 2).sum())
+    if groups is None:
+        s2 = r @ r / (r.size - 2)
+        sk = np.sqrt(s2 / ((coord_mm - coord_mm.mean()) ** 2).sum())
+    else:
+        N = np.linalg.inv(A.T @ A)
+        _, g = np.unique(np.asarray(groups), return_inverse=True)
+        S = np.zeros((g.max() + 1, 2))
+        np.add.at(S, g, A * r[:, None])
+        sk = np.sqrt((N @ (S.T @ S) @ N)[0, 0])
     return x[0] * 1e-3, sk * 1e-3, x[1]
+
+
+def matched_relief_m(X_km, craters, flight_ne, half_m=141.0, n=33, sun_elevation_deg=18.0):
+    """The relief an area matcher sees (m): the plane fitted through the window's terrain, weighted
+    by the squared gradient of its shading along the flight (the parallax direction, where the
+    match's information lies), at the centre, less the point's own height. Shading as the
+    renderer's (Lommel–Seeliger, Sun from the east at ``sun_elevation_deg``; albedo and shadows
+    left out). ``flight_ne``: unit (north, east) direction of flight."""
+    lat, lon, _ = latlon_radius(X_km)
+    g = np.linspace(-half_m, half_m, n)
+    dn, de = np.meshgrid(g, g, indexing="ij")
+    step = g[1] - g[0]
+    e = np.radians(sun_elevation_deg)
+    A = np.column_stack([np.ones(dn.size), dn.ravel(), de.ravel()])
+    out = np.empty(len(lat))
+    for i, (la, lo) in enumerate(zip(lat, lon)):
+        h = surface_radius_km(la + np.degrees(dn / 1737e3), lo + np.degrees(de / 1737e3) / np.cos(np.radians(la)),
+                              craters) * 1e3
+        hn, he = np.gradient(h, step)
+        mu = 1.0 / np.sqrt(1.0 + hn ** 2 + he ** 2)
+        mu0 = np.clip((np.sin(e) - np.cos(e) * he) * mu, 0.0, None)
+        bn, be = np.gradient(mu0 / (mu0 + mu), step)
+        w = np.sqrt(((bn * flight_ne[0] + be * flight_ne[1]) ** 2).ravel())
+        c = np.linalg.lstsq(A * w[:, None], h.ravel() * w, rcond=None)[0]
+        out[i] = c[0] - float(surface_radius_km(np.array([la]), np.array([lo]), craters)[0]) * 1e3
+    return out
 
 
 def window_relief_m(X_km, craters, half_m, n=9):
@@ -127,14 +163,15 @@ def main(argv=None):
     am, bm, at, bt, ref = r.T
     ref = ref.astype(bool)
     ea, eb = (am - at) * 1e3, (bm - bt) * 1e3
+    fid = np.array([x[0] for x in rows])
     for name, sel in (("references", ref), ("matched", ~ref)):
         for lab, e, c in (("a", ea, at), ("b", eb, bt)):
-            k, sk, c0 = scale_fit(c[sel], e[sel])
+            k, sk, c0 = scale_fit(c[sel], e[sel], fid[sel])
             print(f"{name:10s} error in {lab} = {k:+.2e} (± {sk:.1e}) · {lab} {c0:+.3f} µm   ({sel.sum()} readings)")
     b_ref = {x[0]: x[6] for x in rows if x[8]}
     dp = np.array([x[6] - b_ref.get(x[0], np.nan) for x in rows])
     sel = ~ref & np.isfinite(dp)
-    k_all, sk_all, _ = scale_fit(dp[sel], eb[sel])
+    k_all, sk_all, _ = scale_fit(dp[sel], eb[sel], fid[sel])
     # by the pass that made the reading and by its matching σ: where in the measuring it arises
     import csv
     with open(a.measured_dir / "matching.csv", newline="") as fh:
@@ -143,14 +180,14 @@ def main(argv=None):
     for v in ("1", "2"):
         s = sel & (pas == v)
         if s.sum() > 10:
-            k, sk, _ = scale_fit(dp[s], eb[s])
+            k, sk, _ = scale_fit(dp[s], eb[s], fid[s])
             print(f"  pass {v}: {s.sum()} matched readings, {k:+.2e} (± {sk:.1e}) · (b − b_ref)")
     sig = np.array([float(info[(x[0], x[1])]["sigma_px"]) if (x[0], x[1]) in info else np.nan for x in rows])
     ok = sel & np.isfinite(sig)
     q = np.quantile(sig[ok], [0.0, 0.25, 0.5, 0.75, 1.0])
     for lo, hi in zip(q[:-1], q[1:]):
         s = ok & (sig >= lo) & (sig <= hi)
-        k, sk, _ = scale_fit(dp[s], eb[s])
+        k, sk, _ = scale_fit(dp[s], eb[s], fid[s])
         print(f"  matching σ {lo:.3f}–{hi:.3f} px: {s.sum()} readings, {k:+.2e} (± {sk:.1e}) · (b − b_ref)")
     red = reduce_site(a.measured_dir, ReduceOptions(charts=False, progress=False))
     ids = red.feature_ids
@@ -161,11 +198,16 @@ def main(argv=None):
     print(f"matched    error in b = {k_all:+.2e} (± {sk_all:.1e}) · (b − b_ref): predicts the site {k_all * h_km * 1e3:+.2f} m "
           f"high (H {h_km:.1f} km); the reduction's mean radius error {err.mean():+.2f} m over {len(ids)} features")
     craters = CraterField.generate(**truth["craters"])
-    for half_m in (50.0, 100.0, 150.0, 250.0):
-        d = window_relief_m(Xf, craters, half_m)
+    first = [p for p in next(iter(read_site(a.site_dir).sequences.values()))]
+    la, lo, _ = latlon_radius(np.array([truth["photos"][p]["state_true"][:3] for p in (first[0], first[-1])]))
+    flight = np.array([np.radians(la[1] - la[0]), np.radians(lo[1] - lo[0]) * np.cos(np.radians(la.mean()))])
+    flight /= np.linalg.norm(flight)
+    reliefs = [(f"uniform mean over ±{h:.0f} m", window_relief_m(Xf, craters, h)) for h in (50.0, 150.0, 250.0)]
+    reliefs.append(("the matched plane (shading-gradient weighted, ±141 m)", matched_relief_m(Xf, craters, flight)))
+    for name, d in reliefs:
         A = np.column_stack([d, np.ones_like(d)])
         x, *_ = np.linalg.lstsq(A, err, rcond=None)
-        print(f"window ±{half_m:3.0f} m: relief {d.mean():+.2f} m (sd {d.std():.1f}); height error = {x[0]:+.3f}·relief "
+        print(f"relief, {name}: {d.mean():+.2f} m (sd {d.std():.1f}); height error = {x[0]:+.3f}·relief "
               f"{x[1]:+.2f} m, correlation {np.corrcoef(d, err)[0, 1]:+.3f}")
     photos = [p for ps in read_site(a.site_dir).sequences.values() for p in ps[2::5]]
     for pid, n, rms, mx in renderer_miss_m(a.site_dir, photos):

@@ -61,6 +61,7 @@ Jones 1969, "Feature selection and size", "Film reading procedures"; Gruen 1985,
 squares correlation"; Baarda 1968 (data snooping); Förstner 1979, "Ein Verfahren zur Schätzung
 von Varianz- und Kovarianzkomponenten" (variance components).
 """
+import copy
 import dataclasses
 import logging
 import os
@@ -603,19 +604,27 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
                "screen_alpha": opt.screen_alpha}
     if opt.second_pass:
         att1, roll_solved = _first_attitude(site_dir, site, states, features, me, problems)
-        if att1 is not None and len(site.sequences) > 1 and not roll_solved:
+        measured_sequences = sum(1 for ps in _photos_by_sequence(site, reds).values() if ps)
+        if att1 is not None and measured_sequences > 1 and not roll_solved:
             # side-lapping sequences, yet roll held at 0: from the start attitude too few features
             # were carried across them (a feature's ground point and the other sequence's
             # prediction are each off by the start's error, up to 50 px at ¼ in tilt and swing).
             # From the first attitude only the rolls are off: carry across once more, widely,
             # and solve again, so that roll is observed before the second pass narrows the search
             me.geom = SiteGeometry.of(site, states, att1)
+            kept = copy.deepcopy([(f.readings, f.X_km) for f in features])   # restored if the re-solve fails
             n_cross = _cross_sequence_pass(me, features, reds, opt)
             screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
-            again, roll_solved = _first_attitude(site_dir, site, states, features, me, problems)
+            again, roll_solved = _first_attitude(site_dir, site, states, features, me, problems, again=True)
+            if again is None:
+                for f, (readings, X) in zip(features, kept):
+                    f.readings, f.X_km = readings, X
             log.info("roll not observable from the first pass: %d features carried across the sequences again "
-                     "from the first attitude; roll %s", n_cross, "now solved" if roll_solved else "still held at 0")
+                     "from the first attitude; roll %s", n_cross,
+                     "now solved" if roll_solved else "still held at 0" if again is not None
+                     else "still held at 0 (the solution failed; the first attitude and its readings are kept)")
             summary["cross_sequence_pass"] = {"features_carried": n_cross, "roll_solved": bool(roll_solved),
+                                              "solved_again": again is not None,
                                               "attitude_before": {k: list(v) for k, v in att1.items()}}
             att1 = again if again is not None else att1
         if att1 is not None:
@@ -708,7 +717,7 @@ def _cross_sequence_pass(me, features, reds, opt):
     sequences it is not yet read on; returns how many features gained a reading there."""
     s_first, _, _ = _search_px(me, opt)
     seq_of = {p: s for s, ps in me.site.sequences.items() for p in ps}
-    me.shifts = {}               # the offsets learnt on a photograph are its own sequence's features'
+    me.shifts = {}               # the offsets were learnt against the start attitude's predictions
     gained = 0
     for f in features:
         own = seq_of[f.ref_photo]
@@ -783,9 +792,10 @@ def _primed_scans(site_dir, site, pids, scale, opt):
     return None
 
 
-def _first_attitude(site_dir, site, states, features, me, problems):
+def _first_attitude(site_dir, site, states, features, me, problems, again=False):
     """Attitude of every sequence from the first-pass readings (Jones' reduction, no charts), and
-    whether roll was solved; (None, False) when the solution fails (reported in ``problems``)."""
+    whether roll was solved; (None, False) when the solution fails (reported in ``problems``;
+    ``again``: the solution after the cross-sequence pass, whose failure keeps the first one)."""
     from pipeline.errors import SolutionError
     from pipeline.jones.procedure import ReduceOptions, reduce_site
     from pipeline.io.publish import sweep_temporary
@@ -801,8 +811,10 @@ def _first_attitude(site_dir, site, states, features, me, problems):
         except (InputError, SolutionError) as e:
             # the scratch site's paths are no file of the user's: name the site's own
             why = str(e).replace(str(tmp), str(Path(site_dir)))
-            problems.append({"photo": "", "file": str(site_dir), "problem": f"first attitude solution failed "
-                             f"({why}); the second pass is skipped"})
+            what = ("the attitude solution after carrying the features across the sequences failed "
+                    f"({why}); the first attitude and its readings are kept" if again else
+                    f"first attitude solution failed ({why}); the second pass is skipped")
+            problems.append({"photo": "", "file": str(site_dir), "problem": what})
             return None, False
     ang = red.attitude.angles_rad
     return ({s: tuple(float(x) if np.isfinite(x) else 0.0 for x in ang[i]) for i, s in enumerate(red.sequences)},
