@@ -54,6 +54,7 @@ from pipeline.geometry.orbit import propagate_each
 from pipeline.io.files import write_csv, write_toml
 from pipeline.io.samples import sample_recipe, sample_sites
 from pipeline.io.site import MEASUREMENT_COLUMNS, STATE_COLUMNS
+from pipeline.io.text import csv_rows
 from pipeline.jones.procedure import ReduceOptions, reduce_site
 from pipeline.synthetic.simulate import SimOptions, simulate
 from pipeline.synthetic.terrain import ldem4_radius_km
@@ -65,10 +66,8 @@ NEGLIGIBLE_M = 1e-3          # a source moving no site by this much per unit nee
 
 # --- the reduction's inputs changed (the site directory edited in place) -------------------------
 
-def _rows(path):
-    import csv
-    with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+def _rows(path, columns):
+    return [r for _, r in csv_rows(path, columns)]
 
 
 def _camera_edit(site_dir, pattern, value):
@@ -97,7 +96,7 @@ def image_scale_off(site_dir, relative):
     pre-exposure and the photograph). To the rays the same as a focal length f/(1 + relative)."""
     p = Path(site_dir) / "measurements.csv"
     rows = [(r["feature_id"], r["photo_id"], *(float(r[k]) * (1.0 + relative) for k in ("a_mm", "b_mm")),
-             float(r["sigma_mm"])) for r in _rows(p)]
+             float(r["sigma_mm"])) for r in _rows(p, MEASUREMENT_COLUMNS)]
     write_csv(p, MEASUREMENT_COLUMNS, rows)
 
 
@@ -114,7 +113,7 @@ def magnification_off(site_dir, relative):
     unit = float(cam["edge_data"]["unit_pitch_mm"])
     p = Path(site_dir) / "measurements.csv"
     rows = []
-    for r in _rows(p):
+    for r in _rows(p, MEASUREMENT_COLUMNS):
         a, b = float(r["a_mm"]), float(r["b_mm"])
         b_ref = b44 + unit * np.floor((b - b44) / unit)
         rows.append((r["feature_id"], r["photo_id"], a44 + (a - a44) * (1.0 + relative),
@@ -126,7 +125,7 @@ def _edit_states(site_dir, change):
     """Every recorded state changed by ``change(times, states) → (times, states)``: the rows of
     states.csv and the datum state of site.toml alike (both are the tracked orbit's)."""
     p = Path(site_dir) / "states.csv"
-    rows = _rows(p)
+    rows = _rows(p, STATE_COLUMNS)
     t = np.array([float(r["time_s"]) for r in rows])
     st = np.array([[float(r[k]) for k in STATE_COLUMNS[3:]] for r in rows])
     t, st = change(t, st)
@@ -168,7 +167,6 @@ class Source:
     edit: object = None         # (site directory, magnitude) → None
     plausible: str = ""         # the 1967 magnitude, with its source
     plausible_units: float = None   # that magnitude in units (None: none is known)
-    sign_free: bool = False     # a magnitude of either sign is as plausible
 
 
 SOURCES = (
@@ -180,29 +178,28 @@ SOURCES = (
     Source("magnification", "magnification factor too small, as Jones applied it", 1e-3, "0.1 %",
            edit=magnification_off,
            plausible="no source gives its error; the gray-scale separation averaged over the mission "
-                     "(Jones, 'Film reading procedures')", sign_free=True),
+                     "(Jones, 'Film reading procedures')"),
     Source("image_scale", "image scale about the principal point (e.g. the film's size changing)", 1e-3, "0.1 %",
-           edit=image_scale_off, plausible="no source at hand; to the rays the same as the focal length",
-           sign_free=True),
+           edit=image_scale_off, plausible="no source at hand; to the rays the same as the focal length"),
     Source("distortion", "lens distortion left in", 1.0, "the lens model", edit=distortion_left,
            plausible="Jones removed it (step 3); the model's size is ours (a few tens of µm at the corners)",
-           plausible_units=1.0, sign_free=True),
+           plausible_units=1.0),
     Source("tilt_rate", "tilt drifting (gyro)", DEG_PER_H, "1°/h",
            sim=lambda m: {"attitude_rate_rad_s": (0.0, m, 0.0)},
-           plausible="'the resulting change in attitude was insignificant' (Jones, 'Assumptions')", sign_free=True),
+           plausible="'the resulting change in attitude was insignificant' (Jones, 'Assumptions')"),
     Source("roll_rate", "roll drifting (gyro)", DEG_PER_H, "1°/h",
-           sim=lambda m: {"attitude_rate_rad_s": (0.0, 0.0, m)}, plausible="as tilt", sign_free=True),
+           sim=lambda m: {"attitude_rate_rad_s": (0.0, 0.0, m)}, plausible="as tilt"),
     Source("swing_rate", "swing drifting (gyro)", DEG_PER_H, "1°/h",
-           sim=lambda m: {"attitude_rate_rad_s": (m, 0.0, 0.0)}, plausible="as tilt", sign_free=True),
+           sim=lambda m: {"attitude_rate_rad_s": (m, 0.0, 0.0)}, plausible="as tilt"),
     Source("roll", "roll not 0 (held at 0 on one sequence)", 1e-3, "1 mrad",
            sim=lambda m: {"attitude_offset_rad": (0.0, 0.0, m)},
-           plausible="IP-9.2's solved rolls 2.9 and 0.14 mrad (Jones Table I)", plausible_units=2.9, sign_free=True),
+           plausible="IP-9.2's solved rolls 2.9 and 0.14 mrad (Jones Table I)", plausible_units=2.9),
     Source("orbit_radius", "orbit radius too high", 0.1, "100 m", edit=orbit_radius_off,
            plausible="'bias errors relatively insignificant in the spacecraft radius' (Jones ref. 3); shared "
-                     "one for one by the V/H radii", sign_free=True),
+                     "one for one by the V/H radii"),
     Source("clock", "clock late (systematic time)", 1.0, "1 s", edit=clock_off,
            plausible="'the absolute photographic time … a bias in latitude and longitude' (Jones, "
-                     "'Accuracy of analysis'); no magnitude given", sign_free=True),
+                     "'Accuracy of analysis'); no magnitude given"),
 )
 
 

@@ -205,7 +205,7 @@ def lookalike_stats(site_dir, measured_dir, red, X, truth, seed=6, fraction=0.02
     site = read_site(site_dir)
     cam = site.camera
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
-    seq = {p: s for s, ps in site.sequences.items() for p in ps}
+    seq = site.sequence_of
     order = {p: i for i, p in enumerate(p for ps in site.sequences.values() for p in ps)}
     rot = {p: rotation(*(truth["attitude"][seq[p]][k] for k in ("swing_rad", "tilt_rad", "roll_rad"))) for p in seq}
     station = {p: np.array(truth["photos"][p]["state_true"][:3]) for p in seq}

@@ -10,9 +10,9 @@ and the reduction's own; then the per-feature height error against the relief of
 window's footprint: the terrain's mean over a square of ±w about the point, less the point, and
 the plane an area matcher sees (fitted with the shading's gradient along the flight as weight, at
 the centre, less the point): the part of the error the window's relief explains. Last, the renderer's own geometry, which the
-references cannot see (their truth is defined through their pixel): its ray cast
-(:func:`pipeline.synthetic.scene.ray_geometry`, heights linearised along the ray) from each true
-feature's film position on a few photographs, against the feature's true ground point.
+references cannot see (their truth is defined through their pixel): its ray cast on its ground
+lattice from each true feature's film position on a few photographs, against the feature's true
+ground point.
 
     python bench/reading_bias.py SITE_DIR MEASURED_DIR
 
@@ -26,7 +26,9 @@ import numpy as np
 
 from pipeline.geometry.frames import latlon_radius
 from pipeline.io.site import read_site
+from pipeline.io.text import csv_rows
 from pipeline.jones.procedure import ReduceOptions, reduce_site
+from pipeline.measuring.options import MATCH_COLUMNS
 from pipeline.synthetic.terrain import CraterField, surface_radius_km
 from pipeline.synthetic.truth_check import true_readings
 
@@ -88,38 +90,36 @@ def window_relief_m(X_km, craters, half_m, n=9):
 
 
 def renderer_miss_m(site_dir, photos):
-    """Per photograph: how far (m, horizontally) the renderer's ray cast from each true feature's
-    film position (camera model, distortion applied) meets the true terrain from the feature:
-    (photo, n, rms, max)."""
+    """Per photograph: how far (m, horizontally) the renderer's own ray cast — its ground lattice
+    (:func:`pipeline.synthetic.render.photo_ground`), its rays (:func:`pipeline.synthetic.scene.ray_geometry`)
+    and their intersection (:func:`framelets.scene.ground_points`) — from each true feature's
+    film position (camera model, distortion applied) meets the ground from the true feature:
+    (photo, n, rms, max). The rays' interpolation over 8-px cells is left out."""
     import json
-    from pipeline.geometry.camera import project, rotation
+    from framelets.film import FilmFormat
+    from framelets.render import RenderOptions
+    from framelets.scene import ground_points
+    from pipeline.geometry.camera import project
     from pipeline.geometry.frames import moon_stabilized_matrix
+    from pipeline.synthetic.render import photo_ground
     from pipeline.synthetic.scene import ray_geometry
     site = read_site(site_dir)
     truth = json.loads((Path(site_dir) / "truth.json").read_text())
     cam = site.camera
+    film = FilmFormat.from_camera(cam)
     M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
     craters = CraterField.generate(**truth["craters"])
     X = np.array([[v["x_km"], v["y_km"], v["z_km"]] for v in truth["features"].values()])
-    lat_t, lon_t, r_t = latlon_radius(X)
+    lat_t, lon_t, _ = latlon_radius(X)
     out = []
     for pid in photos:
-        ph = truth["photos"][pid]
-        att = truth["attitude"][ph["sequence"]]
-        R = rotation(att["swing_rad"], att["tilt_rad"], att["roll_rad"])
-        st = np.array(ph["state_true"][:3])
+        st, R, ground = photo_ground(site, truth, film, M, craters, pid, RenderOptions())
         rho = (X - st) @ M.T
         a, b = project(rho, R, cam.focal_mm)
         ok = cam.in_format(a, b, 0.0) & ((rho @ R[:, 2]) < 0)
         ad, bd = cam.distortion.distort(a[ok], b[ok])
-        r0 = float(np.median(r_t[ok]))
-        g = ray_geometry(st, R, M, cam, ad, bd, r0)
-        s0 = np.sqrt(np.maximum(r0 ** 2 - g["q"], 0.0))
-        r = np.full(g["q"].shape, r0)
-        for _ in range(8):           # as framelets.scene.cast, on the terrain itself
-            dt = s0 - np.sqrt(np.maximum(r ** 2 - g["q"], 0.0))
-            lat, lon = g["lat0"] + g["dlat"] * dt, g["lon0"] + g["dlon"] * dt
-            r = surface_radius_km(lat, lon, craters)
+        r0 = ground.median_radius_km
+        lat, lon = ground_points(ground, ray_geometry(st, R, M, cam, ad, bd, r0), r0)
         dn = np.radians(lat - lat_t[ok]) * 1737e3
         de = np.radians(lon - lon_t[ok]) * 1737e3 * np.cos(np.radians(lat_t[ok]))
         miss = np.hypot(dn, de)
@@ -173,9 +173,8 @@ def main(argv=None):
     sel = ~ref & np.isfinite(dp)
     k_all, sk_all, _ = scale_fit(dp[sel], eb[sel], fid[sel])
     # by the pass that made the reading and by its matching σ: where in the measuring it arises
-    import csv
-    with open(a.measured_dir / "matching.csv", newline="") as fh:
-        info = {(m["feature_id"], m["photo_id"]): m for m in csv.DictReader(fh) if m["status"] == "accepted"}
+    info = {(m["feature_id"], m["photo_id"]): m for _, m in csv_rows(a.measured_dir / "matching.csv", MATCH_COLUMNS)
+            if m["status"] == "accepted"}
     pas = np.array([info.get((x[0], x[1]), {}).get("pass", "") for x in rows])
     for v in ("1", "2"):
         s = sel & (pas == v)

@@ -27,7 +27,7 @@ def main(argv=None):
         pass                   # the reduction lives in memory: its directory is not needed after it
     fids = red.feature_ids[red.radii.feature]
     true_r = np.array([truth["features"][str(f)]["radius_km"] for f in fids])
-    seq_of = {p: s for s, ps in red.site.sequences.items() for p in ps}
+    seq_of = red.site.sequence_of
     obs = red.observations
     seqs = {}
     for ph, fe in zip(obs.photo, obs.feature):

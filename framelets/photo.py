@@ -1118,9 +1118,9 @@ def adjust(photo_dir, detected, film, scale, _check_jacobian=None):
     sigma0, cov = problem.covariance(sol)
     corner = _corner_sigma_um(sols, cov)
     obs = problem.obs
+    n_marks, _ = _marks_per_framelet(obs, len(sols))
     for j, f in enumerate(sols):
-        # marks, not observations: a notch's two corners, 0.216 mm apart, are one mark
-        f.n_marks = len({(o.kind, o.number) for o in obs if o.framelet == j and o.kind in ("tooth", "ref")})
+        f.n_marks = int(n_marks[j])
         f.n_ties = sum(1 for o in obs if o.kind == "tie" and j in (o.framelet, o.other))
         f.sigma_corner_um = float(corner[j])
         if not verdict[j] and corner[j] > MAX_CORNER_SIGMA_UM:
@@ -1179,6 +1179,16 @@ def _corner_sigma_um(sols, cov):
     return np.array(out)
 
 
+def _marks_per_framelet(obs, nf):
+    """Per framelet, its marks (sawteeth and gray-scale references) and its references among them,
+    counted as marks, not observations: a notch's two corners, 0.216 mm apart, are one mark."""
+    marks, refs = np.zeros(nf, int), np.zeros(nf, int)
+    for j, kind, _ in {(o.framelet, o.kind, o.number) for o in obs if o.kind in ("tooth", "ref")}:
+        marks[j] += 1
+        refs[j] += kind == "ref"
+    return marks, refs
+
+
 def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     """Framelets (positions in ``sols``) whose own observations are not to be believed:
     {j: reason, or "" when none}.
@@ -1190,18 +1200,11 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
     afterwards (:data:`MAX_CORNER_SIGMA_UM`), once these are out of the adjustment.
     """
     nf = len(sols)
-    marks = np.zeros(nf, int)                # marks, not observations: a notch's two corners are one
-    refs = np.zeros(nf, int)
-    seen = set()
+    marks, refs = _marks_per_framelet(obs, nf)
     ties = np.zeros(nf, int)
     tie_u = [[] for _ in range(nf)]          # where along the scan line each framelet's ties lie (px)
     for o in obs:
-        if o.kind in ("tooth", "ref"):
-            if (o.framelet, o.kind, o.number) not in seen:
-                seen.add((o.framelet, o.kind, o.number))
-                marks[o.framelet] += 1
-                refs[o.framelet] += o.kind == "ref"
-        elif o.kind == "tie":
+        if o.kind == "tie":
             ties[o.framelet] += 1
             ties[o.other] += 1
             tie_u[o.framelet].append(float(o.px[0]))
@@ -1215,10 +1218,8 @@ def _refuted_framelets(sols, obs, dropped, tie_stats, film, scale, off, pitch):
         if tried >= 4 and hit == 0:
             failed.setdefault(j, []).append(j2)
             failed.setdefault(j2, []).append(j)
-    n_dropped = np.zeros(nf, int)
     # marks with an observation rejected (one corner of a notch is enough: its corners disagree)
-    for key in {(o.framelet, o.kind, o.number) for o in dropped if o.kind in ("tooth", "ref")}:
-        n_dropped[key[0]] += 1
+    n_dropped, _ = _marks_per_framelet(dropped, nf)
     out = {}
     for j, f in enumerate(sols):
         why = ""

@@ -27,8 +27,9 @@ class Ground:
                             (self.lat0_deg - np.asarray(lat_deg)) / self.step_deg)
 
 
-def cast(ground, g, r0_km, iterations=4):
-    """Brightness where the rays ``g`` (:func:`ray_geometry`, any shape) meet the height field.
+def ground_points(ground, g, r0_km, iterations=4):
+    """Latitude and longitude (deg) where the rays ``g`` (:func:`ray_geometry`, any shape) meet the
+    height field.
 
     Fixed-point iteration on the radius: the distance beyond the r0 sphere is
     √(r0² − q) − √(r² − q), which moves latitude and longitude at their rates.
@@ -41,4 +42,10 @@ def cast(ground, g, r0_km, iterations=4):
         lat = g["lat0"] + g["dlat"] * dt
         lon = g["lon0"] + g["dlon"] * dt
         r = ground.lookup(lat, lon, ground.radius_km).astype(np.float64)
+    return lat, lon
+
+
+def cast(ground, g, r0_km, iterations=4):
+    """Brightness where the rays ``g`` meet the height field (:func:`ground_points`)."""
+    lat, lon = ground_points(ground, g, r0_km, iterations)
     return ground.lookup(lat, lon, ground.brightness)

@@ -72,7 +72,7 @@ def test_a_late_clock_lifts_the_site_by_the_radial_velocity(base, tmp_path):
     readings; which stations make each feature's height moves the site's by a few per cent (5 %)."""
     truth = base[1][2]
     n = {}
-    for r in jo._rows(base[0] / "measurements.csv"):
+    for r in jo._rows(base[0] / "measurements.csv", jo.MEASUREMENT_COLUMNS):
         n[r["photo_id"]] = n.get(r["photo_id"], 0) + 1
     st = np.array([truth["photos"][p]["state_true"] for p in n])
     rdot = np.einsum("ij,ij->i", st[:, :3], st[:, 3:]) / np.linalg.norm(st[:, :3], axis=1) * 1e3
@@ -103,10 +103,10 @@ def test_jones_magnification_scales_only_what_the_comparator_measured(base, tmp_
     d = tmp_path / "m"
     shutil.copytree(base[0], d)
     jo.magnification_off(d, 1e-3)
-    a0 = np.array([float(r["a_mm"]) for r in jo._rows(base[0] / "measurements.csv")])
-    a1 = np.array([float(r["a_mm"]) for r in jo._rows(d / "measurements.csv")])
-    b0 = np.array([float(r["b_mm"]) for r in jo._rows(base[0] / "measurements.csv")])
-    b1 = np.array([float(r["b_mm"]) for r in jo._rows(d / "measurements.csv")])
+    def ab(site_dir):
+        rows = jo._rows(site_dir / "measurements.csv", jo.MEASUREMENT_COLUMNS)
+        return np.array([[float(r["a_mm"]), float(r["b_mm"])] for r in rows]).T
+    (a0, b0), (a1, b1) = ab(base[0]), ab(d)
     assert np.allclose(a1 - a0, 1e-3 * (a0 - 27.519), atol=1e-12)      # the 44th sawtooth's a
     assert np.all((b1 - b0 >= -1e-12) & (b1 - b0 <= 1e-3 * 2.06 + 1e-12))
 

@@ -266,7 +266,7 @@ def test_the_cross_sequence_pass_carries_each_feature_to_the_other_sequences_onl
     calls = []
 
     class FakeMeasurer:
-        site = SimpleNamespace(sequences={"A": ["A1", "A2"], "B": ["B1", "B2"]})
+        site = SimpleNamespace(sequence_of={"A1": "A", "A2": "A", "B1": "B", "B2": "B"})
         shifts = {"B1": [np.ones(2)]}
         s, lv = 0.25, 1
 

@@ -148,7 +148,7 @@ def site_block(site, states, M, photo, feature, a_mm, b_mm, sigma_mm, attitude_r
     L = local_frame(np.mean(points_km, axis=0))
     st, t, _ = at_exposure(states.state, states.time_s, site.time_truncation_s)
     index = {p: i for i, p in enumerate(states.photo_id)}
-    seq_of = {p: s for s, ps in site.sequences.items() for p in ps}
+    seq_of = site.sequence_of
     R = rotation(*np.asarray(attitude_rad, float)[[names.index(seq_of[p]) for p in pids]].T)  # camera → ms
     T = np.einsum("nba,bc,dc->nad", R, M, L)                                            # local → camera
     stations = np.array([st[index[p], :3] for p in pids]) @ L.T

@@ -190,7 +190,7 @@ def _summary(red, jones, sb, res, sr):
     r = red.radii
     n = r.radius_km.size
     bias = {s: float(v) for s, v in zip(sb.sequences, sr.time_bias_s)}
-    seq_of = {p: s for s, ps in red.site.sequences.items() for p in ps}
+    seq_of = red.site.sequence_of
     return {
         "site": red.site.name,
         "method": "bundle",

@@ -55,7 +55,7 @@ class SiteGeometry:
         the reduction centres them (:func:`pipeline.geometry.orbit.at_exposure`): a 0.1 s truncation
         otherwise moves a station up to 190 m along the track."""
         M = moon_stabilized_matrix(site.datum_position_km, site.datum_velocity_km_s)
-        seq_of = {p: s for s, ps in site.sequences.items() for p in ps}
+        seq_of = site.sequence_of
         st, _, _ = at_exposure(states.state, states.time_s, site.time_truncation_s)
         stations = {p: np.asarray(st[i, :3], float) for i, p in enumerate(states.photo_id)}
         rot = {p: rotation(*attitude[seq_of[p]]) for p in stations}

@@ -34,6 +34,11 @@ class Site:
     raw: dict = field(default_factory=dict, repr=False)
     constant_cycle: bool = False          # each sequence exposed on one constant interval ([timing])
 
+    @property
+    def sequence_of(self):
+        """Photo id → the name of its sequence."""
+        return {p: s for s, ps in self.sequences.items() for p in ps}
+
 
 def find_camera(site_dir, name):
     """The camera file of a site: SITE_DIR/camera.toml, else SITE_DIR/<name>.toml, else samples/."""

@@ -538,8 +538,8 @@ class _Measurer:
         for pid in sorted(pids, key=lambda p: abs(self.time[p] - t0)):
             narrow = len(f.accepted()) >= 2
             r = self.match(f, pid, f.X_km, search_later if narrow else search_first, pass_no)
-            if narrow and r is not None and r.status == "rejected" and r.reason.startswith(
-                    ("matching: correlation", "matching: ambiguous", "matching: moved")):
+            if narrow and search_later != search_first and r is not None and r.status == "rejected" and \
+                    r.reason.startswith(("matching: correlation", "matching: ambiguous", "matching: moved")):
                 r = self.match(f, pid, f.X_km, search_first, pass_no)   # the wide search once more
             if r is None:
                 f.readings.pop(pid, None)
@@ -606,27 +606,8 @@ def measure_site(site_dir, out_dir, scale=None, options=None, reductions=None):
         att1, roll_solved = _first_attitude(site_dir, site, states, features, me, problems)
         measured_sequences = sum(1 for ps in _photos_by_sequence(site, reds).values() if ps)
         if att1 is not None and measured_sequences > 1 and not roll_solved:
-            # side-lapping sequences, yet roll held at 0: from the start attitude too few features
-            # were carried across them (a feature's ground point and the other sequence's
-            # prediction are each off by the start's error, up to 50 px at ¼ in tilt and swing).
-            # From the first attitude only the rolls are off: carry across once more, widely,
-            # and solve again, so that roll is observed before the second pass narrows the search
-            me.geom = SiteGeometry.of(site, states, att1)
-            kept = copy.deepcopy([(f.readings, f.X_km) for f in features])   # restored if the re-solve fails
-            n_cross = _cross_sequence_pass(me, features, reds, opt)
-            screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
-            again, roll_solved = _first_attitude(site_dir, site, states, features, me, problems, again=True)
-            if again is None:
-                for f, (readings, X) in zip(features, kept):
-                    f.readings, f.X_km = readings, X
-            log.info("roll not observable from the first pass: %d features carried across the sequences again "
-                     "from the first attitude; roll %s", n_cross,
-                     "now solved" if roll_solved else "still held at 0" if again is not None
-                     else "still held at 0 (the solution failed; the first attitude and its readings are kept)")
-            summary["cross_sequence_pass"] = {"features_carried": n_cross, "roll_solved": bool(roll_solved),
-                                              "solved_again": again is not None,
-                                              "attitude_before": {k: list(v) for k, v in att1.items()}}
-            att1 = again if again is not None else att1
+            att1, summary["cross_sequence_pass"] = _observe_roll(site_dir, site, states, features, me, reds,
+                                                                 opt, problems, att1)
         if att1 is not None:
             summary["first_pass_attitude"] = {k: list(v) for k, v in att1.items()}
             me.geom = SiteGeometry.of(site, states, att1)
@@ -712,11 +693,35 @@ def _first_pass(me, site, reds, opt):
     return features
 
 
+def _observe_roll(site_dir, site, states, features, me, reds, opt, problems, att1):
+    """Side-lapping sequences, yet the first attitude holds roll at 0: from the start attitude too
+    few features were carried across them (a feature's ground point and the other sequence's
+    prediction are each off by the start's error, up to 50 px at ¼ in tilt and swing). From the
+    first attitude only the rolls are off: carry across once more, widely (:func:`_cross_sequence_pass`),
+    screen, and solve again, so that roll is observed before the second pass narrows the search.
+    Returns the attitude to go on from and the summary's entry; a failed solution keeps the
+    first attitude and restores its readings."""
+    me.geom = SiteGeometry.of(site, states, att1)
+    kept = copy.deepcopy([(f.readings, f.X_km) for f in features])
+    n_cross = _cross_sequence_pass(me, features, reds, opt)
+    screen(me.geom, features, robust=True, pass_no=1, min_photos=opt.min_photos, alpha=opt.screen_alpha)
+    again, roll_solved = _first_attitude(site_dir, site, states, features, me, problems, again=True)
+    if again is None:
+        for f, (readings, X) in zip(features, kept):
+            f.readings, f.X_km = readings, X
+    log.info("roll not observable from the first pass: %d features carried across the sequences again from the "
+             "first attitude; roll %s", n_cross, "now solved" if roll_solved else "still held at 0" if again is not None
+             else "still held at 0 (the solution failed; the first attitude and its readings are kept)")
+    entry = {"features_carried": n_cross, "roll_solved": bool(roll_solved), "solved_again": again is not None,
+             "attitude_before": {k: list(v) for k, v in att1.items()}}
+    return (again if again is not None else att1), entry
+
+
 def _cross_sequence_pass(me, features, reds, opt):
     """Every feature carried, with the first transfer's wide search, to the photographs of the other
     sequences it is not yet read on; returns how many features gained a reading there."""
     s_first, _, _ = _search_px(me, opt)
-    seq_of = {p: s for s, ps in me.site.sequences.items() for p in ps}
+    seq_of = me.site.sequence_of
     me.shifts = {}               # the offsets were learnt against the start attitude's predictions
     gained = 0
     for f in features:

@@ -135,7 +135,7 @@ def simulate(site, out_dir, options=SimOptions()):
     return out_dir
 
 
-def _photographs(recipe, plan, dt, r0, v0, t_datum, options=SimOptions()):
+def _photographs(recipe, plan, dt, r0, v0, t_datum, options):
     """Every photograph's true time and state on the two-body orbit through the datum state, and
     its attitude (the recipe's, with the options' offset and drift): dicts id, seq, seq_index, k,
     n, t_true, state, rot, st0, t0."""
